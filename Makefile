@@ -1,0 +1,39 @@
+# The front door: `make run` and `make test` set up .venv when it is missing.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed-stamp
+
+.PHONY: venv run test lint format bench bench-pipeline clean
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet -e ".[dev,tensorboard]"
+	@touch $(STAMP)
+
+venv: $(STAMP)
+
+## GAAC on MountainCarContinuous-v0 with the paper's settings (preset mcc-paper)
+run: venv
+	$(VENV)/bin/gaac run
+
+## the whole test suite (tiny budgets; a few minutes on 2 cores)
+test: venv
+	$(PY) -m pytest
+
+lint: venv
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: venv
+	$(VENV)/bin/ruff check --fix .
+	$(VENV)/bin/ruff format .
+
+## full-budget benchmarks (minutes to hours); results land in benchmarks/results/
+bench: bench-pipeline
+
+bench-pipeline: venv
+	$(PY) benchmarks/pipeline.py
+
+clean:
+	rm -rf runs .pytest_cache

@@ -1,0 +1,49 @@
+"""gaac: Genetic-Algorithm-aided Actor-Critic with optimised training datasets.
+
+The reference implementation of "Optimal Actor-Critic Policy with Optimized Training
+Datasets" (Banerjee, Chen, Noman, Zamani).  Python API::
+
+    from gaac import make_preset, run
+    result = run(make_preset("mcc-paper"), out_dir="runs/mcc")
+    print(result.summary()["evaluation"])
+"""
+
+__version__ = "0.1.0"
+
+from gaac.config import (  # noqa: E402
+    CollectConfig,
+    DistillConfig,
+    EvalConfig,
+    FitnessConfig,
+    GAConfig,
+    RunConfig,
+    apply_overrides,
+    make_preset,
+    preset_for_env,
+)
+from gaac.errors import ArtifactError, ConfigError, GaacError, NumericalError  # noqa: E402
+
+
+def run(config, out_dir=None, progress=True, tensorboard=False):
+    """Run the whole GAAC pipeline; see :func:`gaac.pipeline.run`."""
+    from gaac.pipeline import run as _run
+
+    return _run(config, out_dir=out_dir, progress=progress, tensorboard=tensorboard)
+
+
+__all__ = [
+    "ArtifactError",
+    "CollectConfig",
+    "ConfigError",
+    "DistillConfig",
+    "EvalConfig",
+    "FitnessConfig",
+    "GAConfig",
+    "GaacError",
+    "NumericalError",
+    "RunConfig",
+    "apply_overrides",
+    "make_preset",
+    "preset_for_env",
+    "run",
+]

@@ -1,0 +1,183 @@
+"""Run folders: safetensors for arrays and weights, JSON for metadata, atomic writes.
+
+Nothing here unpickles: arrays go through ``safetensors`` and metadata through ``json``.
+Every file is written to a temporary name and renamed into place, so a run killed mid-write
+never leaves a half-written artifact under the real name; the manifest records a SHA-256 of
+each artifact so a corrupted one is detected, named, and never silently used.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gaac.errors import ArtifactError
+
+FORMAT_VERSION = 1
+"""Run-folder format; a folder written by a newer version is refused."""
+
+
+def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
+    """Call ``write(tmp)`` then rename ``tmp`` over ``path`` (same folder, so the rename is atomic)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_text(path: Path, text: str) -> None:
+    atomic_write(path, lambda tmp: tmp.write_text(text))
+
+
+def write_json(path: Path, obj: Any) -> None:
+    write_text(path, json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n")
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def read_json(path: Path) -> Any:
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError as exc:
+        raise ArtifactError(f"missing file {str(path)!r}") from exc
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ArtifactError(f"file {str(path)!r} is not valid JSON: {exc}") from exc
+
+
+def save_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Save named numpy arrays as safetensors, atomically."""
+    from safetensors.numpy import save_file
+
+    clean = {k: np.ascontiguousarray(v) for k, v in arrays.items()}
+    atomic_write(path, lambda tmp: save_file(clean, str(tmp)))
+
+
+def load_arrays(path: Path) -> dict[str, np.ndarray]:
+    """Load a safetensors file; any failure is an :class:`ArtifactError` naming the file."""
+    from safetensors.numpy import load_file
+
+    path = Path(path)
+    if not path.is_file():
+        raise ArtifactError(f"missing file {str(path)!r}")
+    try:
+        return dict(load_file(str(path)))
+    except Exception as exc:  # safetensors raises several types for bad bytes
+        raise ArtifactError(f"file {str(path)!r} is not a valid safetensors file: {exc}") from exc
+
+
+def save_module(path: Path, module: Any) -> None:
+    """Save a torch module's state dict (weights and buffers) as safetensors."""
+    arrays = {k: v.detach().cpu().numpy() for k, v in module.state_dict().items()}
+    save_arrays(path, arrays)
+
+
+def load_module(path: Path, module: Any) -> Any:
+    """Load weights saved by :func:`save_module` into ``module`` (shapes must match)."""
+    import torch
+
+    arrays = load_arrays(path)
+    expected = module.state_dict()
+    if set(arrays) != set(expected):
+        raise ArtifactError(
+            f"weights {str(path)!r} hold {sorted(arrays)}, expected {sorted(expected)}"
+        )
+    for name, tensor in expected.items():
+        if tuple(arrays[name].shape) != tuple(tensor.shape):
+            raise ArtifactError(
+                f"weights {str(path)!r}: {name!r} has shape {arrays[name].shape}, "
+                f"expected {tuple(tensor.shape)}"
+            )
+    module.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in arrays.items()})
+    return module
+
+
+def sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def verify(run_dir: Path, name: str, manifest: dict[str, Any]) -> Path:
+    """Path of artifact ``name`` after checking it against the manifest's checksum."""
+    path = Path(run_dir) / name
+    expected = manifest.get("artifacts", {}).get(name)
+    if expected is None:
+        raise ArtifactError(f"run folder {str(run_dir)!r} records no artifact {name!r}")
+    if not path.is_file():
+        raise ArtifactError(f"artifact {str(path)!r} is missing")
+    if sha256(path) != expected:
+        raise ArtifactError(f"artifact {str(path)!r} is corrupted: its checksum does not match")
+    return path
+
+
+def git_revision() -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
+def versions() -> dict[str, str]:
+    import platform
+
+    import gymnasium
+    import torch
+
+    import gaac
+
+    return {
+        "gaac": gaac.__version__,
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "gymnasium": gymnasium.__version__,
+        "numpy": np.__version__,
+    }
+
+
+def read_manifest(run_dir: Path) -> dict[str, Any]:
+    """Read and check a run folder's manifest (exists, our format, not from a newer version)."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise ArtifactError(f"run folder {str(run_dir)!r} does not exist")
+    manifest = read_json(run_dir / "manifest.json")
+    if not isinstance(manifest, dict) or "format_version" not in manifest:
+        raise ArtifactError(f"{str(run_dir / 'manifest.json')!r} is not a gaac manifest")
+    version = manifest["format_version"]
+    if not isinstance(version, int) or version > FORMAT_VERSION:
+        raise ArtifactError(
+            f"run folder {str(run_dir)!r} has format version {version!r}; this gaac reads "
+            f"versions up to {FORMAT_VERSION}: upgrade gaac"
+        )
+    return manifest

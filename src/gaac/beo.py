@@ -1,0 +1,49 @@
+"""Best episode only (paper Sec. III-A, SPEC "Stage 1"): D_o -> D_1.
+
+In each round keep the episode with the highest total reward
+``e_m = argmax_{e in round m} r^e``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gaac.dataset import Transitions
+
+
+@dataclass(frozen=True)
+class BestEpisodes:
+    """The BEO selection: a row mask over D_o and the chosen episode of each round."""
+
+    mask: np.ndarray
+    """[len(D_o)] True for the rows of D_1."""
+    rounds: np.ndarray
+    """[K] round index of each kept episode."""
+    episodes: np.ndarray
+    """[K] episode index (within its round) of each kept episode."""
+    returns: np.ndarray
+    """[K] total reward of each kept episode."""
+    successes: np.ndarray
+    """[K] whether each kept episode was successful (terminated; MountainCar: goal reached)."""
+
+
+def best_episode_only(data: Transitions) -> BestEpisodes:
+    """Select the highest-return episode of every round present in ``data`` (ties: the first)."""
+    summaries = data.episodes()
+    best: dict[int, tuple[float, int, bool]] = {}
+    for s in summaries:  # one entry per episode, not per step
+        if s.round not in best or s.ret > best[s.round][0]:
+            best[s.round] = (s.ret, s.episode, s.terminated)
+    rounds = np.array(sorted(best), np.int64)
+    episodes = np.array([best[r][1] for r in rounds], np.int64)
+    width = int(data.episode.max(initial=0)) + 1
+    mask = np.isin(data.round * width + data.episode, rounds * width + episodes)
+    return BestEpisodes(
+        mask=mask,
+        rounds=rounds,
+        episodes=episodes,
+        returns=np.array([best[r][0] for r in rounds]),
+        successes=np.array([best[r][2] for r in rounds], bool),
+    )

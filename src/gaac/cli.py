@@ -1,0 +1,238 @@
+"""The ``gaac`` command: thin, parses options, calls the pipeline, prints.
+
+    gaac run [--env ID] [--preset NAME] [--config FILE] [--seed N] [--out DIR] [--device D]
+             [--collect.rounds M] [--ga.eta 0.15] ...   (every config value, see --help)
+    gaac eval RUN_DIR [--episodes N] [--device D]
+
+Precedence of settings: preset < YAML file (--config) < command-line flags.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated
+
+import tyro
+from rich.console import Console
+from rich.table import Table
+
+from gaac.config import (
+    PRESETS,
+    CollectConfig,
+    DistillConfig,
+    EvalConfig,
+    FitnessConfig,
+    GAConfig,
+    RunConfig,
+    apply_overrides,
+    load_yaml,
+    make_preset,
+    preset_for_env,
+)
+from gaac.errors import GaacError
+
+COMMANDS = ("run", "eval")
+DEFAULT_ENV = "MountainCarContinuous-v0"
+
+
+@dataclass(frozen=True)
+class RunArgs:
+    """Run GAAC end to end: stage 1 actor-critic + BEO, stage 2 PFM + GA, stage 3 policy, evaluation."""
+
+    env: str = DEFAULT_ENV
+    """Gymnasium environment id with a continuous Box action space."""
+    preset: str | None = None
+    """Preset: mcc-paper, swimmer-paper, generic, smoke; default: the env's paper preset, else generic."""
+    config: Path | None = None
+    """YAML file of overrides nested by stage, e.g. 'ga: {eta: 0.15}' (applied over the preset)."""
+    seed: int = 0
+    """Seed of the whole run."""
+    device: str = "cpu"
+    """Torch device: cpu, cuda, cuda:N."""
+    out: Path | None = None
+    """Run folder to write; default runs/ENV-PRESET-seedN-TIME."""
+    tensorboard: bool = False
+    """Also write the learning curves to TensorBoard (needs gaac[tensorboard])."""
+    quiet: bool = False
+    """No progress bars."""
+    collect: CollectConfig = field(default_factory=CollectConfig)
+    fitness: FitnessConfig = field(default_factory=FitnessConfig)
+    ga: GAConfig = field(default_factory=GAConfig)
+    distill: DistillConfig = field(default_factory=DistillConfig)
+    evaluation: EvalConfig = field(default_factory=EvalConfig)
+
+
+@dataclass(frozen=True)
+class EvalArgs:
+    """Re-evaluate the saved policy of a run folder on fresh seeded episodes."""
+
+    run_dir: Annotated[Path, tyro.conf.Positional]
+    """A run folder written by 'gaac run'."""
+    episodes: int | None = None
+    """Episodes per acting mode; default: the run's own evaluation setting."""
+    device: str = "cpu"
+    """Torch device."""
+    quiet: bool = False
+    """No progress bars."""
+
+
+def resolve_run_config(argv: Sequence[str]) -> tuple[RunConfig, RunArgs]:
+    """Preset (from --preset or --env) < --config YAML < flags -> the RunConfig of a run."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--env", default=DEFAULT_ENV)
+    pre.add_argument("--preset", default=None)
+    pre.add_argument("--config", default=None)
+    known, _ = pre.parse_known_args(list(argv))
+    preset = known.preset or preset_for_env(known.env)
+    base = make_preset(preset, known.env)
+    if known.config:
+        base = apply_overrides(base, load_yaml(Path(known.config)))
+    defaults = RunArgs(
+        env=base.env_id,
+        preset=preset,
+        config=Path(known.config) if known.config else None,
+        seed=base.seed,
+        device=base.device,
+        collect=base.collect,
+        fitness=base.fitness,
+        ga=base.ga,
+        distill=base.distill,
+        evaluation=base.evaluation,
+    )
+    args = tyro.cli(
+        RunArgs,
+        default=defaults,
+        args=list(argv),
+        prog="gaac run",
+        description=f"{RunArgs.__doc__} Presets: {', '.join(PRESETS)}.",
+    )
+    cfg = RunConfig(
+        env_id=args.env,
+        seed=args.seed,
+        device=args.device,
+        preset=preset,
+        collect=args.collect,
+        fitness=args.fitness,
+        ga=args.ga,
+        distill=args.distill,
+        evaluation=args.evaluation,
+    )
+    return cfg, args
+
+
+def cmd_run(argv: Sequence[str], console: Console) -> int:
+    from gaac.pipeline import run
+
+    cfg, args = resolve_run_config(argv)
+    out = args.out
+    if out is None:
+        stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+        out = Path("runs") / f"{cfg.env_id}-{cfg.preset}-seed{cfg.seed}-{stamp}"
+    console.print(f"[bold]gaac run[/] {cfg.env_id} preset={cfg.preset} seed={cfg.seed} -> {out}")
+    result = run(cfg, out_dir=out, progress=not args.quiet, tensorboard=args.tensorboard)
+    print_summary(result.summary(), console)
+    console.print(f"run folder: {out}")
+    return 0
+
+
+def cmd_eval(argv: Sequence[str], console: Console) -> int:
+    import dataclasses
+
+    from gaac.pipeline import evaluate_policy
+    from gaac.progress import Reporter
+    from gaac.runfolder import load_policy
+
+    args = tyro.cli(EvalArgs, args=list(argv), prog="gaac eval", description=EvalArgs.__doc__)
+    cfg, spec, policy = load_policy(args.run_dir, args.device)
+    if args.episodes is not None:
+        cfg = dataclasses.replace(
+            cfg, evaluation=dataclasses.replace(cfg.evaluation, episodes=args.episodes)
+        )
+    cfg = dataclasses.replace(cfg, device=args.device)
+    evaluation = evaluate_policy(policy, spec, cfg, Reporter(not args.quiet))
+    print_evaluation({m: e.summary() for m, e in evaluation.items()}, console)
+    return 0
+
+
+def print_evaluation(evaluation: dict, console: Console) -> None:
+    table = Table(title="evaluation (fresh seeded episodes)")
+    for col in ("mode", "episodes", "mean", "std", "min", "max", "failures"):
+        table.add_column(col, justify="right")
+    for mode, s in evaluation.items():
+        fails = "n/a" if s["failures"] is None else str(s["failures"])
+        table.add_row(
+            mode,
+            str(s["episodes"]),
+            f"{s['mean']:.2f}",
+            f"{s['std']:.2f}",
+            f"{s['min']:.2f}",
+            f"{s['max']:.2f}",
+            fails,
+        )
+    console.print(table)
+
+
+def print_summary(s: dict, console: Console) -> None:
+    table = Table(
+        title=f"GAAC on {s['env_id']} ({s['preset']}, seed {s['seed']})", show_header=False
+    )
+    table.add_column("what")
+    table.add_column("value", justify="right")
+    succ = s["successful_best_episodes"]
+    table.add_row(
+        "successful best episodes", "n/a" if succ is None else f"{succ} of {s['best_episodes']}"
+    )
+    table.add_row("|D_o| / |D_1| / |D'|", f"{s['d_o']} / {s['d_1']} / {s['d_prime']}")
+    table.add_row(
+        "PFM CV R2 (MSE), epochs",
+        f"{s['pfm_cv_r2']:.3f} ({s['pfm_cv_mse']:.3g}), {s['pfm_epochs']}",
+    )
+    table.add_row(
+        "GA improved share of D'",
+        f"{s['ga_improved_share']:.1%} ({s['ga_improved']}), "
+        f"{s['ga_generations_mean']:.1f} generations",
+    )
+    table.add_row(
+        "env steps (scaler + stage 1)",
+        f"{s['env_steps']} ({s['scaler_steps']} + {s['stage1_steps']})",
+    )
+    secs = s["seconds"]
+    table.add_row("seconds per stage", ", ".join(f"{k} {v:.1f}" for k, v in secs.items()))
+    if s["failed_rounds"]:
+        table.add_row("failed rounds", "; ".join(s["failed_rounds"].values()))
+    console.print(table)
+    print_evaluation(s["evaluation"], console)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    console = Console()
+    if not argv or argv[0] in ("-h", "--help"):
+        console.print(
+            "usage: gaac {run,eval} [options]   (gaac COMMAND --help for options)\n"
+            "  run   run GAAC end to end and write a run folder\n"
+            "  eval  re-evaluate the saved policy of a run folder"
+        )
+        return 0 if argv else 2
+    command, rest = argv[0], argv[1:]
+    if command not in COMMANDS:
+        console.print(
+            f"[red]error:[/] unknown command {command!r}; accepted: {', '.join(COMMANDS)}"
+        )
+        return 2
+    try:
+        return {"run": cmd_run, "eval": cmd_eval}[command](rest, console)
+    except GaacError as exc:
+        console.print(f"[red]error:[/] {exc}", soft_wrap=True)
+        return 2
+    except SystemExit as exc:  # tyro's --help and its own parse errors (already printed)
+        return exc.code if isinstance(exc.code, int) else 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,411 @@
+"""Frozen, typed configuration of a GAAC run, and the paper's Table III as presets.
+
+One dataclass per stage of the paper (Section III), nested in :class:`RunConfig`.  Field
+docstrings are the command line's ``--help``.  Every value is checked where it enters
+(``__post_init__``), so a bad value is refused before any work starts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from gaac.errors import ConfigError
+
+
+def _positive(obj: object, name: str, *, allow_zero: bool = False) -> None:
+    value = getattr(obj, name)
+    ok = value >= 0 if allow_zero else value > 0
+    if not ok:
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ConfigError(f"{type(obj).__name__}.{name}={value!r} is invalid: it must be {bound}")
+
+
+def _sizes(obj: object, name: str) -> None:
+    value = getattr(obj, name)
+    if len(value) == 0 or any(int(v) <= 0 for v in value):
+        raise ConfigError(
+            f"{type(obj).__name__}.{name}={value!r} is invalid: hidden sizes must be a "
+            "non-empty list of positive integers"
+        )
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """Stage 1 (paper Sec. III-A): M rounds of N episodes of one-step actor-critic."""
+
+    rounds: int = 10
+    """M: independent rounds; actor, critic and optimisers are re-initialised every round."""
+    episodes_per_round: int = 3
+    """N: episodes per round; the best of them is kept (BEO)."""
+    actor_hidden: tuple[int, ...] = (40, 40)
+    """Hidden layer sizes of the actor (ELU, Xavier-normal init)."""
+    actor_lr: float = 1e-5
+    """Adam learning rate of the actor."""
+    critic_hidden: tuple[int, ...] = (400, 400)
+    """Hidden layer sizes of the critic V(s)."""
+    critic_lr: float = 5.6e-4
+    """Adam learning rate of the critic."""
+    gamma: float = 0.99
+    """Discount factor of the one-step TD target r + gamma V(s')."""
+    scaler: bool = True
+    """Standardise states with a scaler fitted on a random-action rollout."""
+    scaler_steps: int = 1000
+    """Environment steps of the seeded random-action rollout that fits the scaler (counted)."""
+    max_episode_steps: int | None = None
+    """Episode time limit; None keeps the environment's own limit."""
+
+    def __post_init__(self) -> None:
+        for name in ("rounds", "episodes_per_round", "actor_lr", "critic_lr", "scaler_steps"):
+            _positive(self, name)
+        _sizes(self, "actor_hidden")
+        _sizes(self, "critic_hidden")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ConfigError(
+                f"CollectConfig.gamma={self.gamma!r} is invalid: it must be in [0, 1]"
+            )
+        if self.max_episode_steps is not None:
+            _positive(self, "max_episode_steps")
+
+    @property
+    def episodes(self) -> int:
+        """E = M * N, the episode budget of stage 1."""
+        return self.rounds * self.episodes_per_round
+
+
+@dataclass(frozen=True)
+class FitnessConfig:
+    """Stage 2 parameter-fitness model rho(s, theta) -> delta (paper Sec. III-B)."""
+
+    hidden: tuple[int, ...] = (40, 40)
+    """Hidden layer sizes of the PFM (ELU, Glorot-normal init)."""
+    lr: float = 1e-3
+    """Adam learning rate of the PFM."""
+    folds: int = 5
+    """k of the episode-grouped k-fold cross-validation that picks the number of epochs."""
+    max_epochs: int = 60
+    """Largest number of epochs the cross-validation considers."""
+    batch_size: int = 256
+    """Minibatch size of PFM training."""
+
+    def __post_init__(self) -> None:
+        for name in ("lr", "max_epochs", "batch_size"):
+            _positive(self, name)
+        _sizes(self, "hidden")
+        if self.folds < 2:
+            raise ConfigError(f"FitnessConfig.folds={self.folds!r} is invalid: it must be >= 2")
+
+
+@dataclass(frozen=True)
+class GAConfig:
+    """Stage 2 genetic algorithm over policy parameters (paper Sec. IV)."""
+
+    eta: float = 0.25
+    """Fraction of D_1 whose policy parameters the GA optimises, in (0, 1]."""
+    population: int = 50
+    """J: candidates per sample (even: half from the grid, half Gaussian)."""
+    parents: int = 25
+    """L: parents per generation (the L fittest), L <= J."""
+    generations: int = 20
+    """Generation limit per sample."""
+    mutation_rate: float = 0.01
+    """alpha_m: a gene mutates with probability alpha_m (1 - p_i - p_j)."""
+    stop_tol: float = 0.1
+    """alpha_s: stop a sample when |sum delta(u+1) - sum delta(u)| <= alpha_s."""
+    grid_step: float = 0.05
+    """Target grid spacing epsilon of the grid half of the initial population."""
+    gauss_std: float = 0.1
+    """Standard deviation of the Gaussian half of the initial population."""
+    mutation: Literal["box", "literal"] = "box"
+    """Mutation draw: 'box' uniform inside B per element (SPEC); 'literal' uniform in [0, 1]."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.eta <= 1.0:
+            raise ConfigError(f"GAConfig.eta={self.eta!r} is invalid: it must be in (0, 1]")
+        for name in ("population", "parents", "generations", "grid_step", "gauss_std"):
+            _positive(self, name)
+        _positive(self, "stop_tol", allow_zero=True)
+        if self.population % 2:
+            raise ConfigError(
+                f"GAConfig.population={self.population!r} is invalid: J must be even "
+                "(half grid, half Gaussian candidates)"
+            )
+        if self.parents < 2 or self.parents > self.population:
+            raise ConfigError(
+                f"GAConfig.parents={self.parents!r} is invalid: L must be in [2, J={self.population}]"
+            )
+        if not 0.0 <= self.mutation_rate <= 1.0:
+            raise ConfigError(
+                f"GAConfig.mutation_rate={self.mutation_rate!r} is invalid: it must be in [0, 1]"
+            )
+        if self.mutation not in ("box", "literal"):
+            raise ConfigError(
+                f"GAConfig.mutation={self.mutation!r} is invalid: accepted 'box', 'literal'"
+            )
+
+
+@dataclass(frozen=True)
+class DistillConfig:
+    """Stage 3 optimal policy network trained by MSE on W_2 (paper Sec. III-C)."""
+
+    hidden: tuple[int, ...] = (40, 40)
+    """Hidden layer sizes of the optimal policy network."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    epochs: int = 100
+    """Training epochs over W_2."""
+    batch_size: int = 256
+    """Minibatch size."""
+
+    def __post_init__(self) -> None:
+        for name in ("lr", "epochs", "batch_size"):
+            _positive(self, name)
+        _sizes(self, "hidden")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Evaluation of the frozen policy on fresh seeded episodes (paper Sec. V)."""
+
+    episodes: int = 100
+    """Fresh evaluation episodes per acting mode (seeds never used in training)."""
+    modes: tuple[Literal["stochastic", "deterministic"], ...] = ("stochastic", "deterministic")
+    """Acting modes: 'stochastic' samples a ~ N(mu, sigma), 'deterministic' uses a = mu."""
+
+    def __post_init__(self) -> None:
+        _positive(self, "episodes")
+        bad = [m for m in self.modes if m not in ("stochastic", "deterministic")]
+        if bad or not self.modes:
+            raise ConfigError(
+                f"EvalConfig.modes={self.modes!r} is invalid: accepted 'stochastic', 'deterministic'"
+            )
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """A whole GAAC run: the environment, the seed and every stage's settings."""
+
+    env_id: str = "MountainCarContinuous-v0"
+    """Gymnasium environment id (continuous Box action space)."""
+    seed: int = 0
+    """The one seed every stage's random generator is derived from."""
+    device: str = "cpu"
+    """Torch device for the networks and the GA ('cpu', 'cuda', 'cuda:0', ...)."""
+    preset: str = "mcc-paper"
+    """Name of the preset this config started from (recorded in the run folder)."""
+    collect: CollectConfig = field(default_factory=CollectConfig)
+    fitness: FitnessConfig = field(default_factory=FitnessConfig)
+    ga: GAConfig = field(default_factory=GAConfig)
+    distill: DistillConfig = field(default_factory=DistillConfig)
+    evaluation: EvalConfig = field(default_factory=EvalConfig)
+
+    def __post_init__(self) -> None:
+        if self.seed < 0:
+            raise ConfigError(f"RunConfig.seed={self.seed!r} is invalid: it must be >= 0")
+        if not (self.device == "cpu" or self.device.startswith("cuda") or self.device == "mps"):
+            raise ConfigError(
+                f"RunConfig.device={self.device!r} is invalid: accepted 'cpu', 'cuda', 'cuda:N', 'mps'"
+            )
+
+
+# ----------------------------------------------------------------------------- presets
+
+
+def _mcc_paper(env_id: str) -> RunConfig:
+    """Paper Table III, MountainCarContinuous-v0 column."""
+    return RunConfig(env_id=env_id, preset="mcc-paper")
+
+
+def _swimmer_paper(env_id: str) -> RunConfig:
+    """Paper Table III, Swimmer column (Swimmer-v5 in Gymnasium)."""
+    return RunConfig(
+        env_id=env_id,
+        preset="swimmer-paper",
+        collect=CollectConfig(
+            rounds=10,
+            episodes_per_round=6,
+            actor_hidden=(400, 400),
+            actor_lr=1e-3,
+            critic_hidden=(400, 400),
+            critic_lr=1e-4,
+            gamma=0.99,
+        ),
+        fitness=FitnessConfig(hidden=(64, 64, 64)),
+        ga=GAConfig(eta=0.15, stop_tol=0.01),
+        distill=DistillConfig(hidden=(400, 400, 400, 400)),
+    )
+
+
+def _generic(env_id: str) -> RunConfig:
+    """Default for environments the paper does not cover: mid-sized networks, M=10, N=5."""
+    return RunConfig(
+        env_id=env_id,
+        preset="generic",
+        collect=CollectConfig(
+            rounds=10,
+            episodes_per_round=5,
+            actor_hidden=(64, 64),
+            actor_lr=1e-4,
+            critic_hidden=(256, 256),
+            critic_lr=5e-4,
+        ),
+        fitness=FitnessConfig(hidden=(64, 64, 64)),
+        ga=GAConfig(eta=0.15, stop_tol=0.01),
+        distill=DistillConfig(hidden=(256, 256)),
+    )
+
+
+def _smoke(env_id: str) -> RunConfig:
+    """A tiny budget for tests: seconds, not minutes. Not for results."""
+    return RunConfig(
+        env_id=env_id,
+        preset="smoke",
+        collect=CollectConfig(
+            rounds=2,
+            episodes_per_round=2,
+            actor_hidden=(8,),
+            critic_hidden=(16,),
+            actor_lr=1e-3,
+            scaler_steps=100,
+            max_episode_steps=60,
+        ),
+        fitness=FitnessConfig(hidden=(8,), folds=2, max_epochs=4, batch_size=64),
+        ga=GAConfig(eta=0.5, population=10, parents=4, generations=3),
+        distill=DistillConfig(hidden=(8,), epochs=3, batch_size=64),
+        evaluation=EvalConfig(episodes=4),
+    )
+
+
+PRESETS = {
+    "mcc-paper": _mcc_paper,
+    "swimmer-paper": _swimmer_paper,
+    "generic": _generic,
+    "smoke": _smoke,
+}
+"""Preset name -> builder taking the env id."""
+
+PAPER_PRESET_FOR_ENV = {
+    "MountainCarContinuous": "mcc-paper",
+    "Swimmer": "swimmer-paper",
+}
+"""Environment family (id without version) -> its paper preset."""
+
+
+def preset_for_env(env_id: str) -> str:
+    """The paper preset of an environment where there is one, else 'generic'."""
+    family = env_id.split("/")[-1].split("-v")[0]
+    return PAPER_PRESET_FOR_ENV.get(family, "generic")
+
+
+def make_preset(name: str, env_id: str | None = None) -> RunConfig:
+    """Build preset ``name``; ``env_id`` None means the preset's own environment."""
+    if name not in PRESETS:
+        close = difflib.get_close_matches(name, PRESETS, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ConfigError(f"unknown preset {name!r}{hint}; accepted: {', '.join(sorted(PRESETS))}")
+    if env_id is None:
+        env_id = "Swimmer-v5" if name == "swimmer-paper" else "MountainCarContinuous-v0"
+    return PRESETS[name](env_id)
+
+
+# ----------------------------------------------------------------------------- overrides
+
+
+def _coerce(value: Any, annotation: Any, where: str) -> Any:
+    """Check/convert one YAML/JSON value against a field annotation."""
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _coerce(value, inner[0], where)
+    if origin is Literal:
+        if value not in args:
+            raise ConfigError(
+                f"{where}={value!r} is invalid: accepted {', '.join(map(repr, args))}"
+            )
+        return value
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where}={value!r} is invalid: expected a list")
+        return tuple(_coerce(v, args[0], where) for v in value)
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}={value!r} is invalid: expected true or false")
+        return value
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}={value!r} is invalid: expected an integer")
+        return value
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where}={value!r} is invalid: expected a number")
+        return float(value)
+    if annotation is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}={value!r} is invalid: expected a string")
+        return value
+    raise ConfigError(f"{where}: unsupported field type {annotation!r}")
+
+
+def apply_overrides(cfg: Any, overrides: dict[str, Any], where: str = "") -> Any:
+    """Return ``cfg`` with nested ``overrides`` applied, e.g. ``{"ga": {"eta": 0.15}}``.
+
+    Unknown keys and wrongly typed values raise :class:`ConfigError` naming the key.
+    """
+    if not isinstance(overrides, dict):
+        raise ConfigError(f"{where or 'config'}: expected a mapping, got {overrides!r}")
+    hints = typing.get_type_hints(type(cfg))
+    names = {f.name for f in dataclasses.fields(cfg)}
+    changes: dict[str, Any] = {}
+    for key, value in overrides.items():
+        path = f"{where}.{key}" if where else str(key)
+        if key not in names:
+            raise ConfigError(f"unknown config key {path!r}; accepted: {', '.join(sorted(names))}")
+        current = getattr(cfg, key)
+        if dataclasses.is_dataclass(current):
+            changes[key] = apply_overrides(current, value, path)
+        else:
+            changes[key] = _coerce(value, hints[key], path)
+    try:
+        return dataclasses.replace(cfg, **changes)
+    except TypeError as exc:  # pragma: no cover - guarded by the checks above
+        raise ConfigError(f"{where or 'config'}: {exc}") from exc
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """JSON-ready nested dict of a config."""
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(data: dict[str, Any]) -> RunConfig:
+    """Rebuild a RunConfig from :func:`to_dict` output (validated like any override)."""
+    base = RunConfig()
+    return apply_overrides(base, data)
+
+
+def load_yaml(path: Path) -> dict[str, Any]:
+    """Read a YAML override file with ``yaml.safe_load`` (no Python objects, ever)."""
+    import yaml
+
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise ConfigError(f"cannot read config file {str(path)!r}: {exc.strerror}") from exc
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file {str(path)!r} is not valid safe YAML: {exc}") from exc
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(
+            f"config file {str(path)!r} must hold a mapping nested by stage, e.g. 'ga: {{eta: 0.15}}'"
+        )
+    return data

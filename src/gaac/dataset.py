@@ -1,0 +1,136 @@
+"""The typed transition dataset: D_o, D_1 and W_2 are all :class:`Transitions`.
+
+Each step stores ``d_t = (s_t, theta_t, delta_t)`` plus ``a_t, r_t, s_{t+1}``, the
+termination flags, and where it came from (round, episode, step) -- SPEC "Stage 1".
+Saved as safetensors: plain arrays, no code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gaac.errors import ArtifactError
+
+_FLOAT = ("obs", "theta", "delta", "action", "reward", "next_obs")
+_BOOL = ("terminated", "truncated")
+_INT = ("round", "episode", "step")
+
+
+@dataclass(frozen=True)
+class Transitions:
+    """Per-step arrays of equal length n (float32 / bool / int64)."""
+
+    obs: np.ndarray
+    """[n, S] raw (unscaled) state s_t."""
+    theta: np.ndarray
+    """[n, 2A] policy parameters [mu(s_t), sigma(s_t)] the actor output."""
+    delta: np.ndarray
+    """[n] one-step TD error, critic before that step's update."""
+    action: np.ndarray
+    """[n, A] the sampled (unclipped) action."""
+    reward: np.ndarray
+    """[n] reward r_t."""
+    next_obs: np.ndarray
+    """[n, S] next state s_{t+1}."""
+    terminated: np.ndarray
+    """[n] episode ended by the task (no bootstrap)."""
+    truncated: np.ndarray
+    """[n] episode cut by the time limit (bootstrapped)."""
+    round: np.ndarray
+    """[n] round index m in [0, M)."""
+    episode: np.ndarray
+    """[n] episode index within its round, in [0, N)."""
+    step: np.ndarray
+    """[n] step index within its episode."""
+
+    def __post_init__(self) -> None:
+        n = len(self.obs)
+        for f in dataclasses.fields(self):
+            if len(getattr(self, f.name)) != n:
+                raise ArtifactError(
+                    f"dataset field {f.name!r} has length "
+                    f"{len(getattr(self, f.name))}, expected {n}"
+                )
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+    @property
+    def act_dim(self) -> int:
+        return self.action.shape[1]
+
+    def select(self, mask: np.ndarray) -> Transitions:
+        """The rows where ``mask`` is true (a boolean array of length n)."""
+        return Transitions(
+            **{f.name: getattr(self, f.name)[mask] for f in dataclasses.fields(self)}
+        )
+
+    def with_theta(self, theta: np.ndarray) -> Transitions:
+        """Same transitions with new policy parameters (W_1 -> W_2)."""
+        return dataclasses.replace(self, theta=np.asarray(theta, np.float32))
+
+    def episode_keys(self) -> np.ndarray:
+        """[n] one integer per (round, episode): the grouping key of an episode."""
+        return self.round * (int(self.episode.max(initial=0)) + 1) + self.episode
+
+    def episodes(self) -> list[EpisodeSummary]:
+        """One summary per (round, episode), ordered by round then episode."""
+        keys = self.episode_keys()
+        out = []
+        for key in np.unique(keys):
+            rows = keys == key
+            out.append(
+                EpisodeSummary(
+                    round=int(self.round[rows][0]),
+                    episode=int(self.episode[rows][0]),
+                    ret=float(self.reward[rows].sum()),
+                    length=int(rows.sum()),
+                    terminated=bool(self.terminated[rows].any()),
+                )
+            )
+        return out
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {
+            f.name: np.ascontiguousarray(getattr(self, f.name)) for f in dataclasses.fields(self)
+        }
+
+    def save(self, path: Path, extra: dict[str, np.ndarray] | None = None) -> None:
+        from gaac.artifacts import save_arrays
+
+        arrays = {k: v.astype(np.uint8) if v.dtype == bool else v for k, v in self.arrays().items()}
+        save_arrays(path, {**arrays, **(extra or {})})
+
+    @staticmethod
+    def load(path: Path) -> tuple[Transitions, dict[str, np.ndarray]]:
+        """Load a dataset and any extra arrays saved beside it; checks names and dtypes."""
+        from gaac.artifacts import load_arrays
+
+        data = load_arrays(path)
+        missing = [n for n in (*_FLOAT, *_BOOL, *_INT) if n not in data]
+        if missing:
+            raise ArtifactError(f"dataset {str(path)!r} lacks fields {missing}")
+        fields = {}
+        for name in _FLOAT:
+            fields[name] = data.pop(name).astype(np.float32, copy=False)
+        for name in _BOOL:
+            fields[name] = data.pop(name).astype(bool)
+        for name in _INT:
+            fields[name] = data.pop(name).astype(np.int64, copy=False)
+        for name in ("obs", "next_obs", "theta", "action"):
+            if fields[name].ndim != 2:
+                raise ArtifactError(f"dataset {str(path)!r}: field {name!r} must be 2-D")
+        return Transitions(**fields), data
+
+
+@dataclass(frozen=True)
+class EpisodeSummary:
+    round: int
+    episode: int
+    ret: float
+    length: int
+    terminated: bool

@@ -1,0 +1,80 @@
+"""Stage 3 (paper Sec. III-C, SPEC "Stage 3"): the optimal policy network trained on W_2.
+
+Same input and output as the actor (``s -> [mu, sigma]``), its own size, trained by MSE
+between its output and theta-bar of W_2 with Adam over shuffled minibatches.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from gaac.config import DistillConfig
+from gaac.dataset import Transitions
+from gaac.envs import EnvSpec, StateScaler, derive_seed
+from gaac.nets import GaussianPolicy
+
+STAGE = 3
+
+
+@dataclass(frozen=True)
+class Stage3Result:
+    policy: GaussianPolicy
+    loss: np.ndarray
+    """[epochs] mean training MSE of each epoch."""
+
+
+def new_policy(
+    spec: EnvSpec,
+    hidden: tuple[int, ...],
+    scaler: StateScaler,
+    generator: torch.Generator | None = None,
+) -> GaussianPolicy:
+    return GaussianPolicy(
+        spec.obs_dim,
+        spec.act_dim,
+        hidden,
+        torch.as_tensor(scaler.mean),
+        torch.as_tensor(scaler.std),
+        torch.as_tensor(spec.act_low),
+        torch.as_tensor(spec.act_high),
+        generator,
+    )
+
+
+def distill(
+    w2: Transitions,
+    spec: EnvSpec,
+    scaler: StateScaler,
+    cfg: DistillConfig,
+    seed: int,
+    device: str = "cpu",
+    on_epoch: Callable[[int], None] | None = None,
+) -> Stage3Result:
+    """Train the optimal policy on ``(s, theta-bar)`` of W_2 by MSE."""
+    dev = torch.device(device)
+    gen = torch.Generator().manual_seed(derive_seed(seed, STAGE, 0))
+    policy = new_policy(spec, cfg.hidden, scaler, gen).to(dev)
+    opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
+    states = torch.as_tensor(scaler(w2.obs), device=dev)
+    target = torch.as_tensor(w2.theta, device=dev)
+    n = len(states)
+    order_gen = torch.Generator().manual_seed(derive_seed(seed, STAGE, 1))
+    losses = np.zeros(cfg.epochs)
+    for epoch in range(cfg.epochs):
+        order = torch.randperm(n, generator=order_gen).to(dev)
+        total = 0.0
+        for start in range(0, n, cfg.batch_size):
+            idx = order[start : start + cfg.batch_size]
+            loss = torch.nn.functional.mse_loss(policy.params_scaled(states[idx]), target[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(idx)
+        losses[epoch] = total / max(n, 1)
+        if on_epoch is not None:
+            on_epoch(epoch + 1)
+    return Stage3Result(policy.eval(), losses)

@@ -1,0 +1,140 @@
+"""Environments: make and validate them, the state scaler, the success test, seeds.
+
+SPEC "Stage 1": states are standardised by a scaler fitted once per run on a seeded
+random-action rollout; its steps count in the sample budget.
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from gaac.errors import ConfigError
+
+EVAL_SEED_BASE = 2**31
+"""Evaluation episodes are seeded at or above this; training seeds stay below it."""
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """What the pipeline needs to know about an environment."""
+
+    env_id: str
+    obs_dim: int
+    act_dim: int
+    act_low: np.ndarray
+    act_high: np.ndarray
+    max_episode_steps: int
+    has_success: bool
+    """True where 'terminated' means the task was solved (MountainCar: goal reached)."""
+
+
+_SUCCESS_FAMILIES = {"MountainCarContinuous"}
+
+
+def _family(env_id: str) -> str:
+    return env_id.split("/")[-1].split("-v")[0]
+
+
+def make_env(env_id: str, max_episode_steps: int | None = None, **kwargs) -> gym.Env:
+    """``gym.make`` with our time-limit override and without the passive checker's cost."""
+    if max_episode_steps is not None:
+        kwargs["max_episode_steps"] = max_episode_steps
+    return gym.make(env_id, disable_env_checker=True, **kwargs)
+
+
+def check_env_id(env_id: str, max_episode_steps: int | None = None) -> EnvSpec:
+    """Validate ``env_id`` before any work: it must exist, with Box actions and flat Box states."""
+    if env_id not in gym.registry:
+        close = difflib.get_close_matches(env_id, list(gym.registry), n=3)
+        hint = f"; did you mean {', '.join(map(repr, close))}?" if close else ""
+        raise ConfigError(
+            f"unknown environment id {env_id!r}{hint} (any registered Gymnasium id with a "
+            "continuous Box action space is accepted)"
+        )
+    try:
+        env = make_env(env_id, max_episode_steps)
+    except Exception as exc:  # a registered env whose dependency is missing, for instance
+        raise ConfigError(f"environment {env_id!r} cannot be created: {exc}") from exc
+    try:
+        act, obs = env.action_space, env.observation_space
+        if not isinstance(act, gym.spaces.Box):
+            raise ConfigError(
+                f"environment {env_id!r} has a {type(act).__name__} action space; GAAC's "
+                "Gaussian policy needs a continuous Box action space"
+            )
+        if not isinstance(obs, gym.spaces.Box) or len(obs.shape) != 1:
+            raise ConfigError(
+                f"environment {env_id!r} has observation space {obs}; accepted: a flat "
+                "(1-D) Box of state features (image observations are not supported)"
+            )
+        if not (np.all(np.isfinite(act.low)) and np.all(np.isfinite(act.high))):
+            raise ConfigError(f"environment {env_id!r} has an unbounded action box {act}")
+        limit = max_episode_steps or (env.spec.max_episode_steps if env.spec else None)
+        if limit is None:
+            raise ConfigError(
+                f"environment {env_id!r} has no time limit; set collect.max_episode_steps"
+            )
+        return EnvSpec(
+            env_id=env_id,
+            obs_dim=int(obs.shape[0]),
+            act_dim=int(np.prod(act.shape)),
+            act_low=act.low.astype(np.float32).reshape(-1),
+            act_high=act.high.astype(np.float32).reshape(-1),
+            max_episode_steps=int(limit),
+            has_success=_family(env_id) in _SUCCESS_FAMILIES,
+        )
+    finally:
+        env.close()
+
+
+def derive_seed(*keys: int) -> int:
+    """A training seed in [0, 2**31) derived from integer keys (run seed, stage, round, ...)."""
+    return int(np.random.SeedSequence(list(keys)).generate_state(1)[0] & 0x7FFFFFFF)
+
+
+def eval_seed(seed: int, episode: int) -> int:
+    """Seed of evaluation episode ``episode``: disjoint from every training seed."""
+    return EVAL_SEED_BASE + seed * 100_003 + episode
+
+
+@dataclass(frozen=True)
+class StateScaler:
+    """Standardises states: (s - mean) / std. The identity when fitted with ``enabled=False``."""
+
+    mean: np.ndarray
+    std: np.ndarray
+
+    def __call__(self, states: np.ndarray) -> np.ndarray:
+        return ((states - self.mean) / self.std).astype(np.float32)
+
+    @staticmethod
+    def identity(obs_dim: int) -> StateScaler:
+        return StateScaler(np.zeros(obs_dim, np.float32), np.ones(obs_dim, np.float32))
+
+
+def fit_scaler(
+    spec: EnvSpec, steps: int, seed: int, enabled: bool = True
+) -> tuple[StateScaler, int]:
+    """Fit the scaler on a seeded random-action rollout; return it and the env steps used."""
+    if not enabled:
+        return StateScaler.identity(spec.obs_dim), 0
+    env = make_env(spec.env_id, spec.max_episode_steps)
+    rng = np.random.default_rng(derive_seed(seed, 11))
+    states = []
+    obs, _ = env.reset(seed=derive_seed(seed, 12))
+    env.action_space.seed(derive_seed(seed, 13))
+    for _ in range(steps):
+        states.append(obs)
+        action = rng.uniform(spec.act_low, spec.act_high).astype(np.float32)
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            obs, _ = env.reset(seed=int(rng.integers(2**31)))
+    env.close()
+    data = np.asarray(states, dtype=np.float64)
+    std = data.std(axis=0)
+    std = np.where(std < 1e-6, 1.0, std)  # a constant feature stays unscaled, never divided by 0
+    return StateScaler(data.mean(axis=0).astype(np.float32), std.astype(np.float32)), steps

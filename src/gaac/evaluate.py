@@ -1,0 +1,129 @@
+"""Evaluation of a frozen policy (paper Sec. V, SPEC "Evaluation"): many fresh episodes at once.
+
+Episodes run side by side in a Gymnasium ``SyncVectorEnv``; each is seeded with
+:func:`gaac.envs.eval_seed`, disjoint from every training seed.  The policy acts on the whole
+batch of states in one forward pass per step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from gaac.envs import EnvSpec, derive_seed, eval_seed, make_env
+
+
+class Actor(Protocol):
+    def act(
+        self, states: torch.Tensor, deterministic: bool, generator: torch.Generator | None = None
+    ) -> torch.Tensor: ...
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    mode: str
+    returns: np.ndarray
+    lengths: np.ndarray
+    successes: np.ndarray
+    has_success: bool
+    trajectories: list[np.ndarray] | None = None
+    """Per episode [T, S] states, when recorded."""
+
+    @property
+    def failures(self) -> int | None:
+        """Episodes that did not succeed (MountainCar: goal not reached); None where undefined."""
+        return int((~self.successes).sum()) if self.has_success else None
+
+    def summary(self) -> dict[str, float | int | None]:
+        r = self.returns
+        return {
+            "episodes": int(len(r)),
+            "mean": float(r.mean()),
+            "std": float(r.std()),
+            "min": float(r.min()),
+            "max": float(r.max()),
+            "failures": self.failures,
+            "mean_length": float(self.lengths.mean()),
+        }
+
+
+def evaluate(
+    policy: Actor,
+    spec: EnvSpec,
+    episodes: int,
+    seed: int,
+    deterministic: bool,
+    device: str = "cpu",
+    batch: int = 100,
+    record: bool = False,
+    on_episodes: Callable[[int], None] | None = None,
+) -> EvalResult:
+    """Run ``episodes`` fresh seeded episodes, ``batch`` at a time in one vector env."""
+    dev = torch.device(device)
+    gen = torch.Generator().manual_seed(derive_seed(seed, 4, int(deterministic)))
+    returns, lengths, successes, trajs = [], [], [], []
+    for start in range(0, episodes, batch):
+        k = min(batch, episodes - start)
+        seeds = [eval_seed(seed, start + i) for i in range(k)]
+        res = _run_batch(policy, spec, seeds, deterministic, dev, gen, record)
+        returns.append(res[0])
+        lengths.append(res[1])
+        successes.append(res[2])
+        if record:
+            trajs.extend(res[3])
+        if on_episodes is not None:
+            on_episodes(start + k)
+    return EvalResult(
+        mode="deterministic" if deterministic else "stochastic",
+        returns=np.concatenate(returns),
+        lengths=np.concatenate(lengths),
+        successes=np.concatenate(successes),
+        has_success=spec.has_success,
+        trajectories=trajs if record else None,
+    )
+
+
+def _run_batch(
+    policy: Actor,
+    spec: EnvSpec,
+    seeds: list[int],
+    deterministic: bool,
+    dev: torch.device,
+    gen: torch.Generator,
+    record: bool,
+):
+    k = len(seeds)
+    venv = gym.vector.SyncVectorEnv(
+        [lambda: make_env(spec.env_id, spec.max_episode_steps) for _ in range(k)]
+    )
+    obs, _ = venv.reset(seed=seeds)
+    ret = np.zeros(k)
+    length = np.zeros(k, np.int64)
+    success = np.zeros(k, bool)
+    running = np.ones(k, bool)
+    states: list[np.ndarray] = []
+    while running.any():
+        if record:
+            states.append(obs.astype(np.float32))
+        with torch.no_grad():
+            a = policy.act(
+                torch.as_tensor(obs, dtype=torch.float32, device=dev), deterministic, gen
+            )
+        obs, r, term, trunc, _ = venv.step(
+            a.cpu().numpy().reshape(k, *venv.single_action_space.shape)
+        )
+        ret += np.where(running, r, 0.0)
+        length += running
+        success |= running & term
+        running &= ~(term | trunc)  # the vector env auto-resets finished ones; they are ignored
+    venv.close()
+    trajs = []
+    if record:
+        stack = np.stack(states)  # [T, k, S]
+        trajs = [stack[: length[i], i] for i in range(k)]
+    return ret, length, success, trajs

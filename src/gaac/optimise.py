@@ -1,0 +1,84 @@
+"""Stage 2 as a whole (paper Sec. III-B): W_1 -> W_2 with the PFM-guided GA.
+
+Picks D' (a seeded uniform eta fraction of D_1), builds the neighbourhood
+B = [theta_min, theta_max] (element-wise over all theta of W_1), runs :func:`gaac.ga.evolve`
+on every sample of D' at once, and keeps theta-bar only where rho(s, theta-bar) > rho(s, theta).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from gaac.config import GAConfig
+from gaac.dataset import Transitions
+from gaac.envs import derive_seed
+from gaac.fitness import FitnessModel
+from gaac.ga import GAResult, evolve
+
+STAGE = 2
+
+
+@dataclass(frozen=True)
+class Stage2Result:
+    w2: Transitions
+    """W_2: D_1 with theta replaced by theta-bar on the improved rows of D'."""
+    selected: np.ndarray
+    """[len(D_1)] True for the rows of D'."""
+    improved: np.ndarray
+    """[len(D_1)] True where the GA's theta-bar replaced theta."""
+    generations: np.ndarray
+    """[|D'|] generations each sample of D' ran."""
+    original_fitness: np.ndarray
+    """[|D'|] rho(s, theta)."""
+    final_fitness: np.ndarray
+    """[|D'|] rho(s, theta-bar)."""
+    lo: np.ndarray
+    hi: np.ndarray
+    history: list[dict[str, float]]
+
+
+def choose_subset(n: int, eta: float, seed: int) -> np.ndarray:
+    """[n] mask of a uniformly random subset of round(eta * n) rows (at least one)."""
+    size = min(n, max(1, int(round(eta * n))))
+    rng = np.random.default_rng(derive_seed(seed, STAGE, 10))
+    mask = np.zeros(n, bool)
+    mask[rng.choice(n, size=size, replace=False)] = True
+    return mask
+
+
+def optimise_dataset(
+    d1: Transitions,
+    model: FitnessModel,
+    cfg: GAConfig,
+    seed: int,
+    device: str = "cpu",
+    on_generation: Callable[[int, int], None] | None = None,
+) -> Stage2Result:
+    dev = torch.device(device)
+    selected = choose_subset(len(d1), cfg.eta, seed)
+    lo_np, hi_np = d1.theta.min(0), d1.theta.max(0)
+    states = torch.as_tensor(d1.obs[selected], device=dev)
+    theta = torch.as_tensor(d1.theta[selected], device=dev)
+    lo, hi = torch.as_tensor(lo_np, device=dev), torch.as_tensor(hi_np, device=dev)
+    gen = torch.Generator().manual_seed(derive_seed(seed, STAGE, 11))
+    model = model.to(dev).eval()
+    res: GAResult = evolve(states, theta, model, lo, hi, cfg, gen, on_generation)
+    theta_bar = d1.theta.copy()
+    theta_bar[selected] = res.theta.cpu().numpy()
+    improved = np.zeros(len(d1), bool)
+    improved[selected] = res.improved.cpu().numpy()
+    return Stage2Result(
+        w2=d1.with_theta(theta_bar),
+        selected=selected,
+        improved=improved,
+        generations=res.generations.cpu().numpy(),
+        original_fitness=res.original_fitness.cpu().numpy(),
+        final_fitness=res.final_fitness.cpu().numpy(),
+        lo=lo_np,
+        hi=hi_np,
+        history=res.history,
+    )

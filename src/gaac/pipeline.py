@@ -1,0 +1,200 @@
+"""The three stages of GAAC in order (paper Fig. 2), with one typed result.
+
+``run(config)`` = scaler rollout -> stage 1 (batched AC over M rounds, D_o) -> BEO (D_1) ->
+stage 2 (PFM + GA, W_2) -> stage 3 (optimal policy) -> evaluation.  With ``out_dir`` every
+stage's artifacts are written as soon as the stage ends (see :mod:`gaac.runfolder`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from gaac import runfolder
+from gaac.beo import BestEpisodes, best_episode_only
+from gaac.collect import Stage1Result, collect
+from gaac.config import RunConfig
+from gaac.distill import Stage3Result, distill
+from gaac.envs import EnvSpec, StateScaler, check_env_id, fit_scaler
+from gaac.evaluate import EvalResult, evaluate
+from gaac.fitness import FitnessResult, fit_fitness
+from gaac.logs import RunLog
+from gaac.nets import GaussianPolicy
+from gaac.optimise import Stage2Result, optimise_dataset
+from gaac.progress import Reporter
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Everything a run produced: the policy, the datasets of each stage and the metrics."""
+
+    config: RunConfig
+    spec: EnvSpec
+    scaler: StateScaler
+    scaler_steps: int
+    stage1: Stage1Result
+    beo: BestEpisodes
+    fitness: FitnessResult
+    stage2: Stage2Result
+    stage3: Stage3Result
+    evaluation: dict[str, EvalResult]
+    timings: dict[str, float]
+    out_dir: Path | None
+
+    @property
+    def policy(self) -> GaussianPolicy:
+        return self.stage3.policy
+
+    @property
+    def env_steps(self) -> int:
+        """Every environment step of training: the scaler rollout plus stage 1."""
+        return self.scaler_steps + self.stage1.env_steps
+
+    def summary(self) -> dict[str, Any]:
+        cfg = self.config
+        d1 = int(self.beo.mask.sum())
+        selected = int(self.stage2.selected.sum())
+        return {
+            "env_id": cfg.env_id,
+            "preset": cfg.preset,
+            "seed": cfg.seed,
+            "episodes": cfg.collect.episodes,
+            "best_episodes": len(self.beo.rounds),
+            "successful_best_episodes": int(self.beo.successes.sum())
+            if self.spec.has_success
+            else None,
+            "best_episode_returns": [float(r) for r in self.beo.returns],
+            "failed_rounds": self.stage1.failed_rounds,
+            "d_o": len(self.stage1.data),
+            "d_1": d1,
+            "d_prime": selected,
+            "pfm_epochs": self.fitness.epochs,
+            "pfm_cv_mse": self.fitness.cv_mse,
+            "pfm_cv_r2": self.fitness.cv_r2,
+            "ga_improved": int(self.stage2.improved.sum()),
+            "ga_improved_share": float(self.stage2.improved.sum() / max(selected, 1)),
+            "ga_generations_mean": float(np.mean(self.stage2.generations)) if selected else 0.0,
+            "evaluation": {m: e.summary() for m, e in self.evaluation.items()},
+            "env_steps": self.env_steps,
+            "scaler_steps": self.scaler_steps,
+            "stage1_steps": self.stage1.env_steps,
+            "seconds": self.timings,
+        }
+
+
+def run(
+    config: RunConfig,
+    out_dir: Path | None = None,
+    progress: bool = True,
+    tensorboard: bool = False,
+) -> RunResult:
+    """Run GAAC end to end; write the run folder when ``out_dir`` is given."""
+    spec = check_env_id(config.env_id, config.collect.max_episode_steps)
+    _check_device(config.device)
+    torch.manual_seed(config.seed)  # nothing should draw from it; a fixed value all the same
+    reporter = Reporter(progress)
+    folder = runfolder.RunFolder.create(out_dir, config) if out_dir is not None else None
+    log = RunLog(out_dir, tensorboard)
+    timings: dict[str, float] = {}
+    cfg, dev, seed = config, config.device, config.seed
+
+    clock = time.perf_counter()
+    scaler, scaler_steps = fit_scaler(spec, cfg.collect.scaler_steps, seed, cfg.collect.scaler)
+    timings["scaler"] = time.perf_counter() - clock
+
+    clock = time.perf_counter()
+    with reporter.stage("stage 1: actor-critic", cfg.collect.episodes) as update:
+        stage1 = collect(spec, cfg.collect, scaler, seed, dev, on_episode=update)
+    beo = best_episode_only(stage1.data)
+    timings["stage1"] = time.perf_counter() - clock
+    if len(beo.rounds) == 0:
+        raise runfolder.stage_failure("stage 1", stage1.failed_rounds)
+    d1 = stage1.data.select(beo.mask)
+    if folder:
+        folder.save_stage1(scaler, scaler_steps, stage1, beo, timings)
+    log.table("stage1_episodes", runfolder.stage1_rows(stage1), "episode_index")
+
+    clock = time.perf_counter()
+    with reporter.stage("stage 2: fitness model", cfg.fitness.max_epochs) as update:
+        fitness = fit_fitness(d1, cfg.fitness, seed, dev, on_epoch=update)
+    with reporter.stage("stage 2: GA", cfg.ga.generations) as update:
+        stage2 = optimise_dataset(
+            d1, fitness.model, cfg.ga, seed, dev, on_generation=lambda u, _: update(u)
+        )
+    timings["stage2"] = time.perf_counter() - clock
+    if folder:
+        folder.save_stage2(fitness, stage2, timings)
+    log.table("pfm_cv", runfolder.pfm_curve_rows(fitness), "epoch")
+    log.table("pfm_folds", runfolder.pfm_fold_rows(fitness))
+    log.table("ga_generations", stage2.history, "generation")
+
+    clock = time.perf_counter()
+    with reporter.stage("stage 3: policy", cfg.distill.epochs) as update:
+        stage3 = distill(stage2.w2, spec, scaler, cfg.distill, seed, dev, on_epoch=update)
+    timings["stage3"] = time.perf_counter() - clock
+    if folder:
+        folder.save_stage3(stage3, timings)
+    log.table(
+        "stage3_loss",
+        [{"epoch": i + 1, "mse": float(v)} for i, v in enumerate(stage3.loss)],
+        "epoch",
+    )
+
+    clock = time.perf_counter()
+    evaluation = evaluate_policy(stage3.policy, spec, cfg, reporter)
+    timings["evaluation"] = time.perf_counter() - clock
+    timings["total"] = sum(timings.values())
+    result = RunResult(
+        cfg,
+        spec,
+        scaler,
+        scaler_steps,
+        stage1,
+        beo,
+        fitness,
+        stage2,
+        stage3,
+        evaluation,
+        timings,
+        Path(out_dir) if out_dir is not None else None,
+    )
+    if folder:
+        folder.save_evaluation(result)
+    log.close()
+    return result
+
+
+def evaluate_policy(
+    policy: GaussianPolicy, spec: EnvSpec, cfg: RunConfig, reporter: Reporter | None = None
+) -> dict[str, EvalResult]:
+    """Evaluate ``policy`` in every configured acting mode on fresh seeded episodes."""
+    reporter = reporter or Reporter(False)
+    out = {}
+    for mode in cfg.evaluation.modes:
+        with reporter.stage(f"evaluation: {mode}", cfg.evaluation.episodes) as update:
+            out[mode] = evaluate(
+                policy,
+                spec,
+                cfg.evaluation.episodes,
+                cfg.seed,
+                deterministic=(mode == "deterministic"),
+                device=cfg.device,
+                on_episodes=update,
+            )
+    return out
+
+
+def _check_device(device: str) -> None:
+    from gaac.errors import ConfigError
+
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(
+            f"device {device!r} was asked for but no CUDA GPU is available; use 'cpu'"
+        )
+    if device == "mps" and not torch.backends.mps.is_available():
+        raise ConfigError("device 'mps' was asked for but is not available; use 'cpu'")

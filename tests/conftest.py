@@ -1,0 +1,26 @@
+import dataclasses
+
+import pytest
+
+from gaac.config import make_preset
+from gaac.envs import check_env_id, fit_scaler
+
+
+@pytest.fixture(scope="session")
+def smoke():
+    """The tiny smoke preset on MountainCarContinuous-v0."""
+    return make_preset("smoke")
+
+
+@pytest.fixture(scope="session")
+def mcc_spec():
+    return check_env_id("MountainCarContinuous-v0", 60)
+
+
+@pytest.fixture(scope="session")
+def mcc_scaler(mcc_spec):
+    return fit_scaler(mcc_spec, 200, 0)[0]
+
+
+def tiny_collect(cfg, **kw):
+    return dataclasses.replace(cfg.collect, **kw)

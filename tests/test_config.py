@@ -1,0 +1,89 @@
+"""Config values are checked where they enter; presets match the paper's Table III."""
+
+import pytest
+
+from gaac.cli import resolve_run_config
+from gaac.config import (
+    GAConfig,
+    RunConfig,
+    apply_overrides,
+    from_dict,
+    load_yaml,
+    make_preset,
+    preset_for_env,
+    to_dict,
+)
+from gaac.errors import ConfigError
+
+
+def test_paper_presets_match_table_iii():
+    mcc = make_preset("mcc-paper")
+    assert (mcc.collect.rounds, mcc.collect.episodes_per_round) == (10, 3)
+    assert mcc.collect.actor_hidden == (40, 40) and mcc.collect.actor_lr == 1e-5
+    assert mcc.collect.critic_hidden == (400, 400) and mcc.collect.critic_lr == 5.6e-4
+    assert (mcc.ga.eta, mcc.ga.population, mcc.ga.parents, mcc.ga.stop_tol) == (0.25, 50, 25, 0.1)
+    sw = make_preset("swimmer-paper")
+    assert sw.env_id == "Swimmer-v5" and sw.collect.episodes == 60
+    assert sw.fitness.hidden == (64, 64, 64) and sw.distill.hidden == (400,) * 4
+    assert (sw.ga.eta, sw.ga.stop_tol) == (0.15, 0.01)
+
+
+def test_env_picks_its_paper_preset_else_generic():
+    assert preset_for_env("Swimmer-v5") == "swimmer-paper"
+    assert preset_for_env("MountainCarContinuous-v0") == "mcc-paper"
+    assert preset_for_env("Pendulum-v1") == "generic"
+
+
+@pytest.mark.parametrize(
+    "overrides, needle",
+    [
+        ({"ga": {"eta": 0.0}}, "GAConfig.eta=0.0"),
+        ({"ga": {"eta": 1.5}}, "GAConfig.eta=1.5"),
+        ({"ga": {"population": 51}}, "population=51"),
+        ({"ga": {"parents": 60}}, "parents=60"),
+        ({"collect": {"actor_hidden": [40, 0]}}, "actor_hidden=(40, 0)"),
+        ({"collect": {"rounds": -1}}, "rounds=-1"),
+        ({"ga": {"etaa": 0.1}}, "unknown config key 'ga.etaa'"),
+        ({"ga": {"eta": "high"}}, "ga.eta='high'"),
+        ({"evaluation": {"modes": ["greedy"]}}, "greedy"),
+    ],
+)
+def test_bad_values_are_refused_with_their_name(overrides, needle):
+    with pytest.raises(ConfigError, match=None) as err:
+        apply_overrides(make_preset("mcc-paper"), overrides)
+    assert needle in str(err.value)
+
+
+def test_unknown_preset_suggests_the_closest():
+    with pytest.raises(ConfigError, match="did you mean 'mcc-paper'"):
+        make_preset("mcc-papr")
+
+
+def test_config_round_trips_through_a_dict():
+    cfg = make_preset("swimmer-paper")
+    assert from_dict(to_dict(cfg)) == cfg
+
+
+def test_yaml_overrides_then_flags_take_precedence(tmp_path):
+    path = tmp_path / "o.yaml"
+    path.write_text("ga: {eta: 0.15, population: 26}\ncollect:\n  rounds: 4\n")
+    cfg, _ = resolve_run_config(["--config", str(path), "--ga.population", "30", "--seed", "3"])
+    assert (cfg.ga.eta, cfg.ga.population, cfg.collect.rounds, cfg.seed) == (0.15, 30, 4, 3)
+    assert cfg.preset == "mcc-paper"
+
+
+def test_yaml_loader_refuses_python_objects(tmp_path):
+    path = tmp_path / "evil.yaml"
+    path.write_text("ga: !!python/object/apply:os.system ['echo pwned > %s']\n" % (tmp_path / "x"))
+    with pytest.raises(ConfigError, match="not valid safe YAML"):
+        load_yaml(path)
+    assert not (tmp_path / "x").exists()
+
+
+def test_run_config_refuses_bad_seed_and_device():
+    with pytest.raises(ConfigError, match="seed=-1"):
+        RunConfig(seed=-1)
+    with pytest.raises(ConfigError, match="device='tpu'"):
+        RunConfig(device="tpu")
+    with pytest.raises(ConfigError, match="mutation='x'"):
+        GAConfig(mutation="x")

@@ -1,0 +1,37 @@
+"""Environment ids are validated before any work; the scaler standardises states."""
+
+import numpy as np
+import pytest
+
+from gaac.envs import EVAL_SEED_BASE, check_env_id, derive_seed, eval_seed, fit_scaler
+from gaac.errors import ConfigError
+
+
+def test_unknown_env_is_refused_with_a_suggestion():
+    with pytest.raises(ConfigError, match="did you mean 'MountainCarContinuous-v0'"):
+        check_env_id("MountainCarContinous-v0")
+
+
+def test_discrete_action_env_is_refused():
+    with pytest.raises(ConfigError, match="Discrete action space"):
+        check_env_id("CartPole-v1")
+
+
+def test_box_env_spec():
+    spec = check_env_id("Pendulum-v1")
+    assert (spec.obs_dim, spec.act_dim, spec.max_episode_steps) == (3, 1, 200)
+    assert not spec.has_success
+    assert check_env_id("MountainCarContinuous-v0").has_success
+
+
+def test_scaler_standardises_the_random_rollout(mcc_spec):
+    scaler, steps = fit_scaler(mcc_spec, 500, 0)
+    assert steps == 500
+    assert np.all(scaler.std > 0)
+    ident, zero = fit_scaler(mcc_spec, 500, 0, enabled=False)
+    assert zero == 0 and np.all(ident.std == 1)
+
+
+def test_eval_seeds_never_meet_training_seeds():
+    assert all(derive_seed(s, 1, r) < EVAL_SEED_BASE for s in range(5) for r in range(5))
+    assert eval_seed(0, 0) >= EVAL_SEED_BASE
