@@ -58,3 +58,16 @@ def test_refit_member_is_the_all_data_model_at_the_chosen_epoch():
     np.testing.assert_allclose(
         ((pred - d.delta) ** 2).mean(), res.train_curve[res.epochs - 1, -1], rtol=1e-4
     )
+
+
+def test_diverging_pfm_stops_with_a_clear_message():
+    import dataclasses
+
+    import pytest
+
+    from gaac.errors import NumericalError
+
+    d = synthetic()
+    d = dataclasses.replace(d, delta=np.full_like(d.delta, 3e38))
+    with pytest.raises(NumericalError, match="parameter-fitness model diverged"):
+        fit_fitness(d, FitnessConfig(hidden=(4,), folds=2, max_epochs=2), 0)

@@ -124,6 +124,8 @@ def sha256(path: Path) -> str:
 
 def verify(run_dir: Path, name: str, manifest: dict[str, Any]) -> Path:
     """Path of artifact ``name`` after checking it against the manifest's checksum."""
+    if Path(name).is_absolute() or ".." in Path(name).parts:
+        raise ArtifactError(f"artifact name {name!r} points outside the run folder")
     path = Path(run_dir) / name
     expected = manifest.get("artifacts", {}).get(name)
     if expected is None:
@@ -175,9 +177,43 @@ def read_manifest(run_dir: Path) -> dict[str, Any]:
     if not isinstance(manifest, dict) or "format_version" not in manifest:
         raise ArtifactError(f"{str(run_dir / 'manifest.json')!r} is not a gaac manifest")
     version = manifest["format_version"]
-    if not isinstance(version, int) or version > FORMAT_VERSION:
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise ArtifactError(f"{str(run_dir / 'manifest.json')!r}: bad format_version {version!r}")
+    if version > FORMAT_VERSION:
         raise ArtifactError(
             f"run folder {str(run_dir)!r} has format version {version!r}; this gaac reads "
             f"versions up to {FORMAT_VERSION}: upgrade gaac"
         )
+    _check_schema(run_dir, manifest)
     return manifest
+
+
+_MANIFEST_TYPES: dict[str, type | tuple[type, ...]] = {
+    "env_id": str,
+    "seed": int,
+    "stages_done": list,
+    "timings": dict,
+    "artifacts": dict,
+    "env_steps": int,
+}
+
+
+def _check_schema(run_dir: Path, manifest: dict[str, Any]) -> None:
+    where = str(Path(run_dir) / "manifest.json")
+    for key, kind in _MANIFEST_TYPES.items():
+        if not isinstance(manifest.get(key), kind) or isinstance(manifest.get(key), bool):
+            raise ArtifactError(f"{where!r}: field {key!r} is missing or not a {kind.__name__}")
+    if not all(isinstance(s, str) for s in manifest["stages_done"]):
+        raise ArtifactError(f"{where!r}: 'stages_done' must list stage names")
+    if not all(isinstance(k, str) and isinstance(v, str) for k, v in manifest["artifacts"].items()):
+        raise ArtifactError(f"{where!r}: 'artifacts' must map file names to checksums")
+    if not all(isinstance(v, int | float) for v in manifest["timings"].values()):
+        raise ArtifactError(f"{where!r}: 'timings' must map stages to seconds")
+    for key in ("scaler_steps", "stage1_steps"):
+        if key in manifest and (not isinstance(manifest[key], int) or manifest[key] < 0):
+            raise ArtifactError(f"{where!r}: field {key!r} must be a non-negative integer")
+    failed = manifest.get("failed_rounds", {})
+    if not isinstance(failed, dict) or not all(
+        isinstance(k, str) and k.isdigit() and isinstance(v, str) for k, v in failed.items()
+    ):
+        raise ArtifactError(f"{where!r}: 'failed_rounds' must map round numbers to reasons")

@@ -2,6 +2,7 @@
 
     gaac run [--env ID] [--preset NAME] [--config FILE] [--seed N] [--out DIR] [--device D]
              [--collect.rounds M] [--ga.eta 0.15] ...   (every config value, see --help)
+    gaac run --resume RUN_DIR [--quiet]
     gaac eval RUN_DIR [--episodes N] [--device D]
 
 Precedence of settings: preset < YAML file (--config) < command-line flags.
@@ -34,7 +35,7 @@ from gaac.config import (
     make_preset,
     preset_for_env,
 )
-from gaac.errors import GaacError
+from gaac.errors import ConfigError, GaacError
 
 COMMANDS = ("run", "eval")
 DEFAULT_ENV = "MountainCarContinuous-v0"
@@ -60,6 +61,8 @@ class RunArgs:
     """Also write the learning curves to TensorBoard (needs gaac[tensorboard])."""
     quiet: bool = False
     """No progress bars."""
+    resume: Path | None = None
+    """Continue the run in this folder from its last complete stage, with its saved config."""
     collect: CollectConfig = field(default_factory=CollectConfig)
     fitness: FitnessConfig = field(default_factory=FitnessConfig)
     ga: GAConfig = field(default_factory=GAConfig)
@@ -125,9 +128,40 @@ def resolve_run_config(argv: Sequence[str]) -> tuple[RunConfig, RunArgs]:
     return cfg, args
 
 
+RESUME_FLAGS = {"--quiet", "--tensorboard", "--no-quiet", "--no-tensorboard"}
+
+
+def cmd_resume(argv: Sequence[str], console: Console) -> int:
+    from gaac.pipeline import run
+
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--resume")
+    known, rest = pre.parse_known_args(list(argv))
+    extra = [a for a in rest if a not in RESUME_FLAGS]
+    if extra:
+        raise ConfigError(
+            f"--resume continues a run with its saved config; these options are not accepted "
+            f"with it: {' '.join(extra)} (accepted: --quiet, --tensorboard)"
+        )
+    out = Path(known.resume)
+    console.print(f"[bold]gaac run --resume[/] {out}")
+    result = run(
+        None,
+        out_dir=out,
+        progress="--quiet" not in rest,
+        tensorboard="--tensorboard" in rest,
+        resume=True,
+    )
+    print_summary(result.summary(), console)
+    console.print(f"run folder: {out}")
+    return 0
+
+
 def cmd_run(argv: Sequence[str], console: Console) -> int:
     from gaac.pipeline import run
 
+    if any(a == "--resume" or a.startswith("--resume=") for a in argv) and "--help" not in argv:
+        return cmd_resume(argv, console)
     cfg, args = resolve_run_config(argv)
     out = args.out
     if out is None:

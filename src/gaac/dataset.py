@@ -48,7 +48,7 @@ class Transitions:
     """[n] step index within its episode."""
 
     def __post_init__(self) -> None:
-        n = len(self.obs)
+        n = len(self.obs)  # callers pass arrays of ndim >= 1 (load() checks files)
         for f in dataclasses.fields(self):
             if len(getattr(self, f.name)) != n:
                 raise ArtifactError(
@@ -121,9 +121,14 @@ class Transitions:
             fields[name] = data.pop(name).astype(bool)
         for name in _INT:
             fields[name] = data.pop(name).astype(np.int64, copy=False)
-        for name in ("obs", "next_obs", "theta", "action"):
-            if fields[name].ndim != 2:
-                raise ArtifactError(f"dataset {str(path)!r}: field {name!r} must be 2-D")
+        for name, value in fields.items():
+            want = 2 if name in ("obs", "next_obs", "theta", "action") else 1
+            if value.ndim != want:
+                raise ArtifactError(f"dataset {str(path)!r}: field {name!r} must be {want}-D")
+        if fields["obs"].shape[1:] != fields["next_obs"].shape[1:]:
+            raise ArtifactError(f"dataset {str(path)!r}: obs and next_obs differ in width")
+        if fields["theta"].shape[1] != 2 * fields["action"].shape[1]:
+            raise ArtifactError(f"dataset {str(path)!r}: theta must hold [mu, sigma] per action")
         return Transitions(**fields), data
 
 

@@ -15,6 +15,7 @@ import torch
 from gaac.config import DistillConfig
 from gaac.dataset import Transitions
 from gaac.envs import EnvSpec, StateScaler, derive_seed
+from gaac.errors import NumericalError
 from gaac.nets import GaussianPolicy
 
 STAGE = 3
@@ -75,6 +76,11 @@ def distill(
             opt.step()
             total += loss.item() * len(idx)
         losses[epoch] = total / max(n, 1)
+        if not np.isfinite(losses[epoch]):
+            raise NumericalError(
+                f"stage 3: policy training diverged (non-finite loss at epoch {epoch + 1}); "
+                "check theta of W_2 or lower --distill.lr"
+            )
         if on_epoch is not None:
             on_epoch(epoch + 1)
     return Stage3Result(policy.eval(), losses)

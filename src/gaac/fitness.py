@@ -27,6 +27,7 @@ from torch import nn
 from gaac.config import FitnessConfig
 from gaac.dataset import Transitions
 from gaac.envs import derive_seed
+from gaac.errors import NumericalError
 from gaac.nets import BatchedMLP, member_generators
 
 STAGE = 2
@@ -143,6 +144,12 @@ def fit_fitness(
             train_curve[epoch] = ((err * tm).sum(1) / tm.sum(1)).cpu().numpy()
             if k:
                 val_sse[epoch] = (err[:k] * vm).sum(1).cpu().numpy()
+        if not np.isfinite(train_curve[epoch]).all():
+            raise NumericalError(
+                f"stage 2: the parameter-fitness model diverged (non-finite training loss at "
+                f"epoch {epoch + 1}); check the TD errors of D_1 (max |delta| = "
+                f"{float(np.abs(y).max()):.3g}) or lower --fitness.lr"
+            )
         snapshots.append({name: p[k].detach().clone() for name, p in net.named_parameters()})
         if on_epoch is not None:
             on_epoch(epoch + 1)

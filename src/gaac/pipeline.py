@@ -7,6 +7,8 @@ stage's artifacts are written as soon as the stage ends (see :mod:`gaac.runfolde
 
 from __future__ import annotations
 
+import os
+import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +23,7 @@ from gaac.collect import Stage1Result, collect
 from gaac.config import RunConfig
 from gaac.distill import Stage3Result, distill
 from gaac.envs import EnvSpec, StateScaler, check_env_id, fit_scaler
+from gaac.errors import ConfigError
 from gaac.evaluate import EvalResult, evaluate
 from gaac.fitness import FitnessResult, fit_fitness
 from gaac.logs import RunLog
@@ -88,67 +91,99 @@ class RunResult:
 
 
 def run(
-    config: RunConfig,
+    config: RunConfig | None = None,
     out_dir: Path | None = None,
     progress: bool = True,
     tensorboard: bool = False,
+    resume: bool = False,
 ) -> RunResult:
-    """Run GAAC end to end; write the run folder when ``out_dir`` is given."""
+    """Run GAAC end to end; write the run folder when ``out_dir`` is given.
+
+    With ``resume=True`` the run in ``out_dir`` continues from its last complete stage, with
+    the configuration saved there (``config`` must then be None).  Every stage draws its
+    randomness from generators derived from the seed and the stage, never from a shared
+    stream, so a resumed run ends with the same artifacts as an uninterrupted one.
+    """
+    if resume:
+        if out_dir is None or config is not None:
+            raise ConfigError(
+                "resume needs the run folder and no new config: run(out_dir=DIR, resume=True)"
+            )
+        folder, config = runfolder.RunFolder.open(out_dir)
+    elif config is None:
+        raise ConfigError("run() needs a config (e.g. gaac.make_preset('mcc-paper'))")
     spec = check_env_id(config.env_id, config.collect.max_episode_steps)
     _check_device(config.device)
-    torch.manual_seed(config.seed)  # nothing should draw from it; a fixed value all the same
+    if not resume:
+        folder = runfolder.RunFolder.create(out_dir, config) if out_dir is not None else None
+    done = folder.stages_done if folder else []
     reporter = Reporter(progress)
-    folder = runfolder.RunFolder.create(out_dir, config) if out_dir is not None else None
     log = RunLog(out_dir, tensorboard)
-    timings: dict[str, float] = {}
+    timings: dict[str, float] = dict(folder.manifest["timings"]) if resume else {}
     cfg, dev, seed = config, config.device, config.seed
+    torch.manual_seed(seed)  # nothing should draw from it; a fixed value all the same
 
-    clock = time.perf_counter()
-    scaler, scaler_steps = fit_scaler(spec, cfg.collect.scaler_steps, seed, cfg.collect.scaler)
-    timings["scaler"] = time.perf_counter() - clock
-
-    clock = time.perf_counter()
-    with reporter.stage("stage 1: actor-critic", cfg.collect.episodes) as update:
-        stage1 = collect(spec, cfg.collect, scaler, seed, dev, on_episode=update)
-    beo = best_episode_only(stage1.data)
-    timings["stage1"] = time.perf_counter() - clock
-    if len(beo.rounds) == 0:
-        raise runfolder.stage_failure("stage 1", stage1.failed_rounds)
-    d1 = stage1.data.select(beo.mask)
-    if folder:
-        folder.save_stage1(scaler, scaler_steps, stage1, beo, timings)
+    if "stage1" in done:
+        scaler, scaler_steps, stage1, beo = folder.load_stage1(spec)
+    else:
+        clock = time.perf_counter()
+        scaler, scaler_steps = fit_scaler(spec, cfg.collect.scaler_steps, seed, cfg.collect.scaler)
+        timings["scaler"] = time.perf_counter() - clock
+        clock = time.perf_counter()
+        with reporter.stage("stage 1: actor-critic", cfg.collect.episodes) as update:
+            stage1 = collect(
+                spec, cfg.collect, scaler, seed, dev, on_episode=_hook(update, "stage1")
+            )
+        beo = best_episode_only(stage1.data)
+        timings["stage1"] = time.perf_counter() - clock
+        if len(beo.rounds) == 0:
+            raise runfolder.stage_failure("stage 1", stage1.failed_rounds)
+        if folder:
+            folder.save_stage1(scaler, scaler_steps, stage1, beo, timings)
     log.table("stage1_episodes", runfolder.stage1_rows(stage1), "episode_index")
+    d1 = stage1.data.select(beo.mask)
 
-    clock = time.perf_counter()
-    with reporter.stage("stage 2: fitness model", cfg.fitness.max_epochs) as update:
-        fitness = fit_fitness(d1, cfg.fitness, seed, dev, on_epoch=update)
-    with reporter.stage("stage 2: GA", cfg.ga.generations) as update:
-        stage2 = optimise_dataset(
-            d1, fitness.model, cfg.ga, seed, dev, on_generation=lambda u, _: update(u)
-        )
-    timings["stage2"] = time.perf_counter() - clock
-    if folder:
-        folder.save_stage2(fitness, stage2, timings)
+    if "stage2" in done:
+        fitness, stage2 = folder.load_stage2(cfg, spec)
+    else:
+        clock = time.perf_counter()
+        with reporter.stage("stage 2: fitness model", cfg.fitness.max_epochs) as update:
+            fitness = fit_fitness(d1, cfg.fitness, seed, dev, on_epoch=_hook(update, "stage2"))
+        with reporter.stage("stage 2: GA", cfg.ga.generations) as update:
+            stage2 = optimise_dataset(
+                d1, fitness.model, cfg.ga, seed, dev, on_generation=lambda u, _: update(u)
+            )
+        timings["stage2"] = time.perf_counter() - clock
+        if folder:
+            folder.save_stage2(fitness, stage2, timings)
     log.table("pfm_cv", runfolder.pfm_curve_rows(fitness), "epoch")
     log.table("pfm_folds", runfolder.pfm_fold_rows(fitness))
     log.table("ga_generations", stage2.history, "generation")
 
-    clock = time.perf_counter()
-    with reporter.stage("stage 3: policy", cfg.distill.epochs) as update:
-        stage3 = distill(stage2.w2, spec, scaler, cfg.distill, seed, dev, on_epoch=update)
-    timings["stage3"] = time.perf_counter() - clock
-    if folder:
-        folder.save_stage3(stage3, timings)
+    if "stage3" in done:
+        stage3 = folder.load_stage3(cfg, spec)
+    else:
+        clock = time.perf_counter()
+        with reporter.stage("stage 3: policy", cfg.distill.epochs) as update:
+            stage3 = distill(
+                stage2.w2, spec, scaler, cfg.distill, seed, dev, on_epoch=_hook(update, "stage3")
+            )
+        timings["stage3"] = time.perf_counter() - clock
+        if folder:
+            folder.save_stage3(stage3, timings)
     log.table(
         "stage3_loss",
         [{"epoch": i + 1, "mse": float(v)} for i, v in enumerate(stage3.loss)],
         "epoch",
     )
 
-    clock = time.perf_counter()
-    evaluation = evaluate_policy(stage3.policy, spec, cfg, reporter)
-    timings["evaluation"] = time.perf_counter() - clock
-    timings["total"] = sum(timings.values())
+    if "evaluation" in done:
+        evaluation = folder.load_evaluation(spec)
+    else:
+        clock = time.perf_counter()
+        evaluation = evaluate_policy(stage3.policy, spec, cfg, reporter, _hook(None, "evaluation"))
+        timings["evaluation"] = time.perf_counter() - clock
+    timings["total"] = sum(v for k, v in timings.items() if k != "total")
     result = RunResult(
         cfg,
         spec,
@@ -163,20 +198,42 @@ def run(
         timings,
         Path(out_dir) if out_dir is not None else None,
     )
-    if folder:
+    if folder and "evaluation" not in done:
         folder.save_evaluation(result)
     log.close()
     return result
 
 
+KILL_ENV = "GAAC_KILL_DURING"
+"""Fault injection for the kill-and-resume tests: the process SIGKILLs itself at the first
+progress tick of the named stage (stage1, stage2, stage3, evaluation)."""
+
+
+def _hook(update, stage: str):
+    if os.environ.get(KILL_ENV) != stage:
+        return update
+
+    def tick(done: int) -> None:
+        if update is not None:
+            update(done)
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    return tick
+
+
 def evaluate_policy(
-    policy: GaussianPolicy, spec: EnvSpec, cfg: RunConfig, reporter: Reporter | None = None
+    policy: GaussianPolicy,
+    spec: EnvSpec,
+    cfg: RunConfig,
+    reporter: Reporter | None = None,
+    tick=None,
 ) -> dict[str, EvalResult]:
     """Evaluate ``policy`` in every configured acting mode on fresh seeded episodes."""
     reporter = reporter or Reporter(False)
     out = {}
     for mode in cfg.evaluation.modes:
-        with reporter.stage(f"evaluation: {mode}", cfg.evaluation.episodes) as update:
+        with reporter.stage(f"evaluation: {mode}", cfg.evaluation.episodes) as bar:
+            update = bar if tick is None else (lambda k, bar=bar: (bar(k), tick(k)))
             out[mode] = evaluate(
                 policy,
                 spec,
@@ -190,8 +247,6 @@ def evaluate_policy(
 
 
 def _check_device(device: str) -> None:
-    from gaac.errors import ConfigError
-
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError(
             f"device {device!r} was asked for but no CUDA GPU is available; use 'cpu'"

@@ -8,10 +8,13 @@ Layout::
     scaler.safetensors     state scaler (mean, std)
     stage1_dataset.safetensors   D_o with its BEO mask (D_1 = rows where beo_mask)
     stage1_actor.safetensors / stage1_critic.safetensors   final weights of every round
+    stage1_episodes.safetensors  per-episode returns, lengths, successes, losses
     pfm.safetensors        parameter-fitness model
-    stage2_w2.safetensors  W_2 with the D' and improved masks
-    policy.safetensors     the optimal policy (scaler included)
+    stage2_w2.safetensors  W_2 with the D' and improved masks, fitness before/after, box B
+    stage2_metrics.json    PFM cross-validation and GA history
+    policy.safetensors     the optimal policy (scaler included); stage3_loss.safetensors
     evaluation.json        per acting mode: episodes, mean, std, min, max, failures
+    evaluation_episodes.safetensors  per-episode returns, lengths, successes
     summary.json           the printed summary
     logs/*.csv             learning curves
 """
@@ -26,7 +29,7 @@ import numpy as np
 
 from gaac import artifacts
 from gaac.config import RunConfig, from_dict, to_dict
-from gaac.errors import ArtifactError, NumericalError
+from gaac.errors import ArtifactError, ConfigError, NumericalError
 
 
 class RunFolder:
@@ -87,12 +90,18 @@ class RunFolder:
         )
         artifacts.save_arrays(self.path / "stage1_actor.safetensors", stage1.actor_state)
         artifacts.save_arrays(self.path / "stage1_critic.safetensors", stage1.critic_state)
-        for name in (
-            "scaler.safetensors",
-            "stage1_dataset.safetensors",
-            "stage1_actor.safetensors",
-            "stage1_critic.safetensors",
-        ):
+        artifacts.save_arrays(
+            self.path / "stage1_episodes.safetensors",
+            {
+                "returns": stage1.returns,
+                "lengths": stage1.lengths,
+                "successes": stage1.successes.astype(np.uint8),
+                "actor_loss": stage1.actor_loss,
+                "critic_loss": stage1.critic_loss,
+                "round_ids": np.asarray(stage1.round_ids, np.int64),
+            },
+        )
+        for name in STAGE1_FILES:
             self._register(name)
         self.manifest["env_steps"] = scaler_steps + stage1.env_steps
         self.manifest["scaler_steps"] = scaler_steps
@@ -108,27 +117,184 @@ class RunFolder:
                 "selected": stage2.selected.astype(np.uint8),
                 "improved": stage2.improved.astype(np.uint8),
                 "generations": stage2.generations.astype(np.int64),
+                "original_fitness": stage2.original_fitness,
+                "final_fitness": stage2.final_fitness,
                 "box_lo": stage2.lo,
                 "box_hi": stage2.hi,
             },
         )
-        self._register("pfm.safetensors")
-        self._register("stage2_w2.safetensors")
+        artifacts.write_json(
+            self.path / "stage2_metrics.json",
+            {
+                "pfm": {
+                    "epochs": fitness.epochs,
+                    "folds": fitness.folds,
+                    "fold_mse": fitness.fold_mse,
+                    "fold_r2": fitness.fold_r2,
+                    "cv_mse": fitness.cv_mse,
+                    "cv_r2": fitness.cv_r2,
+                    "val_curve": fitness.val_curve,
+                    "train_curve": fitness.train_curve,
+                },
+                "ga_history": stage2.history,
+            },
+        )
+        for name in STAGE2_FILES:
+            self._register(name)
         self._done("stage2", timings)
 
     def save_stage3(self, stage3, timings) -> None:
         artifacts.save_module(self.path / "policy.safetensors", stage3.policy)
-        self._register("policy.safetensors")
+        artifacts.save_arrays(self.path / "stage3_loss.safetensors", {"loss": stage3.loss})
+        for name in STAGE3_FILES:
+            self._register(name)
         self._done("stage3", timings)
 
     def save_evaluation(self, result) -> None:
         artifacts.write_json(
             self.path / "evaluation.json", {m: e.summary() for m, e in result.evaluation.items()}
         )
+        arrays = {}
+        for mode, e in result.evaluation.items():
+            arrays[f"{mode}/returns"] = e.returns
+            arrays[f"{mode}/lengths"] = e.lengths
+            arrays[f"{mode}/successes"] = e.successes.astype(np.uint8)
+        artifacts.save_arrays(self.path / "evaluation_episodes.safetensors", arrays)
         artifacts.write_json(self.path / "summary.json", result.summary())
-        self._register("evaluation.json")
-        self._register("summary.json")
+        for name in EVAL_FILES:
+            self._register(name)
         self._done("evaluation", result.timings)
+
+    # ---------------------------------------------------------------- resuming
+
+    @staticmethod
+    def open(path: Path) -> tuple[RunFolder, RunConfig]:
+        """An existing run folder, for ``--resume``: manifest and config checked."""
+        manifest, cfg = load_config(path)
+        for tmp in Path(path).glob(".*.tmp"):  # left by a write that was killed
+            tmp.unlink()
+        folder = RunFolder(path, manifest)
+        manifest["resumed"] = int(manifest.get("resumed", 0)) + 1
+        return folder, cfg
+
+    @property
+    def stages_done(self) -> list[str]:
+        return list(self.manifest["stages_done"])
+
+    def _file(self, name: str) -> Path:
+        return artifacts.verify(self.path, name, self.manifest)
+
+    def load_stage1(self, spec):
+        from gaac.beo import best_episode_only
+        from gaac.collect import Stage1Result
+        from gaac.dataset import Transitions
+        from gaac.envs import StateScaler
+
+        sc = artifacts.load_arrays(self._file("scaler.safetensors"))
+        scaler = StateScaler(
+            _array(sc, "mean", (spec.obs_dim,)), _array(sc, "std", (spec.obs_dim,))
+        )
+        data, extra = Transitions.load(self._file("stage1_dataset.safetensors"))
+        if data.obs.shape[1] != spec.obs_dim or data.action.shape[1] != spec.act_dim:
+            raise ArtifactError(
+                f"{str(self.path)!r}: the saved dataset does not fit environment {spec.env_id!r}"
+            )
+        ep = artifacts.load_arrays(self._file("stage1_episodes.safetensors"))
+        failed = {int(k): str(v) for k, v in self.manifest.get("failed_rounds", {}).items()}
+        stage1 = Stage1Result(
+            data=data,
+            returns=ep["returns"],
+            lengths=ep["lengths"],
+            successes=ep["successes"].astype(bool),
+            actor_loss=ep["actor_loss"],
+            critic_loss=ep["critic_loss"],
+            env_steps=int(self.manifest["stage1_steps"]),
+            round_ids=tuple(int(r) for r in ep["round_ids"]),
+            failed_rounds=failed,
+            actor_state=artifacts.load_arrays(self._file("stage1_actor.safetensors")),
+            critic_state=artifacts.load_arrays(self._file("stage1_critic.safetensors")),
+        )
+        beo = best_episode_only(data)
+        if not np.array_equal(beo.mask, extra.get("beo_mask", np.zeros(0)).astype(bool)):
+            raise ArtifactError(f"{str(self.path)!r}: the saved BEO mask does not match D_o")
+        return scaler, int(self.manifest["scaler_steps"]), stage1, beo
+
+    def load_stage2(self, cfg: RunConfig, spec):
+        from gaac.dataset import Transitions
+        from gaac.fitness import FitnessModel, FitnessResult
+        from gaac.optimise import Stage2Result
+
+        model = FitnessModel(spec.obs_dim, 2 * spec.act_dim, cfg.fitness.hidden)
+        artifacts.load_module(self._file("pfm.safetensors"), model)
+        w2, extra = Transitions.load(self._file("stage2_w2.safetensors"))
+        metrics = artifacts.read_json(self._file("stage2_metrics.json"))
+        pfm = metrics["pfm"]
+        fitness = FitnessResult(
+            model=model.to(cfg.device).eval(),
+            epochs=int(pfm["epochs"]),
+            folds=int(pfm["folds"]),
+            fold_mse=np.asarray(pfm["fold_mse"], float),
+            fold_r2=np.asarray(pfm["fold_r2"], float),
+            cv_mse=float(pfm["cv_mse"]),
+            cv_r2=float(pfm["cv_r2"]),
+            val_curve=np.asarray(pfm["val_curve"], float),
+            train_curve=np.asarray(pfm["train_curve"], float),
+        )
+        stage2 = Stage2Result(
+            w2=w2,
+            selected=extra["selected"].astype(bool),
+            improved=extra["improved"].astype(bool),
+            generations=extra["generations"],
+            original_fitness=extra["original_fitness"],
+            final_fitness=extra["final_fitness"],
+            lo=extra["box_lo"],
+            hi=extra["box_hi"],
+            history=list(metrics["ga_history"]),
+        )
+        return fitness, stage2
+
+    def load_stage3(self, cfg: RunConfig, spec):
+        from gaac.distill import Stage3Result, new_policy
+        from gaac.envs import StateScaler
+
+        policy = new_policy(spec, cfg.distill.hidden, StateScaler.identity(spec.obs_dim))
+        artifacts.load_module(self._file("policy.safetensors"), policy)
+        loss = artifacts.load_arrays(self._file("stage3_loss.safetensors"))["loss"]
+        return Stage3Result(policy.to(cfg.device).eval(), loss)
+
+    def load_evaluation(self, spec):
+        from gaac.evaluate import EvalResult
+
+        arrays = artifacts.load_arrays(self._file("evaluation_episodes.safetensors"))
+        modes = sorted({k.split("/")[0] for k in arrays})
+        return {
+            m: EvalResult(
+                mode=m,
+                returns=arrays[f"{m}/returns"],
+                lengths=arrays[f"{m}/lengths"],
+                successes=arrays[f"{m}/successes"].astype(bool),
+                has_success=spec.has_success,
+            )
+            for m in modes
+        }
+
+
+STAGE1_FILES = (
+    "scaler.safetensors",
+    "stage1_dataset.safetensors",
+    "stage1_actor.safetensors",
+    "stage1_critic.safetensors",
+    "stage1_episodes.safetensors",
+)
+STAGE2_FILES = ("pfm.safetensors", "stage2_w2.safetensors", "stage2_metrics.json")
+STAGE3_FILES = ("policy.safetensors", "stage3_loss.safetensors")
+EVAL_FILES = ("evaluation.json", "evaluation_episodes.safetensors", "summary.json")
+
+
+def _array(arrays: dict[str, np.ndarray], name: str, shape: tuple[int, ...]) -> np.ndarray:
+    if name not in arrays or tuple(arrays[name].shape) != shape:
+        raise ArtifactError(f"array {name!r} is missing or not of shape {shape}")
+    return arrays[name].astype(np.float32)
 
 
 # ---------------------------------------------------------------- reading
@@ -137,7 +303,16 @@ class RunFolder:
 def load_config(run_dir: Path) -> tuple[dict[str, Any], RunConfig]:
     manifest = artifacts.read_manifest(run_dir)
     path = artifacts.verify(run_dir, "config.json", manifest)
-    return manifest, from_dict(artifacts.read_json(path))
+    try:
+        cfg = from_dict(artifacts.read_json(path))
+    except ConfigError as exc:
+        raise ArtifactError(f"{str(path)!r} holds an invalid config: {exc}") from exc
+    if cfg.env_id != manifest["env_id"]:
+        raise ArtifactError(
+            f"run folder {str(run_dir)!r} is inconsistent: its manifest names environment "
+            f"{manifest['env_id']!r} but its config {cfg.env_id!r}"
+        )
+    return manifest, cfg
 
 
 def load_policy(run_dir: Path, device: str = "cpu"):
