@@ -4,6 +4,7 @@
              [--collect.rounds M] [--ga.eta 0.15] ...   (every config value, see --help)
     gaac run --resume RUN_DIR [--quiet]
     gaac eval RUN_DIR [--episodes N] [--device D]
+    gaac benchmark [--env ID] [--algos gaac,sac,...] [--seeds 0-4] [--protocol budget,paper] ...
 
 Precedence of settings: preset < YAML file (--config) < command-line flags.
 """
@@ -16,7 +17,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import tyro
 from rich.console import Console
@@ -37,7 +38,7 @@ from gaac.config import (
 )
 from gaac.errors import ConfigError, GaacError
 
-COMMANDS = ("run", "eval")
+COMMANDS = ("run", "eval", "benchmark")
 DEFAULT_ENV = "MountainCarContinuous-v0"
 
 
@@ -82,6 +83,93 @@ class EvalArgs:
     """Torch device."""
     quiet: bool = False
     """No progress bars."""
+
+
+@dataclass(frozen=True)
+class BenchmarkArgs:
+    """GAAC against SB3 SAC, TD3, PPO and sb3-contrib TRPO at equal env budgets (paper Table II)."""
+
+    env: str = DEFAULT_ENV
+    """Gymnasium environment id."""
+    preset: str | None = None
+    """GAAC preset; default: the env's paper preset, else generic."""
+    algos: str = "gaac,sac,td3,ppo,trpo"
+    """Comma-separated algorithms: gaac, sac, td3, ppo, trpo."""
+    seeds: str = "0-4"
+    """Seeds: a range '0-4' or a list '0,2,5'."""
+    protocol: str = "budget,paper"
+    """Comma-separated protocols: 'budget' (train GAAC's steps, freeze, evaluate) and/or 'paper' (100-episode learning curve)."""
+    hp: str = "default,zoo"
+    """Comma-separated baseline hyper-parameter sets: 'default' (library) and/or 'zoo' (tuned)."""
+    eval_episodes: int = 100
+    """Fresh evaluation episodes per acting mode (budget protocol)."""
+    total_episodes: int = 100
+    """Length of the paper protocol's learning curve, in episodes."""
+    out: Path = Path("runs/benchmark")
+    """Folder of the job results (cached: a rerun reuses finished jobs) and the tables."""
+    workers: int | None = None
+    """Parallel worker processes (default: one per core)."""
+    backend: Literal["local", "ray"] = "local"
+    """Where jobs run: local worker processes or a Ray cluster."""
+    address: str | None = None
+    """Ray cluster address (with --backend ray); default: start a local Ray instance."""
+    quiet: bool = False
+    """No progress bars."""
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'0-4' -> [0, 1, 2, 3, 4]; '0,2' -> [0, 2]."""
+    try:
+        if "-" in text:
+            a, b = text.split("-")
+            seeds = list(range(int(a), int(b) + 1))
+        else:
+            seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError as exc:
+        raise ConfigError(
+            f"--seeds {text!r} is invalid: use a range '0-4' or a list '0,2,5'"
+        ) from exc
+    if not seeds or min(seeds) < 0:
+        raise ConfigError(f"--seeds {text!r} is invalid: give at least one seed >= 0")
+    return seeds
+
+
+def cmd_benchmark(argv: Sequence[str], console: Console) -> int:
+    from gaac.artifacts import write_json, write_text
+    from gaac.experiments.compare import comparison_table, learning_curves_figure, run_benchmark
+
+    args = tyro.cli(
+        BenchmarkArgs, args=list(argv), prog="gaac benchmark", description=BenchmarkArgs.__doc__
+    )
+    preset = args.preset or preset_for_env(args.env)
+    make_preset(preset, args.env)  # validates the name before any work
+    from gaac.envs import check_env_id
+
+    check_env_id(args.env)
+    split = lambda text: [x.strip() for x in text.split(",") if x.strip()]  # noqa: E731
+    results = run_benchmark(
+        args.env,
+        preset,
+        split(args.algos),
+        parse_seeds(args.seeds),
+        split(args.protocol),
+        split(args.hp),
+        args.out,
+        args.eval_episodes,
+        args.total_episodes,
+        args.workers,
+        args.backend,
+        args.address,
+        progress=not args.quiet,
+    )
+    command = "gaac benchmark " + " ".join(argv)
+    table = comparison_table(results, command)
+    write_text(args.out / "table.md", table + "\n")
+    write_json(args.out / "results.json", results)
+    figures = learning_curves_figure(results, args.out / "learning-curves")
+    console.print(table, soft_wrap=True, markup=False)
+    console.print(f"tables: {args.out / 'table.md'}; figures: {', '.join(map(str, figures))}")
+    return 0
 
 
 def resolve_run_config(argv: Sequence[str]) -> tuple[RunConfig, RunArgs]:
@@ -248,9 +336,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     console = Console()
     if not argv or argv[0] in ("-h", "--help"):
         console.print(
-            "usage: gaac {run,eval} [options]   (gaac COMMAND --help for options)\n"
-            "  run   run GAAC end to end and write a run folder\n"
-            "  eval  re-evaluate the saved policy of a run folder"
+            "usage: gaac {run,eval,benchmark} [options]   (gaac COMMAND --help for options)\n"
+            "  run        run GAAC end to end and write a run folder (or --resume one)\n"
+            "  eval       re-evaluate the saved policy of a run folder\n"
+            "  benchmark  GAAC vs SAC, TD3, PPO, TRPO at equal env budgets"
         )
         return 0 if argv else 2
     command, rest = argv[0], argv[1:]
@@ -260,7 +349,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         return 2
     try:
-        return {"run": cmd_run, "eval": cmd_eval}[command](rest, console)
+        commands = {"run": cmd_run, "eval": cmd_eval, "benchmark": cmd_benchmark}
+        return commands[command](rest, console)
     except GaacError as exc:
         console.print(f"[red]error:[/] {exc}", soft_wrap=True)
         return 2

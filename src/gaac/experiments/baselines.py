@@ -1,0 +1,148 @@
+"""Baselines from stable-baselines3 (SAC, TD3, PPO) and sb3-contrib (TRPO), paper Table II.
+
+Never re-implemented: we build the library's own classes with either the library defaults
+(the paper's setting) or the RL Baselines3 Zoo's tuned values (:mod:`gaac.experiments.zoo`),
+train them, and evaluate the frozen policy with the same seeded episodes as GAAC
+(:func:`gaac.evaluate.evaluate`).
+
+Budget accounting: SAC and TD3 with their defaults (train_freq 1) take exactly the budget's
+env steps.  Settings that collect in chunks -- PPO/TRPO rollouts of ``n_steps * n_envs``, the
+zoo's SAC ``train_freq: 32`` -- finish the chunk that crosses the budget, so they may use up
+to one chunk more (never fewer; the choice that favours the baseline); the table reports the
+steps each really used.  A budget smaller than one rollout shrinks ``n_steps`` to fit it.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from gaac.envs import EnvSpec, make_env
+from gaac.errors import ConfigError
+from gaac.experiments.zoo import zoo_hyperparams
+
+ALGOS = ("sac", "td3", "ppo", "trpo")
+HP_SETS = ("default", "zoo")
+ON_POLICY = ("ppo", "trpo")
+
+
+def algo_class(name: str):
+    if name == "sac":
+        from stable_baselines3 import SAC
+
+        return SAC
+    if name == "td3":
+        from stable_baselines3 import TD3
+
+        return TD3
+    if name == "ppo":
+        from stable_baselines3 import PPO
+
+        return PPO
+    if name == "trpo":
+        from sb3_contrib import TRPO
+
+        return TRPO
+    raise ConfigError(f"unknown baseline {name!r}; accepted: {', '.join(ALGOS)}")
+
+
+def _schedule(value: Any) -> Any:
+    """The zoo's 'lin_X' strings are linear schedules from X to 0."""
+    if isinstance(value, str) and value.startswith("lin_"):
+        start = float(value[4:])
+        return lambda progress: progress * start
+    return value
+
+
+def build(spec: EnvSpec, algo: str, hp: str, seed: int, budget: int):
+    """The SB3 model (and its VecNormalize, if the hyper-parameters ask for one)."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    if hp not in HP_SETS:
+        raise ConfigError(f"unknown hyper-parameter set {hp!r}; accepted: {', '.join(HP_SETS)}")
+    params: dict[str, Any] = dict(zoo_hyperparams(spec.env_id, algo)) if hp == "zoo" else {}
+    n_envs = int(params.pop("n_envs", 1))
+    normalize = params.pop("normalize", False)
+    params.pop("n_timesteps", None)
+    policy = params.pop("policy", "MlpPolicy")
+    noise_type = params.pop("noise_type", None)
+    noise_std = params.pop("noise_std", None)
+    if noise_type is not None:
+        mean, sigma = np.zeros(spec.act_dim), float(noise_std) * np.ones(spec.act_dim)
+        noise_cls = {
+            "normal": NormalActionNoise,
+            "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise,
+        }
+        params["action_noise"] = noise_cls[noise_type](mean, sigma)
+    for key in ("learning_rate", "clip_range"):
+        if key in params:
+            params[key] = _schedule(params[key])
+    if algo in ON_POLICY:
+        n_steps = int(params.get("n_steps", 2048))
+        if n_steps * n_envs > budget:  # a budget below one rollout: shrink the rollout
+            n_steps = max(budget // n_envs, 2)
+            params["n_steps"] = n_steps
+            params["batch_size"] = min(int(params.get("batch_size", 64)), n_steps * n_envs)
+    venv = make_vec_env(
+        lambda: make_env(spec.env_id, spec.max_episode_steps), n_envs=n_envs, seed=seed
+    )
+    if normalize:
+        kw = normalize if isinstance(normalize, dict) else {}
+        venv = VecNormalize(venv, gamma=params.get("gamma", 0.99), **kw)
+    model = algo_class(algo)(policy, venv, seed=seed, verbose=0, device="cpu", **params)
+    return model, (venv if normalize else None)
+
+
+class SB3Actor:
+    """Adapter: an SB3 model as a :class:`gaac.evaluate.Actor` (frozen, batched states)."""
+
+    def __init__(self, model, vecnorm=None) -> None:
+        self.model, self.vecnorm = model, vecnorm
+
+    def act(self, states: torch.Tensor, deterministic: bool, generator=None) -> torch.Tensor:
+        obs = states.cpu().numpy()
+        if self.vecnorm is not None:
+            obs = self.vecnorm.normalize_obs(obs)
+        action, _ = self.model.predict(obs, deterministic=deterministic)
+        return torch.as_tensor(np.asarray(action, np.float32))
+
+
+class EpisodeLog:
+    """SB3 callback: records every finished training episode; can stop after N episodes."""
+
+    def __init__(self, stop_after: int | None = None) -> None:
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        log = self
+
+        class _CB(BaseCallback):
+            def _on_step(self) -> bool:
+                for info in self.locals.get("infos", []):
+                    ep = info.get("episode")
+                    if ep is not None:
+                        log.returns.append(float(ep["r"]))
+                        log.lengths.append(int(ep["l"]))
+                return stop_after is None or len(log.returns) < stop_after
+
+        self.returns: list[float] = []
+        self.lengths: list[int] = []
+        self.callback = _CB()
+
+
+def train(
+    spec: EnvSpec, algo: str, hp: str, seed: int, steps: int, stop_after_episodes: int | None = None
+):
+    """Train for ``steps`` env steps (or until ``stop_after_episodes`` episodes ended)."""
+    model, vecnorm = build(spec, algo, hp, seed, steps)
+    log = EpisodeLog(stop_after_episodes)
+    clock = time.perf_counter()
+    model.learn(total_timesteps=steps, callback=log.callback, progress_bar=False)
+    seconds = time.perf_counter() - clock
+    if vecnorm is not None:
+        vecnorm.training = False
+    return model, vecnorm, log, seconds

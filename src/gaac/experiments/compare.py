@@ -1,0 +1,387 @@
+"""GAAC against SAC, TD3, PPO and TRPO at equal environment budgets (paper Table II, Fig. 7).
+
+Two protocols (SPEC "Evaluation, ablations and comparisons"):
+
+* ``budget``: every algorithm trains on exactly GAAC's env steps for that seed (scaler rollout
+  included), is frozen, and is evaluated on the same fresh seeded episodes as GAAC,
+  stochastic and deterministic.
+* ``paper``: a learning curve over ``total_episodes`` (100) episodes; the episodes after GAAC's
+  budget ``E`` are the evaluation episodes (GAAC: its frozen stochastic policy; the baselines
+  keep learning).
+
+Each (algorithm, hyper-parameter set, env, seed, protocol) is one grid job, cached by that key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gaac.config import apply_overrides, make_preset
+from gaac.errors import ConfigError
+from gaac.experiments.grid import Job, run_grid
+from gaac.experiments.stats import bootstrap_ci, iqm, prob_improvement
+
+PROTOCOLS = ("budget", "paper")
+
+
+def run_or_resume(cfg, run_dir: Path):
+    """The pipeline in ``run_dir``: resumed if a run was started there, else a new run."""
+    from gaac.pipeline import run
+
+    if (run_dir / "manifest.json").exists():
+        return run(None, out_dir=run_dir, progress=False, resume=True)
+    return run(cfg, out_dir=run_dir, progress=False)
+
+
+def gaac_config(preset: str, env_id: str, seed: int, overrides: dict[str, Any] | None = None):
+    cfg = make_preset(preset, env_id)
+    return apply_overrides(cfg, {**(overrides or {}), "seed": seed})
+
+
+def gaac_job(
+    job_dir: Path,
+    preset: str,
+    env_id: str,
+    seed: int,
+    protocol: str,
+    eval_episodes: int,
+    total_episodes: int = 100,
+    overrides: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Grid job: GAAC under one protocol."""
+    cfg = gaac_config(preset, env_id, seed, overrides)
+    budget_episodes = cfg.collect.episodes
+    if protocol == "paper":
+        n = max(total_episodes - budget_episodes, 1)
+        cfg = dataclasses.replace(
+            cfg, evaluation=dataclasses.replace(cfg.evaluation, episodes=n, modes=("stochastic",))
+        )
+    else:
+        cfg = dataclasses.replace(
+            cfg, evaluation=dataclasses.replace(cfg.evaluation, episodes=eval_episodes)
+        )
+    res = run_or_resume(cfg, Path(job_dir) / "run")
+    train_s = sum(res.timings.get(k, 0.0) for k in ("scaler", "stage1", "stage2", "stage3"))
+    out = {
+        "algo": "gaac",
+        "hp": preset,
+        "env_id": env_id,
+        "seed": seed,
+        "protocol": protocol,
+        "env_steps": res.env_steps,
+        "budget_episodes": budget_episodes,
+        "train_seconds": train_s,
+        "steps_per_second": res.env_steps / max(train_s, 1e-9),
+        "evaluation": {m: e.summary() for m, e in res.evaluation.items()},
+    }
+    training = res.stage1.returns.ravel().tolist()  # round-major: the order they were run in
+    if protocol == "paper":
+        online = res.evaluation["stochastic"].returns.tolist()
+        out["curve"] = training + online
+        out["evaluation"] = {"online": _summary(np.asarray(online), res.evaluation["stochastic"])}
+    else:
+        out["curve"] = training
+    return out
+
+
+def baseline_job(
+    job_dir: Path,
+    env_id: str,
+    algo: str,
+    hp: str,
+    seed: int,
+    protocol: str,
+    budget_steps: int,
+    budget_episodes: int,
+    eval_episodes: int,
+    total_episodes: int = 100,
+    max_episode_steps: int | None = None,
+) -> dict[str, Any]:
+    """Grid job: one SB3 baseline under one protocol (GAAC's time limit, if its preset sets one)."""
+    from gaac.envs import check_env_id
+    from gaac.evaluate import evaluate
+    from gaac.experiments.baselines import SB3Actor, train
+
+    spec = check_env_id(env_id, max_episode_steps)
+    out: dict[str, Any] = {
+        "algo": algo,
+        "hp": hp,
+        "env_id": env_id,
+        "seed": seed,
+        "protocol": protocol,
+        "budget_episodes": budget_episodes,
+    }
+    if protocol == "budget":
+        model, vecnorm, log, secs = train(spec, algo, hp, seed, budget_steps)
+        actor = SB3Actor(model, vecnorm)
+        out["evaluation"] = {
+            mode: evaluate(
+                actor, spec, eval_episodes, seed, deterministic=(mode == "deterministic")
+            ).summary()
+            for mode in ("stochastic", "deterministic")
+        }
+    else:
+        cap = total_episodes * spec.max_episode_steps
+        model, vecnorm, log, secs = train(
+            spec, algo, hp, seed, cap, stop_after_episodes=total_episodes
+        )
+        online = np.asarray(log.returns[budget_episodes:total_episodes])
+        out["evaluation"] = {
+            "online": _summary(
+                online,
+                None,
+                spec.has_success,
+                log.lengths[budget_episodes:total_episodes],
+                spec.max_episode_steps,
+            )
+        }
+    out.update(
+        env_steps=int(model.num_timesteps),
+        train_seconds=secs,
+        steps_per_second=model.num_timesteps / max(secs, 1e-9),
+        curve=log.returns,
+    )
+    return out
+
+
+def _summary(
+    returns: np.ndarray,
+    like=None,
+    has_success: bool = False,
+    lengths=None,
+    limit: int | None = None,
+) -> dict[str, Any]:
+    if len(returns) == 0:
+        return {
+            "episodes": 0,
+            "mean": float("nan"),
+            "std": float("nan"),
+            "min": float("nan"),
+            "max": float("nan"),
+            "failures": None,
+        }
+    failures = None
+    if like is not None:
+        failures = like.failures
+    elif has_success and lengths is not None:
+        failures = int(sum(1 for n in lengths if n >= limit))  # ran out of time: goal not reached
+    return {
+        "episodes": int(len(returns)),
+        "mean": float(returns.mean()),
+        "std": float(returns.std()),
+        "min": float(returns.min()),
+        "max": float(returns.max()),
+        "failures": failures,
+    }
+
+
+def benchmark_jobs(
+    env_id: str,
+    preset: str,
+    algos: Sequence[str],
+    seeds: Sequence[int],
+    protocols: Sequence[str],
+    hps: Sequence[str],
+    eval_episodes: int,
+    total_episodes: int,
+) -> tuple[list[Job], Any]:
+    """Phase-1 GAAC jobs, and a function making the phase-2 baseline jobs from their results."""
+    from gaac.experiments.baselines import ALGOS, HP_SETS
+
+    bad = [a for a in algos if a != "gaac" and a not in ALGOS]
+    if bad:
+        raise ConfigError(f"unknown algorithms {bad}; accepted: gaac, {', '.join(ALGOS)}")
+    for p in protocols:
+        if p not in PROTOCOLS:
+            raise ConfigError(f"unknown protocol {p!r}; accepted: {', '.join(PROTOCOLS)}")
+    for h in hps:
+        if h not in HP_SETS:
+            raise ConfigError(f"unknown hyper-parameter set {h!r}; accepted: {', '.join(HP_SETS)}")
+    gaac_jobs = [
+        Job(
+            f"{env_id}/{protocol}/gaac-{preset}/seed{s}",
+            "gaac.experiments.compare:gaac_job",
+            {
+                "preset": preset,
+                "env_id": env_id,
+                "seed": s,
+                "protocol": protocol,
+                "eval_episodes": eval_episodes,
+                "total_episodes": total_episodes,
+            },
+        )
+        for protocol in ("budget", *protocols)
+        for s in seeds
+    ]
+    gaac_jobs = list({j.key: j for j in gaac_jobs}.values())  # the budget run is always needed
+
+    limit = make_preset(preset, env_id).collect.max_episode_steps
+
+    def baseline_jobs(results: dict[str, dict[str, Any]]) -> list[Job]:
+        jobs = []
+        for protocol in protocols:
+            for algo in algos:
+                if algo == "gaac":
+                    continue
+                for hp in hps:
+                    for s in seeds:
+                        ref = results[f"{env_id}/budget/gaac-{preset}/seed{s}"]
+                        jobs.append(
+                            Job(
+                                f"{env_id}/{protocol}/{algo}-{hp}/seed{s}",
+                                "gaac.experiments.compare:baseline_job",
+                                {
+                                    "env_id": env_id,
+                                    "algo": algo,
+                                    "hp": hp,
+                                    "seed": s,
+                                    "protocol": protocol,
+                                    "budget_steps": int(ref["env_steps"]),
+                                    "budget_episodes": int(ref["budget_episodes"]),
+                                    "eval_episodes": eval_episodes,
+                                    "total_episodes": total_episodes,
+                                    "max_episode_steps": limit,
+                                },
+                            )
+                        )
+        return jobs
+
+    return gaac_jobs, baseline_jobs
+
+
+def run_benchmark(
+    env_id: str,
+    preset: str,
+    algos: Sequence[str],
+    seeds: Sequence[int],
+    protocols: Sequence[str],
+    hps: Sequence[str],
+    out: Path,
+    eval_episodes: int = 100,
+    total_episodes: int = 100,
+    workers: int | None = None,
+    backend: str = "local",
+    address: str | None = None,
+    progress: bool = True,
+) -> dict[str, dict[str, Any]]:
+    gaac_jobs, make_baselines = benchmark_jobs(
+        env_id, preset, algos, seeds, protocols, hps, eval_episodes, total_episodes
+    )
+    results = run_grid(gaac_jobs, out, workers, backend, address, progress)
+    results.update(run_grid(make_baselines(results), out, workers, backend, address, progress))
+    return results
+
+
+# ------------------------------------------------------------------------- the table
+
+
+def group_results(results: dict[str, dict[str, Any]]) -> dict[tuple, list[dict[str, Any]]]:
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in results.values():
+        groups.setdefault((r["env_id"], r["protocol"], r["algo"], r["hp"]), []).append(r)
+    for rows in groups.values():
+        rows.sort(key=lambda r: r["seed"])
+    return groups
+
+
+def _scores(rows: list[dict[str, Any]], mode: str) -> np.ndarray:
+    return np.array([r["evaluation"][mode]["mean"] for r in rows if mode in r["evaluation"]])
+
+
+def comparison_table(results: dict[str, dict[str, Any]], command: str) -> str:
+    """Markdown like the paper's Table II, plus IQM (bootstrap 95 % CI) and P(GAAC > X)."""
+    groups = group_results(results)
+    lines = [f"Produced by: `{command}`", ""]
+    for env_id in sorted({k[0] for k in groups}):
+        for protocol in PROTOCOLS:
+            keys = [k for k in groups if k[0] == env_id and k[1] == protocol]
+            if not keys:
+                continue
+            modes = ("online",) if protocol == "paper" else ("deterministic", "stochastic")
+            gaac_keys = [k for k in keys if k[2] == "gaac"]
+            lines += [
+                f"## {env_id}, {protocol} protocol",
+                "",
+                "| algorithm | hyper-parameters | seeds | "
+                + " | ".join(f"{m} mean ± std | {m} IQM [95 % CI] | failed ({m})" for m in modes)
+                + " | P(GAAC > it) | env steps | train s | steps/s |",
+                "| --- | --- | --- | "
+                + " | ".join("--- | --- | ---" for _ in modes)
+                + " | --- | --- | --- | --- |",
+            ]
+            ordered = gaac_keys + sorted(set(keys) - set(gaac_keys), key=lambda k: (k[2], k[3]))
+            for key in ordered:
+                rows = groups[key]
+                cells = []
+                for m in modes:
+                    sc = _scores(rows, m)
+                    lo, hi = bootstrap_ci(sc)
+                    fails = [r["evaluation"][m]["failures"] for r in rows if m in r["evaluation"]]
+                    eps = sum(r["evaluation"][m]["episodes"] for r in rows if m in r["evaluation"])
+                    fail_txt = "n/a" if not fails or fails[0] is None else f"{sum(fails)}/{eps}"
+                    cells += [
+                        f"{sc.mean():.2f} ± {sc.std():.2f}",
+                        f"{iqm(sc):.2f} [{lo:.2f}, {hi:.2f}]",
+                        fail_txt,
+                    ]
+                if key[2] == "gaac" or not gaac_keys:
+                    poi = "—"
+                else:
+                    m0 = modes[0]
+                    poi = f"{prob_improvement(_scores(groups[gaac_keys[0]], m0), _scores(rows, m0)):.2f}"
+                steps = np.mean([r["env_steps"] for r in rows])
+                secs = np.mean([r["train_seconds"] for r in rows])
+                sps = np.mean([r["steps_per_second"] for r in rows])
+                lines.append(
+                    f"| {key[2]} | {key[3]} | {len(rows)} | "
+                    + " | ".join(cells)
+                    + f" | {poi} | {steps:.0f} | {secs:.1f} | {sps:.0f} |"
+                )
+            lines.append("")
+    return "\n".join(lines)
+
+
+def learning_curves_figure(results: dict[str, dict[str, Any]], out_base: Path) -> list[Path]:
+    """Fig. 7-style learning curves (paper protocol): mean line, shaded min-max over seeds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = group_results(results)
+    paths = []
+    for env_id in sorted({k[0] for k in groups}):
+        keys = sorted(k for k in groups if k[0] == env_id and k[1] == "paper")
+        if not keys:
+            continue
+        fig, ax = plt.subplots(figsize=(7, 4))
+        styles = ["-", "--", "-.", ":"]
+        for i, key in enumerate(keys):
+            curves = [r["curve"] for r in groups[key]]
+            n = min(len(c) for c in curves)
+            if n == 0:
+                continue
+            arr = np.array([c[:n] for c in curves])
+            x = np.arange(1, n + 1)
+            (line,) = ax.plot(
+                x, arr.mean(0), styles[i % 4], label=f"{key[2]} ({key[3]})", color=f"C{i}", lw=1.5
+            )
+            ax.fill_between(x, arr.min(0), arr.max(0), color=line.get_color(), alpha=0.15)
+        budget = groups[keys[0]][0]["budget_episodes"]
+        ax.axvline(budget + 0.5, color="k", lw=0.8, ls=":")
+        ax.set_xlabel("episode")
+        ax.set_ylabel("episode return")
+        ax.set_title(f"{env_id}: learning curves (GAAC budget {budget} episodes)")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        for ext in ("png", "svg"):
+            path = Path(f"{out_base}-{env_id}.{ext}")
+            fig.savefig(path, dpi=120)
+            paths.append(path)
+        plt.close(fig)
+    return paths

@@ -1,0 +1,185 @@
+"""The experiment grid runner: independent jobs, each with its own folder, resumable.
+
+A :class:`Job` names a function (``"module:function"``) and JSON-ready keyword arguments.
+Each job runs in ``ROOT/KEY/`` and its result (a JSON-ready dict) is written atomically to
+``ROOT/KEY/result.json`` the moment it finishes, by the worker itself; a grid that is
+interrupted and started again skips every job whose result exists.  Jobs run in worker
+processes (default: one per core, one torch thread each) or on a Ray cluster
+(``backend="ray"``, the optional extra ``gaac[ray]``).
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import traceback
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from gaac.artifacts import write_json
+from gaac.errors import ConfigError, GaacError
+
+RESULT = "result.json"
+BACKENDS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class Job:
+    key: str
+    """Unique, path-like name of the job, e.g. 'MountainCarContinuous-v0/gaac/seed0'."""
+    fn: str
+    """'module:function'; called as fn(job_dir=Path, **kwargs) -> dict."""
+    kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        parts = Path(self.key).parts
+        if not parts or Path(self.key).is_absolute() or ".." in parts:
+            raise ConfigError(f"job key {self.key!r} must be a relative path without '..'")
+
+
+class GridError(GaacError):
+    """Some jobs of a grid failed; the others' results are kept."""
+
+
+def result_path(root: Path, job: Job) -> Path:
+    return Path(root) / job.key / RESULT
+
+
+def load_result(root: Path, job: Job) -> dict[str, Any] | None:
+    path = result_path(root, job)
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None  # a damaged result is recomputed, never trusted
+
+
+def execute(job: Job, root: str) -> dict[str, Any]:
+    """Run one job in this process and write its result (the worker-side entry point)."""
+    job_dir = Path(root) / job.key
+    job_dir.mkdir(parents=True, exist_ok=True)
+    module, name = job.fn.split(":")
+    fn = getattr(importlib.import_module(module), name)
+    result = fn(job_dir=job_dir, **job.kwargs)
+    write_json(job_dir / RESULT, result)
+    (job_dir / "error.txt").unlink(missing_ok=True)
+    return result
+
+
+def _safe_execute(job: Job, root: str) -> tuple[str, dict[str, Any] | None, str | None]:
+    try:
+        return job.key, execute(job, root), None
+    except Exception as exc:  # reported per job; the grid goes on
+        text = "".join(traceback.format_exception(exc))
+        job_dir = Path(root) / job.key
+        job_dir.mkdir(parents=True, exist_ok=True)
+        (job_dir / "error.txt").write_text(text)
+        return job.key, None, f"{type(exc).__name__}: {exc}"
+
+
+def _init_worker() -> None:
+    import torch
+
+    torch.set_num_threads(1)  # one core per worker: the pool provides the parallelism
+
+
+def run_grid(
+    jobs: Sequence[Job],
+    root: Path,
+    workers: int | None = None,
+    backend: str = "local",
+    address: str | None = None,
+    progress: bool = True,
+    on_result: Callable[[Job, dict[str, Any]], None] | None = None,
+) -> dict[str, dict[str, Any]]:
+    """Run every job whose result is missing; return key -> result for all jobs.
+
+    Raises :class:`GridError` naming the failed jobs after all the others have finished.
+    """
+    if backend not in BACKENDS:
+        raise ConfigError(f"unknown backend {backend!r}; accepted: {', '.join(BACKENDS)}")
+    keys = [j.key for j in jobs]
+    if len(set(keys)) != len(keys):
+        raise ConfigError("job keys must be unique")
+    root = Path(root)
+    results: dict[str, dict[str, Any]] = {}
+    pending = []
+    for job in jobs:
+        done = load_result(root, job)
+        if done is None:
+            pending.append(job)
+        else:
+            results[job.key] = done
+    errors: dict[str, str] = {}
+    by_key = {j.key: j for j in jobs}
+
+    from gaac.progress import Reporter
+
+    with Reporter(progress).stage("jobs", len(jobs)) as update:
+        update(len(results))
+
+        def collect_one(key: str, result: dict[str, Any] | None, error: str | None) -> None:
+            if error is not None:
+                errors[key] = error
+            else:
+                results[key] = result
+                if not result_path(root, by_key[key]).is_file():  # a remote worker's result
+                    write_json(result_path(root, by_key[key]), result)
+                if on_result is not None:
+                    on_result(by_key[key], result)
+            update(len(results) + len(errors))
+
+        if not pending:
+            pass
+        elif backend == "ray":
+            _run_ray(pending, root, address, workers, collect_one)
+        elif (workers or os.cpu_count() or 1) == 1 or len(pending) == 1:
+            for job in pending:
+                collect_one(*_safe_execute(job, str(root)))
+        else:
+            n = min(workers or os.cpu_count() or 1, len(pending))
+            ctx = get_context("spawn")  # fresh interpreters: no forked torch state
+            with ProcessPoolExecutor(n, mp_context=ctx, initializer=_init_worker) as pool:
+                futures = {pool.submit(_safe_execute, job, str(root)) for job in pending}
+                while futures:
+                    finished, futures = wait(futures, return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        collect_one(*fut.result())
+    if errors:
+        lines = "; ".join(f"{k}: {v}" for k, v in errors.items())
+        raise GridError(f"{len(errors)} of {len(jobs)} jobs failed (see their error.txt): {lines}")
+    return results
+
+
+def _run_ray(pending, root: Path, address, workers, collect_one) -> None:
+    try:
+        import ray
+    except ImportError as exc:
+        raise ConfigError("--backend ray needs the 'ray' package: pip install 'gaac[ray]'") from exc
+    started = False
+    if not ray.is_initialized():
+        kwargs: dict[str, Any] = {"address": address} if address else {"num_cpus": workers}
+        ray.init(**kwargs, include_dashboard=False, log_to_driver=False)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1)(_ray_task)
+        refs = {remote.remote(job, str(root.resolve())): job.key for job in pending}
+        while refs:
+            ready, _ = ray.wait(list(refs), num_returns=1)
+            for ref in ready:
+                refs.pop(ref)
+                collect_one(*ray.get(ref))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _ray_task(job: Job, root: str):
+    _init_worker()
+    return _safe_execute(job, root)

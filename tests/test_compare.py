@@ -1,0 +1,96 @@
+"""The baseline comparison on a tiny budget: every algorithm, both protocols, cached reruns."""
+
+import json
+
+import pytest
+
+from gaac.cli import main
+from gaac.errors import ConfigError
+from gaac.experiments.zoo import zoo_hyperparams
+
+ALGOS = ["gaac", "sac", "td3", "ppo", "trpo"]
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "b"
+    argv = [
+        "benchmark",
+        "--preset",
+        "smoke",
+        "--seeds",
+        "0",
+        "--algos",
+        ",".join(ALGOS),
+        "--protocol",
+        "budget,paper",
+        "--hp",
+        "default,zoo",
+        "--eval-episodes",
+        "2",
+        "--total-episodes",
+        "6",
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
+    assert main(argv) == 0
+    return out, argv
+
+
+def test_every_algorithm_and_protocol_has_a_cached_result(bench):
+    out, _ = bench
+    env = "MountainCarContinuous-v0"
+    gaac = json.loads((out / env / "budget" / "gaac-smoke" / "seed0" / "result.json").read_text())
+    for protocol in ("budget", "paper"):
+        for algo in ALGOS[1:]:
+            for hp in ("default", "zoo"):
+                r = json.loads(
+                    (out / env / protocol / f"{algo}-{hp}" / "seed0" / "result.json").read_text()
+                )
+                assert (r["algo"], r["hp"], r["protocol"]) == (algo, hp, protocol)
+                if protocol == "budget":
+                    assert set(r["evaluation"]) == {"stochastic", "deterministic"}
+                    assert r["evaluation"]["deterministic"]["episodes"] == 2
+                    if algo in ("sac", "td3") and hp == "default":  # step-wise: exactly
+                        assert r["env_steps"] == gaac["env_steps"]
+                    else:
+                        assert r["env_steps"] >= gaac["env_steps"]
+                else:
+                    assert len(r["curve"]) == 6
+                    assert r["evaluation"]["online"]["episodes"] == 6 - gaac["budget_episodes"]
+
+
+def test_table_and_figure_are_written(bench):
+    out, _ = bench
+    table = (out / "table.md").read_text()
+    assert "## MountainCarContinuous-v0, budget protocol" in table
+    assert "## MountainCarContinuous-v0, paper protocol" in table
+    for algo in ALGOS:
+        assert f"| {algo} |" in table
+    assert "IQM" in table and "P(GAAC > it)" in table and "Produced by: `gaac benchmark" in table
+    assert (out / "learning-curves-MountainCarContinuous-v0.png").stat().st_size > 1000
+    assert (out / "learning-curves-MountainCarContinuous-v0.svg").exists()
+
+
+def test_second_run_reuses_the_cache(bench):
+    out, argv = bench
+    results = sorted(out.rglob("result.json"))
+    stamps = {p: p.stat().st_mtime_ns for p in results}
+    assert main(argv) == 0
+    assert {p: p.stat().st_mtime_ns for p in sorted(out.rglob("result.json"))} == stamps
+
+
+def test_zoo_table_covers_both_envs_and_refuses_others():
+    assert zoo_hyperparams("Swimmer-v5", "trpo")["gamma"] == 0.9999
+    assert zoo_hyperparams("MountainCarContinuous-v0", "sac")["use_sde"] is True
+    with pytest.raises(ConfigError, match="no zoo hyper-parameters"):
+        zoo_hyperparams("Pendulum-v1", "sac")
+
+
+def test_bad_benchmark_values_are_refused(capsys, tmp_path):
+    assert main(["benchmark", "--algos", "gaac,dqn", "--out", str(tmp_path)]) == 2
+    assert "unknown algorithms ['dqn']" in capsys.readouterr().out.replace("\n", "")
+    assert main(["benchmark", "--seeds", "a-b", "--out", str(tmp_path)]) == 2
