@@ -20,6 +20,7 @@ EXPECTED_FILES = [
     "stage1_critic.safetensors",
     "pfm.safetensors",
     "stage2_w2.safetensors",
+    "selection.safetensors",
     "policy.safetensors",
     "evaluation.json",
     "summary.json",
@@ -54,7 +55,8 @@ def test_cli_run_writes_the_run_folder(cli_run):
 
 
 def test_run_folder_datasets_are_consistent(cli_run):
-    d_o, extra = Transitions.load(cli_run / "stage1_dataset.safetensors")
+    d_o, _ = Transitions.load(cli_run / "stage1_dataset.safetensors")
+    extra = {"beo_mask": load_arrays(cli_run / "selection.safetensors")["d1_mask"]}
     w2, extra2 = Transitions.load(cli_run / "stage2_w2.safetensors")
     beo = extra["beo_mask"].astype(bool)
     assert len(w2) == beo.sum()

@@ -19,6 +19,7 @@ DETERMINISTIC = [
     "stage1_actor.safetensors",
     "stage1_critic.safetensors",
     "stage1_episodes.safetensors",
+    "selection.safetensors",
     "pfm.safetensors",
     "stage2_w2.safetensors",
     "stage2_metrics.json",

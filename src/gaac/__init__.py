@@ -24,11 +24,11 @@ from gaac.config import (  # noqa: E402
 from gaac.errors import ArtifactError, ConfigError, GaacError, NumericalError  # noqa: E402
 
 
-def run(config=None, out_dir=None, progress=True, tensorboard=False, resume=False):
+def run(config=None, out_dir=None, **kwargs):
     """Run the whole GAAC pipeline (or resume one); see :func:`gaac.pipeline.run`."""
     from gaac.pipeline import run as _run
 
-    return _run(config, out_dir=out_dir, progress=progress, tensorboard=tensorboard, resume=resume)
+    return _run(config, out_dir=out_dir, **kwargs)
 
 
 __all__ = [

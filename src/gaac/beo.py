@@ -47,3 +47,39 @@ def best_episode_only(data: Transitions) -> BestEpisodes:
         returns=np.array([best[r][0] for r in rounds]),
         successes=np.array([best[r][2] for r in rounds], bool),
     )
+
+
+def select_episodes(data: Transitions, cfg) -> BestEpisodes:
+    """D_o -> D_1 by ``cfg.mode`` (:class:`gaac.config.SelectConfig`); 'per-round' is the paper's BEO.
+
+    'successful' keeps every episode that terminated (reached the goal) from any round; a round
+    with no success contributes its best episode, as BEO would.  'top-k' keeps the k
+    highest-return episodes across all rounds.
+    """
+    if cfg.mode == "per-round":
+        return best_episode_only(data)
+    summaries = data.episodes()
+    if cfg.mode == "successful":
+        best = best_episode_only(data)
+        succeeded = {s.round for s in summaries if s.terminated}
+        chosen = [s for s in summaries if s.terminated]
+        chosen += [
+            s
+            for s in summaries
+            if s.round not in succeeded
+            and (s.round, s.episode)
+            in set(zip(best.rounds.tolist(), best.episodes.tolist(), strict=True))
+        ]
+    else:
+        chosen = sorted(summaries, key=lambda s: -s.ret)[: cfg.top_k]
+    chosen.sort(key=lambda s: (s.round, s.episode))
+    rounds = np.array([s.round for s in chosen], np.int64)
+    episodes = np.array([s.episode for s in chosen], np.int64)
+    width = int(data.episode.max(initial=0)) + 1
+    return BestEpisodes(
+        mask=np.isin(data.round * width + data.episode, rounds * width + episodes),
+        rounds=rounds,
+        episodes=episodes,
+        returns=np.array([s.ret for s in chosen]),
+        successes=np.array([s.terminated for s in chosen], bool),
+    )

@@ -31,6 +31,7 @@ from gaac.config import (
     FitnessConfig,
     GAConfig,
     RunConfig,
+    SelectConfig,
     apply_overrides,
     load_yaml,
     make_preset,
@@ -65,6 +66,7 @@ class RunArgs:
     resume: Path | None = None
     """Continue the run in this folder from its last complete stage, with its saved config."""
     collect: CollectConfig = field(default_factory=CollectConfig)
+    select: SelectConfig = field(default_factory=SelectConfig)
     fitness: FitnessConfig = field(default_factory=FitnessConfig)
     ga: GAConfig = field(default_factory=GAConfig)
     distill: DistillConfig = field(default_factory=DistillConfig)
@@ -190,6 +192,7 @@ def resolve_run_config(argv: Sequence[str]) -> tuple[RunConfig, RunArgs]:
         seed=base.seed,
         device=base.device,
         collect=base.collect,
+        select=base.select,
         fitness=base.fitness,
         ga=base.ga,
         distill=base.distill,
@@ -208,6 +211,7 @@ def resolve_run_config(argv: Sequence[str]) -> tuple[RunConfig, RunArgs]:
         device=args.device,
         preset=preset,
         collect=args.collect,
+        select=args.select,
         fitness=args.fitness,
         ga=args.ga,
         distill=args.distill,

@@ -79,6 +79,26 @@ class CollectConfig:
 
 
 @dataclass(frozen=True)
+class SelectConfig:
+    """Which stage-1 episodes become D_1 (paper Sec. III-A: BEO, the best of each round)."""
+
+    mode: Literal["per-round", "successful", "top-k"] = "per-round"
+    """'per-round': BEO, the best episode of every round (paper); 'successful': every episode
+    that reached the task's goal, from any round (falls back to per-round where none did);
+    'top-k': the k highest-return episodes across rounds."""
+    top_k: int = 10
+    """k of mode 'top-k'."""
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("per-round", "successful", "top-k"):
+            raise ConfigError(
+                f"SelectConfig.mode={self.mode!r} is invalid: accepted 'per-round', "
+                "'successful', 'top-k'"
+            )
+        _positive(self, "top_k")
+
+
+@dataclass(frozen=True)
 class FitnessConfig:
     """Stage 2 parameter-fitness model rho(s, theta) -> delta (paper Sec. III-B)."""
 
@@ -92,11 +112,33 @@ class FitnessConfig:
     """Largest number of epochs the cross-validation considers."""
     batch_size: int = 256
     """Minibatch size of PFM training."""
+    target: Literal["td", "return"] = "td"
+    """What rho predicts: 'td' the one-step TD error delta (paper); 'return' the Monte-Carlo
+    return-to-go of the step's episode, discounted by target_gamma (credit over the episode)."""
+    target_gamma: float = 1.0
+    """Discount of the 'return' target (1.0: the undiscounted remaining score)."""
+    data: Literal["selected", "all"] = "selected"
+    """PFM training data: 'selected' D_1 (paper) or 'all' of D_o (failures too, so the model
+    sees where success stops)."""
+    standardise_target: bool = False
+    """Fit on z-scored targets (predictions are mapped back to target units)."""
 
     def __post_init__(self) -> None:
         for name in ("lr", "max_epochs", "batch_size"):
             _positive(self, name)
         _sizes(self, "hidden")
+        if self.target not in ("td", "return"):
+            raise ConfigError(
+                f"FitnessConfig.target={self.target!r} is invalid: accepted 'td', 'return'"
+            )
+        if self.data not in ("selected", "all"):
+            raise ConfigError(
+                f"FitnessConfig.data={self.data!r} is invalid: accepted 'selected', 'all'"
+            )
+        if not 0.0 < self.target_gamma <= 1.0:
+            raise ConfigError(
+                f"FitnessConfig.target_gamma={self.target_gamma!r} is invalid: it must be in (0, 1]"
+            )
         if self.folds < 2:
             raise ConfigError(f"FitnessConfig.folds={self.folds!r} is invalid: it must be >= 2")
 
@@ -123,8 +165,22 @@ class GAConfig:
     """Standard deviation of the Gaussian half of the initial population."""
     mutation: Literal["box", "literal"] = "box"
     """Mutation draw: 'box' uniform inside B per element (SPEC); 'literal' uniform in [0, 1]."""
+    enabled: bool = True
+    """Run the GA; False gives the AC+BEO ablation (stage 3 trained on W_1)."""
+    box: Literal["global", "local"] = "global"
+    """Neighbourhood B: 'global' [theta_min, theta_max] of W_1 (paper); 'local' theta +- local_radius
+    per sample, inside the global box."""
+    local_radius: float = 0.25
+    """Half-width of the 'local' box, in units of theta."""
+    temperature: float | None = None
+    """None: softmax over raw fitness (paper); T: softmax over per-sample z-scored fitness / T."""
 
     def __post_init__(self) -> None:
+        if self.box not in ("global", "local"):
+            raise ConfigError(f"GAConfig.box={self.box!r} is invalid: accepted 'global', 'local'")
+        _positive(self, "local_radius")
+        if self.temperature is not None:
+            _positive(self, "temperature")
         if not 0.0 < self.eta <= 1.0:
             raise ConfigError(f"GAConfig.eta={self.eta!r} is invalid: it must be in (0, 1]")
         for name in ("population", "parents", "generations", "grid_step", "gauss_std"):
@@ -174,15 +230,22 @@ class EvalConfig:
 
     episodes: int = 100
     """Fresh evaluation episodes per acting mode (seeds never used in training)."""
-    modes: tuple[Literal["stochastic", "deterministic"], ...] = ("stochastic", "deterministic")
-    """Acting modes: 'stochastic' samples a ~ N(mu, sigma), 'deterministic' uses a = mu."""
+    modes: tuple[Literal["stochastic", "deterministic", "shrunk"], ...] = (
+        "stochastic",
+        "deterministic",
+    )
+    """Acting modes: 'stochastic' a ~ N(mu, sigma); 'deterministic' a = mu; 'shrunk' a ~ N(mu, shrink * sigma)."""
+    shrink: float = 0.25
+    """Factor on sigma of the 'shrunk' acting mode."""
 
     def __post_init__(self) -> None:
         _positive(self, "episodes")
-        bad = [m for m in self.modes if m not in ("stochastic", "deterministic")]
+        _positive(self, "shrink")
+        accepted = ("stochastic", "deterministic", "shrunk")
+        bad = [m for m in self.modes if m not in accepted]
         if bad or not self.modes:
             raise ConfigError(
-                f"EvalConfig.modes={self.modes!r} is invalid: accepted 'stochastic', 'deterministic'"
+                f"EvalConfig.modes={self.modes!r} is invalid: accepted {', '.join(map(repr, accepted))}"
             )
 
 
@@ -199,6 +262,7 @@ class RunConfig:
     preset: str = "mcc-paper"
     """Name of the preset this config started from (recorded in the run folder)."""
     collect: CollectConfig = field(default_factory=CollectConfig)
+    select: SelectConfig = field(default_factory=SelectConfig)
     fitness: FitnessConfig = field(default_factory=FitnessConfig)
     ga: GAConfig = field(default_factory=GAConfig)
     distill: DistillConfig = field(default_factory=DistillConfig)

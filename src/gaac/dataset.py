@@ -94,6 +94,22 @@ class Transitions:
             )
         return out
 
+    def returns_to_go(self, gamma: float = 1.0) -> np.ndarray:
+        """[n] G_t = sum_k gamma^k r_{t+k} to the end of each step's episode (rows in time order)."""
+        out = np.zeros(len(self), np.float64)
+        keys = self.episode_keys()
+        for key in np.unique(keys):  # one vectorised pass per episode
+            rows = np.nonzero(keys == key)[0]
+            rows = rows[np.argsort(self.step[rows])]
+            r = self.reward[rows].astype(np.float64)
+            if gamma == 1.0:
+                out[rows] = np.cumsum(r[::-1])[::-1]
+            else:
+                k = np.arange(len(r))
+                scaled = np.cumsum((r * gamma**k)[::-1])[::-1]
+                out[rows] = scaled / gamma**k
+        return out.astype(np.float32)
+
     def arrays(self) -> dict[str, np.ndarray]:
         return {
             f.name: np.ascontiguousarray(getattr(self, f.name)) for f in dataclasses.fields(self)

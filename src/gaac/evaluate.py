@@ -24,6 +24,24 @@ class Actor(Protocol):
     ) -> torch.Tensor: ...
 
 
+class SigmaScaled:
+    """A Gaussian policy acting with sigma multiplied by ``factor`` (the 'shrunk' mode)."""
+
+    def __init__(self, policy, factor: float) -> None:
+        self.policy, self.factor = policy, factor
+
+    @torch.no_grad()
+    def act(
+        self, states: torch.Tensor, deterministic: bool, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        mu, sigma = self.policy(states)
+        if deterministic:
+            a = mu
+        else:
+            a = mu + self.factor * sigma * torch.randn(mu.shape, generator=generator).to(mu.device)
+        return torch.maximum(torch.minimum(a, self.policy.act_high), self.policy.act_low)
+
+
 @dataclass(frozen=True)
 class EvalResult:
     mode: str

@@ -50,10 +50,12 @@ class FitnessModel(nn.Module):
         )
         self.register_buffer("x_mean", torch.zeros(obs_dim + theta_dim))
         self.register_buffer("x_std", torch.ones(obs_dim + theta_dim))
+        self.register_buffer("y_mean", torch.zeros(1))  # 1-D: safetensors stores no 0-D
+        self.register_buffer("y_std", torch.ones(1))
 
     def forward(self, states: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
         x = (torch.cat([states, theta], dim=-1) - self.x_mean) / self.x_std
-        return self.net(x[None])[0, :, 0]
+        return self.net(x[None])[0, :, 0] * self.y_std + self.y_mean
 
 
 @dataclass(frozen=True)
@@ -96,14 +98,22 @@ def fit_fitness(
     seed: int,
     device: str = "cpu",
     on_epoch: Callable[[int], None] | None = None,
+    target: np.ndarray | None = None,
 ) -> FitnessResult:
-    """Fit rho on ``data`` (D_1): grouped k-fold CV for the epoch count, then the refit."""
+    """Fit rho on ``data`` (D_1): grouped k-fold CV for the epoch count, then the refit.
+
+    ``target`` replaces the TD error delta as what rho predicts (e.g. returns-to-go);
+    ``cfg.standardise_target`` fits on z-scores.  CV MSE and R^2 are reported in target units.
+    """
     dev = torch.device(device)
     n_groups = len(np.unique(data.episode_keys()))
     k = min(cfg.folds, n_groups)
     x = np.concatenate([data.obs, data.theta], axis=1)
-    y = data.delta.astype(np.float32)
+    y = (data.delta if target is None else target).astype(np.float32)
     n = len(y)
+    y_mean, y_std = (
+        (float(y.mean()), float(y.std()) or 1.0) if cfg.standardise_target else (0.0, 1.0)
+    )
     x_mean = x.mean(0)
     x_std = np.where(x.std(0) < 1e-6, 1.0, x.std(0))
 
@@ -121,7 +131,7 @@ def fit_fitness(
     net = BatchedMLP(members, [x.shape[1], *cfg.hidden, 1], gens).to(dev)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     xs = torch.as_tensor((x - x_mean) / x_std, dtype=torch.float32, device=dev)
-    ys = torch.as_tensor(y, device=dev)
+    ys = torch.as_tensor((y - y_mean) / y_std, dtype=torch.float32, device=dev)
     tm = torch.as_tensor(train_mask, device=dev)
     vm = torch.as_tensor(val_mask, device=dev)
     order_rng = torch.Generator().manual_seed(derive_seed(seed, STAGE, 2))
@@ -154,6 +164,8 @@ def fit_fitness(
         if on_epoch is not None:
             on_epoch(epoch + 1)
 
+    val_sse = val_sse * y_std**2  # back to target units
+    train_curve = train_curve * y_std**2
     if k:
         counts = val_mask.sum(1)
         val_curve = val_sse / counts
@@ -176,6 +188,8 @@ def fit_fitness(
             p.copy_(snapshots[best][name].cpu())
         model.x_mean.copy_(torch.as_tensor(x_mean, dtype=torch.float32))
         model.x_std.copy_(torch.as_tensor(x_std, dtype=torch.float32))
+        model.y_mean.fill_(y_mean)
+        model.y_std.fill_(y_std)
     return FitnessResult(
         model=model.to(dev).eval(),
         epochs=best + 1,

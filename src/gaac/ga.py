@@ -41,17 +41,27 @@ def grid_levels(
     return ell, span / ell
 
 
+def _per_sample(x: torch.Tensor) -> torch.Tensor:
+    """A box bound of shape [D] (one box) or [P, D] (one per sample) -> broadcastable to [P, J, D]."""
+    return x if x.dim() == 1 else x[:, None, :]
+
+
 def initial_population(
     theta: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor, cfg: GAConfig, gen: torch.Generator
 ) -> torch.Tensor:
-    """[P, D] -> [P, J, D]: J/2 grid points theta_min + k eps, J/2 from N(theta, std^2) clipped to B."""
+    """[P, D] -> [P, J, D]: J/2 grid points theta_min + k eps, J/2 from N(theta, std^2) clipped to B.
+
+    ``lo``/``hi`` are [D] (the global box) or [P, D] (a box per sample).
+    """
     P, D = theta.shape
     half = cfg.population // 2
     ell, eps = grid_levels(lo, hi, cfg.grid_step)
-    k = torch.floor(_rand((P, half, D), gen, theta) * (ell + 1)).clamp(max=ell)
-    grid = clip_box(lo + k * eps, lo, hi)  # lo + ell*eps may overshoot hi by round-off
+    ell, eps, lo_b, hi_b = (_per_sample(x) for x in (ell, eps, lo, hi))
+    k = torch.floor(_rand((P, half, D), gen, theta) * (ell + 1))
+    k = torch.minimum(k, ell.expand_as(k))
+    grid = clip_box(lo_b + k * eps, lo_b, hi_b)  # lo + ell*eps may overshoot hi by round-off
     gauss = theta[:, None, :] + cfg.gauss_std * _randn((P, cfg.population - half, D), gen, theta)
-    return torch.cat([grid, clip_box(gauss, lo, hi)], dim=1)
+    return torch.cat([grid, clip_box(gauss, lo_b, hi_b)], dim=1)
 
 
 def clip_box(x: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
@@ -76,6 +86,18 @@ def selection_probs(fitness: torch.Tensor) -> torch.Tensor:
     total = e.sum(-1, keepdim=True)
     uniform = torch.full_like(e, 1.0 / e.shape[-1])
     return torch.where(total > 0, e / total.clamp_min(torch.finfo(e.dtype).tiny), uniform)
+
+
+def tempered(fitness: torch.Tensor, temperature: float) -> torch.Tensor:
+    """Per-sample z-scored fitness / T: a softmax whose sharpness does not depend on units."""
+    f = clean_fitness(fitness)
+    finite = torch.isfinite(f)
+    zero = torch.zeros_like(f)
+    count = finite.sum(-1, keepdim=True).clamp_min(1)
+    mean = torch.where(finite, f, zero).sum(-1, keepdim=True) / count
+    var = torch.where(finite, (f - mean) ** 2, zero).sum(-1, keepdim=True) / count
+    z = (f - mean) / var.sqrt().clamp_min(1e-12)
+    return torch.where(finite, z / temperature, f)
 
 
 def select_parents(p: torch.Tensor, n_parents: int) -> torch.Tensor:
@@ -161,7 +183,7 @@ def breed(
     Pure: row r of the result depends only on row r of the inputs.
     """
     D = pop.shape[-1]
-    p = selection_probs(fit)
+    p = selection_probs(fit if cfg.temperature is None else tempered(fit, cfg.temperature))
     parents = select_parents(p, cfg.parents)
     partners = torch.gather(parents, 1, draws.pairing)
     par_i = torch.gather(pop, 1, parents[..., None].expand(-1, -1, D))
@@ -198,7 +220,8 @@ def evolve(
     gen: torch.Generator,
     on_generation: Callable[[int, int], None] | None = None,
 ) -> GAResult:
-    """Optimise every row of ``theta`` ([P, D], states [P, S]) inside the box ``B = [lo, hi]``.
+    """Optimise every row of ``theta`` ([P, D], states [P, S]) inside the box ``B = [lo, hi]``
+    (``lo``/``hi`` of shape [D], or [P, D] for a box per sample).
 
     Per generation and active sample: softmax selection, the L fittest as parents paired by a
     derangement, crossover and mutation; the L children replace the parents; the best
@@ -236,7 +259,8 @@ def evolve(
                 u_mut=_rand((rows, L, D), gen, theta),
                 genes=_rand((rows, L, D), gen, theta),
             )
-            parents, child = breed(a_pop, a_fit, draws, lo, hi, cfg)
+            a_lo, a_hi = (lo, hi) if lo.dim() == 1 else (lo[idx][:, None, :], hi[idx][:, None, :])
+            parents, child = breed(a_pop, a_fit, draws, a_lo, a_hi, cfg)
             child_fit = score(a_states, child)
 
             new_pop = a_pop.scatter(1, parents[..., None].expand(-1, -1, D), child)

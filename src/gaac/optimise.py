@@ -58,12 +58,20 @@ def optimise_dataset(
     device: str = "cpu",
     on_generation: Callable[[int, int], None] | None = None,
 ) -> Stage2Result:
+    """W_1 -> W_2; with ``cfg.enabled`` False, W_2 = W_1 (the AC+BEO ablation)."""
     dev = torch.device(device)
-    selected = choose_subset(len(d1), cfg.eta, seed)
     lo_np, hi_np = d1.theta.min(0), d1.theta.max(0)
+    if not cfg.enabled:
+        none = np.zeros(len(d1), bool)
+        empty = np.zeros(0, np.float32)
+        return Stage2Result(d1, none, none, np.zeros(0, np.int64), empty, empty, lo_np, hi_np, [])
+    selected = choose_subset(len(d1), cfg.eta, seed)
     states = torch.as_tensor(d1.obs[selected], device=dev)
     theta = torch.as_tensor(d1.theta[selected], device=dev)
     lo, hi = torch.as_tensor(lo_np, device=dev), torch.as_tensor(hi_np, device=dev)
+    if cfg.box == "local":  # theta +- r, inside the global box
+        lo = torch.maximum(theta - cfg.local_radius, lo)
+        hi = torch.minimum(theta + cfg.local_radius, hi)
     gen = torch.Generator().manual_seed(derive_seed(seed, STAGE, 11))
     model = model.to(dev).eval()
     res: GAResult = evolve(states, theta, model, lo, hi, cfg, gen, on_generation)

@@ -7,6 +7,7 @@ stage's artifacts are written as soon as the stage ends (see :mod:`gaac.runfolde
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import time
@@ -18,13 +19,13 @@ import numpy as np
 import torch
 
 from gaac import runfolder
-from gaac.beo import BestEpisodes, best_episode_only
+from gaac.beo import BestEpisodes, select_episodes
 from gaac.collect import Stage1Result, collect
 from gaac.config import RunConfig
 from gaac.distill import Stage3Result, distill
 from gaac.envs import EnvSpec, StateScaler, check_env_id, fit_scaler
 from gaac.errors import ConfigError
-from gaac.evaluate import EvalResult, evaluate
+from gaac.evaluate import EvalResult, SigmaScaled, evaluate
 from gaac.fitness import FitnessResult, fit_fitness
 from gaac.logs import RunLog
 from gaac.nets import GaussianPolicy
@@ -96,8 +97,13 @@ def run(
     progress: bool = True,
     tensorboard: bool = False,
     resume: bool = False,
+    stage1_from: Path | None = None,
 ) -> RunResult:
     """Run GAAC end to end; write the run folder when ``out_dir`` is given.
+
+    ``stage1_from`` reuses the stage-1 artifacts of another run folder (same env, seed and
+    stage-1 config) instead of collecting again: the ablations and sweeps compare variants
+    on the same stage-1 data.
 
     With ``resume=True`` the run in ``out_dir`` continues from its last complete stage, with
     the configuration saved there (``config`` must then be None).  Every stage draws its
@@ -116,7 +122,14 @@ def run(
     _check_device(config.device)
     if not resume:
         folder = runfolder.RunFolder.create(out_dir, config) if out_dir is not None else None
-    done = folder.stages_done if folder else []
+    source = None
+    if stage1_from is not None and not resume:
+        source, source_cfg = runfolder.RunFolder.open(stage1_from, readonly=True)
+        runfolder.check_same_stage1(source_cfg, config, stage1_from)
+        if folder:
+            folder.adopt_stage1(source)
+            source = None
+    done = folder.stages_done if folder else (["stage1"] if source else [])
     reporter = Reporter(progress)
     log = RunLog(out_dir, tensorboard)
     timings: dict[str, float] = dict(folder.manifest["timings"]) if resume else {}
@@ -124,7 +137,14 @@ def run(
     torch.manual_seed(seed)  # nothing should draw from it; a fixed value all the same
 
     if "stage1" in done:
-        scaler, scaler_steps, stage1, beo = folder.load_stage1(spec)
+        scaler, scaler_steps, stage1, beo = (source or folder).load_stage1(spec, cfg)
+        timings.update(
+            {
+                k: v
+                for k, v in (source or folder).manifest["timings"].items()
+                if k in ("scaler", "stage1")
+            }
+        )
     else:
         clock = time.perf_counter()
         scaler, scaler_steps = fit_scaler(spec, cfg.collect.scaler_steps, seed, cfg.collect.scaler)
@@ -134,12 +154,12 @@ def run(
             stage1 = collect(
                 spec, cfg.collect, scaler, seed, dev, on_episode=_hook(update, "stage1")
             )
-        beo = best_episode_only(stage1.data)
+        beo = select_episodes(stage1.data, cfg.select)
         timings["stage1"] = time.perf_counter() - clock
         if len(beo.rounds) == 0:
             raise runfolder.stage_failure("stage 1", stage1.failed_rounds)
         if folder:
-            folder.save_stage1(scaler, scaler_steps, stage1, beo, timings)
+            folder.save_stage1(scaler, scaler_steps, stage1, timings)
     log.table("stage1_episodes", runfolder.stage1_rows(stage1), "episode_index")
     d1 = stage1.data.select(beo.mask)
 
@@ -148,14 +168,20 @@ def run(
     else:
         clock = time.perf_counter()
         with reporter.stage("stage 2: fitness model", cfg.fitness.max_epochs) as update:
-            fitness = fit_fitness(d1, cfg.fitness, seed, dev, on_epoch=_hook(update, "stage2"))
+            pfm_data = d1 if cfg.fitness.data == "selected" else stage1.data
+            target = None
+            if cfg.fitness.target == "return":
+                target = pfm_data.returns_to_go(cfg.fitness.target_gamma)
+            fitness = fit_fitness(
+                pfm_data, cfg.fitness, seed, dev, on_epoch=_hook(update, "stage2"), target=target
+            )
         with reporter.stage("stage 2: GA", cfg.ga.generations) as update:
             stage2 = optimise_dataset(
                 d1, fitness.model, cfg.ga, seed, dev, on_generation=lambda u, _: update(u)
             )
         timings["stage2"] = time.perf_counter() - clock
         if folder:
-            folder.save_stage2(fitness, stage2, timings)
+            folder.save_stage2(beo, fitness, stage2, timings)
     log.table("pfm_cv", runfolder.pfm_curve_rows(fitness), "epoch")
     log.table("pfm_folds", runfolder.pfm_fold_rows(fitness))
     log.table("ga_generations", stage2.history, "generation")
@@ -232,10 +258,11 @@ def evaluate_policy(
     reporter = reporter or Reporter(False)
     out = {}
     for mode in cfg.evaluation.modes:
+        actor = SigmaScaled(policy, cfg.evaluation.shrink) if mode == "shrunk" else policy
         with reporter.stage(f"evaluation: {mode}", cfg.evaluation.episodes) as bar:
             update = bar if tick is None else (lambda k, bar=bar: (bar(k), tick(k)))
             out[mode] = evaluate(
-                policy,
+                actor,
                 spec,
                 cfg.evaluation.episodes,
                 cfg.seed,
@@ -243,6 +270,7 @@ def evaluate_policy(
                 device=cfg.device,
                 on_episodes=update,
             )
+            out[mode] = dataclasses.replace(out[mode], mode=mode)
     return out
 
 

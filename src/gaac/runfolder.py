@@ -6,9 +6,10 @@ Layout::
     manifest.json          format version, versions, seed, git revision, timings, env steps,
                            stages done and a SHA-256 per artifact
     scaler.safetensors     state scaler (mean, std)
-    stage1_dataset.safetensors   D_o with its BEO mask (D_1 = rows where beo_mask)
+    stage1_dataset.safetensors   D_o
     stage1_actor.safetensors / stage1_critic.safetensors   final weights of every round
     stage1_episodes.safetensors  per-episode returns, lengths, successes, losses
+    selection.safetensors  D_1 = the rows of D_o where d1_mask (BEO or another selection)
     pfm.safetensors        parameter-fitness model
     stage2_w2.safetensors  W_2 with the D' and improved masks, fitness before/after, box B
     stage2_metrics.json    PFM cross-validation and GA history
@@ -81,13 +82,11 @@ class RunFolder:
         self.manifest["timings"] = dict(timings)
         self._flush()
 
-    def save_stage1(self, scaler, scaler_steps: int, stage1, beo, timings) -> None:
+    def save_stage1(self, scaler, scaler_steps: int, stage1, timings) -> None:
         artifacts.save_arrays(
             self.path / "scaler.safetensors", {"mean": scaler.mean, "std": scaler.std}
         )
-        stage1.data.save(
-            self.path / "stage1_dataset.safetensors", {"beo_mask": beo.mask.astype(np.uint8)}
-        )
+        stage1.data.save(self.path / "stage1_dataset.safetensors")
         artifacts.save_arrays(self.path / "stage1_actor.safetensors", stage1.actor_state)
         artifacts.save_arrays(self.path / "stage1_critic.safetensors", stage1.critic_state)
         artifacts.save_arrays(
@@ -109,7 +108,11 @@ class RunFolder:
         self.manifest["failed_rounds"] = {str(k): v for k, v in stage1.failed_rounds.items()}
         self._done("stage1", timings)
 
-    def save_stage2(self, fitness, stage2, timings) -> None:
+    def save_stage2(self, beo, fitness, stage2, timings) -> None:
+        artifacts.save_arrays(
+            self.path / "selection.safetensors",
+            {"d1_mask": beo.mask.astype(np.uint8), "rounds": beo.rounds, "episodes": beo.episodes},
+        )
         artifacts.save_module(self.path / "pfm.safetensors", fitness.model)
         stage2.w2.save(
             self.path / "stage2_w2.safetensors",
@@ -168,14 +171,31 @@ class RunFolder:
     # ---------------------------------------------------------------- resuming
 
     @staticmethod
-    def open(path: Path) -> tuple[RunFolder, RunConfig]:
-        """An existing run folder, for ``--resume``: manifest and config checked."""
+    def open(path: Path, readonly: bool = False) -> tuple[RunFolder, RunConfig]:
+        """An existing run folder, for ``--resume`` (or reading): manifest and config checked."""
         manifest, cfg = load_config(path)
-        for tmp in Path(path).glob(".*.tmp"):  # left by a write that was killed
-            tmp.unlink()
         folder = RunFolder(path, manifest)
-        manifest["resumed"] = int(manifest.get("resumed", 0)) + 1
+        if not readonly:
+            for tmp in Path(path).glob(".*.tmp"):  # left by a write that was killed
+                tmp.unlink()
+            manifest["resumed"] = int(manifest.get("resumed", 0)) + 1
         return folder, cfg
+
+    def adopt_stage1(self, source: RunFolder) -> None:
+        """Copy (checksum-verified) stage-1 artifacts of ``source`` into this new run folder."""
+        import shutil
+
+        if "stage1" not in source.stages_done:
+            raise ArtifactError(f"run folder {str(source.path)!r} has no finished stage 1")
+        for name in STAGE1_FILES:
+            shutil.copyfile(source._file(name), self.path / name)
+            self._register(name)
+        for key in ("env_steps", "scaler_steps", "stage1_steps", "failed_rounds"):
+            if key in source.manifest:
+                self.manifest[key] = source.manifest[key]
+        self.manifest["stage1_from"] = str(source.path)
+        timings = {k: v for k, v in source.manifest["timings"].items() if k in ("scaler", "stage1")}
+        self._done("stage1", timings)
 
     @property
     def stages_done(self) -> list[str]:
@@ -184,8 +204,8 @@ class RunFolder:
     def _file(self, name: str) -> Path:
         return artifacts.verify(self.path, name, self.manifest)
 
-    def load_stage1(self, spec):
-        from gaac.beo import best_episode_only
+    def load_stage1(self, spec, cfg: RunConfig):
+        from gaac.beo import select_episodes
         from gaac.collect import Stage1Result
         from gaac.dataset import Transitions
         from gaac.envs import StateScaler
@@ -194,7 +214,7 @@ class RunFolder:
         scaler = StateScaler(
             _array(sc, "mean", (spec.obs_dim,)), _array(sc, "std", (spec.obs_dim,))
         )
-        data, extra = Transitions.load(self._file("stage1_dataset.safetensors"))
+        data, _ = Transitions.load(self._file("stage1_dataset.safetensors"))
         if data.obs.shape[1] != spec.obs_dim or data.action.shape[1] != spec.act_dim:
             raise ArtifactError(
                 f"{str(self.path)!r}: the saved dataset does not fit environment {spec.env_id!r}"
@@ -214,10 +234,7 @@ class RunFolder:
             actor_state=artifacts.load_arrays(self._file("stage1_actor.safetensors")),
             critic_state=artifacts.load_arrays(self._file("stage1_critic.safetensors")),
         )
-        beo = best_episode_only(data)
-        if not np.array_equal(beo.mask, extra.get("beo_mask", np.zeros(0)).astype(bool)):
-            raise ArtifactError(f"{str(self.path)!r}: the saved BEO mask does not match D_o")
-        return scaler, int(self.manifest["scaler_steps"]), stage1, beo
+        return scaler, int(self.manifest["scaler_steps"]), stage1, select_episodes(data, cfg.select)
 
     def load_stage2(self, cfg: RunConfig, spec):
         from gaac.dataset import Transitions
@@ -286,7 +303,12 @@ STAGE1_FILES = (
     "stage1_critic.safetensors",
     "stage1_episodes.safetensors",
 )
-STAGE2_FILES = ("pfm.safetensors", "stage2_w2.safetensors", "stage2_metrics.json")
+STAGE2_FILES = (
+    "selection.safetensors",
+    "pfm.safetensors",
+    "stage2_w2.safetensors",
+    "stage2_metrics.json",
+)
 STAGE3_FILES = ("policy.safetensors", "stage3_loss.safetensors")
 EVAL_FILES = ("evaluation.json", "evaluation_episodes.safetensors", "summary.json")
 
@@ -376,6 +398,16 @@ def pfm_fold_rows(fitness) -> list[dict[str, Any]]:
     ]
     rows.append({"fold": "pooled", "mse": fitness.cv_mse, "r2": fitness.cv_r2})
     return rows
+
+
+def check_same_stage1(source: RunConfig, cfg: RunConfig, where: Path) -> None:
+    """Stage-1 data can be shared only between configs that would have collected the same."""
+    for name in ("env_id", "seed", "collect"):
+        if getattr(source, name) != getattr(cfg, name):
+            raise ConfigError(
+                f"stage 1 of {str(where)!r} cannot be reused: its {name} is "
+                f"{getattr(source, name)!r}, this run's is {getattr(cfg, name)!r}"
+            )
 
 
 def stage_failure(stage: str, failed: dict[int, str]) -> NumericalError:

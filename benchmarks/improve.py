@@ -1,0 +1,190 @@
+"""Issue 3 ablation: variants of GAAC on the same stage-1 data, paired by seed.
+
+    python benchmarks/improve.py [--env mcc|swimmer] [--seeds 0-4] [--variants a,b,...]
+
+Per seed, the faithful preset runs once (its stage 1 is shared); every variant reruns
+stages 2-3 on that same stage-1 data (``run(..., stage1_from=...)``), so differences between
+variants are the variants' own.  Jobs are cached under benchmarks/runs/improve/ (resumable);
+the table goes to benchmarks/results/improve-ENV.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # jobs name benchmarks.improve
+
+from gaac.cli import parse_seeds  # noqa: E402
+from gaac.experiments.grid import Job, run_grid  # noqa: E402
+
+ROOT = Path(__file__).parent
+ENVS = {
+    "mcc": ("MountainCarContinuous-v0", "mcc-paper"),
+    "swimmer": ("Swimmer-v5", "swimmer-paper"),
+}
+EVAL = {"episodes": 80, "modes": ["stochastic", "shrunk", "deterministic"]}
+
+SUCC = {"select": {"mode": "successful"}}
+RET_ALL = {"target": "return", "data": "all", "standardise_target": True}
+VARIANTS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "paper-noGA": {"ga": {"enabled": False}},
+    "succ-noGA": {**SUCC, "ga": {"enabled": False}},
+    "succ-GA": {**SUCC},
+    "succ-GA-ret": {**SUCC, "fitness": RET_ALL},
+    "succ-GA-ret-local": {
+        **SUCC,
+        "fitness": RET_ALL,
+        "ga": {"box": "local", "local_radius": 0.1, "temperature": 1.0},
+    },
+    "succ-GA-ret-local-eta1": {
+        **SUCC,
+        "fitness": RET_ALL,
+        "ga": {"box": "local", "local_radius": 0.1, "temperature": 1.0, "eta": 1.0},
+    },
+}
+PAIRS = [
+    ("paper", "paper-noGA"),
+    ("succ-GA", "succ-noGA"),
+    ("succ-GA-ret", "succ-noGA"),
+    ("succ-GA-ret-local", "succ-noGA"),
+    ("succ-GA-ret-local-eta1", "succ-noGA"),
+]
+
+
+def variant_job(
+    job_dir: Path,
+    preset: str,
+    env_id: str,
+    seed: int,
+    overrides: dict[str, Any],
+    stage1_from: str | None,
+) -> dict[str, Any]:
+    from gaac import apply_overrides, make_preset
+    from gaac.experiments.compare import run_or_resume
+    from gaac.pipeline import run
+
+    cfg = apply_overrides(
+        make_preset(preset, env_id), {**overrides, "seed": seed, "evaluation": EVAL}
+    )
+    out = Path(job_dir) / "run"
+    if stage1_from is None or (out / "manifest.json").exists():
+        res = run_or_resume(cfg, out)
+    else:
+        res = run(cfg, out_dir=out, progress=False, stage1_from=Path(stage1_from))
+    s = res.summary()
+    s["returns"] = {m: e.returns.tolist() for m, e in res.evaluation.items()}
+    return s
+
+
+def table(env: str, results: dict[str, dict[str, Any]], seeds: list[int], names: list[str]) -> str:
+    env_id, preset = ENVS[env]
+    modes = EVAL["modes"]
+    lines = [
+        f"# GAAC variants on {env_id}, paired on the same stage-1 data",
+        "",
+        f"Produced by: `python benchmarks/improve.py --env {env} --seeds "
+        f"{seeds[0]}-{seeds[-1]}` ({len(seeds)} seeds, {EVAL['episodes']} fresh evaluation "
+        "episodes per mode and seed).",
+        "",
+        "| variant | "
+        + " | ".join(f"{m}: mean (min seed) | {m}: failed" for m in modes)
+        + " | |D_1| | GA improved |",
+        "| --- | " + " | ".join("--- | ---" for _ in modes) + " | --- | --- |",
+    ]
+    for name in names:
+        rows = [results.get(f"{env}/{name}/seed{s}") for s in seeds]
+        rows = [r for r in rows if r is not None]
+        if not rows:
+            continue
+        cells = []
+        for m in modes:
+            means = np.array([r["evaluation"][m]["mean"] for r in rows])
+            fails = [r["evaluation"][m]["failures"] for r in rows]
+            cells += [
+                f"{means.mean():.2f} ({means.min():.2f})",
+                "n/a" if fails[0] is None else f"{sum(fails)}/{len(rows) * EVAL['episodes']}",
+            ]
+        d1 = np.mean([r["d_1"] for r in rows])
+        imp = np.mean([r["ga_improved_share"] for r in rows])
+        lines.append(
+            f"| {name} ({len(rows)} seeds) | " + " | ".join(cells) + f" | {d1:.0f} | {imp:.0%} |"
+        )
+    lines += [
+        "",
+        "## Paired: GA against the same pipeline without it (same stage-1 data)",
+        "",
+        "| GA variant | without GA | "
+        + " | ".join(f"{m}: mean diff, seeds better" for m in modes)
+        + " |",
+        "| --- | --- | " + " | ".join("---" for _ in modes) + " |",
+    ]
+    for a, b in PAIRS:
+        ra = [results.get(f"{env}/{a}/seed{s}") for s in seeds]
+        rb = [results.get(f"{env}/{b}/seed{s}") for s in seeds]
+        pairs = [(x, y) for x, y in zip(ra, rb, strict=True) if x is not None and y is not None]
+        if not pairs:
+            continue
+        cells = []
+        for m in modes:
+            d = np.array(
+                [x["evaluation"][m]["mean"] - y["evaluation"][m]["mean"] for x, y in pairs]
+            )
+            cells.append(f"{d.mean():+.2f} ({int((d > 0).sum())}/{len(d)})")
+        lines.append(f"| {a} | {b} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--env", default="mcc", choices=sorted(ENVS))
+    ap.add_argument("--seeds", default="0-4")
+    ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--workers", type=int, default=1)
+    args = ap.parse_args()
+    env_id, preset = ENVS[args.env]
+    seeds = parse_seeds(args.seeds)
+    names = args.variants.split(",")
+    root = ROOT / "runs" / "improve"
+    fn = "benchmarks.improve:variant_job"
+    base = [
+        Job(
+            f"{args.env}/paper/seed{s}",
+            fn,
+            {"preset": preset, "env_id": env_id, "seed": s, "overrides": {}, "stage1_from": None},
+        )
+        for s in seeds
+    ]
+    results = run_grid(base, root, args.workers, progress=False)
+    jobs = [
+        Job(
+            f"{args.env}/{name}/seed{s}",
+            fn,
+            {
+                "preset": preset,
+                "env_id": env_id,
+                "seed": s,
+                "overrides": VARIANTS[name],
+                "stage1_from": str(root / args.env / "paper" / f"seed{s}" / "run"),
+            },
+        )
+        for name in names
+        if name != "paper"
+        for s in seeds
+    ]
+    results.update(run_grid(jobs, root, args.workers, progress=False))
+    text = table(args.env, results, seeds, names)
+    (ROOT / "results" / f"improve-{args.env}.md").write_text(text)
+    slim = {k: {kk: vv for kk, vv in v.items() if kk != "returns"} for k, v in results.items()}
+    (ROOT / "results" / f"improve-{args.env}.json").write_text(json.dumps(slim, indent=1))
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

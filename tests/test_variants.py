@@ -1,0 +1,136 @@
+"""The improved variant's options: each does what its docstring says, and reuse of stage 1."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from gaac import apply_overrides, make_preset, run
+from gaac.artifacts import sha256
+from gaac.beo import select_episodes
+from gaac.config import GAConfig, SelectConfig
+from gaac.dataset import Transitions
+from gaac.errors import ConfigError
+from gaac.ga import evolve, selection_probs, tempered
+
+
+def episodes_dataset():
+    """Three rounds x two episodes; round 1 has two successes, round 2 none."""
+    rows = []
+    spec = {
+        (0, 0): (5, False),
+        (0, 1): (3, True),
+        (1, 0): (4, True),
+        (1, 1): (6, True),
+        (2, 0): (7, False),
+        (2, 1): (2, False),
+    }
+    for (r, e), (n, success) in spec.items():
+        for t in range(n):
+            rows.append(
+                (r, e, t, -1.0 + (100.0 if success and t == n - 1 else 0.0), success and t == n - 1)
+            )
+    n = len(rows)
+    arr = np.array(rows, dtype=object)
+    z = np.zeros((n, 2), np.float32)
+    return Transitions(
+        obs=z,
+        theta=np.zeros((n, 2), np.float32),
+        delta=np.zeros(n, np.float32),
+        action=np.zeros((n, 1), np.float32),
+        reward=arr[:, 3].astype(np.float32),
+        next_obs=z,
+        terminated=arr[:, 4].astype(bool),
+        truncated=np.zeros(n, bool),
+        round=arr[:, 0].astype(np.int64),
+        episode=arr[:, 1].astype(np.int64),
+        step=arr[:, 2].astype(np.int64),
+    )
+
+
+def test_successful_selection_keeps_every_success_and_falls_back_to_best():
+    d = episodes_dataset()
+    sel = select_episodes(d, SelectConfig(mode="successful"))
+    assert list(zip(sel.rounds, sel.episodes, strict=True)) == [(0, 1), (1, 0), (1, 1), (2, 1)]
+    assert sel.successes.tolist() == [True, True, True, False]  # round 2: its best (shortest)
+    top = select_episodes(d, SelectConfig(mode="top-k", top_k=2))
+    assert (
+        sorted(top.returns.tolist(), reverse=True) == top.returns[np.argsort(-top.returns)].tolist()
+    )
+    assert len(top.rounds) == 2 and min(top.returns) >= max(
+        r for r in [s.ret for s in d.episodes()] if r not in top.returns.tolist()
+    )
+
+
+def test_returns_to_go_sum_the_rest_of_each_episode():
+    d = episodes_dataset()
+    g = d.returns_to_go(1.0)
+    first = (d.round == 0) & (d.episode == 1)
+    np.testing.assert_allclose(g[first], [97.0, 98.0, 99.0])  # rewards -1, -1, 99
+    g9 = d.returns_to_go(0.5)
+    np.testing.assert_allclose(g9[first], [-1 - 0.5 + 0.25 * 99, -1 + 0.5 * 99, 99.0])
+
+
+def test_local_box_keeps_every_candidate_near_its_own_theta():
+    theta = torch.rand(6, 3, generator=torch.Generator().manual_seed(0)) * 4 - 2
+    lo, hi = (
+        torch.maximum(theta - 0.1, torch.full((3,), -2.0)),
+        torch.minimum(theta + 0.1, torch.full((3,), 2.0)),
+    )
+    fitness = lambda s, t: -(t**2).sum(-1)  # noqa: E731
+    res = evolve(
+        torch.zeros(6, 1),
+        theta,
+        fitness,
+        lo,
+        hi,
+        GAConfig(population=10, parents=4, generations=5, temperature=1.0),
+        torch.Generator().manual_seed(1),
+    )
+    assert ((res.theta >= lo - 1e-6) & (res.theta <= hi + 1e-6)).all()
+    assert (res.theta - theta).abs().max() <= 0.1 + 1e-6
+
+
+def test_temperature_makes_selection_independent_of_fitness_units():
+    f = torch.tensor([[0.0, 0.001, 0.002, 0.003]])
+    assert torch.allclose(
+        selection_probs(tempered(f, 1.0)), selection_probs(tempered(f * 1e4, 1.0))
+    )
+    assert selection_probs(tempered(f, 0.1))[0, -1] > selection_probs(tempered(f, 1.0))[0, -1]
+
+
+def test_bad_option_values_are_refused():
+    with pytest.raises(ConfigError, match="SelectConfig.mode='best'"):
+        SelectConfig(mode="best")
+    with pytest.raises(ConfigError, match="temperature=0"):
+        GAConfig(temperature=0)
+    with pytest.raises(ConfigError, match="target_gamma=0"):
+        apply_overrides(make_preset("smoke"), {"fitness": {"target_gamma": 0}})
+
+
+def test_variant_reuses_stage1_and_no_ga_keeps_w1(tmp_path):
+    base = tmp_path / "base"
+    first = run(make_preset("smoke"), out_dir=base, progress=False)
+    cfg = apply_overrides(
+        make_preset("smoke"),
+        {
+            "select": {"mode": "successful"},
+            "ga": {"enabled": False},
+            "fitness": {"target": "return", "data": "all", "standardise_target": True},
+            "evaluation": {"modes": ["stochastic", "shrunk", "deterministic"]},
+        },
+    )
+    other = tmp_path / "v"
+    res = run(cfg, out_dir=other, progress=False, stage1_from=base)
+    assert sha256(other / "stage1_dataset.safetensors") == sha256(
+        base / "stage1_dataset.safetensors"
+    )
+    assert res.stage1.env_steps == first.stage1.env_steps
+    d1 = res.stage1.data.select(res.beo.mask)
+    np.testing.assert_array_equal(res.stage2.w2.theta, d1.theta)  # GA off: W_2 = W_1
+    assert set(res.evaluation) == {"stochastic", "shrunk", "deterministic"}
+    assert res.evaluation["shrunk"].mode == "shrunk"
+    changed = dataclasses.replace(make_preset("smoke"), seed=9)
+    with pytest.raises(ConfigError, match="cannot be reused: its seed"):
+        run(changed, out_dir=tmp_path / "w", progress=False, stage1_from=base)
