@@ -54,12 +54,14 @@ def select_episodes(data: Transitions, cfg) -> BestEpisodes:
 
     'successful' keeps every episode that terminated (reached the goal) from any round; a round
     with no success contributes its best episode, as BEO would.  'top-k' keeps the k
-    highest-return episodes across all rounds.
+    highest-return episodes across all rounds; 'all' keeps D_o whole.
     """
     if cfg.mode == "per-round":
         return best_episode_only(data)
     summaries = data.episodes()
-    if cfg.mode == "successful":
+    if cfg.mode == "all":
+        chosen = list(summaries)
+    elif cfg.mode == "successful":
         best = best_episode_only(data)
         succeeded = {s.round for s in summaries if s.terminated}
         chosen = [s for s in summaries if s.terminated]

@@ -5,6 +5,9 @@
     gaac run --resume RUN_DIR [--quiet]
     gaac eval RUN_DIR [--episodes N] [--device D]
     gaac benchmark [--env ID] [--algos gaac,sac,...] [--seeds 0-4] [--protocol budget,paper] ...
+    gaac ablate [--env ID] [--preset P] [--seeds 0-4] [--out DIR]
+    gaac sweep-eta [--env ID] [--etas 0.05,...,1.0] [--repeats 5] [--out DIR]
+    gaac report DIR
 
 Precedence of settings: preset < YAML file (--config) < command-line flags.
 """
@@ -39,7 +42,7 @@ from gaac.config import (
 )
 from gaac.errors import ConfigError, GaacError
 
-COMMANDS = ("run", "eval", "benchmark")
+COMMANDS = ("run", "eval", "benchmark", "ablate", "sweep-eta", "report")
 DEFAULT_ENV = "MountainCarContinuous-v0"
 
 
@@ -117,6 +120,134 @@ class BenchmarkArgs:
     """Ray cluster address (with --backend ray); default: start a local Ray instance."""
     quiet: bool = False
     """No progress bars."""
+
+
+@dataclass(frozen=True)
+class GridArgs:
+    """Options every experiment grid takes."""
+
+    env: str = DEFAULT_ENV
+    """Gymnasium environment id."""
+    preset: str | None = None
+    """GAAC preset (faithful or improved); default: the env's paper preset, else generic."""
+    seeds: str = "0-4"
+    """Seeds: a range '0-4' or a list '0,2,5'."""
+    out: Path = Path("runs/experiments")
+    """Folder of the job results (a rerun skips finished jobs) and the report."""
+    eval_episodes: int = 80
+    """Fresh evaluation episodes per acting mode."""
+    workers: int | None = None
+    """Parallel worker processes (default: one per core)."""
+    backend: Literal["local", "ray"] = "local"
+    """Where jobs run: local worker processes or a Ray cluster."""
+    address: str | None = None
+    """Ray cluster address (with --backend ray); default: start a local Ray instance."""
+    quiet: bool = False
+    """No progress bars."""
+
+
+@dataclass(frozen=True)
+class AblateArgs(GridArgs):
+    """The paper's ablations: AC, AC+GA, AC+BEO and GAAC (AC+BEO shares GAAC's stage-1 data)."""
+
+    total_episodes: int = 100
+    """Episodes of the conventional AC's continuous run (its episodes after the budget are its evaluation)."""
+
+
+@dataclass(frozen=True)
+class SweepArgs(GridArgs):
+    """The eta sweep (paper Fig. 9): one stage-1 dataset per repeat, stages 2-3 rerun per eta."""
+
+    etas: str = "0.05,0.1,0.15,0.25,0.5,1.0"
+    """Comma-separated GA fractions eta in (0, 1]."""
+    repeats: int = 5
+    """Repeats (seeds 0..repeats-1) per eta."""
+
+
+@dataclass(frozen=True)
+class ReportArgs:
+    """Turn a folder of grid results into report.md and a self-contained report.html."""
+
+    folder: Annotated[Path, tyro.conf.Positional]
+    """Folder holding result.json files (from ablate, sweep-eta, benchmark)."""
+    out: Path | None = None
+    """Where to write the report (default: the folder itself)."""
+
+
+def _grid_common(args: GridArgs) -> str:
+    from gaac.envs import check_env_id
+
+    preset = args.preset or preset_for_env(args.env)
+    make_preset(preset, args.env)
+    check_env_id(args.env)
+    return preset
+
+
+def cmd_ablate(argv: Sequence[str], console: Console) -> int:
+    from gaac.experiments.ablate import run_ablation
+    from gaac.experiments.report import build_report
+
+    args = tyro.cli(AblateArgs, args=list(argv), prog="gaac ablate", description=AblateArgs.__doc__)
+    preset = _grid_common(args)
+    run_ablation(
+        args.env,
+        preset,
+        parse_seeds(args.seeds),
+        args.out,
+        args.eval_episodes,
+        args.total_episodes,
+        args.workers,
+        args.backend,
+        args.address,
+        not args.quiet,
+    )
+    md, page = build_report(args.out)
+    console.print(md.read_text(), markup=False, soft_wrap=True)
+    console.print(f"report: {md} and {page}")
+    return 0
+
+
+def cmd_sweep(argv: Sequence[str], console: Console) -> int:
+    from gaac.experiments.ablate import run_sweep
+    from gaac.experiments.report import build_report
+
+    args = tyro.cli(
+        SweepArgs, args=list(argv), prog="gaac sweep-eta", description=SweepArgs.__doc__
+    )
+    preset = _grid_common(args)
+    try:
+        etas = [float(e) for e in args.etas.split(",") if e.strip()]
+    except ValueError as exc:
+        raise ConfigError(f"--etas {args.etas!r} is invalid: give numbers in (0, 1]") from exc
+    for eta in etas:
+        GAConfig(eta=eta)  # the same check as a config value
+    if args.repeats < 1:
+        raise ConfigError(f"--repeats {args.repeats} is invalid: it must be >= 1")
+    run_sweep(
+        args.env,
+        preset,
+        etas,
+        list(range(args.repeats)),
+        args.out,
+        args.eval_episodes,
+        args.workers,
+        args.backend,
+        args.address,
+        not args.quiet,
+    )
+    md, page = build_report(args.out)
+    console.print(md.read_text(), markup=False, soft_wrap=True)
+    console.print(f"report: {md} and {page}")
+    return 0
+
+
+def cmd_report(argv: Sequence[str], console: Console) -> int:
+    from gaac.experiments.report import build_report
+
+    args = tyro.cli(ReportArgs, args=list(argv), prog="gaac report", description=ReportArgs.__doc__)
+    md, page = build_report(args.folder, args.out)
+    console.print(f"report: {md} and {page}")
+    return 0
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -340,10 +471,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     console = Console()
     if not argv or argv[0] in ("-h", "--help"):
         console.print(
-            "usage: gaac {run,eval,benchmark} [options]   (gaac COMMAND --help for options)\n"
+            "usage: gaac {run,eval,benchmark,ablate,sweep-eta,report} [options]"
+            "   (gaac COMMAND --help for options)\n"
             "  run        run GAAC end to end and write a run folder (or --resume one)\n"
             "  eval       re-evaluate the saved policy of a run folder\n"
-            "  benchmark  GAAC vs SAC, TD3, PPO, TRPO at equal env budgets"
+            "  benchmark  GAAC vs SAC, TD3, PPO, TRPO at equal env budgets\n"
+            "  ablate     the paper's ablations: AC, AC+GA, AC+BEO, GAAC\n"
+            "  sweep-eta  the eta sweep (GA fraction), stage 1 shared per repeat\n"
+            "  report     a folder of results -> report.md + self-contained report.html"
         )
         return 0 if argv else 2
     command, rest = argv[0], argv[1:]
@@ -353,7 +488,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         return 2
     try:
-        commands = {"run": cmd_run, "eval": cmd_eval, "benchmark": cmd_benchmark}
+        commands = {
+            "run": cmd_run,
+            "eval": cmd_eval,
+            "benchmark": cmd_benchmark,
+            "ablate": cmd_ablate,
+            "sweep-eta": cmd_sweep,
+            "report": cmd_report,
+        }
         return commands[command](rest, console)
     except GaacError as exc:
         console.print(f"[red]error:[/] {exc}", soft_wrap=True)

@@ -82,18 +82,18 @@ class CollectConfig:
 class SelectConfig:
     """Which stage-1 episodes become D_1 (paper Sec. III-A: BEO, the best of each round)."""
 
-    mode: Literal["per-round", "successful", "top-k"] = "per-round"
+    mode: Literal["per-round", "successful", "top-k", "all"] = "per-round"
     """'per-round': BEO, the best episode of every round (paper); 'successful': every episode
     that reached the task's goal, from any round (falls back to per-round where none did);
-    'top-k': the k highest-return episodes across rounds."""
+    'top-k': the k highest-return episodes across rounds; 'all': no selection (AC+GA ablation)."""
     top_k: int = 10
     """k of mode 'top-k'."""
 
     def __post_init__(self) -> None:
-        if self.mode not in ("per-round", "successful", "top-k"):
+        if self.mode not in ("per-round", "successful", "top-k", "all"):
             raise ConfigError(
                 f"SelectConfig.mode={self.mode!r} is invalid: accepted 'per-round', "
-                "'successful', 'top-k'"
+                "'successful', 'top-k', 'all'"
             )
         _positive(self, "top_k")
 

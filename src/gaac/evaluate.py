@@ -51,6 +51,8 @@ class EvalResult:
     has_success: bool
     trajectories: list[np.ndarray] | None = None
     """Per episode [T, S] states, when recorded."""
+    positions: list[np.ndarray] | None = None
+    """Per episode [T, 2] (x, y) body position where the env reports it (MuJoCo), when recorded."""
 
     @property
     def failures(self) -> int | None:
@@ -84,7 +86,7 @@ def evaluate(
     """Run ``episodes`` fresh seeded episodes, ``batch`` at a time in one vector env."""
     dev = torch.device(device)
     gen = torch.Generator().manual_seed(derive_seed(seed, 4, int(deterministic)))
-    returns, lengths, successes, trajs = [], [], [], []
+    returns, lengths, successes, trajs, positions = [], [], [], [], []
     for start in range(0, episodes, batch):
         k = min(batch, episodes - start)
         seeds = [eval_seed(seed, start + i) for i in range(k)]
@@ -94,6 +96,7 @@ def evaluate(
         successes.append(res[2])
         if record:
             trajs.extend(res[3])
+            positions.extend(res[4])
         if on_episodes is not None:
             on_episodes(start + k)
     return EvalResult(
@@ -103,6 +106,7 @@ def evaluate(
         successes=np.concatenate(successes),
         has_success=spec.has_success,
         trajectories=trajs if record else None,
+        positions=positions if record and positions and positions[0] is not None else None,
     )
 
 
@@ -125,6 +129,8 @@ def _run_batch(
     success = np.zeros(k, bool)
     running = np.ones(k, bool)
     states: list[np.ndarray] = []
+    xy: list[np.ndarray] = []
+    info: dict = {}
     while running.any():
         if record:
             states.append(obs.astype(np.float32))
@@ -132,16 +138,22 @@ def _run_batch(
             a = policy.act(
                 torch.as_tensor(obs, dtype=torch.float32, device=dev), deterministic, gen
             )
-        obs, r, term, trunc, _ = venv.step(
+        obs, r, term, trunc, info = venv.step(
             a.cpu().numpy().reshape(k, *venv.single_action_space.shape)
         )
         ret += np.where(running, r, 0.0)
         length += running
         success |= running & term
+        if record and "x_position" in info and "y_position" in info:
+            xy.append(np.stack([info["x_position"], info["y_position"]], -1).astype(np.float32))
         running &= ~(term | trunc)  # the vector env auto-resets finished ones; they are ignored
     venv.close()
-    trajs = []
+    trajs: list = []
+    pos: list = [None] * k
     if record:
         stack = np.stack(states)  # [T, k, S]
         trajs = [stack[: length[i], i] for i in range(k)]
-    return ret, length, success, trajs
+        if xy:
+            xys = np.stack(xy)  # [T, k, 2] after each step
+            pos = [xys[: length[i], i] for i in range(k)]
+    return ret, length, success, trajs, pos

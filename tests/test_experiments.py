@@ -1,0 +1,170 @@
+"""ablate, sweep-eta and report on the smoke preset; the grid resumes after a kill."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from gaac.cli import main
+from gaac.experiments.grid import Job, run_grid
+
+
+@pytest.fixture(scope="module")
+def ablation(tmp_path_factory):
+    out = tmp_path_factory.mktemp("abl") / "a"
+    assert (
+        main(
+            [
+                "ablate",
+                "--preset",
+                "smoke",
+                "--seeds",
+                "0-1",
+                "--out",
+                str(out),
+                "--eval-episodes",
+                "3",
+                "--total-episodes",
+                "6",
+                "--workers",
+                "1",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    return out
+
+
+def test_ablate_writes_every_variant_and_shares_stage1(ablation):
+    env = ablation / "MountainCarContinuous-v0" / "ablate"
+    for variant in ("AC", "AC+GA", "AC+BEO", "GAAC"):
+        for s in (0, 1):
+            r = json.loads((env / variant / f"seed{s}" / "result.json").read_text())
+            assert r["variant"] == variant and r["seed"] == s
+    gaac = json.loads((env / "GAAC" / "seed0" / "result.json").read_text())
+    beo = json.loads((env / "AC+BEO" / "seed0" / "result.json").read_text())
+    acga = json.loads((env / "AC+GA" / "seed0" / "result.json").read_text())
+    ac = json.loads((env / "AC" / "seed0" / "result.json").read_text())
+    assert beo["curve"] == gaac["curve"] and beo["ga_improved"] == 0  # same stage 1, no GA
+    assert acga["best_episodes"] == 4 and acga["d_1"] == acga["d_o"]  # one round, all data
+    assert len(ac["curve"]) == 6 and ac["evaluation"]["online"]["episodes"] == 2
+
+
+def test_report_has_tables_and_figures(ablation):
+    md = (ablation / "report.md").read_text()
+    assert "### MountainCarContinuous-v0: ablations" in md and "IQM" in md
+    assert "episode mix of the best episodes" in md
+    for name in ("phase-plane", "episode-rewards", "ac-curve"):
+        for ext in ("png", "svg"):
+            assert (ablation / "figures" / f"MountainCarContinuous-v0-{name}.{ext}").stat().st_size
+    page = (ablation / "report.html").read_text()
+    assert page.count("data:image/png;base64,") == 3 and "<table>" in page
+
+
+def test_sweep_reuses_one_stage1_per_repeat(tmp_path):
+    out = tmp_path / "s"
+    assert (
+        main(
+            [
+                "sweep-eta",
+                "--preset",
+                "smoke",
+                "--etas",
+                "0.25,1.0",
+                "--repeats",
+                "2",
+                "--out",
+                str(out),
+                "--eval-episodes",
+                "2",
+                "--workers",
+                "1",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    root = out / "MountainCarContinuous-v0" / "sweep-eta"
+    a = json.loads((root / "eta0.25" / "seed1" / "result.json").read_text())
+    b = json.loads((root / "eta1" / "seed1" / "result.json").read_text())
+    assert a["curve"] == b["curve"] and a["d_prime"] < b["d_prime"] == b["d_1"]
+    assert "eta sweep (paper Fig. 9)" in (out / "report.md").read_text()
+    assert (out / "figures" / "MountainCarContinuous-v0-eta-sweep.png").exists()
+
+
+def test_bad_sweep_values_are_refused(tmp_path, capsys):
+    assert main(["sweep-eta", "--etas", "0.5,2", "--out", str(tmp_path)]) == 2
+    assert "GAConfig.eta=2.0" in capsys.readouterr().out
+
+
+def test_report_of_an_empty_folder_says_so(tmp_path, capsys):
+    assert main(["report", str(tmp_path)]) == 2
+    assert "no grid results" in capsys.readouterr().out.replace("\n", "")
+
+
+# ------------------------------------------------------------------ the grid itself
+
+
+def count_job(job_dir, name, pause):
+    """A test job: records that it ran to completion, after ``pause`` seconds."""
+    time.sleep(pause)
+    with open(job_dir.parent / "completions.log", "a") as f:
+        f.write(name + "\n")
+    return {"name": name}
+
+
+def test_grid_killed_midway_restarts_and_runs_each_job_once(tmp_path):
+    root = tmp_path / "grid"
+    script = textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(os.path.dirname(__file__))!r})
+        from gaac.experiments.grid import Job, run_grid
+        jobs = [Job(f"j{{i}}", "test_experiments:count_job", {{"name": f"j{{i}}", "pause": 0.4}})
+                for i in range(8)]
+        run_grid(jobs, {str(root)!r}, workers=1, progress=False)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script])
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        log = root / "completions.log"
+        if log.exists() and len(log.read_text().split()) >= 3:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done_before = set((root / "completions.log").read_text().split())
+    assert 3 <= len(done_before) < 8
+    sys.path.insert(0, os.path.dirname(__file__))
+    jobs = [
+        Job(f"j{i}", "test_experiments:count_job", {"name": f"j{i}", "pause": 0.0})
+        for i in range(8)
+    ]
+    results = run_grid(jobs, root, workers=1, progress=False)
+    assert sorted(results) == [f"j{i}" for i in range(8)]
+    completions = (root / "completions.log").read_text().split()
+    assert sorted(completions) == sorted(set(completions))  # no job completed twice
+    assert len(completions) == 8
+
+
+def failing_job(job_dir):
+    raise RuntimeError("boom")
+
+
+def test_failed_jobs_are_reported_and_the_others_kept(tmp_path):
+    from gaac.experiments.grid import GridError
+
+    sys.path.insert(0, os.path.dirname(__file__))
+    jobs = [
+        Job("ok", "test_experiments:count_job", {"name": "ok", "pause": 0.0}),
+        Job("bad", "test_experiments:failing_job"),
+    ]
+    with pytest.raises(GridError, match="1 of 2 jobs failed.*bad: RuntimeError: boom"):
+        run_grid(jobs, tmp_path, workers=1, progress=False)
+    assert (tmp_path / "ok" / "result.json").exists()
+    assert "boom" in (tmp_path / "bad" / "error.txt").read_text()
