@@ -48,6 +48,32 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "fitness": RET_ALL,
         "ga": {"box": "local", "local_radius": 0.1, "temperature": 1.0, "eta": 1.0},
     },
+    "succ-GA-energy-succ": {
+        **SUCC,
+        "fitness": {"target": "success", "data": "all"},
+        "ga": {
+            "objective": "energy",
+            "genes": "mu",
+            "box": "local",
+            "local_radius": 0.3,
+            "margin": 0.05,
+            "temperature": 1.0,
+            "eta": 1.0,
+        },
+    },
+    "succ-GA-energy-ret": {
+        **SUCC,
+        "fitness": RET_ALL,
+        "ga": {
+            "objective": "energy",
+            "genes": "mu",
+            "box": "local",
+            "local_radius": 0.3,
+            "margin": 2.0,
+            "temperature": 1.0,
+            "eta": 1.0,
+        },
+    },
 }
 PAIRS = [
     ("paper", "paper-noGA"),

@@ -145,3 +145,22 @@ def test_help_lists_every_flag(capsys):
 def test_summary_json_matches_result(cli_run):
     s = json.loads((cli_run / "summary.json").read_text())
     assert s["d_1"] >= s["d_prime"] > 0 and s["best_episodes"] == 2
+
+
+def test_cuda_request_without_a_gpu_is_refused(capsys):
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("a GPU is present: the refusal does not apply")
+    assert main(["run", "--preset", "smoke", "--device", "cuda", "--quiet"]) == 2
+    assert "no CUDA GPU is available" in capsys.readouterr().out.replace("\n", "")
+
+
+def test_smoke_run_on_gpu_matches_the_cpu_pipeline_shape(tmp_path):
+    import torch
+
+    if not torch.cuda.is_available():
+        pytest.skip("no CUDA GPU on this machine (the GPU path runs only where one is present)")
+    cfg = make_preset("smoke").__class__(**{**make_preset("smoke").__dict__, "device": "cuda"})
+    res = run(cfg, out_dir=tmp_path / "gpu", progress=False)
+    assert res.summary()["evaluation"]["deterministic"]["episodes"] == 4

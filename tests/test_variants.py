@@ -49,11 +49,15 @@ def episodes_dataset():
     )
 
 
-def test_successful_selection_keeps_every_success_and_falls_back_to_best():
+def test_successful_selection_keeps_only_successes_and_falls_back_to_beo():
     d = episodes_dataset()
     sel = select_episodes(d, SelectConfig(mode="successful"))
-    assert list(zip(sel.rounds, sel.episodes, strict=True)) == [(0, 1), (1, 0), (1, 1), (2, 1)]
-    assert sel.successes.tolist() == [True, True, True, False]  # round 2: its best (shortest)
+    assert list(zip(sel.rounds, sel.episodes, strict=True)) == [(0, 1), (1, 0), (1, 1)]
+    assert sel.successes.all()
+    failed = episodes_dataset()
+    failed = dataclasses.replace(failed, terminated=np.zeros(len(failed), bool))
+    fallback = select_episodes(failed, SelectConfig(mode="successful"))
+    assert len(fallback.rounds) == 3  # no success anywhere: one best episode per round (BEO)
     top = select_episodes(d, SelectConfig(mode="top-k", top_k=2))
     assert (
         sorted(top.returns.tolist(), reverse=True) == top.returns[np.argsort(-top.returns)].tolist()
@@ -134,3 +138,32 @@ def test_variant_reuses_stage1_and_no_ga_keeps_w1(tmp_path):
     changed = dataclasses.replace(make_preset("smoke"), seed=9)
     with pytest.raises(ConfigError, match="cannot be reused: its seed"):
         run(changed, out_dir=tmp_path / "w", progress=False, stage1_from=base)
+
+
+def test_energy_objective_makes_mu_cheaper_within_the_model_margin():
+    from gaac.fitness import FitnessModel
+    from gaac.optimise import optimise_dataset
+
+    d = episodes_dataset()
+    rng = np.random.default_rng(0)
+    theta = np.stack([rng.uniform(-1, 1, len(d)), rng.uniform(0.2, 0.8, len(d))], 1)
+    d = d.with_theta(theta.astype(np.float32))
+    model = FitnessModel(2, 2, (4,))
+    with torch.no_grad():  # a model that likes |mu| >= 0.3: the GA must not go below it
+        model.forward = lambda s, t: -torch.relu(0.3 - t[:, 0].abs())
+    cfg = GAConfig(
+        objective="energy",
+        genes="mu",
+        box="local",
+        local_radius=0.5,
+        margin=0.0,
+        eta=1.0,
+        temperature=1.0,
+    )
+    res = optimise_dataset(d, model, cfg, 0, act_bounds=(np.array([-1.0]), np.array([1.0])))
+    new, old = res.w2.theta, d.theta
+    np.testing.assert_array_equal(new[:, 1], old[:, 1])  # sigma pinned
+    assert (np.abs(new[:, 0]) <= np.abs(old[:, 0]) + 1e-6).all()  # never more energy
+    violation = np.maximum(0.3 - np.abs(new[:, 0]), 0) - np.maximum(0.3 - np.abs(old[:, 0]), 0)
+    assert (violation <= 1.0 / cfg.penalty + 1e-6).all()
+    assert res.improved.any()

@@ -52,8 +52,8 @@ def best_episode_only(data: Transitions) -> BestEpisodes:
 def select_episodes(data: Transitions, cfg) -> BestEpisodes:
     """D_o -> D_1 by ``cfg.mode`` (:class:`gaac.config.SelectConfig`); 'per-round' is the paper's BEO.
 
-    'successful' keeps every episode that terminated (reached the goal) from any round; a round
-    with no success contributes its best episode, as BEO would.  'top-k' keeps the k
+    'successful' keeps every episode that terminated (reached the goal) from any round, and
+    only those; where no episode succeeded it falls back to BEO.  'top-k' keeps the k
     highest-return episodes across all rounds; 'all' keeps D_o whole.
     """
     if cfg.mode == "per-round":
@@ -62,16 +62,9 @@ def select_episodes(data: Transitions, cfg) -> BestEpisodes:
     if cfg.mode == "all":
         chosen = list(summaries)
     elif cfg.mode == "successful":
-        best = best_episode_only(data)
-        succeeded = {s.round for s in summaries if s.terminated}
         chosen = [s for s in summaries if s.terminated]
-        chosen += [
-            s
-            for s in summaries
-            if s.round not in succeeded
-            and (s.round, s.episode)
-            in set(zip(best.rounds.tolist(), best.episodes.tolist(), strict=True))
-        ]
+        if not chosen:  # no episode succeeded: BEO is the best there is
+            return best_episode_only(data)
     else:
         chosen = sorted(summaries, key=lambda s: -s.ret)[: cfg.top_k]
     chosen.sort(key=lambda s: (s.round, s.episode))

@@ -84,7 +84,7 @@ class SelectConfig:
 
     mode: Literal["per-round", "successful", "top-k", "all"] = "per-round"
     """'per-round': BEO, the best episode of every round (paper); 'successful': every episode
-    that reached the task's goal, from any round (falls back to per-round where none did);
+    that reached the task's goal, from any round, and only those (BEO where none did);
     'top-k': the k highest-return episodes across rounds; 'all': no selection (AC+GA ablation)."""
     top_k: int = 10
     """k of mode 'top-k'."""
@@ -112,9 +112,10 @@ class FitnessConfig:
     """Largest number of epochs the cross-validation considers."""
     batch_size: int = 256
     """Minibatch size of PFM training."""
-    target: Literal["td", "return"] = "td"
+    target: Literal["td", "return", "success"] = "td"
     """What rho predicts: 'td' the one-step TD error delta (paper); 'return' the Monte-Carlo
-    return-to-go of the step's episode, discounted by target_gamma (credit over the episode)."""
+    return-to-go of the step's episode, discounted by target_gamma (credit over the episode);
+    'success' whether the step's episode reached the goal (0/1: a success model)."""
     target_gamma: float = 1.0
     """Discount of the 'return' target (1.0: the undiscounted remaining score)."""
     data: Literal["selected", "all"] = "selected"
@@ -127,9 +128,10 @@ class FitnessConfig:
         for name in ("lr", "max_epochs", "batch_size"):
             _positive(self, name)
         _sizes(self, "hidden")
-        if self.target not in ("td", "return"):
+        if self.target not in ("td", "return", "success"):
             raise ConfigError(
-                f"FitnessConfig.target={self.target!r} is invalid: accepted 'td', 'return'"
+                f"FitnessConfig.target={self.target!r} is invalid: accepted 'td', 'return', "
+                "'success'"
             )
         if self.data not in ("selected", "all"):
             raise ConfigError(
@@ -174,8 +176,26 @@ class GAConfig:
     """Half-width of the 'local' box, in units of theta."""
     temperature: float | None = None
     """None: softmax over raw fitness (paper); T: softmax over per-sample z-scored fitness / T."""
+    objective: Literal["fitness", "energy"] = "fitness"
+    """'fitness': maximise rho (paper); 'energy': minimise the action energy of a = mu while rho
+    stays within `margin` of rho at the data's own theta (a cheaper controller that rho says
+    is as good)."""
+    margin: float = 0.05
+    """Allowed drop of rho below its value at the original theta (objective 'energy')."""
+    penalty: float = 100.0
+    """Weight of the constraint violation in the 'energy' objective."""
+    genes: Literal["theta", "mu"] = "theta"
+    """Genes the GA may change: all of theta (paper) or only mu (sigma kept as collected)."""
 
     def __post_init__(self) -> None:
+        if self.objective not in ("fitness", "energy"):
+            raise ConfigError(
+                f"GAConfig.objective={self.objective!r} is invalid: accepted 'fitness', 'energy'"
+            )
+        if self.genes not in ("theta", "mu"):
+            raise ConfigError(f"GAConfig.genes={self.genes!r} is invalid: accepted 'theta', 'mu'")
+        _positive(self, "margin", allow_zero=True)
+        _positive(self, "penalty", allow_zero=True)
         if self.box not in ("global", "local"):
             raise ConfigError(f"GAConfig.box={self.box!r} is invalid: accepted 'global', 'local'")
         _positive(self, "local_radius")

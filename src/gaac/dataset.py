@@ -94,6 +94,12 @@ class Transitions:
             )
         return out
 
+    def episode_success(self) -> np.ndarray:
+        """[n] whether the episode each row belongs to terminated (reached the goal)."""
+        keys = self.episode_keys()
+        ended = np.unique(keys[self.terminated])
+        return np.isin(keys, ended)
+
     def returns_to_go(self, gamma: float = 1.0) -> np.ndarray:
         """[n] G_t = sum_k gamma^k r_{t+k} to the end of each step's episode (rows in time order)."""
         out = np.zeros(len(self), np.float64)

@@ -50,6 +50,30 @@ def choose_subset(n: int, eta: float, seed: int) -> np.ndarray:
     return mask
 
 
+def energy_objective(
+    model: FitnessModel,
+    act_dim: int,
+    margin: float,
+    penalty: float,
+    act_low: torch.Tensor,
+    act_high: torch.Tensor,
+):
+    """Fitness of objective 'energy': -mean(clip(mu)^2) - penalty * violation.
+
+    The GA passes states augmented with one column, rho at the sample's original theta, so the
+    constraint ``rho(s, theta) >= rho(s, theta_orig) - margin`` is known per candidate.
+    """
+
+    def fitness(states_aug: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
+        states, base = states_aug[:, :-1], states_aug[:, -1]
+        mu = torch.maximum(torch.minimum(theta[:, :act_dim], act_high), act_low)
+        energy = mu.pow(2).mean(-1)
+        violation = torch.relu(base - margin - model(states, theta))
+        return -energy - penalty * violation
+
+    return fitness
+
+
 def optimise_dataset(
     d1: Transitions,
     model: FitnessModel,
@@ -57,8 +81,12 @@ def optimise_dataset(
     seed: int,
     device: str = "cpu",
     on_generation: Callable[[int, int], None] | None = None,
+    act_bounds: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Stage2Result:
-    """W_1 -> W_2; with ``cfg.enabled`` False, W_2 = W_1 (the AC+BEO ablation)."""
+    """W_1 -> W_2; with ``cfg.enabled`` False, W_2 = W_1 (the AC+BEO ablation).
+
+    ``act_bounds`` (the action box) is needed by the 'energy' objective.
+    """
     dev = torch.device(device)
     lo_np, hi_np = d1.theta.min(0), d1.theta.max(0)
     if not cfg.enabled:
@@ -72,9 +100,23 @@ def optimise_dataset(
     if cfg.box == "local":  # theta +- r, inside the global box
         lo = torch.maximum(theta - cfg.local_radius, lo)
         hi = torch.minimum(theta + cfg.local_radius, hi)
+    act_dim = d1.act_dim
+    if cfg.genes == "mu":  # sigma pinned: a zero-width box for its genes
+        lo, hi = lo.expand_as(theta).clone(), hi.expand_as(theta).clone()
+        lo[:, act_dim:] = theta[:, act_dim:]
+        hi[:, act_dim:] = theta[:, act_dim:]
     gen = torch.Generator().manual_seed(derive_seed(seed, STAGE, 11))
     model = model.to(dev).eval()
-    res: GAResult = evolve(states, theta, model, lo, hi, cfg, gen, on_generation)
+    fitness, ga_states = model, states
+    if cfg.objective == "energy":
+        if act_bounds is None:
+            raise ValueError("objective 'energy' needs the action bounds")
+        low, high = (torch.as_tensor(b, device=dev) for b in act_bounds)
+        fitness = energy_objective(model, act_dim, cfg.margin, cfg.penalty, low, high)
+        with torch.no_grad():
+            base = model(states, theta)
+        ga_states = torch.cat([states, base[:, None]], dim=1)
+    res: GAResult = evolve(ga_states, theta, fitness, lo, hi, cfg, gen, on_generation)
     theta_bar = d1.theta.copy()
     theta_bar[selected] = res.theta.cpu().numpy()
     improved = np.zeros(len(d1), bool)

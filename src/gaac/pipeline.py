@@ -172,12 +172,20 @@ def run(
             target = None
             if cfg.fitness.target == "return":
                 target = pfm_data.returns_to_go(cfg.fitness.target_gamma)
+            elif cfg.fitness.target == "success":
+                target = pfm_data.episode_success().astype(np.float32)
             fitness = fit_fitness(
                 pfm_data, cfg.fitness, seed, dev, on_epoch=_hook(update, "stage2"), target=target
             )
         with reporter.stage("stage 2: GA", cfg.ga.generations) as update:
             stage2 = optimise_dataset(
-                d1, fitness.model, cfg.ga, seed, dev, on_generation=lambda u, _: update(u)
+                d1,
+                fitness.model,
+                cfg.ga,
+                seed,
+                dev,
+                on_generation=lambda u, _: update(u),
+                act_bounds=(spec.act_low, spec.act_high),
             )
         timings["stage2"] = time.perf_counter() - clock
         if folder:
