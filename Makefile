@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: venv run test lint format bench bench-pipeline clean
+.PHONY: venv run test lint format bench bench-pipeline bench-speed clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -30,10 +30,13 @@ format: venv
 	$(VENV)/bin/ruff format .
 
 ## full-budget benchmarks (minutes to hours); results land in benchmarks/results/
-bench: bench-pipeline
+bench: bench-speed
 
 bench-pipeline: venv
 	$(PY) benchmarks/pipeline.py
+
+bench-speed: venv
+	$(PY) benchmarks/speed.py
 
 clean:
 	rm -rf runs .pytest_cache
