@@ -74,6 +74,32 @@ VARIANTS: dict[str, dict[str, Any]] = {
             "eta": 1.0,
         },
     },
+    "succ-GA-energy-succ-r0.1": {
+        **SUCC,
+        "fitness": {"target": "success", "data": "all"},
+        "ga": {
+            "objective": "energy",
+            "genes": "mu",
+            "box": "local",
+            "local_radius": 0.1,
+            "margin": 0.0,
+            "temperature": 1.0,
+            "eta": 1.0,
+        },
+    },
+    "succ-GA-energy-ret-r0.1": {
+        **SUCC,
+        "fitness": RET_ALL,
+        "ga": {
+            "objective": "energy",
+            "genes": "mu",
+            "box": "local",
+            "local_radius": 0.1,
+            "margin": 0.0,
+            "temperature": 1.0,
+            "eta": 1.0,
+        },
+    },
 }
 PAIRS = [
     ("paper", "paper-noGA"),

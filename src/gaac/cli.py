@@ -91,38 +91,6 @@ class EvalArgs:
 
 
 @dataclass(frozen=True)
-class BenchmarkArgs:
-    """GAAC against SB3 SAC, TD3, PPO and sb3-contrib TRPO at equal env budgets (paper Table II)."""
-
-    env: str = DEFAULT_ENV
-    """Gymnasium environment id."""
-    preset: str | None = None
-    """GAAC preset; default: the env's paper preset, else generic."""
-    algos: str = "gaac,sac,td3,ppo,trpo"
-    """Comma-separated algorithms: gaac, sac, td3, ppo, trpo."""
-    seeds: str = "0-4"
-    """Seeds: a range '0-4' or a list '0,2,5'."""
-    protocol: str = "budget,paper"
-    """Comma-separated protocols: 'budget' (train GAAC's steps, freeze, evaluate) and/or 'paper' (100-episode learning curve)."""
-    hp: str = "default,zoo"
-    """Comma-separated baseline hyper-parameter sets: 'default' (library) and/or 'zoo' (tuned)."""
-    eval_episodes: int = 100
-    """Fresh evaluation episodes per acting mode (budget protocol)."""
-    total_episodes: int = 100
-    """Length of the paper protocol's learning curve, in episodes."""
-    out: Path = Path("runs/benchmark")
-    """Folder of the job results (cached: a rerun reuses finished jobs) and the tables."""
-    workers: int | None = None
-    """Parallel worker processes (default: one per core)."""
-    backend: Literal["local", "ray"] = "local"
-    """Where jobs run: local worker processes or a Ray cluster."""
-    address: str | None = None
-    """Ray cluster address (with --backend ray); default: start a local Ray instance."""
-    quiet: bool = False
-    """No progress bars."""
-
-
-@dataclass(frozen=True)
 class GridArgs:
     """Options every experiment grid takes."""
 
@@ -144,6 +112,24 @@ class GridArgs:
     """Ray cluster address (with --backend ray); default: start a local Ray instance."""
     quiet: bool = False
     """No progress bars."""
+
+
+@dataclass(frozen=True)
+class BenchmarkArgs(GridArgs):
+    """GAAC against SB3 SAC, TD3, PPO and sb3-contrib TRPO at equal env budgets (paper Table II)."""
+
+    algos: str = "gaac,sac,td3,ppo,trpo"
+    """Comma-separated algorithms: gaac, sac, td3, ppo, trpo."""
+    protocol: str = "budget,paper"
+    """Comma-separated protocols: 'budget' (train GAAC's steps, freeze, evaluate) and/or 'paper' (100-episode learning curve)."""
+    hp: str = "default,zoo"
+    """Comma-separated baseline hyper-parameter sets: 'default' (library) and/or 'zoo' (tuned)."""
+    eval_episodes: int = 100
+    """Fresh evaluation episodes per acting mode (budget protocol)."""
+    total_episodes: int = 100
+    """Length of the paper protocol's learning curve, in episodes."""
+    out: Path = Path("runs/benchmark")
+    """Folder of the job results (cached: a rerun reuses finished jobs) and the tables."""
 
 
 @dataclass(frozen=True)
@@ -241,6 +227,13 @@ def cmd_sweep(argv: Sequence[str], console: Console) -> int:
     return 0
 
 
+def _print_report(paths: tuple[Path, Path], console: Console) -> int:
+    md, page = paths
+    console.print(md.read_text(), markup=False, soft_wrap=True)
+    console.print(f"report: {md} and {page}")
+    return 0
+
+
 def cmd_report(argv: Sequence[str], console: Console) -> int:
     from gaac.experiments.report import build_report
 
@@ -274,11 +267,7 @@ def cmd_benchmark(argv: Sequence[str], console: Console) -> int:
     args = tyro.cli(
         BenchmarkArgs, args=list(argv), prog="gaac benchmark", description=BenchmarkArgs.__doc__
     )
-    preset = args.preset or preset_for_env(args.env)
-    make_preset(preset, args.env)  # validates the name before any work
-    from gaac.envs import check_env_id
-
-    check_env_id(args.env)
+    preset = _grid_common(args)
     split = lambda text: [x.strip() for x in text.split(",") if x.strip()]  # noqa: E731
     results = run_benchmark(
         args.env,

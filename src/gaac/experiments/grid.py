@@ -83,6 +83,11 @@ def _safe_execute(job: Job, root: str) -> tuple[str, dict[str, Any] | None, str 
         return job.key, None, f"{type(exc).__name__}: {exc}"
 
 
+def echo_job(job_dir: Path, **kwargs: Any) -> dict[str, Any]:
+    """A job that returns its arguments: checks a backend end to end without real work."""
+    return {"kwargs": kwargs, "pid": os.getpid(), "job_dir": str(job_dir)}
+
+
 def _init_worker() -> None:
     import torch
 
