@@ -35,6 +35,7 @@ RET_ALL = {"target": "return", "data": "all", "standardise_target": True}
 VARIANTS: dict[str, dict[str, Any]] = {
     "paper": {},
     "paper-noGA": {"ga": {"enabled": False}},
+    "noGA": {"ga": {"enabled": False}},
     "succ-noGA": {**SUCC, "ga": {"enabled": False}},
     "succ-GA": {**SUCC},
     "succ-GA-ret": {**SUCC, "fitness": RET_ALL},
@@ -101,13 +102,63 @@ VARIANTS: dict[str, dict[str, Any]] = {
         },
     },
 }
-PAIRS = [
-    ("paper", "paper-noGA"),
-    ("succ-GA", "succ-noGA"),
-    ("succ-GA-ret", "succ-noGA"),
-    ("succ-GA-ret-local", "succ-noGA"),
-    ("succ-GA-ret-local-eta1", "succ-noGA"),
-]
+TOP = lambda k: {"select": {"mode": "top-k", "top_k": k}}  # noqa: E731
+VARIANTS.update(
+    {
+        "top3-noGA": {**TOP(3), "ga": {"enabled": False}},
+        "top5-noGA": {**TOP(5), "ga": {"enabled": False}},
+        "top5-GA-ret-local": {
+            **TOP(5),
+            "fitness": RET_ALL,
+            "ga": {"box": "local", "local_radius": 0.1, "temperature": 1.0},
+        },
+        "top8-noGA": {**TOP(8), "ga": {"enabled": False}},
+        "top5-GA-energy-ret-r0.1": {
+            **TOP(5),
+            "fitness": RET_ALL,
+            "ga": {
+                "objective": "energy",
+                "genes": "mu",
+                "box": "local",
+                "local_radius": 0.1,
+                "margin": 0.0,
+                "temperature": 1.0,
+                "eta": 1.0,
+            },
+        },
+        "top5-GA-energy-ret-r0.3": {
+            **TOP(5),
+            "fitness": RET_ALL,
+            "ga": {
+                "objective": "energy",
+                "genes": "mu",
+                "box": "local",
+                "local_radius": 0.3,
+                "margin": 2.0,
+                "temperature": 1.0,
+                "eta": 1.0,
+            },
+        },
+        "preset-mcc-plus": {"__preset__": "mcc-plus"},
+    }
+)
+
+
+def control(name: str) -> str | None:
+    """The same pipeline without the GA: the paired control of a GA variant."""
+    if "noGA" in name:
+        return None
+    if name == "paper":
+        return "paper-noGA"
+    if name == "preset-mcc-plus":
+        return "top5-noGA"
+    if name.startswith("base-"):
+        return f"{name}+noGA"
+    head = name.split("-GA")[0]
+    return f"{head}-noGA" if f"{head}-noGA" in VARIANTS else None
+
+
+PAIRS = [(v, control(v)) for v in VARIANTS if control(v) is not None]
 
 
 def variant_job(
@@ -122,6 +173,8 @@ def variant_job(
     from gaac.experiments.compare import run_or_resume
     from gaac.pipeline import run
 
+    overrides = dict(overrides)
+    preset = overrides.pop("__preset__", preset)  # a variant may be a whole preset
     cfg = apply_overrides(
         make_preset(preset, env_id), {**overrides, "seed": seed, "evaluation": EVAL}
     )
@@ -177,7 +230,8 @@ def table(env: str, results: dict[str, dict[str, Any]], seeds: list[int], names:
         + " |",
         "| --- | --- | " + " | ".join("---" for _ in modes) + " |",
     ]
-    for a, b in PAIRS:
+    extra = [(n, f"{n}+noGA") for n in names if n.startswith("base-") and "+" not in n]
+    for a, b in PAIRS + extra:
         ra = [results.get(f"{env}/{a}/seed{s}") for s in seeds]
         rb = [results.get(f"{env}/{b}/seed{s}") for s in seeds]
         pairs = [(x, y) for x, y in zip(ra, rb, strict=True) if x is not None and y is not None]
@@ -198,39 +252,50 @@ def main() -> None:
     ap.add_argument("--env", default="mcc", choices=sorted(ENVS))
     ap.add_argument("--seeds", default="0-4")
     ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument(
+        "--base",
+        default=None,
+        help="preset whose stage 1 the variants share (default: the paper preset); "
+        "variants then override that preset",
+    )
     ap.add_argument("--workers", type=int, default=1)
     args = ap.parse_args()
     env_id, preset = ENVS[args.env]
+    base_name = "paper"
+    if args.base and args.base != preset:
+        preset, base_name = args.base, f"base-{args.base}"
     seeds = parse_seeds(args.seeds)
-    names = args.variants.split(",")
+    names = [n if n != "paper" else base_name for n in args.variants.split(",")]
     root = ROOT / "runs" / "improve"
     fn = "benchmarks.improve:variant_job"
     base = [
         Job(
-            f"{args.env}/paper/seed{s}",
+            f"{args.env}/{base_name}/seed{s}",
             fn,
             {"preset": preset, "env_id": env_id, "seed": s, "overrides": {}, "stage1_from": None},
         )
         for s in seeds
     ]
     results = run_grid(base, root, args.workers, progress=False)
+    prefix = "" if base_name == "paper" else f"{base_name}+"
     jobs = [
         Job(
-            f"{args.env}/{name}/seed{s}",
+            f"{args.env}/{prefix}{name}/seed{s}",
             fn,
             {
                 "preset": preset,
                 "env_id": env_id,
                 "seed": s,
                 "overrides": VARIANTS[name],
-                "stage1_from": str(root / args.env / "paper" / f"seed{s}" / "run"),
+                "stage1_from": str(root / args.env / base_name / f"seed{s}" / "run"),
             },
         )
         for name in names
-        if name != "paper"
+        if name != base_name
         for s in seeds
     ]
     results.update(run_grid(jobs, root, args.workers, progress=False))
+    names = [n if n == base_name else f"{prefix}{n}" for n in names]
     text = table(args.env, results, seeds, names)
     (ROOT / "results" / f"improve-{args.env}.md").write_text(text)
     slim = {k: {kk: vv for kk, vv in v.items() if kk != "returns"} for k, v in results.items()}

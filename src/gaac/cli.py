@@ -453,6 +453,12 @@ def print_summary(s: dict, console: Console) -> None:
         table.add_row("failed rounds", "; ".join(s["failed_rounds"].values()))
     console.print(table)
     print_evaluation(s["evaluation"], console)
+    primary = s["evaluation"][s["primary_mode"]]
+    console.print(
+        f"result ({s['primary_mode']} acting, the preset's mode): {primary['mean']:.2f}"
+        f" ± {primary['std']:.2f}",
+        soft_wrap=True,
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -257,11 +257,18 @@ class EvalConfig:
     """Acting modes: 'stochastic' a ~ N(mu, sigma); 'deterministic' a = mu; 'shrunk' a ~ N(mu, shrink * sigma)."""
     shrink: float = 0.25
     """Factor on sigma of the 'shrunk' acting mode."""
+    primary: Literal["stochastic", "deterministic", "shrunk"] = "stochastic"
+    """The acting mode this preset reports as its result (the paper's: stochastic)."""
 
     def __post_init__(self) -> None:
         _positive(self, "episodes")
         _positive(self, "shrink")
         accepted = ("stochastic", "deterministic", "shrunk")
+        if self.primary not in self.modes:
+            raise ConfigError(
+                f"EvalConfig.primary={self.primary!r} is invalid: it must be one of the modes "
+                f"{self.modes!r}"
+            )
         bad = [m for m in self.modes if m not in accepted]
         if bad or not self.modes:
             raise ConfigError(
@@ -365,10 +372,47 @@ def _smoke(env_id: str) -> RunConfig:
     )
 
 
+def _plus(base: RunConfig, name: str, top_k: int, **collect: Any) -> RunConfig:
+    """The improved variant on top of a paper preset: each change is its own option, measured
+    in benchmarks/results/improve-*.md (README "Options beyond the paper")."""
+    return dataclasses.replace(
+        base,
+        preset=name,
+        collect=dataclasses.replace(base.collect, **collect),
+        select=SelectConfig(mode="top-k", top_k=top_k),
+        fitness=dataclasses.replace(
+            base.fitness, target="return", data="all", standardise_target=True
+        ),
+        ga=dataclasses.replace(base.ga, box="local", local_radius=0.1, temperature=1.0),
+        evaluation=EvalConfig(
+            modes=("stochastic", "shrunk", "deterministic"), primary="deterministic"
+        ),
+    )
+
+
+def _mcc_plus(env_id: str) -> RunConfig:
+    """mcc-paper + the 5 highest-return episodes, return-to-go PFM, local tempered GA, a = mu."""
+    return _plus(_mcc_paper(env_id), "mcc-plus", top_k=5)
+
+
+def _swimmer_plus(env_id: str) -> RunConfig:
+    """swimmer-paper + actor lr 1e-4 (the paper's 1e-3 diverges with per-step updates), the 10
+    highest-return episodes, return-to-go PFM, local tempered GA, a = mu."""
+    return _plus(_swimmer_paper(env_id), "swimmer-plus", top_k=10, actor_lr=1e-4)
+
+
+def _generic_plus(env_id: str) -> RunConfig:
+    """generic + the improved variant's options (top-10 episodes, return PFM, local GA)."""
+    return _plus(_generic(env_id), "plus", top_k=10)
+
+
 PRESETS = {
     "mcc-paper": _mcc_paper,
     "swimmer-paper": _swimmer_paper,
     "generic": _generic,
+    "mcc-plus": _mcc_plus,
+    "swimmer-plus": _swimmer_plus,
+    "plus": _generic_plus,
     "smoke": _smoke,
 }
 """Preset name -> builder taking the env id."""
@@ -393,7 +437,7 @@ def make_preset(name: str, env_id: str | None = None) -> RunConfig:
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise ConfigError(f"unknown preset {name!r}{hint}; accepted: {', '.join(sorted(PRESETS))}")
     if env_id is None:
-        env_id = "Swimmer-v5" if name == "swimmer-paper" else "MountainCarContinuous-v0"
+        env_id = "Swimmer-v5" if name.startswith("swimmer") else "MountainCarContinuous-v0"
     return PRESETS[name](env_id)
 
 

@@ -84,6 +84,7 @@ class RunResult:
             "ga_improved_share": float(self.stage2.improved.sum() / max(selected, 1)),
             "ga_generations_mean": float(np.mean(self.stage2.generations)) if selected else 0.0,
             "evaluation": {m: e.summary() for m, e in self.evaluation.items()},
+            "primary_mode": cfg.evaluation.primary,
             "env_steps": self.env_steps,
             "scaler_steps": self.scaler_steps,
             "stage1_steps": self.stage1.env_steps,

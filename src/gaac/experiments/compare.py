@@ -59,7 +59,10 @@ def gaac_job(
     if protocol == "paper":
         n = max(total_episodes - budget_episodes, 1)
         cfg = dataclasses.replace(
-            cfg, evaluation=dataclasses.replace(cfg.evaluation, episodes=n, modes=("stochastic",))
+            cfg,
+            evaluation=dataclasses.replace(
+                cfg.evaluation, episodes=n, modes=("stochastic",), primary="stochastic"
+            ),
         )
     else:
         cfg = dataclasses.replace(
