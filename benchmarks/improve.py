@@ -251,7 +251,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--env", default="mcc", choices=sorted(ENVS))
     ap.add_argument("--seeds", default="0-4")
-    ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--variants", default=",".join(v for v in VARIANTS if v != "noGA"))
     ap.add_argument(
         "--base",
         default=None,
