@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from gaac.experiments.compare import _summary, gaac_config, run_or_resume
+from gaac.experiments.compare import gaac_config, online_summary, run_or_resume
 from gaac.experiments.grid import Job, run_grid
 from gaac.experiments.stats import bootstrap_ci, iqm
 
@@ -103,12 +103,8 @@ def ac_job(
     res = collect(spec, one, scaler, seed)
     curve = res.returns[0]
     online = curve[budget:]
-    success = res.successes[0][budget:] if spec.has_success else None
-
-    class _Like:
-        failures = int((~success).sum()) if success is not None else None
-
-    summary = _summary(np.asarray(online), _Like())
+    fails = int((~res.successes[0][budget:]).sum()) if spec.has_success else None
+    summary = online_summary(online, fails)
     return {
         "kind": "ablate",
         "variant": "AC",

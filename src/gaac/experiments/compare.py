@@ -86,7 +86,9 @@ def gaac_job(
     if protocol == "paper":
         online = res.evaluation["stochastic"].returns.tolist()
         out["curve"] = training + online
-        out["evaluation"] = {"online": _summary(np.asarray(online), res.evaluation["stochastic"])}
+        out["evaluation"] = {
+            "online": online_summary(online, res.evaluation["stochastic"].failures)
+        }
     else:
         out["curve"] = training
     return out
@@ -133,16 +135,11 @@ def baseline_job(
         model, vecnorm, log, secs = train(
             spec, algo, hp, seed, cap, stop_after_episodes=total_episodes
         )
-        online = np.asarray(log.returns[budget_episodes:total_episodes])
-        out["evaluation"] = {
-            "online": _summary(
-                online,
-                None,
-                spec.has_success,
-                log.lengths[budget_episodes:total_episodes],
-                spec.max_episode_steps,
-            )
-        }
+        online = log.returns[budget_episodes:total_episodes]
+        lengths = log.lengths[budget_episodes:total_episodes]
+        # an online MountainCar episode that ran out of time never reached the goal
+        fails = sum(n >= spec.max_episode_steps for n in lengths) if spec.has_success else None
+        out["evaluation"] = {"online": online_summary(online, fails)}
     out.update(
         env_steps=int(model.num_timesteps),
         train_seconds=secs,
@@ -152,27 +149,12 @@ def baseline_job(
     return out
 
 
-def _summary(
-    returns: np.ndarray,
-    like=None,
-    has_success: bool = False,
-    lengths=None,
-    limit: int | None = None,
-) -> dict[str, Any]:
+def online_summary(returns: np.ndarray, failures: int | None) -> dict[str, Any]:
+    """The evaluation summary (as :meth:`EvalResult.summary`) of online episode returns."""
+    returns = np.asarray(returns, float)
     if len(returns) == 0:
-        return {
-            "episodes": 0,
-            "mean": float("nan"),
-            "std": float("nan"),
-            "min": float("nan"),
-            "max": float("nan"),
-            "failures": None,
-        }
-    failures = None
-    if like is not None:
-        failures = like.failures
-    elif has_success and lengths is not None:
-        failures = int(sum(1 for n in lengths if n >= limit))  # ran out of time: goal not reached
+        nan = float("nan")
+        return {"episodes": 0, "mean": nan, "std": nan, "min": nan, "max": nan, "failures": None}
     return {
         "episodes": int(len(returns)),
         "mean": float(returns.mean()),
