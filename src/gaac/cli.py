@@ -146,8 +146,8 @@ class SweepArgs(GridArgs):
 
     etas: str = "0.05,0.1,0.15,0.25,0.5,1.0"
     """Comma-separated GA fractions eta in (0, 1]."""
-    repeats: int = 5
-    """Repeats (seeds 0..repeats-1) per eta."""
+    repeats: int | None = None
+    """Repeats per eta: seeds 0..repeats-1 (default: the seeds of --seeds)."""
 
 
 @dataclass(frozen=True)
@@ -187,10 +187,7 @@ def cmd_ablate(argv: Sequence[str], console: Console) -> int:
         args.address,
         not args.quiet,
     )
-    md, page = build_report(args.out)
-    console.print(md.read_text(), markup=False, soft_wrap=True)
-    console.print(f"report: {md} and {page}")
-    return 0
+    return _print_report(build_report(args.out), console)
 
 
 def cmd_sweep(argv: Sequence[str], console: Console) -> int:
@@ -207,13 +204,13 @@ def cmd_sweep(argv: Sequence[str], console: Console) -> int:
         raise ConfigError(f"--etas {args.etas!r} is invalid: give numbers in (0, 1]") from exc
     for eta in etas:
         GAConfig(eta=eta)  # the same check as a config value
-    if args.repeats < 1:
+    if args.repeats is not None and args.repeats < 1:
         raise ConfigError(f"--repeats {args.repeats} is invalid: it must be >= 1")
     run_sweep(
         args.env,
         preset,
         etas,
-        list(range(args.repeats)),
+        list(range(args.repeats)) if args.repeats else parse_seeds(args.seeds),
         args.out,
         args.eval_episodes,
         args.workers,
@@ -221,10 +218,7 @@ def cmd_sweep(argv: Sequence[str], console: Console) -> int:
         args.address,
         not args.quiet,
     )
-    md, page = build_report(args.out)
-    console.print(md.read_text(), markup=False, soft_wrap=True)
-    console.print(f"report: {md} and {page}")
-    return 0
+    return _print_report(build_report(args.out), console)
 
 
 def _print_report(paths: tuple[Path, Path], console: Console) -> int:
