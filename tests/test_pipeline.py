@@ -164,3 +164,11 @@ def test_smoke_run_on_gpu_matches_the_cpu_pipeline_shape(tmp_path):
     cfg = make_preset("smoke").__class__(**{**make_preset("smoke").__dict__, "device": "cuda"})
     res = run(cfg, out_dir=tmp_path / "gpu", progress=False)
     assert res.summary()["evaluation"]["deterministic"]["episodes"] == 4
+
+
+def test_tensorboard_mirrors_the_csv_curves(tmp_path):
+    pytest.importorskip("tensorboard", reason="the tensorboard extra is not installed")
+    out = tmp_path / "tb"
+    assert main(["run", "--preset", "smoke", "--out", str(out), "--quiet", "--tensorboard"]) == 0
+    events = list((out / "tensorboard").glob("events.out.tfevents.*"))
+    assert events and events[0].stat().st_size > 0
