@@ -194,9 +194,8 @@ def table(env: str, results: dict[str, dict[str, Any]], seeds: list[int], names:
     lines = [
         f"# GAAC variants on {env_id}, paired on the same stage-1 data",
         "",
-        f"Produced by: `python benchmarks/improve.py --env {env} --seeds "
-        f"{seeds[0]}-{seeds[-1]}` ({len(seeds)} seeds, {EVAL['episodes']} fresh evaluation "
-        "episodes per mode and seed).",
+        f"Produced by: `python benchmarks/improve.py {' '.join(sys.argv[1:])}` ({len(seeds)} "
+        f"seeds, {EVAL['episodes']} fresh evaluation episodes per mode and seed).",
         "",
         "| variant | "
         + " | ".join(f"{m}: mean (min seed) | {m}: failed" for m in modes)

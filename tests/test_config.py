@@ -94,20 +94,36 @@ def test_faithful_presets_keep_every_improvement_off(name):
     cfg = make_preset(name)
     assert cfg.select.mode == "per-round"
     assert (cfg.fitness.target, cfg.fitness.data, cfg.fitness.standardise_target) == (
-        "td", "selected", False)
-    assert (cfg.ga.enabled, cfg.ga.box, cfg.ga.temperature, cfg.ga.objective, cfg.ga.genes,
-            cfg.ga.mutation) == (True, "global", None, "fitness", "theta", "box")
+        "td",
+        "selected",
+        False,
+    )
+    assert (
+        cfg.ga.enabled,
+        cfg.ga.box,
+        cfg.ga.temperature,
+        cfg.ga.objective,
+        cfg.ga.genes,
+        cfg.ga.mutation,
+    ) == (True, "global", None, "fitness", "theta", "box")
     assert cfg.evaluation.primary == "stochastic"
 
 
-@pytest.mark.parametrize("name, env", [("mcc-plus", "MountainCarContinuous-v0"),
-                                       ("swimmer-plus", "Swimmer-v5"),
-                                       ("plus", "MountainCarContinuous-v0")])
+@pytest.mark.parametrize(
+    "name, env",
+    [
+        ("mcc-plus", "MountainCarContinuous-v0"),
+        ("swimmer-plus", "Swimmer-v5"),
+        ("plus", "MountainCarContinuous-v0"),
+    ],
+)
 def test_improved_presets_differ_only_by_the_improvement_options(name, env):
     plus = make_preset(name)
-    assert plus.env_id == env and plus.evaluation.primary == "deterministic"
-    paper = make_preset({"mcc-plus": "mcc-paper", "swimmer-plus": "swimmer-paper",
-                         "plus": "generic"}[name], env)
+    assert plus.env_id == env and plus.evaluation.modes == ("stochastic", "shrunk", "deterministic")
+    assert plus.evaluation.primary == ("stochastic" if name == "swimmer-plus" else "deterministic")
+    paper = make_preset(
+        {"mcc-plus": "mcc-paper", "swimmer-plus": "swimmer-paper", "plus": "generic"}[name], env
+    )
     assert plus.fitness.hidden == paper.fitness.hidden and plus.distill == paper.distill
     assert plus.collect.rounds == paper.collect.rounds  # same episode budget
     assert plus.collect.episodes == paper.collect.episodes

@@ -372,7 +372,9 @@ def _smoke(env_id: str) -> RunConfig:
     )
 
 
-def _plus(base: RunConfig, name: str, top_k: int, **collect: Any) -> RunConfig:
+def _plus(
+    base: RunConfig, name: str, top_k: int, primary: str = "deterministic", **collect: Any
+) -> RunConfig:
     """The improved variant on top of a paper preset: each change is its own option, measured
     in benchmarks/results/improve-*.md (README "Options beyond the paper")."""
     return dataclasses.replace(
@@ -384,9 +386,7 @@ def _plus(base: RunConfig, name: str, top_k: int, **collect: Any) -> RunConfig:
             base.fitness, target="return", data="all", standardise_target=True
         ),
         ga=dataclasses.replace(base.ga, box="local", local_radius=0.1, temperature=1.0),
-        evaluation=EvalConfig(
-            modes=("stochastic", "shrunk", "deterministic"), primary="deterministic"
-        ),
+        evaluation=EvalConfig(modes=("stochastic", "shrunk", "deterministic"), primary=primary),
     )
 
 
@@ -397,8 +397,11 @@ def _mcc_plus(env_id: str) -> RunConfig:
 
 def _swimmer_plus(env_id: str) -> RunConfig:
     """swimmer-paper + actor lr 1e-4 (the paper's 1e-3 diverges with per-step updates), the 10
-    highest-return episodes, return-to-go PFM, local tempered GA, a = mu."""
-    return _plus(_swimmer_paper(env_id), "swimmer-plus", top_k=10, actor_lr=1e-4)
+    highest-return episodes, return-to-go PFM, local tempered GA; stochastic acting (measured
+    better than a = mu here: benchmarks/results/improve-swimmer.md)."""
+    return _plus(
+        _swimmer_paper(env_id), "swimmer-plus", top_k=10, primary="stochastic", actor_lr=1e-4
+    )
 
 
 def _generic_plus(env_id: str) -> RunConfig:
