@@ -142,7 +142,9 @@ def test_grid_killed_midway_restarts_and_runs_each_job_once(tmp_path):
     assert 3 <= len(done_before) < 8
     sys.path.insert(0, os.path.dirname(__file__))
     jobs = [
-        Job(f"j{i}", "test_experiments:count_job", {"name": f"j{i}", "pause": 0.0})
+        Job(
+            f"j{i}", "test_experiments:count_job", {"name": f"j{i}", "pause": 0.4}
+        )  # the killed grid's jobs
         for i in range(8)
     ]
     results = run_grid(jobs, root, workers=1, progress=False)
@@ -168,3 +170,26 @@ def test_failed_jobs_are_reported_and_the_others_kept(tmp_path):
         run_grid(jobs, tmp_path, workers=1, progress=False)
     assert (tmp_path / "ok" / "result.json").exists()
     assert "boom" in (tmp_path / "bad" / "error.txt").read_text()
+
+
+def test_a_result_made_with_other_arguments_is_not_reused(tmp_path):
+    first = run_grid(
+        [Job("j", "gaac.experiments.grid:echo_job", {"budget": 1})],
+        tmp_path,
+        workers=1,
+        progress=False,
+    )
+    same = run_grid(
+        [Job("j", "gaac.experiments.grid:echo_job", {"budget": 1})],
+        tmp_path,
+        workers=1,
+        progress=False,
+    )
+    other = run_grid(
+        [Job("j", "gaac.experiments.grid:echo_job", {"budget": 2})],
+        tmp_path,
+        workers=1,
+        progress=False,
+    )
+    assert first == same and first["j"]["kwargs"] == {"budget": 1}
+    assert other["j"]["kwargs"] == {"budget": 2}

@@ -50,14 +50,25 @@ def result_path(root: Path, job: Job) -> Path:
     return Path(root) / job.key / RESULT
 
 
+def _identity(job: Job) -> dict[str, Any]:
+    return json.loads(json.dumps({"fn": job.fn, "kwargs": job.kwargs}, default=str))
+
+
 def load_result(root: Path, job: Job) -> dict[str, Any] | None:
+    """The cached result of ``job``, or None if missing, damaged or made by other arguments."""
     path = result_path(root, job)
     if not path.is_file():
         return None
     try:
-        return json.loads(path.read_text())
+        data = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None  # a damaged result is recomputed, never trusted
+    if not isinstance(data, dict):
+        return None
+    made_by = data.pop("_job", None)
+    if made_by is not None and made_by != _identity(job):
+        return None  # same key, other arguments (e.g. another budget): stale
+    return data
 
 
 def execute(job: Job, root: str) -> dict[str, Any]:
@@ -67,7 +78,7 @@ def execute(job: Job, root: str) -> dict[str, Any]:
     module, name = job.fn.split(":")
     fn = getattr(importlib.import_module(module), name)
     result = fn(job_dir=job_dir, **job.kwargs)
-    write_json(job_dir / RESULT, result)
+    write_json(job_dir / RESULT, {**result, "_job": _identity(job)})
     (job_dir / "error.txt").unlink(missing_ok=True)
     return result
 
@@ -135,7 +146,9 @@ def run_grid(
             else:
                 results[key] = result
                 if not result_path(root, by_key[key]).is_file():  # a remote worker's result
-                    write_json(result_path(root, by_key[key]), result)
+                    write_json(
+                        result_path(root, by_key[key]), {**result, "_job": _identity(by_key[key])}
+                    )
                 if on_result is not None:
                     on_result(by_key[key], result)
             update(len(results) + len(errors))
