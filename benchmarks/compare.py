@@ -33,55 +33,70 @@ BATCHES = [
 ]
 
 
+def write_tables(name: str, seeds: str, hp: str) -> int:
+    """Rewrite benchmarks/results/compare-NAME.* from every cached job result."""
+    env_id, preset = ENVS[name]
+    out = RUNS / name
+    results = {
+        str(p.parent.relative_to(out)): json.loads(p.read_text())
+        for p in sorted(out.rglob("result.json"))
+    }
+    command = (
+        f"python benchmarks/compare.py --envs {name} --seeds {seeds} --hp {hp} (the cached jobs "
+        f"of gaac benchmark --env {env_id} --preset {preset} (and --preset "
+        f"{preset.replace('paper', 'plus')}) --algos gaac,sac,td3,ppo,trpo --protocol "
+        f"budget,paper --hp {hp} --out {out})"
+    )
+    (RESULTS / f"compare-{name}.md").write_text(
+        f"# GAAC vs baselines on {env_id} (filled so far)\n\n"
+        + comparison_table(results, command)
+        + "\n"
+    )
+    slim = {
+        k: {kk: vv for kk, vv in v.items() if kk not in ("curve", "_job")}
+        for k, v in results.items()
+    }
+    (RESULTS / f"compare-{name}.json").write_text(json.dumps(slim, indent=1))
+    for fig in learning_curves_figure(results, out / "learning-curves"):
+        shutil.copy(fig, RESULTS / fig.name)
+    return len(results)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--envs", default="mcc,swimmer")
     ap.add_argument("--seeds", default="0-4")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--hp", default="default,zoo")
+    ap.add_argument(
+        "--tables-only",
+        action="store_true",
+        help="rewrite the tables from the cached jobs, run nothing",
+    )
     args = ap.parse_args()
     seeds = parse_seeds(args.seeds)
+    names = args.envs.split(",")
+    if args.tables_only:
+        for name in names:
+            print(f"{name}: {write_tables(name, args.seeds, args.hp)} jobs in the table")
+        return
     for batch_algos, protocols in BATCHES:
-        for name in args.envs.split(","):
+        for name in names:
             env_id, preset = ENVS[name]
-            out = RUNS / name
-            run_benchmark(
-                env_id,
-                preset,
-                ["gaac", *batch_algos],
-                seeds,
-                protocols,
-                args.hp.split(","),
-                out,
-                workers=args.workers,
-                progress=False,
-            )
-            results = {
-                str(p.parent.relative_to(out)): json.loads(p.read_text())
-                for p in sorted(out.rglob("result.json"))
-            }
-            command = (
-                f"gaac benchmark --env {env_id} --preset {preset} --algos "
-                f"gaac,sac,td3,ppo,trpo --seeds {args.seeds} --protocol budget,paper "
-                f"--hp {args.hp} --out {out}"
-            )
-            (RESULTS / f"compare-{name}.md").write_text(
-                f"# GAAC vs baselines on {env_id} (filled so far)\n\n"
-                + comparison_table(results, command)
-                + "\n"
-            )
-            (RESULTS / f"compare-{name}.json").write_text(
-                json.dumps(
-                    {
-                        k: {kk: vv for kk, vv in v.items() if kk != "curve"}
-                        for k, v in results.items()
-                    },
-                    indent=1,
+            for p in (preset, preset.replace("paper", "plus")):
+                run_benchmark(
+                    env_id,
+                    p,
+                    ["gaac", *batch_algos],
+                    seeds,
+                    protocols,
+                    args.hp.split(","),
+                    RUNS / name,
+                    workers=args.workers,
+                    progress=False,
                 )
-            )
-            for fig in learning_curves_figure(results, out / "learning-curves"):
-                shutil.copy(fig, RESULTS / fig.name)
-            print(f"{name}: {len(results)} jobs done ({batch_algos}, {protocols})", flush=True)
+            n = write_tables(name, args.seeds, args.hp)
+            print(f"{name}: {n} jobs done ({batch_algos}, {protocols})", flush=True)
 
 
 if __name__ == "__main__":
