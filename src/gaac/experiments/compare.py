@@ -294,7 +294,7 @@ def comparison_table(results: dict[str, dict[str, Any]], command: str) -> str:
                 "",
                 "| algorithm | hyper-parameters | seeds | "
                 + " | ".join(f"{m} mean ± std | {m} IQM [95 % CI] | failed ({m})" for m in modes)
-                + " | P(GAAC > it) | env steps | train s | steps/s |",
+                + " | P(GAAC > it), per GAAC preset | env steps | train s | steps/s |",
                 "| --- | --- | --- | "
                 + " | ".join("--- | --- | ---" for _ in modes)
                 + " | --- | --- | --- | --- |",
@@ -317,8 +317,11 @@ def comparison_table(results: dict[str, dict[str, Any]], command: str) -> str:
                 if key[2] == "gaac" or not gaac_keys:
                     poi = "—"
                 else:
-                    m0 = modes[0]
-                    poi = f"{prob_improvement(_scores(groups[gaac_keys[0]], m0), _scores(rows, m0)):.2f}"
+                    m0 = modes[0]  # one P per GAAC preset in the table
+                    poi = ", ".join(
+                        f"{g[3]} {prob_improvement(_scores(groups[g], m0), _scores(rows, m0)):.2f}"
+                        for g in gaac_keys
+                    )
                 steps = np.mean([r["env_steps"] for r in rows])
                 secs = np.mean([r["train_seconds"] for r in rows])
                 sps = np.mean([r["steps_per_second"] for r in rows])
