@@ -138,6 +138,7 @@ def test_variant_reuses_stage1_and_no_ga_keeps_w1(tmp_path):
     changed = dataclasses.replace(make_preset("smoke"), seed=9)
     with pytest.raises(ConfigError, match="cannot be reused: its seed"):
         run(changed, out_dir=tmp_path / "w", progress=False, stage1_from=base)
+    assert not (tmp_path / "w").exists()  # refused before anything was written
 
 
 def test_energy_objective_makes_mu_cheaper_within_the_model_margin():

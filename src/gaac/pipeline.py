@@ -121,12 +121,13 @@ def run(
         raise ConfigError("run() needs a config (e.g. gaac.make_preset('mcc-paper'))")
     spec = check_env_id(config.env_id, config.collect.max_episode_steps)
     _check_device(config.device)
-    if not resume:
-        folder = runfolder.RunFolder.create(out_dir, config) if out_dir is not None else None
     source = None
-    if stage1_from is not None and not resume:
+    if stage1_from is not None and not resume:  # checked before anything is written
         source, source_cfg = runfolder.RunFolder.open(stage1_from, readonly=True)
         runfolder.check_same_stage1(source_cfg, config, stage1_from)
+    if not resume:
+        folder = runfolder.RunFolder.create(out_dir, config) if out_dir is not None else None
+    if source is not None:
         if folder:
             folder.adopt_stage1(source)
             source = None
