@@ -24,3 +24,12 @@ def mcc_scaler(mcc_spec):
 
 def tiny_collect(cfg, **kw):
     return dataclasses.replace(cfg.collect, **kw)
+
+
+# CI replays the same hypothesis examples on every run (a failure there is reproducible);
+# locally each run explores new ones.
+from hypothesis import settings as _hyp_settings  # noqa: E402
+
+_hyp_settings.register_profile("ci", derandomize=True, print_blob=True)
+if __import__("os").environ.get("CI"):
+    _hyp_settings.load_profile("ci")
