@@ -35,3 +35,30 @@ def test_scaler_standardises_the_random_rollout(mcc_spec):
 def test_eval_seeds_never_meet_training_seeds():
     assert all(derive_seed(s, 1, r) < EVAL_SEED_BASE for s in range(5) for r in range(5))
     assert eval_seed(0, 0) >= EVAL_SEED_BASE
+
+
+class _ImageEnv:
+    """A Box-action env whose observations are images: refused by gaac."""
+
+    def __new__(cls, **kwargs):
+        import gymnasium as gym
+
+        class Env(gym.Env):
+            observation_space = gym.spaces.Box(0, 255, (8, 8, 3), np.uint8)
+            action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+            def reset(self, *, seed=None, options=None):
+                return np.zeros((8, 8, 3), np.uint8), {}
+
+            def step(self, action):
+                return np.zeros((8, 8, 3), np.uint8), 0.0, False, False, {}
+
+        return Env()
+
+
+def test_image_observation_env_is_refused():
+    import gymnasium as gym
+
+    gym.register("GaacTest/Image-v0", entry_point=_ImageEnv, max_episode_steps=10)
+    with pytest.raises(ConfigError, match="image observations are not supported"):
+        check_env_id("GaacTest/Image-v0")
