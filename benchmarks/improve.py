@@ -31,6 +31,21 @@ ENVS = {
 EVAL = {"episodes": 80, "modes": ["stochastic", "shrunk", "deterministic"]}
 
 SUCC = {"select": {"mode": "successful"}}
+
+
+def ENERGY(radius: float, margin: float) -> dict[str, Any]:  # noqa: N802 - reads like a constant
+    """GA overrides of the 'energy' objective: cheaper mu within a local box, sigma kept."""
+    return {
+        "objective": "energy",
+        "genes": "mu",
+        "box": "local",
+        "local_radius": radius,
+        "margin": margin,
+        "temperature": 1.0,
+        "eta": 1.0,
+    }
+
+
 RET_ALL = {"target": "return", "data": "all", "standardise_target": True}
 VARIANTS: dict[str, dict[str, Any]] = {
     "paper": {},
@@ -52,54 +67,22 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "succ-GA-energy-succ": {
         **SUCC,
         "fitness": {"target": "success", "data": "all"},
-        "ga": {
-            "objective": "energy",
-            "genes": "mu",
-            "box": "local",
-            "local_radius": 0.3,
-            "margin": 0.05,
-            "temperature": 1.0,
-            "eta": 1.0,
-        },
+        "ga": ENERGY(0.3, 0.05),
     },
     "succ-GA-energy-ret": {
         **SUCC,
         "fitness": RET_ALL,
-        "ga": {
-            "objective": "energy",
-            "genes": "mu",
-            "box": "local",
-            "local_radius": 0.3,
-            "margin": 2.0,
-            "temperature": 1.0,
-            "eta": 1.0,
-        },
+        "ga": ENERGY(0.3, 2.0),
     },
     "succ-GA-energy-succ-r0.1": {
         **SUCC,
         "fitness": {"target": "success", "data": "all"},
-        "ga": {
-            "objective": "energy",
-            "genes": "mu",
-            "box": "local",
-            "local_radius": 0.1,
-            "margin": 0.0,
-            "temperature": 1.0,
-            "eta": 1.0,
-        },
+        "ga": ENERGY(0.1, 0.0),
     },
     "succ-GA-energy-ret-r0.1": {
         **SUCC,
         "fitness": RET_ALL,
-        "ga": {
-            "objective": "energy",
-            "genes": "mu",
-            "box": "local",
-            "local_radius": 0.1,
-            "margin": 0.0,
-            "temperature": 1.0,
-            "eta": 1.0,
-        },
+        "ga": ENERGY(0.1, 0.0),
     },
 }
 TOP = lambda k: {"select": {"mode": "top-k", "top_k": k}}  # noqa: E731
@@ -116,28 +99,12 @@ VARIANTS.update(
         "top5-GA-energy-ret-r0.1": {
             **TOP(5),
             "fitness": RET_ALL,
-            "ga": {
-                "objective": "energy",
-                "genes": "mu",
-                "box": "local",
-                "local_radius": 0.1,
-                "margin": 0.0,
-                "temperature": 1.0,
-                "eta": 1.0,
-            },
+            "ga": ENERGY(0.1, 0.0),
         },
         "top5-GA-energy-ret-r0.3": {
             **TOP(5),
             "fitness": RET_ALL,
-            "ga": {
-                "objective": "energy",
-                "genes": "mu",
-                "box": "local",
-                "local_radius": 0.3,
-                "margin": 2.0,
-                "temperature": 1.0,
-                "eta": 1.0,
-            },
+            "ga": ENERGY(0.3, 2.0),
         },
         "preset-mcc-plus": {"__preset__": "mcc-plus"},
     }
