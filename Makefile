@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed-stamp
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet -e ".[dev,tensorboard,ray]"
+	$(PY) -m pip install --quiet -e ".[dev,tensorboard,ray,deploy,datasets,video]"
 	@touch $(STAMP)
 
 venv: $(STAMP)

@@ -68,6 +68,8 @@ def main() -> None:
     ap.add_argument("--seeds", default="0-4")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--hp", default="default,zoo")
+    ap.add_argument("--algos", default="gaac,trpo,ppo,td3,sac", help="baselines to run")
+    ap.add_argument("--protocols", default="budget,paper")
     ap.add_argument(
         "--tables-only",
         action="store_true",
@@ -80,7 +82,12 @@ def main() -> None:
         for name in names:
             print(f"{name}: {write_tables(name, args.seeds, args.hp)} jobs in the table")
         return
+    wanted, wanted_protocols = set(args.algos.split(",")), set(args.protocols.split(","))
     for batch_algos, protocols in BATCHES:
+        batch_algos = [a for a in batch_algos if a in wanted]
+        protocols = [p for p in protocols if p in wanted_protocols]
+        if not batch_algos or not protocols:
+            continue
         for name in names:
             env_id, preset = ENVS[name]
             for p in (preset, preset.replace("paper", "plus")):

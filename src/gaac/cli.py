@@ -8,6 +8,8 @@
     gaac ablate [--env ID] [--preset P] [--seeds 0-4] [--out DIR]
     gaac sweep-eta [--env ID] [--etas 0.05,...,1.0] [--repeats 5] [--out DIR]
     gaac report DIR
+    gaac export RUN_DIR [--onnx policy.onnx] [--minari]      (gaac.cli_tools)
+    gaac play RUN_DIR [--episodes N] [--video out.mp4]
 
 Precedence of settings: preset < YAML file (--config) < command-line flags.
 """
@@ -26,6 +28,7 @@ import tyro
 from rich.console import Console
 from rich.table import Table
 
+from gaac.cli_tools import cmd_export, cmd_play
 from gaac.config import (
     PRESETS,
     CollectConfig,
@@ -42,7 +45,7 @@ from gaac.config import (
 )
 from gaac.errors import ConfigError, GaacError
 
-COMMANDS = ("run", "eval", "benchmark", "ablate", "sweep-eta", "report")
+COMMANDS = ("run", "eval", "benchmark", "ablate", "sweep-eta", "report", "export", "play")
 DEFAULT_ENV = "MountainCarContinuous-v0"
 
 
@@ -68,6 +71,10 @@ class RunArgs:
     """No progress bars."""
     resume: Path | None = None
     """Continue the run in this folder from its last complete stage, with its saved config."""
+    from_minari: str | None = None
+    """Take D_o from this local Minari dataset (infos with theta, delta; see 'gaac export --minari') and run stages 2-3 on it; --env defaults to the dataset's."""
+    minari_root: Path | None = None
+    """Folder of Minari datasets (default: MINARI_DATASETS_PATH or ~/.minari/datasets)."""
     collect: CollectConfig = field(default_factory=CollectConfig)
     select: SelectConfig = field(default_factory=SelectConfig)
     fitness: FitnessConfig = field(default_factory=FitnessConfig)
@@ -130,6 +137,8 @@ class BenchmarkArgs(GridArgs):
     """Length of the paper protocol's learning curve, in episodes."""
     out: Path = Path("runs/benchmark")
     """Folder of the job results (cached: a rerun reuses finished jobs) and the tables."""
+    collectors: str = ""
+    """Also SB3 algorithms as stage-1 collectors (ppo, sac, td3), per --hp: their own policy vs stage 3 on their data without / with the GA -> collectors.md."""
 
 
 @dataclass(frozen=True)
@@ -279,6 +288,21 @@ def cmd_benchmark(argv: Sequence[str], console: Console) -> int:
         progress=not args.quiet,
     )
     command = "gaac benchmark " + " ".join(argv)
+    if split(args.collectors):
+        from gaac.experiments.collectors import collector_jobs, collector_table
+        from gaac.experiments.grid import run_grid
+
+        jobs = collector_jobs(
+            args.env,
+            preset,
+            split(args.collectors),
+            split(args.hp),
+            parse_seeds(args.seeds),
+            args.eval_episodes,
+        )
+        done = run_grid(jobs, args.out, args.workers, args.backend, args.address, not args.quiet)
+        write_text(args.out / "collectors.md", collector_table(done, command) + "\n")
+        console.print(f"collectors: {args.out / 'collectors.md'}")
     table = comparison_table(results, command)
     write_text(args.out / "table.md", table + "\n")
     write_json(args.out / "results.json", results)
@@ -294,7 +318,14 @@ def resolve_run_config(argv: Sequence[str]) -> tuple[RunConfig, RunArgs]:
     pre.add_argument("--env", default=DEFAULT_ENV)
     pre.add_argument("--preset", default=None)
     pre.add_argument("--config", default=None)
+    pre.add_argument("--from-minari", default=None)
+    pre.add_argument("--minari-root", default=None)
     known, _ = pre.parse_known_args(list(argv))
+    if known.from_minari and not any(a == "--env" or a.startswith("--env=") for a in argv):
+        from gaac.minari_io import dataset_env_id
+
+        root = Path(known.minari_root) if known.minari_root else None
+        known.env = dataset_env_id(known.from_minari, root)
     preset = known.preset or preset_for_env(known.env)
     base = make_preset(preset, known.env)
     if known.config:
@@ -374,7 +405,14 @@ def cmd_run(argv: Sequence[str], console: Console) -> int:
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
         out = Path("runs") / f"{cfg.env_id}-{cfg.preset}-seed{cfg.seed}-{stamp}"
     console.print(f"[bold]gaac run[/] {cfg.env_id} preset={cfg.preset} seed={cfg.seed} -> {out}")
-    result = run(cfg, out_dir=out, progress=not args.quiet, tensorboard=args.tensorboard)
+    result = run(
+        cfg,
+        out_dir=out,
+        progress=not args.quiet,
+        tensorboard=args.tensorboard,
+        from_minari=args.from_minari,
+        minari_root=args.minari_root,
+    )
     print_summary(result.summary(), console)
     console.print(f"run folder: {out}")
     return 0
@@ -447,6 +485,9 @@ def print_summary(s: dict, console: Console) -> None:
         table.add_row("failed rounds", "; ".join(s["failed_rounds"].values()))
     console.print(table)
     print_evaluation(s["evaluation"], console)
+    if s.get("collector_evaluation"):
+        console.print(f"the {s['collector']} collector's own last policy:")
+        print_evaluation(s["collector_evaluation"], console)
     primary = s["evaluation"][s["primary_mode"]]
     console.print(
         f"result ({s['primary_mode']} acting, the preset's mode): {primary['mean']:.2f}"
@@ -460,14 +501,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     console = Console()
     if not argv or argv[0] in ("-h", "--help"):
         console.print(
-            "usage: gaac {run,eval,benchmark,ablate,sweep-eta,report} [options]"
+            "usage: gaac {run,eval,benchmark,ablate,sweep-eta,report,export,play} [options]"
             "   (gaac COMMAND --help for options)\n"
             "  run        run GAAC end to end and write a run folder (or --resume one)\n"
             "  eval       re-evaluate the saved policy of a run folder\n"
             "  benchmark  GAAC vs SAC, TD3, PPO, TRPO at equal env budgets\n"
             "  ablate     the paper's ablations: AC, AC+GA, AC+BEO, GAAC\n"
             "  sweep-eta  the eta sweep (GA fraction), stage 1 shared per repeat\n"
-            "  report     a folder of results -> report.md + self-contained report.html"
+            "  report     a folder of results -> report.md + self-contained report.html\n"
+            "  export     a run's policy as ONNX, its datasets as Minari datasets\n"
+            "  play       render episodes of a saved policy to a video file"
         )
         return 0 if argv else 2
     command, rest = argv[0], argv[1:]
@@ -484,6 +527,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "ablate": cmd_ablate,
             "sweep-eta": cmd_sweep,
             "report": cmd_report,
+            "export": cmd_export,
+            "play": cmd_play,
         }
         return commands[command](rest, console)
     except GaacError as exc:

@@ -20,7 +20,8 @@ import torch
 
 from gaac import runfolder
 from gaac.beo import BestEpisodes, select_episodes
-from gaac.collect import Stage1Result, collect
+from gaac.collect import Stage1Result
+from gaac.collectors import run_collector
 from gaac.config import RunConfig
 from gaac.distill import Stage3Result, distill
 from gaac.envs import EnvSpec, StateScaler, check_env_id, fit_scaler
@@ -49,6 +50,8 @@ class RunResult:
     evaluation: dict[str, EvalResult]
     timings: dict[str, float]
     out_dir: Path | None
+    collector_evaluation: dict[str, Any] | None = None
+    """Evaluation summary of an SB3 collector's own last policy (None for 'ac')."""
 
     @property
     def policy(self) -> GaussianPolicy:
@@ -84,6 +87,8 @@ class RunResult:
             "ga_improved_share": float(self.stage2.improved.sum() / max(selected, 1)),
             "ga_generations_mean": float(np.mean(self.stage2.generations)) if selected else 0.0,
             "evaluation": {m: e.summary() for m, e in self.evaluation.items()},
+            "collector": cfg.collect.collector,
+            "collector_evaluation": self.collector_evaluation,
             "primary_mode": cfg.evaluation.primary,
             "env_steps": self.env_steps,
             "scaler_steps": self.scaler_steps,
@@ -99,12 +104,16 @@ def run(
     tensorboard: bool = False,
     resume: bool = False,
     stage1_from: Path | None = None,
+    from_minari: str | None = None,
+    minari_root: Path | None = None,
 ) -> RunResult:
     """Run GAAC end to end; write the run folder when ``out_dir`` is given.
 
     ``stage1_from`` reuses the stage-1 artifacts of another run folder (same env, seed and
     stage-1 config) instead of collecting again: the ablations and sweeps compare variants
-    on the same stage-1 data.
+    on the same stage-1 data.  ``from_minari`` takes D_o from a Minari dataset whose infos
+    carry theta and delta (:mod:`gaac.minari_io`; ``minari_root`` overrides
+    MINARI_DATASETS_PATH) and runs stages 2-3 on it.
 
     With ``resume=True`` the run in ``out_dir`` continues from its last complete stage, with
     the configuration saved there (``config`` must then be None).  Every stage draws its
@@ -125,6 +134,18 @@ def run(
     if stage1_from is not None and not resume:  # checked before anything is written
         source, source_cfg = runfolder.RunFolder.open(stage1_from, readonly=True)
         runfolder.check_same_stage1(source_cfg, config, stage1_from)
+    imported = None
+    if from_minari is not None and not resume:  # checked before anything is written
+        from gaac.minari_io import as_stage1, load_transitions
+
+        imported = load_transitions(from_minari, minari_root)
+        if imported.env_id != config.env_id:
+            raise ConfigError(
+                f"Minari dataset {from_minari!r} was collected on {imported.env_id!r}, "
+                f"not {config.env_id!r}: pass --env {imported.env_id}"
+            )
+        if imported.data.obs.shape[1] != spec.obs_dim or imported.data.act_dim != spec.act_dim:
+            raise ConfigError(f"Minari dataset {from_minari!r} does not fit {spec.env_id!r}")
     if not resume:
         folder = runfolder.RunFolder.create(out_dir, config) if out_dir is not None else None
     if source is not None:
@@ -138,8 +159,10 @@ def run(
     cfg, dev, seed = config, config.device, config.seed
     torch.manual_seed(seed)  # nothing should draw from it; a fixed value all the same
 
+    collector_eval = None
     if "stage1" in done:
         scaler, scaler_steps, stage1, beo = (source or folder).load_stage1(spec, cfg)
+        collector_eval = (source or folder).load_collector_evaluation()
         timings.update(
             {
                 k: v
@@ -147,21 +170,31 @@ def run(
                 if k in ("scaler", "stage1")
             }
         )
+    elif imported is not None:
+        scaler, stage1 = as_stage1(imported)
+        scaler_steps, beo = 0, select_episodes(stage1.data, cfg.select)
+        timings["stage1"] = 0.0
+        if folder:
+            folder.manifest["stage1_from"] = f"minari:{from_minari}"
+            folder.save_stage1(scaler, 0, stage1, timings)
     else:
         clock = time.perf_counter()
         scaler, scaler_steps = fit_scaler(spec, cfg.collect.scaler_steps, seed, cfg.collect.scaler)
         timings["scaler"] = time.perf_counter() - clock
         clock = time.perf_counter()
         with reporter.stage("stage 1: actor-critic", cfg.collect.episodes) as update:
-            stage1 = collect(
+            collected = run_collector(
                 spec, cfg.collect, scaler, seed, dev, on_episode=_hook(update, "stage1")
             )
+        stage1 = collected.stage1
         beo = select_episodes(stage1.data, cfg.select)
         timings["stage1"] = time.perf_counter() - clock
         if len(beo.rounds) == 0:
             raise runfolder.stage_failure("stage 1", stage1.failed_rounds)
+        if collected.final_actor is not None:  # the collector's own policy, for comparison
+            collector_eval = evaluate_collector(collected.final_actor, spec, cfg, reporter)
         if folder:
-            folder.save_stage1(scaler, scaler_steps, stage1, timings)
+            folder.save_stage1(scaler, scaler_steps, stage1, timings, collector_eval)
     log.table("stage1_episodes", runfolder.stage1_rows(stage1), "episode_index")
     d1 = stage1.data.select(beo.mask)
 
@@ -233,6 +266,7 @@ def run(
         evaluation,
         timings,
         Path(out_dir) if out_dir is not None else None,
+        collector_eval,
     )
     if folder and "evaluation" not in done:
         folder.save_evaluation(result)
@@ -282,6 +316,13 @@ def evaluate_policy(
             )
             out[mode] = dataclasses.replace(out[mode], mode=mode)
     return out
+
+
+def evaluate_collector(actor, spec: EnvSpec, cfg: RunConfig, reporter=None) -> dict[str, Any]:
+    """Summary of an SB3 collector's own policy on the same evaluation episodes as GAAC's."""
+    modes = tuple(m for m in cfg.evaluation.modes if m != "shrunk") or ("stochastic",)
+    cfg = dataclasses.replace(cfg, evaluation=dataclasses.replace(cfg.evaluation, modes=modes))
+    return {m: e.summary() for m, e in evaluate_policy(actor, spec, cfg, reporter).items()}
 
 
 def _check_device(device: str) -> None:

@@ -9,6 +9,7 @@ Layout::
     stage1_dataset.safetensors   D_o
     stage1_actor.safetensors / stage1_critic.safetensors   final weights of every round
     stage1_episodes.safetensors  per-episode returns, lengths, successes, losses
+    collector_evaluation.json    an SB3 collector's own last policy, evaluated (ppo/sac/td3 only)
     selection.safetensors  D_1 = the rows of D_o where d1_mask (BEO or another selection)
     pfm.safetensors        parameter-fitness model
     stage2_w2.safetensors  W_2 with the D' and improved masks, fitness before/after, box B
@@ -82,7 +83,9 @@ class RunFolder:
         self.manifest["timings"] = dict(timings)
         self._flush()
 
-    def save_stage1(self, scaler, scaler_steps: int, stage1, timings) -> None:
+    def save_stage1(
+        self, scaler, scaler_steps: int, stage1, timings, collector_evaluation=None
+    ) -> None:
         artifacts.save_arrays(
             self.path / "scaler.safetensors", {"mean": scaler.mean, "std": scaler.std}
         )
@@ -102,6 +105,9 @@ class RunFolder:
         )
         for name in STAGE1_FILES:
             self._register(name)
+        if collector_evaluation is not None:
+            artifacts.write_json(self.path / COLLECTOR_EVAL, collector_evaluation)
+            self._register(COLLECTOR_EVAL)
         self.manifest["env_steps"] = scaler_steps + stage1.env_steps
         self.manifest["scaler_steps"] = scaler_steps
         self.manifest["stage1_steps"] = stage1.env_steps
@@ -187,7 +193,7 @@ class RunFolder:
 
         if "stage1" not in source.stages_done:
             raise ArtifactError(f"run folder {str(source.path)!r} has no finished stage 1")
-        for name in STAGE1_FILES:
+        for name in STAGE1_FILES + ((COLLECTOR_EVAL,) if source.has(COLLECTOR_EVAL) else ()):
             shutil.copyfile(source._file(name), self.path / name)
             self._register(name)
         for key in ("env_steps", "scaler_steps", "stage1_steps", "failed_rounds"):
@@ -200,6 +206,15 @@ class RunFolder:
     @property
     def stages_done(self) -> list[str]:
         return list(self.manifest["stages_done"])
+
+    def has(self, name: str) -> bool:
+        return name in self.manifest["artifacts"]
+
+    def load_collector_evaluation(self) -> dict[str, Any] | None:
+        """The evaluation of an SB3 collector's own policy, where stage 1 had one."""
+        if not self.has(COLLECTOR_EVAL):
+            return None
+        return artifacts.read_json(self._file(COLLECTOR_EVAL))
 
     def _file(self, name: str) -> Path:
         return artifacts.verify(self.path, name, self.manifest)
@@ -303,6 +318,8 @@ STAGE1_FILES = (
     "stage1_critic.safetensors",
     "stage1_episodes.safetensors",
 )
+COLLECTOR_EVAL = "collector_evaluation.json"
+"""Evaluation of an SB3 collector's own last policy (stage 1 by ppo/sac/td3)."""
 STAGE2_FILES = (
     "selection.safetensors",
     "pfm.safetensors",

@@ -15,8 +15,10 @@ steps each really used.  A budget smaller than one rollout shrinks ``n_steps`` t
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 
@@ -57,8 +59,21 @@ def _schedule(value: Any) -> Any:
     return value
 
 
-def build(spec: EnvSpec, algo: str, hp: str, seed: int, budget: int):
-    """The SB3 model (and its VecNormalize, if the hyper-parameters ask for one)."""
+def build(
+    spec: EnvSpec,
+    algo: str,
+    hp: str,
+    seed: int,
+    budget: int,
+    wrap: Callable[[gym.Env], gym.Env] | None = None,
+    td3_noise: float | None = None,
+):
+    """The SB3 model (and its VecNormalize, if the hyper-parameters ask for one).
+
+    ``wrap`` wraps each environment (the stage-1 collectors record steps with it);
+    ``td3_noise`` gives TD3 Gaussian exploration noise of that std (in SB3's [-1, 1] action
+    units) where the hyper-parameters set none.
+    """
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
     from stable_baselines3.common.vec_env import VecNormalize
@@ -79,6 +94,10 @@ def build(spec: EnvSpec, algo: str, hp: str, seed: int, budget: int):
             "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise,
         }
         params["action_noise"] = noise_cls[noise_type](mean, sigma)
+    if algo == "td3" and td3_noise is not None and "action_noise" not in params:
+        params["action_noise"] = NormalActionNoise(
+            np.zeros(spec.act_dim), td3_noise * np.ones(spec.act_dim)
+        )
     for key in ("learning_rate", "clip_range"):
         if key in params:
             params[key] = _schedule(params[key])
@@ -88,9 +107,12 @@ def build(spec: EnvSpec, algo: str, hp: str, seed: int, budget: int):
             n_steps = max(budget // n_envs, 2)
             params["n_steps"] = n_steps
             params["batch_size"] = min(int(params.get("batch_size", 64)), n_steps * n_envs)
-    venv = make_vec_env(
-        lambda: make_env(spec.env_id, spec.max_episode_steps), n_envs=n_envs, seed=seed
-    )
+
+    def env_fn() -> gym.Env:
+        env = make_env(spec.env_id, spec.max_episode_steps)
+        return wrap(env) if wrap is not None else env
+
+    venv = make_vec_env(env_fn, n_envs=n_envs, seed=seed)
     if normalize:
         kw = normalize if isinstance(normalize, dict) else {}
         venv = VecNormalize(venv, gamma=params.get("gamma", 0.99), **kw)

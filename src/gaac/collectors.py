@@ -1,0 +1,276 @@
+"""Pluggable stage-1 collectors (issue 8; the paper's Sec. V names SAC/TD3 as next step).
+
+A collector takes rounds of episodes in and gives a :class:`Stage1Result` out: the dataset
+``s, theta = [mu, sigma], delta, a, r, s', done`` of every step, and the per-episode record.
+BEO, the PFM, the GA and stage 3 then run unchanged on its data.
+
+* ``ac`` -- our one-step actor-critic (:func:`gaac.collect.collect`, the paper's stage 1).
+* ``ppo``, ``sac``, ``td3`` -- stable-baselines3's own learners (never re-implemented), one
+  fresh model per round (networks reset every round, as in SPEC "Stage 1"), trained until
+  the round's N episodes have ended.  Each step records the parameters of the policy that
+  chose the action, in the environment's action units:
+
+  - PPO: its diagonal Gaussian, ``mu`` and ``sigma`` of ``N(mu, sigma)`` (actions clipped to
+    the box by SB3, as our AC does);
+  - SAC: a tanh-squashed Gaussian ``a = g(tanh(u))``, ``u ~ N(m, s)``, with ``g`` the affine map
+    of [-1, 1] onto the box; we record its first-order (delta-method) Gaussian in action units,
+    ``mu = g(tanh(m))`` and ``sigma = s (1 - tanh(m)^2) (high - low) / 2``;
+  - TD3: ``mu = g(actor(s))`` and ``sigma`` = its Gaussian exploration noise (std 0.1 of the
+    half range unless the hyper-parameters set one; SB3's default of no noise would make
+    TD3 never explore);
+  - SAC/TD3 warm-up steps (``learning_starts``), where SB3 samples uniformly from the box, record
+    the uniform's moments ``mu = (low + high) / 2``, ``sigma = (high - low) / sqrt(12)``.
+
+  ``delta`` is the TD error of a **state-value function fitted by TD(0) on that round's own
+  data** (semi-gradient fitted TD(0), :func:`td0_deltas`): PPO has a V but SAC/TD3 only
+  have Q, and one definition for all three keeps their datasets comparable.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from gaac.collect import Stage1Result, collect, round_seed
+from gaac.config import CollectConfig
+from gaac.dataset import Transitions
+from gaac.envs import EnvSpec, StateScaler
+from gaac.errors import ConfigError
+from gaac.nets import SIGMA_MIN, BatchedMLP, member_generators
+
+COLLECTORS = ("ac", "ppo", "sac", "td3")
+TD3_NOISE = 0.1
+"""Default TD3 exploration noise std, as a fraction of the half range (SB3's examples)."""
+PURPOSE_SB3, PURPOSE_TD0 = 4, 5
+
+
+@dataclass(frozen=True)
+class CollectorRun:
+    """What a collector hands back: stage 1 and the collector's own last policy."""
+
+    stage1: Stage1Result
+    final_actor: Any | None
+    """An :class:`gaac.evaluate.Actor` of the last round's trained model (None for 'ac')."""
+
+
+def run_collector(
+    spec: EnvSpec,
+    cfg: CollectConfig,
+    scaler: StateScaler,
+    seed: int,
+    device: str = "cpu",
+    on_episode: Callable[[int], None] | None = None,
+) -> CollectorRun:
+    """Stage 1 with the configured collector (``cfg.collector``)."""
+    if cfg.collector == "ac":
+        return CollectorRun(collect(spec, cfg, scaler, seed, device, on_episode=on_episode), None)
+    return collect_sb3(spec, cfg, scaler, seed, on_episode)
+
+
+# --------------------------------------------------------------------- SB3 collectors
+
+
+class _Recorder(gym.Wrapper):
+    """Records every step of its env with the acting policy's [mu, sigma] at that state."""
+
+    def __init__(self, env: gym.Env, sink: _Sink) -> None:
+        super().__init__(env)
+        self.sink, self.obs, self.rows = sink, None, []
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.obs, self.rows = np.asarray(obs, np.float32), []
+        return obs, info
+
+    def step(self, action):
+        theta = self.sink.theta(self.obs)
+        obs2, reward, terminated, truncated, info = self.env.step(action)
+        obs2 = np.asarray(obs2, np.float32)
+        act = np.asarray(action, np.float32).reshape(-1)
+        self.rows.append((self.obs, theta, act, float(reward), obs2, terminated, truncated))
+        self.obs = obs2
+        self.sink.steps += 1
+        if terminated or truncated:
+            self.sink.finish(self.rows)
+            self.rows = []
+        return obs2, reward, terminated, truncated, info
+
+
+class _Sink:
+    """The episodes of one round, in the order they end; ``theta`` asks the live model."""
+
+    def __init__(self, algo: str, spec: EnvSpec, noise: float) -> None:
+        self.algo, self.noise = algo, noise
+        self.low, self.high = spec.act_low.astype(np.float32), spec.act_high.astype(np.float32)
+        self.model = self.vecnorm = None
+        self.episodes: list[list[tuple]] = []
+        self.steps = 0
+
+    def finish(self, rows: list[tuple]) -> None:
+        self.episodes.append(rows)
+
+    @torch.no_grad()
+    def theta(self, obs: np.ndarray) -> np.ndarray:
+        m = self.model
+        half, mid = (self.high - self.low) / 2, (self.high + self.low) / 2
+        if self.algo in ("sac", "td3") and m.num_timesteps < m.learning_starts:
+            sigma = (self.high - self.low) / math.sqrt(12.0)  # SB3 samples U(low, high)
+            return np.concatenate([mid, sigma]).astype(np.float32)
+        x = obs[None] if self.vecnorm is None else self.vecnorm.normalize_obs(obs[None])
+        t, _ = m.policy.obs_to_tensor(x)
+        if self.algo == "ppo":
+            dist = m.policy.get_distribution(t).distribution
+            mu, sigma = dist.mean[0].numpy(), dist.stddev[0].numpy()
+        elif self.algo == "sac":
+            mean, log_std, kw = m.actor.get_action_dist_params(t)
+            dist = m.actor.action_dist.proba_distribution(mean, log_std, **kw).distribution
+            u, s = dist.mean[0].numpy(), dist.stddev[0].numpy()
+            mu, sigma = mid + half * np.tanh(u), s * (1 - np.tanh(u) ** 2) * half
+        else:  # td3: deterministic actor in [-1, 1] plus Gaussian noise of std `noise`
+            mu, sigma = mid + half * m.actor(t)[0].numpy(), self.noise * half
+        sigma = np.maximum(np.broadcast_to(sigma, mu.shape), SIGMA_MIN)
+        return np.concatenate([mu, sigma]).astype(np.float32)
+
+
+def collect_sb3(
+    spec: EnvSpec,
+    cfg: CollectConfig,
+    scaler: StateScaler,
+    seed: int,
+    on_episode: Callable[[int], None] | None = None,
+) -> CollectorRun:
+    """M rounds of an SB3 learner (``cfg.collector``), N episodes each, one fresh model a round."""
+    from gaac.experiments.baselines import EpisodeLog, SB3Actor, build
+
+    algo, M, N, T = cfg.collector, cfg.rounds, cfg.episodes_per_round, spec.max_episode_steps
+    parts, returns, lengths, succ, closs = [], [], [], [], []
+    steps, done_eps, actor, v_losses = 0, 0, None, []
+    for m in range(M):
+        noise = TD3_NOISE
+        sink = _Sink(algo, spec, noise)
+        model, vecnorm = build(
+            spec,
+            algo,
+            cfg.collector_hp,
+            round_seed(seed, m, PURPOSE_SB3),
+            N * T,
+            wrap=lambda env, sink=sink: _Recorder(env, sink),
+            td3_noise=noise,
+        )
+        sink.model, sink.vecnorm = model, vecnorm
+        if algo == "td3" and model.action_noise is not None:
+            sink.noise = float(np.mean(model.action_noise._sigma))  # noqa: SLF001 (SB3 field)
+        log = EpisodeLog(stop_after=N)
+        model.learn(total_timesteps=N * T * 2 + 10, callback=log.callback, progress_bar=False)
+        if len(sink.episodes) < N:
+            raise ConfigError(
+                f"collector {algo!r} ended round {m} after {len(sink.episodes)} of {N} episodes"
+            )
+        steps += sink.steps  # unfinished episodes of other sub-envs count too
+        episodes = sink.episodes[:N]
+        data = _transitions(episodes, m)
+        delta, v_loss = td0_deltas(data, scaler, cfg.gamma, round_seed(seed, m, PURPOSE_TD0))
+        parts.append(_with_delta(data, delta))
+        returns.append([sum(r[3] for r in ep) for ep in episodes])
+        lengths.append([len(ep) for ep in episodes])
+        succ.append([bool(ep[-1][5]) for ep in episodes])
+        closs.append([float(np.mean(delta[data.episode == e] ** 2)) for e in range(N)])
+        v_losses.append(v_loss)
+        if vecnorm is not None:
+            vecnorm.training = False
+        actor = SB3Actor(model, vecnorm)
+        done_eps += N
+        if on_episode is not None:
+            on_episode(done_eps)
+    data = Transitions(
+        **{
+            f: np.concatenate([getattr(p, f) for p in parts])
+            for f in Transitions.__dataclass_fields__
+        }
+    )
+    stage1 = Stage1Result(
+        data=data,
+        returns=np.asarray(returns, np.float64),
+        lengths=np.asarray(lengths, np.int64),
+        successes=np.asarray(succ, bool),
+        actor_loss=np.full((M, N), np.nan),
+        critic_loss=np.asarray(closs, np.float64),
+        env_steps=steps,
+        round_ids=tuple(range(M)),
+    )
+    return CollectorRun(stage1, actor)
+
+
+def _transitions(episodes: list[list[tuple]], round_id: int) -> Transitions:
+    rows = [r for ep in episodes for r in ep]
+    obs, theta, act, rew, nxt, term, trunc = zip(*rows, strict=True)
+    ep_idx = np.concatenate([np.full(len(ep), e) for e, ep in enumerate(episodes)])
+    step = np.concatenate([np.arange(len(ep)) for ep in episodes])
+    return Transitions(
+        obs=np.stack(obs),
+        theta=np.stack(theta),
+        delta=np.zeros(len(rows), np.float32),
+        action=np.stack(act),
+        reward=np.asarray(rew, np.float32),
+        next_obs=np.stack(nxt),
+        terminated=np.asarray(term, bool),
+        truncated=np.asarray(trunc, bool),
+        round=np.full(len(rows), round_id, np.int64),
+        episode=ep_idx.astype(np.int64),
+        step=step.astype(np.int64),
+    )
+
+
+def _with_delta(data: Transitions, delta: np.ndarray) -> Transitions:
+    import dataclasses
+
+    return dataclasses.replace(data, delta=delta.astype(np.float32))
+
+
+def td0_deltas(
+    data: Transitions,
+    scaler: StateScaler,
+    gamma: float,
+    seed: int,
+    hidden: tuple[int, ...] = (64, 64),
+    epochs: int = 30,
+    batch: int = 256,
+    lr: float = 1e-3,
+) -> tuple[np.ndarray, float]:
+    """Fit V by semi-gradient TD(0) on ``data``; return ``delta = r + gamma V(s') (1-term) - V(s)``.
+
+    Each epoch sweeps the data in shuffled minibatches, regressing ``V(s)`` on the target
+    ``r + gamma V(s') (1 - terminated)`` with the target's V detached (Sutton & Barto
+    Sec. 9.3).  States are standardised with the run's scaler.  Returns the deltas of the
+    final V and its last-epoch mean squared TD error.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    net = BatchedMLP(1, [data.obs.shape[1], *hidden, 1], member_generators([seed]))
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    s, s2 = torch.as_tensor(scaler(data.obs)), torch.as_tensor(scaler(data.next_obs))
+    r = torch.as_tensor(data.reward)
+    live = 1.0 - torch.as_tensor(data.terminated, dtype=torch.float32)
+    n, last = len(data), 0.0
+    for _ in range(epochs):
+        order, total = torch.randperm(n, generator=gen), 0.0
+        for i in range(0, n, batch):
+            idx = order[i : i + batch]
+            with torch.no_grad():
+                target = r[idx] + gamma * net(s2[idx][None])[0, :, 0] * live[idx]
+            err = net(s[idx][None])[0, :, 0] - target
+            loss = (err**2).mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(idx)
+        last = total / n
+    with torch.no_grad():
+        v, v2 = net(s[None])[0, :, 0], net(s2[None])[0, :, 0]
+        delta = r + gamma * v2 * live - v
+    return delta.numpy(), last

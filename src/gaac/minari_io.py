@@ -1,0 +1,295 @@
+"""GAAC datasets in the ecosystem's format: Minari export and import (issue 8).
+
+``export_run`` writes a run's ``D_o`` (stage 1), ``D_1`` (the selected episodes) and ``W_2``
+(``D_1`` with the GA-improved policy parameters, paper Sec. III-B) as three Minari datasets,
+so offline-RL methods can train on GAAC-optimised data.  Each step's ``infos`` carry:
+
+* ``theta`` -- ``[mu, sigma]`` of the policy at ``s_t`` (W_2: after the GA), ``[2A]``;
+* ``delta`` -- the one-step TD error ``delta_t`` of stage 1;
+* ``round``, ``episode``, ``step`` -- where the step came from in stage 1;
+* ``improved`` -- W_2 only: the GA changed this step's theta (D_1 / D_o: all false).
+
+Minari stores one info row per observation (the reset info first), so step ``t``'s values sit
+at info row ``t + 1`` -- Gymnasium's convention that ``env.step(a_t)`` returns the info of
+transition ``t``; row 0 (the reset) holds NaN / -1.  The run's state scaler and config are in
+the dataset metadata (``gaac_scaler_mean``, ``gaac_scaler_std``, ``gaac_config``).
+
+``load_transitions`` reads such a dataset back into :class:`Transitions`, which
+``gaac run --from-minari ID`` feeds to stages 2-3 (:func:`gaac.pipeline.run`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import warnings
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gaac.dataset import Transitions
+from gaac.envs import StateScaler
+from gaac.errors import ArtifactError, ConfigError
+
+KINDS = ("d_o", "d_1", "w_2")
+INFO_KEYS = ("theta", "delta", "round", "episode", "step", "improved")
+
+
+def _minari():
+    try:
+        import minari
+    except ImportError as exc:
+        raise ConfigError("Minari datasets need the package: pip install 'gaac[datasets]'") from exc
+    return minari
+
+
+@contextmanager
+def _root(root: Path | None):
+    """Point Minari at ``root`` (MINARI_DATASETS_PATH) for the duration of a call."""
+    if root is None:
+        yield
+        return
+    old = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(Path(root).resolve())
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = old
+
+
+def default_prefix(env_id: str, run_dir: Path) -> str:
+    """``gaac/<env family>/<run folder name>``, in the characters Minari ids accept."""
+    family = env_id.split("/")[-1].split("-v")[0].lower()
+    name = re.sub(r"[^A-Za-z0-9_]+", "_", Path(run_dir).resolve().name).strip("_") or "run"
+    return f"gaac/{family}/{name}"
+
+
+def _episode_buffers(data: Transitions, improved: np.ndarray):
+    from minari.data_collector.episode_buffer import EpisodeBuffer
+
+    keys = data.episode_keys()
+    out = []
+    for i, key in enumerate(np.unique(keys)):  # one vectorised slice per episode
+        rows = np.nonzero(keys == key)[0]
+        rows = rows[np.argsort(data.step[rows])]
+        A2 = data.theta.shape[1]
+        infos = {
+            "theta": np.vstack([np.full((1, A2), np.nan, np.float32), data.theta[rows]]),
+            "delta": np.concatenate([[np.nan], data.delta[rows]]).astype(np.float32),
+            "round": np.concatenate([[-1], data.round[rows]]).astype(np.int64),
+            "episode": np.concatenate([[-1], data.episode[rows]]).astype(np.int64),
+            "step": np.concatenate([[-1], data.step[rows]]).astype(np.int64),
+            "improved": np.concatenate([[False], improved[rows]]).astype(bool),
+        }
+        out.append(
+            EpisodeBuffer(
+                id=i,
+                observations=np.vstack([data.obs[rows], data.next_obs[rows[-1]][None]]),
+                actions=data.action[rows],
+                rewards=data.reward[rows].astype(np.float64).tolist(),
+                terminations=data.terminated[rows].tolist(),
+                truncations=data.truncated[rows].tolist(),
+                infos=infos,
+            )
+        )
+    return out
+
+
+def export_run(
+    run_dir: Path,
+    prefix: str | None = None,
+    root: Path | None = None,
+    kinds: tuple[str, ...] = KINDS,
+) -> dict[str, str]:
+    """Write ``kinds`` of the finished run ``run_dir`` as Minari datasets; return kind -> id.
+
+    Ids are ``PREFIX-do-v0``, ``PREFIX-d1-v0``, ``PREFIX-w2-v0``; an existing id is an error
+    (nothing is overwritten).  ``root`` overrides ``MINARI_DATASETS_PATH``.
+    """
+    from gaac.envs import check_env_id
+    from gaac.runfolder import RunFolder
+
+    minari = _minari()
+    bad = [k for k in kinds if k not in KINDS]
+    if bad:
+        raise ConfigError(f"unknown dataset kinds {bad}; accepted: {', '.join(KINDS)}")
+    folder, cfg = RunFolder.open(Path(run_dir), readonly=True)
+    if "stage2" not in folder.stages_done:
+        raise ArtifactError(f"run folder {str(run_dir)!r} has no finished stage 2 (W_2) yet")
+    spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
+    scaler, _, stage1, beo = folder.load_stage1(spec, cfg)
+    _, stage2 = folder.load_stage2(cfg, spec)
+    d_o = stage1.data
+    d1 = d_o.select(beo.mask)
+    sets = {
+        "d_o": (d_o, np.zeros(len(d_o), bool)),
+        "d_1": (d1, np.zeros(len(d1), bool)),
+        "w_2": (stage2.w2, np.asarray(stage2.improved, bool)),
+    }
+    prefix = prefix or default_prefix(cfg.env_id, run_dir)
+    ids = {k: f"{prefix}-{k.replace('_', '')}-v0" for k in kinds}
+    meta = {
+        "gaac_scaler_mean": [float(v) for v in scaler.mean],
+        "gaac_scaler_std": [float(v) for v in scaler.std],
+        "gaac_config": json.dumps(json.loads((Path(run_dir) / "config.json").read_text())),
+        "gaac_run_dir": str(Path(run_dir).resolve()),
+    }
+    with _root(root):
+        have = set(minari.list_local_datasets())
+        taken = [i for i in ids.values() if i in have]
+        if taken:
+            raise ArtifactError(
+                f"Minari dataset(s) {taken} already exist; choose another --prefix "
+                "(nothing was overwritten)"
+            )
+        for kind, dataset_id in ids.items():
+            data, improved = sets[kind]
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)  # author/e-mail advice
+                ds = minari.create_dataset_from_buffers(
+                    dataset_id,
+                    _episode_buffers(data, improved),
+                    env=cfg.env_id,
+                    algorithm_name=f"gaac ({cfg.preset}, collector {cfg.collect.collector})",
+                    author="gaac",
+                    author_email="gaac@users.noreply.github.com",
+                    code_permalink="https://github.com/gaac/gaac",
+                    description=f"GAAC {kind.upper()} of run {Path(run_dir).name} "
+                    f"(seed {cfg.seed}); infos carry theta=[mu, sigma], delta, round, "
+                    "episode, step, improved",
+                    data_format="hdf5",
+                )
+            ds.storage.update_metadata({**meta, "gaac_kind": kind})
+    return ids
+
+
+def _info(infos: dict, key: str, T: int, default: np.ndarray) -> np.ndarray:
+    """Step ``t``'s value of an info key (row ``t + 1``), or ``default``; as int64."""
+    value = np.asarray(infos[key])[1 : T + 1] if key in infos else default
+    return value.astype(np.int64)
+
+
+@dataclass(frozen=True)
+class MinariImport:
+    data: Transitions
+    env_id: str
+    scaler: StateScaler | None
+    """The exporting run's scaler, where the metadata carries one."""
+    kind: str | None
+
+
+def load_transitions(dataset_id: str, root: Path | None = None) -> MinariImport:
+    """Read a Minari dataset whose infos carry ``theta`` and ``delta`` into :class:`Transitions`.
+
+    Episodes without ``round``/``episode`` infos become one round each.
+    """
+    minari = _minari()
+    with _root(root):
+        if dataset_id not in minari.list_local_datasets():
+            local = sorted(minari.list_local_datasets())
+            raise ArtifactError(
+                f"no local Minari dataset {dataset_id!r}; local ones: {', '.join(local) or 'none'}"
+            )
+        ds = minari.load_dataset(dataset_id)
+        meta = ds.storage.metadata
+        env_spec = ds.spec.env_spec
+        parts = []
+        for n, ep in enumerate(ds.iterate_episodes()):
+            infos = ep.infos or {}
+            missing = [k for k in ("theta", "delta") if k not in infos]
+            if missing:
+                raise ArtifactError(
+                    f"Minari dataset {dataset_id!r} lacks {missing} in its step infos; stages "
+                    "2-3 need theta=[mu, sigma] and delta per step (export one with gaac export)"
+                )
+            T = len(ep.rewards)
+            obs = np.asarray(ep.observations, np.float32)
+            act = np.asarray(ep.actions, np.float32).reshape(T, -1)
+            parts.append(
+                Transitions(
+                    obs=obs[:T],
+                    theta=np.asarray(infos["theta"], np.float32)[1 : T + 1],
+                    delta=np.asarray(infos["delta"], np.float32)[1 : T + 1],
+                    action=act,
+                    reward=np.asarray(ep.rewards, np.float32),
+                    next_obs=obs[1 : T + 1],
+                    terminated=np.asarray(ep.terminations, bool),
+                    truncated=np.asarray(ep.truncations, bool),
+                    round=_info(infos, "round", T, np.full(T, n)),
+                    episode=_info(infos, "episode", T, np.zeros(T)),
+                    step=_info(infos, "step", T, np.arange(T)),
+                )
+            )
+    if not parts:
+        raise ArtifactError(f"Minari dataset {dataset_id!r} holds no episodes")
+    fields = Transitions.__dataclass_fields__
+    data = Transitions(**{f: np.concatenate([getattr(p, f) for p in parts]) for f in fields})
+    if data.theta.shape[1] != 2 * data.action.shape[1]:
+        raise ArtifactError(
+            f"Minari dataset {dataset_id!r}: theta has width {data.theta.shape[1]}, expected "
+            f"2 x action width {data.action.shape[1]} ([mu, sigma])"
+        )
+    scaler = None
+    if "gaac_scaler_mean" in meta and "gaac_scaler_std" in meta:
+        scaler = StateScaler(
+            np.asarray(meta["gaac_scaler_mean"], np.float32),
+            np.asarray(meta["gaac_scaler_std"], np.float32),
+        )
+    env_id = env_spec.id if env_spec is not None else None
+    if env_id is None:
+        raise ArtifactError(f"Minari dataset {dataset_id!r} names no environment")
+    return MinariImport(data, env_id, scaler, meta.get("gaac_kind"))
+
+
+def as_stage1(imported: MinariImport):
+    """An imported dataset as a stage-1 result (D_o), with its state scaler.
+
+    Rounds are the ``round`` infos; per-episode arrays are ``[rounds, max episodes]``, NaN /
+    0 where a round has fewer episodes.  No environment steps are taken here
+    (``env_steps = 0``).  Without a saved scaler, one is fitted on the dataset's states.
+    """
+    from gaac.collect import Stage1Result
+
+    data = imported.data
+    rounds = np.unique(data.round)
+    width = int(data.episode.max(initial=0)) + 1
+    shape = (len(rounds), width)
+    returns, lengths = np.full(shape, np.nan), np.zeros(shape, np.int64)
+    successes = np.zeros(shape, bool)
+    for s in data.episodes():
+        i = int(np.searchsorted(rounds, s.round))
+        returns[i, s.episode], lengths[i, s.episode] = s.ret, s.length
+        successes[i, s.episode] = s.terminated
+    stage1 = Stage1Result(
+        data=data,
+        returns=returns,
+        lengths=lengths,
+        successes=successes,
+        actor_loss=np.full(shape, np.nan),
+        critic_loss=np.full(shape, np.nan),
+        env_steps=0,
+        round_ids=tuple(int(r) for r in rounds),
+    )
+    scaler = imported.scaler
+    if scaler is None:
+        std = data.obs.std(0)
+        scaler = StateScaler(data.obs.mean(0), np.where(std > 1e-8, std, 1.0).astype(np.float32))
+    return scaler, stage1
+
+
+def dataset_env_id(dataset_id: str, root: Path | None = None) -> str:
+    """The environment id a local Minari dataset names (without reading its episodes)."""
+    minari = _minari()
+    with _root(root):
+        if dataset_id not in minari.list_local_datasets():
+            raise ArtifactError(f"no local Minari dataset {dataset_id!r}")
+        spec = minari.load_dataset(dataset_id).spec.env_spec
+    if spec is None:
+        raise ArtifactError(f"Minari dataset {dataset_id!r} names no environment")
+    return spec.id

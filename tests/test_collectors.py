@@ -1,0 +1,140 @@
+"""Issue 8: SB3 collectors feed stage 1's dataset contract; BEO/PFM/GA/stage 3 run unchanged."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from gaac.collect import Stage1Result
+from gaac.collectors import TD3_NOISE, collect_sb3, td0_deltas
+from gaac.config import make_preset
+from gaac.dataset import Transitions
+from gaac.envs import StateScaler
+from gaac.errors import ConfigError
+from gaac.pipeline import run
+
+
+def _cfg(smoke, collector, hp="default"):
+    collect = dataclasses.replace(smoke.collect, collector=collector, collector_hp=hp)
+    return dataclasses.replace(smoke, collect=collect)
+
+
+def _check_contract(res: Stage1Result, cfg, spec):
+    d = res.data
+    M, N = cfg.collect.rounds, cfg.collect.episodes_per_round
+    assert res.returns.shape == (M, N) and res.lengths.shape == (M, N)
+    assert res.env_steps == len(d) == int(res.lengths.sum())  # one env: every step is kept
+    assert d.theta.shape == (len(d), 2 * spec.act_dim)
+    assert np.isfinite(d.theta).all() and np.isfinite(d.delta).all()
+    assert (d.theta[:, spec.act_dim :] > 0).all()  # sigma
+    assert set(np.unique(d.round)) == set(range(M))
+    for m in range(M):
+        for e in range(N):
+            rows = (d.round == m) & (d.episode == e)
+            assert rows.sum() == res.lengths[m, e]
+            np.testing.assert_allclose(d.reward[rows].sum(), res.returns[m, e], rtol=1e-5)
+            assert (d.terminated[rows] | d.truncated[rows])[-1]  # ends on the episode's end
+    # consecutive steps chain: s_{t+1} of one row is s of the next
+    same_ep = (d.round[1:] == d.round[:-1]) & (d.episode[1:] == d.episode[:-1])
+    np.testing.assert_array_equal(d.next_obs[:-1][same_ep], d.obs[1:][same_ep])
+
+
+@pytest.mark.parametrize("collector,hp", [("ppo", "default"), ("td3", "default"), ("sac", "zoo")])
+def test_sb3_collector_gives_the_stage1_dataset(smoke, mcc_spec, mcc_scaler, collector, hp):
+    cfg = _cfg(smoke, collector, hp)
+    out = collect_sb3(mcc_spec, cfg.collect, mcc_scaler, seed=3)
+    _check_contract(out.stage1, cfg, mcc_spec)
+    mu = out.stage1.data.theta[:, : mcc_spec.act_dim]
+    if collector in ("td3", "sac"):  # squashed / clipped actors: mu inside the box
+        assert (mu >= mcc_spec.act_low).all() and (mu <= mcc_spec.act_high).all()
+    if collector == "td3":  # SB3's 100 uniform warm-up steps per round, then the noise
+        d = out.stage1.data
+        for m in range(cfg.collect.rounds):
+            sigma = d.theta[d.round == m, 1]  # rows are in time order within a round
+            np.testing.assert_allclose(sigma[:100], 2 / math.sqrt(12), rtol=1e-6)
+            np.testing.assert_allclose(sigma[100:], TD3_NOISE, rtol=1e-6)
+    assert out.final_actor is not None
+
+
+def test_sac_warmup_steps_record_the_uniform_they_sample(smoke, mcc_spec, mcc_scaler):
+    # SB3 SAC's default learning_starts=100 exceeds these rounds (one 60-step episode each)
+    cfg = dataclasses.replace(_cfg(smoke, "sac").collect, episodes_per_round=1)
+    out = collect_sb3(mcc_spec, cfg, mcc_scaler, seed=0)
+    theta = out.stage1.data.theta
+    np.testing.assert_allclose(theta[:, 0], 0.0, atol=1e-7)
+    np.testing.assert_allclose(theta[:, 1], 2 / math.sqrt(12), rtol=1e-6)
+
+
+def test_collector_rounds_reset_networks_and_are_seeded(smoke, mcc_spec, mcc_scaler):
+    cfg = _cfg(smoke, "ppo").collect
+    a = collect_sb3(mcc_spec, cfg, mcc_scaler, seed=5).stage1.data
+    b = collect_sb3(mcc_spec, cfg, mcc_scaler, seed=5).stage1.data
+    np.testing.assert_array_equal(a.theta, b.theta)  # same seed, same data
+    # round 1 starts from fresh networks: its first theta is not round 0's last
+    first = [a.theta[(a.round == m) & (a.step == 0)][0] for m in range(2)]
+    assert not np.allclose(first[0], first[1])
+
+
+def test_td0_fit_recovers_a_known_value_function():
+    # reward 1 every step, never terminal, gamma 0.5: V(s) = 1 / (1 - 0.5) = 2 everywhere
+    rng = np.random.default_rng(0)
+    n = 2000
+    s = rng.normal(size=(n, 2)).astype(np.float32)
+    data = Transitions(
+        obs=s,
+        theta=np.zeros((n, 2), np.float32),
+        delta=np.zeros(n, np.float32),
+        action=np.zeros((n, 1), np.float32),
+        reward=np.ones(n, np.float32),
+        next_obs=np.roll(s, -1, axis=0),
+        terminated=np.zeros(n, bool),
+        truncated=np.zeros(n, bool),
+        round=np.zeros(n, np.int64),
+        episode=np.zeros(n, np.int64),
+        step=np.arange(n),
+    )
+    delta, mse = td0_deltas(data, StateScaler.identity(2), 0.5, seed=0, epochs=40)
+    assert np.abs(delta).mean() < 0.05 and mse < 0.01
+
+
+def test_pipeline_runs_unchanged_on_a_collectors_data(smoke, tmp_path):
+    cfg = _cfg(smoke, "ppo")
+    result = run(cfg, out_dir=tmp_path / "ppo", progress=False)
+    s = result.summary()
+    assert s["collector"] == "ppo"
+    assert set(s["collector_evaluation"]) == set(cfg.evaluation.modes) - {"shrunk"}
+    assert s["stage1_steps"] == len(result.stage1.data)
+    resumed = run(out_dir=tmp_path / "ppo", resume=True, progress=False)
+    assert resumed.collector_evaluation == s["collector_evaluation"]
+
+
+def test_unknown_collector_is_refused_by_name():
+    with pytest.raises(ConfigError, match="'dqn'.*accepted: ac, ppo, sac, td3"):
+        dataclasses.replace(make_preset("smoke").collect, collector="dqn")
+
+
+def test_benchmark_collectors_table_and_cache(tmp_path):
+    from gaac.cli import main
+
+    out = tmp_path / "bench"
+    argv = ["benchmark", "--preset", "smoke", "--algos", "gaac", "--protocol", "budget"]
+    argv += ["--collectors", "ppo", "--hp", "default", "--seeds", "0", "--eval-episodes", "3"]
+    argv += ["--out", str(out), "--quiet", "--workers", "1"]
+    assert main(argv) == 0
+    result = out / "MountainCarContinuous-v0/collectors/ppo-default/seed0/result.json"
+    table = (out / "collectors.md").read_text()
+    row = [
+        line for line in table.splitlines() if "| ppo | default | smoke | 1 | deterministic" in line
+    ]
+    assert len(row) == 1
+    import json
+
+    r = json.loads(result.read_text())
+    assert set(r["own"]) >= {"deterministic", "stochastic"} and r["selected"] == 2  # top-k, k=M
+    assert (
+        out / "MountainCarContinuous-v0/collectors/ppo-default/seed0/no-ga/manifest.json"
+    ).exists()
+    before = result.stat().st_mtime_ns
+    assert main(argv) == 0  # the second run reuses the cached job
+    assert result.stat().st_mtime_ns == before
