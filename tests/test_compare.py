@@ -94,3 +94,19 @@ def test_bad_benchmark_values_are_refused(capsys, tmp_path):
     assert main(["benchmark", "--algos", "gaac,dqn", "--out", str(tmp_path)]) == 2
     assert "unknown algorithms ['dqn']" in capsys.readouterr().out.replace("\n", "")
     assert main(["benchmark", "--seeds", "a-b", "--out", str(tmp_path)]) == 2
+
+
+def test_paper_protocol_job_adopts_the_budget_jobs_stage1(tmp_path):
+    from gaac.experiments.compare import gaac_job
+
+    env = "MountainCarContinuous-v0"
+    kw = {"preset": "smoke", "env_id": env, "seed": 0, "eval_episodes": 2, "total_episodes": 6}
+    dirs = {p: tmp_path / env / p / "gaac-smoke" / "seed0" for p in ("budget", "paper")}
+    gaac_job(dirs["budget"], protocol="budget", **kw)
+    paper = gaac_job(dirs["paper"], protocol="paper", **kw)
+    manifest = json.loads((dirs["paper"] / "run" / "manifest.json").read_text())
+    assert manifest["stage1_from"] == str(dirs["budget"] / "run")  # the costly stage 1, once
+    budget = json.loads((dirs["budget"] / "run" / "manifest.json").read_text())
+    name = "stage1_dataset.safetensors"
+    assert manifest["artifacts"][name] == budget["artifacts"][name]
+    assert paper["env_steps"] == budget["env_steps"]

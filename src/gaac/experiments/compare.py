@@ -38,6 +38,16 @@ def run_or_resume(cfg, run_dir: Path):
     return run(cfg, out_dir=run_dir, progress=False)
 
 
+def _has_stage1(run_dir: Path) -> bool:
+    import json
+
+    try:
+        manifest = json.loads((run_dir / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return "stage1" in manifest.get("stages_done", [])
+
+
 def gaac_config(preset: str, env_id: str, seed: int, overrides: dict[str, Any] | None = None):
     cfg = make_preset(preset, env_id)
     return apply_overrides(cfg, {**(overrides or {}), "seed": seed})
@@ -68,7 +78,21 @@ def gaac_job(
         cfg = dataclasses.replace(
             cfg, evaluation=dataclasses.replace(cfg.evaluation, episodes=eval_episodes)
         )
-    res = run_or_resume(cfg, Path(job_dir) / "run")
+    run_dir = Path(job_dir) / "run"
+    # the paper protocol differs from the budget one only in its evaluation: stage 1 (the
+    # costly part, and seeded the same) is adopted from the budget job's run where it exists
+    job_dir = Path(job_dir)  # ROOT/ENV/PROTOCOL/gaac-PRESET/seedN
+    budget_run = job_dir.parents[2] / "budget" / job_dir.parent.name / job_dir.name / "run"
+    if (
+        protocol == "paper"
+        and not (run_dir / "manifest.json").exists()
+        and _has_stage1(budget_run)
+    ):
+        from gaac.pipeline import run
+
+        res = run(cfg, out_dir=run_dir, progress=False, stage1_from=budget_run)
+    else:
+        res = run_or_resume(cfg, run_dir)
     train_s = sum(res.timings.get(k, 0.0) for k in ("scaler", "stage1", "stage2", "stage3"))
     out = {
         "algo": "gaac",
