@@ -1,6 +1,6 @@
-"""Issue 8 benchmark: SB3 PPO and SAC as stage-1 collectors at GAAC's budget, resumably.
+"""Issue 8 benchmark: SB3 PPO, TRPO and SAC as stage-1 collectors at GAAC's budget, resumably.
 
-    python benchmarks/collectors.py [--envs mcc,swimmer] [--collectors ppo,sac] [--hp zoo]
+    python benchmarks/collectors.py [--envs mcc,swimmer] [--collectors ppo,trpo,sac] [--hp zoo]
                                     [--seeds 0-4] [--workers 1]
 
 For each (env, collector, hp, seed): (a) the collector's own policy after E episodes, (b) stage 3
@@ -34,9 +34,9 @@ def write_table(args) -> int:
     }
     command = (
         f"python benchmarks/collectors.py --envs {args.envs} --collectors {args.collectors} "
-        f"--hp {args.hp} --seeds {args.seeds} (the jobs of gaac benchmark --env ENV --preset "
-        f"mcc-plus|swimmer-plus --algos '' --collectors {args.collectors} --hp {args.hp} "
-        f"--seeds {args.seeds} --out {RUNS})"
+        f"--hp {args.hp} --seeds {args.seeds} (the collector jobs of gaac benchmark --env ENV "
+        f"--preset mcc-plus|swimmer-plus --collectors {args.collectors} --hp {args.hp} "
+        f"--seeds {args.seeds} --out benchmarks/runs/collectors)"
     )
     (RESULTS / "collectors.md").write_text(
         "# SB3 collectors: their own policy vs GAAC stage 3 on their data (filled so far)\n\n"
@@ -49,7 +49,7 @@ def write_table(args) -> int:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--envs", default="mcc,swimmer")
-    ap.add_argument("--collectors", default="ppo,sac")
+    ap.add_argument("--collectors", default="ppo,trpo,sac")
     ap.add_argument("--hp", default="zoo")
     ap.add_argument("--seeds", default="0-4")
     ap.add_argument("--workers", type=int, default=1)

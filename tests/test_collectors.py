@@ -24,7 +24,9 @@ def _check_contract(res: Stage1Result, cfg, spec):
     d = res.data
     M, N = cfg.collect.rounds, cfg.collect.episodes_per_round
     assert res.returns.shape == (M, N) and res.lengths.shape == (M, N)
-    assert res.env_steps == len(d) == int(res.lengths.sum())  # one env: every step is kept
+    assert len(d) == int(res.lengths.sum())
+    # with several envs (zoo TRPO: 2) the other envs' unfinished episodes count as steps too
+    assert res.env_steps >= len(d) if cfg.collect.collector_hp == "zoo" else res.env_steps == len(d)
     assert d.theta.shape == (len(d), 2 * spec.act_dim)
     assert np.isfinite(d.theta).all() and np.isfinite(d.delta).all()
     assert (d.theta[:, spec.act_dim :] > 0).all()  # sigma
@@ -40,7 +42,9 @@ def _check_contract(res: Stage1Result, cfg, spec):
     np.testing.assert_array_equal(d.next_obs[:-1][same_ep], d.obs[1:][same_ep])
 
 
-@pytest.mark.parametrize("collector,hp", [("ppo", "default"), ("td3", "default"), ("sac", "zoo")])
+@pytest.mark.parametrize(
+    "collector,hp", [("ppo", "default"), ("trpo", "zoo"), ("td3", "default"), ("sac", "zoo")]
+)
 def test_sb3_collector_gives_the_stage1_dataset(smoke, mcc_spec, mcc_scaler, collector, hp):
     cfg = _cfg(smoke, collector, hp)
     out = collect_sb3(mcc_spec, cfg.collect, mcc_scaler, seed=3)
@@ -110,7 +114,7 @@ def test_pipeline_runs_unchanged_on_a_collectors_data(smoke, tmp_path):
 
 
 def test_unknown_collector_is_refused_by_name():
-    with pytest.raises(ConfigError, match="'dqn'.*accepted: ac, ppo, sac, td3"):
+    with pytest.raises(ConfigError, match="'dqn'.*accepted: ac, ppo, trpo, sac, td3"):
         dataclasses.replace(make_preset("smoke").collect, collector="dqn")
 
 

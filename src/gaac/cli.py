@@ -138,7 +138,7 @@ class BenchmarkArgs(GridArgs):
     out: Path = Path("runs/benchmark")
     """Folder of the job results (cached: a rerun reuses finished jobs) and the tables."""
     collectors: str = ""
-    """Also SB3 algorithms as stage-1 collectors (ppo, sac, td3), per --hp: their own policy vs stage 3 on their data without / with the GA -> collectors.md."""
+    """Also SB3 algorithms as stage-1 collectors (ppo, trpo, sac, td3), per --hp: their own policy vs stage 3 on their data without / with the GA -> collectors.md."""
 
 
 @dataclass(frozen=True)

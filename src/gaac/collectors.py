@@ -5,12 +5,13 @@ A collector takes rounds of episodes in and gives a :class:`Stage1Result` out: t
 BEO, the PFM, the GA and stage 3 then run unchanged on its data.
 
 * ``ac`` -- our one-step actor-critic (:func:`gaac.collect.collect`, the paper's stage 1).
-* ``ppo``, ``sac``, ``td3`` -- stable-baselines3's own learners (never re-implemented), one
+* ``ppo``, ``sac``, ``td3`` -- stable-baselines3's own learners, and sb3-contrib's ``trpo``
+  (never re-implemented), one
   fresh model per round (networks reset every round, as in SPEC "Stage 1"), trained until
   the round's N episodes have ended.  Each step records the parameters of the policy that
   chose the action, in the environment's action units:
 
-  - PPO: its diagonal Gaussian, ``mu`` and ``sigma`` of ``N(mu, sigma)`` (actions clipped to
+  - PPO and TRPO: their diagonal Gaussian, ``mu`` and ``sigma`` of ``N(mu, sigma)`` (actions clipped to
     the box by SB3, as our AC does);
   - SAC: a tanh-squashed Gaussian ``a = g(tanh(u))``, ``u ~ N(m, s)``, with ``g`` the affine map
     of [-1, 1] onto the box; we record its first-order (delta-method) Gaussian in action units,
@@ -23,7 +24,7 @@ BEO, the PFM, the GA and stage 3 then run unchanged on its data.
 
   ``delta`` is the TD error of a **state-value function fitted by TD(0) on that round's own
   data** (semi-gradient fitted TD(0), :func:`td0_deltas`): PPO has a V but SAC/TD3 only
-  have Q, and one definition for all three keeps their datasets comparable.
+  have Q, and one definition for all four keeps their datasets comparable.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ from gaac.envs import EnvSpec, StateScaler
 from gaac.errors import ConfigError
 from gaac.nets import SIGMA_MIN, BatchedMLP, member_generators
 
-COLLECTORS = ("ac", "ppo", "sac", "td3")
+COLLECTORS = ("ac", "ppo", "trpo", "sac", "td3")
 TD3_NOISE = 0.1
 """Default TD3 exploration noise std, as a fraction of the half range (SB3's examples)."""
 PURPOSE_SB3, PURPOSE_TD0 = 4, 5
@@ -124,7 +125,7 @@ class _Sink:
             return np.concatenate([mid, sigma]).astype(np.float32)
         x = obs[None] if self.vecnorm is None else self.vecnorm.normalize_obs(obs[None])
         t, _ = m.policy.obs_to_tensor(x)
-        if self.algo == "ppo":
+        if self.algo in ("ppo", "trpo"):
             dist = m.policy.get_distribution(t).distribution
             mu, sigma = dist.mean[0].numpy(), dist.stddev[0].numpy()
         elif self.algo == "sac":

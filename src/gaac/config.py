@@ -59,15 +59,15 @@ class CollectConfig:
     """Environment steps of the seeded random-action rollout that fits the scaler (counted)."""
     max_episode_steps: int | None = None
     """Episode time limit; None keeps the environment's own limit."""
-    collector: Literal["ac", "ppo", "sac", "td3"] = "ac"
-    """Who collects D_o: 'ac' (the paper's one-step actor-critic) or stable-baselines3 'ppo', 'sac', 'td3' (gaac.collectors)."""
+    collector: Literal["ac", "ppo", "trpo", "sac", "td3"] = "ac"
+    """Who collects D_o: 'ac' (the paper's one-step actor-critic) or stable-baselines3 'ppo', 'sac', 'td3' / sb3-contrib 'trpo' (gaac.collectors)."""
     collector_hp: Literal["default", "zoo"] = "default"
     """Hyper-parameters of an SB3 collector: 'default' (the library's) or 'zoo' (RL Baselines3 Zoo, MountainCar and Swimmer)."""
 
     def __post_init__(self) -> None:
-        if self.collector not in ("ac", "ppo", "sac", "td3"):
+        if self.collector not in ("ac", "ppo", "trpo", "sac", "td3"):
             raise ConfigError(
-                f"CollectConfig.collector={self.collector!r} is invalid; accepted: ac, ppo, sac, td3"
+                f"CollectConfig.collector={self.collector!r} is invalid; accepted: ac, ppo, trpo, sac, td3"
             )
         if self.collector_hp not in ("default", "zoo"):
             raise ConfigError(

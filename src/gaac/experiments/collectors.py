@@ -27,7 +27,7 @@ from gaac.errors import ConfigError
 from gaac.experiments.grid import Job
 from gaac.experiments.stats import prob_improvement
 
-COLLECTOR_ALGOS = ("ppo", "sac", "td3")
+COLLECTOR_ALGOS = ("ppo", "trpo", "sac", "td3")
 
 
 def collector_overrides(preset: str, env_id: str, collector: str, hp: str) -> dict[str, Any]:

@@ -83,11 +83,7 @@ def gaac_job(
     # costly part, and seeded the same) is adopted from the budget job's run where it exists
     job_dir = Path(job_dir)  # ROOT/ENV/PROTOCOL/gaac-PRESET/seedN
     budget_run = job_dir.parents[2] / "budget" / job_dir.parent.name / job_dir.name / "run"
-    if (
-        protocol == "paper"
-        and not (run_dir / "manifest.json").exists()
-        and _has_stage1(budget_run)
-    ):
+    if protocol == "paper" and not (run_dir / "manifest.json").exists() and _has_stage1(budget_run):
         from gaac.pipeline import run
 
         res = run(cfg, out_dir=run_dir, progress=False, stage1_from=budget_run)
