@@ -109,6 +109,17 @@ VARIANTS.update(
         "preset-mcc-plus": {"__preset__": "mcc-plus"},
     }
 )
+# variants over a --base preset's own selection (e.g. --base mcc-plus --collector ppo)
+VARIANTS.update(
+    {
+        "c-GA-energy-ret-r0.1": {"fitness": RET_ALL, "ga": ENERGY(0.1, 0.0)},
+        "c-GA-energy-ret-r0.3": {"fitness": RET_ALL, "ga": ENERGY(0.3, 2.0)},
+        "c-GA-energy-succ-r0.3": {
+            "fitness": {"target": "success", "data": "all"},
+            "ga": ENERGY(0.3, 0.05),
+        },
+    }
+)
 
 
 def control(name: str) -> str | None:
@@ -119,6 +130,8 @@ def control(name: str) -> str | None:
         return "paper-noGA"
     if name == "preset-mcc-plus":
         return "top5-noGA"
+    if name.startswith("c-"):  # over the base's own selection: the base without its GA
+        return "noGA"
     if name.startswith("base-"):
         return f"{name}+noGA"
     head = name.split("-GA")[0]
@@ -155,7 +168,13 @@ def variant_job(
     return s
 
 
-def table(env: str, results: dict[str, dict[str, Any]], seeds: list[int], names: list[str]) -> str:
+def table(
+    env: str,
+    results: dict[str, dict[str, Any]],
+    seeds: list[int],
+    names: list[str],
+    pairs: list[tuple[str, str]],
+) -> str:
     env_id, preset = ENVS[env]
     modes = EVAL["modes"]
     lines = [
@@ -196,8 +215,7 @@ def table(env: str, results: dict[str, dict[str, Any]], seeds: list[int], names:
         + " |",
         "| --- | --- | " + " | ".join("---" for _ in modes) + " |",
     ]
-    extra = [(n, f"{n}+noGA") for n in names if n.startswith("base-") and "+" not in n]
-    for a, b in PAIRS + extra:
+    for a, b in pairs:
         ra = [results.get(f"{env}/{a}/seed{s}") for s in seeds]
         rb = [results.get(f"{env}/{b}/seed{s}") for s in seeds]
         pairs = [(x, y) for x, y in zip(ra, rb, strict=True) if x is not None and y is not None]
@@ -224,12 +242,25 @@ def main() -> None:
         help="preset whose stage 1 the variants share (default: the paper preset); "
         "variants then override that preset",
     )
+    ap.add_argument(
+        "--collector",
+        default=None,
+        help="stage 1 by this SB3 collector (ppo, trpo, sac, td3): one learner over the whole "
+        "budget, as in benchmarks/collectors.py; the table goes to improve-ENV-COLLECTOR-HP.md",
+    )
+    ap.add_argument("--collector-hp", default="zoo")
     ap.add_argument("--workers", type=int, default=1)
     args = ap.parse_args()
     env_id, preset = ENVS[args.env]
-    base_name = "paper"
+    base_name, base_over, suffix = "paper", {}, ""
     if args.base and args.base != preset:
         preset, base_name = args.base, f"base-{args.base}"
+    if args.collector:
+        from gaac.experiments.collectors import collector_overrides
+
+        base_over = collector_overrides(preset, env_id, args.collector, args.collector_hp)
+        suffix = f"-{args.collector}-{args.collector_hp}"
+        base_name = f"base-{preset}{suffix}"
     seeds = parse_seeds(args.seeds)
     names = [n if n != "paper" else base_name for n in args.variants.split(",")]
     root = ROOT / "runs" / "improve"
@@ -238,7 +269,13 @@ def main() -> None:
         Job(
             f"{args.env}/{base_name}/seed{s}",
             fn,
-            {"preset": preset, "env_id": env_id, "seed": s, "overrides": {}, "stage1_from": None},
+            {
+                "preset": preset,
+                "env_id": env_id,
+                "seed": s,
+                "overrides": base_over,
+                "stage1_from": None,
+            },
         )
         for s in seeds
     ]
@@ -252,7 +289,7 @@ def main() -> None:
                 "preset": preset,
                 "env_id": env_id,
                 "seed": s,
-                "overrides": VARIANTS[name],
+                "overrides": {**base_over, **VARIANTS[name]},
                 "stage1_from": str(root / args.env / base_name / f"seed{s}" / "run"),
             },
         )
@@ -262,10 +299,13 @@ def main() -> None:
     ]
     results.update(run_grid(jobs, root, args.workers, progress=False))
     names = [n if n == base_name else f"{prefix}{n}" for n in names]
-    text = table(args.env, results, seeds, names)
-    (ROOT / "results" / f"improve-{args.env}.md").write_text(text)
+    pairs = [(prefix + a, prefix + b) for a, b in PAIRS]
+    if base_name != "paper":
+        pairs.append((base_name, f"{prefix}noGA"))
+    text = table(args.env, results, seeds, names, pairs)
+    (ROOT / "results" / f"improve-{args.env}{suffix}.md").write_text(text)
     slim = {k: {kk: vv for kk, vv in v.items() if kk != "returns"} for k, v in results.items()}
-    (ROOT / "results" / f"improve-{args.env}.json").write_text(json.dumps(slim, indent=1))
+    (ROOT / "results" / f"improve-{args.env}{suffix}.json").write_text(json.dumps(slim, indent=1))
     print(text)
 
 
