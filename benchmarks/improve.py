@@ -118,6 +118,19 @@ VARIANTS.update(
             "fitness": {"target": "success", "data": "all"},
             "ga": ENERGY(0.3, 0.05),
         },
+        # the box B = what successful episodes did at the 20 nearest states (data support)
+        "c-GA-support-ret": {
+            "fitness": RET_ALL,
+            "ga": {"box": "support", "support_k": 20, "temperature": 1.0, "eta": 1.0},
+        },
+        "c-GA-support-energy-m2": {
+            "fitness": RET_ALL,
+            "ga": {**ENERGY(0.3, 2.0), "box": "support", "support_k": 20},
+        },
+        "c-GA-support-energy-m0.5": {
+            "fitness": RET_ALL,
+            "ga": {**ENERGY(0.3, 0.5), "box": "support", "support_k": 20},
+        },
     }
 )
 

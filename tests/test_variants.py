@@ -168,3 +168,28 @@ def test_energy_objective_makes_mu_cheaper_within_the_model_margin():
     violation = np.maximum(0.3 - np.abs(new[:, 0]), 0) - np.maximum(0.3 - np.abs(old[:, 0]), 0)
     assert (violation <= 1.0 / cfg.penalty + 1e-6).all()
     assert res.improved.any()
+
+
+def test_support_box_spans_the_neighbours_theta_and_the_samples_own():
+    from gaac.optimise import support_box
+
+    # support: states on a line; theta = [mu, sigma] with mu = 0.1 * position
+    n = 50
+    obs = np.stack([np.linspace(0, 4.9, n), np.zeros(n)], 1).astype(np.float32)
+    theta = np.stack([0.1 * obs[:, 0], np.full(n, 0.5)], 1).astype(np.float32)
+    base = episodes_dataset()
+    support = dataclasses.replace(
+        base.select(np.zeros(len(base), bool)),
+        **{f: np.zeros((n, *getattr(base, f).shape[1:]), getattr(base, f).dtype)
+           for f in ("delta", "action", "reward", "terminated", "truncated", "round", "episode", "step")},
+        obs=obs, next_obs=obs, theta=theta,
+    )  # fmt: skip
+    states = np.array([[2.0, 0.0], [0.0, 0.0]], np.float32)
+    own = np.array([[0.9, 0.5], [0.0, 0.1]], np.float32)
+    lo, hi = support_box(states, own, support, k=5)
+    # the 5 nearest states to 2.0 are 1.8 ... 2.2: mu in [0.18, 0.22]; own mu 0.9 widens hi
+    np.testing.assert_allclose(lo[0], [0.18, 0.5], atol=1e-6)
+    np.testing.assert_allclose(hi[0], [0.9, 0.5], atol=1e-6)
+    # near 0.0: states 0.0 ... 0.4; own sigma 0.1 widens lo
+    np.testing.assert_allclose(lo[1], [0.0, 0.1], atol=1e-6)
+    np.testing.assert_allclose(hi[1], [0.04, 0.5], atol=1e-6)

@@ -181,9 +181,12 @@ class GAConfig:
     """Mutation draw: 'box' uniform inside B per element (SPEC); 'literal' uniform in [0, 1]."""
     enabled: bool = True
     """Run the GA; False gives the AC+BEO ablation (stage 3 trained on W_1)."""
-    box: Literal["global", "local"] = "global"
+    box: Literal["global", "local", "support"] = "global"
     """Neighbourhood B: 'global' [theta_min, theta_max] of W_1 (paper); 'local' theta +- local_radius
-    per sample, inside the global box."""
+    per sample, inside the global box; 'support' the range of theta at the support_k nearest states
+    of successful D_o episodes (D_1 where none succeeded), and the sample's own theta."""
+    support_k: int = 20
+    """Neighbours whose theta span the 'support' box."""
     local_radius: float = 0.25
     """Half-width of the 'local' box, in units of theta."""
     temperature: float | None = None
@@ -208,8 +211,11 @@ class GAConfig:
             raise ConfigError(f"GAConfig.genes={self.genes!r} is invalid: accepted 'theta', 'mu'")
         _positive(self, "margin", allow_zero=True)
         _positive(self, "penalty", allow_zero=True)
-        if self.box not in ("global", "local"):
-            raise ConfigError(f"GAConfig.box={self.box!r} is invalid: accepted 'global', 'local'")
+        if self.box not in ("global", "local", "support"):
+            raise ConfigError(
+                f"GAConfig.box={self.box!r} is invalid: accepted 'global', 'local', 'support'"
+            )
+        _positive(self, "support_k")
         _positive(self, "local_radius")
         if self.temperature is not None:
             _positive(self, "temperature")

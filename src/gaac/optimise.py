@@ -74,6 +74,27 @@ def energy_objective(
     return fitness
 
 
+def support_box(
+    states: np.ndarray, theta: np.ndarray, support: Transitions, k: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-sample box spanned by theta at the ``k`` nearest support states (and theta itself).
+
+    Distances are Euclidean over states standardised by the support's own std: the box says
+    which parameters the data have used, successfully, near each state -- what the GA may
+    choose from without leaving the data's support.
+    """
+    s = torch.as_tensor(support.obs)
+    scale = s.std(0).clamp_min(1e-8)
+    d = torch.cdist(torch.as_tensor(states) / scale, s / scale)  # [P, n]
+    k = min(k, len(support))
+    near = torch.topk(d, k, dim=1, largest=False).indices  # [P, k]
+    th = torch.as_tensor(support.theta)[near]  # [P, k, D]
+    own = torch.as_tensor(theta)
+    lo = torch.minimum(th.min(1).values, own)
+    hi = torch.maximum(th.max(1).values, own)
+    return lo.numpy(), hi.numpy()
+
+
 def optimise_dataset(
     d1: Transitions,
     model: FitnessModel,
@@ -82,10 +103,12 @@ def optimise_dataset(
     device: str = "cpu",
     on_generation: Callable[[int, int], None] | None = None,
     act_bounds: tuple[np.ndarray, np.ndarray] | None = None,
+    support: Transitions | None = None,
 ) -> Stage2Result:
     """W_1 -> W_2; with ``cfg.enabled`` False, W_2 = W_1 (the AC+BEO ablation).
 
-    ``act_bounds`` (the action box) is needed by the 'energy' objective.
+    ``act_bounds`` (the action box) is needed by the 'energy' objective; ``support`` (the rows
+    whose theta bound the 'support' box; default D_1) by box 'support'.
     """
     dev = torch.device(device)
     lo_np, hi_np = d1.theta.min(0), d1.theta.max(0)
@@ -100,6 +123,9 @@ def optimise_dataset(
     if cfg.box == "local":  # theta +- r, inside the global box
         lo = torch.maximum(theta - cfg.local_radius, lo)
         hi = torch.minimum(theta + cfg.local_radius, hi)
+    elif cfg.box == "support":
+        lo, hi = support_box(d1.obs[selected], d1.theta[selected], support or d1, cfg.support_k)
+        lo, hi = torch.as_tensor(lo, device=dev), torch.as_tensor(hi, device=dev)
     act_dim = d1.act_dim
     if cfg.genes == "mu":  # sigma pinned: a zero-width box for its genes
         lo, hi = lo.expand_as(theta).clone(), hi.expand_as(theta).clone()

@@ -221,6 +221,7 @@ def run(
                 dev,
                 on_generation=lambda u, _: update(u),
                 act_bounds=(spec.act_low, spec.act_high),
+                support=_support(stage1.data, d1),
             )
         timings["stage2"] = time.perf_counter() - clock
         if folder:
@@ -272,6 +273,12 @@ def run(
         folder.save_evaluation(result)
     log.close()
     return result
+
+
+def _support(data, d1):
+    """Rows of every successful episode of D_o (any round), else D_1 (box 'support')."""
+    success = data.episode_success()
+    return data.select(success) if success.any() else d1
 
 
 KILL_ENV = "GAAC_KILL_DURING"
