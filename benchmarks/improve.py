@@ -268,6 +268,7 @@ def main() -> None:
     base_name, base_over, suffix = "paper", {}, ""
     if args.base and args.base != preset:
         preset, base_name = args.base, f"base-{args.base}"
+        suffix = f"-base-{args.base}"  # the paper-base table (improve-ENV.md) stays as it is
     if args.collector:
         from gaac.experiments.collectors import collector_overrides
 
