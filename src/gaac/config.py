@@ -416,7 +416,7 @@ def _mcc_plus(env_id: str) -> RunConfig:
 def _swimmer_plus(env_id: str) -> RunConfig:
     """swimmer-paper + actor lr 1e-4 (the paper's 1e-3 diverges with per-step updates), the 10
     highest-return episodes, return-to-go PFM, local tempered GA; stochastic acting (measured
-    better than a = mu here: benchmarks/results/improve-swimmer.md)."""
+    better than a = mu here: benchmarks/results/improve-swimmer-base-swimmer-plus.md)."""
     return _plus(
         _swimmer_paper(env_id), "swimmer-plus", top_k=10, primary="stochastic", actor_lr=1e-4
     )
