@@ -26,6 +26,7 @@ ENVS = {"mcc": ("MountainCarContinuous-v0", "mcc-plus"), "swimmer": ("Swimmer-v5
 
 
 def write_table(args) -> int:
+    """Rewrite the table from every cached job (whatever subset this invocation runs)."""
     results = {
         str(p.parent.relative_to(RUNS)): {
             k: v for k, v in json.loads(p.read_text()).items() if k != "_job"
@@ -33,10 +34,10 @@ def write_table(args) -> int:
         for p in sorted(RUNS.rglob("collectors/*/seed*/result.json"))
     }
     command = (
-        f"python benchmarks/collectors.py --envs {args.envs} --collectors {args.collectors} "
-        f"--hp {args.hp} --seeds {args.seeds} (the collector jobs of gaac benchmark --env ENV "
-        f"--preset mcc-plus|swimmer-plus --collectors {args.collectors} --hp {args.hp} "
-        f"--seeds {args.seeds} --out benchmarks/runs/collectors)"
+        "python benchmarks/collectors.py (defaults: --envs mcc,swimmer --collectors ppo,trpo,sac "
+        "--hp zoo --seeds 0-4; the collector jobs of gaac benchmark --env ENV --preset "
+        "mcc-plus|swimmer-plus --collectors ppo,trpo,sac --hp zoo --seeds 0-4 --out "
+        "benchmarks/runs/collectors)"
     )
     (RESULTS / "collectors.md").write_text(
         "# SB3 collectors: their own policy vs GAAC stage 3 on their data (filled so far)\n\n"

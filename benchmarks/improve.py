@@ -131,6 +131,14 @@ VARIANTS.update(
             "fitness": RET_ALL,
             "ga": {**ENERGY(0.3, 0.5), "box": "support", "support_k": 20},
         },
+        "c-GA-support-energy-m0.1": {
+            "fitness": RET_ALL,
+            "ga": {**ENERGY(0.3, 0.1), "box": "support", "support_k": 20},
+        },
+        "c-GA-support-energy-m0": {
+            "fitness": RET_ALL,
+            "ga": {**ENERGY(0.3, 0.0), "box": "support", "support_k": 20},
+        },
     }
 )
 
