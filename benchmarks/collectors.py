@@ -15,7 +15,7 @@ import argparse
 import json
 from pathlib import Path
 
-from gaac.cli import parse_seeds
+from gaac.cli_grid import parse_seeds
 from gaac.experiments.collectors import collector_jobs, collector_table
 from gaac.experiments.grid import run_grid
 

@@ -14,7 +14,7 @@ import json
 import shutil
 from pathlib import Path
 
-from gaac.cli import parse_seeds
+from gaac.cli_grid import parse_seeds
 from gaac.experiments.compare import comparison_table, learning_curves_figure, run_benchmark
 
 ROOT = Path(__file__).parent

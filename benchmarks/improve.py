@@ -20,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # jobs name benchmarks.improve
 
-from gaac.cli import parse_seeds  # noqa: E402
+from gaac.cli_grid import parse_seeds  # noqa: E402
 from gaac.experiments.grid import Job, run_grid  # noqa: E402
 
 ROOT = Path(__file__).parent

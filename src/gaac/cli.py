@@ -7,7 +7,7 @@
     gaac benchmark [--env ID] [--algos gaac,sac,...] [--seeds 0-4] [--protocol budget,paper] ...
     gaac ablate [--env ID] [--preset P] [--seeds 0-4] [--out DIR]
     gaac sweep-eta [--env ID] [--etas 0.05,...,1.0] [--repeats 5] [--out DIR]
-    gaac report DIR
+    gaac report DIR                                          (these four: gaac.cli_grid)
     gaac export RUN_DIR [--onnx policy.onnx] [--minari]      (gaac.cli_tools)
     gaac play RUN_DIR [--episodes N] [--video out.mp4]
 
@@ -22,12 +22,13 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated
 
 import tyro
 from rich.console import Console
 from rich.table import Table
 
+from gaac.cli_grid import cmd_ablate, cmd_benchmark, cmd_report, cmd_sweep, parse_seeds  # noqa: F401 (re-export)
 from gaac.cli_tools import cmd_export, cmd_play
 from gaac.config import (
     PRESETS,
@@ -95,221 +96,6 @@ class EvalArgs:
     """Torch device."""
     quiet: bool = False
     """No progress bars."""
-
-
-@dataclass(frozen=True)
-class GridArgs:
-    """Options every experiment grid takes."""
-
-    env: str = DEFAULT_ENV
-    """Gymnasium environment id."""
-    preset: str | None = None
-    """GAAC preset (faithful or improved); default: the env's paper preset, else generic."""
-    seeds: str = "0-4"
-    """Seeds: a range '0-4' or a list '0,2,5'."""
-    out: Path = Path("runs/experiments")
-    """Folder of the job results (a rerun skips finished jobs) and the report."""
-    eval_episodes: int = 80
-    """Fresh evaluation episodes per acting mode."""
-    workers: int | None = None
-    """Parallel worker processes (default: one per core)."""
-    backend: Literal["local", "ray"] = "local"
-    """Where jobs run: local worker processes or a Ray cluster."""
-    address: str | None = None
-    """Ray cluster address (with --backend ray); default: start a local Ray instance."""
-    quiet: bool = False
-    """No progress bars."""
-
-
-@dataclass(frozen=True)
-class BenchmarkArgs(GridArgs):
-    """GAAC against SB3 SAC, TD3, PPO and sb3-contrib TRPO at equal env budgets (paper Table II)."""
-
-    algos: str = "gaac,sac,td3,ppo,trpo"
-    """Comma-separated algorithms: gaac, sac, td3, ppo, trpo."""
-    protocol: str = "budget,paper"
-    """Comma-separated protocols: 'budget' (train GAAC's steps, freeze, evaluate) and/or 'paper' (100-episode learning curve)."""
-    hp: str = "default,zoo"
-    """Comma-separated baseline hyper-parameter sets: 'default' (library) and/or 'zoo' (tuned)."""
-    eval_episodes: int = 100
-    """Fresh evaluation episodes per acting mode (budget protocol)."""
-    total_episodes: int = 100
-    """Length of the paper protocol's learning curve, in episodes."""
-    out: Path = Path("runs/benchmark")
-    """Folder of the job results (cached: a rerun reuses finished jobs) and the tables."""
-    collectors: str = ""
-    """Also SB3 algorithms as stage-1 collectors (ppo, trpo, sac, td3), per --hp: their own policy vs stage 3 on their data without / with the GA -> collectors.md."""
-
-
-@dataclass(frozen=True)
-class AblateArgs(GridArgs):
-    """The paper's ablations: AC, AC+GA, AC+BEO and GAAC (AC+BEO shares GAAC's stage-1 data)."""
-
-    total_episodes: int = 100
-    """Episodes of the conventional AC's continuous run (its episodes after the budget are its evaluation)."""
-
-
-@dataclass(frozen=True)
-class SweepArgs(GridArgs):
-    """The eta sweep (paper Fig. 9): one stage-1 dataset per repeat, stages 2-3 rerun per eta."""
-
-    etas: str = "0.05,0.1,0.15,0.25,0.5,1.0"
-    """Comma-separated GA fractions eta in (0, 1]."""
-    repeats: int | None = None
-    """Repeats per eta: seeds 0..repeats-1 (default: the seeds of --seeds)."""
-
-
-@dataclass(frozen=True)
-class ReportArgs:
-    """Turn a folder of grid results into report.md and a self-contained report.html."""
-
-    folder: Annotated[Path, tyro.conf.Positional]
-    """Folder holding result.json files (from ablate, sweep-eta, benchmark)."""
-    out: Path | None = None
-    """Where to write the report (default: the folder itself)."""
-
-
-def _grid_common(args: GridArgs) -> str:
-    from gaac.envs import check_env_id
-
-    preset = args.preset or preset_for_env(args.env)
-    make_preset(preset, args.env)
-    check_env_id(args.env)
-    return preset
-
-
-def cmd_ablate(argv: Sequence[str], console: Console) -> int:
-    from gaac.experiments.ablate import run_ablation
-    from gaac.experiments.report import build_report
-
-    args = tyro.cli(AblateArgs, args=list(argv), prog="gaac ablate", description=AblateArgs.__doc__)
-    preset = _grid_common(args)
-    run_ablation(
-        args.env,
-        preset,
-        parse_seeds(args.seeds),
-        args.out,
-        args.eval_episodes,
-        args.total_episodes,
-        args.workers,
-        args.backend,
-        args.address,
-        not args.quiet,
-    )
-    return _print_report(build_report(args.out), console)
-
-
-def cmd_sweep(argv: Sequence[str], console: Console) -> int:
-    from gaac.experiments.ablate import run_sweep
-    from gaac.experiments.report import build_report
-
-    args = tyro.cli(
-        SweepArgs, args=list(argv), prog="gaac sweep-eta", description=SweepArgs.__doc__
-    )
-    preset = _grid_common(args)
-    try:
-        etas = [float(e) for e in args.etas.split(",") if e.strip()]
-    except ValueError as exc:
-        raise ConfigError(f"--etas {args.etas!r} is invalid: give numbers in (0, 1]") from exc
-    for eta in etas:
-        GAConfig(eta=eta)  # the same check as a config value
-    if args.repeats is not None and args.repeats < 1:
-        raise ConfigError(f"--repeats {args.repeats} is invalid: it must be >= 1")
-    run_sweep(
-        args.env,
-        preset,
-        etas,
-        list(range(args.repeats)) if args.repeats else parse_seeds(args.seeds),
-        args.out,
-        args.eval_episodes,
-        args.workers,
-        args.backend,
-        args.address,
-        not args.quiet,
-    )
-    return _print_report(build_report(args.out), console)
-
-
-def _print_report(paths: tuple[Path, Path], console: Console) -> int:
-    md, page = paths
-    console.print(md.read_text(), markup=False, soft_wrap=True)
-    console.print(f"report: {md} and {page}")
-    return 0
-
-
-def cmd_report(argv: Sequence[str], console: Console) -> int:
-    from gaac.experiments.report import build_report
-
-    args = tyro.cli(ReportArgs, args=list(argv), prog="gaac report", description=ReportArgs.__doc__)
-    md, page = build_report(args.folder, args.out)
-    console.print(f"report: {md} and {page}")
-    return 0
-
-
-def parse_seeds(text: str) -> list[int]:
-    """'0-4' -> [0, 1, 2, 3, 4]; '0,2' -> [0, 2]."""
-    try:
-        if "-" in text:
-            a, b = text.split("-")
-            seeds = list(range(int(a), int(b) + 1))
-        else:
-            seeds = [int(s) for s in text.split(",") if s.strip()]
-    except ValueError as exc:
-        raise ConfigError(
-            f"--seeds {text!r} is invalid: use a range '0-4' or a list '0,2,5'"
-        ) from exc
-    if not seeds or min(seeds) < 0:
-        raise ConfigError(f"--seeds {text!r} is invalid: give at least one seed >= 0")
-    return seeds
-
-
-def cmd_benchmark(argv: Sequence[str], console: Console) -> int:
-    from gaac.artifacts import write_json, write_text
-    from gaac.experiments.compare import comparison_table, learning_curves_figure, run_benchmark
-
-    args = tyro.cli(
-        BenchmarkArgs, args=list(argv), prog="gaac benchmark", description=BenchmarkArgs.__doc__
-    )
-    preset = _grid_common(args)
-    split = lambda text: [x.strip() for x in text.split(",") if x.strip()]  # noqa: E731
-    results = run_benchmark(
-        args.env,
-        preset,
-        split(args.algos),
-        parse_seeds(args.seeds),
-        split(args.protocol),
-        split(args.hp),
-        args.out,
-        args.eval_episodes,
-        args.total_episodes,
-        args.workers,
-        args.backend,
-        args.address,
-        progress=not args.quiet,
-    )
-    command = "gaac benchmark " + " ".join(argv)
-    if split(args.collectors):
-        from gaac.experiments.collectors import collector_jobs, collector_table
-        from gaac.experiments.grid import run_grid
-
-        jobs = collector_jobs(
-            args.env,
-            preset,
-            split(args.collectors),
-            split(args.hp),
-            parse_seeds(args.seeds),
-            args.eval_episodes,
-        )
-        done = run_grid(jobs, args.out, args.workers, args.backend, args.address, not args.quiet)
-        write_text(args.out / "collectors.md", collector_table(done, command) + "\n")
-        console.print(f"collectors: {args.out / 'collectors.md'}")
-    table = comparison_table(results, command)
-    write_text(args.out / "table.md", table + "\n")
-    write_json(args.out / "results.json", results)
-    figures = learning_curves_figure(results, args.out / "learning-curves")
-    console.print(table, soft_wrap=True, markup=False)
-    console.print(f"tables: {args.out / 'table.md'}; figures: {', '.join(map(str, figures))}")
-    return 0
 
 
 def resolve_run_config(argv: Sequence[str]) -> tuple[RunConfig, RunArgs]:
