@@ -139,6 +139,23 @@ VARIANTS.update(
             "fitness": RET_ALL,
             "ga": {**ENERGY(0.3, 0.0), "box": "support", "support_k": 20},
         },
+        # a pessimistic PFM: mean - kappa * std over the CV ensemble (distrust disagreement)
+        "c-GA-pess2-energy-r0.3": {
+            "fitness": {**RET_ALL, "pessimism": 2.0},
+            "ga": ENERGY(0.3, 0.0),
+        },
+        "c-GA-pess2-support-energy": {
+            "fitness": {**RET_ALL, "pessimism": 2.0},
+            "ga": {**ENERGY(0.3, 0.0), "box": "support", "support_k": 20},
+        },
+        "c-GA-pess1-support-energy": {
+            "fitness": {**RET_ALL, "pessimism": 1.0},
+            "ga": {**ENERGY(0.3, 0.0), "box": "support", "support_k": 20},
+        },
+        "c-GA-pess2-ret-local": {
+            "fitness": {**RET_ALL, "pessimism": 2.0},
+            "ga": {"box": "local", "local_radius": 0.1, "temperature": 1.0},
+        },
     }
 )
 

@@ -135,8 +135,11 @@ class FitnessConfig:
     sees where success stops)."""
     standardise_target: bool = False
     """Fit on z-scored targets (predictions are mapped back to target units)."""
+    pessimism: float = 0.0
+    """0: rho is the refit model (paper).  kappa > 0: rho = mean - kappa * std over the CV ensemble (k fold models + refit), a fitness that distrusts what the members disagree on."""
 
     def __post_init__(self) -> None:
+        _positive(self, "pessimism", allow_zero=True)
         for name in ("lr", "max_epochs", "batch_size"):
             _positive(self, name)
         _sizes(self, "hidden")

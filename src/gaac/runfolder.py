@@ -256,8 +256,16 @@ class RunFolder:
         from gaac.fitness import FitnessModel, FitnessResult
         from gaac.optimise import Stage2Result
 
-        model = FitnessModel(spec.obs_dim, 2 * spec.act_dim, cfg.fitness.hidden)
-        artifacts.load_module(self._file("pfm.safetensors"), model)
+        path = self._file("pfm.safetensors")
+        members = int(artifacts.load_arrays(path)["net.weights.0"].shape[0])  # 1, or the ensemble
+        model = FitnessModel(
+            spec.obs_dim,
+            2 * spec.act_dim,
+            cfg.fitness.hidden,
+            members=members,
+            pessimism=cfg.fitness.pessimism,
+        )
+        artifacts.load_module(path, model)
         w2, extra = Transitions.load(self._file("stage2_w2.safetensors"))
         metrics = artifacts.read_json(self._file("stage2_metrics.json"))
         pfm = metrics["pfm"]
