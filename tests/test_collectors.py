@@ -142,3 +142,25 @@ def test_benchmark_collectors_table_and_cache(tmp_path):
     before = result.stat().st_mtime_ns
     assert main(argv) == 0  # the second run reuses the cached job
     assert result.stat().st_mtime_ns == before
+
+
+def test_recording_does_not_change_what_the_learner_sees():
+    # Swimmer's observations are float64: the recorder must hand SB3 (here through the zoo's
+    # VecNormalize, 4 envs) the env's own arrays, or training drifts from plain SB3
+    import torch
+
+    from gaac.collectors import _Recorder, _Sink
+    from gaac.envs import check_env_id
+    from gaac.experiments.baselines import build
+
+    spec = check_env_id("Swimmer-v5", 16)
+    weights = []
+    for wrapped in (False, True):
+        sink = _Sink("ppo", spec, 0.1)
+        wrap = (lambda env, sink=sink: _Recorder(env, sink)) if wrapped else None
+        model, vecnorm = build(spec, "ppo", "zoo", 3, 64, wrap=wrap)
+        sink.model, sink.vecnorm = model, vecnorm
+        model.learn(total_timesteps=64, progress_bar=False)
+        weights.append(torch.cat([p.detach().flatten() for p in model.policy.parameters()]))
+    assert sink.steps == 64 and len(sink.episodes) == 4  # 4 envs x 16 steps
+    assert torch.equal(weights[0], weights[1])

@@ -92,10 +92,10 @@ class _Recorder(gym.Wrapper):
     def step(self, action):
         theta = self.sink.theta(self.obs)
         obs2, reward, terminated, truncated, info = self.env.step(action)
-        obs2 = np.asarray(obs2, np.float32)
+        seen = np.asarray(obs2, np.float32)  # a float32 copy for D_o; SB3 gets obs2 untouched
         act = np.asarray(action, np.float32).reshape(-1)
-        self.rows.append((self.obs, theta, act, float(reward), obs2, terminated, truncated))
-        self.obs = obs2
+        self.rows.append((self.obs, theta, act, float(reward), seen, terminated, truncated))
+        self.obs = seen
         self.sink.steps += 1
         if terminated or truncated:
             self.sink.finish(self.rows)
