@@ -189,18 +189,13 @@ def variant_job(
 ) -> dict[str, Any]:
     from gaac import apply_overrides, make_preset
     from gaac.experiments.compare import run_or_resume
-    from gaac.pipeline import run
 
     overrides = dict(overrides)
     preset = overrides.pop("__preset__", preset)  # a variant may be a whole preset
     cfg = apply_overrides(
         make_preset(preset, env_id), {**overrides, "seed": seed, "evaluation": EVAL}
     )
-    out = Path(job_dir) / "run"
-    if stage1_from is None or (out / "manifest.json").exists():
-        res = run_or_resume(cfg, out)
-    else:
-        res = run(cfg, out_dir=out, progress=False, stage1_from=Path(stage1_from))
+    res = run_or_resume(cfg, Path(job_dir) / "run", stage1_from and Path(stage1_from))
     s = res.summary()
     s["returns"] = {m: e.returns.tolist() for m, e in res.evaluation.items()}
     return s

@@ -151,10 +151,9 @@ def collect_sb3(
 
     algo, M, N, T = cfg.collector, cfg.rounds, cfg.episodes_per_round, spec.max_episode_steps
     parts, returns, lengths, succ, closs = [], [], [], [], []
-    steps, done_eps, actor, v_losses = 0, 0, None, []
+    steps, done_eps, actor = 0, 0, None
     for m in range(M):
-        noise = TD3_NOISE
-        sink = _Sink(algo, spec, noise)
+        sink = _Sink(algo, spec, TD3_NOISE)
         model, vecnorm = build(
             spec,
             algo,
@@ -162,7 +161,7 @@ def collect_sb3(
             round_seed(seed, m, PURPOSE_SB3),
             N * T,
             wrap=lambda env, sink=sink: _Recorder(env, sink),
-            td3_noise=noise,
+            td3_noise=TD3_NOISE,
         )
         sink.model, sink.vecnorm = model, vecnorm
         if algo == "td3" and model.action_noise is not None:
@@ -176,13 +175,12 @@ def collect_sb3(
         steps += sink.steps  # unfinished episodes of other sub-envs count too
         episodes = sink.episodes[:N]
         data = _transitions(episodes, m)
-        delta, v_loss = td0_deltas(data, scaler, cfg.gamma, round_seed(seed, m, PURPOSE_TD0))
+        delta, _ = td0_deltas(data, scaler, cfg.gamma, round_seed(seed, m, PURPOSE_TD0))
         parts.append(_with_delta(data, delta))
         returns.append([sum(r[3] for r in ep) for ep in episodes])
         lengths.append([len(ep) for ep in episodes])
         succ.append([bool(ep[-1][5]) for ep in episodes])
         closs.append([float(np.mean(delta[data.episode == e] ** 2)) for e in range(N)])
-        v_losses.append(v_loss)
         if vecnorm is not None:
             vecnorm.training = False
         actor = SB3Actor(model, vecnorm)

@@ -124,7 +124,12 @@ def optimise_dataset(
         lo = torch.maximum(theta - cfg.local_radius, lo)
         hi = torch.minimum(theta + cfg.local_radius, hi)
     elif cfg.box == "support":
-        lo, hi = support_box(d1.obs[selected], d1.theta[selected], support or d1, cfg.support_k)
+        lo, hi = support_box(
+            d1.obs[selected],
+            d1.theta[selected],
+            support if support is not None else d1,
+            cfg.support_k,
+        )
         lo, hi = torch.as_tensor(lo, device=dev), torch.as_tensor(hi, device=dev)
     act_dim = d1.act_dim
     if cfg.genes == "mu":  # sigma pinned: a zero-width box for its genes

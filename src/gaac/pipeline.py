@@ -221,7 +221,7 @@ def run(
                 dev,
                 on_generation=lambda u, _: update(u),
                 act_bounds=(spec.act_low, spec.act_high),
-                support=_support(stage1.data, d1),
+                support=_support(stage1.data) if cfg.ga.box == "support" else None,
             )
         timings["stage2"] = time.perf_counter() - clock
         if folder:
@@ -275,10 +275,10 @@ def run(
     return result
 
 
-def _support(data, d1):
-    """Rows of every successful episode of D_o (any round), else D_1 (box 'support')."""
+def _support(data):
+    """Rows of every successful episode of D_o (any round), or None: D_1 (box 'support')."""
     success = data.episode_success()
-    return data.select(success) if success.any() else d1
+    return data.select(success) if success.any() else None
 
 
 KILL_ENV = "GAAC_KILL_DURING"

@@ -53,7 +53,6 @@ def gaac_variant_job(
     tag: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Grid job: GAAC, AC+BEO or AC+GA (or any overridden preset) on one seed."""
-    from gaac.pipeline import run
 
     over = dict(overrides or {})
     cfg = gaac_config(preset, env_id, seed, over)
@@ -69,11 +68,7 @@ def gaac_variant_job(
     cfg = dataclasses.replace(
         cfg, evaluation=dataclasses.replace(cfg.evaluation, episodes=eval_episodes)
     )
-    out = Path(job_dir) / "run"
-    if stage1_from is not None and not (out / "manifest.json").exists():
-        res = run(cfg, out_dir=out, progress=False, stage1_from=Path(stage1_from))
-    else:
-        res = run_or_resume(cfg, out)
+    res = run_or_resume(cfg, Path(job_dir) / "run", stage1_from and Path(stage1_from))
     s = res.summary()
     s.update({"kind": "ablate", "variant": variant, "budget_episodes": budget})
     s.update(tag or {})

@@ -59,7 +59,6 @@ def collector_job(
     import dataclasses
 
     from gaac.experiments.compare import gaac_config, run_or_resume
-    from gaac.pipeline import run
 
     over = collector_overrides(preset, env_id, collector, hp)
     cfg = gaac_config(preset, env_id, seed, over)
@@ -68,11 +67,7 @@ def collector_job(
     )
     with_ga = run_or_resume(cfg, Path(job_dir) / "ga")
     no_ga_cfg = dataclasses.replace(cfg, ga=dataclasses.replace(cfg.ga, enabled=False))
-    no_ga_dir = Path(job_dir) / "no-ga"
-    if (no_ga_dir / "manifest.json").exists():
-        no_ga = run(None, out_dir=no_ga_dir, progress=False, resume=True)
-    else:
-        no_ga = run(no_ga_cfg, out_dir=no_ga_dir, progress=False, stage1_from=Path(job_dir) / "ga")
+    no_ga = run_or_resume(no_ga_cfg, Path(job_dir) / "no-ga", Path(job_dir) / "ga")
     stage1_s = with_ga.timings.get("stage1", 0.0)
     return {
         "env_id": env_id,

@@ -29,23 +29,25 @@ from gaac.experiments.stats import bootstrap_ci, iqm, prob_improvement
 PROTOCOLS = ("budget", "paper")
 
 
-def run_or_resume(cfg, run_dir: Path):
-    """The pipeline in ``run_dir``: resumed if a run was started there, else a new run."""
+def run_or_resume(cfg, run_dir: Path, stage1_from: Path | None = None):
+    """The pipeline in ``run_dir``: resumed if a run was started there, else a new run
+    (on the stage-1 artifacts of ``stage1_from`` where given)."""
     from gaac.pipeline import run
 
+    run_dir = Path(run_dir)
     if (run_dir / "manifest.json").exists():
         return run(None, out_dir=run_dir, progress=False, resume=True)
-    return run(cfg, out_dir=run_dir, progress=False)
+    return run(cfg, out_dir=run_dir, progress=False, stage1_from=stage1_from)
 
 
 def _has_stage1(run_dir: Path) -> bool:
-    import json
+    from gaac.artifacts import read_manifest
+    from gaac.errors import ArtifactError
 
     try:
-        manifest = json.loads((run_dir / "manifest.json").read_text())
-    except (OSError, ValueError):
+        return "stage1" in read_manifest(run_dir).get("stages_done", [])
+    except ArtifactError:
         return False
-    return "stage1" in manifest.get("stages_done", [])
 
 
 def gaac_config(preset: str, env_id: str, seed: int, overrides: dict[str, Any] | None = None):
@@ -78,17 +80,12 @@ def gaac_job(
         cfg = dataclasses.replace(
             cfg, evaluation=dataclasses.replace(cfg.evaluation, episodes=eval_episodes)
         )
-    run_dir = Path(job_dir) / "run"
     # the paper protocol differs from the budget one only in its evaluation: stage 1 (the
     # costly part, and seeded the same) is adopted from the budget job's run where it exists
     job_dir = Path(job_dir)  # ROOT/ENV/PROTOCOL/gaac-PRESET/seedN
     budget_run = job_dir.parents[2] / "budget" / job_dir.parent.name / job_dir.name / "run"
-    if protocol == "paper" and not (run_dir / "manifest.json").exists() and _has_stage1(budget_run):
-        from gaac.pipeline import run
-
-        res = run(cfg, out_dir=run_dir, progress=False, stage1_from=budget_run)
-    else:
-        res = run_or_resume(cfg, run_dir)
+    adopt = protocol == "paper" and _has_stage1(budget_run)
+    res = run_or_resume(cfg, job_dir / "run", budget_run if adopt else None)
     train_s = sum(res.timings.get(k, 0.0) for k in ("scaler", "stage1", "stage2", "stage3"))
     out = {
         "algo": "gaac",
