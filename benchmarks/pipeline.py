@@ -10,11 +10,14 @@ benchmarks/results/pipeline.md.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
 import time
 from pathlib import Path
+
+import torch
 
 from gaac import apply_overrides, make_preset, run
 from gaac.collect import collect
@@ -45,30 +48,44 @@ def run_job(preset: str, seed: int, episodes: int) -> dict:
     return summary
 
 
-def stage1_speed(preset: str, seed: int = 0) -> dict:
-    """Stage 1 of ``preset``: the batched learner vs the same rounds one after the other."""
+def stage1_speed(preset: str, seed: int = 0, remeasure: bool = False) -> dict:
+    """Stage 1 of ``preset``: the batched learner vs the same rounds one after the other.
+
+    Each side is timed with torch's default thread count and with one thread, and the
+    speed-up compares each side's best (single-round steps are small and run faster on one
+    thread; the batched step is large and uses every core).  Measure on a quiet machine.
+    """
     path = CACHE / f"stage1-speed-{preset}.json"
-    if path.exists():
+    if path.exists() and not remeasure:
         return json.loads(path.read_text())
     cfg = make_preset(preset)
     spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
     scaler, _ = fit_scaler(spec, cfg.collect.scaler_steps, seed)
-    t = time.perf_counter()
-    batched = collect(spec, cfg.collect, scaler, seed)
-    t_batched = time.perf_counter() - t
-    t = time.perf_counter()
-    steps = 0
-    for r in range(cfg.collect.rounds):
-        steps += collect(spec, cfg.collect, scaler, seed, round_ids=[r]).env_steps
-    t_seq = time.perf_counter() - t
+    warm = dataclasses.replace(cfg.collect, rounds=2, episodes_per_round=1, max_episode_steps=20)
+    collect(spec, warm, scaler, seed)  # one-time start-up costs stay out of the timings
+    default_threads = torch.get_num_threads()
+    batched_s, sequential_s = {}, {}
+    for n in sorted({default_threads, 1}, reverse=True):
+        torch.set_num_threads(n)
+        t = time.perf_counter()
+        batched = collect(spec, cfg.collect, scaler, seed)
+        batched_s[str(n)] = time.perf_counter() - t
+        t = time.perf_counter()
+        steps = 0
+        for r in range(cfg.collect.rounds):
+            steps += collect(spec, cfg.collect, scaler, seed, round_ids=[r]).env_steps
+        sequential_s[str(n)] = time.perf_counter() - t
+    torch.set_num_threads(default_threads)
     out = {
         "preset": preset,
         "rounds": cfg.collect.rounds,
-        "batched_s": t_batched,
+        "batched_s": batched_s,
         "batched_steps": batched.env_steps,
-        "sequential_s": t_seq,
+        "sequential_s": sequential_s,
         "sequential_steps": steps,
-        "speedup": t_seq / t_batched,
+        "speedup": min(sequential_s.values()) / min(batched_s.values()),
+        "speedup_same_threads": {n: sequential_s[n] / batched_s[n] for n in batched_s},
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}",
     }
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=2))
@@ -133,10 +150,31 @@ def write_table(rows: list[dict], speed: list[dict], episodes: int) -> None:
             "| --- | --- | --- | --- | --- |",
         ]
         for sp in speed:
+            best_b, best_s = min(sp["batched_s"].values()), min(sp["sequential_s"].values())
             lines.append(
-                f"| {sp['preset']} | {sp['rounds']} | {sp['batched_s']:.1f} | "
-                f"{sp['sequential_s']:.1f} | {sp['speedup']:.1f}x |"
+                f"| {sp['preset']} | {sp['rounds']} | {best_b:.1f} | "
+                f"{best_s:.1f} | {sp['speedup']:.1f}x |"
             )
+        lines += [
+            "",
+            "Each side's best over torch thread counts (measured on a quiet machine, "
+            f"{speed[0].get('machine', '')}); per setting, batched / one after the other:",
+            "",
+        ]
+        for sp in speed:
+            cells = [
+                f"{n} thread(s): {sp['batched_s'][n]:.1f} s / {sp['sequential_s'][n]:.1f} s "
+                f"= {sp['speedup_same_threads'][n]:.1f}x"
+                for n in sp["batched_s"]
+            ]
+            lines.append(f"- {sp['preset']}: " + "; ".join(cells) + ".")
+        lines += [
+            "",
+            "The batched step is memory-bound (the ten stacked 400x400 critics and their Adam "
+            "moments do not fit in cache), so each extra round adds its own memory traffic to "
+            "every step; `benchmarks/stage1_limit.py` (`stage1-limit.md`) times the update "
+            "step against that memory floor.",
+        ]
     TABLE.write_text("\n".join(lines) + "\n")
 
 
@@ -146,6 +184,9 @@ def main() -> None:
     ap.add_argument("--swimmer-seeds", default="0-2")
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--no-speed", action="store_true")
+    ap.add_argument(
+        "--remeasure-speed", action="store_true", help="time stage 1 again (ignore its cache)"
+    )
     args = ap.parse_args()
     jobs = [("mcc-paper", s) for s in seeds(args.mcc_seeds)]
     jobs += [("swimmer-paper", s) for s in seeds(args.swimmer_seeds)]
@@ -161,7 +202,7 @@ def main() -> None:
         write_table(rows, speed, args.episodes)
     if not args.no_speed:
         for preset in ("mcc-paper",):
-            speed.append(stage1_speed(preset))
+            speed.append(stage1_speed(preset, remeasure=args.remeasure_speed))
             print(f"stage 1 {preset}: speed-up {speed[-1]['speedup']:.1f}x", flush=True)
     write_table(rows, speed, args.episodes)
     print(TABLE.read_text())

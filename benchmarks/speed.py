@@ -1,6 +1,6 @@
 """Issue 7 speed benchmark: every figure a ratio measured in the same run.
 
-    python benchmarks/speed.py [--quick]        (make bench-speed)
+    python benchmarks/speed.py [--quick] [--out DIR]        (make bench-speed)
 
 Writes benchmarks/results/speed.md (and speed.json).  Run it on a quiet machine: other
 processes on the two cores change every number.
@@ -27,6 +27,7 @@ from gaac.fitness import fit_fitness
 from gaac.ga import evolve
 
 ROOT = Path(__file__).parent / "results"
+STAGES = ("scaler", "stage1", "stage2", "stage3", "evaluation", "total")
 
 
 def clock(fn):
@@ -35,44 +36,78 @@ def clock(fn):
     return time.perf_counter() - t, out
 
 
-def raw_sim(env_id: str, steps: int, limit: int) -> float:
-    """Seconds for ``steps`` random-action steps of the bare environment (the limit)."""
+def raw_sim(env_id: str, steps: int, limit: int, min_steps: int = 50_000) -> float:
+    """Seconds for ``steps`` random-action steps of the bare environment (the limit).
+
+    Timed over at least ``min_steps`` steps and scaled, so a short row is not a few
+    milliseconds of noise.
+    """
     env = make_env(env_id, limit)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     low, high = env.action_space.low, env.action_space.high
-    actions = rng.uniform(low, high, (steps, *low.shape)).astype(np.float32)
+    n = max(steps, min_steps)
+    actions = rng.uniform(low, high, (n, *low.shape)).astype(np.float32)
     t = time.perf_counter()
     for a in actions:
         _, _, te, tr, _ = env.step(a)
         if te or tr:
             env.reset()
-    return time.perf_counter() - t
+    return (time.perf_counter() - t) * steps / n
+
+
+class threads:
+    """``with threads(n):`` torch's intra-op thread count inside the block."""
+
+    def __init__(self, n: int) -> None:
+        self.n, self.old = n, torch.get_num_threads()
+
+    def __enter__(self) -> None:
+        torch.set_num_threads(self.n)
+
+    def __exit__(self, *exc: object) -> None:
+        torch.set_num_threads(self.old)
 
 
 def stage1_table(rounds: list[int], limit: int) -> list[dict]:
+    """Per M: the batched learner, the same M rounds one after the other, and the raw sim.
+
+    Both learners are timed with torch's default threads and with one thread (small
+    single-round steps run faster on one thread; the batched one on all cores), and each
+    side's best is compared, so neither is handicapped by the setting.
+    """
     cfg = make_preset("mcc-paper")
     spec = check_env_id(cfg.env_id, limit)
     scaler, _ = fit_scaler(spec, 1000, 0)
+    warm = dataclasses.replace(cfg.collect, rounds=2, episodes_per_round=1, max_episode_steps=20)
+    collect(spec, warm, scaler, 0)  # one-time start-up costs stay out of the first row
+    settings = sorted({torch.get_num_threads(), 1}, reverse=True)
     rows = []
     for m in rounds:
         c = dataclasses.replace(
             cfg.collect, rounds=m, episodes_per_round=1, max_episode_steps=limit
         )
-        t_b, res = clock(lambda c=c: collect(spec, c, scaler, 0))
-        t_s = sum(
-            clock(lambda c=c, r=r: collect(spec, c, scaler, 0, round_ids=[r]))[0] for r in range(m)
-        )
+        t_b, t_s = {}, {}
+        for n in settings:
+            with threads(n):
+                t_b[n], res = clock(lambda c=c: collect(spec, c, scaler, 0))
+                t_s[n] = sum(
+                    clock(lambda c=c, r=r: collect(spec, c, scaler, 0, round_ids=[r]))[0]
+                    for r in range(m)
+                )
         t_raw = raw_sim(spec.env_id, res.env_steps, limit)
+        best_b, best_s = min(t_b.values()), min(t_s.values())
         rows.append(
             {
                 "rounds": m,
                 "steps": res.env_steps,
-                "batched_steps_per_s": res.env_steps / t_b,
-                "sequential_steps_per_s": res.env_steps / t_s,
+                "batched_s": {str(n): t for n, t in t_b.items()},
+                "sequential_s": {str(n): t for n, t in t_s.items()},
+                "batched_steps_per_s": res.env_steps / best_b,
+                "sequential_steps_per_s": res.env_steps / best_s,
                 "raw_sim_steps_per_s": res.env_steps / t_raw,
-                "batched_vs_sequential": t_s / t_b,
-                "batched_vs_raw": t_b / t_raw,
+                "batched_vs_sequential": best_s / best_b,
+                "batched_vs_raw": best_b / t_raw,
             }
         )
     return rows
@@ -130,17 +165,70 @@ def eval_table(episodes: int) -> dict:
     }
 
 
-def sb3_rate(algo: str, steps: int) -> float:
+def sb3_rate(algo: str, hp: str, steps: int) -> float:
+    """SB3 training steps per second on MountainCar (``hp``: 'default' or 'zoo')."""
     from gaac.experiments.baselines import train
 
     spec = check_env_id("MountainCarContinuous-v0")
-    _, _, _, secs = train(spec, algo, "default", 0, steps)
+    _, _, _, secs = train(spec, algo, hp, 0, steps)
     return steps / secs
+
+
+def pipeline_seconds(preset: str, seed: int = 0, episodes: int = 100) -> dict:
+    """Wall-clock per stage of one whole ``gaac run --preset PRESET`` in this process."""
+    from gaac import apply_overrides, run
+
+    cfg = apply_overrides(make_preset(preset), {"seed": seed, "evaluation": {"episodes": episodes}})
+    summary = run(cfg, progress=False).summary()
+    return {"preset": preset, "seconds": summary["seconds"], "env_steps": summary["env_steps"]}
+
+
+SB3_RATES = [("sac", "default"), ("td3", "default"), ("ppo", "default"), ("trpo", "zoo")]
+"""The issue's references: SB3 SAC (and TD3, PPO) with library defaults, TRPO with the zoo's
+MountainCar settings."""
+
+
+def targets(o: dict) -> list[dict]:
+    """Issue 7's targets, each with the measured figure and whether it is met."""
+    m10 = next((r for r in o["stage1"] if r["rounds"] == 10), o["stage1"][-1])
+    rows = [
+        {
+            "target": f"stage 1 at M = {m10['rounds']} within 4x of the raw simulation of its steps",
+            "measured": f"{m10['batched_vs_raw']:.0f}x the raw simulation time",
+            "met": m10["batched_vs_raw"] <= 4.0,
+        },
+        {
+            "target": "vectorised GA at least 50x faster than the per-sample loop",
+            "measured": f"{o['ga_loop']['speedup']:.1f}x",
+            "met": o["ga_loop"]["speedup"] >= 50.0,
+        },
+    ]
+    mcc = next((e for e in o["end_to_end"] if e["preset"] == "mcc-paper"), None)
+    if mcc is not None:
+        sec = mcc["seconds"]
+        train_s = sec["scaler"] + sec["stage1"] + sec["stage2"] + sec["stage3"]
+        rates = o["sb3_steps_per_s"]
+        trpo = mcc["env_steps"] / rates["trpo/zoo"]
+        sac = mcc["env_steps"] / rates["sac/default"]
+        rows += [
+            {
+                "target": "mcc-paper stages 1-3 no slower than zoo TRPO on the same steps",
+                "measured": f"{train_s:.1f} s vs {trpo:.1f} s ({trpo / train_s:.2f}x)",
+                "met": train_s <= trpo,
+            },
+            {
+                "target": "mcc-paper stages 1-3 at least 10x faster than SB3 SAC on the same steps",
+                "measured": f"{train_s:.1f} s vs {sac:.0f} s ({sac / train_s:.1f}x)",
+                "met": sac / train_s >= 10.0,
+            },
+        ]
+    return rows
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke check)")
+    ap.add_argument("--out", type=Path, default=ROOT, help="folder of speed.md and speed.json")
     args = ap.parse_args()
     q = args.quick
     out: dict = {
@@ -150,17 +238,16 @@ def main() -> None:
     out["stage1"] = stage1_table([1, 2, 5] if q else [1, 2, 5, 10, 20], 100 if q else 300)
     out["ga"], out["ga_loop"] = ga_table([50, 200] if q else [100, 500, 2000], [20, 50])
     out["evaluation"] = eval_table(20 if q else 100)
-    pipe = Path(__file__).parent / "results" / "pipeline"
-    runs = [json.loads(p.read_text()) for p in sorted(pipe.glob("mcc-paper-seed*.json"))]
-    if runs:
-        out["mcc_paper_seconds"] = {
-            k: float(np.mean([r["seconds"][k] for r in runs])) for k in runs[0]["seconds"]
-        }
-        out["mcc_paper_steps"] = float(np.mean([r["env_steps"] for r in runs]))
-    out["sb3_steps_per_s"] = {a: sb3_rate(a, 500 if q else 3000) for a in ("sac", "ppo", "trpo")}
-    ROOT.mkdir(parents=True, exist_ok=True)
-    (ROOT / "speed.json").write_text(json.dumps(out, indent=1))
-    (ROOT / "speed.md").write_text(render(out))
+    presets = ["smoke"] if q else ["mcc-paper", "swimmer-paper"]
+    out["end_to_end"] = [pipeline_seconds(p, 0, 10 if q else 100) for p in presets]
+    out["sb3_steps_per_s"] = {
+        f"{a}/{hp}": sb3_rate(a, hp, 500 if q or a in ("sac", "td3") else 10000)
+        for a, hp in SB3_RATES
+    }
+    out["targets"] = targets(out)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "speed.json").write_text(json.dumps(out, indent=1))
+    (args.out / "speed.md").write_text(render(out))
     print(render(out))
 
 
@@ -182,6 +269,18 @@ def render(o: dict) -> str:
             f"{r['sequential_steps_per_s']:.0f} | {r['raw_sim_steps_per_s']:.0f} | "
             f"{r['batched_vs_sequential']:.1f}x | {r['batched_vs_raw']:.0f}x |"
         )
+    settings = list(o["stage1"][0]["batched_s"])
+    lines += [
+        "",
+        "Each learner's steps/s is its best over torch thread counts "
+        f"({', '.join(settings)}); seconds per setting (batched / one after the other):",
+        "",
+        "| rounds M | " + " | ".join(f"{n} thread(s)" for n in settings) + " |",
+        "| --- | " + " | ".join("---" for _ in settings) + " |",
+    ]
+    for r in o["stage1"]:
+        cells = [f"{r['batched_s'][n]:.2f} / {r['sequential_s'][n]:.2f}" for n in settings]
+        lines.append(f"| {r['rounds']} | " + " | ".join(cells) + " |")
     g = o["ga_loop"]
     lines += [
         "",
@@ -205,31 +304,45 @@ def render(o: dict) -> str:
         f"env at a time {e['one_at_a_time_eps_per_s']:.1f} episodes/s "
         f"(**{e['speedup']:.1f}x**).",
     ]
-    if "mcc_paper_seconds" in o:
-        s = o["mcc_paper_seconds"]
-        train_s = s["scaler"] + s["stage1"] + s["stage2"] + s["stage3"]
-        steps = o["mcc_paper_steps"]
-        sb3 = o["sb3_steps_per_s"]
-        lines += [
-            "",
-            "## End to end: mcc-paper (mean of benchmarks/results/pipeline/)",
-            "",
-            "| stage | seconds |",
-            "| --- | --- |",
-        ]
-        lines += [f"| {k} | {v:.1f} |" for k, v in s.items()]
-        lines += [
-            "",
-            f"Stages 1-3 train on {steps:.0f} env steps in {train_s:.1f} s "
-            f"({steps / train_s:.0f} steps/s). SB3 on MountainCar at its measured "
-            "rate, extrapolated to the same steps:",
-            "",
-            "| algorithm | steps/s | seconds for the same steps | GAAC faster by |",
-            "| --- | --- | --- | --- |",
-        ]
-        for a, rate in sb3.items():
-            t = steps / rate
-            lines.append(f"| {a} | {rate:.0f} | {t:.0f} | {t / train_s:.1f}x |")
+    lines += [
+        "",
+        "## End to end: wall-clock per stage (seed 0, measured in this run)",
+        "",
+        "| preset | env steps | " + " | ".join(STAGES) + " |",
+        "| --- | --- | " + " | ".join("---" for _ in STAGES) + " |",
+    ]
+    for e in o["end_to_end"]:
+        sec = e["seconds"]
+        lines.append(
+            f"| {e['preset']} | {e['env_steps']} | "
+            + " | ".join(f"{sec.get(k, float('nan')):.1f}" for k in STAGES)
+            + " |"
+        )
+    lines += [
+        "",
+        "GAAC stages 1-3 (scaler included, evaluation excluded) against SB3 on MountainCar at "
+        "its rate measured here, extrapolated to the same env steps:",
+        "",
+        "| preset | algorithm | hyper-parameters | SB3 steps/s | SB3 seconds | GAAC seconds "
+        "| GAAC faster by |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for e in o["end_to_end"]:
+        if not e["preset"].startswith(("mcc", "smoke")):
+            continue
+        sec = e["seconds"]
+        train_s = sec["scaler"] + sec["stage1"] + sec["stage2"] + sec["stage3"]
+        for key, rate in o["sb3_steps_per_s"].items():
+            algo, hp = key.split("/")
+            t = e["env_steps"] / rate
+            lines.append(
+                f"| {e['preset']} | {algo} | {hp} | {rate:.0f} | {t:.1f} | {train_s:.1f} | "
+                f"{t / train_s:.2f}x |"
+            )
+    lines += ["", "## Targets (issue 7)", "", "| target | measured | met |", "| --- | --- | --- |"]
+    lines += [
+        f"| {t['target']} | {t['measured']} | {'yes' if t['met'] else 'no'} |" for t in o["targets"]
+    ]
     return "\n".join(lines) + "\n"
 
 
