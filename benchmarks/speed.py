@@ -20,11 +20,12 @@ import numpy as np
 import torch
 
 from gaac.collect import collect
-from gaac.config import GAConfig, make_preset
+from gaac.config import GAConfig
 from gaac.envs import check_env_id, fit_scaler, make_env
 from gaac.evaluate import evaluate
 from gaac.fitness import fit_fitness
 from gaac.ga import evolve
+from gaac.presets import make_preset
 
 ROOT = Path(__file__).parent / "results"
 STAGES = ("scaler", "stage1", "stage2", "stage3", "evaluation", "total")

@@ -2,8 +2,8 @@ import dataclasses
 
 import pytest
 
-from gaac.config import make_preset
 from gaac.envs import check_env_id, fit_scaler
+from gaac.presets import make_preset
 
 
 @pytest.fixture(scope="session")

@@ -8,8 +8,8 @@ import pytest
 
 from gaac.beo import best_episode_only
 from gaac.collect import collect, round_seed
-from gaac.config import make_preset
 from gaac.envs import check_env_id, fit_scaler
+from gaac.presets import make_preset
 
 
 @pytest.fixture(scope="module")

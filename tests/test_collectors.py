@@ -8,11 +8,11 @@ import pytest
 
 from gaac.collect import Stage1Result
 from gaac.collectors import TD3_NOISE, collect_sb3, td0_deltas
-from gaac.config import make_preset
 from gaac.dataset import Transitions
 from gaac.envs import StateScaler
 from gaac.errors import ConfigError
 from gaac.pipeline import run
+from gaac.presets import make_preset
 
 
 def _cfg(smoke, collector, hp="default"):

@@ -3,17 +3,9 @@
 import pytest
 
 from gaac.cli import resolve_run_config
-from gaac.config import (
-    GAConfig,
-    RunConfig,
-    apply_overrides,
-    from_dict,
-    load_yaml,
-    make_preset,
-    preset_for_env,
-    to_dict,
-)
+from gaac.config import GAConfig, RunConfig, apply_overrides, from_dict, load_yaml, to_dict
 from gaac.errors import ConfigError
+from gaac.presets import make_preset, preset_for_env
 
 
 def test_paper_presets_match_table_iii():

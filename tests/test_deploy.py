@@ -9,11 +9,11 @@ import pytest
 import torch
 
 from gaac.cli import main
-from gaac.config import make_preset
 from gaac.deploy import RenderError, export_onnx, onnx_policy, play
 from gaac.errors import ArtifactError, ConfigError
 from gaac.minari_io import export_run, load_transitions
 from gaac.pipeline import run
+from gaac.presets import make_preset
 from gaac.runfolder import RunFolder, load_policy
 
 

@@ -18,10 +18,9 @@ from gaac.config import (  # noqa: E402
     GAConfig,
     RunConfig,
     apply_overrides,
-    make_preset,
-    preset_for_env,
 )
 from gaac.errors import ArtifactError, ConfigError, GaacError, NumericalError  # noqa: E402
+from gaac.presets import make_preset, preset_for_env  # noqa: E402
 
 
 def run(config=None, out_dir=None, **kwargs):

@@ -31,7 +31,6 @@ from rich.table import Table
 from gaac.cli_grid import cmd_ablate, cmd_benchmark, cmd_report, cmd_sweep, parse_seeds  # noqa: F401 (re-export)
 from gaac.cli_tools import cmd_export, cmd_play
 from gaac.config import (
-    PRESETS,
     CollectConfig,
     DistillConfig,
     EvalConfig,
@@ -41,10 +40,9 @@ from gaac.config import (
     SelectConfig,
     apply_overrides,
     load_yaml,
-    make_preset,
-    preset_for_env,
 )
 from gaac.errors import ConfigError, GaacError
+from gaac.presets import PRESETS, make_preset, preset_for_env
 
 COMMANDS = ("run", "eval", "benchmark", "ablate", "sweep-eta", "report", "export", "play")
 DEFAULT_ENV = "MountainCarContinuous-v0"

@@ -14,8 +14,9 @@ from typing import Annotated, Literal
 import tyro
 from rich.console import Console
 
-from gaac.config import GAConfig, make_preset, preset_for_env
+from gaac.config import GAConfig
 from gaac.errors import ConfigError
+from gaac.presets import make_preset, preset_for_env
 
 DEFAULT_ENV = "MountainCarContinuous-v0"
 

@@ -1,4 +1,4 @@
-"""Frozen, typed configuration of a GAAC run, and the paper's Table III as presets.
+"""Frozen, typed configuration of a GAAC run (the paper's Table III presets: ``gaac.presets``).
 
 One dataclass per stage of the paper (Section III), nested in :class:`RunConfig`.  Field
 docstrings are the command line's ``--help``.  Every value is checked where it enters
@@ -8,7 +8,6 @@ docstrings are the command line's ``--help``.  Every value is checked where it e
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import types
 import typing
 from dataclasses import dataclass, field
@@ -323,146 +322,6 @@ class RunConfig:
             raise ConfigError(
                 f"RunConfig.device={self.device!r} is invalid: accepted 'cpu', 'cuda', 'cuda:N', 'mps'"
             )
-
-
-# ----------------------------------------------------------------------------- presets
-
-
-def _mcc_paper(env_id: str) -> RunConfig:
-    """Paper Table III, MountainCarContinuous-v0 column."""
-    return RunConfig(env_id=env_id, preset="mcc-paper")
-
-
-def _swimmer_paper(env_id: str) -> RunConfig:
-    """Paper Table III, Swimmer column (Swimmer-v5 in Gymnasium)."""
-    return RunConfig(
-        env_id=env_id,
-        preset="swimmer-paper",
-        collect=CollectConfig(
-            rounds=10,
-            episodes_per_round=6,
-            actor_hidden=(400, 400),
-            actor_lr=1e-3,
-            critic_hidden=(400, 400),
-            critic_lr=1e-4,
-            gamma=0.99,
-        ),
-        fitness=FitnessConfig(hidden=(64, 64, 64)),
-        ga=GAConfig(eta=0.15, stop_tol=0.01),
-        distill=DistillConfig(hidden=(400, 400, 400, 400)),
-    )
-
-
-def _generic(env_id: str) -> RunConfig:
-    """Default for environments the paper does not cover: mid-sized networks, M=10, N=5."""
-    return RunConfig(
-        env_id=env_id,
-        preset="generic",
-        collect=CollectConfig(
-            rounds=10,
-            episodes_per_round=5,
-            actor_hidden=(64, 64),
-            actor_lr=1e-4,
-            critic_hidden=(256, 256),
-            critic_lr=5e-4,
-        ),
-        fitness=FitnessConfig(hidden=(64, 64, 64)),
-        ga=GAConfig(eta=0.15, stop_tol=0.01),
-        distill=DistillConfig(hidden=(256, 256)),
-    )
-
-
-def _smoke(env_id: str) -> RunConfig:
-    """A tiny budget for tests: seconds, not minutes. Not for results."""
-    return RunConfig(
-        env_id=env_id,
-        preset="smoke",
-        collect=CollectConfig(
-            rounds=2,
-            episodes_per_round=2,
-            actor_hidden=(8,),
-            critic_hidden=(16,),
-            actor_lr=1e-3,
-            scaler_steps=100,
-            max_episode_steps=60,
-        ),
-        fitness=FitnessConfig(hidden=(8,), folds=2, max_epochs=4, batch_size=64),
-        ga=GAConfig(eta=0.5, population=10, parents=4, generations=3),
-        distill=DistillConfig(hidden=(8,), epochs=3, batch_size=64),
-        evaluation=EvalConfig(episodes=4),
-    )
-
-
-def _plus(
-    base: RunConfig, name: str, top_k: int, primary: str = "deterministic", **collect: Any
-) -> RunConfig:
-    """The improved variant on top of a paper preset: each change is its own option, measured
-    in benchmarks/results/improve-*.md (README "Options beyond the paper")."""
-    return dataclasses.replace(
-        base,
-        preset=name,
-        collect=dataclasses.replace(base.collect, **collect),
-        select=SelectConfig(mode="top-k", top_k=top_k),
-        fitness=dataclasses.replace(
-            base.fitness, target="return", data="all", standardise_target=True
-        ),
-        ga=dataclasses.replace(base.ga, box="local", local_radius=0.1, temperature=1.0),
-        evaluation=EvalConfig(modes=("stochastic", "shrunk", "deterministic"), primary=primary),
-    )
-
-
-def _mcc_plus(env_id: str) -> RunConfig:
-    """mcc-paper + the 5 highest-return episodes, return-to-go PFM, local tempered GA, a = mu."""
-    return _plus(_mcc_paper(env_id), "mcc-plus", top_k=5)
-
-
-def _swimmer_plus(env_id: str) -> RunConfig:
-    """swimmer-paper + actor lr 1e-4 (the paper's 1e-3 diverges with per-step updates), the 10
-    highest-return episodes, return-to-go PFM, local tempered GA; stochastic acting (measured
-    better than a = mu here: benchmarks/results/improve-swimmer-base-swimmer-plus.md)."""
-    return _plus(
-        _swimmer_paper(env_id), "swimmer-plus", top_k=10, primary="stochastic", actor_lr=1e-4
-    )
-
-
-def _generic_plus(env_id: str) -> RunConfig:
-    """generic + the improved variant's options (top-10 episodes, return PFM, local GA)."""
-    return _plus(_generic(env_id), "plus", top_k=10)
-
-
-PRESETS = {
-    "mcc-paper": _mcc_paper,
-    "swimmer-paper": _swimmer_paper,
-    "generic": _generic,
-    "mcc-plus": _mcc_plus,
-    "swimmer-plus": _swimmer_plus,
-    "plus": _generic_plus,
-    "smoke": _smoke,
-}
-"""Preset name -> builder taking the env id."""
-
-PAPER_PRESET_FOR_ENV = {
-    "MountainCarContinuous": "mcc-paper",
-    "Swimmer": "swimmer-paper",
-}
-"""Environment family (id without version) -> its paper preset."""
-
-
-def preset_for_env(env_id: str) -> str:
-    """The paper preset of an environment where there is one, else 'generic'."""
-    family = env_id.split("/")[-1].split("-v")[0]
-    return PAPER_PRESET_FOR_ENV.get(family, "generic")
-
-
-def make_preset(name: str, env_id: str | None = None) -> RunConfig:
-    """Build preset ``name``; ``env_id`` None means the preset's own environment."""
-    if name not in PRESETS:
-        close = difflib.get_close_matches(name, PRESETS, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise ConfigError(f"unknown preset {name!r}{hint}; accepted: {', '.join(sorted(PRESETS))}")
-    if env_id is None:
-        env_id = "Swimmer-v5" if name.startswith("swimmer") else "MountainCarContinuous-v0"
-    return PRESETS[name](env_id)
 
 
 # ----------------------------------------------------------------------------- overrides

@@ -22,10 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from gaac.config import make_preset
 from gaac.errors import ConfigError
 from gaac.experiments.grid import Job
 from gaac.experiments.stats import prob_improvement
+from gaac.presets import make_preset
 
 COLLECTOR_ALGOS = ("ppo", "trpo", "sac", "td3")
 

@@ -21,10 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from gaac.config import apply_overrides, make_preset
+from gaac.config import apply_overrides
 from gaac.errors import ConfigError
 from gaac.experiments.grid import Job, run_grid
 from gaac.experiments.stats import bootstrap_ci, iqm, prob_improvement
+from gaac.presets import make_preset
 
 PROTOCOLS = ("budget", "paper")
 
