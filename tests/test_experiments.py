@@ -31,6 +31,8 @@ def ablation(tmp_path_factory):
                 "3",
                 "--total-episodes",
                 "6",
+                "--curve-episodes",
+                "8",
                 "--workers",
                 "1",
                 "--quiet",
@@ -53,7 +55,9 @@ def test_ablate_writes_every_variant_and_shares_stage1(ablation):
     ac = json.loads((env / "AC" / "seed0" / "result.json").read_text())
     assert beo["curve"] == gaac["curve"] and beo["ga_improved"] == 0  # same stage 1, no GA
     assert acga["best_episodes"] == 4 and acga["d_1"] == acga["d_o"]  # one round, all data
-    assert len(ac["curve"]) == 6 and ac["evaluation"]["online"]["episodes"] == 2
+    # the AC runs on to --curve-episodes for its curve; its evaluation stops at --total-episodes
+    assert len(ac["curve"]) == 8 and ac["evaluation"]["online"]["episodes"] == 2
+    assert ac["evaluation"]["online"]["mean"] == pytest.approx(sum(ac["curve"][4:6]) / 2)
 
 
 def test_report_has_tables_and_figures(ablation):

@@ -70,7 +70,9 @@ class AblateArgs(GridArgs):
     """The paper's ablations: AC, AC+GA, AC+BEO and GAAC (AC+BEO shares GAAC's stage-1 data)."""
 
     total_episodes: int = 100
-    """Episodes of the conventional AC's continuous run (its episodes after the budget are its evaluation)."""
+    """The conventional AC's episodes after the budget, up to this one, are its evaluation (paper: 100)."""
+    curve_episodes: int = 200
+    """The conventional AC's continuous run goes on to this many episodes for its learning curve (paper Fig. 5: 200; 0: stop at --total-episodes)."""
 
 
 @dataclass(frozen=True)
@@ -108,6 +110,16 @@ def cmd_ablate(argv: Sequence[str], console: Console) -> int:
 
     args = tyro.cli(AblateArgs, args=list(argv), prog="gaac ablate", description=AblateArgs.__doc__)
     preset = _grid_common(args)
+    budget = make_preset(preset, args.env).collect.episodes
+    if args.total_episodes <= budget:
+        raise ConfigError(
+            f"--total-episodes={args.total_episodes} is invalid: it must exceed {preset}'s "
+            f"budget of {budget} episodes (the AC's episodes after the budget are its evaluation)"
+        )
+    if args.curve_episodes < 0:
+        raise ConfigError(
+            f"--curve-episodes={args.curve_episodes} is invalid: accepted 0 (no extension) or more"
+        )
     run_ablation(
         args.env,
         preset,
@@ -119,6 +131,7 @@ def cmd_ablate(argv: Sequence[str], console: Console) -> int:
         args.backend,
         args.address,
         not args.quiet,
+        args.curve_episodes or None,
     )
     return _print_report(build_report(args.out), console)
 

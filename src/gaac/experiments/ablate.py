@@ -6,8 +6,9 @@ Ablations (SPEC "Evaluation, ablations and comparisons"):
 * **AC+BEO** -- stage 3 trained directly on W_1 (GA off), on the *same* stage-1 data as GAAC
   (the GAAC run's stage-1 artifacts are reused);
 * **AC+GA** -- one uninterrupted round of E episodes, all its data into stage 2 (no BEO);
-* **AC** -- one continuous actor-critic run (no reset) of ``total_episodes``; its episodes
-  after the budget E are its evaluation episodes, as in the paper.
+* **AC** -- one continuous actor-critic run (no reset); its episodes after the budget E up to
+  ``total_episodes`` (100) are its evaluation episodes, as in the paper, and the run goes on to
+  ``curve_episodes`` (200) for the learning curve of the paper's Fig. 5.
 
 The eta sweep reuses one stage-1 dataset per seed and reruns stages 2-3 per eta (Fig. 9).
 """
@@ -85,8 +86,11 @@ def ac_job(
     seed: int,
     total_episodes: int,
     eval_episodes: int | None = None,
+    curve_episodes: int | None = None,
 ) -> dict[str, Any]:
-    """Grid job: the conventional AC, one continuous run; episodes after E are its evaluation."""
+    """Grid job: the conventional AC, one continuous run of ``max(total_episodes,
+    curve_episodes)`` episodes; episodes E+1 .. ``total_episodes`` are its evaluation (paper
+    Sec. V), all of them its learning curve (paper Fig. 5)."""
     from gaac.collect import collect
     from gaac.envs import check_env_id, fit_scaler
 
@@ -94,11 +98,13 @@ def ac_job(
     budget = cfg.collect.episodes
     spec = check_env_id(env_id, cfg.collect.max_episode_steps)
     scaler, scaler_steps = fit_scaler(spec, cfg.collect.scaler_steps, seed, cfg.collect.scaler)
-    one = dataclasses.replace(cfg.collect, rounds=1, episodes_per_round=total_episodes)
+    episodes = max(total_episodes, curve_episodes or 0)
+    one = dataclasses.replace(cfg.collect, rounds=1, episodes_per_round=episodes)
     res = collect(spec, one, scaler, seed)
     curve = res.returns[0]
-    online = curve[budget:]
-    fails = int((~res.successes[0][budget:]).sum()) if spec.has_success else None
+    online = curve[budget:total_episodes]
+    success = res.successes[0][budget:total_episodes]
+    fails = int((~success).sum()) if spec.has_success else None
     summary = online_summary(online, fails)
     return {
         "kind": "ablate",
@@ -107,6 +113,7 @@ def ac_job(
         "preset": preset,
         "seed": seed,
         "budget_episodes": budget,
+        "total_episodes": total_episodes,
         "curve": curve.tolist(),
         "evaluation": {"online": summary},
         "env_steps": scaler_steps + res.env_steps,
@@ -120,6 +127,7 @@ def ablation_jobs(
     eval_episodes: int,
     total_episodes: int,
     root_hint: Path,
+    curve_episodes: int | None = None,
 ):
     base = {"preset": preset, "env_id": env_id, "eval_episodes": eval_episodes}
     key = lambda v, s: f"{env_id}/ablate/{v}/seed{s}"  # noqa: E731
@@ -143,7 +151,13 @@ def ablation_jobs(
         Job(
             key("AC", s),
             "gaac.experiments.ablate:ac_job",
-            {"preset": preset, "env_id": env_id, "seed": s, "total_episodes": total_episodes},
+            {
+                "preset": preset,
+                "env_id": env_id,
+                "seed": s,
+                "total_episodes": total_episodes,
+                **({"curve_episodes": curve_episodes} if curve_episodes else {}),
+            },
         )
         for s in seeds
     ]
@@ -174,8 +188,11 @@ def run_ablation(
     backend: str = "local",
     address: str | None = None,
     progress: bool = True,
+    curve_episodes: int | None = 200,
 ):
-    phase1, phase2 = ablation_jobs(env_id, preset, seeds, eval_episodes, total_episodes, out)
+    phase1, phase2 = ablation_jobs(
+        env_id, preset, seeds, eval_episodes, total_episodes, out, curve_episodes
+    )
     results = run_grid(phase1, out, workers, backend, address, progress)
     results.update(run_grid(phase2, out, workers, backend, address, progress))
     return results

@@ -180,10 +180,15 @@ def ac_learning_curve(results, env_id: str, base: Path) -> list[Path]:
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(x, arr.mean(0), "k-", label="mean")
     ax.fill_between(x, arr.min(0), arr.max(0), color="0.6", alpha=0.3, label="min-max")
+    budget, total = g[0].get("budget_episodes"), g[0].get("total_episodes")
+    if budget:
+        ax.axvline(budget + 0.5, color="k", ls="--", lw=0.8, label="GAAC's budget")
+    if total and total < n:
+        ax.axvline(total + 0.5, color="k", ls=":", lw=0.8, label="end of the AC's evaluation")
     ax.set_xlabel("episode")
     ax.set_ylabel("episode reward")
     ax.legend(fontsize=8)
-    ax.set_title(f"{env_id}: conventional actor-critic learning curve")
+    ax.set_title(f"{env_id}: conventional actor-critic (paper Fig. 5)")
     fig.tight_layout()
     return _save(fig, base)
 
