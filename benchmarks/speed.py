@@ -184,6 +184,46 @@ def pipeline_seconds(preset: str, seed: int = 0, episodes: int = 100) -> dict:
     return {"preset": preset, "seconds": summary["seconds"], "env_steps": summary["env_steps"]}
 
 
+def profile_top(fn, rows: int = 8) -> list[dict]:
+    """torch.profiler over one call of ``fn``: the ops with the most self CPU time."""
+    from torch.profiler import ProfilerActivity, profile
+
+    fn()  # warm
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        t, _ = clock(fn)
+    ops = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)
+    return [
+        {
+            "op": e.key,
+            "calls": e.count,
+            "self_ms": e.self_cpu_time_total / 1e3,
+            "share": e.self_cpu_time_total / 1e6 / t,
+        }
+        for e in ops[:rows]
+    ] + [{"op": "(wall clock of the profiled call)", "calls": 1, "self_ms": t * 1e3, "share": 1.0}]
+
+
+def profiles(quick: bool) -> dict[str, list[dict]]:
+    """Where the time goes: stage 1 at M = 10 (300-step rounds) and the 200-sample GA."""
+    cfg = make_preset("mcc-paper")
+    limit = 100 if quick else 300
+    spec = check_env_id(cfg.env_id, limit)
+    scaler, _ = fit_scaler(spec, 1000, 0)
+    c = dataclasses.replace(cfg.collect, rounds=10, episodes_per_round=1, max_episode_steps=limit)
+    data = collect(spec, c, scaler, 0).data
+    model = fit_fitness(data, dataclasses.replace(cfg.fitness, max_epochs=5), 0).model
+    lo, hi = torch.as_tensor(data.theta.min(0)), torch.as_tensor(data.theta.max(0))
+    idx = np.arange(200) % len(data)
+    st, th = torch.as_tensor(data.obs[idx]), torch.as_tensor(data.theta[idx])
+    g = GAConfig(stop_tol=0.0)
+    return {
+        "stage 1, M = 10": profile_top(lambda: collect(spec, c, scaler, 0)),
+        "GA, 200 samples": profile_top(
+            lambda: evolve(st, th, model, lo, hi, g, torch.Generator().manual_seed(0))
+        ),
+    }
+
+
 SB3_RATES = [("sac", "default"), ("td3", "default"), ("ppo", "default"), ("trpo", "zoo")]
 """The issue's references: SB3 SAC (and TD3, PPO) with library defaults, TRPO with the zoo's
 MountainCar settings."""
@@ -246,6 +286,7 @@ def main() -> None:
         for a, hp in SB3_RATES
     }
     out["targets"] = targets(out)
+    out["profiles"] = profiles(q)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "speed.json").write_text(json.dumps(out, indent=1))
     (args.out / "speed.md").write_text(render(out))
@@ -340,6 +381,17 @@ def render(o: dict) -> str:
                 f"| {e['preset']} | {algo} | {hp} | {rate:.0f} | {t:.1f} | {train_s:.1f} | "
                 f"{t / train_s:.2f}x |"
             )
+    for name, ops in o.get("profiles", {}).items():
+        lines += [
+            "",
+            f"## Profile: {name} (torch.profiler, self CPU time of the top ops)",
+            "",
+            "| op | calls | self ms | share of wall clock |",
+            "| --- | --- | --- | --- |",
+        ]
+        lines += [
+            f"| `{e['op']}` | {e['calls']} | {e['self_ms']:.1f} | {e['share']:.0%} |" for e in ops
+        ]
     lines += ["", "## Targets (issue 7)", "", "| target | measured | met |", "| --- | --- | --- |"]
     lines += [
         f"| {t['target']} | {t['measured']} | {'yes' if t['met'] else 'no'} |" for t in o["targets"]
