@@ -107,6 +107,15 @@ def test_bad_sweep_values_are_refused(tmp_path, capsys):
     assert "GAConfig.eta=2.0" in capsys.readouterr().out
 
 
+def test_report_elsewhere_with_a_note(ablation, tmp_path):
+    out = tmp_path / "published"
+    assert main(["report", str(ablation), "--out", str(out), "--note", "Produced by: `x y`"]) == 0
+    md = (out / "report.md").read_text()
+    assert md.startswith("# GAAC report\n\nProduced by: `x y`") and "IQM" in md
+    assert "Produced by" in (out / "report.html").read_text()
+    assert (out / "figures" / "MountainCarContinuous-v0-ac-curve.png").stat().st_size
+
+
 def test_report_of_an_empty_folder_says_so(tmp_path, capsys):
     assert main(["report", str(tmp_path)]) == 2
     assert "no grid results" in capsys.readouterr().out.replace("\n", "")

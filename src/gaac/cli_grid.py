@@ -93,6 +93,8 @@ class ReportArgs:
     """Folder holding result.json files (from ablate, sweep-eta, benchmark)."""
     out: Path | None = None
     """Where to write the report (default: the folder itself)."""
+    note: str = ""
+    """A paragraph under the report's title (e.g. the command that produced the results)."""
 
 
 def _grid_common(args: GridArgs) -> str:
@@ -178,7 +180,7 @@ def cmd_report(argv: Sequence[str], console: Console) -> int:
     from gaac.experiments.report import build_report
 
     args = tyro.cli(ReportArgs, args=list(argv), prog="gaac report", description=ReportArgs.__doc__)
-    md, page = build_report(args.folder, args.out)
+    md, page = build_report(args.folder, args.out, args.note)
     console.print(f"report: {md} and {page}")
     return 0
 

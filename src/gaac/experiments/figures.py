@@ -188,7 +188,10 @@ def ac_learning_curve(results, env_id: str, base: Path) -> list[Path]:
     ax.set_xlabel("episode")
     ax.set_ylabel("episode reward")
     ax.legend(fontsize=8)
-    ax.set_title(f"{env_id}: conventional actor-critic (paper Fig. 5)")
+    ax.set_title(
+        f"{env_id}: conventional actor-critic (paper Fig. 5)\n(mean; shaded: min-max over seeds)",
+        fontsize=10,
+    )
     fig.tight_layout()
     return _save(fig, base)
 

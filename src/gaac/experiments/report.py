@@ -33,7 +33,10 @@ def load_results(folder: Path) -> dict[str, dict[str, Any]]:
     return results
 
 
-def build_report(folder: Path, out: Path | None = None) -> tuple[Path, Path]:
+def build_report(folder: Path, out: Path | None = None, note: str = "") -> tuple[Path, Path]:
+    """``report.md`` and a self-contained ``report.html`` of every result under ``folder``
+    (written to ``out``, default ``folder``); ``note`` is a paragraph under the title, e.g.
+    the command that produced the results."""
     from gaac.experiments.ablate import ablation_table, episode_mix_table, sweep_table
     from gaac.experiments.compare import comparison_table, learning_curves_figure
     from gaac.experiments.figures import all_figures
@@ -42,7 +45,8 @@ def build_report(folder: Path, out: Path | None = None) -> tuple[Path, Path]:
     out = Path(out or folder)
     fig_dir = out / "figures"
     compare = {k: v for k, v in results.items() if "protocol" in v}
-    sections = [f"# GAAC report\n\nResults: {len(results)} jobs under `{folder}`.\n"]
+    intro = f"{note}\n\n" if note else ""
+    sections = [f"# GAAC report\n\n{intro}Results: {len(results)} jobs under `{folder}`.\n"]
     for title, text in (
         ("Ablations", ablation_table(results)),
         ("Episode mix", episode_mix_table(results)),
