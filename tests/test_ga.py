@@ -11,6 +11,7 @@ from gaac.ga import (
     clean_fitness,
     crossover,
     derangement,
+    derangement_reference,
     evolve,
     grid_levels,
     initial_population,
@@ -67,6 +68,25 @@ def test_derangement_has_no_fixed_point_and_is_a_permutation(seed, n):
     perm = derangement(16, n, gen(seed))
     assert not (perm == torch.arange(n)).any()
     assert torch.equal(perm.sort(-1).values, torch.arange(n).expand(16, n))
+
+
+@settings(max_examples=60, deadline=None)
+@given(SEEDS, st.integers(1, 300), st.integers(2, 30))
+def test_pooled_derangement_replays_round_by_round_rejection(seed, rows, n):
+    """Same permutations and the generator left in the same state: every GA table made
+    before the pooled version stays reproducible."""
+    g1, g2 = gen(seed), gen(seed)
+    assert torch.equal(derangement(rows, n, g1), derangement_reference(rows, n, g2))
+    assert torch.equal(torch.rand(5, generator=g1), torch.rand(5, generator=g2))
+
+
+def test_pooled_derangement_when_the_pool_runs_out():
+    """n = 2, one row: each draw succeeds with probability 1/2, so among 4000 seeds some need
+    more than the first pool's 11 draws."""
+    for seed in range(4000):
+        g1, g2 = gen(seed), gen(seed)
+        assert torch.equal(derangement(1, 2, g1), derangement_reference(1, 2, g2))
+        assert torch.equal(torch.rand(3, generator=g1), torch.rand(3, generator=g2))
 
 
 @settings(max_examples=50, deadline=None)

@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from gaac.config import GAConfig
@@ -108,17 +109,44 @@ def select_parents(p: torch.Tensor, n_parents: int) -> torch.Tensor:
 def derangement(rows: int, n: int, gen: torch.Generator) -> torch.Tensor:
     """[rows, n] uniformly random permutations of 0..n-1 with no fixed point (n >= 2).
 
-    Rejection sampling, vectorised over rows: redraw only the rows that still have a
-    fixed point (about 1/e of them each round).
+    Rejection sampling: each row draws ``argsort(rand(n))`` until it has no fixed point; in
+    every round the rows still bad redraw, in row order.  The draws are taken from one pool
+    (torch's CPU stream is the same whether drawn in one call or several), the rounds are
+    replayed on the pool's indices, and the generator is left exactly where round-by-round
+    redrawing would leave it: :func:`derangement_reference` gives the same result and state.
     """
     if n < 2:
         raise ValueError(f"a derangement needs n >= 2, got {n}")
+    state = gen.get_state()
+    ar = torch.arange(n)
+    pool = [torch.argsort(torch.rand((3 * rows + 8, n), generator=gen), dim=-1)]
+    ok = [~(pool[0] == ar).any(-1).numpy()]
+    size = pool[0].shape[0]
+    src = np.arange(rows)  # the pool row each output row takes
+    bad = np.flatnonzero(~ok[0][:rows])
+    used = rows
+    while bad.size:
+        while used + bad.size > size:  # rare: the pool ran out, draw more after it
+            more = torch.argsort(torch.rand((rows + 8, n), generator=gen), dim=-1)
+            pool.append(more)
+            ok.append(~(more == ar).any(-1).numpy())
+            size += more.shape[0]
+        fresh = np.arange(used, used + bad.size)
+        src[bad] = fresh
+        used += bad.size
+        bad = bad[~np.concatenate(ok)[fresh]]
+    gen.set_state(state)
+    torch.rand((used, n), generator=gen)  # consume exactly the draws the rounds used
+    return torch.cat(pool)[torch.as_tensor(src)]
+
+
+def derangement_reference(rows: int, n: int, gen: torch.Generator) -> torch.Tensor:
+    """Round-by-round rejection sampling (the definition :func:`derangement` replays)."""
     out = torch.argsort(torch.rand((rows, n), generator=gen), dim=-1)
     ar = torch.arange(n)
     bad = (out == ar).any(-1)
     while bad.any():
-        redo = int(bad.sum())
-        out[bad] = torch.argsort(torch.rand((redo, n), generator=gen), dim=-1)
+        out[bad] = torch.argsort(torch.rand((int(bad.sum()), n), generator=gen), dim=-1)
         bad = (out == ar).any(-1)
     return out
 
