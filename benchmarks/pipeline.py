@@ -10,18 +10,19 @@ benchmarks/results/pipeline.md.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import platform
-import time
+import sys
 from pathlib import Path
 
 import torch
 
-from gaac import apply_overrides, make_preset, run
-from gaac.collect import collect
-from gaac.envs import check_env_id, fit_scaler
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from benchmarks.speed import thread_settings, time_rounds, warm_up  # noqa: E402
+
+from gaac import apply_overrides, make_preset, run  # noqa: E402
+from gaac.envs import check_env_id, fit_scaler  # noqa: E402
 
 ROOT = Path(__file__).parent
 CACHE = ROOT / "results" / "pipeline"
@@ -61,28 +62,16 @@ def stage1_speed(preset: str, seed: int = 0, remeasure: bool = False) -> dict:
     cfg = make_preset(preset)
     spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
     scaler, _ = fit_scaler(spec, cfg.collect.scaler_steps, seed)
-    warm = dataclasses.replace(cfg.collect, rounds=2, episodes_per_round=1, max_episode_steps=20)
-    collect(spec, warm, scaler, seed)  # one-time start-up costs stay out of the timings
-    default_threads = torch.get_num_threads()
-    batched_s, sequential_s = {}, {}
-    for n in sorted({default_threads, 1}, reverse=True):
-        torch.set_num_threads(n)
-        t = time.perf_counter()
-        batched = collect(spec, cfg.collect, scaler, seed)
-        batched_s[str(n)] = time.perf_counter() - t
-        t = time.perf_counter()
-        steps = 0
-        for r in range(cfg.collect.rounds):
-            steps += collect(spec, cfg.collect, scaler, seed, round_ids=[r]).env_steps
-        sequential_s[str(n)] = time.perf_counter() - t
-    torch.set_num_threads(default_threads)
+    warm_up(spec, cfg.collect, scaler, seed)
+    batched_s, sequential_s, batched = time_rounds(
+        spec, cfg.collect, scaler, seed, thread_settings()
+    )
     out = {
         "preset": preset,
         "rounds": cfg.collect.rounds,
         "batched_s": batched_s,
         "batched_steps": batched.env_steps,
         "sequential_s": sequential_s,
-        "sequential_steps": steps,
         "speedup": min(sequential_s.values()) / min(batched_s.values()),
         "speedup_same_threads": {n: sequential_s[n] / batched_s[n] for n in batched_s},
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}",

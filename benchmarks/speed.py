@@ -31,6 +31,11 @@ ROOT = Path(__file__).parent / "results"
 STAGES = ("scaler", "stage1", "stage2", "stage3", "evaluation", "total")
 
 
+def train_seconds(sec: dict) -> float:
+    """Stages 1-3 with the scaler's rollout, evaluation excluded."""
+    return sec["scaler"] + sec["stage1"] + sec["stage2"] + sec["stage3"]
+
+
 def clock(fn):
     t = time.perf_counter()
     out = fn()
@@ -70,6 +75,36 @@ class threads:
         torch.set_num_threads(self.old)
 
 
+def thread_settings() -> list[int]:
+    """Torch's default thread count and one thread (both learners are timed at each)."""
+    return sorted({torch.get_num_threads(), 1}, reverse=True)
+
+
+def warm_up(spec, cfg_collect, scaler, seed: int = 0) -> None:
+    """One tiny batched run, so one-time start-up costs stay out of the first timing."""
+    collect(
+        spec,
+        dataclasses.replace(cfg_collect, rounds=2, episodes_per_round=1, max_episode_steps=20),
+        scaler,
+        seed,
+    )
+
+
+def time_rounds(spec, c, scaler, seed: int, settings: list[int]):
+    """Seconds of the batched learner over ``c.rounds`` rounds and of the same rounds one
+    after the other, per torch thread count (keys: the count as text), and the batched result.
+    """
+    t_b, t_s = {}, {}
+    for n in settings:
+        with threads(n):
+            t_b[str(n)], res = clock(lambda: collect(spec, c, scaler, seed))
+            t_s[str(n)] = sum(
+                clock(lambda r=r: collect(spec, c, scaler, seed, round_ids=[r]))[0]
+                for r in range(c.rounds)
+            )
+    return t_b, t_s, res
+
+
 def stage1_table(rounds: list[int], limit: int) -> list[dict]:
     """Per M: the batched learner, the same M rounds one after the other, and the raw sim.
 
@@ -80,30 +115,22 @@ def stage1_table(rounds: list[int], limit: int) -> list[dict]:
     cfg = make_preset("mcc-paper")
     spec = check_env_id(cfg.env_id, limit)
     scaler, _ = fit_scaler(spec, 1000, 0)
-    warm = dataclasses.replace(cfg.collect, rounds=2, episodes_per_round=1, max_episode_steps=20)
-    collect(spec, warm, scaler, 0)  # one-time start-up costs stay out of the first row
-    settings = sorted({torch.get_num_threads(), 1}, reverse=True)
+    warm_up(spec, cfg.collect, scaler)
+    settings = thread_settings()
     rows = []
     for m in rounds:
         c = dataclasses.replace(
             cfg.collect, rounds=m, episodes_per_round=1, max_episode_steps=limit
         )
-        t_b, t_s = {}, {}
-        for n in settings:
-            with threads(n):
-                t_b[n], res = clock(lambda c=c: collect(spec, c, scaler, 0))
-                t_s[n] = sum(
-                    clock(lambda c=c, r=r: collect(spec, c, scaler, 0, round_ids=[r]))[0]
-                    for r in range(m)
-                )
+        t_b, t_s, res = time_rounds(spec, c, scaler, 0, settings)
         t_raw = raw_sim(spec.env_id, res.env_steps, limit)
         best_b, best_s = min(t_b.values()), min(t_s.values())
         rows.append(
             {
                 "rounds": m,
                 "steps": res.env_steps,
-                "batched_s": {str(n): t for n, t in t_b.items()},
-                "sequential_s": {str(n): t for n, t in t_s.items()},
+                "batched_s": t_b,
+                "sequential_s": t_s,
                 "batched_steps_per_s": res.env_steps / best_b,
                 "sequential_steps_per_s": res.env_steps / best_s,
                 "raw_sim_steps_per_s": res.env_steps / t_raw,
@@ -246,8 +273,7 @@ def targets(o: dict) -> list[dict]:
     ]
     mcc = next((e for e in o["end_to_end"] if e["preset"] == "mcc-paper"), None)
     if mcc is not None:
-        sec = mcc["seconds"]
-        train_s = sec["scaler"] + sec["stage1"] + sec["stage2"] + sec["stage3"]
+        train_s = train_seconds(mcc["seconds"])
         rates = o["sb3_steps_per_s"]
         trpo = mcc["env_steps"] / rates["trpo/zoo"]
         sac = mcc["env_steps"] / rates["sac/default"]
@@ -372,8 +398,7 @@ def render(o: dict) -> str:
     for e in o["end_to_end"]:
         if not e["preset"].startswith(("mcc", "smoke")):
             continue
-        sec = e["seconds"]
-        train_s = sec["scaler"] + sec["stage1"] + sec["stage2"] + sec["stage3"]
+        train_s = train_seconds(e["seconds"])
         for key, rate in o["sb3_steps_per_s"].items():
             algo, hp = key.split("/")
             t = e["env_steps"] / rate

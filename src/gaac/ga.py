@@ -119,25 +119,26 @@ def derangement(rows: int, n: int, gen: torch.Generator) -> torch.Tensor:
         raise ValueError(f"a derangement needs n >= 2, got {n}")
     state = gen.get_state()
     ar = torch.arange(n)
-    pool = [torch.argsort(torch.rand((3 * rows + 8, n), generator=gen), dim=-1)]
-    ok = [~(pool[0] == ar).any(-1).numpy()]
-    size = pool[0].shape[0]
+
+    def draw(k: int) -> tuple[torch.Tensor, np.ndarray]:
+        perms = torch.argsort(torch.rand((k, n), generator=gen), dim=-1)
+        return perms, ~(perms == ar).any(-1).numpy()
+
+    pool, ok = draw(3 * rows + 8)
     src = np.arange(rows)  # the pool row each output row takes
-    bad = np.flatnonzero(~ok[0][:rows])
+    bad = np.flatnonzero(~ok[:rows])
     used = rows
     while bad.size:
-        while used + bad.size > size:  # rare: the pool ran out, draw more after it
-            more = torch.argsort(torch.rand((rows + 8, n), generator=gen), dim=-1)
-            pool.append(more)
-            ok.append(~(more == ar).any(-1).numpy())
-            size += more.shape[0]
+        while used + bad.size > len(ok):  # rare: the pool ran out, draw more after it
+            more, more_ok = draw(rows + 8)
+            pool, ok = torch.cat([pool, more]), np.concatenate([ok, more_ok])
         fresh = np.arange(used, used + bad.size)
         src[bad] = fresh
         used += bad.size
-        bad = bad[~np.concatenate(ok)[fresh]]
+        bad = bad[~ok[fresh]]
     gen.set_state(state)
     torch.rand((used, n), generator=gen)  # consume exactly the draws the rounds used
-    return torch.cat(pool)[torch.as_tensor(src)]
+    return pool[torch.as_tensor(src)]
 
 
 def derangement_reference(rows: int, n: int, gen: torch.Generator) -> torch.Tensor:
