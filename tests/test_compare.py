@@ -110,3 +110,38 @@ def test_paper_protocol_job_adopts_the_budget_jobs_stage1(tmp_path):
     name = "stage1_dataset.safetensors"
     assert manifest["artifacts"][name] == budget["artifacts"][name]
     assert paper["env_steps"] == budget["env_steps"]
+
+
+def test_killed_baseline_job_resumes_to_the_same_result(tmp_path, monkeypatch):
+    """A SAC/TD3 grid job killed mid-run continues from its checkpoint on the rerun."""
+    from gaac.experiments import baselines, sb3_resume
+    from gaac.experiments.compare import baseline_job
+
+    kw = {
+        "env_id": "MountainCarContinuous-v0",
+        "algo": "td3",
+        "hp": "zoo",
+        "seed": 1,
+        "protocol": "budget",
+        "budget_steps": 260,
+        "budget_episodes": 2,
+        "eval_episodes": 2,
+        "max_episode_steps": 100,
+    }
+    whole = baseline_job(tmp_path / "whole", **kw)
+    monkeypatch.setattr(baselines, "CHECKPOINT_EVERY", 80)
+    real = sb3_resume.save
+
+    def save_then_die(path, state):
+        real(path, state)
+        raise KeyboardInterrupt  # the session ends right after a checkpoint
+
+    monkeypatch.setattr(sb3_resume, "save", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        baseline_job(tmp_path / "job", **kw)
+    assert (tmp_path / "job" / "checkpoint.safetensors").is_file()
+    monkeypatch.setattr(sb3_resume, "save", real)
+    again = baseline_job(tmp_path / "job", **kw)
+    assert not (tmp_path / "job" / "checkpoint.safetensors").exists()
+    for key in ("evaluation", "curve", "env_steps"):
+        assert again[key] == whole[key], key

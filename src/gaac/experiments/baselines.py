@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -29,6 +30,8 @@ from gaac.experiments.zoo import zoo_hyperparams
 ALGOS = ("sac", "td3", "ppo", "trpo")
 HP_SETS = ("default", "zoo")
 ON_POLICY = ("ppo", "trpo")
+CHECKPOINT_EVERY = 5000
+"""Env steps between SAC/TD3 checkpoints (about 1.5 minutes of SAC's defaults here)."""
 
 
 def algo_class(name: str):
@@ -157,14 +160,69 @@ class EpisodeLog:
 
 
 def train(
-    spec: EnvSpec, algo: str, hp: str, seed: int, steps: int, stop_after_episodes: int | None = None
+    spec: EnvSpec,
+    algo: str,
+    hp: str,
+    seed: int,
+    steps: int,
+    stop_after_episodes: int | None = None,
+    checkpoint: Path | None = None,
+    checkpoint_every: int | None = None,
 ):
-    """Train for ``steps`` env steps (or until ``stop_after_episodes`` episodes ended)."""
+    """Train for ``steps`` env steps (or until ``stop_after_episodes`` episodes ended).
+
+    With ``checkpoint`` (a file path), SAC and TD3 save an exact checkpoint there every
+    ``checkpoint_every`` env steps (default :data:`CHECKPOINT_EVERY`) and a later call with the same arguments continues from it,
+    bit for bit (:mod:`gaac.experiments.sb3_resume`); the file is removed when training ends.
+    ``seconds`` then counts the training time of every sitting.
+    """
+    from stable_baselines3.common.callbacks import CallbackList
+
+    from gaac.experiments import sb3_resume
+
     model, vecnorm = build(spec, algo, hp, seed, steps)
     log = EpisodeLog(stop_after_episodes)
+    callbacks, ck, prior, left = [log.callback], None, 0.0, steps
     clock = time.perf_counter()
-    model.learn(total_timesteps=steps, callback=log.callback, progress_bar=False)
-    seconds = time.perf_counter() - clock
+    if checkpoint is not None and sb3_resume.supports(model):
+        identity = {
+            "env_id": spec.env_id,
+            "max_episode_steps": spec.max_episode_steps,
+            "algo": algo,
+            "hp": hp,
+            "seed": seed,
+            "steps": steps,
+            "stop_after_episodes": stop_after_episodes,
+            "versions": _versions(),
+        }
+
+        def extra() -> dict[str, Any]:
+            secs = prior + time.perf_counter() - clock
+            return {"returns": log.returns, "lengths": log.lengths, "seconds": secs}
+
+        every = checkpoint_every or CHECKPOINT_EVERY
+        ck = sb3_resume.Checkpointer(model, checkpoint, identity, every, steps, extra)
+        if ck.resumed is not None:
+            saved = ck.resumed.meta["extra"]
+            log.returns, log.lengths = list(saved["returns"]), list(saved["lengths"])
+            prior = float(saved["seconds"])
+        left = ck.prepare(model)
+        callbacks.append(ck.callback)
+    model.learn(
+        total_timesteps=left,
+        callback=CallbackList(callbacks),
+        progress_bar=False,
+        reset_num_timesteps=ck is None or ck.resumed is None,
+    )
+    seconds = prior + time.perf_counter() - clock
+    if ck is not None:
+        ck.finish()
     if vecnorm is not None:
         vecnorm.training = False
     return model, vecnorm, log, seconds
+
+
+def _versions() -> dict[str, str]:
+    import stable_baselines3
+
+    return {"stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__}

@@ -139,8 +139,10 @@ def baseline_job(
         "protocol": protocol,
         "budget_episodes": budget_episodes,
     }
+    # SAC/TD3 runs take up to half an hour here: a killed job resumes where it was saved
+    ck = {"checkpoint": Path(job_dir) / "checkpoint.safetensors"}
     if protocol == "budget":
-        model, vecnorm, log, secs = train(spec, algo, hp, seed, budget_steps)
+        model, vecnorm, log, secs = train(spec, algo, hp, seed, budget_steps, **ck)
         actor = SB3Actor(model, vecnorm)
         out["evaluation"] = {
             mode: evaluate(
@@ -151,7 +153,7 @@ def baseline_job(
     else:
         cap = total_episodes * spec.max_episode_steps
         model, vecnorm, log, secs = train(
-            spec, algo, hp, seed, cap, stop_after_episodes=total_episodes
+            spec, algo, hp, seed, cap, stop_after_episodes=total_episodes, **ck
         )
         online = log.returns[budget_episodes:total_episodes]
         lengths = log.lengths[budget_episodes:total_episodes]

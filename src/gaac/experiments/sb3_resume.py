@@ -1,0 +1,143 @@
+"""Resumable SB3 off-policy training (SAC, TD3): exact checkpoints in safetensors + JSON.
+
+A SAC or TD3 run of the paper protocol is ~100k env steps, half an hour of one core here;
+a session that stops mid-run used to lose it.  :class:`Checkpointer` saves everything the
+next env step and gradient step depend on, every ``every`` env steps, and a later
+:func:`gaac.experiments.baselines.train` with the same checkpoint path continues from it
+**bit for bit**: the same weights, episodes and evaluation as one uninterrupted run
+(``tests/test_sb3_resume.py`` checks this for SAC and TD3, Gaussian, Ornstein-Uhlenbeck and
+gSDE exploration, MountainCar and MuJoCo Swimmer, mid-episode).
+
+What is saved, at the end of a rollout (``on_rollout_end``: transitions stored, the gradient
+steps that follow not yet taken -- the resumed run takes them first):
+- the policy's state dict (actor, critics, targets), every optimiser, SAC's entropy
+  coefficient, the filled part of the replay buffer;
+- the algorithm's counters and last observation, the episode-info buffers, the exploration
+  noise (Ornstein-Uhlenbeck's previous value, gSDE's exploration matrices);
+- the random streams: torch, numpy's global one (the replay buffer samples with it), Python's,
+  the action spaces' and every env's generator;
+- each env's state: the plain attributes of every wrapper and of the base env (Monitor's
+  running sums, TimeLimit's step count, classic control's ``state``), MuJoCo's integration
+  state (``mj_getState``), the vec env's pending reset seeds and VecNormalize's statistics.
+
+Nothing is unpickled (:mod:`gaac.experiments.sb3_state`: safetensors and JSON in one file,
+written atomically).  A checkpoint written for other arguments (algorithm, seed, budget,
+library versions) is moved aside, not used; an unreadable one too.  Envs beyond these kinds
+may hold state that this misses; their resumed runs are then a valid run but not
+bit-identical to an uninterrupted one.  PPO and TRPO (seconds to minutes here) run without.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from gaac.errors import ArtifactError
+from gaac.experiments.sb3_state import State, capture, load, restore, save, vec_layers
+
+
+def supports(model: Any) -> bool:
+    """Off-policy models on DummyVecEnv (SAC, TD3): the ones whose runs take long here."""
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    return isinstance(model, OffPolicyAlgorithm) and isinstance(
+        vec_layers(model.env)[-1], DummyVecEnv
+    )
+
+
+class Checkpointer:
+    """SB3 callback: saves a checkpoint every ``every`` env steps; resumes from one on start.
+
+    ``identity`` (JSON) names the run; a checkpoint with another identity is moved aside.
+    ``extra`` holds the caller's own state (the episode log, the seconds trained so far).
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        path: Path,
+        identity: dict[str, Any],
+        every: int,
+        total: int,
+        extra: Callable[[], dict[str, Any]],
+    ) -> None:
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        self.path, self.identity, self.every, self.total = Path(path), identity, every, total
+        self.extra = extra
+        self.resumed = self._load()
+        done = int(self.resumed.meta["algo"]["num_timesteps"]["value"]) if self.resumed else 0
+        self.next_save = (done // every + 1) * every
+        ck = self
+
+        class _CB(BaseCallback):
+            def _on_training_start(self) -> None:
+                if ck.resumed is not None:
+                    ck._resume(self.model)
+
+            def _on_step(self) -> bool:
+                return True
+
+            def _on_rollout_end(self) -> None:
+                n = self.model.num_timesteps
+                if ck.next_save <= n < ck.total:
+                    ck._save(self.model, self.locals["num_collected_steps"])
+                    ck.next_save = (n // ck.every + 1) * ck.every
+
+        self.callback = _CB()
+
+    def _save(self, model: Any, rollout_steps: int) -> None:
+        extra = {
+            **self.extra(),
+            "rollout_steps": rollout_steps * model.env.num_envs,
+            "identity": self.identity,
+        }
+        save(self.path, capture(model, extra))
+
+    def _load(self) -> State | None:
+        if not self.path.is_file():
+            return None
+        try:
+            st = load(self.path)
+            ident = st.meta["extra"]["identity"]
+            int(st.meta["algo"]["num_timesteps"]["value"])
+        except (ArtifactError, KeyError, TypeError) as exc:
+            return self._aside("unreadable", str(exc))
+        if ident != self.identity:
+            return self._aside("stale", f"written for {ident}, not {self.identity}")
+        return st
+
+    def _aside(self, why: str, detail: str) -> None:
+        target = self.path.with_name(f"{self.path.stem}.{why}{self.path.suffix}")
+        self.path.replace(target)
+        warnings.warn(
+            f"checkpoint {self.path} is {why} ({detail}); moved to {target}, "
+            "starting the run from the beginning",
+            stacklevel=3,
+        )
+        return None
+
+    def prepare(self, model: Any) -> int:
+        """Before ``learn``: counters that ``learn`` reads on entry; returns steps left."""
+        if self.resumed is None:
+            return self.total
+        algo = self.resumed.meta["algo"]
+        model.env.reset()  # every env attribute exists after a reset; all are restored later
+        model.num_timesteps = int(algo["num_timesteps"]["value"])
+        model._last_obs = self.resumed.arrays[algo["_last_obs"]["array"]].copy()
+        return self.total - model.num_timesteps
+
+    def _resume(self, model: Any) -> None:
+        restore(model, self.resumed)
+        # the gradient steps that followed the saved rollout in the interrupted run
+        steps = int(self.resumed.meta["extra"]["rollout_steps"])
+        if model.num_timesteps > 0 and model.num_timesteps > model.learning_starts:
+            grad = model.gradient_steps if model.gradient_steps >= 0 else steps
+            if grad > 0:
+                model.train(batch_size=model.batch_size, gradient_steps=grad)
+
+    def finish(self) -> None:
+        self.path.unlink(missing_ok=True)
