@@ -2,9 +2,12 @@
 
     python benchmarks/compare.py [--envs mcc,swimmer] [--seeds 0-4] [--workers 1]
 
-Job results are cached under benchmarks/runs/compare/ (not committed); every finished batch
+Job results are cached under benchmarks/runs/compare/KEY/result.json (committed: they are
+hours of SAC/TD3, and any clone can rewrite the tables from them); every finished batch
 rewrites benchmarks/results/compare-ENV.md, results JSON and learning-curve figures, so the
-table fills up over several sittings.  Each table names the equivalent `gaac benchmark` command.
+table fills up over several sittings.  SAC/TD3 jobs checkpoint every 5000 env steps
+(KEY/checkpoint.safetensors, not committed), so a stopped sitting resumes its running jobs
+exactly where they were.  Each table names the equivalent `gaac benchmark` command.
 """
 
 from __future__ import annotations
@@ -28,9 +31,11 @@ ENVS = {
 BATCHES = [
     (["gaac", "trpo", "ppo"], ["budget"]),
     (["gaac", "trpo", "ppo"], ["paper"]),
-    (["td3", "sac"], ["budget"]),
-    (["td3", "sac"], ["paper"]),
 ]
+CHAINED = ["td3", "sac"]
+"""Run seed by seed, budget then paper protocol: the paper job continues its budget job's run
+from where it stopped (compare.HANDOFF, a local file), so both in one sitting save GAAC's budget
+of env steps on the paper run."""
 
 
 def write_tables(name: str, seeds: str, hp: str) -> int:
@@ -83,7 +88,17 @@ def main() -> None:
             print(f"{name}: {write_tables(name, args.seeds, args.hp)} jobs in the table")
         return
     wanted, wanted_protocols = set(args.algos.split(",")), set(args.protocols.split(","))
-    for batch_algos, protocols in BATCHES:
+    hps = args.hp.split(",")
+    batches = [(a, p, hps, seeds) for a, p in BATCHES]
+    chunk = max(args.workers, 1)
+    batches += [
+        ([algo], [protocol], [hp], seeds[i : i + chunk])
+        for algo in CHAINED
+        for hp in hps
+        for i in range(0, len(seeds), chunk)
+        for protocol in ("budget", "paper")
+    ]
+    for batch_algos, protocols, batch_hps, batch_seeds in batches:
         batch_algos = [a for a in batch_algos if a in wanted]
         protocols = [p for p in protocols if p in wanted_protocols]
         if not batch_algos or not protocols:
@@ -95,15 +110,19 @@ def main() -> None:
                     env_id,
                     p,
                     ["gaac", *batch_algos],
-                    seeds,
+                    batch_seeds,
                     protocols,
-                    args.hp.split(","),
+                    batch_hps,
                     RUNS / name,
                     workers=args.workers,
                     progress=False,
                 )
             n = write_tables(name, args.seeds, args.hp)
-            print(f"{name}: {n} jobs done ({batch_algos}, {protocols})", flush=True)
+            print(
+                f"{name}: {n} jobs done ({batch_algos}, {protocols}, {batch_hps}, seeds "
+                f"{batch_seeds})",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -145,3 +145,30 @@ def test_killed_baseline_job_resumes_to_the_same_result(tmp_path, monkeypatch):
     assert not (tmp_path / "job" / "checkpoint.safetensors").exists()
     for key in ("evaluation", "curve", "env_steps"):
         assert again[key] == whole[key], key
+
+
+def test_paper_job_continues_its_budget_job_to_the_same_result(tmp_path):
+    """SAC/TD3: the paper protocol's job goes on from the budget job's end (saving its steps)."""
+    from gaac.experiments.compare import HANDOFF, baseline_job
+
+    kw = {
+        "env_id": "MountainCarContinuous-v0",
+        "algo": "td3",
+        "hp": "zoo",
+        "seed": 2,
+        "budget_steps": 150,
+        "budget_episodes": 1,
+        "eval_episodes": 2,
+        "total_episodes": 4,
+        "max_episode_steps": 100,
+    }
+    env = tmp_path / "chain" / "MountainCarContinuous-v0"
+    baseline_job(env / "budget" / "td3-zoo" / "seed2", protocol="budget", **kw)
+    assert (env / "budget" / "td3-zoo" / "seed2" / HANDOFF).is_file()
+    paper = baseline_job(env / "paper" / "td3-zoo" / "seed2", protocol="paper", **kw)
+    assert not (env / "budget" / "td3-zoo" / "seed2" / HANDOFF).exists()  # consumed
+    alone = tmp_path / "alone" / "MountainCarContinuous-v0" / "paper" / "td3-zoo" / "seed2"
+    fresh = baseline_job(alone, protocol="paper", **kw)
+    for key in ("evaluation", "curve", "env_steps"):
+        assert paper[key] == fresh[key], key
+    assert paper["env_steps"] == 400 and len(paper["curve"]) == 4

@@ -206,3 +206,27 @@ def test_a_result_made_with_other_arguments_is_not_reused(tmp_path):
     )
     assert first == same and first["j"]["kwargs"] == {"budget": 1}
     assert other["j"]["kwargs"] == {"budget": 2}
+
+
+def threads_job(job_dir):
+    import torch
+
+    return {"threads": torch.get_num_threads()}
+
+
+def test_a_job_runs_on_one_torch_thread_alone_or_in_a_pool(tmp_path):
+    """Thread counts change float rounding: a job alone must give what it gives among others."""
+    import torch
+
+    sys.path.insert(0, os.path.dirname(__file__))
+    before = torch.get_num_threads()
+    alone = run_grid([Job("a", "test_experiments:threads_job")], tmp_path, progress=False)
+    pool = run_grid(
+        [Job(f"p{i}", "test_experiments:threads_job") for i in range(2)],
+        tmp_path,
+        workers=2,
+        progress=False,
+    )
+    assert alone["a"]["threads"] == 1
+    assert [r["threads"] for r in pool.values()] == [1, 1]
+    assert torch.get_num_threads() == before  # the caller's setting is given back

@@ -33,9 +33,9 @@ def _interrupted(monkeypatch, path, kill_after):
     return count
 
 
-def _same_run(a, b):
+def _same_run(a, b, steps=STEPS):
     (ma, _, la, _), (mb, _, lb, _) = a, b
-    assert ma.num_timesteps == mb.num_timesteps >= STEPS  # zoo SAC collects in chunks of 32
+    assert ma.num_timesteps == mb.num_timesteps >= steps  # zoo SAC collects in chunks of 32
     assert la.returns == lb.returns and la.lengths == lb.lengths
     sa, sb = ma.policy.state_dict(), mb.policy.state_dict()
     assert sa.keys() == sb.keys()
@@ -92,3 +92,43 @@ def test_corrupt_checkpoint_is_named_and_the_run_starts_over(tmp_path):
         model, _, _, _ = train(spec, "td3", "zoo", 0, 120, checkpoint=ck, checkpoint_every=50)
     assert model.num_timesteps == 120
     assert (tmp_path / "ck.unreadable.safetensors").read_bytes() == b"\x00" * 64
+
+
+@pytest.mark.parametrize(
+    "algo,hp",
+    [
+        ("sac", "zoo"),  # collects in chunks of 32: the budget run ends on a chunk boundary
+        ("td3", "zoo"),  # Ornstein-Uhlenbeck noise carried across the hand-off
+    ],
+)
+def test_longer_run_continuing_a_shorter_one_is_the_longer_run(tmp_path, monkeypatch, algo, hp):
+    """The paper protocol's run starts from the budget protocol's end: the same run as from 0."""
+    spec = check_env_id("MountainCarContinuous-v0", 100)
+    real, adopted = sb3_resume.adopt, []
+    monkeypatch.setattr(sb3_resume, "adopt", lambda *a: adopted.append(real(*a)) or adopted[-1])
+    whole = train(spec, algo, hp, 3, 400, stop_after_episodes=4)
+    handoff = tmp_path / "handoff.safetensors"
+    short = train(spec, algo, hp, 3, 150, checkpoint=tmp_path / "b.safetensors", handoff=handoff)
+    _same_run(train(spec, algo, hp, 3, 150), short, steps=150)  # saving it changes nothing
+    assert handoff.is_file()
+    longer = train(
+        spec, algo, hp, 3, 400, 4, checkpoint=tmp_path / "p.safetensors", warm_start=handoff
+    )
+    assert adopted == [True]  # it did continue, not start over
+    _same_run(whole, longer)
+    assert longer[3] > short[3]  # its seconds include the shorter run's
+
+
+def test_hand_off_that_does_not_fit_is_ignored(tmp_path, monkeypatch):
+    """Another seed's state, or one past where the longer run would stop, is not continued."""
+    spec = check_env_id("MountainCarContinuous-v0", 100)
+    handoff = tmp_path / "handoff.safetensors"
+    train(spec, "td3", "zoo", 3, 210, checkpoint=tmp_path / "b.safetensors", handoff=handoff)
+    kw = {"checkpoint": tmp_path / "p.safetensors", "warm_start": handoff}
+    # 210 steps hold 2 whole episodes: a run stopping after 2 would have ended inside them
+    real, adopted = sb3_resume.adopt, []
+    monkeypatch.setattr(sb3_resume, "adopt", lambda *a: adopted.append(real(*a)) or adopted[-1])
+    stop2 = train(spec, "td3", "zoo", 3, 400, 2, **kw)
+    _same_run(train(spec, "td3", "zoo", 3, 400, 2), stop2, steps=200)
+    _same_run(train(spec, "td3", "zoo", 4, 400, 4), train(spec, "td3", "zoo", 4, 400, 4, **kw))
+    assert adopted == [False, False] and handoff.is_file()  # not continued, not consumed

@@ -168,13 +168,24 @@ def train(
     stop_after_episodes: int | None = None,
     checkpoint: Path | None = None,
     checkpoint_every: int | None = None,
+    handoff: Path | None = None,
+    warm_start: Path | None = None,
 ):
     """Train for ``steps`` env steps (or until ``stop_after_episodes`` episodes ended).
 
     With ``checkpoint`` (a file path), SAC and TD3 save an exact checkpoint there every
-    ``checkpoint_every`` env steps (default :data:`CHECKPOINT_EVERY`) and a later call with the same arguments continues from it,
-    bit for bit (:mod:`gaac.experiments.sb3_resume`); the file is removed when training ends.
-    ``seconds`` then counts the training time of every sitting.
+    ``checkpoint_every`` env steps (default :data:`CHECKPOINT_EVERY`) and a later call with the
+    same arguments continues from it, bit for bit (:mod:`gaac.experiments.sb3_resume`); the
+    file is removed when training ends.  ``seconds`` then counts the training time of every
+    sitting.
+
+    ``handoff`` (SAC/TD3, with ``checkpoint``): also save the state of the last rollout there,
+    so that a longer run of the same algorithm, settings and seed can start from it
+    (``warm_start``) instead of retaking these steps: the paper protocol's learning curve
+    continues the budget protocol's run (same rollouts, same gradient steps -- the paper run
+    would take exactly them), which saves it GAAC's budget of env steps.  A ``warm_start``
+    that does not fit (other arguments, or it already holds ``stop_after_episodes`` episodes,
+    so this run would have stopped inside it) is ignored and the run starts from step 0.
     """
     from stable_baselines3.common.callbacks import CallbackList
 
@@ -185,23 +196,37 @@ def train(
     callbacks, ck, prior, left = [log.callback], None, 0.0, steps
     clock = time.perf_counter()
     if checkpoint is not None and sb3_resume.supports(model):
-        identity = {
+        prefix = {
             "env_id": spec.env_id,
             "max_episode_steps": spec.max_episode_steps,
             "algo": algo,
             "hp": hp,
             "seed": seed,
-            "steps": steps,
-            "stop_after_episodes": stop_after_episodes,
             "versions": _versions(),
         }
+        identity = {**prefix, "steps": steps, "stop_after_episodes": stop_after_episodes}
+        # the shared prefix holds only where the length of the run changes nothing before
+        # its end: constant learning rates (a schedule reads the progress through the run)
+        constant_lr = not callable(model.learning_rate)
+        if warm_start is not None and constant_lr:
+            sb3_resume.adopt(
+                warm_start,
+                prefix,
+                checkpoint,
+                identity,
+                lambda st: (
+                    int(st.meta["algo"]["num_timesteps"]["value"]) < steps
+                    and len(st.meta["extra"]["returns"]) < (stop_after_episodes or 1 << 62)
+                ),
+            )
 
         def extra() -> dict[str, Any]:
             secs = prior + time.perf_counter() - clock
             return {"returns": log.returns, "lengths": log.lengths, "seconds": secs}
 
         every = checkpoint_every or CHECKPOINT_EVERY
-        ck = sb3_resume.Checkpointer(model, checkpoint, identity, every, steps, extra)
+        to = (handoff, prefix) if handoff is not None and constant_lr else None
+        ck = sb3_resume.Checkpointer(model, checkpoint, identity, every, steps, extra, to)
         if ck.resumed is not None:
             saved = ck.resumed.meta["extra"]
             log.returns, log.lengths = list(saved["returns"]), list(saved["lengths"])

@@ -23,7 +23,7 @@ import numpy as np
 
 from gaac.config import apply_overrides
 from gaac.errors import ConfigError
-from gaac.experiments.grid import Job, run_grid
+from gaac.experiments.grid import RESULT, Job, run_grid
 from gaac.experiments.stats import bootstrap_ci, iqm, prob_improvement
 from gaac.presets import make_preset
 
@@ -140,8 +140,11 @@ def baseline_job(
         "budget_episodes": budget_episodes,
     }
     # SAC/TD3 runs take up to half an hour here: a killed job resumes where it was saved
-    ck = {"checkpoint": Path(job_dir) / "checkpoint.safetensors"}
+    job_dir = Path(job_dir)
+    ck = {"checkpoint": job_dir / "checkpoint.safetensors"}
     if protocol == "budget":
+        if not (_sibling(job_dir, "paper") / RESULT).exists():  # the paper run continues it
+            ck["handoff"] = job_dir / HANDOFF
         model, vecnorm, log, secs = train(spec, algo, hp, seed, budget_steps, **ck)
         actor = SB3Actor(model, vecnorm)
         out["evaluation"] = {
@@ -152,21 +155,35 @@ def baseline_job(
         }
     else:
         cap = total_episodes * spec.max_episode_steps
+        handoff = _sibling(job_dir, "budget") / HANDOFF
         model, vecnorm, log, secs = train(
-            spec, algo, hp, seed, cap, stop_after_episodes=total_episodes, **ck
+            spec, algo, hp, seed, cap, stop_after_episodes=total_episodes, warm_start=handoff, **ck
         )
+        handoff.unlink(missing_ok=True)
         online = log.returns[budget_episodes:total_episodes]
         lengths = log.lengths[budget_episodes:total_episodes]
         # an online MountainCar episode that ran out of time never reached the goal
         fails = sum(n >= spec.max_episode_steps for n in lengths) if spec.has_success else None
         out["evaluation"] = {"online": online_summary(online, fails)}
+    import torch
+
     out.update(
         env_steps=int(model.num_timesteps),
         train_seconds=secs,
         steps_per_second=model.num_timesteps / max(secs, 1e-9),
+        torch_threads=torch.get_num_threads(),  # other counts round differently: other runs
         curve=log.returns,
     )
     return out
+
+
+HANDOFF = "handoff.safetensors"
+"""A budget-protocol SAC/TD3 job's state at its end, where its paper-protocol run goes on."""
+
+
+def _sibling(job_dir: Path, protocol: str) -> Path:
+    """The job of the same env, algorithm, hyper-parameters and seed under ``protocol``."""
+    return job_dir.parents[1].parent / protocol / job_dir.parent.name / job_dir.name
 
 
 def online_summary(returns: np.ndarray, failures: int | None) -> dict[str, Any]:

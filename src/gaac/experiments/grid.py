@@ -10,6 +10,7 @@ processes (default: one per core, one torch thread each) or on a Ray cluster
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import json
 import os
@@ -105,6 +106,24 @@ def _init_worker() -> None:
     torch.set_num_threads(1)  # one core per worker: the pool provides the parallelism
 
 
+@contextlib.contextmanager
+def _one_thread():
+    """Run in-process jobs on one torch thread, like pool workers, then restore the count.
+
+    Float reductions split over other thread counts round differently, and an RL run
+    amplifies that into other episodes: a job alone in its grid would otherwise not give the
+    numbers it gives among others.
+    """
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def run_grid(
     jobs: Sequence[Job],
     root: Path,
@@ -158,8 +177,9 @@ def run_grid(
         elif backend == "ray":
             _run_ray(pending, root, address, workers, collect_one)
         elif (workers or os.cpu_count() or 1) == 1 or len(pending) == 1:
-            for job in pending:
-                collect_one(*_safe_execute(job, str(root)))
+            with _one_thread():  # as in a pool worker: a job's numbers never depend on the pool
+                for job in pending:
+                    collect_one(*_safe_execute(job, str(root)))
         else:
             n = min(workers or os.cpu_count() or 1, len(pending))
             ctx = get_context("spawn")  # fresh interpreters: no forked torch state

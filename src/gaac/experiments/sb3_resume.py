@@ -63,11 +63,12 @@ class Checkpointer:
         every: int,
         total: int,
         extra: Callable[[], dict[str, Any]],
+        handoff: tuple[Path, dict[str, Any]] | None = None,
     ) -> None:
         from stable_baselines3.common.callbacks import BaseCallback
 
         self.path, self.identity, self.every, self.total = Path(path), identity, every, total
-        self.extra = extra
+        self.extra, self.handoff = extra, handoff
         self.resumed = self._load()
         done = int(self.resumed.meta["algo"]["num_timesteps"]["value"]) if self.resumed else 0
         self.next_save = (done // every + 1) * every
@@ -86,16 +87,25 @@ class Checkpointer:
                 if ck.next_save <= n < ck.total:
                     ck._save(self.model, self.locals["num_collected_steps"])
                     ck.next_save = (n // ck.every + 1) * ck.every
+                elif n >= ck.total and ck.handoff is not None:  # the last rollout
+                    path, ident = ck.handoff
+                    ck._save(self.model, self.locals["num_collected_steps"], path, ident)
 
         self.callback = _CB()
 
-    def _save(self, model: Any, rollout_steps: int) -> None:
+    def _save(
+        self,
+        model: Any,
+        rollout_steps: int,
+        path: Path | None = None,
+        identity: dict[str, Any] | None = None,
+    ) -> None:
         extra = {
             **self.extra(),
             "rollout_steps": rollout_steps * model.env.num_envs,
-            "identity": self.identity,
+            "identity": self.identity if identity is None else identity,
         }
-        save(self.path, capture(model, extra))
+        save(self.path if path is None else Path(path), capture(model, extra))
 
     def _load(self) -> State | None:
         if not self.path.is_file():
@@ -141,3 +151,33 @@ class Checkpointer:
 
     def finish(self) -> None:
         self.path.unlink(missing_ok=True)
+
+
+def adopt(
+    handoff: Path,
+    prefix: dict[str, Any],
+    checkpoint: Path,
+    identity: dict[str, Any],
+    usable: Callable[[State], bool],
+) -> bool:
+    """Continue a longer run from where a shorter one of the same prefix stopped.
+
+    ``handoff`` is the state a run saved at its last rollout (:class:`Checkpointer`'s
+    ``handoff``), named by ``prefix``: the arguments its steps so far depend on (not its
+    length: SB3's off-policy loop collects the same rollouts and takes the same gradient steps
+    whatever ``total_timesteps`` is, with constant learning rates).  When it is readable,
+    names ``prefix`` and ``usable(state)`` holds, it becomes ``checkpoint`` for the run named
+    ``identity`` -- which then resumes from it exactly as from its own checkpoint -- and
+    True is returned.  An existing ``checkpoint`` (the longer run's own progress) wins.
+    """
+    if checkpoint.exists() or not handoff.is_file():
+        return False
+    try:
+        st = load(handoff)
+        if st.meta["extra"]["identity"] != prefix or not usable(st):
+            return False
+    except (ArtifactError, KeyError, TypeError):
+        return False
+    st.meta["extra"]["identity"] = identity
+    save(checkpoint, st)
+    return True
