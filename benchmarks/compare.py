@@ -31,11 +31,10 @@ ENVS = {
 BATCHES = [
     (["gaac", "trpo", "ppo"], ["budget"]),
     (["gaac", "trpo", "ppo"], ["paper"]),
+    # seed by seed, each paper job right after its budget job: it continues that run from
+    # where it stopped (compare.HANDOFF, a local file), saving GAAC's budget of env steps
+    (["td3", "sac"], ["budget", "paper"]),
 ]
-CHAINED = ["td3", "sac"]
-"""Run seed by seed, budget then paper protocol: the paper job continues its budget job's run
-from where it stopped (compare.HANDOFF, a local file), so both in one sitting save GAAC's budget
-of env steps on the paper run."""
 
 
 def write_tables(name: str, seeds: str, hp: str) -> int:
@@ -88,17 +87,7 @@ def main() -> None:
             print(f"{name}: {write_tables(name, args.seeds, args.hp)} jobs in the table")
         return
     wanted, wanted_protocols = set(args.algos.split(",")), set(args.protocols.split(","))
-    hps = args.hp.split(",")
-    batches = [(a, p, hps, seeds) for a, p in BATCHES]
-    chunk = max(args.workers, 1)
-    batches += [
-        ([algo], [protocol], [hp], seeds[i : i + chunk])
-        for algo in CHAINED
-        for hp in hps
-        for i in range(0, len(seeds), chunk)
-        for protocol in ("budget", "paper")
-    ]
-    for batch_algos, protocols, batch_hps, batch_seeds in batches:
+    for batch_algos, protocols in BATCHES:
         batch_algos = [a for a in batch_algos if a in wanted]
         protocols = [p for p in protocols if p in wanted_protocols]
         if not batch_algos or not protocols:
@@ -110,19 +99,15 @@ def main() -> None:
                     env_id,
                     p,
                     ["gaac", *batch_algos],
-                    batch_seeds,
+                    seeds,
                     protocols,
-                    batch_hps,
+                    args.hp.split(","),
                     RUNS / name,
                     workers=args.workers,
                     progress=False,
                 )
             n = write_tables(name, args.seeds, args.hp)
-            print(
-                f"{name}: {n} jobs done ({batch_algos}, {protocols}, {batch_hps}, seeds "
-                f"{batch_seeds})",
-                flush=True,
-            )
+            print(f"{name}: {n} jobs done ({batch_algos}, {protocols})", flush=True)
 
 
 if __name__ == "__main__":

@@ -172,3 +172,25 @@ def test_paper_job_continues_its_budget_job_to_the_same_result(tmp_path):
     for key in ("evaluation", "curve", "env_steps"):
         assert paper[key] == fresh[key], key
     assert paper["env_steps"] == 400 and len(paper["curve"]) == 4
+
+
+def test_sac_td3_paper_jobs_follow_their_budget_jobs():
+    """The grid order and `after` that let a paper job continue its budget job's run."""
+    from gaac.experiments.compare import benchmark_jobs
+
+    env = "MountainCarContinuous-v0"
+    gaac, make = benchmark_jobs(
+        env, "mcc-paper", ["gaac", "sac", "ppo"], [0, 1], ["paper", "budget"], ["zoo"], 5, 100
+    )
+    refs = {j.key: {"env_steps": 900, "budget_episodes": 3} for j in gaac}
+    jobs = make(refs)
+    assert [j.key for j in jobs] == [
+        f"{env}/{p}/{a}-zoo/seed{s}"
+        for a in ("sac", "ppo")
+        for s in (0, 1)
+        for p in ("budget", "paper")
+    ]
+    after = {j.key: j.after for j in jobs if j.after}
+    assert after == {
+        f"{env}/paper/sac-zoo/seed{s}": f"{env}/budget/sac-zoo/seed{s}" for s in (0, 1)
+    }  # PPO/TRPO keep no state to continue

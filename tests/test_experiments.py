@@ -230,3 +230,27 @@ def test_a_job_runs_on_one_torch_thread_alone_or_in_a_pool(tmp_path):
     assert alone["a"]["threads"] == 1
     assert [r["threads"] for r in pool.values()] == [1, 1]
     assert torch.get_num_threads() == before  # the caller's setting is given back
+
+
+def timed_job(job_dir, pause):
+    start = time.time()
+    time.sleep(pause)
+    return {"start": start, "end": time.time()}
+
+
+def test_a_job_starts_only_after_the_job_it_follows(tmp_path):
+    """`after`: a paper-protocol job waits for its budget job (to continue its run), while
+    the pool keeps the other workers busy with jobs that are ready."""
+    sys.path.insert(0, os.path.dirname(__file__))
+    fn = "test_experiments:timed_job"
+    jobs = [
+        Job("b0", fn, {"pause": 1.0}),
+        Job("p0", fn, {"pause": 0.1}, after="b0"),
+        Job("b1", fn, {"pause": 1.5}),
+        Job("p1", fn, {"pause": 0.1}, after="b1"),
+        Job("x", fn, {"pause": 0.1}, after="done-before"),  # not in the grid: ready
+    ]
+    r = run_grid(jobs, tmp_path, workers=2, progress=False)
+    assert r["p0"]["start"] >= r["b0"]["end"] and r["p1"]["start"] >= r["b1"]["end"]
+    assert r["b1"]["start"] < r["b0"]["end"]  # b1 ran beside b0, not after p0
+    assert r["x"]["start"] < r["b1"]["end"]  # a ready job fills the worker p1 cannot use

@@ -213,7 +213,7 @@ def benchmark_jobs(
     total_episodes: int,
 ) -> tuple[list[Job], Any]:
     """Phase-1 GAAC jobs, and a function making the phase-2 baseline jobs from their results."""
-    from gaac.experiments.baselines import ALGOS, HP_SETS
+    from gaac.experiments.baselines import ALGOS, HP_SETS, ON_POLICY
 
     bad = [a for a in algos if a != "gaac" and a not in ALGOS]
     if bad:
@@ -245,32 +245,30 @@ def benchmark_jobs(
     limit = make_preset(preset, env_id).collect.max_episode_steps
 
     def baseline_jobs(results: dict[str, dict[str, Any]]) -> list[Job]:
+        """Seed by seed, the budget job first: a SAC/TD3 paper job continues its run."""
         jobs = []
-        for protocol in protocols:
-            for algo in algos:
-                if algo == "gaac":
-                    continue
-                for hp in hps:
-                    for s in seeds:
-                        ref = results[f"{env_id}/budget/gaac-{preset}/seed{s}"]
-                        jobs.append(
-                            Job(
-                                f"{env_id}/{protocol}/{algo}-{hp}/seed{s}",
-                                "gaac.experiments.compare:baseline_job",
-                                {
-                                    "env_id": env_id,
-                                    "algo": algo,
-                                    "hp": hp,
-                                    "seed": s,
-                                    "protocol": protocol,
-                                    "budget_steps": int(ref["env_steps"]),
-                                    "budget_episodes": int(ref["budget_episodes"]),
-                                    "eval_episodes": eval_episodes,
-                                    "total_episodes": total_episodes,
-                                    "max_episode_steps": limit,
-                                },
-                            )
-                        )
+        for algo in (a for a in algos if a != "gaac"):
+            for hp in hps:
+                for s in seeds:
+                    ref = results[f"{env_id}/budget/gaac-{preset}/seed{s}"]
+                    key = f"{env_id}/{{}}/{algo}-{hp}/seed{s}"
+                    chained = algo not in ON_POLICY and "budget" in protocols
+                    for protocol in (p for p in PROTOCOLS if p in protocols):
+                        kwargs = {
+                            "env_id": env_id,
+                            "algo": algo,
+                            "hp": hp,
+                            "seed": s,
+                            "protocol": protocol,
+                            "budget_steps": int(ref["env_steps"]),
+                            "budget_episodes": int(ref["budget_episodes"]),
+                            "eval_episodes": eval_episodes,
+                            "total_episodes": total_episodes,
+                            "max_episode_steps": limit,
+                        }
+                        after = key.format("budget") if chained and protocol == "paper" else None
+                        fn = "gaac.experiments.compare:baseline_job"
+                        jobs.append(Job(key.format(protocol), fn, kwargs, after))
         return jobs
 
     return gaac_jobs, baseline_jobs

@@ -36,6 +36,10 @@ class Job:
     fn: str
     """'module:function'; called as fn(job_dir=Path, **kwargs) -> dict."""
     kwargs: dict[str, Any] = field(default_factory=dict)
+    after: str | None = None
+    """Key of a job this one should start after (it can reuse that job's files, e.g. the state
+    where a shorter run stopped).  A scheduling preference of the local pool, not part of the
+    job's identity: the job must be correct without it (Ray starts every job at once)."""
 
     def __post_init__(self) -> None:
         parts = Path(self.key).parts
@@ -184,10 +188,19 @@ def run_grid(
             n = min(workers or os.cpu_count() or 1, len(pending))
             ctx = get_context("spawn")  # fresh interpreters: no forked torch state
             with ProcessPoolExecutor(n, mp_context=ctx, initializer=_init_worker) as pool:
-                futures = {pool.submit(_safe_execute, job, str(root)) for job in pending}
-                while futures:
-                    finished, futures = wait(futures, return_when=FIRST_COMPLETED)
+                queue, futures = list(pending), {}
+                while queue or futures:
+                    while queue and len(futures) < n:  # the first job whose `after` is done
+                        waiting = {j.key for j in queue} | set(futures.values())
+                        job = next((j for j in queue if j.after not in waiting), None)
+                        if job is None and futures:  # a free worker waits: never worse here
+                            break
+                        job = job or queue[0]  # only jobs waiting on each other: in order
+                        queue.remove(job)
+                        futures[pool.submit(_safe_execute, job, str(root))] = job.key
+                    finished, _ = wait(futures, return_when=FIRST_COMPLETED)
                     for fut in finished:
+                        del futures[fut]
                         collect_one(*fut.result())
     if errors:
         lines = "; ".join(f"{k}: {v}" for k, v in errors.items())
