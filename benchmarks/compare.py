@@ -82,6 +82,9 @@ def main() -> None:
     args = ap.parse_args()
     seeds = parse_seeds(args.seeds)
     names = args.envs.split(",")
+    bad = [n for n in names if n not in ENVS]
+    if bad:
+        ap.error(f"--envs {args.envs!r}: unknown {bad}; accepted: {', '.join(ENVS)}")
     if args.tables_only:
         for name in names:
             print(f"{name}: {write_tables(name, args.seeds, args.hp)} jobs in the table")
