@@ -23,6 +23,7 @@ from gaac.collect import collect
 from gaac.config import GAConfig
 from gaac.envs import check_env_id, fit_scaler, make_env
 from gaac.evaluate import evaluate
+from gaac.experiments.grid import threads
 from gaac.fitness import fit_fitness
 from gaac.ga import evolve
 from gaac.presets import make_preset
@@ -60,19 +61,6 @@ def raw_sim(env_id: str, steps: int, limit: int, min_steps: int = 50_000) -> flo
         if te or tr:
             env.reset()
     return (time.perf_counter() - t) * steps / n
-
-
-class threads:
-    """``with threads(n):`` torch's intra-op thread count inside the block."""
-
-    def __init__(self, n: int) -> None:
-        self.n, self.old = n, torch.get_num_threads()
-
-    def __enter__(self) -> None:
-        torch.set_num_threads(self.n)
-
-    def __exit__(self, *exc: object) -> None:
-        torch.set_num_threads(self.old)
 
 
 def thread_settings() -> list[int]:

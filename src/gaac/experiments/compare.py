@@ -126,6 +126,8 @@ def baseline_job(
     max_episode_steps: int | None = None,
 ) -> dict[str, Any]:
     """Grid job: one SB3 baseline under one protocol (GAAC's time limit, if its preset sets one)."""
+    import torch
+
     from gaac.envs import check_env_id
     from gaac.evaluate import evaluate
     from gaac.experiments.baselines import SB3Actor, train
@@ -165,8 +167,6 @@ def baseline_job(
         # an online MountainCar episode that ran out of time never reached the goal
         fails = sum(n >= spec.max_episode_steps for n in lengths) if spec.has_success else None
         out["evaluation"] = {"online": online_summary(online, fails)}
-    import torch
-
     out.update(
         env_steps=int(model.num_timesteps),
         train_seconds=secs,

@@ -111,17 +111,18 @@ def _init_worker() -> None:
 
 
 @contextlib.contextmanager
-def _one_thread():
-    """Run in-process jobs on one torch thread, like pool workers, then restore the count.
+def threads(n: int):
+    """``with threads(n):`` torch's intra-op thread count inside the block, restored after.
 
-    Float reductions split over other thread counts round differently, and an RL run
-    amplifies that into other episodes: a job alone in its grid would otherwise not give the
-    numbers it gives among others.
+    The grid runs in-process jobs on one thread, like pool workers: float reductions split
+    over other thread counts round differently, and an RL run amplifies that into other
+    episodes, so a job alone in its grid would otherwise not give the numbers it gives among
+    others.
     """
     import torch
 
     before = torch.get_num_threads()
-    torch.set_num_threads(1)
+    torch.set_num_threads(n)
     try:
         yield
     finally:
@@ -181,7 +182,7 @@ def run_grid(
         elif backend == "ray":
             _run_ray(pending, root, address, workers, collect_one)
         elif (workers or os.cpu_count() or 1) == 1 or len(pending) == 1:
-            with _one_thread():  # as in a pool worker: a job's numbers never depend on the pool
+            with threads(1):  # as in a pool worker: a job's numbers never depend on the pool
                 for job in pending:
                     collect_one(*_safe_execute(job, str(root)))
         else:
