@@ -75,6 +75,17 @@ def test_table_and_figure_are_written(bench):
     assert (out / "learning-curves-MountainCarContinuous-v0.svg").exists()
 
 
+def test_table_says_td3_acts_deterministically(bench):
+    """The table's note on TD3 holds: SB3's TD3 gives the same returns in both acting modes."""
+    out, _ = bench
+    paths = list(out.rglob("budget/td3-*/seed*/result.json"))
+    assert paths
+    for path in paths:
+        ev = json.loads(path.read_text())["evaluation"]
+        assert ev["stochastic"]["mean"] == ev["deterministic"]["mean"], path
+    assert "TD3's policy is deterministic" in (out / "table.md").read_text()
+
+
 def test_second_run_reuses_the_cache(bench):
     out, argv = bench
     results = sorted(out.rglob("result.json"))

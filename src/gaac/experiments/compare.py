@@ -365,6 +365,13 @@ def comparison_table(results: dict[str, dict[str, Any]], command: str) -> str:
                     + " | ".join(cells)
                     + f" | {poi} | {steps:.0f} | {secs:.1f} | {sps:.0f} |"
                 )
+            if protocol == "budget" and any(k[2] == "td3" for k in keys):
+                lines += [
+                    "",
+                    "TD3's policy is deterministic (SB3's TD3 acts with μ(s) in both modes, its"
+                    " exploration noise is for training only), so its stochastic columns repeat"
+                    " its deterministic ones.",
+                ]
             lines.append("")
     return "\n".join(lines)
 
