@@ -17,6 +17,8 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
+
 from gaac.cli_grid import parse_seeds
 from gaac.experiments.compare import comparison_table, learning_curves_figure, run_benchmark
 
@@ -37,6 +39,84 @@ BATCHES = [
 ]
 
 
+# The paper's Table II (mean episode return of the evaluation episodes, paper protocol)
+PAPER_TABLE_II = {
+    "mcc": {"gaac": 95.68, "sac": 86.2, "td3": 26.2, "trpo": 66.5, "ppo": -5.9},
+    "swimmer": {"gaac": 78.6, "sac": 21.9, "td3": 24.5, "trpo": 26.4, "ppo": 32.2},
+}
+
+
+def summary_table(by_env: dict[str, dict[str, dict]]) -> str:
+    """One table over both envs and protocols (a = μ at the budget, online in the paper
+    protocol), each cell mean ± std over seeds, next to the paper's Table II."""
+    cells: dict[tuple[str, str], dict[str, str]] = {}
+    for name, results in by_env.items():
+        groups: dict[tuple, list[float]] = {}
+        for r in results.values():
+            mode = "online" if r["protocol"] == "paper" else "deterministic"
+            hp = r["hp"] if r["algo"] != "gaac" else r["hp"].split("-")[1]
+            groups.setdefault((r["algo"], hp, r["protocol"]), []).append(
+                r["evaluation"][mode]["mean"]
+            )
+        full = max(map(len, groups.values()))  # a cell with fewer seeds says how many
+        for (algo, hp, protocol), scores in groups.items():
+            sc = np.array(scores)
+            txt = f"{sc.mean():.2f} ± {sc.std():.2f}" + (
+                "" if len(sc) == full else f" ({len(sc)} of {full} seeds)"
+            )
+            cells.setdefault((algo, hp), {})[f"{name}-{protocol}"] = txt
+    names = list(by_env)
+    head = ["algorithm", "hyper-parameters"]
+    for n in names:
+        env = ENVS[n][0]
+        head += [f"{env} budget (a = μ)", f"{env} paper protocol", f"{env} paper's Table II"]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    order = sorted(cells, key=lambda k: (k[0] != "gaac", k[0], k[1] != "paper", k[1]))
+    for algo, hp in order:
+        row = [algo, "`" + hp + "`" if algo == "gaac" else hp]
+        for n in names:
+            paper = PAPER_TABLE_II.get(n, {}).get(algo)
+            shown = paper is not None and hp in ("default", "paper")
+            row += [
+                cells[(algo, hp)].get(f"{n}-budget", "—"),
+                cells[(algo, hp)].get(f"{n}-paper", "—"),
+                f"{paper}" if shown else "—",
+            ]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def write_summary() -> None:
+    """benchmarks/results/compare-summary.md from the committed per-env JSON files."""
+    by_env = {
+        name: json.loads((RESULTS / f"compare-{name}.json").read_text())
+        for name in ENVS
+        if (RESULTS / f"compare-{name}.json").exists()
+    }
+    (RESULTS / "compare-summary.md").write_text(
+        "# GAAC vs baselines: summary\n\n"
+        "Produced by: `python benchmarks/compare.py --tables-only` (from compare-mcc.json and "
+        "compare-swimmer.json; 100 fresh episodes per seed at the budget, a = μ; the paper "
+        "protocol's online episodes after GAAC's budget, up to 100; mean ± std over seeds). "
+        "GAAC's paper preset is `mcc-paper` / `swimmer-paper` (faithful), `plus` the improved "
+        "one; the paper ran the library defaults, so its Table II stands beside those rows.\n\n"
+        + summary_table(by_env)
+        + "\n"
+    )
+
+
+def expected_jobs(env_id: str, preset: str, seeds: str, hp: str) -> set[str]:
+    """Every job key of the full grid: both GAAC presets and each baseline x hp, per seed."""
+    rows = [f"gaac-{p}" for p in (preset, preset.replace("paper", "plus"))]
+    rows += [f"{a}-{h}" for a in ("ppo", "sac", "td3", "trpo") for h in hp.split(",")]
+    return {
+        f"{env_id}/{protocol}/{row}/seed{s}"
+        for protocol in ("budget", "paper")
+        for row in rows
+        for s in parse_seeds(seeds)
+    }
+
+
 def write_tables(name: str, seeds: str, hp: str) -> int:
     """Rewrite benchmarks/results/compare-NAME.* from every cached job result."""
     env_id, preset = ENVS[name]
@@ -49,12 +129,13 @@ def write_tables(name: str, seeds: str, hp: str) -> int:
         f"python benchmarks/compare.py --envs {name} --seeds {seeds} --hp {hp} (the cached jobs "
         f"of gaac benchmark --env {env_id} --preset {preset} (and --preset "
         f"{preset.replace('paper', 'plus')}) --algos gaac,sac,td3,ppo,trpo --protocol "
-        f"budget,paper --hp {hp} --out {out})"
+        f"budget,paper --hp {hp} --out {out.relative_to(ROOT.parent)})"
     )
+    missing = expected_jobs(env_id, preset, seeds, hp) - set(results)
+    expected = len(expected_jobs(env_id, preset, seeds, hp))
+    status = f" (filled so far: {expected - len(missing)} of {expected} jobs)" if missing else ""
     (RESULTS / f"compare-{name}.md").write_text(
-        f"# GAAC vs baselines on {env_id} (filled so far)\n\n"
-        + comparison_table(results, command)
-        + "\n"
+        f"# GAAC vs baselines on {env_id}{status}\n\n" + comparison_table(results, command) + "\n"
     )
     slim = {
         k: {kk: vv for kk, vv in v.items() if kk not in ("curve", "_job")}
@@ -88,6 +169,7 @@ def main() -> None:
     if args.tables_only:
         for name in names:
             print(f"{name}: {write_tables(name, args.seeds, args.hp)} jobs in the table")
+        write_summary()
         return
     wanted, wanted_protocols = set(args.algos.split(",")), set(args.protocols.split(","))
     for batch_algos, protocols in BATCHES:
@@ -111,6 +193,7 @@ def main() -> None:
                 )
             n = write_tables(name, args.seeds, args.hp)
             print(f"{name}: {n} jobs done ({batch_algos}, {protocols})", flush=True)
+            write_summary()
 
 
 if __name__ == "__main__":

@@ -87,11 +87,16 @@ def test_table_says_td3_acts_deterministically(bench):
 
 
 def test_second_run_reuses_the_cache(bench):
+    """A rerun trains nothing and rewrites the table and figures byte for byte (committed
+    figures do not churn: no date in the SVG, fixed element ids)."""
     out, argv = bench
     results = sorted(out.rglob("result.json"))
     stamps = {p: p.stat().st_mtime_ns for p in results}
+    outputs = [out / "table.md", *sorted(out.glob("learning-curves-*"))]
+    before = {p: p.read_bytes() for p in outputs}
     assert main(argv) == 0
     assert {p: p.stat().st_mtime_ns for p in sorted(out.rglob("result.json"))} == stamps
+    assert {p: p.read_bytes() for p in outputs} == before
 
 
 def test_zoo_table_covers_both_envs_and_refuses_others():

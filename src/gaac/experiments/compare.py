@@ -378,11 +378,9 @@ def comparison_table(results: dict[str, dict[str, Any]], command: str) -> str:
 
 def learning_curves_figure(results: dict[str, dict[str, Any]], out_base: Path) -> list[Path]:
     """Fig. 7-style learning curves (paper protocol): mean line, shaded min-max over seeds."""
-    import matplotlib
+    from gaac.experiments.figures import _plt, _save
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _plt()
     groups = group_results(results)
     paths = []
     for env_id in sorted({k[0] for k in groups}):
@@ -409,9 +407,5 @@ def learning_curves_figure(results: dict[str, dict[str, Any]], out_base: Path) -
         ax.set_title(f"{env_id}: learning curves (GAAC budget {budget} episodes)")
         ax.legend(fontsize=8)
         fig.tight_layout()
-        for ext in ("png", "svg"):
-            path = Path(f"{out_base}-{env_id}.{ext}")
-            fig.savefig(path, dpi=120)
-            paths.append(path)
-        plt.close(fig)
+        paths += _save(fig, Path(f"{out_base}-{env_id}"))
     return paths

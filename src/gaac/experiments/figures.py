@@ -23,11 +23,15 @@ def _plt():
 
 
 def _save(fig, base: Path) -> list[Path]:
+    """Write BASE.png and BASE.svg, byte-identical for the same data (no date, fixed ids)."""
+    import matplotlib
+
     paths = []
     for ext in ("png", "svg"):
         path = Path(f"{base}.{ext}")
         path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=120)
+        with matplotlib.rc_context({"svg.hashsalt": "gaac"}):
+            fig.savefig(path, dpi=120, metadata={"Date": None} if ext == "svg" else None)
         paths.append(path)
     _plt().close(fig)
     return paths
