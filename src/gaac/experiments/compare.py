@@ -387,7 +387,7 @@ def learning_curves_figure(results: dict[str, dict[str, Any]], out_base: Path) -
         keys = sorted(k for k in groups if k[0] == env_id and k[1] == "paper")
         if not keys:
             continue
-        fig, ax = plt.subplots(figsize=(7, 4))
+        fig, ax = plt.subplots(figsize=(8.5, 4))
         styles = ["-", "--", "-.", ":"]
         for i, key in enumerate(keys):
             curves = [r["curve"] for r in groups[key]]
@@ -397,7 +397,15 @@ def learning_curves_figure(results: dict[str, dict[str, Any]], out_base: Path) -
             arr = np.array([c[:n] for c in curves])
             x = np.arange(1, n + 1)
             (line,) = ax.plot(
-                x, arr.mean(0), styles[i % 4], label=f"{key[2]} ({key[3]})", color=f"C{i}", lw=1.5
+                x,
+                arr.mean(0),
+                ls=styles[i % 4],
+                marker="osd^vx"[i % 6],  # (style, marker) unique for 12 series: B&W-readable
+                markevery=max(1, n // 10),
+                ms=4,
+                label=f"{key[2]} ({key[3]})",
+                color=f"C{i}",
+                lw=1.5,
             )
             ax.fill_between(x, arr.min(0), arr.max(0), color=line.get_color(), alpha=0.15)
         budget = groups[keys[0]][0]["budget_episodes"]
@@ -405,7 +413,7 @@ def learning_curves_figure(results: dict[str, dict[str, Any]], out_base: Path) -
         ax.set_xlabel("episode")
         ax.set_ylabel("episode return")
         ax.set_title(f"{env_id}: learning curves (GAAC budget {budget} episodes)")
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))
         fig.tight_layout()
         paths += _save(fig, Path(f"{out_base}-{env_id}"))
     return paths
