@@ -20,7 +20,13 @@ from pathlib import Path
 import numpy as np
 
 from gaac.cli_grid import parse_seeds
-from gaac.experiments.compare import comparison_table, learning_curves_figure, run_benchmark
+from gaac.experiments.baselines import ALGOS
+from gaac.experiments.compare import (
+    PROTOCOLS,
+    comparison_table,
+    learning_curves_figure,
+    run_benchmark,
+)
 
 ROOT = Path(__file__).parent
 RUNS = ROOT / "runs" / "compare"
@@ -108,10 +114,10 @@ def write_summary() -> None:
 def expected_jobs(env_id: str, preset: str, seeds: str, hp: str) -> set[str]:
     """Every job key of the full grid: both GAAC presets and each baseline x hp, per seed."""
     rows = [f"gaac-{p}" for p in (preset, preset.replace("paper", "plus"))]
-    rows += [f"{a}-{h}" for a in ("ppo", "sac", "td3", "trpo") for h in hp.split(",")]
+    rows += [f"{a}-{h}" for a in ALGOS for h in hp.split(",")]
     return {
         f"{env_id}/{protocol}/{row}/seed{s}"
-        for protocol in ("budget", "paper")
+        for protocol in PROTOCOLS
         for row in rows
         for s in parse_seeds(seeds)
     }
@@ -131,9 +137,9 @@ def write_tables(name: str, seeds: str, hp: str) -> int:
         f"{preset.replace('paper', 'plus')}) --algos gaac,sac,td3,ppo,trpo --protocol "
         f"budget,paper --hp {hp} --out {out.relative_to(ROOT.parent)})"
     )
-    missing = expected_jobs(env_id, preset, seeds, hp) - set(results)
-    expected = len(expected_jobs(env_id, preset, seeds, hp))
-    status = f" (filled so far: {expected - len(missing)} of {expected} jobs)" if missing else ""
+    expected = expected_jobs(env_id, preset, seeds, hp)
+    done = len(expected & set(results))
+    status = f" (filled so far: {done} of {len(expected)} jobs)" if done < len(expected) else ""
     (RESULTS / f"compare-{name}.md").write_text(
         f"# GAAC vs baselines on {env_id}{status}\n\n" + comparison_table(results, command) + "\n"
     )

@@ -378,7 +378,7 @@ def comparison_table(results: dict[str, dict[str, Any]], command: str) -> str:
 
 def learning_curves_figure(results: dict[str, dict[str, Any]], out_base: Path) -> list[Path]:
     """Fig. 7-style learning curves (paper protocol): mean line, shaded min-max over seeds."""
-    from gaac.experiments.figures import _plt, _save
+    from gaac.experiments.figures import STYLES, _plt, _save
 
     plt = _plt()
     groups = group_results(results)
@@ -388,7 +388,6 @@ def learning_curves_figure(results: dict[str, dict[str, Any]], out_base: Path) -
         if not keys:
             continue
         fig, ax = plt.subplots(figsize=(8.5, 4))
-        styles = ["-", "--", "-.", ":"]
         for i, key in enumerate(keys):
             curves = [r["curve"] for r in groups[key]]
             n = min(len(c) for c in curves)
@@ -399,8 +398,8 @@ def learning_curves_figure(results: dict[str, dict[str, Any]], out_base: Path) -
             (line,) = ax.plot(
                 x,
                 arr.mean(0),
-                ls=styles[i % 4],
-                marker="osd^vx"[i % 6],  # (style, marker) unique for 12 series: B&W-readable
+                ls=STYLES[i % len(STYLES)][0],
+                marker=STYLES[i % len(STYLES)][1],
                 markevery=max(1, n // 10),
                 ms=4,
                 label=f"{key[2]} ({key[3]})",

@@ -10,7 +10,11 @@ from typing import Any
 
 import numpy as np
 
-STYLES = [("-", "o"), ("--", "s"), ("-.", "^"), (":", "d"), ((0, (5, 1)), "v"), ((0, (1, 1)), "x")]
+# (line style, marker): 12 distinct pairs, so up to 12 series stay apart in black and white
+STYLES = [
+    *[("-", "o"), ("--", "s"), ("-.", "^"), (":", "d"), ((0, (5, 1)), "v"), ((0, (1, 1)), "x")],
+    *[("-", "s"), ("--", "^"), ("-.", "d"), (":", "v"), ((0, (5, 1)), "x"), ((0, (1, 1)), "o")],
+]
 
 
 def _plt():
