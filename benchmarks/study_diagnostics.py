@@ -33,11 +33,11 @@ import torch
 
 from gaac import apply_overrides, make_preset
 from gaac.collect import Stage1Result, collect
-from gaac.envs import derive_seed, fit_scaler
+from gaac import streams
+from gaac.envs import fit_scaler
 from gaac.evaluate import evaluate
 from gaac.fitness import fit_fitness
 from gaac.ga import initial_population, selection_probs
-from gaac.optimise import STAGE as GA_STAGE
 from gaac.optimise import choose_subset
 from gaac.pipeline import run
 
@@ -183,7 +183,7 @@ def diagnose_seed(seed: int, rounds: int, episodes: int) -> dict:
     assert np.array_equal(mask, sel), "D' reconstruction differs from stage 2's"
     states = torch.as_tensor(d1.obs[mask])
     theta = torch.as_tensor(d1.theta[mask])
-    gen = torch.Generator().manual_seed(derive_seed(seed, GA_STAGE, 11))
+    gen = streams.GA_SEARCH.torch(seed)
     with torch.no_grad():
         _ = model(states, theta)  # evolve scores the originals first (no random draws)
         pop = initial_population(theta, torch.as_tensor(lo), torch.as_tensor(hi), cfg.ga, gen)

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from gaac.envs import EVAL_SEED_BASE, check_env_id, derive_seed, eval_seed, fit_scaler
+from gaac.envs import check_env_id, fit_scaler
+from gaac.streams import EVAL_SEED_BASE, derive_seed, eval_seed
 from gaac.errors import ConfigError
 
 

@@ -18,11 +18,9 @@ import torch
 
 from gaac.config import CollectConfig
 from gaac.dataset import Transitions
-from gaac.envs import EnvSpec, StateScaler, derive_seed, make_env
+from gaac import streams
+from gaac.envs import EnvSpec, StateScaler, make_env
 from gaac.nets import BatchedMLP, gaussian_head, member_generators
-
-STAGE = 1
-
 
 @dataclass(frozen=True)
 class Stage1Result:
@@ -52,11 +50,6 @@ class Stage1Result:
     """Final critic weights of every round, stacked on the first axis."""
 
 
-def round_seed(seed: int, round_id: int, purpose: int, *more: int) -> int:
-    """Seed of one round's generator: purpose 0 actor, 1 critic, 2 noise, 3 episode resets."""
-    return derive_seed(seed, STAGE, round_id, purpose, *more)
-
-
 def collect(
     spec: EnvSpec,
     cfg: CollectConfig,
@@ -80,10 +73,10 @@ def collect(
     dev = torch.device(device)
 
     actor = BatchedMLP(
-        M, [S, *cfg.actor_hidden, 2 * A], member_generators([round_seed(seed, r, 0) for r in ids])
+        M, [S, *cfg.actor_hidden, 2 * A], member_generators([streams.AC_ACTOR.seed(seed, round=r) for r in ids])
     ).to(dev)
     critic = BatchedMLP(
-        M, [S, *cfg.critic_hidden, 1], member_generators([round_seed(seed, r, 1) for r in ids])
+        M, [S, *cfg.critic_hidden, 1], member_generators([streams.AC_CRITIC.seed(seed, round=r) for r in ids])
     ).to(dev)
     # fused Adam: one pass over the stacked weights (6x faster than per-tensor loops on CPU)
     opt_actor = torch.optim.Adam(actor.parameters(), lr=cfg.actor_lr, fused=True)
@@ -91,7 +84,7 @@ def collect(
     # The whole round's action noise up front, from the round's own generator.
     noise = torch.stack(
         [
-            torch.randn(cap, A, generator=torch.Generator().manual_seed(round_seed(seed, r, 2)))
+            torch.randn(cap, A, generator=streams.AC_NOISE.torch(seed, round=r))
             for r in ids
         ]
     ).to(dev)
@@ -101,7 +94,7 @@ def collect(
 
     envs = [make_env(spec.env_id, T) for _ in ids]
     obs = np.stack(
-        [env.reset(seed=round_seed(seed, r, 3, 0))[0] for env, r in zip(envs, ids, strict=True)]
+        [env.reset(seed=streams.EPISODE_RESET.seed(seed, round=r, episode=0))[0] for env, r in zip(envs, ids, strict=True)]
     )
     obs = obs.astype(np.float32)
 
@@ -210,7 +203,9 @@ def collect(
                 final_actor[m] = actor.member_state(m)
                 final_critic[m] = critic.member_state(m)
             else:
-                next_obs[m] = envs[m].reset(seed=round_seed(seed, ids[m], 3, int(ep[m])))[0]
+                next_obs[m] = envs[m].reset(
+                    seed=streams.EPISODE_RESET.seed(seed, round=ids[m], episode=int(ep[m]))
+                )[0]
         next_obs[~active] = 0.0  # finished or failed rounds idle on a finite dummy state
         obs = next_obs
 

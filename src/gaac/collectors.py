@@ -38,7 +38,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from gaac.collect import Stage1Result, collect, round_seed
+from gaac import streams
+from gaac.collect import Stage1Result, collect
 from gaac.config import CollectConfig
 from gaac.dataset import Transitions
 from gaac.envs import EnvSpec, StateScaler
@@ -48,7 +49,6 @@ from gaac.nets import SIGMA_MIN, BatchedMLP, member_generators
 COLLECTORS = ("ac", "ppo", "trpo", "sac", "td3")
 TD3_NOISE = 0.1
 """Default TD3 exploration noise std, as a fraction of the half range (SB3's examples)."""
-PURPOSE_SB3, PURPOSE_TD0 = 4, 5
 
 
 @dataclass(frozen=True)
@@ -158,7 +158,7 @@ def collect_sb3(
             spec,
             algo,
             cfg.collector_hp,
-            round_seed(seed, m, PURPOSE_SB3),
+            streams.SB3_MODEL.seed(seed, round=m),
             N * T,
             wrap=lambda env, sink=sink: _Recorder(env, sink),
             td3_noise=TD3_NOISE,
@@ -175,7 +175,7 @@ def collect_sb3(
         steps += sink.steps  # unfinished episodes of other sub-envs count too
         episodes = sink.episodes[:N]
         data = _transitions(episodes, m)
-        delta, _ = td0_deltas(data, scaler, cfg.gamma, round_seed(seed, m, PURPOSE_TD0))
+        delta, _ = td0_deltas(data, scaler, cfg.gamma, streams.TD0_VALUE.seed(seed, round=m))
         parts.append(_with_delta(data, delta))
         returns.append([sum(r[3] for r in ep) for ep in episodes])
         lengths.append([len(ep) for ep in episodes])

@@ -14,12 +14,10 @@ import torch
 
 from gaac.config import DistillConfig
 from gaac.dataset import Transitions
-from gaac.envs import EnvSpec, StateScaler, derive_seed
+from gaac import streams
+from gaac.envs import EnvSpec, StateScaler
 from gaac.errors import NumericalError
 from gaac.nets import GaussianPolicy
-
-STAGE = 3
-
 
 @dataclass(frozen=True)
 class Stage3Result:
@@ -57,13 +55,13 @@ def distill(
 ) -> Stage3Result:
     """Train the optimal policy on ``(s, theta-bar)`` of W_2 by MSE."""
     dev = torch.device(device)
-    gen = torch.Generator().manual_seed(derive_seed(seed, STAGE, 0))
+    gen = streams.POLICY_INIT.torch(seed)
     policy = new_policy(spec, cfg.hidden, scaler, gen).to(dev)
     opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
     states = torch.as_tensor(scaler(w2.obs), device=dev)
     target = torch.as_tensor(w2.theta, device=dev)
     n = len(states)
-    order_gen = torch.Generator().manual_seed(derive_seed(seed, STAGE, 1))
+    order_gen = streams.POLICY_ORDER.torch(seed)
     losses = np.zeros(cfg.epochs)
     for epoch in range(cfg.epochs):
         order = torch.randperm(n, generator=order_gen).to(dev)

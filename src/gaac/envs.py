@@ -12,11 +12,8 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
+from gaac import streams
 from gaac.errors import ConfigError
-
-EVAL_SEED_BASE = 2**31
-"""Evaluation episodes are seeded at or above this; training seeds stay below it."""
-
 
 @dataclass(frozen=True)
 class EnvSpec:
@@ -91,16 +88,6 @@ def check_env_id(env_id: str, max_episode_steps: int | None = None) -> EnvSpec:
         env.close()
 
 
-def derive_seed(*keys: int) -> int:
-    """A training seed in [0, 2**31) derived from integer keys (run seed, stage, round, ...)."""
-    return int(np.random.SeedSequence(list(keys)).generate_state(1)[0] & 0x7FFFFFFF)
-
-
-def eval_seed(seed: int, episode: int) -> int:
-    """Seed of evaluation episode ``episode``: disjoint from every training seed."""
-    return EVAL_SEED_BASE + seed * 100_003 + episode
-
-
 @dataclass(frozen=True)
 class StateScaler:
     """Standardises states: (s - mean) / std. The identity when fitted with ``enabled=False``."""
@@ -123,10 +110,10 @@ def fit_scaler(
     if not enabled:
         return StateScaler.identity(spec.obs_dim), 0
     env = make_env(spec.env_id, spec.max_episode_steps)
-    rng = np.random.default_rng(derive_seed(seed, 11))
+    rng = streams.SCALER_ACTIONS.numpy(seed)
     states = []
-    obs, _ = env.reset(seed=derive_seed(seed, 12))
-    env.action_space.seed(derive_seed(seed, 13))
+    obs, _ = env.reset(seed=streams.SCALER_RESET.seed(seed))
+    env.action_space.seed(streams.SCALER_SPACE.seed(seed))
     for _ in range(steps):
         states.append(obs)
         action = rng.uniform(spec.act_low, spec.act_high).astype(np.float32)

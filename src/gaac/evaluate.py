@@ -1,7 +1,7 @@
 """Evaluation of a frozen policy (paper Sec. V, SPEC "Evaluation"): many fresh episodes at once.
 
 Episodes run side by side in a Gymnasium ``SyncVectorEnv``; each is seeded with
-:func:`gaac.envs.eval_seed`, disjoint from every training seed.  The policy acts on the whole
+:func:`gaac.streams.eval_seed`, disjoint from every training seed.  The policy acts on the whole
 batch of states in one forward pass per step.
 """
 
@@ -15,7 +15,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from gaac.envs import EnvSpec, derive_seed, eval_seed, make_env
+from gaac import streams
+from gaac.envs import EnvSpec, make_env
 
 
 class Actor(Protocol):
@@ -85,11 +86,11 @@ def evaluate(
 ) -> EvalResult:
     """Run ``episodes`` fresh seeded episodes, ``batch`` at a time in one vector env."""
     dev = torch.device(device)
-    gen = torch.Generator().manual_seed(derive_seed(seed, 4, int(deterministic)))
+    gen = streams.EVAL_ACTIONS.torch(seed, deterministic=int(deterministic))
     returns, lengths, successes, trajs, positions = [], [], [], [], []
     for start in range(0, episodes, batch):
         k = min(batch, episodes - start)
-        seeds = [eval_seed(seed, start + i) for i in range(k)]
+        seeds = [streams.eval_seed(seed, start + i) for i in range(k)]
         res = _run_batch(policy, spec, seeds, deterministic, dev, gen, record)
         returns.append(res[0])
         lengths.append(res[1])

@@ -26,12 +26,9 @@ from torch import nn
 
 from gaac.config import FitnessConfig
 from gaac.dataset import Transitions
-from gaac.envs import derive_seed
+from gaac import streams
 from gaac.errors import NumericalError
 from gaac.nets import BatchedMLP, member_generators
-
-STAGE = 2
-
 
 class FitnessModel(nn.Module):
     """rho(s, theta): raw state [n, S] and policy parameters [n, 2A] -> predicted delta [n].
@@ -95,7 +92,7 @@ def episode_folds(data: Transitions, k: int, seed: int) -> np.ndarray:
     """[n] fold index of every row: whole episodes are assigned to folds at random."""
     keys = data.episode_keys()
     groups = np.unique(keys)
-    rng = np.random.default_rng(derive_seed(seed, STAGE, 0))
+    rng = streams.PFM_FOLDS.numpy(seed)
     shuffled = rng.permutation(groups)
     fold_of_group = {}
     for fold, part in enumerate(np.array_split(shuffled, k)):
@@ -139,14 +136,14 @@ def fit_fitness(
         train_mask[i, fold == i] = 0.0
     val_mask = 1.0 - train_mask[:k]
 
-    gens = member_generators([derive_seed(seed, STAGE, 1, i) for i in range(members)])
+    gens = member_generators([streams.PFM_INIT.seed(seed, member=i) for i in range(members)])
     net = BatchedMLP(members, [x.shape[1], *cfg.hidden, 1], gens).to(dev)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     xs = torch.as_tensor((x - x_mean) / x_std, dtype=torch.float32, device=dev)
     ys = torch.as_tensor((y - y_mean) / y_std, dtype=torch.float32, device=dev)
     tm = torch.as_tensor(train_mask, device=dev)
     vm = torch.as_tensor(val_mask, device=dev)
-    order_rng = torch.Generator().manual_seed(derive_seed(seed, STAGE, 2))
+    order_rng = streams.PFM_ORDER.torch(seed)
 
     val_sse = np.zeros((cfg.max_epochs, max(k, 1)))
     train_curve = np.zeros((cfg.max_epochs, members))

@@ -15,12 +15,9 @@ import torch
 
 from gaac.config import GAConfig
 from gaac.dataset import Transitions
-from gaac.envs import derive_seed
+from gaac import streams
 from gaac.fitness import FitnessModel
 from gaac.ga import GAResult, evolve
-
-STAGE = 2
-
 
 @dataclass(frozen=True)
 class Stage2Result:
@@ -44,7 +41,7 @@ class Stage2Result:
 def choose_subset(n: int, eta: float, seed: int) -> np.ndarray:
     """[n] mask of a uniformly random subset of round(eta * n) rows (at least one)."""
     size = min(n, max(1, int(round(eta * n))))
-    rng = np.random.default_rng(derive_seed(seed, STAGE, 10))
+    rng = streams.GA_SUBSET.numpy(seed)
     mask = np.zeros(n, bool)
     mask[rng.choice(n, size=size, replace=False)] = True
     return mask
@@ -136,7 +133,7 @@ def optimise_dataset(
         lo, hi = lo.expand_as(theta).clone(), hi.expand_as(theta).clone()
         lo[:, act_dim:] = theta[:, act_dim:]
         hi[:, act_dim:] = theta[:, act_dim:]
-    gen = torch.Generator().manual_seed(derive_seed(seed, STAGE, 11))
+    gen = streams.GA_SEARCH.torch(seed)
     model = model.to(dev).eval()
     fitness, ga_states = model, states
     if cfg.objective == "energy":

@@ -1,0 +1,46 @@
+"""Named random streams: each stage draws from its own, and no two can ever coincide."""
+
+import pytest
+
+from gaac import streams
+
+
+def test_the_streams_of_a_run():
+    """The list a reader checks: every random stream of a run, by name and key template."""
+    assert {n: s.keys for n, s in streams.REGISTRY.items()} == {
+        "scaler_actions": (11,),
+        "scaler_reset": (12,),
+        "scaler_space": (13,),
+        "ac_actor": (1, "round", 0),
+        "ac_critic": (1, "round", 1),
+        "ac_noise": (1, "round", 2),
+        "episode_reset": (1, "round", 3, "episode"),
+        "sb3_model": (1, "round", 4),
+        "td0_value": (1, "round", 5),
+        "pfm_folds": (2, 0),
+        "pfm_init": (2, 1, "member"),
+        "pfm_order": (2, 2),
+        "ga_subset": (2, 10),
+        "ga_search": (2, 11),
+        "policy_init": (3, 0),
+        "policy_order": (3, 1),
+        "eval_actions": (4, "deterministic"),
+    }
+
+
+def test_a_stream_that_could_collide_is_refused():
+    with pytest.raises(ValueError, match="can collide with 'ac_noise'"):
+        streams._register("mine", (1, 7, 2), "round 7's noise, by another name")
+    with pytest.raises(ValueError, match="can collide"):
+        streams._register("mine", (2, "k"), "a slot where pfm_folds has 0")
+    assert "mine" not in streams.REGISTRY
+
+
+def test_distinct_streams_give_distinct_seeds():
+    seeds = {s.seed(0, **dict.fromkeys(s.slots, 0)) for s in streams.REGISTRY.values()}
+    assert len(seeds) == len(streams.REGISTRY)
+
+
+def test_slots_must_be_named():
+    with pytest.raises(TypeError, match="takes slots"):
+        streams.AC_NOISE.seed(0)
