@@ -31,9 +31,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gaac import apply_overrides, make_preset
+from gaac import apply_overrides, make_preset, streams
 from gaac.collect import Stage1Result, collect
-from gaac import streams
 from gaac.envs import fit_scaler
 from gaac.evaluate import evaluate
 from gaac.fitness import fit_fitness

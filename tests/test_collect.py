@@ -6,8 +6,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from gaac.beo import best_episode_only
 from gaac import streams
+from gaac.beo import best_episode_only
 from gaac.collect import collect
 from gaac.envs import check_env_id, fit_scaler
 from gaac.presets import make_preset
@@ -113,7 +113,9 @@ def test_numeric_fault_stops_only_that_round_and_keeps_the_others():
         make_preset("smoke").collect, rounds=6, episodes_per_round=1, max_episode_steps=None
     )
     seed = 0
-    poisoned = {r for r in range(6) if streams.EPISODE_RESET.seed(seed, round=r, episode=0) % 2 == 0}
+    poisoned = {
+        r for r in range(6) if streams.EPISODE_RESET.seed(seed, round=r, episode=0) % 2 == 0
+    }
     assert 0 < len(poisoned) < 6, "pick a seed with both kinds of round"
     res = collect(spec, cfg, fit_scaler(spec, 50, 0, enabled=False)[0], seed)
     assert set(res.failed_rounds) == poisoned

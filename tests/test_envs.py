@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from gaac.envs import check_env_id, fit_scaler
-from gaac.streams import EVAL_SEED_BASE, derive_seed, eval_seed
 from gaac.errors import ConfigError
+from gaac.streams import EVAL_SEED_BASE, derive_seed, eval_seed
 
 
 def test_unknown_env_is_refused_with_a_suggestion():

@@ -16,11 +16,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from gaac import streams
 from gaac.config import CollectConfig
 from gaac.dataset import Transitions
-from gaac import streams
 from gaac.envs import EnvSpec, StateScaler, make_env
 from gaac.nets import BatchedMLP, gaussian_head, member_generators
+
 
 @dataclass(frozen=True)
 class Stage1Result:
@@ -73,20 +74,21 @@ def collect(
     dev = torch.device(device)
 
     actor = BatchedMLP(
-        M, [S, *cfg.actor_hidden, 2 * A], member_generators([streams.AC_ACTOR.seed(seed, round=r) for r in ids])
+        M,
+        [S, *cfg.actor_hidden, 2 * A],
+        member_generators([streams.AC_ACTOR.seed(seed, round=r) for r in ids]),
     ).to(dev)
     critic = BatchedMLP(
-        M, [S, *cfg.critic_hidden, 1], member_generators([streams.AC_CRITIC.seed(seed, round=r) for r in ids])
+        M,
+        [S, *cfg.critic_hidden, 1],
+        member_generators([streams.AC_CRITIC.seed(seed, round=r) for r in ids]),
     ).to(dev)
     # fused Adam: one pass over the stacked weights (6x faster than per-tensor loops on CPU)
     opt_actor = torch.optim.Adam(actor.parameters(), lr=cfg.actor_lr, fused=True)
     opt_critic = torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr, fused=True)
     # The whole round's action noise up front, from the round's own generator.
     noise = torch.stack(
-        [
-            torch.randn(cap, A, generator=streams.AC_NOISE.torch(seed, round=r))
-            for r in ids
-        ]
+        [torch.randn(cap, A, generator=streams.AC_NOISE.torch(seed, round=r)) for r in ids]
     ).to(dev)
     mean = torch.as_tensor(scaler.mean, device=dev)
     std = torch.as_tensor(scaler.std, device=dev)
@@ -94,7 +96,10 @@ def collect(
 
     envs = [make_env(spec.env_id, T) for _ in ids]
     obs = np.stack(
-        [env.reset(seed=streams.EPISODE_RESET.seed(seed, round=r, episode=0))[0] for env, r in zip(envs, ids, strict=True)]
+        [
+            env.reset(seed=streams.EPISODE_RESET.seed(seed, round=r, episode=0))[0]
+            for env, r in zip(envs, ids, strict=True)
+        ]
     )
     obs = obs.astype(np.float32)
 

@@ -12,12 +12,13 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from gaac import streams
 from gaac.config import DistillConfig
 from gaac.dataset import Transitions
-from gaac import streams
 from gaac.envs import EnvSpec, StateScaler
 from gaac.errors import NumericalError
 from gaac.nets import GaussianPolicy
+
 
 @dataclass(frozen=True)
 class Stage3Result:

@@ -15,6 +15,7 @@ import numpy as np
 from gaac import streams
 from gaac.errors import ConfigError
 
+
 @dataclass(frozen=True)
 class EnvSpec:
     """What the pipeline needs to know about an environment."""

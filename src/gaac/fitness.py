@@ -24,11 +24,12 @@ import numpy as np
 import torch
 from torch import nn
 
+from gaac import streams
 from gaac.config import FitnessConfig
 from gaac.dataset import Transitions
-from gaac import streams
 from gaac.errors import NumericalError
 from gaac.nets import BatchedMLP, member_generators
+
 
 class FitnessModel(nn.Module):
     """rho(s, theta): raw state [n, S] and policy parameters [n, 2A] -> predicted delta [n].

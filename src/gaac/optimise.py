@@ -13,11 +13,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from gaac import streams
 from gaac.config import GAConfig
 from gaac.dataset import Transitions
-from gaac import streams
 from gaac.fitness import FitnessModel
 from gaac.ga import GAResult, evolve
+
 
 @dataclass(frozen=True)
 class Stage2Result:
