@@ -61,7 +61,9 @@ REGISTRY: dict[str, Stream] = {}
 def _overlap(a: tuple[int | str, ...], b: tuple[int | str, ...]) -> bool:
     if len(a) != len(b):
         return False
-    return all(x == y or isinstance(x, str) or isinstance(y, str) for x, y in zip(a, b, strict=True))
+    return all(
+        x == y or isinstance(x, str) or isinstance(y, str) for x, y in zip(a, b, strict=True)
+    )
 
 
 def _register(name: str, keys: tuple[int | str, ...], doc: str) -> Stream:
