@@ -114,7 +114,7 @@ def test_pipeline_runs_unchanged_on_a_collectors_data(smoke, tmp_path):
 
 
 def test_unknown_collector_is_refused_by_name():
-    with pytest.raises(ConfigError, match="'dqn'.*accepted: ac, ppo, trpo, sac, td3"):
+    with pytest.raises(ConfigError, match="'dqn'.*accepted: ac, sac, td3, ppo, trpo"):
         dataclasses.replace(make_preset("smoke").collect, collector="dqn")
 
 

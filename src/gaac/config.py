@@ -16,6 +16,44 @@ from typing import Any, Literal
 
 from gaac.errors import ConfigError
 
+# Every accepted-values list is written once, as a Literal; checks, messages and the CLI's
+# choices read it with typing.get_args.
+SB3Algo = Literal["sac", "td3", "ppo", "trpo"]
+"""Learners from stable-baselines3 / sb3-contrib (collectors and baselines)."""
+Collector = Literal["ac", SB3Algo]
+"""Who collects D_o: the paper's one-step actor-critic, or an SB3 learner."""
+HpSet = Literal["default", "zoo"]
+"""Hyper-parameters of an SB3 learner: the library's defaults or the RL Baselines3 Zoo's."""
+SelectMode = Literal["per-round", "successful", "top-k", "all"]
+FitnessTarget = Literal["td", "return", "success"]
+FitnessData = Literal["selected", "all"]
+GABox = Literal["global", "local", "support"]
+GAMutation = Literal["box", "literal"]
+GAObjective = Literal["fitness", "energy"]
+GAGenes = Literal["theta", "mu"]
+ActingMode = Literal["stochastic", "deterministic", "shrunk"]
+
+
+def _literals(obj: object) -> None:
+    """Refuse a value outside its field's Literal (or a tuple of them), naming the accepted ones."""
+    for name, hint in typing.get_type_hints(type(obj)).items():
+        value = getattr(obj, name)
+        if (
+            typing.get_origin(hint) is tuple
+            and typing.get_origin(typing.get_args(hint)[0]) is Literal
+        ):
+            accepted, values = typing.get_args(typing.get_args(hint)[0]), value
+            if not value:
+                values = (None,)
+        elif typing.get_origin(hint) is Literal:
+            accepted, values = typing.get_args(hint), (value,)
+        else:
+            continue
+        if any(v not in accepted for v in values):
+            raise ConfigError(
+                f"{type(obj).__name__}.{name}={value!r} is invalid; accepted: {', '.join(accepted)}"
+            )
+
 
 def _positive(obj: object, name: str, *, allow_zero: bool = False) -> None:
     value = getattr(obj, name)
@@ -58,20 +96,13 @@ class CollectConfig:
     """Environment steps of the seeded random-action rollout that fits the scaler (counted)."""
     max_episode_steps: int | None = None
     """Episode time limit; None keeps the environment's own limit."""
-    collector: Literal["ac", "ppo", "trpo", "sac", "td3"] = "ac"
+    collector: Collector = "ac"
     """Who collects D_o: 'ac' (the paper's one-step actor-critic) or stable-baselines3 'ppo', 'sac', 'td3' / sb3-contrib 'trpo' (gaac.collectors)."""
-    collector_hp: Literal["default", "zoo"] = "default"
+    collector_hp: HpSet = "default"
     """Hyper-parameters of an SB3 collector: 'default' (the library's) or 'zoo' (RL Baselines3 Zoo, MountainCar and Swimmer)."""
 
     def __post_init__(self) -> None:
-        if self.collector not in ("ac", "ppo", "trpo", "sac", "td3"):
-            raise ConfigError(
-                f"CollectConfig.collector={self.collector!r} is invalid; accepted: ac, ppo, trpo, sac, td3"
-            )
-        if self.collector_hp not in ("default", "zoo"):
-            raise ConfigError(
-                f"CollectConfig.collector_hp={self.collector_hp!r} is invalid; accepted: default, zoo"
-            )
+        _literals(self)
         for name in ("rounds", "episodes_per_round", "actor_lr", "critic_lr", "scaler_steps"):
             _positive(self, name)
         _sizes(self, "actor_hidden")
@@ -93,7 +124,7 @@ class CollectConfig:
 class SelectConfig:
     """Which stage-1 episodes become D_1 (paper Sec. III-A: BEO, the best of each round)."""
 
-    mode: Literal["per-round", "successful", "top-k", "all"] = "per-round"
+    mode: SelectMode = "per-round"
     """'per-round': BEO, the best episode of every round (paper); 'successful': every episode
     that reached the task's goal, from any round, and only those (BEO where none did);
     'top-k': the k highest-return episodes across rounds; 'all': no selection (AC+GA ablation)."""
@@ -101,11 +132,7 @@ class SelectConfig:
     """k of mode 'top-k'."""
 
     def __post_init__(self) -> None:
-        if self.mode not in ("per-round", "successful", "top-k", "all"):
-            raise ConfigError(
-                f"SelectConfig.mode={self.mode!r} is invalid: accepted 'per-round', "
-                "'successful', 'top-k', 'all'"
-            )
+        _literals(self)
         _positive(self, "top_k")
 
 
@@ -123,13 +150,13 @@ class FitnessConfig:
     """Largest number of epochs the cross-validation considers."""
     batch_size: int = 256
     """Minibatch size of PFM training."""
-    target: Literal["td", "return", "success"] = "td"
+    target: FitnessTarget = "td"
     """What rho predicts: 'td' the one-step TD error delta (paper); 'return' the Monte-Carlo
     return-to-go of the step's episode, discounted by target_gamma (credit over the episode);
     'success' whether the step's episode reached the goal (0/1: a success model)."""
     target_gamma: float = 1.0
     """Discount of the 'return' target (1.0: the undiscounted remaining score)."""
-    data: Literal["selected", "all"] = "selected"
+    data: FitnessData = "selected"
     """PFM training data: 'selected' D_1 (paper) or 'all' of D_o (failures too, so the model
     sees where success stops)."""
     standardise_target: bool = False
@@ -142,15 +169,7 @@ class FitnessConfig:
         for name in ("lr", "max_epochs", "batch_size"):
             _positive(self, name)
         _sizes(self, "hidden")
-        if self.target not in ("td", "return", "success"):
-            raise ConfigError(
-                f"FitnessConfig.target={self.target!r} is invalid: accepted 'td', 'return', "
-                "'success'"
-            )
-        if self.data not in ("selected", "all"):
-            raise ConfigError(
-                f"FitnessConfig.data={self.data!r} is invalid: accepted 'selected', 'all'"
-            )
+        _literals(self)
         if not 0.0 < self.target_gamma <= 1.0:
             raise ConfigError(
                 f"FitnessConfig.target_gamma={self.target_gamma!r} is invalid: it must be in (0, 1]"
@@ -179,11 +198,11 @@ class GAConfig:
     """Target grid spacing epsilon of the grid half of the initial population."""
     gauss_std: float = 0.1
     """Standard deviation of the Gaussian half of the initial population."""
-    mutation: Literal["box", "literal"] = "box"
+    mutation: GAMutation = "box"
     """Mutation draw: 'box' uniform inside B per element (SPEC); 'literal' uniform in [0, 1]."""
     enabled: bool = True
     """Run the GA; False gives the AC+BEO ablation (stage 3 trained on W_1)."""
-    box: Literal["global", "local", "support"] = "global"
+    box: GABox = "global"
     """Neighbourhood B: 'global' [theta_min, theta_max] of W_1 (paper); 'local' theta +- local_radius
     per sample, inside the global box; 'support' the range of theta at the support_k nearest states
     of successful D_o episodes (D_1 where none succeeded), and the sample's own theta."""
@@ -193,7 +212,7 @@ class GAConfig:
     """Half-width of the 'local' box, in units of theta."""
     temperature: float | None = None
     """None: softmax over raw fitness (paper); T: softmax over per-sample z-scored fitness / T."""
-    objective: Literal["fitness", "energy"] = "fitness"
+    objective: GAObjective = "fitness"
     """'fitness': maximise rho (paper); 'energy': minimise the action energy of a = mu while rho
     stays within `margin` of rho at the data's own theta (a cheaper controller that rho says
     is as good)."""
@@ -201,22 +220,13 @@ class GAConfig:
     """Allowed drop of rho below its value at the original theta (objective 'energy')."""
     penalty: float = 100.0
     """Weight of the constraint violation in the 'energy' objective."""
-    genes: Literal["theta", "mu"] = "theta"
+    genes: GAGenes = "theta"
     """Genes the GA may change: all of theta (paper) or only mu (sigma kept as collected)."""
 
     def __post_init__(self) -> None:
-        if self.objective not in ("fitness", "energy"):
-            raise ConfigError(
-                f"GAConfig.objective={self.objective!r} is invalid: accepted 'fitness', 'energy'"
-            )
-        if self.genes not in ("theta", "mu"):
-            raise ConfigError(f"GAConfig.genes={self.genes!r} is invalid: accepted 'theta', 'mu'")
+        _literals(self)
         _positive(self, "margin", allow_zero=True)
         _positive(self, "penalty", allow_zero=True)
-        if self.box not in ("global", "local", "support"):
-            raise ConfigError(
-                f"GAConfig.box={self.box!r} is invalid: accepted 'global', 'local', 'support'"
-            )
         _positive(self, "support_k")
         _positive(self, "local_radius")
         if self.temperature is not None:
@@ -238,10 +248,6 @@ class GAConfig:
         if not 0.0 <= self.mutation_rate <= 1.0:
             raise ConfigError(
                 f"GAConfig.mutation_rate={self.mutation_rate!r} is invalid: it must be in [0, 1]"
-            )
-        if self.mutation not in ("box", "literal"):
-            raise ConfigError(
-                f"GAConfig.mutation={self.mutation!r} is invalid: accepted 'box', 'literal'"
             )
 
 
@@ -270,29 +276,24 @@ class EvalConfig:
 
     episodes: int = 100
     """Fresh evaluation episodes per acting mode (seeds never used in training)."""
-    modes: tuple[Literal["stochastic", "deterministic", "shrunk"], ...] = (
+    modes: tuple[ActingMode, ...] = (
         "stochastic",
         "deterministic",
     )
     """Acting modes: 'stochastic' a ~ N(mu, sigma); 'deterministic' a = mu; 'shrunk' a ~ N(mu, shrink * sigma)."""
     shrink: float = 0.25
     """Factor on sigma of the 'shrunk' acting mode."""
-    primary: Literal["stochastic", "deterministic", "shrunk"] = "stochastic"
+    primary: ActingMode = "stochastic"
     """The acting mode this preset reports as its result (the paper's: stochastic)."""
 
     def __post_init__(self) -> None:
         _positive(self, "episodes")
         _positive(self, "shrink")
-        accepted = ("stochastic", "deterministic", "shrunk")
+        _literals(self)
         if self.primary not in self.modes:
             raise ConfigError(
                 f"EvalConfig.primary={self.primary!r} is invalid: it must be one of the modes "
                 f"{self.modes!r}"
-            )
-        bad = [m for m in self.modes if m not in accepted]
-        if bad or not self.modes:
-            raise ConfigError(
-                f"EvalConfig.modes={self.modes!r} is invalid: accepted {', '.join(map(repr, accepted))}"
             )
 
 
