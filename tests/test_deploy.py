@@ -58,11 +58,12 @@ def test_onnx_export_refuses_a_run_without_a_policy_and_a_bad_name(smoke_run, tm
 def test_minari_round_trip_keeps_every_array(smoke_run, tmp_path):
     ids = export_run(smoke_run, prefix="gaac/test/rt", root=tmp_path)
     assert ids == {k: f"gaac/test/rt-{k.replace('_', '')}-v0" for k in ("d_o", "d_1", "w_2")}
-    folder, cfg = RunFolder.open(smoke_run, readonly=True)
-    spec = load_policy(smoke_run)[1]
-    scaler, _, stage1, beo = folder.load_stage1(spec, cfg)
+    folder = RunFolder.open(smoke_run, readonly=True)
+    cfg, spec = folder.config, load_policy(smoke_run)[1]
+    s1 = folder.load_stage1(spec, cfg)
     _, stage2 = folder.load_stage2(cfg, spec)
-    originals = {"d_o": stage1.data, "d_1": stage1.data.select(beo.mask), "w_2": stage2.w2}
+    scaler, d_o = s1.scaler, s1.result.data
+    originals = {"d_o": d_o, "d_1": d_o.select(folder.load_d1_mask()), "w_2": stage2.w2}
     for kind, dataset_id in ids.items():
         back = load_transitions(dataset_id, root=tmp_path)
         assert back.env_id == cfg.env_id and back.kind == kind
@@ -81,10 +82,10 @@ def test_stages_2_3_from_a_minari_dataset_reproduce_the_run(smoke_run, tmp_path)
         + ["--out", str(out), "--quiet"]
     )
     assert code == 0
-    folder, cfg = RunFolder.open(smoke_run, readonly=True)
-    spec = load_policy(smoke_run)[1]
+    folder = RunFolder.open(smoke_run, readonly=True)
+    cfg, spec = folder.config, load_policy(smoke_run)[1]
     _, original = folder.load_stage2(cfg, spec)
-    again, _ = RunFolder.open(out, readonly=True)
+    again = RunFolder.open(out, readonly=True)
     _, replayed = again.load_stage2(cfg, spec)
     np.testing.assert_array_equal(replayed.w2.theta, original.w2.theta)  # same seed, same W_2
     assert again.manifest["stage1_from"] == f"minari:{ids['d_o']}"

@@ -101,8 +101,8 @@ def test_pessimistic_pfm_is_saved_and_loaded_with_the_run(tmp_path):
 
     cfg = apply_overrides(make_preset("smoke"), {"fitness": {"pessimism": 1.0}})
     result = run(cfg, out_dir=tmp_path / "r", progress=False)
-    folder, saved = RunFolder.open(tmp_path / "r", readonly=True)
-    fitness, _ = folder.load_stage2(saved, result.spec)
+    folder = RunFolder.open(tmp_path / "r", readonly=True)
+    fitness, _ = folder.load_stage2(folder.config, result.spec)
     assert fitness.model.members == result.fitness.model.members == 3  # 2 folds + refit
     s, th = torch.as_tensor(result.stage1.data.obs), torch.as_tensor(result.stage1.data.theta)
     with torch.no_grad():

@@ -9,7 +9,7 @@ import pytest
 
 from gaac.artifacts import read_json, sha256
 from gaac.cli import main
-from gaac.pipeline import KILL_ENV
+from gaac.progress import KILL_ENV
 
 # artifacts whose bytes depend only on the seed (manifest and summary hold timings)
 DETERMINISTIC = [

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -49,6 +50,75 @@ class Stage1Result:
     """Final actor weights of every round, stacked on the first axis."""
     critic_state: dict[str, np.ndarray] = field(default_factory=dict)
     """Final critic weights of every round, stacked on the first axis."""
+
+    def episode_arrays(self) -> dict[str, np.ndarray]:
+        """The per-episode record as named arrays (what the run folder saves)."""
+        return {
+            "returns": self.returns,
+            "lengths": self.lengths,
+            "successes": self.successes.astype(np.uint8),
+            "actor_loss": self.actor_loss,
+            "critic_loss": self.critic_loss,
+            "round_ids": np.asarray(self.round_ids, np.int64),
+        }
+
+    @staticmethod
+    def from_arrays(
+        data: Transitions,
+        arrays: dict[str, np.ndarray],
+        env_steps: int,
+        failed_rounds: dict[int, str] | None = None,
+        actor_state: dict[str, np.ndarray] | None = None,
+        critic_state: dict[str, np.ndarray] | None = None,
+    ) -> Stage1Result:
+        """The inverse of :meth:`episode_arrays`."""
+        return Stage1Result(
+            data=data,
+            returns=arrays["returns"],
+            lengths=arrays["lengths"],
+            successes=arrays["successes"].astype(bool),
+            actor_loss=arrays["actor_loss"],
+            critic_loss=arrays["critic_loss"],
+            env_steps=env_steps,
+            round_ids=tuple(int(r) for r in arrays["round_ids"]),
+            failed_rounds=dict(failed_rounds or {}),
+            actor_state=dict(actor_state or {}),
+            critic_state=dict(critic_state or {}),
+        )
+
+    @staticmethod
+    def from_data(data: Transitions, env_steps: int = 0) -> Stage1Result:
+        """A record rebuilt from a dataset alone (no losses, no weights): rounds are the
+        ``round`` column; arrays are ``[rounds, max episodes]``, NaN / 0 where a round has
+        fewer episodes."""
+        rounds = np.unique(data.round)
+        shape = (len(rounds), int(data.episode.max(initial=0)) + 1)
+        returns, lengths = np.full(shape, np.nan), np.zeros(shape, np.int64)
+        successes = np.zeros(shape, np.uint8)
+        for s in data.episodes():
+            i = int(np.searchsorted(rounds, s.round))
+            returns[i, s.episode], lengths[i, s.episode] = s.ret, s.length
+            successes[i, s.episode] = s.terminated
+        nan = np.full(shape, np.nan)
+        arrays = {"returns": returns, "lengths": lengths, "successes": successes}
+        arrays |= {"actor_loss": nan, "critic_loss": nan.copy(), "round_ids": rounds}
+        return Stage1Result.from_arrays(data, arrays, env_steps)
+
+
+@dataclass(frozen=True)
+class Stage1:
+    """Stage 1's output, wherever it came from."""
+
+    scaler: StateScaler
+    scaler_steps: int
+    """Env steps of the scaler rollout (counted in the budget)."""
+    result: Stage1Result
+    collector_evaluation: dict[str, Any] | None = None
+    """Evaluation summary of an SB3 collector's own last policy (None for 'ac')."""
+    timings: dict[str, float] = field(default_factory=dict)
+    """Seconds of the scaler rollout and of stage 1."""
+    origin: str | None = None
+    """None when collected in this run; else where it was taken from (a run folder, minari:ID)."""
 
 
 def collect(

@@ -7,16 +7,20 @@ batch of states in one forward pass per step.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
 import torch
 
 from gaac import streams
+from gaac.config import RunConfig
 from gaac.envs import EnvSpec, make_env
+from gaac.nets import check_device
+from gaac.progress import Reporter
 
 
 class Actor(Protocol):
@@ -158,3 +162,36 @@ def _run_batch(
             xys = np.stack(xy)  # [T, k, 2] after each step
             pos = [xys[: length[i], i] for i in range(k)]
     return ret, length, success, trajs, pos
+
+
+def evaluate_policy(
+    policy: Actor, spec: EnvSpec, cfg: RunConfig, reporter: Reporter | None = None
+) -> dict[str, EvalResult]:
+    """Evaluate ``policy`` in every acting mode of ``cfg.evaluation`` on fresh seeded episodes."""
+    check_device(cfg.device)
+    reporter = reporter or Reporter(False)
+    out = {}
+    for mode in cfg.evaluation.modes:
+        actor = SigmaScaled(policy, cfg.evaluation.shrink) if mode == "shrunk" else policy
+        episodes = cfg.evaluation.episodes
+        with reporter.stage(f"evaluation: {mode}", episodes, "evaluation") as update:
+            result = evaluate(
+                actor,
+                spec,
+                episodes,
+                cfg.seed,
+                deterministic=(mode == "deterministic"),
+                device=cfg.device,
+                on_episodes=update,
+            )
+        out[mode] = dataclasses.replace(result, mode=mode)
+    return out
+
+
+def evaluate_collector(
+    actor: Actor, spec: EnvSpec, cfg: RunConfig, reporter=None
+) -> dict[str, Any]:
+    """Summary of an SB3 collector's own policy on the same evaluation episodes as GAAC's."""
+    modes = tuple(m for m in cfg.evaluation.modes if m != "shrunk") or ("stochastic",)
+    cfg = dataclasses.replace(cfg, evaluation=dataclasses.replace(cfg.evaluation, modes=modes))
+    return {m: e.summary() for m, e in evaluate_policy(actor, spec, cfg, reporter).items()}

@@ -215,3 +215,22 @@ def fit_fitness(
         val_curve=val_curve,
         train_curve=train_curve,
     )
+
+
+def fit_pfm(
+    d_o: Transitions,
+    d1: Transitions,
+    cfg: FitnessConfig,
+    seed: int,
+    device: str = "cpu",
+    on_epoch: Callable[[int], None] | None = None,
+) -> FitnessResult:
+    """Stage 2's fitness model as ``cfg`` asks: trained on D_1 (paper) or all of D_o, to predict
+    the TD error (paper), the discounted return-to-go or the episode's success."""
+    data = d1 if cfg.data == "selected" else d_o
+    target = None
+    if cfg.target == "return":
+        target = data.returns_to_go(cfg.target_gamma)
+    elif cfg.target == "success":
+        target = data.episode_success().astype(np.float32)
+    return fit_fitness(data, cfg, seed, device, on_epoch=on_epoch, target=target)

@@ -44,6 +44,54 @@ class RunLog:
                     if key != step_key and isinstance(value, int | float):
                         self.writer.add_scalar(f"{name}/{key}", value, step)
 
+    # one table per stage (paper Sec. III): what each stage's learning curve is
+
+    def stage1(self, stage1) -> None:
+        """Every stage-1 episode: round, return, length, success, mean losses."""
+        M, N = stage1.returns.shape
+        rows = [
+            {
+                "episode_index": m * N + e,
+                "round": stage1.round_ids[m],
+                "episode": e,
+                "return": float(stage1.returns[m, e]),
+                "length": int(stage1.lengths[m, e]),
+                "success": bool(stage1.successes[m, e]),
+                "actor_loss": float(stage1.actor_loss[m, e]),
+                "critic_loss": float(stage1.critic_loss[m, e]),
+            }
+            for m in range(M)
+            for e in range(N)
+        ]
+        self.table("stage1_episodes", rows, "episode_index")
+
+    def stage2(self, fitness, stage2) -> None:
+        """The PFM's cross-validation curve and folds, and the GA's generations."""
+        curve = []
+        for epoch in range(len(fitness.train_curve)):
+            row: dict[str, Any] = {
+                "epoch": epoch + 1,
+                "train_mse_refit": float(fitness.train_curve[epoch, -1]),
+            }
+            for k in range(fitness.folds):
+                row[f"val_mse_fold{k}"] = float(fitness.val_curve[epoch, k])
+            if fitness.folds:
+                row["val_mse_mean"] = float(fitness.val_curve[epoch].mean())
+            curve.append(row)
+        self.table("pfm_cv", curve, "epoch")
+        folds = [
+            {"fold": str(k), "mse": float(fitness.fold_mse[k]), "r2": float(fitness.fold_r2[k])}
+            for k in range(fitness.folds)
+        ]
+        folds.append({"fold": "pooled", "mse": fitness.cv_mse, "r2": fitness.cv_r2})
+        self.table("pfm_folds", folds)
+        self.table("ga_generations", stage2.history, "generation")
+
+    def stage3(self, stage3) -> None:
+        """The stage-3 training loss per epoch."""
+        rows = [{"epoch": i + 1, "mse": float(v)} for i, v in enumerate(stage3.loss)]
+        self.table("stage3_loss", rows, "epoch")
+
     def close(self) -> None:
         if self.writer is not None:
             self.writer.close()

@@ -119,14 +119,15 @@ def export_run(
     bad = [k for k in kinds if k not in KINDS]
     if bad:
         raise ConfigError(f"unknown dataset kinds {bad}; accepted: {', '.join(KINDS)}")
-    folder, cfg = RunFolder.open(Path(run_dir), readonly=True)
+    folder = RunFolder.open(Path(run_dir), readonly=True)
+    cfg = folder.config
     if "stage2" not in folder.stages_done:
         raise ArtifactError(f"run folder {str(run_dir)!r} has no finished stage 2 (W_2) yet")
     spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
-    scaler, _, stage1, beo = folder.load_stage1(spec, cfg)
+    s1 = folder.load_stage1(spec, cfg)
     _, stage2 = folder.load_stage2(cfg, spec)
-    d_o = stage1.data
-    d1 = d_o.select(beo.mask)
+    scaler, d_o = s1.scaler, s1.result.data
+    d1 = d_o.select(folder.load_d1_mask())
     sets = {
         "d_o": (d_o, np.zeros(len(d_o), bool)),
         "d_1": (d1, np.zeros(len(d1), bool)),
@@ -257,25 +258,7 @@ def as_stage1(imported: MinariImport):
     from gaac.collect import Stage1Result
 
     data = imported.data
-    rounds = np.unique(data.round)
-    width = int(data.episode.max(initial=0)) + 1
-    shape = (len(rounds), width)
-    returns, lengths = np.full(shape, np.nan), np.zeros(shape, np.int64)
-    successes = np.zeros(shape, bool)
-    for s in data.episodes():
-        i = int(np.searchsorted(rounds, s.round))
-        returns[i, s.episode], lengths[i, s.episode] = s.ret, s.length
-        successes[i, s.episode] = s.terminated
-    stage1 = Stage1Result(
-        data=data,
-        returns=returns,
-        lengths=lengths,
-        successes=successes,
-        actor_loss=np.full(shape, np.nan),
-        critic_loss=np.full(shape, np.nan),
-        env_steps=0,
-        round_ids=tuple(int(r) for r in rounds),
-    )
+    stage1 = Stage1Result.from_data(data)
     scaler = imported.scaler
     if scaler is None:
         std = data.obs.std(0)

@@ -15,6 +15,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from gaac.errors import ConfigError
+
 SIGMA_MIN = 1e-5
 """sigma = softplus(.) + SIGMA_MIN (SPEC "Stage 1")."""
 
@@ -126,3 +128,13 @@ class GaussianPolicy(nn.Module):
             )  # CPU draws: same on any device
             a = mu + sigma * noise
         return torch.maximum(torch.minimum(a, self.act_high), self.act_low)
+
+
+def check_device(device: str) -> None:
+    """Refuse a torch device this machine does not have, before any work starts."""
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(
+            f"device {device!r} was asked for but no CUDA GPU is available; use 'cpu'"
+        )
+    if device == "mps" and not torch.backends.mps.is_available():
+        raise ConfigError("device 'mps' was asked for but is not available; use 'cpu'")

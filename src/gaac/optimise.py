@@ -101,12 +101,13 @@ def optimise_dataset(
     device: str = "cpu",
     on_generation: Callable[[int, int], None] | None = None,
     act_bounds: tuple[np.ndarray, np.ndarray] | None = None,
-    support: Transitions | None = None,
+    d_o: Transitions | None = None,
 ) -> Stage2Result:
     """W_1 -> W_2; with ``cfg.enabled`` False, W_2 = W_1 (the AC+BEO ablation).
 
-    ``act_bounds`` (the action box) is needed by the 'energy' objective; ``support`` (the rows
-    whose theta bound the 'support' box; default D_1) by box 'support'.
+    ``act_bounds`` (the action box) is needed by the 'energy' objective; ``d_o`` by box
+    'support', whose rows are D_o's successful episodes (D_1 where none succeeded or no D_o
+    is given).
     """
     dev = torch.device(device)
     lo_np, hi_np = d1.theta.min(0), d1.theta.max(0)
@@ -122,12 +123,9 @@ def optimise_dataset(
         lo = torch.maximum(theta - cfg.local_radius, lo)
         hi = torch.minimum(theta + cfg.local_radius, hi)
     elif cfg.box == "support":
-        lo, hi = support_box(
-            d1.obs[selected],
-            d1.theta[selected],
-            support if support is not None else d1,
-            cfg.support_k,
-        )
+        success = d_o.episode_success() if d_o is not None else None
+        support = d_o.select(success) if success is not None and success.any() else d1
+        lo, hi = support_box(d1.obs[selected], d1.theta[selected], support, cfg.support_k)
         lo, hi = torch.as_tensor(lo, device=dev), torch.as_tensor(hi, device=dev)
     act_dim = d1.act_dim
     if cfg.genes == "mu":  # sigma pinned: a zero-width box for its genes

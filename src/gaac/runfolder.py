@@ -24,20 +24,50 @@ Layout::
 from __future__ import annotations
 
 import datetime as _dt
+import shutil
+import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
 from gaac import artifacts
+from gaac.collect import Stage1, Stage1Result
 from gaac.config import RunConfig, from_dict, to_dict
-from gaac.errors import ArtifactError, ConfigError, NumericalError
+from gaac.dataset import Transitions
+from gaac.distill import Stage3Result, new_policy
+from gaac.envs import EnvSpec, StateScaler, check_env_id
+from gaac.errors import ArtifactError, ConfigError
+from gaac.evaluate import EvalResult
+from gaac.fitness import FitnessModel, FitnessResult
+from gaac.optimise import Stage2Result
+
+T = TypeVar("T")
 
 
 class RunFolder:
-    def __init__(self, path: Path, manifest: dict[str, Any]) -> None:
+    """A run folder on disk: each stage is saved the moment it ends, and loaded on resume."""
+
+    def __init__(self, path: Path, manifest: dict[str, Any], config: RunConfig) -> None:
         self.path = Path(path)
         self.manifest = manifest
+        self.config = config
+        self.timings: dict[str, float] = dict(manifest["timings"])
+        """Seconds per stage so far (a resumed run keeps those of its earlier sittings)."""
+
+    def step(
+        self, stage: str, compute: Callable[[], T], save: Callable[[T], None], load: Callable[[], T]
+    ) -> T:
+        """Stage ``stage``'s value: loaded where this folder already holds it, else computed,
+        timed and saved at once."""
+        if stage in self.stages_done:
+            return load()
+        clock = time.perf_counter()
+        value = compute()
+        self.timings[stage] = time.perf_counter() - clock
+        save(value)  # stage 1's value carries its own timings (scaler rollout, collection)
+        return value
 
     @staticmethod
     def create(path: Path, config: RunConfig) -> RunFolder:
@@ -65,7 +95,7 @@ class RunFolder:
             "artifacts": {},
         }
         artifacts.write_json(path / "config.json", to_dict(config))
-        folder = RunFolder(path, manifest)
+        folder = RunFolder(path, manifest, config)
         folder._register("config.json")
         folder._flush()
         return folder
@@ -78,43 +108,35 @@ class RunFolder:
     def _flush(self) -> None:
         artifacts.write_json(self.path / "manifest.json", self.manifest)
 
-    def _done(self, stage: str, timings: dict[str, float]) -> None:
+    def _done(self, stage: str) -> None:
         self.manifest["stages_done"].append(stage)
-        self.manifest["timings"] = dict(timings)
+        self.manifest["timings"] = dict(self.timings)
         self._flush()
 
-    def save_stage1(
-        self, scaler, scaler_steps: int, stage1, timings, collector_evaluation=None
-    ) -> None:
+    def save_stage1(self, s1: Stage1) -> None:
+        self.timings.update(s1.timings)
+        stage1 = s1.result
         artifacts.save_arrays(
-            self.path / "scaler.safetensors", {"mean": scaler.mean, "std": scaler.std}
+            self.path / "scaler.safetensors", {"mean": s1.scaler.mean, "std": s1.scaler.std}
         )
         stage1.data.save(self.path / "stage1_dataset.safetensors")
         artifacts.save_arrays(self.path / "stage1_actor.safetensors", stage1.actor_state)
         artifacts.save_arrays(self.path / "stage1_critic.safetensors", stage1.critic_state)
-        artifacts.save_arrays(
-            self.path / "stage1_episodes.safetensors",
-            {
-                "returns": stage1.returns,
-                "lengths": stage1.lengths,
-                "successes": stage1.successes.astype(np.uint8),
-                "actor_loss": stage1.actor_loss,
-                "critic_loss": stage1.critic_loss,
-                "round_ids": np.asarray(stage1.round_ids, np.int64),
-            },
-        )
+        artifacts.save_arrays(self.path / "stage1_episodes.safetensors", stage1.episode_arrays())
         for name in STAGE1_FILES:
             self._register(name)
-        if collector_evaluation is not None:
-            artifacts.write_json(self.path / COLLECTOR_EVAL, collector_evaluation)
+        if s1.collector_evaluation is not None:
+            artifacts.write_json(self.path / COLLECTOR_EVAL, s1.collector_evaluation)
             self._register(COLLECTOR_EVAL)
-        self.manifest["env_steps"] = scaler_steps + stage1.env_steps
-        self.manifest["scaler_steps"] = scaler_steps
+        if s1.origin is not None:
+            self.manifest["stage1_from"] = s1.origin
+        self.manifest["env_steps"] = s1.scaler_steps + stage1.env_steps
+        self.manifest["scaler_steps"] = s1.scaler_steps
         self.manifest["stage1_steps"] = stage1.env_steps
         self.manifest["failed_rounds"] = {str(k): v for k, v in stage1.failed_rounds.items()}
-        self._done("stage1", timings)
+        self._done("stage1")
 
-    def save_stage2(self, beo, fitness, stage2, timings) -> None:
+    def save_stage2(self, beo, fitness: FitnessResult, stage2: Stage2Result) -> None:
         artifacts.save_arrays(
             self.path / "selection.safetensors",
             {"d1_mask": beo.mask.astype(np.uint8), "rounds": beo.rounds, "episodes": beo.episodes},
@@ -150,16 +172,19 @@ class RunFolder:
         )
         for name in STAGE2_FILES:
             self._register(name)
-        self._done("stage2", timings)
+        self._done("stage2")
 
-    def save_stage3(self, stage3, timings) -> None:
+    def save_stage3(self, stage3: Stage3Result) -> None:
         artifacts.save_module(self.path / "policy.safetensors", stage3.policy)
         artifacts.save_arrays(self.path / "stage3_loss.safetensors", {"loss": stage3.loss})
         for name in STAGE3_FILES:
             self._register(name)
-        self._done("stage3", timings)
+        self._done("stage3")
 
     def save_evaluation(self, result) -> None:
+        """The evaluation and the run's summary (once: a finished run is not rewritten)."""
+        if "evaluation" in self.stages_done:
+            return
         artifacts.write_json(
             self.path / "evaluation.json", {m: e.summary() for m, e in result.evaluation.items()}
         )
@@ -172,25 +197,24 @@ class RunFolder:
         artifacts.write_json(self.path / "summary.json", result.summary())
         for name in EVAL_FILES:
             self._register(name)
-        self._done("evaluation", result.timings)
+        self.timings = dict(result.timings)
+        self._done("evaluation")
 
     # ---------------------------------------------------------------- resuming
 
     @staticmethod
-    def open(path: Path, readonly: bool = False) -> tuple[RunFolder, RunConfig]:
+    def open(path: Path, readonly: bool = False) -> RunFolder:
         """An existing run folder, for ``--resume`` (or reading): manifest and config checked."""
         manifest, cfg = load_config(path)
-        folder = RunFolder(path, manifest)
+        folder = RunFolder(path, manifest, cfg)
         if not readonly:
             for tmp in Path(path).glob(".*.tmp"):  # left by a write that was killed
                 tmp.unlink()
             manifest["resumed"] = int(manifest.get("resumed", 0)) + 1
-        return folder, cfg
+        return folder
 
     def adopt_stage1(self, source: RunFolder) -> None:
         """Copy (checksum-verified) stage-1 artifacts of ``source`` into this new run folder."""
-        import shutil
-
         if "stage1" not in source.stages_done:
             raise ArtifactError(f"run folder {str(source.path)!r} has no finished stage 1")
         for name in STAGE1_FILES + ((COLLECTOR_EVAL,) if source.has(COLLECTOR_EVAL) else ()):
@@ -200,8 +224,8 @@ class RunFolder:
             if key in source.manifest:
                 self.manifest[key] = source.manifest[key]
         self.manifest["stage1_from"] = str(source.path)
-        timings = {k: v for k, v in source.manifest["timings"].items() if k in ("scaler", "stage1")}
-        self._done("stage1", timings)
+        self.timings = _stage1_timings(source.manifest)
+        self._done("stage1")
 
     @property
     def stages_done(self) -> list[str]:
@@ -219,12 +243,7 @@ class RunFolder:
     def _file(self, name: str) -> Path:
         return artifacts.verify(self.path, name, self.manifest)
 
-    def load_stage1(self, spec, cfg: RunConfig):
-        from gaac.beo import select_episodes
-        from gaac.collect import Stage1Result
-        from gaac.dataset import Transitions
-        from gaac.envs import StateScaler
-
+    def load_stage1(self, spec: EnvSpec, cfg: RunConfig) -> Stage1:
         sc = artifacts.load_arrays(self._file("scaler.safetensors"))
         scaler = StateScaler(
             _array(sc, "mean", (spec.obs_dim,)), _array(sc, "std", (spec.obs_dim,))
@@ -236,26 +255,28 @@ class RunFolder:
             )
         ep = artifacts.load_arrays(self._file("stage1_episodes.safetensors"))
         failed = {int(k): str(v) for k, v in self.manifest.get("failed_rounds", {}).items()}
-        stage1 = Stage1Result(
-            data=data,
-            returns=ep["returns"],
-            lengths=ep["lengths"],
-            successes=ep["successes"].astype(bool),
-            actor_loss=ep["actor_loss"],
-            critic_loss=ep["critic_loss"],
-            env_steps=int(self.manifest["stage1_steps"]),
-            round_ids=tuple(int(r) for r in ep["round_ids"]),
-            failed_rounds=failed,
-            actor_state=artifacts.load_arrays(self._file("stage1_actor.safetensors")),
-            critic_state=artifacts.load_arrays(self._file("stage1_critic.safetensors")),
+        stage1 = Stage1Result.from_arrays(
+            data,
+            ep,
+            int(self.manifest["stage1_steps"]),
+            failed,
+            artifacts.load_arrays(self._file("stage1_actor.safetensors")),
+            artifacts.load_arrays(self._file("stage1_critic.safetensors")),
         )
-        return scaler, int(self.manifest["scaler_steps"]), stage1, select_episodes(data, cfg.select)
+        return Stage1(
+            scaler,
+            int(self.manifest["scaler_steps"]),
+            stage1,
+            self.load_collector_evaluation(),
+            _stage1_timings(self.manifest),
+            self.manifest.get("stage1_from"),
+        )
 
-    def load_stage2(self, cfg: RunConfig, spec):
-        from gaac.dataset import Transitions
-        from gaac.fitness import FitnessModel, FitnessResult
-        from gaac.optimise import Stage2Result
+    def load_d1_mask(self) -> np.ndarray:
+        """[len(D_o)] the rows of D_1 that stage 2 optimised (saved with stage 2)."""
+        return artifacts.load_arrays(self._file("selection.safetensors"))["d1_mask"].astype(bool)
 
+    def load_stage2(self, cfg: RunConfig, spec: EnvSpec) -> tuple[FitnessResult, Stage2Result]:
         path = self._file("pfm.safetensors")
         members = int(artifacts.load_arrays(path)["net.weights.0"].shape[0])  # 1, or the ensemble
         model = FitnessModel(
@@ -293,18 +314,13 @@ class RunFolder:
         )
         return fitness, stage2
 
-    def load_stage3(self, cfg: RunConfig, spec):
-        from gaac.distill import Stage3Result, new_policy
-        from gaac.envs import StateScaler
-
+    def load_stage3(self, cfg: RunConfig, spec: EnvSpec) -> Stage3Result:
         policy = new_policy(spec, cfg.distill.hidden, StateScaler.identity(spec.obs_dim))
         artifacts.load_module(self._file("policy.safetensors"), policy)
         loss = artifacts.load_arrays(self._file("stage3_loss.safetensors"))["loss"]
         return Stage3Result(policy.to(cfg.device).eval(), loss)
 
-    def load_evaluation(self, spec):
-        from gaac.evaluate import EvalResult
-
+    def load_evaluation(self, spec: EnvSpec) -> dict[str, EvalResult]:
         arrays = artifacts.load_arrays(self._file("evaluation_episodes.safetensors"))
         modes = sorted({k.split("/")[0] for k in arrays})
         return {
@@ -317,6 +333,36 @@ class RunFolder:
             )
             for m in modes
         }
+
+
+class NoFolder(RunFolder):
+    """A run without a folder: nothing is saved, nothing is there to load."""
+
+    def __init__(self, config: RunConfig) -> None:
+        self.path, self.config, self.timings = None, config, {}
+        self.manifest = {"stages_done": [], "timings": {}, "artifacts": {}}
+
+    def _register(self, name: str) -> None:
+        pass
+
+    def _flush(self) -> None:
+        pass
+
+    def save_stage1(self, s1: Stage1) -> None:
+        self.timings.update(s1.timings)
+
+    def save_stage2(self, beo, fitness: FitnessResult, stage2: Stage2Result) -> None:
+        pass
+
+    def save_stage3(self, stage3: Stage3Result) -> None:
+        pass
+
+    def save_evaluation(self, result) -> None:
+        pass
+
+
+def _stage1_timings(manifest: dict[str, Any]) -> dict[str, float]:
+    return {k: v for k, v in manifest["timings"].items() if k in ("scaler", "stage1")}
 
 
 STAGE1_FILES = (
@@ -364,9 +410,6 @@ def load_config(run_dir: Path) -> tuple[dict[str, Any], RunConfig]:
 
 def load_policy(run_dir: Path, device: str = "cpu"):
     """The optimal policy of a finished run folder, checked against its manifest."""
-    from gaac.distill import new_policy
-    from gaac.envs import StateScaler, check_env_id
-
     manifest, cfg = load_config(run_dir)
     if "stage3" not in manifest.get("stages_done", []):
         raise ArtifactError(
@@ -376,65 +419,3 @@ def load_policy(run_dir: Path, device: str = "cpu"):
     policy = new_policy(spec, cfg.distill.hidden, StateScaler.identity(spec.obs_dim))
     artifacts.load_module(artifacts.verify(run_dir, "policy.safetensors", manifest), policy)
     return cfg, spec, policy.to(device).eval()
-
-
-# ---------------------------------------------------------------- log rows
-
-
-def stage1_rows(stage1) -> list[dict[str, Any]]:
-    rows = []
-    M, N = stage1.returns.shape
-    for m in range(M):
-        for e in range(N):
-            rows.append(
-                {
-                    "episode_index": m * N + e,
-                    "round": stage1.round_ids[m],
-                    "episode": e,
-                    "return": float(stage1.returns[m, e]),
-                    "length": int(stage1.lengths[m, e]),
-                    "success": bool(stage1.successes[m, e]),
-                    "actor_loss": float(stage1.actor_loss[m, e]),
-                    "critic_loss": float(stage1.critic_loss[m, e]),
-                }
-            )
-    return rows
-
-
-def pfm_curve_rows(fitness) -> list[dict[str, Any]]:
-    rows = []
-    for epoch in range(len(fitness.train_curve)):
-        row: dict[str, Any] = {
-            "epoch": epoch + 1,
-            "train_mse_refit": float(fitness.train_curve[epoch, -1]),
-        }
-        for k in range(fitness.folds):
-            row[f"val_mse_fold{k}"] = float(fitness.val_curve[epoch, k])
-        if fitness.folds:
-            row["val_mse_mean"] = float(fitness.val_curve[epoch].mean())
-        rows.append(row)
-    return rows
-
-
-def pfm_fold_rows(fitness) -> list[dict[str, Any]]:
-    rows = [
-        {"fold": str(k), "mse": float(fitness.fold_mse[k]), "r2": float(fitness.fold_r2[k])}
-        for k in range(fitness.folds)
-    ]
-    rows.append({"fold": "pooled", "mse": fitness.cv_mse, "r2": fitness.cv_r2})
-    return rows
-
-
-def check_same_stage1(source: RunConfig, cfg: RunConfig, where: Path) -> None:
-    """Stage-1 data can be shared only between configs that would have collected the same."""
-    for name in ("env_id", "seed", "collect"):
-        if getattr(source, name) != getattr(cfg, name):
-            raise ConfigError(
-                f"stage 1 of {str(where)!r} cannot be reused: its {name} is "
-                f"{getattr(source, name)!r}, this run's is {getattr(cfg, name)!r}"
-            )
-
-
-def stage_failure(stage: str, failed: dict[int, str]) -> NumericalError:
-    reasons = "; ".join(failed.values()) or "no data"
-    return NumericalError(f"{stage} produced no usable round: {reasons}")

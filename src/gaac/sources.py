@@ -1,0 +1,172 @@
+"""Where a run's stage 1 comes from, resolved into one value before anything is written.
+
+Four ways: collected now (the scaler rollout, then the configured collector: the paper's
+actor-critic or an SB3 learner), resumed from the run folder's own stage 1, adopted from
+another run folder (``stage1_from``: ablations and sweeps compare variants on the same
+data), or imported from a Minari dataset.  :func:`open_run` checks every input, opens or
+creates the run folder and returns the source; the pipeline then asks the folder for stage 1
+and the folder loads it or asks the source (:meth:`Source.take`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from gaac.collect import Stage1, Stage1Result, collect
+from gaac.collectors import collect_sb3
+from gaac.config import RunConfig
+from gaac.envs import EnvSpec, StateScaler, check_env_id, fit_scaler
+from gaac.errors import ConfigError, NumericalError
+from gaac.evaluate import evaluate_collector
+from gaac.nets import check_device
+from gaac.progress import Reporter
+from gaac.runfolder import NoFolder, RunFolder
+
+
+@dataclass(frozen=True)
+class CollectorRun:
+    """What a collector hands back: stage 1 and the collector's own last policy."""
+
+    stage1: Stage1Result
+    final_actor: Any | None
+    """An :class:`gaac.evaluate.Actor` of the last round's trained model (None for 'ac')."""
+
+
+def run_collector(
+    spec: EnvSpec,
+    cfg,
+    scaler: StateScaler,
+    seed: int,
+    device: str = "cpu",
+    on_episode: Callable[[int], None] | None = None,
+) -> CollectorRun:
+    """Stage 1 with the configured collector (``cfg.collector``)."""
+    if cfg.collector == "ac":
+        return CollectorRun(collect(spec, cfg, scaler, seed, device, on_episode=on_episode), None)
+    out = collect_sb3(spec, cfg, scaler, seed, on_episode)
+    return CollectorRun(out.stage1, out.final_actor)
+
+
+class Source:
+    """Stage 1 from somewhere: :meth:`take` returns it."""
+
+    def take(self, spec: EnvSpec, cfg: RunConfig, reporter: Reporter) -> Stage1:
+        raise NotImplementedError
+
+
+class Collect(Source):
+    """Collect stage 1 now: the seeded scaler rollout, then the configured collector."""
+
+    def take(self, spec: EnvSpec, cfg: RunConfig, reporter: Reporter) -> Stage1:
+        clock = time.perf_counter()
+        scaler, steps = fit_scaler(spec, cfg.collect.scaler_steps, cfg.seed, cfg.collect.scaler)
+        timings = {"scaler": time.perf_counter() - clock}
+        clock = time.perf_counter()
+        with reporter.stage("stage 1: actor-critic", cfg.collect.episodes, "stage1") as update:
+            run = run_collector(spec, cfg.collect, scaler, cfg.seed, cfg.device, update)
+        timings["stage1"] = time.perf_counter() - clock
+        if len(run.stage1.data) == 0:
+            reasons = "; ".join(run.stage1.failed_rounds.values()) or "no data"
+            raise NumericalError(f"stage 1 produced no usable round: {reasons}")
+        own = None
+        if run.final_actor is not None:  # the collector's own policy, for comparison
+            own = evaluate_collector(run.final_actor, spec, cfg, reporter)
+        return Stage1(scaler, steps, run.stage1, own, timings)
+
+
+@dataclass
+class FromFolder(Source):
+    """The finished stage 1 of another run folder (checked to fit this run's config)."""
+
+    folder: RunFolder
+
+    def take(self, spec: EnvSpec, cfg: RunConfig, reporter: Reporter) -> Stage1:
+        return self.folder.load_stage1(spec, cfg)
+
+
+@dataclass
+class FromMinari(Source):
+    """D_o from a Minari dataset whose infos carry theta and delta (:mod:`gaac.minari_io`)."""
+
+    dataset_id: str
+    imported: Any
+
+    def take(self, spec: EnvSpec, cfg: RunConfig, reporter: Reporter) -> Stage1:
+        from gaac.minari_io import as_stage1
+
+        scaler, result = as_stage1(self.imported)
+        return Stage1(scaler, 0, result, None, {"stage1": 0.0}, f"minari:{self.dataset_id}")
+
+
+@dataclass(frozen=True)
+class OpenRun:
+    """A run ready to start: its config, environment, folder and stage-1 source."""
+
+    config: RunConfig
+    spec: EnvSpec
+    folder: RunFolder | NoFolder
+    source: Source
+
+
+def open_run(
+    config: RunConfig | None,
+    out_dir: Path | None,
+    resume: bool = False,
+    stage1_from: Path | None = None,
+    from_minari: str | None = None,
+    minari_root: Path | None = None,
+) -> OpenRun:
+    """Check every input, then create (or reopen, with ``resume``) the run folder."""
+    if resume:
+        if out_dir is None or config is not None:
+            raise ConfigError(
+                "resume needs the run folder and no new config: run(out_dir=DIR, resume=True)"
+            )
+        folder = RunFolder.open(out_dir)
+        spec = check_env_id(folder.config.env_id, folder.config.collect.max_episode_steps)
+        return OpenRun(folder.config, spec, folder, Collect())
+    if config is None:
+        raise ConfigError("run() needs a config (e.g. gaac.make_preset('mcc-paper'))")
+    spec = check_env_id(config.env_id, config.collect.max_episode_steps)
+    check_device(config.device)
+    source: Source = Collect()
+    if stage1_from is not None:
+        other = RunFolder.open(stage1_from, readonly=True)
+        check_same_stage1(other.config, config, stage1_from)
+        if "stage1" not in other.stages_done:
+            raise ConfigError(f"run folder {str(stage1_from)!r} has no finished stage 1")
+        source = FromFolder(other)
+    if from_minari is not None:
+        source = FromMinari(from_minari, _minari_import(from_minari, minari_root, config, spec))
+    folder = RunFolder.create(out_dir, config) if out_dir is not None else NoFolder(config)
+    if isinstance(source, FromFolder) and isinstance(folder, RunFolder):
+        folder.adopt_stage1(source.folder)  # copied, so the new folder stands alone
+    return OpenRun(config, spec, folder, source)
+
+
+def _minari_import(dataset_id: str, root: Path | None, config: RunConfig, spec: EnvSpec):
+    from gaac.minari_io import load_transitions
+
+    imported = load_transitions(dataset_id, root)
+    if imported.env_id != config.env_id:
+        raise ConfigError(
+            f"Minari dataset {dataset_id!r} was collected on {imported.env_id!r}, "
+            f"not {config.env_id!r}: pass --env {imported.env_id}"
+        )
+    if imported.data.obs.shape[1] != spec.obs_dim or imported.data.act_dim != spec.act_dim:
+        raise ConfigError(f"Minari dataset {dataset_id!r} does not fit {spec.env_id!r}")
+    return imported
+
+
+def check_same_stage1(source: RunConfig, cfg: RunConfig, where: Path) -> None:
+    """Stage-1 data can be shared only between configs that would have collected the same."""
+    for name in ("env_id", "seed", "collect"):
+        if getattr(source, name) != getattr(cfg, name):
+            raise ConfigError(
+                f"stage 1 of {str(where)!r} cannot be reused: its {name} is "
+                f"{getattr(source, name)!r}, this run's is {getattr(cfg, name)!r}"
+            )
