@@ -20,7 +20,7 @@ import argparse
 import datetime as _dt
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
@@ -28,40 +28,23 @@ import tyro
 from rich.console import Console
 from rich.table import Table
 
-from gaac.cli_grid import cmd_ablate, cmd_benchmark, cmd_report, cmd_sweep, parse_seeds  # noqa: F401 (re-export)
+from gaac.cli_grid import cmd_ablate, cmd_benchmark, cmd_report, cmd_sweep
 from gaac.cli_tools import cmd_export, cmd_play
-from gaac.config import (
-    CollectConfig,
-    DistillConfig,
-    EvalConfig,
-    FitnessConfig,
-    GAConfig,
-    RunConfig,
-    SelectConfig,
-    apply_overrides,
-    load_yaml,
-)
+from gaac.config import DEFAULT_ENV, RunConfig, apply_overrides, load_yaml
 from gaac.errors import ConfigError, GaacError
 from gaac.presets import PRESETS, make_preset, preset_for_env
 
 COMMANDS = ("run", "eval", "benchmark", "ablate", "sweep-eta", "report", "export", "play")
-DEFAULT_ENV = "MountainCarContinuous-v0"
 
 
 @dataclass(frozen=True)
 class RunArgs:
     """Run GAAC end to end: stage 1 actor-critic + BEO, stage 2 PFM + GA, stage 3 policy, evaluation."""
 
-    env: str = DEFAULT_ENV
-    """Gymnasium environment id with a continuous Box action space."""
-    preset: str | None = None
-    """Preset: mcc-paper, swimmer-paper, generic, smoke; default: the env's paper preset, else generic."""
+    run: Annotated[RunConfig, tyro.conf.arg(name="")]
+    """The run's configuration (its flags unprefixed: --env, --seed, --ga.eta, ...)."""
     config: Path | None = None
     """YAML file of overrides nested by stage, e.g. 'ga: {eta: 0.15}' (applied over the preset)."""
-    seed: int = 0
-    """Seed of the whole run."""
-    device: str = "cpu"
-    """Torch device: cpu, cuda, cuda:N."""
     out: Path | None = None
     """Run folder to write; default runs/ENV-PRESET-seedN-TIME."""
     tensorboard: bool = False
@@ -74,12 +57,6 @@ class RunArgs:
     """Take D_o from this local Minari dataset (infos with theta, delta; see 'gaac export --minari') and run stages 2-3 on it; --env defaults to the dataset's."""
     minari_root: Path | None = None
     """Folder of Minari datasets (default: MINARI_DATASETS_PATH or ~/.minari/datasets)."""
-    collect: CollectConfig = field(default_factory=CollectConfig)
-    select: SelectConfig = field(default_factory=SelectConfig)
-    fitness: FitnessConfig = field(default_factory=FitnessConfig)
-    ga: GAConfig = field(default_factory=GAConfig)
-    distill: DistillConfig = field(default_factory=DistillConfig)
-    evaluation: EvalConfig = field(default_factory=EvalConfig)
 
 
 @dataclass(frozen=True)
@@ -114,39 +91,14 @@ def resolve_run_config(argv: Sequence[str]) -> tuple[RunConfig, RunArgs]:
     base = make_preset(preset, known.env)
     if known.config:
         base = apply_overrides(base, load_yaml(Path(known.config)))
-    defaults = RunArgs(
-        env=base.env_id,
-        preset=preset,
-        config=Path(known.config) if known.config else None,
-        seed=base.seed,
-        device=base.device,
-        collect=base.collect,
-        select=base.select,
-        fitness=base.fitness,
-        ga=base.ga,
-        distill=base.distill,
-        evaluation=base.evaluation,
-    )
     args = tyro.cli(
         RunArgs,
-        default=defaults,
+        default=RunArgs(base, Path(known.config) if known.config else None),
         args=list(argv),
         prog="gaac run",
         description=f"{RunArgs.__doc__} Presets: {', '.join(PRESETS)}.",
     )
-    cfg = RunConfig(
-        env_id=args.env,
-        seed=args.seed,
-        device=args.device,
-        preset=preset,
-        collect=args.collect,
-        select=args.select,
-        fitness=args.fitness,
-        ga=args.ga,
-        distill=args.distill,
-        evaluation=args.evaluation,
-    )
-    return cfg, args
+    return args.run, args
 
 
 RESUME_FLAGS = {"--quiet", "--tensorboard", "--no-quiet", "--no-tensorboard"}
@@ -205,7 +157,7 @@ def cmd_run(argv: Sequence[str], console: Console) -> int:
 def cmd_eval(argv: Sequence[str], console: Console) -> int:
     import dataclasses
 
-    from gaac.pipeline import evaluate_policy
+    from gaac.evaluate import evaluate_policy
     from gaac.progress import Reporter
     from gaac.runfolder import load_policy
 

@@ -12,9 +12,14 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
+
+import tyro
 
 from gaac.errors import ConfigError
+
+DEFAULT_ENV = "MountainCarContinuous-v0"
+"""The environment of a run that names none (the paper's first task)."""
 
 # Every accepted-values list is written once, as a Literal; checks, messages and the CLI's
 # choices read it with typing.get_args.
@@ -301,14 +306,14 @@ class EvalConfig:
 class RunConfig:
     """A whole GAAC run: the environment, the seed and every stage's settings."""
 
-    env_id: str = "MountainCarContinuous-v0"
-    """Gymnasium environment id (continuous Box action space)."""
+    env_id: Annotated[str, tyro.conf.arg(name="env")] = DEFAULT_ENV
+    """Gymnasium environment id with a continuous Box action space."""
     seed: int = 0
     """The one seed every stage's random generator is derived from."""
     device: str = "cpu"
-    """Torch device for the networks and the GA ('cpu', 'cuda', 'cuda:0', ...)."""
+    """Torch device for the networks and the GA: cpu, cuda, cuda:N, mps."""
     preset: str = "mcc-paper"
-    """Name of the preset this config started from (recorded in the run folder)."""
+    """The preset this config starts from (recorded in the run folder); default: the env's paper preset, else generic."""
     collect: CollectConfig = field(default_factory=CollectConfig)
     select: SelectConfig = field(default_factory=SelectConfig)
     fitness: FitnessConfig = field(default_factory=FitnessConfig)

@@ -105,16 +105,13 @@ def run(
 ) -> RunResult:
     """Run GAAC end to end; write the run folder when ``out_dir`` is given.
 
-    ``stage1_from`` reuses the stage-1 artifacts of another run folder (same env, seed and
-    stage-1 config) instead of collecting again: the ablations and sweeps compare variants
-    on the same stage-1 data.  ``from_minari`` takes D_o from a Minari dataset whose infos
-    carry theta and delta (:mod:`gaac.minari_io`; ``minari_root`` overrides
-    MINARI_DATASETS_PATH) and runs stages 2-3 on it.
-
-    With ``resume=True`` the run in ``out_dir`` continues from its last complete stage, with
-    the configuration saved there (``config`` must then be None).  Every stage draws its
-    randomness from its own named stream (:mod:`gaac.streams`), never from a shared one, so a
-    resumed run ends with the same artifacts as an uninterrupted one.
+    Stage 1 comes from ``stage1_from`` (another run folder's, same env, seed and stage-1
+    config: ablations compare variants on the same data), from the Minari dataset
+    ``from_minari`` (infos with theta and delta; ``minari_root`` overrides
+    MINARI_DATASETS_PATH), or is collected.  ``resume=True`` continues the run in ``out_dir``
+    from its last complete stage with its saved config (``config`` None); every stage draws
+    from its own named stream (:mod:`gaac.streams`), so the artifacts equal an uninterrupted
+    run's.
     """
     opened = open_run(config, out_dir, resume, stage1_from, from_minari, minari_root)
     cfg, spec, folder, source = opened.config, opened.spec, opened.folder, opened.source

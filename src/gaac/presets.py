@@ -11,6 +11,7 @@ import difflib
 from typing import Any
 
 from gaac.config import (
+    DEFAULT_ENV,
     CollectConfig,
     DistillConfig,
     EvalConfig,
@@ -155,5 +156,5 @@ def make_preset(name: str, env_id: str | None = None) -> RunConfig:
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise ConfigError(f"unknown preset {name!r}{hint}; accepted: {', '.join(sorted(PRESETS))}")
     if env_id is None:
-        env_id = "Swimmer-v5" if name.startswith("swimmer") else "MountainCarContinuous-v0"
+        env_id = "Swimmer-v5" if name.startswith("swimmer") else DEFAULT_ENV
     return PRESETS[name](env_id)

@@ -1,0 +1,80 @@
+"""The house's imports run one way: CLI -> experiments -> pipeline -> stages -> io -> nets/config.
+
+Every import of every module counts, at any depth (a lazy import inside a function is still a
+dependency), read from the source with ``ast``.  The core (``gaac/*.py``) never imports the
+experiments, and no module imports itself back through others.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import gaac
+
+SRC = Path(gaac.__file__).parent
+CLI = {"gaac.cli", "gaac.cli_grid", "gaac.cli_tools"}
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(SRC.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {module_name(p): p for p in SRC.rglob("*.py")}
+
+
+def imports(name: str) -> set[str]:
+    """The gaac modules that module ``name`` imports, anywhere in its source."""
+    out = set()
+    for node in ast.walk(ast.parse(MODULES[name].read_text())):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module)
+            out |= {f"{node.module}.{a.name}" for a in node.names}  # 'from gaac import x'
+    return {m for m in out if m in MODULES and m != name and m != "gaac"}
+
+
+GRAPH = {name: imports(name) for name in MODULES}
+
+
+def test_the_core_never_imports_the_experiments_or_the_cli():
+    core = [n for n in MODULES if not n.startswith("gaac.experiments") and n not in CLI]
+    bad = {n: sorted(GRAPH[n] & (CLI | {m for m in MODULES if "experiments" in m})) for n in core}
+    assert {n: b for n, b in bad.items() if b} == {}
+
+
+def test_the_experiments_never_import_the_cli():
+    bad = {n: sorted(GRAPH[n] & CLI) for n in MODULES if n.startswith("gaac.experiments")}
+    assert {n: b for n, b in bad.items() if b} == {}
+
+
+def test_no_import_circle():
+    """Depth-first search over the import graph; a back edge is a circle, reported whole."""
+    state: dict[str, int] = {}
+    circles = []
+
+    def visit(node: str, path: list[str]) -> None:
+        state[node] = 1
+        for dep in sorted(GRAPH[node]):
+            if state.get(dep) == 1:
+                circles.append(path[path.index(dep) :] + [dep])
+            elif dep not in state:
+                visit(dep, [*path, dep])
+        state[node] = 2
+
+    for name in sorted(GRAPH):
+        if name not in state:
+            visit(name, [name])
+    assert circles == []
+
+
+def test_the_ga_needs_nothing_but_torch_and_its_config():
+    assert GRAPH["gaac.ga"] <= {"gaac.config", "gaac.errors"}
+
+
+def test_the_walk_sees_lazy_imports():
+    """The test would be blind if function-level imports were missed: the CLI imports the
+    experiments only inside its command functions."""
+    assert "gaac.experiments.report" in GRAPH["gaac.cli_grid"]
