@@ -24,6 +24,13 @@ def test_the_streams_of_a_run():
         "ga_search": (2, 11),
         "policy_init": (3, 0),
         "policy_order": (3, 1),
+        "model_split": (5, 0),
+        "model_init": (5, 1, "member"),
+        "model_boot": (5, 2),
+        "model_order": (5, 3),
+        "search_starts": (5, 4),
+        "search_noise": (5, 5),
+        "search_ga": (5, 6),
         "eval_actions": (4, "deterministic"),
     }
 

@@ -37,6 +37,8 @@ GAMutation = Literal["box", "literal"]
 GAObjective = Literal["fitness", "energy"]
 GAGenes = Literal["theta", "mu"]
 ActingMode = Literal["stochastic", "deterministic", "shrunk"]
+ModelRoute = Literal["off", "policy"]
+SearchGenes = Literal["head", "all"]
 
 
 def _literals(obj: object) -> None:
@@ -276,6 +278,72 @@ class DistillConfig:
 
 
 @dataclass(frozen=True)
+class ModelConfig:
+    """Stage 2 judged in a learned dynamics model (beyond the paper; off in the paper presets).
+
+    Route 'policy': an ensemble of MLPs ``(s, a) -> (s' - s, r, terminated)`` is fitted on all
+    of D_o; the GA (the paper's operators, settings in ``ga``) searches the weights of the
+    policy trained on W_1, each candidate judged by its pessimistic model return from start
+    states drawn like D_o's; a candidate is kept only if it also beats the current policy on
+    held-out start states.  The kept policy relabels D_1's states: that is W_2.
+    """
+
+    route: ModelRoute = "off"
+    """'off': the paper's per-state GA under the PFM; 'policy': the GA over whole policies in the model."""
+    members: int = 5
+    """Ensemble members, each trained on its own bootstrap resample of the training episodes."""
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of each member (ELU)."""
+    lr: float = 1e-3
+    """Adam learning rate of the model."""
+    max_epochs: int = 300
+    """Epoch limit of model training (early stopping on held-out episodes decides)."""
+    patience: int = 20
+    """Stop a member after this many epochs without a better held-out loss."""
+    batch_size: int = 256
+    """Minibatch size of model training."""
+    holdout: float = 0.2
+    """Share of D_o's episodes held out for early stopping and the reported errors."""
+    starts: int = 32
+    """Start states of the rollouts that score a candidate."""
+    validation_starts: int = 32
+    """Other start states (other action noise) on which a candidate must beat the current policy."""
+    kappa: float = 1.0
+    """Pessimism: fitness = mean - kappa * std of the model return over the members."""
+    action_noise: float = 0.05
+    """Std of Gaussian noise on the policy's action in the rollouts, in units of the action half-range."""
+    genes: SearchGenes = "head"
+    """Weights the GA changes: 'head' the output layer's mean part, 'all' every weight."""
+    radius: float = 0.2
+    """Half-width of the box B around the starting weights."""
+    margin: float = 0.0
+    """A candidate is kept only if its validation return beats the current one's by more than this."""
+    iterations: int = 2
+    """GA runs, each starting from the policy the previous one kept."""
+    ga: GAConfig = field(
+        default_factory=lambda: GAConfig(
+            population=32, parents=16, generations=15, grid_step=0.02, gauss_std=0.05,
+            mutation_rate=0.2, stop_tol=0.0, temperature=1.0,
+        )
+    )  # fmt: skip
+    """The GA's operators over weight vectors (its eta, box and objective are not used)."""
+
+    def __post_init__(self) -> None:
+        _literals(self)
+        for name in ("members", "lr", "max_epochs", "patience", "batch_size", "starts"):
+            _positive(self, name)
+        for name in ("validation_starts", "iterations", "radius"):
+            _positive(self, name)
+        for name in ("kappa", "action_noise", "margin"):
+            _positive(self, name, allow_zero=True)
+        _sizes(self, "hidden")
+        if not 0.0 < self.holdout < 1.0:
+            raise ConfigError(
+                f"ModelConfig.holdout={self.holdout!r} is invalid: it must be in (0, 1)"
+            )
+
+
+@dataclass(frozen=True)
 class EvalConfig:
     """Evaluation of the frozen policy on fresh seeded episodes (paper Sec. V)."""
 
@@ -320,6 +388,7 @@ class RunConfig:
     ga: GAConfig = field(default_factory=GAConfig)
     distill: DistillConfig = field(default_factory=DistillConfig)
     evaluation: EvalConfig = field(default_factory=EvalConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self) -> None:
         if self.seed < 0:

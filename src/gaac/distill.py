@@ -53,11 +53,17 @@ def distill(
     seed: int,
     device: str = "cpu",
     on_epoch: Callable[[int], None] | None = None,
+    init: GaussianPolicy | None = None,
 ) -> Stage3Result:
-    """Train the optimal policy on ``(s, theta-bar)`` of W_2 by MSE."""
+    """Train the optimal policy on ``(s, theta-bar)`` of W_2 by MSE.
+
+    ``init`` starts from that policy instead of fresh weights (the model route's kept policy,
+    whose own labels W_2 are: its loss starts, and stays, at zero)."""
     dev = torch.device(device)
     gen = streams.POLICY_INIT.torch(seed)
     policy = new_policy(spec, cfg.hidden, scaler, gen).to(dev)
+    if init is not None:
+        policy.load_state_dict(init.state_dict())
     opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
     states = torch.as_tensor(scaler(w2.obs), device=dev)
     target = torch.as_tensor(w2.theta, device=dev)

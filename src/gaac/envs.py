@@ -28,6 +28,9 @@ class EnvSpec:
     max_episode_steps: int
     has_success: bool
     """True where 'terminated' means the task was solved (MountainCar: goal reached)."""
+    obs_low: np.ndarray | None = None
+    """The observation box (inf where unbounded)."""
+    obs_high: np.ndarray | None = None
 
 
 _SUCCESS_FAMILIES = {"MountainCarContinuous"}
@@ -84,6 +87,8 @@ def check_env_id(env_id: str, max_episode_steps: int | None = None) -> EnvSpec:
             act_high=act.high.astype(np.float32).reshape(-1),
             max_episode_steps=int(limit),
             has_success=_family(env_id) in _SUCCESS_FAMILIES,
+            obs_low=obs.low.astype(np.float32).reshape(-1),
+            obs_high=obs.high.astype(np.float32).reshape(-1),
         )
     finally:
         env.close()

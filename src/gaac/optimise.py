@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -37,6 +38,12 @@ class Stage2Result:
     lo: np.ndarray
     hi: np.ndarray
     history: list[dict[str, float]]
+    policy: Any = None
+    """Route 'policy' (:mod:`gaac.policy_search`): the kept policy, where stage 3 starts."""
+    dynamics: Any = None
+    """Route 'policy': the fitted dynamics ensemble."""
+    model_metrics: dict[str, Any] | None = None
+    """Route 'policy': the model's errors and the search's returns, per GA run."""
 
 
 def choose_subset(n: int, eta: float, seed: int) -> np.ndarray:

@@ -26,6 +26,7 @@ from gaac.fitness import FitnessResult, fit_pfm
 from gaac.logs import RunLog
 from gaac.nets import GaussianPolicy
 from gaac.optimise import Stage2Result, optimise_dataset
+from gaac.policy_search import optimise_in_model
 from gaac.progress import Reporter
 from gaac.sources import open_run
 
@@ -90,6 +91,7 @@ class RunResult:
             "scaler_steps": self.scaler_steps,
             "stage1_steps": self.stage1.env_steps,
             "seconds": self.timings,
+            **({"model": self.stage2.model_metrics} if self.stage2.model_metrics else {}),
         }
 
 
@@ -133,6 +135,8 @@ def run(
     def stage2() -> tuple[FitnessResult, Stage2Result]:
         with reporter.stage("stage 2: fitness model", cfg.fitness.max_epochs, "stage2") as bar:
             fitness = fit_pfm(stage1.data, d1, cfg.fitness, seed, dev, on_epoch=bar)
+        if cfg.model.route == "policy":  # the GA over whole policies, judged in a model
+            return fitness, optimise_in_model(stage1.data, d1, spec, s1.scaler, cfg, dev, reporter)
         with reporter.stage("stage 2: GA", cfg.ga.generations) as bar:
             bounds = (spec.act_low, spec.act_high)
             w2 = optimise_dataset(
@@ -150,7 +154,8 @@ def run(
 
     def stage3() -> Stage3Result:
         with reporter.stage("stage 3: policy", cfg.distill.epochs, "stage3") as bar:
-            return distill(stage2_result.w2, spec, s1.scaler, cfg.distill, seed, dev, bar)
+            w2, init = stage2_result.w2, stage2_result.policy
+            return distill(w2, spec, s1.scaler, cfg.distill, seed, dev, bar, init)
 
     stage3_result = folder.step(
         "stage3", stage3, folder.save_stage3, lambda: folder.load_stage3(cfg, spec)

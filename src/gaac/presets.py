@@ -17,6 +17,7 @@ from gaac.config import (
     EvalConfig,
     FitnessConfig,
     GAConfig,
+    ModelConfig,
     RunConfig,
     SelectConfig,
 )
@@ -120,6 +121,14 @@ def _swimmer_plus(env_id: str) -> RunConfig:
     )
 
 
+def _mcc_model(env_id: str) -> RunConfig:
+    """mcc-plus's stage 1 and selection, then stage 2 in a learned model: the GA over the
+    W_1-trained policy's output layer, judged by pessimistic model returns, kept only when
+    held-out start states agree (gaac.policy_search)."""
+    base = _mcc_plus(env_id)
+    return dataclasses.replace(base, preset="mcc-model", model=ModelConfig(route="policy"))
+
+
 def _generic_plus(env_id: str) -> RunConfig:
     """generic + the improved variant's options (top-10 episodes, return PFM, local GA)."""
     return _plus(_generic(env_id), "plus", top_k=10)
@@ -130,6 +139,7 @@ PRESETS = {
     "swimmer-paper": _swimmer_paper,
     "generic": _generic,
     "mcc-plus": _mcc_plus,
+    "mcc-model": _mcc_model,
     "swimmer-plus": _swimmer_plus,
     "plus": _generic_plus,
     "smoke": _smoke,

@@ -23,6 +23,7 @@ Layout::
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import shutil
 import time
@@ -37,6 +38,7 @@ from gaac.collect import Stage1, Stage1Result
 from gaac.config import RunConfig, from_dict, to_dict
 from gaac.dataset import Transitions
 from gaac.distill import Stage3Result, new_policy
+from gaac.dynamics import DynamicsModel
 from gaac.envs import EnvSpec, StateScaler, check_env_id
 from gaac.errors import ArtifactError, ConfigError
 from gaac.evaluate import EvalResult
@@ -172,6 +174,12 @@ class RunFolder:
         )
         for name in STAGE2_FILES:
             self._register(name)
+        if stage2.policy is not None:  # route 'policy': the kept policy and the model
+            artifacts.save_module(self.path / SEARCH_POLICY, stage2.policy)
+            artifacts.save_module(self.path / DYNAMICS, stage2.dynamics)
+            artifacts.write_json(self.path / MODEL_METRICS, stage2.model_metrics)
+            for name in (SEARCH_POLICY, DYNAMICS, MODEL_METRICS):
+                self._register(name)
         self._done("stage2")
 
     def save_stage3(self, stage3: Stage3Result) -> None:
@@ -312,6 +320,18 @@ class RunFolder:
             hi=extra["box_hi"],
             history=list(metrics["ga_history"]),
         )
+        if self.has(SEARCH_POLICY):
+            policy = new_policy(spec, cfg.distill.hidden, StateScaler.identity(spec.obs_dim))
+            artifacts.load_module(self._file(SEARCH_POLICY), policy)
+            m = cfg.model
+            model = DynamicsModel(spec.obs_dim, spec.act_dim, m.hidden, m.members)
+            artifacts.load_module(self._file(DYNAMICS), model)
+            stage2 = dataclasses.replace(
+                stage2,
+                policy=policy.to(cfg.device).eval(),
+                dynamics=model.to(cfg.device).eval(),
+                model_metrics=artifacts.read_json(self._file(MODEL_METRICS)),
+            )
         return fitness, stage2
 
     def load_stage3(self, cfg: RunConfig, spec: EnvSpec) -> Stage3Result:
@@ -380,6 +400,13 @@ STAGE2_FILES = (
     "stage2_w2.safetensors",
     "stage2_metrics.json",
 )
+SEARCH_POLICY, DYNAMICS, MODEL_METRICS = (
+    "search_policy.safetensors",
+    "dynamics.safetensors",
+    "model_metrics.json",
+)
+"""Stage 2 route 'policy': the kept policy (stage 3's start), the dynamics ensemble, its
+errors and the search's returns."""
 STAGE3_FILES = ("policy.safetensors", "stage3_loss.safetensors")
 EVAL_FILES = ("evaluation.json", "evaluation_episodes.safetensors", "summary.json")
 

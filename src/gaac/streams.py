@@ -98,6 +98,15 @@ GA_SEARCH = _register("ga_search", (2, 11), "every draw of the GA (population, p
 POLICY_INIT = _register("policy_init", (3, 0), "init of the optimal policy network")
 POLICY_ORDER = _register("policy_order", (3, 1), "minibatch order of stage-3 training")
 
+# stage 2 in a learned model (beyond the paper: gaac.dynamics, gaac.policy_search)
+MODEL_SPLIT = _register("model_split", (5, 0), "D_o's episodes held out from the model")
+MODEL_INIT = _register("model_init", (5, 1, "member"), "init of one dynamics-ensemble member")
+MODEL_BOOT = _register("model_boot", (5, 2), "the members' bootstrap resamples of episodes")
+MODEL_ORDER = _register("model_order", (5, 3), "minibatch order of model training")
+SEARCH_STARTS = _register("search_starts", (5, 4), "start states of the model rollouts")
+SEARCH_NOISE = _register("search_noise", (5, 5), "action noise of the model rollouts")
+SEARCH_GA = _register("search_ga", (5, 6), "every draw of the GA over policies")
+
 # evaluation (SPEC "Evaluation")
 EVAL_ACTIONS = _register("eval_actions", (4, "deterministic"), "action noise of evaluation")
 

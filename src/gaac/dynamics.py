@@ -1,0 +1,246 @@
+"""A learned dynamics and reward model of the environment, fitted on D_o (issue: a model in
+which stage 2 judges whole policies; beyond the paper).
+
+An ensemble of ``E`` MLPs (one :class:`BatchedMLP`) maps a standardised ``(s, a)`` to the
+standardised state change ``s' - s``, the reward of a step that does not end the episode, and
+the logit of ``terminated``.  Each member trains on its own bootstrap resample of the training
+episodes; whole episodes are held out for early stopping (each member keeps its best epoch).
+A terminating step's reward is the live reward plus one learned constant, ``bonus`` (MountainCar:
+the goal's +100), so the model's return is ``sum_t alive_t (r_t + p_t bonus)`` with
+``alive_{t+1} = alive_t (1 - p_t)``: a smooth, deterministic expectation over termination.
+Predicted states are kept inside the observation box where the environment bounds it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from gaac import streams
+from gaac.config import ModelConfig
+from gaac.dataset import Transitions
+from gaac.errors import NumericalError
+from gaac.nets import BatchedMLP, member_generators
+
+
+class DynamicsModel(nn.Module):
+    """``step(s [E, B, S], a [E, B, A]) -> (s', r, p_terminated)``, member e on row block e."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], members: int) -> None:
+        super().__init__()
+        self.obs_dim, self.act_dim, self.members = obs_dim, act_dim, members
+        self.net = BatchedMLP(members, [obs_dim + act_dim, *hidden, obs_dim + 2])
+        for name, size in (("x", obs_dim + act_dim), ("d", obs_dim), ("r", 1)):
+            self.register_buffer(f"{name}_mean", torch.zeros(size))
+            self.register_buffer(f"{name}_std", torch.ones(size))
+        self.register_buffer("bonus", torch.zeros(1))
+        self.register_buffer("obs_low", torch.full((obs_dim,), -torch.inf))
+        self.register_buffer("obs_high", torch.full((obs_dim,), torch.inf))
+
+    def raw(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """Standardised network output [E, B, S + 2]: (ds, r_live, termination logit)."""
+        return self.net((torch.cat([s, a], -1) - self.x_mean) / self.x_std)
+
+    def step(
+        self, s: torch.Tensor, a: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        out = self.raw(s, a)
+        S = self.obs_dim
+        nxt = s + out[..., :S] * self.d_std + self.d_mean
+        nxt = torch.maximum(torch.minimum(nxt, self.obs_high), self.obs_low)
+        p = torch.sigmoid(out[..., S + 1])
+        r = out[..., S] * self.r_std[0] + self.r_mean[0] + p * self.bonus[0]
+        return nxt, r, p
+
+
+@dataclass(frozen=True)
+class DynamicsResult:
+    model: DynamicsModel
+    epochs: np.ndarray
+    """[E] the epoch each member was kept at (early stopping)."""
+    val_curve: np.ndarray
+    """[epochs run, E] held-out loss per epoch and member (standardised units)."""
+    one_step_error: dict[str, list[float]]
+    """Held-out one-step RMSE of the ensemble mean per state dimension, in units of the state
+    change's std ('state'), of the reward's std ('reward'), and the termination error rate."""
+    horizon_error: dict[str, float]
+    """Held-out open-loop error: RMSE (in units of the state's std) after H steps replaying the
+    logged actions from each held-out episode's first state, H in 10, 50, 100."""
+    holdout_episodes: int
+
+
+def _split_episodes(data: Transitions, share: float, seed: int) -> np.ndarray:
+    """[n] True for rows of held-out episodes (at least one episode each side)."""
+    keys = data.episode_keys()
+    groups = np.unique(keys)
+    rng = streams.MODEL_SPLIT.numpy(seed)
+    k = min(max(1, int(round(share * len(groups)))), len(groups) - 1)
+    held = rng.choice(groups, size=k, replace=False)
+    return np.isin(keys, held)
+
+
+def fit_dynamics(
+    data: Transitions,
+    cfg: ModelConfig,
+    seed: int,
+    obs_box: tuple[np.ndarray, np.ndarray],
+    act_box: tuple[np.ndarray, np.ndarray],
+    device: str = "cpu",
+    on_epoch=None,
+) -> DynamicsResult:
+    """Fit the ensemble on ``data`` (D_o): bootstrap per member, early stopping on held-out
+    episodes, then the reported one-step and H-step errors on those episodes."""
+    if len(np.unique(data.episode_keys())) < 2:
+        raise NumericalError("the dynamics model needs at least two episodes of D_o")
+    dev = torch.device(device)
+    S, A = data.obs.shape[1], data.action.shape[1]
+    E = cfg.members
+    act = np.clip(data.action, act_box[0], act_box[1])
+    x = np.concatenate([data.obs, act], 1).astype(np.float32)
+    d = (data.next_obs - data.obs).astype(np.float32)
+    r = data.reward.astype(np.float32)
+    term = data.terminated.astype(np.float32)
+    held = _split_episodes(data, cfg.holdout, seed)
+    train = ~held
+    live = train & ~data.terminated  # the live reward is fitted where no episode ends
+
+    def stats(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        std = v.std(0)
+        return v.mean(0), np.where(std < 1e-8, 1.0, std)
+
+    model = DynamicsModel(S, A, tuple(cfg.hidden), E)
+    gens = member_generators([streams.MODEL_INIT.seed(seed, member=e) for e in range(E)])
+    model.net = BatchedMLP(E, [S + A, *cfg.hidden, S + 2], gens)
+    xm, xs = stats(x[train])
+    dm, ds = stats(d[train])
+    rm, rs = stats(r[live] if live.any() else r[train])
+    for name, value in (("x", (xm, xs)), ("d", (dm, ds)), ("r", (rm, rs))):
+        getattr(model, f"{name}_mean").copy_(torch.as_tensor(np.atleast_1d(value[0])))
+        getattr(model, f"{name}_std").copy_(torch.as_tensor(np.atleast_1d(value[1])))
+    lo, hi = obs_box
+    model.obs_low.copy_(
+        torch.as_tensor(np.where(np.isfinite(lo), lo, -np.inf), dtype=torch.float32)
+    )
+    model.obs_high.copy_(
+        torch.as_tensor(np.where(np.isfinite(hi), hi, np.inf), dtype=torch.float32)
+    )
+    model = model.to(dev)
+
+    # bootstrap: member e weights each training row by how often its episode was drawn
+    keys = data.episode_keys()
+    groups = np.unique(keys[train])
+    boot = streams.MODEL_BOOT.numpy(seed)
+    weight = np.zeros((E, len(data)), np.float32)
+    for e in range(E):
+        counts = np.bincount(boot.integers(0, len(groups), len(groups)), minlength=len(groups))
+        per_group = dict(zip(groups.tolist(), counts.tolist(), strict=True))
+        weight[e] = np.array([per_group.get(int(k), 0) for k in keys], np.float32) * train
+
+    t = lambda v: torch.as_tensor(v, device=dev)  # noqa: E731
+    X, D, R, T = t(x), t((d - dm) / ds), t((r - rm) / rs), t(term)
+    Wt, L = t(weight), t(live.astype(np.float32))
+    H = t(held.astype(np.float32))
+    opt = torch.optim.Adam(model.net.parameters(), lr=cfg.lr)
+    order_gen = streams.MODEL_ORDER.torch(seed)
+    rows = torch.as_tensor(np.nonzero(train)[0])
+
+    def losses(idx: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        out = model.raw(X[idx].expand(E, -1, -1)[..., :S], X[idx].expand(E, -1, -1)[..., S:])
+        err = ((out[..., :S] - D[idx]) ** 2).mean(-1)
+        err = err + ((out[..., S] - R[idx]) ** 2) * L[idx]
+        err = err + F.binary_cross_entropy_with_logits(
+            out[..., S + 1], T[idx].expand(E, -1), reduction="none"
+        )
+        return (err * w).sum(1) / w.sum(1).clamp_min(1.0)  # [E]
+
+    best = np.full(E, np.inf)
+    best_epoch = np.zeros(E, np.int64)
+    snapshot = {n: p.detach().clone() for n, p in model.net.named_parameters()}
+    curve, stale = [], np.zeros(E, np.int64)
+    held_idx = torch.as_tensor(np.nonzero(held)[0])
+    for epoch in range(cfg.max_epochs):
+        order = rows[torch.randperm(len(rows), generator=order_gen)]
+        for start in range(0, len(order), cfg.batch_size):
+            idx = order[start : start + cfg.batch_size].to(dev)
+            loss = losses(idx, Wt[:, idx]).sum()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        with torch.no_grad():
+            val = losses(held_idx.to(dev), H[held_idx].expand(E, -1)).cpu().numpy()
+        if not np.isfinite(val).all():
+            raise NumericalError(
+                f"the dynamics model diverged (non-finite held-out loss at epoch {epoch + 1}); "
+                "lower --model.lr"
+            )
+        curve.append(val)
+        improved = val < best
+        best = np.where(improved, val, best)
+        best_epoch = np.where(improved, epoch + 1, best_epoch)
+        stale = np.where(improved, 0, stale + 1)
+        with torch.no_grad():
+            for n, p in model.net.named_parameters():
+                keep = torch.as_tensor(improved, device=p.device)
+                snapshot[n] = torch.where(keep.view(-1, *[1] * (p.dim() - 1)), p, snapshot[n])
+        if on_epoch is not None:
+            on_epoch(epoch + 1)
+        if (stale >= cfg.patience).all():
+            break
+    with torch.no_grad():
+        for n, p in model.net.named_parameters():
+            p.copy_(snapshot[n])
+        # the goal's (or a failure's) reward beyond the live reward, from the training rows
+        ends = np.nonzero(train & data.terminated)[0]
+        if len(ends):
+            idx = torch.as_tensor(ends, device=dev)
+            out = model.raw(X[idx].expand(E, -1, -1)[..., :S], X[idx].expand(E, -1, -1)[..., S:])
+            r_live = (out[..., S] * model.r_std[0] + model.r_mean[0]).mean(0)
+            model.bonus.fill_(float((torch.as_tensor(r[ends], device=dev) - r_live).mean()))
+    model = model.eval()
+    one, horizon = _errors(model, data, held, dm, ds, rs, dev)
+    return DynamicsResult(model, best_epoch, np.asarray(curve), one, horizon, _count(data, held))
+
+
+def _count(data: Transitions, held: np.ndarray) -> int:
+    return len(np.unique(data.episode_keys()[held]))
+
+
+@torch.no_grad()
+def _errors(model, data, held, dm, ds, rs, dev):
+    """Held-out one-step errors of the ensemble mean and open-loop H-step errors."""
+    S = data.obs.shape[1]
+    E = model.members
+    s = torch.as_tensor(data.obs[held], device=dev)
+    a = torch.as_tensor(data.action[held], device=dev)
+    nxt, r, p = model.step(s.expand(E, -1, -1), a.expand(E, -1, -1))
+    d_err = ((nxt.mean(0) - s).cpu().numpy() - (data.next_obs - data.obs)[held]) / ds
+    live = ~data.terminated[held]
+    r_live = r.mean(0).cpu().numpy() - p.mean(0).cpu().numpy() * float(model.bonus[0])
+    r_err = (r_live - data.reward[held])[live] / rs if live.any() else np.zeros(1)
+    term_err = float(((p.mean(0).cpu().numpy() > 0.5) != data.terminated[held]).mean())
+    one = {
+        "state": np.sqrt((d_err**2).mean(0)).tolist(),
+        "reward": [float(np.sqrt(np.mean(r_err**2)))],
+        "termination": [term_err],
+    }
+    state_std = data.obs.std(0)
+    state_std = np.where(state_std < 1e-8, 1.0, state_std)
+    horizon = {}
+    for H in (10, 50, 100):
+        errs = []
+        for key in np.unique(data.episode_keys()[held]):
+            rows = np.nonzero(held & (data.episode_keys() == key))[0]
+            if len(rows) <= H:
+                continue
+            x = torch.as_tensor(data.obs[rows[0]], device=dev).expand(E, 1, S)
+            for t in range(H):
+                act = torch.as_tensor(data.action[rows[t]], device=dev).expand(E, 1, -1)
+                x, _, _ = model.step(x, act)
+            errs.append((x.mean(0)[0].cpu().numpy() - data.obs[rows[H]]) / state_std)
+        horizon[f"H{H}"] = float(np.sqrt(np.mean(np.square(errs)))) if errs else float("nan")
+    _ = S, dm
+    return one, horizon

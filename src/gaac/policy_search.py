@@ -1,0 +1,284 @@
+"""Stage 2 at the level of what is deployed: the GA over whole policies, judged in the model.
+
+Candidates are weight vectors of the stage-3 network (all of them, or only the output layer's
+mean part), starting from the policy trained on W_1.  A candidate's fitness is its
+pessimistic model return: each of the E members of the dynamics ensemble rolls the candidate
+out from the same K start states under the same action noise (common random numbers, so the
+fitness is deterministic, as the GA assumes), and ``mean - kappa * std`` over the members'
+mean returns is the score.  The paper's operators (:func:`gaac.ga.evolve`: softmax selection,
+derangement pairing, crossover, mutation inside the box B = w0 +- radius, best-ever, accept
+only if better) run on the weight vectors, vectorised over the population.
+
+The best candidate of a GA run is kept only if it also beats the current policy on held-out
+start states under other noise (:func:`accept`); a rejected run leaves the policy as it was,
+so the search can never return a policy the model judges worse than where it started.  The
+kept policy relabels D_1's states with its theta: that is W_2, the optimised dataset.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from gaac import streams
+from gaac.config import ModelConfig
+from gaac.dataset import Transitions
+from gaac.dynamics import DynamicsModel
+from gaac.ga import evolve
+from gaac.nets import GaussianPolicy
+
+
+def flat_weights(policy: GaussianPolicy) -> torch.Tensor:
+    """[D] every weight and bias of the policy network, in parameter order."""
+    return torch.cat([p.detach().reshape(-1) for p in policy.net.parameters()])
+
+
+def gene_index(policy: GaussianPolicy, genes: str) -> torch.Tensor:
+    """Positions in :func:`flat_weights` the GA may change: all, or the last layer's mean part."""
+    sizes = [p.numel() for p in policy.net.parameters()]
+    total = sum(sizes)
+    if genes == "all":
+        return torch.arange(total)
+    A = policy.act_dim
+    w, b = policy.net.weights[-1], policy.net.biases[-1]  # [1, H, 2A], [1, 1, 2A]
+    w_start = sum(sizes[: len(policy.net.weights) - 1])  # weights come first, then biases
+    w_idx = w_start + torch.arange(w.numel()).reshape(w.shape)[..., :A].reshape(-1)
+    b_start = total - b.numel()
+    b_idx = b_start + torch.arange(b.numel()).reshape(b.shape)[..., :A].reshape(-1)
+    return torch.cat([w_idx, b_idx])
+
+
+def batched_mu(policy: GaussianPolicy, flat: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
+    """mu of P policies at once: weights ``flat`` [P, D], raw states [P, B, S] -> [P, B, A]."""
+    x = (states - policy.scaler_mean) / policy.scaler_std
+    P, offset = flat.shape[0], 0
+    shapes = [p.shape[1:] for p in policy.net.weights] + [p.shape[1:] for p in policy.net.biases]
+    parts = []
+    for shape in shapes:
+        n = int(np.prod(shape))
+        parts.append(flat[:, offset : offset + n].reshape(P, *shape))
+        offset += n
+    layers = len(policy.net.weights)
+    for i in range(layers):
+        x = torch.baddbmm(parts[layers + i], x, parts[i])
+        if i < layers - 1:
+            x = F.elu(x)
+    return x[..., : policy.act_dim]
+
+
+@torch.no_grad()
+def model_returns(
+    model: DynamicsModel,
+    policy: GaussianPolicy,
+    flat: torch.Tensor,
+    starts: torch.Tensor,
+    noise: torch.Tensor,
+    act_scale: float,
+) -> torch.Tensor:
+    """[P, E] mean model return over the K start states of each candidate under each member.
+
+    ``starts`` [K, S]; ``noise`` [T, K, A] standard normal (times ``act_scale`` x the action
+    half-range); T is the horizon.  Rollouts stop early once every trajectory has ended.
+    """
+    P, (K, S), E = flat.shape[0], starts.shape, model.members
+    T, A = noise.shape[0], policy.act_dim
+    low, high = policy.act_low, policy.act_high
+    half = (high - low) / 2
+    s = starts.expand(E, P, K, S).reshape(E, P * K, S)
+    alive = torch.ones(E, P * K, device=s.device)
+    ret = torch.zeros(E, P * K, device=s.device)
+    for t in range(T):
+        by_policy = s.reshape(E, P, K, S).permute(1, 0, 2, 3).reshape(P, E * K, S)
+        mu = batched_mu(policy, flat, by_policy).reshape(P, E, K, A).permute(1, 0, 2, 3)
+        a = mu + act_scale * half * noise[t][None, None]
+        a = torch.maximum(torch.minimum(a, high), low).reshape(E, P * K, A)
+        s, r, p = model.step(s, a)
+        ret = ret + alive * r
+        alive = alive * (1.0 - p)
+        if float(alive.max()) < 1e-4:
+            break
+    return ret.reshape(E, P, K).mean(-1).T
+
+
+def pessimistic(returns: torch.Tensor, kappa: float) -> torch.Tensor:
+    """[P, E] -> [P]: mean - kappa * std over the ensemble members."""
+    return returns.mean(-1) - kappa * returns.std(-1, correction=0)
+
+
+def accept(current: float, candidate: float, margin: float) -> bool:
+    """Keep a candidate only if the model says it is better than the current policy by more
+    than ``margin`` on held-out start states (never a worse, never an equal one)."""
+    return bool(np.isfinite(candidate) and candidate > current + margin)
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    policy: GaussianPolicy
+    """The kept policy (the starting one where no candidate was accepted)."""
+    w2: Transitions
+    """D_1 relabelled with the kept policy's theta."""
+    start_validation: float
+    """Pessimistic model return of the starting policy on the validation start states."""
+    final_validation: float
+    kept: list[bool]
+    """Per GA run: whether its best candidate was kept."""
+    history: list[dict[str, float]]
+    """Per GA run and generation: population fitness (training start states)."""
+    iterations: list[dict[str, float]]
+    """Per GA run: training and validation returns of the current and the best candidate."""
+
+
+def start_states(d_o: Transitions, k: int, gen: np.random.Generator) -> np.ndarray:
+    """[k, S] drawn like D_o's first states: uniform per dimension over their observed range."""
+    first = d_o.obs[d_o.step == 0]
+    lo, hi = first.min(0), first.max(0)
+    return (lo + (hi - lo) * gen.random((k, first.shape[1]))).astype(np.float32)
+
+
+def search(
+    policy: GaussianPolicy,
+    model: DynamicsModel,
+    d_o: Transitions,
+    d1: Transitions,
+    scaled_d1: np.ndarray,
+    horizon: int,
+    cfg: ModelConfig,
+    seed: int,
+    on_generation: Callable[[int], None] | None = None,
+) -> SearchResult:
+    """Improve ``policy`` (trained on W_1) by the GA in the model; relabel D_1 with the result."""
+    dev = policy.act_low.device
+    rng = streams.SEARCH_STARTS.numpy(seed)
+    train_s = torch.as_tensor(start_states(d_o, cfg.starts, rng), device=dev)
+    val_s = torch.as_tensor(start_states(d_o, cfg.validation_starts, rng), device=dev)
+    noise_gen = streams.SEARCH_NOISE.torch(seed)
+    A = policy.act_dim
+    train_n = torch.randn(horizon, cfg.starts, A, generator=noise_gen).to(dev)
+    val_n = torch.randn(horizon, cfg.validation_starts, A, generator=noise_gen).to(dev)
+    idx = gene_index(policy, cfg.genes).to(dev)
+    base = flat_weights(policy).to(dev)
+    ga_gen = streams.SEARCH_GA.torch(seed)
+
+    def score(flat: torch.Tensor, starts: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        return pessimistic(
+            model_returns(model, policy, flat, starts, noise, cfg.action_noise), cfg.kappa
+        )
+
+    current = base.clone()
+    cur_val = float(score(current[None], val_s, val_n)[0])
+    start_val, kept, history, iterations = cur_val, [], [], []
+    done = 0
+    for it in range(cfg.iterations):
+
+        def fitness(_states: torch.Tensor, genes: torch.Tensor, cur=current) -> torch.Tensor:
+            flat = cur.expand(genes.shape[0], -1).clone()
+            flat[:, idx] = genes
+            return score(flat, train_s, train_n)
+
+        genes0 = current[idx][None]
+        lo, hi = genes0[0] - cfg.radius, genes0[0] + cfg.radius
+
+        def tick(u: int, _rows: int, offset=done) -> None:
+            if on_generation is not None:
+                on_generation(offset + u)
+
+        res = evolve(torch.zeros(1, 0, device=dev), genes0, fitness, lo, hi, cfg.ga, ga_gen, tick)
+        done += cfg.ga.generations
+        for row in res.history:
+            history.append({"iteration": it + 1, **row})
+        cand = current.clone()
+        cand[idx] = res.theta[0]
+        cand_val = float(score(cand[None], val_s, val_n)[0]) if bool(res.improved[0]) else cur_val
+        keep = bool(res.improved[0]) and accept(cur_val, cand_val, cfg.margin)
+        iterations.append(
+            {
+                "iteration": it + 1,
+                "train_current": float(res.original_fitness[0]),
+                "train_best": float(res.final_fitness[0]),
+                "validation_current": cur_val,
+                "validation_best": cand_val,
+                "kept": keep,
+            }
+        )
+        kept.append(keep)
+        if keep:
+            current, cur_val = cand, cand_val
+    final = _with_weights(policy, current.cpu())
+    with torch.no_grad():
+        theta = final.params_scaled(torch.as_tensor(scaled_d1, device=dev)).cpu().numpy()
+    return SearchResult(final, d1.with_theta(theta), start_val, cur_val, kept, history, iterations)
+
+
+def _with_weights(policy: GaussianPolicy, flat: torch.Tensor) -> GaussianPolicy:
+    out = copy.deepcopy(policy)
+    offset = 0
+    with torch.no_grad():
+        for p in out.net.parameters():
+            n = p.numel()
+            p.copy_(flat[offset : offset + n].reshape(p.shape).to(p.device))
+            offset += n
+    return out.eval()
+
+
+def optimise_in_model(
+    d_o: Transitions,
+    d1: Transitions,
+    spec,
+    scaler,
+    cfg,
+    device: str = "cpu",
+    reporter=None,
+):
+    """Stage 2, route 'policy': W_1 -> policy -> model -> GA over policies -> W_2.
+
+    The starting policy is stage 3 trained on W_1 (what the run deploys without the GA), so
+    the route's gain is paired by construction.  Returns a :class:`gaac.optimise.Stage2Result`
+    whose every D_1 row is relabelled (D' = D_1) and which carries the kept policy, the model
+    and its metrics.
+    """
+    from gaac.distill import distill
+    from gaac.dynamics import fit_dynamics
+    from gaac.optimise import Stage2Result
+    from gaac.progress import Reporter
+
+    reporter = reporter or Reporter(False)
+    mcfg, seed = cfg.model, cfg.seed
+    start = distill(d1, spec, scaler, cfg.distill, seed, device).policy
+    with reporter.stage("stage 2: dynamics model", mcfg.max_epochs, "stage2") as bar:
+        obs_box = (spec.obs_low, spec.obs_high)
+        dyn = fit_dynamics(d_o, mcfg, seed, obs_box, (spec.act_low, spec.act_high), device, bar)
+    gens = mcfg.iterations * mcfg.ga.generations
+    with reporter.stage("stage 2: GA over policies", gens) as bar:
+        res = search(
+            start, dyn.model, d_o, d1, scaler(d1.obs), spec.max_episode_steps, mcfg, seed, bar
+        )
+    n = len(d1)
+    metrics = {
+        "one_step_error": dyn.one_step_error,
+        "horizon_error": dyn.horizon_error,
+        "epochs": dyn.epochs.tolist(),
+        "holdout_episodes": dyn.holdout_episodes,
+        "bonus": float(dyn.model.bonus[0]),
+        "start_validation": res.start_validation,
+        "final_validation": res.final_validation,
+        "iterations": res.iterations,
+    }
+    return Stage2Result(
+        w2=res.w2,
+        selected=np.ones(n, bool),
+        improved=(res.w2.theta != d1.theta).any(1),
+        generations=np.full(n, len(res.history), np.int64),
+        original_fitness=np.full(n, res.start_validation, np.float32),
+        final_fitness=np.full(n, res.final_validation, np.float32),
+        lo=d1.theta.min(0),
+        hi=d1.theta.max(0),
+        history=res.history,
+        policy=res.policy,
+        dynamics=dyn.model,
+        model_metrics=metrics,
+    )

@@ -1,0 +1,162 @@
+"""Stage 2 in a learned model (route 'policy'): batched paths equal plain ones, a policy the
+model judges worse is never kept, and a run killed in the new stage resumes to the same files."""
+
+import copy
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gaac import apply_overrides, make_preset, run
+from gaac.artifacts import sha256
+from gaac.config import ModelConfig
+from gaac.dynamics import DynamicsModel
+from gaac.policy_search import (
+    accept,
+    batched_mu,
+    flat_weights,
+    gene_index,
+    model_returns,
+    pessimistic,
+)
+from gaac.progress import KILL_ENV
+
+TINY_MODEL = {
+    "route": "policy",
+    "max_epochs": 4,
+    "starts": 4,
+    "validation_starts": 4,
+    "iterations": 2,
+    "ga": {"population": 6, "parents": 4, "generations": 2},
+}
+
+
+def tiny(seed=1, **model):
+    return apply_overrides(make_preset("smoke"), {"seed": seed, "model": {**TINY_MODEL, **model}})
+
+
+@pytest.fixture(scope="module")
+def model_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("model") / "run"
+    return run(tiny(), out_dir=out, progress=False), out
+
+
+def test_batched_mu_equals_each_policy_alone(model_run):
+    res, _ = model_run
+    policy = res.policy
+    base = flat_weights(policy)
+    flats = torch.stack([base, base + 0.01 * torch.randn_like(base)])
+    states = torch.randn(2, 7, 2)
+    together = batched_mu(policy, flats, states)
+    for p in range(2):
+        alone = copy.deepcopy(policy)
+        torch.nn.utils.vector_to_parameters(flats[p], alone.net.parameters())
+        torch.testing.assert_close(together[p], alone(states[p])[0])
+
+
+def test_head_genes_are_the_mean_outputs_only(model_run):
+    policy = model_run[0].policy
+    idx = gene_index(policy, "head")
+    H, A = policy.hidden[-1], policy.act_dim
+    assert len(idx) == H * A + A
+    bumped = flat_weights(policy).clone()
+    bumped[idx] += 1.0
+    states = torch.randn(5, 2)
+    mu = batched_mu(policy, bumped[None], states[None])[0]
+    moved = copy.deepcopy(policy)
+    torch.nn.utils.vector_to_parameters(bumped, moved.net.parameters())
+    torch.testing.assert_close(moved(states)[1], policy(states)[1])  # sigma untouched
+    assert not torch.allclose(mu, policy(states)[0])
+
+
+def test_model_rollouts_of_a_population_equal_each_candidate_alone(model_run):
+    res, _ = model_run
+    model, policy = res.stage2.dynamics, res.policy
+    base = flat_weights(policy)
+    flats = torch.stack([base, base + 0.05 * torch.randn_like(base), base])
+    starts, noise = torch.randn(3, 2) * 0.1, torch.randn(30, 3, 1)
+    together = model_returns(model, policy, flats, starts, noise, 0.1)
+    for p in range(3):
+        alone = model_returns(model, policy, flats[p : p + 1], starts, noise, 0.1)
+        torch.testing.assert_close(together[p], alone[0], rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(together[0], together[2])  # common random numbers
+
+
+def test_ensemble_member_equals_a_one_member_model():
+    torch.manual_seed(0)
+    big = DynamicsModel(3, 2, (8,), members=4)
+    one = DynamicsModel(3, 2, (8,), members=1)
+    state = {k: (v[2:3] if k.startswith("net.") else v) for k, v in big.state_dict().items()}
+    one.load_state_dict(state)
+    s, a = torch.randn(4, 5, 3), torch.randn(4, 5, 2)
+    nxt, r, p = big.step(s, a)
+    nxt1, r1, p1 = one.step(s[2:3], a[2:3])
+    torch.testing.assert_close(nxt[2:3], nxt1)
+    torch.testing.assert_close(r[2:3], r1)
+    torch.testing.assert_close(p[2:3], p1)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.floats(-1e6, 1e6, allow_nan=False),
+    st.floats(-1e6, 1e6) | st.just(float("nan")),
+    st.floats(0, 10),
+)
+def test_a_policy_worse_in_the_model_is_never_kept(current, candidate, margin):
+    kept = accept(current, candidate, margin)
+    if np.isnan(candidate) or candidate <= current:
+        assert not kept
+    assert kept == (candidate > current + margin)
+
+
+def test_the_search_never_ends_below_where_it_started(model_run):
+    m = model_run[0].summary()["model"]
+    assert m["final_validation"] >= m["start_validation"]
+    for it in m["iterations"]:
+        if it["kept"]:
+            assert it["validation_best"] > it["validation_current"]
+
+
+def test_stage3_is_the_kept_policy_and_w2_its_labels(model_run):
+    res, _ = model_run
+    kept = res.stage2.policy
+    for a, b in zip(kept.parameters(), res.policy.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert float(np.max(res.stage3.loss)) == 0.0
+    assert res.stage2.selected.all()  # every D_1 state relabelled
+
+
+def test_pessimism_scores_disagreement_low():
+    returns = torch.tensor([[1.0, 1.0, 1.0], [3.0, 0.0, 0.0]])
+    assert pessimistic(returns, 0.0).tolist() == [1.0, 1.0]
+    assert pessimistic(returns, 1.0)[1] < pessimistic(returns, 1.0)[0]
+
+
+def test_model_config_refuses_bad_values():
+    with pytest.raises(ValueError, match="ModelConfig.route='pfm' is invalid; accepted: off, policy"):
+        ModelConfig(route="pfm")
+    with pytest.raises(ValueError, match="holdout"):
+        ModelConfig(holdout=1.0)
+
+
+def test_kill_during_the_model_stage_then_resume_gives_the_same_files(model_run, tmp_path):
+    _, reference = model_run
+    out = tmp_path / "killed"
+    code = (
+        "from gaac import apply_overrides, make_preset, run\n"
+        f"cfg = apply_overrides(make_preset('smoke'), {{'seed': 1, 'model': {TINY_MODEL!r}}})\n"
+        f"run(cfg, out_dir={str(out)!r}, progress=False)\n"
+    )
+    env = {**os.environ, KILL_ENV: "stage2"}
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True)
+    assert proc.returncode == -9
+    assert not (out / "stage2_w2.safetensors").exists()
+    run(None, out_dir=out, progress=False, resume=True)
+    for name in ("search_policy.safetensors", "dynamics.safetensors", "policy.safetensors"):
+        assert sha256(out / name) == sha256(reference / name), name
+    assert (out / "model_metrics.json").read_text() == (reference / "model_metrics.json").read_text()
