@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from gaac.collect import Stage1Result
-from gaac.collectors import TD3_NOISE, collect_sb3, td0_deltas
 from gaac.dataset import Transitions
 from gaac.envs import StateScaler
 from gaac.errors import ConfigError
 from gaac.pipeline import run
 from gaac.presets import make_preset
+from gaac.sb3_collect import TD3_NOISE, collect_sb3, td0_deltas
 
 
 def _cfg(smoke, collector, hp="default"):
@@ -149,9 +149,9 @@ def test_recording_does_not_change_what_the_learner_sees():
     # VecNormalize, 4 envs) the env's own arrays, or training drifts from plain SB3
     import torch
 
-    from gaac.collectors import _Recorder, _Sink
     from gaac.envs import check_env_id
-    from gaac.experiments.baselines import build
+    from gaac.sb3 import build
+    from gaac.sb3_collect import _Recorder, _Sink
 
     spec = check_env_id("Swimmer-v5", 16)
     weights = []

@@ -6,7 +6,7 @@ import pytest
 
 from gaac.cli import main
 from gaac.errors import ConfigError
-from gaac.experiments.zoo import zoo_hyperparams
+from gaac.zoo import zoo_hyperparams
 
 ALGOS = ["gaac", "sac", "td3", "ppo", "trpo"]
 

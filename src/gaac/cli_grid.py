@@ -9,13 +9,14 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated
 
 import tyro
 from rich.console import Console
 
 from gaac.config import GAConfig
 from gaac.errors import ConfigError
+from gaac.experiments.grid import Backend, GridOptions, parse_seeds
 from gaac.presets import make_preset, preset_for_env
 
 DEFAULT_ENV = "MountainCarContinuous-v0"
@@ -37,7 +38,7 @@ class GridArgs:
     """Fresh evaluation episodes per acting mode."""
     workers: int | None = None
     """Parallel worker processes (default: one per core)."""
-    backend: Literal["local", "ray"] = "local"
+    backend: Backend = "local"
     """Where jobs run: local worker processes or a Ray cluster."""
     address: str | None = None
     """Ray cluster address (with --backend ray); default: start a local Ray instance."""
@@ -106,6 +107,16 @@ def _grid_common(args: GridArgs) -> str:
     return preset
 
 
+def _grid(args: GridArgs) -> GridOptions:
+    return GridOptions(
+        out=args.out,
+        workers=args.workers,
+        backend=args.backend,
+        address=args.address,
+        progress=not args.quiet,
+    )
+
+
 def cmd_ablate(argv: Sequence[str], console: Console) -> int:
     from gaac.experiments.ablate import run_ablation
     from gaac.experiments.report import build_report
@@ -123,17 +134,13 @@ def cmd_ablate(argv: Sequence[str], console: Console) -> int:
             f"--curve-episodes={args.curve_episodes} is invalid: accepted 0 (no extension) or more"
         )
     run_ablation(
+        _grid(args),
         args.env,
         preset,
-        parse_seeds(args.seeds),
-        args.out,
-        args.eval_episodes,
-        args.total_episodes,
-        args.workers,
-        args.backend,
-        args.address,
-        not args.quiet,
-        args.curve_episodes or None,
+        seeds=parse_seeds(args.seeds),
+        eval_episodes=args.eval_episodes,
+        total_episodes=args.total_episodes,
+        curve_episodes=args.curve_episodes or None,
     )
     return _print_report(build_report(args.out), console)
 
@@ -155,16 +162,12 @@ def cmd_sweep(argv: Sequence[str], console: Console) -> int:
     if args.repeats is not None and args.repeats < 1:
         raise ConfigError(f"--repeats {args.repeats} is invalid: it must be >= 1")
     run_sweep(
+        _grid(args),
         args.env,
         preset,
-        etas,
-        list(range(args.repeats)) if args.repeats else parse_seeds(args.seeds),
-        args.out,
-        args.eval_episodes,
-        args.workers,
-        args.backend,
-        args.address,
-        not args.quiet,
+        etas=etas,
+        seeds=list(range(args.repeats)) if args.repeats else parse_seeds(args.seeds),
+        eval_episodes=args.eval_episodes,
     )
     return _print_report(build_report(args.out), console)
 
@@ -185,23 +188,6 @@ def cmd_report(argv: Sequence[str], console: Console) -> int:
     return 0
 
 
-def parse_seeds(text: str) -> list[int]:
-    """'0-4' -> [0, 1, 2, 3, 4]; '0,2' -> [0, 2]."""
-    try:
-        if "-" in text:
-            a, b = text.split("-")
-            seeds = list(range(int(a), int(b) + 1))
-        else:
-            seeds = [int(s) for s in text.split(",") if s.strip()]
-    except ValueError as exc:
-        raise ConfigError(
-            f"--seeds {text!r} is invalid: use a range '0-4' or a list '0,2,5'"
-        ) from exc
-    if not seeds or min(seeds) < 0:
-        raise ConfigError(f"--seeds {text!r} is invalid: give at least one seed >= 0")
-    return seeds
-
-
 def cmd_benchmark(argv: Sequence[str], console: Console) -> int:
     from gaac.artifacts import write_json, write_text
     from gaac.experiments.compare import comparison_table, learning_curves_figure, run_benchmark
@@ -211,25 +197,21 @@ def cmd_benchmark(argv: Sequence[str], console: Console) -> int:
     )
     preset = _grid_common(args)
     split = lambda text: [x.strip() for x in text.split(",") if x.strip()]  # noqa: E731
+    grid = _grid(args)
     results = run_benchmark(
+        grid,
         args.env,
         preset,
-        split(args.algos),
-        parse_seeds(args.seeds),
-        split(args.protocol),
-        split(args.hp),
-        args.out,
-        args.eval_episodes,
-        args.total_episodes,
-        args.workers,
-        args.backend,
-        args.address,
-        progress=not args.quiet,
+        algos=split(args.algos),
+        seeds=parse_seeds(args.seeds),
+        protocols=split(args.protocol),
+        hps=split(args.hp),
+        eval_episodes=args.eval_episodes,
+        total_episodes=args.total_episodes,
     )
     command = "gaac benchmark " + " ".join(argv)
     if split(args.collectors):
-        from gaac.experiments.collectors import collector_jobs, collector_table
-        from gaac.experiments.grid import run_grid
+        from gaac.experiments.collector_study import collector_jobs, collector_table
 
         jobs = collector_jobs(
             args.env,
@@ -239,7 +221,7 @@ def cmd_benchmark(argv: Sequence[str], console: Console) -> int:
             parse_seeds(args.seeds),
             args.eval_episodes,
         )
-        done = run_grid(jobs, args.out, args.workers, args.backend, args.address, not args.quiet)
+        done = grid.run(jobs)
         write_text(args.out / "collectors.md", collector_table(done, command) + "\n")
         console.print(f"collectors: {args.out / 'collectors.md'}")
     table = comparison_table(results, command)

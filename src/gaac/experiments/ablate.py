@@ -22,19 +22,19 @@ from typing import Any
 
 import numpy as np
 
-from gaac.experiments.compare import gaac_config, online_summary, run_or_resume
-from gaac.experiments.grid import Job, run_grid
+from gaac.collect import collect
+from gaac.envs import check_env_id, fit_scaler
+from gaac.evaluate import evaluate
+from gaac.experiments.grid import GridOptions, Job
+from gaac.experiments.jobs import VARIANTS, gaac_config, online_summary, run_or_resume
 from gaac.experiments.stats import bootstrap_ci, iqm
 
-VARIANTS = ("AC", "AC+GA", "AC+BEO", "GAAC")
 RECORD = 5
 """Evaluation episodes whose trajectories are kept for the figures."""
 
 
 def _trajectories(res) -> dict[str, Any]:
     """States (and MuJoCo x-y positions) of a few stochastic evaluation episodes."""
-    from gaac.evaluate import evaluate
-
     ev = evaluate(res.policy, res.spec, RECORD, res.config.seed, deterministic=False, record=True)
     out: dict[str, Any] = {"states": [t.tolist() for t in ev.trajectories]}
     if ev.positions is not None:
@@ -91,9 +91,6 @@ def ac_job(
     """Grid job: the conventional AC, one continuous run of ``max(total_episodes,
     curve_episodes)`` episodes; episodes E+1 .. ``total_episodes`` are its evaluation (paper
     Sec. V), all of them its learning curve (paper Fig. 5)."""
-    from gaac.collect import collect
-    from gaac.envs import check_env_id, fit_scaler
-
     cfg = gaac_config(preset, env_id, seed)
     budget = cfg.collect.episodes
     spec = check_env_id(env_id, cfg.collect.max_episode_steps)
@@ -178,23 +175,21 @@ def ablation_jobs(
 
 
 def run_ablation(
+    grid: GridOptions,
     env_id: str,
     preset: str,
+    *,
     seeds: Sequence[int],
-    out: Path,
     eval_episodes: int = 80,
     total_episodes: int = 100,
-    workers: int | None = None,
-    backend: str = "local",
-    address: str | None = None,
-    progress: bool = True,
     curve_episodes: int | None = 200,
-):
+) -> dict[str, dict[str, Any]]:
+    """GAAC, AC+GA and AC, then AC+BEO (it adopts the GAAC job's stage 1)."""
     phase1, phase2 = ablation_jobs(
-        env_id, preset, seeds, eval_episodes, total_episodes, out, curve_episodes
+        env_id, preset, seeds, eval_episodes, total_episodes, grid.out, curve_episodes
     )
-    results = run_grid(phase1, out, workers, backend, address, progress)
-    results.update(run_grid(phase2, out, workers, backend, address, progress))
+    results = grid.run(phase1)
+    results.update(grid.run(phase2))
     return results
 
 
@@ -235,20 +230,18 @@ def sweep_jobs(
 
 
 def run_sweep(
+    grid: GridOptions,
     env_id: str,
     preset: str,
+    *,
     etas: Sequence[float],
     seeds: Sequence[int],
-    out: Path,
     eval_episodes: int = 80,
-    workers: int | None = None,
-    backend: str = "local",
-    address: str | None = None,
-    progress: bool = True,
-):
-    phase1, phase2 = sweep_jobs(env_id, preset, etas, seeds, eval_episodes, out)
-    results = run_grid(phase1, out, workers, backend, address, progress)
-    results.update(run_grid(phase2, out, workers, backend, address, progress))
+) -> dict[str, dict[str, Any]]:
+    """One stage-1 run per seed, then stages 2-3 on its data per eta."""
+    phase1, phase2 = sweep_jobs(env_id, preset, etas, seeds, eval_episodes, grid.out)
+    results = grid.run(phase1)
+    results.update(grid.run(phase2))
     return results
 
 

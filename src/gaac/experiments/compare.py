@@ -15,45 +15,27 @@ Each (algorithm, hyper-parameter set, env, seed, protocol) is one grid job, cach
 from __future__ import annotations
 
 import dataclasses
+import typing
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
+import torch
 
-from gaac.config import apply_overrides
+from gaac.envs import check_env_id
 from gaac.errors import ConfigError
-from gaac.experiments.grid import RESULT, Job, run_grid
+from gaac.evaluate import evaluate
+from gaac.experiments.baselines import train
+from gaac.experiments.figures import STYLES, _plt, _save
+from gaac.experiments.grid import RESULT, GridOptions, Job
+from gaac.experiments.jobs import gaac_config, has_stage1, online_summary, run_or_resume
 from gaac.experiments.stats import bootstrap_ci, iqm, prob_improvement
 from gaac.presets import make_preset
+from gaac.sb3 import ALGOS, HP_SETS, ON_POLICY, SB3Actor
 
-PROTOCOLS = ("budget", "paper")
-
-
-def run_or_resume(cfg, run_dir: Path, stage1_from: Path | None = None):
-    """The pipeline in ``run_dir``: resumed if a run was started there, else a new run
-    (on the stage-1 artifacts of ``stage1_from`` where given)."""
-    from gaac.pipeline import run
-
-    run_dir = Path(run_dir)
-    if (run_dir / "manifest.json").exists():
-        return run(None, out_dir=run_dir, progress=False, resume=True)
-    return run(cfg, out_dir=run_dir, progress=False, stage1_from=stage1_from)
-
-
-def _has_stage1(run_dir: Path) -> bool:
-    from gaac.artifacts import read_manifest
-    from gaac.errors import ArtifactError
-
-    try:
-        return "stage1" in read_manifest(run_dir).get("stages_done", [])
-    except ArtifactError:
-        return False
-
-
-def gaac_config(preset: str, env_id: str, seed: int, overrides: dict[str, Any] | None = None):
-    cfg = make_preset(preset, env_id)
-    return apply_overrides(cfg, {**(overrides or {}), "seed": seed})
+Protocol = Literal["budget", "paper"]
+PROTOCOLS: tuple[str, ...] = typing.get_args(Protocol)
 
 
 def gaac_job(
@@ -85,7 +67,7 @@ def gaac_job(
     # costly part, and seeded the same) is adopted from the budget job's run where it exists
     job_dir = Path(job_dir)  # ROOT/ENV/PROTOCOL/gaac-PRESET/seedN
     budget_run = job_dir.parents[2] / "budget" / job_dir.parent.name / job_dir.name / "run"
-    adopt = protocol == "paper" and _has_stage1(budget_run)
+    adopt = protocol == "paper" and has_stage1(budget_run)
     res = run_or_resume(cfg, job_dir / "run", budget_run if adopt else None)
     train_s = sum(res.timings.get(k, 0.0) for k in ("scaler", "stage1", "stage2", "stage3"))
     out = {
@@ -126,12 +108,6 @@ def baseline_job(
     max_episode_steps: int | None = None,
 ) -> dict[str, Any]:
     """Grid job: one SB3 baseline under one protocol (GAAC's time limit, if its preset sets one)."""
-    import torch
-
-    from gaac.envs import check_env_id
-    from gaac.evaluate import evaluate
-    from gaac.experiments.baselines import SB3Actor, train
-
     spec = check_env_id(env_id, max_episode_steps)
     out: dict[str, Any] = {
         "algo": algo,
@@ -186,22 +162,6 @@ def _sibling(job_dir: Path, protocol: str) -> Path:
     return job_dir.parents[1].parent / protocol / job_dir.parent.name / job_dir.name
 
 
-def online_summary(returns: np.ndarray, failures: int | None) -> dict[str, Any]:
-    """The evaluation summary (as :meth:`EvalResult.summary`) of online episode returns."""
-    returns = np.asarray(returns, float)
-    if len(returns) == 0:
-        nan = float("nan")
-        return {"episodes": 0, "mean": nan, "std": nan, "min": nan, "max": nan, "failures": None}
-    return {
-        "episodes": int(len(returns)),
-        "mean": float(returns.mean()),
-        "std": float(returns.std()),
-        "min": float(returns.min()),
-        "max": float(returns.max()),
-        "failures": failures,
-    }
-
-
 def benchmark_jobs(
     env_id: str,
     preset: str,
@@ -213,8 +173,6 @@ def benchmark_jobs(
     total_episodes: int,
 ) -> tuple[list[Job], Any]:
     """Phase-1 GAAC jobs, and a function making the phase-2 baseline jobs from their results."""
-    from gaac.experiments.baselines import ALGOS, HP_SETS, ON_POLICY
-
     bad = [a for a in algos if a != "gaac" and a not in ALGOS]
     if bad:
         raise ConfigError(f"unknown algorithms {bad}; accepted: gaac, {', '.join(ALGOS)}")
@@ -275,25 +233,23 @@ def benchmark_jobs(
 
 
 def run_benchmark(
+    grid: GridOptions,
     env_id: str,
     preset: str,
+    *,
     algos: Sequence[str],
     seeds: Sequence[int],
     protocols: Sequence[str],
     hps: Sequence[str],
-    out: Path,
     eval_episodes: int = 100,
     total_episodes: int = 100,
-    workers: int | None = None,
-    backend: str = "local",
-    address: str | None = None,
-    progress: bool = True,
 ) -> dict[str, dict[str, Any]]:
+    """The GAAC jobs, then the baselines' (they train on GAAC's env steps per seed)."""
     gaac_jobs, make_baselines = benchmark_jobs(
         env_id, preset, algos, seeds, protocols, hps, eval_episodes, total_episodes
     )
-    results = run_grid(gaac_jobs, out, workers, backend, address, progress)
-    results.update(run_grid(make_baselines(results), out, workers, backend, address, progress))
+    results = grid.run(gaac_jobs)
+    results.update(grid.run(make_baselines(results)))
     return results
 
 
@@ -378,8 +334,6 @@ def comparison_table(results: dict[str, dict[str, Any]], command: str) -> str:
 
 def learning_curves_figure(results: dict[str, dict[str, Any]], out_base: Path) -> list[Path]:
     """Fig. 7-style learning curves (paper protocol): mean line, shaded min-max over seeds."""
-    from gaac.experiments.figures import STYLES, _plt, _save
-
     plt = _plt()
     groups = group_results(results)
     paths = []

@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from gaac.experiments.jobs import VARIANTS
+
 # (line style, marker): 12 distinct pairs, so up to 12 series stay apart in black and white
 STYLES = [
     *[("-", "o"), ("--", "s"), ("-.", "^"), (":", "d"), ((0, (5, 1)), "v"), ((0, (1, 1)), "x")],
@@ -42,8 +44,6 @@ def _save(fig, base: Path) -> list[Path]:
 
 
 def _by_variant(results: dict[str, dict[str, Any]], env_id: str) -> dict[str, list[dict]]:
-    from gaac.experiments.ablate import VARIANTS
-
     out: dict[str, list[dict]] = {}
     for r in results.values():
         if r.get("kind") == "ablate" and r["env_id"] == env_id:

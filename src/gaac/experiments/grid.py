@@ -6,6 +6,9 @@ Each job runs in ``ROOT/KEY/`` and its result (a JSON-ready dict) is written ato
 interrupted and started again skips every job whose result exists.  Jobs run in worker
 processes (default: one per core, one torch thread each) or on a Ray cluster
 (``backend="ray"``, the optional extra ``gaac[ray]``).
+
+Also here, for every grid command and benchmark script: :class:`GridOptions` (where and how a
+grid runs) and :func:`parse_seeds` (the one grammar of a seed list).
 """
 
 from __future__ import annotations
@@ -14,19 +17,68 @@ import contextlib
 import importlib
 import json
 import os
+import re
 import traceback
+import typing
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from gaac.artifacts import write_json
 from gaac.errors import ConfigError, GaacError
+from gaac.progress import Reporter
 
 RESULT = "result.json"
-BACKENDS = ("local", "ray")
+Backend = Literal["local", "ray"]
+BACKENDS: tuple[str, ...] = typing.get_args(Backend)
+
+MOVED: dict[str, str] = {
+    "gaac.experiments.collectors:collector_job": "gaac.experiments.collector_study:collector_job",
+    "benchmarks.improve:variant_job": "gaac.experiments.improve:variant_job",
+}
+"""Job functions that moved: their former ``module:function`` name -> the current one.
+
+A result's identity names the function that made it, and results are hours of compute
+(``benchmarks/runs/**/result.json`` are committed), so a function that moves to another module
+must not make them stale: identities are compared under the current names (:func:`current_fn`),
+and old identities keep their old name on disk.  Add a line here whenever a job function moves;
+never remove one while results that name it may exist."""
+
+
+def current_fn(fn: str) -> str:
+    """The current name of the job function once called ``fn`` (``fn`` itself if it never moved)."""
+    return MOVED.get(fn, fn)
+
+
+SEED_GRAMMAR = (
+    "comma-separated items, each a seed N or a range A-B (A <= B), every seed >= 0 and each "
+    "at most once, e.g. '0-4', '0,2,5', '0-4,10'"
+)
+_SEED_ITEM = re.compile(r"([0-9]+)(?:-([0-9]+))?")
+
+
+def parse_seeds(text: str, flag: str = "--seeds") -> list[int]:
+    """The seeds of ``text`` in the order written: '0-4' -> [0, 1, 2, 3, 4]; '0,2' -> [0, 2];
+    '0-2,10' -> [0, 1, 2, 10].  Bad text (or a negative seed) is refused with a
+    :class:`ConfigError` that names ``flag``, the text and the grammar."""
+    seeds: list[int] = []
+    for item in text.split(","):
+        m = _SEED_ITEM.fullmatch(item.strip())
+        if m is None:
+            why = "a negative seed" if item.strip().startswith("-") else f"item {item.strip()!r}"
+            raise ConfigError(f"{flag} {text!r} is invalid ({why}): give {SEED_GRAMMAR}")
+        a, b = int(m[1]), int(m[2] if m[2] is not None else m[1])
+        if b < a:
+            raise ConfigError(
+                f"{flag} {text!r} is invalid (range {item.strip()!r}): give {SEED_GRAMMAR}"
+            )
+        seeds += range(a, b + 1)
+    if len(set(seeds)) != len(seeds):
+        raise ConfigError(f"{flag} {text!r} is invalid (a seed repeats): give {SEED_GRAMMAR}")
+    return seeds
 
 
 @dataclass(frozen=True)
@@ -59,6 +111,15 @@ def _identity(job: Job) -> dict[str, Any]:
     return json.loads(json.dumps({"fn": job.fn, "kwargs": job.kwargs}, default=str))
 
 
+def _same_identity(made_by: Any, job: Job) -> bool:
+    """Whether a stored identity is ``job``'s, moved functions compared under their current
+    names (:data:`MOVED`)."""
+    if not isinstance(made_by, dict) or not isinstance(made_by.get("fn"), str):
+        return False
+    mine = _identity(job)
+    return {**made_by, "fn": current_fn(made_by["fn"])} == {**mine, "fn": current_fn(mine["fn"])}
+
+
 def load_result(root: Path, job: Job) -> dict[str, Any] | None:
     """The cached result of ``job``, or None if missing, damaged or made by other arguments."""
     path = result_path(root, job)
@@ -71,7 +132,7 @@ def load_result(root: Path, job: Job) -> dict[str, Any] | None:
     if not isinstance(data, dict):
         return None
     made_by = data.pop("_job", None)
-    if made_by is not None and made_by != _identity(job):
+    if made_by is not None and not _same_identity(made_by, job):
         return None  # same key, other arguments (e.g. another budget): stale
     return data
 
@@ -80,7 +141,7 @@ def execute(job: Job, root: str) -> dict[str, Any]:
     """Run one job in this process and write its result (the worker-side entry point)."""
     job_dir = Path(root) / job.key
     job_dir.mkdir(parents=True, exist_ok=True)
-    module, name = job.fn.split(":")
+    module, name = current_fn(job.fn).split(":")
     fn = getattr(importlib.import_module(module), name)
     result = fn(job_dir=job_dir, **job.kwargs)
     write_json(job_dir / RESULT, {**result, "_job": _identity(job)})
@@ -129,9 +190,50 @@ def threads(n: int):
         torch.set_num_threads(before)
 
 
+@dataclass(frozen=True)
+class GridOptions:
+    """Where and how a grid runs: never part of a job's identity (its results are the same)."""
+
+    out: Path
+    """Folder of the job results (a rerun skips finished jobs)."""
+    workers: int | None = None
+    """Parallel worker processes (default: one per core; on Ray, its CPUs when started here)."""
+    backend: Backend = "local"
+    """Where jobs run: local worker processes or a Ray cluster."""
+    address: str | None = None
+    """Ray cluster address (with backend 'ray'); default: start a local Ray instance."""
+    progress: bool = True
+    """Progress bars."""
+
+    def __post_init__(self) -> None:
+        _check_backend(self.backend)
+
+    def run(
+        self,
+        jobs: Sequence[Job],
+        on_result: Callable[[Job, dict[str, Any]], None] | None = None,
+    ) -> dict[str, dict[str, Any]]:
+        """:func:`run_grid` of ``jobs`` with these options."""
+        return run_grid(
+            jobs,
+            self.out,
+            workers=self.workers,
+            backend=self.backend,
+            address=self.address,
+            progress=self.progress,
+            on_result=on_result,
+        )
+
+
+def _check_backend(backend: str) -> None:
+    if backend not in BACKENDS:
+        raise ConfigError(f"unknown backend {backend!r}; accepted: {', '.join(BACKENDS)}")
+
+
 def run_grid(
     jobs: Sequence[Job],
     root: Path,
+    *,
     workers: int | None = None,
     backend: str = "local",
     address: str | None = None,
@@ -142,8 +244,7 @@ def run_grid(
 
     Raises :class:`GridError` naming the failed jobs after all the others have finished.
     """
-    if backend not in BACKENDS:
-        raise ConfigError(f"unknown backend {backend!r}; accepted: {', '.join(BACKENDS)}")
+    _check_backend(backend)
     keys = [j.key for j in jobs]
     if len(set(keys)) != len(keys):
         raise ConfigError("job keys must be unique")
@@ -158,8 +259,6 @@ def run_grid(
             results[job.key] = done
     errors: dict[str, str] = {}
     by_key = {j.key: j for j in jobs}
-
-    from gaac.progress import Reporter
 
     with Reporter(progress).stage("jobs", len(jobs)) as update:
         update(len(results))

@@ -14,6 +14,9 @@ from typing import Any
 
 from gaac.artifacts import write_text
 from gaac.errors import ArtifactError
+from gaac.experiments.ablate import ablation_table, episode_mix_table, sweep_table
+from gaac.experiments.compare import comparison_table, learning_curves_figure
+from gaac.experiments.figures import all_figures
 
 
 def load_results(folder: Path) -> dict[str, dict[str, Any]]:
@@ -37,10 +40,6 @@ def build_report(folder: Path, out: Path | None = None, note: str = "") -> tuple
     """``report.md`` and a self-contained ``report.html`` of every result under ``folder``
     (written to ``out``, default ``folder``); ``note`` is a paragraph under the title, e.g.
     the command that produced the results."""
-    from gaac.experiments.ablate import ablation_table, episode_mix_table, sweep_table
-    from gaac.experiments.compare import comparison_table, learning_curves_figure
-    from gaac.experiments.figures import all_figures
-
     results = load_results(folder)
     out = Path(out or folder)
     fig_dir = out / "figures"

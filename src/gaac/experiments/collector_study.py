@@ -1,6 +1,6 @@
 """Does GAAC's dataset optimisation improve on the algorithm that collected the data? (issue 8)
 
-For a collector X (SB3 PPO or SAC, :mod:`gaac.collectors`) at GAAC's episode budget ``E``,
+For a collector X (an SB3 learner such as PPO or SAC, :mod:`gaac.sb3_collect`) at GAAC's episode budget ``E``,
 one grid job per (env, X, hyper-parameter set, seed) measures, on the same fresh seeded
 evaluation episodes:
 
@@ -16,6 +16,7 @@ so a per-round preset becomes top-k with k = the preset's M.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -24,10 +25,13 @@ import numpy as np
 
 from gaac.errors import ConfigError
 from gaac.experiments.grid import Job
+from gaac.experiments.jobs import gaac_config, run_or_resume
 from gaac.experiments.stats import prob_improvement
 from gaac.presets import make_preset
+from gaac.sb3 import ALGOS
 
-COLLECTOR_ALGOS = ("ppo", "trpo", "sac", "td3")
+COLLECTOR_ALGOS: tuple[str, ...] = ALGOS
+"""The collectors this study compares GAAC with: every SB3 learner ('ac' is GAAC's own)."""
 
 
 def collector_overrides(preset: str, env_id: str, collector: str, hp: str) -> dict[str, Any]:
@@ -56,10 +60,6 @@ def collector_job(
     eval_episodes: int,
 ) -> dict[str, Any]:
     """Grid job: (a) X's own policy, (b) stage 3 on its best episodes, (c) with the GA."""
-    import dataclasses
-
-    from gaac.experiments.compare import gaac_config, run_or_resume
-
     over = collector_overrides(preset, env_id, collector, hp)
     cfg = gaac_config(preset, env_id, seed, over)
     cfg = dataclasses.replace(
@@ -102,7 +102,7 @@ def collector_jobs(
     return [
         Job(
             f"{env_id}/collectors/{c}-{hp}/seed{s}",
-            "gaac.experiments.collectors:collector_job",
+            "gaac.experiments.collector_study:collector_job",
             {
                 "env_id": env_id,
                 "preset": preset,

@@ -1,4 +1,4 @@
-"""Pluggable stage-1 collectors (issue 8; the paper's Sec. V names SAC/TD3 as next step).
+"""SB3 learners as GAAC's stage 1: pluggable collectors (issue 8; the paper's Sec. V names SAC/TD3).
 
 A collector takes rounds of episodes in and gives a :class:`Stage1Result` out: the dataset
 ``s, theta = [mu, sigma], delta, a, r, s', done`` of every step, and the per-episode record.
@@ -29,7 +29,9 @@ BEO, the PFM, the GA and stage 3 then run unchanged on its data.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import typing
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -40,13 +42,15 @@ import torch
 
 from gaac import streams
 from gaac.collect import Stage1Result, collect
-from gaac.config import CollectConfig
+from gaac.config import CollectConfig, Collector
 from gaac.dataset import Transitions
 from gaac.envs import EnvSpec, StateScaler
 from gaac.errors import ConfigError
 from gaac.nets import SIGMA_MIN, BatchedMLP, member_generators
+from gaac.sb3 import EpisodeLog, SB3Actor, build
 
-COLLECTORS = ("ac", "ppo", "trpo", "sac", "td3")
+COLLECTORS: tuple[str, ...] = typing.get_args(Collector)
+"""Every stage-1 collector: 'ac' (ours) and the SB3 learners."""
 TD3_NOISE = 0.1
 """Default TD3 exploration noise std, as a fraction of the half range (SB3's examples)."""
 
@@ -147,8 +151,6 @@ def collect_sb3(
     on_episode: Callable[[int], None] | None = None,
 ) -> CollectorRun:
     """M rounds of an SB3 learner (``cfg.collector``), N episodes each, one fresh model a round."""
-    from gaac.experiments.baselines import EpisodeLog, SB3Actor, build
-
     algo, M, N, T = cfg.collector, cfg.rounds, cfg.episodes_per_round, spec.max_episode_steps
     parts, returns, lengths, succ, closs = [], [], [], [], []
     steps, done_eps, actor = 0, 0, None
@@ -227,8 +229,6 @@ def _transitions(episodes: list[list[tuple]], round_id: int) -> Transitions:
 
 
 def _with_delta(data: Transitions, delta: np.ndarray) -> Transitions:
-    import dataclasses
-
     return dataclasses.replace(data, delta=delta.astype(np.float32))
 
 

@@ -1,0 +1,158 @@
+"""The stable-baselines3 adapter: what the stage-1 collectors and the baselines both use.
+
+Never re-implemented: :func:`build` makes the library's own classes (stable-baselines3's SAC,
+TD3, PPO and sb3-contrib's TRPO) with either the library defaults (the paper's setting) or the
+RL Baselines3 Zoo's tuned values (:mod:`gaac.zoo`); :class:`SB3Actor` puts a trained model
+behind :class:`gaac.evaluate.Actor`, so it is evaluated on the same seeded episodes as GAAC;
+:class:`EpisodeLog` records (and can stop after) the training episodes.
+
+Users: :mod:`gaac.sb3_collect` (SB3 learners as GAAC's stage 1) and
+:mod:`gaac.experiments.baselines` (the paper's Table II baselines, with their checkpoints).
+This module is part of the core: it never imports :mod:`gaac.experiments`.
+"""
+
+from __future__ import annotations
+
+import typing
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from gaac.config import HpSet, SB3Algo
+from gaac.envs import EnvSpec, make_env
+from gaac.errors import ConfigError
+from gaac.zoo import zoo_hyperparams
+
+ALGOS: tuple[str, ...] = typing.get_args(SB3Algo)
+"""The SB3 learners, in the config's order (sac, td3, ppo, trpo)."""
+HP_SETS: tuple[str, ...] = typing.get_args(HpSet)
+ON_POLICY: tuple[str, ...] = ("ppo", "trpo")
+"""The learners that collect in rollouts of ``n_steps * n_envs`` (the others step by step)."""
+
+
+def algo_class(name: str):
+    if name == "sac":
+        from stable_baselines3 import SAC
+
+        return SAC
+    if name == "td3":
+        from stable_baselines3 import TD3
+
+        return TD3
+    if name == "ppo":
+        from stable_baselines3 import PPO
+
+        return PPO
+    if name == "trpo":
+        from sb3_contrib import TRPO
+
+        return TRPO
+    raise ConfigError(f"unknown baseline {name!r}; accepted: {', '.join(ALGOS)}")
+
+
+def _schedule(value: Any) -> Any:
+    """The zoo's 'lin_X' strings are linear schedules from X to 0."""
+    if isinstance(value, str) and value.startswith("lin_"):
+        start = float(value[4:])
+        return lambda progress: progress * start
+    return value
+
+
+def build(
+    spec: EnvSpec,
+    algo: str,
+    hp: str,
+    seed: int,
+    budget: int,
+    wrap: Callable[[gym.Env], gym.Env] | None = None,
+    td3_noise: float | None = None,
+):
+    """The SB3 model (and its VecNormalize, if the hyper-parameters ask for one).
+
+    ``wrap`` wraps each environment (the stage-1 collectors record steps with it);
+    ``td3_noise`` gives TD3 Gaussian exploration noise of that std (in SB3's [-1, 1] action
+    units) where the hyper-parameters set none.
+    """
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    if hp not in HP_SETS:
+        raise ConfigError(f"unknown hyper-parameter set {hp!r}; accepted: {', '.join(HP_SETS)}")
+    params: dict[str, Any] = dict(zoo_hyperparams(spec.env_id, algo)) if hp == "zoo" else {}
+    n_envs = int(params.pop("n_envs", 1))
+    normalize = params.pop("normalize", False)
+    params.pop("n_timesteps", None)
+    policy = params.pop("policy", "MlpPolicy")
+    noise_type = params.pop("noise_type", None)
+    noise_std = params.pop("noise_std", None)
+    if noise_type is not None:
+        mean, sigma = np.zeros(spec.act_dim), float(noise_std) * np.ones(spec.act_dim)
+        noise_cls = {
+            "normal": NormalActionNoise,
+            "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise,
+        }
+        params["action_noise"] = noise_cls[noise_type](mean, sigma)
+    if algo == "td3" and td3_noise is not None and "action_noise" not in params:
+        params["action_noise"] = NormalActionNoise(
+            np.zeros(spec.act_dim), td3_noise * np.ones(spec.act_dim)
+        )
+    for key in ("learning_rate", "clip_range"):
+        if key in params:
+            params[key] = _schedule(params[key])
+    if algo in ON_POLICY:
+        n_steps = int(params.get("n_steps", 2048))
+        if n_steps * n_envs > budget:  # a budget below one rollout: shrink the rollout
+            n_steps = max(budget // n_envs, 2)
+            params["n_steps"] = n_steps
+            params["batch_size"] = min(int(params.get("batch_size", 64)), n_steps * n_envs)
+
+    def env_fn() -> gym.Env:
+        env = make_env(spec.env_id, spec.max_episode_steps)
+        return wrap(env) if wrap is not None else env
+
+    venv = make_vec_env(env_fn, n_envs=n_envs, seed=seed)
+    if normalize:
+        kw = normalize if isinstance(normalize, dict) else {}
+        venv = VecNormalize(venv, gamma=params.get("gamma", 0.99), **kw)
+    model = algo_class(algo)(policy, venv, seed=seed, verbose=0, device="cpu", **params)
+    return model, (venv if normalize else None)
+
+
+class SB3Actor:
+    """Adapter: an SB3 model as a :class:`gaac.evaluate.Actor` (frozen, batched states)."""
+
+    def __init__(self, model, vecnorm=None) -> None:
+        self.model, self.vecnorm = model, vecnorm
+
+    def act(self, states: torch.Tensor, deterministic: bool, generator=None) -> torch.Tensor:
+        obs = states.cpu().numpy()
+        if self.vecnorm is not None:
+            obs = self.vecnorm.normalize_obs(obs)
+        action, _ = self.model.predict(obs, deterministic=deterministic)
+        return torch.as_tensor(np.asarray(action, np.float32))
+
+
+class EpisodeLog:
+    """SB3 callback: records every finished training episode; can stop after N episodes."""
+
+    def __init__(self, stop_after: int | None = None) -> None:
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        log = self
+
+        class _CB(BaseCallback):
+            def _on_step(self) -> bool:
+                for info in self.locals.get("infos", []):
+                    ep = info.get("episode")
+                    if ep is not None:
+                        log.returns.append(float(ep["r"]))
+                        log.lengths.append(int(ep["l"]))
+                return stop_after is None or len(log.returns) < stop_after
+
+        self.returns: list[float] = []
+        self.lengths: list[int] = []
+        self.callback = _CB()
