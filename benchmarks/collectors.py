@@ -11,21 +11,19 @@ benchmarks/results/collectors.md, so the table fills up over several sittings.
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
-from gaac.cli_grid import parse_seeds
-from gaac.experiments.collectors import collector_jobs, collector_table
-from gaac.experiments.grid import run_grid
+from gaac.experiments.bench import ENVS, base_parser, env_names, parse_args
+from gaac.experiments.collector_study import collector_jobs, collector_table
+from gaac.experiments.grid import GridOptions, parse_seeds
 
 ROOT = Path(__file__).parent
 RUNS = ROOT / "runs" / "collectors"
 RESULTS = ROOT / "results"
-ENVS = {"mcc": ("MountainCarContinuous-v0", "mcc-plus"), "swimmer": ("Swimmer-v5", "swimmer-plus")}
 
 
-def write_table(args) -> int:
+def write_table() -> int:
     """Rewrite the table from every cached job (whatever subset this invocation runs)."""
     results = {
         str(p.parent.relative_to(RUNS)): {
@@ -48,36 +46,30 @@ def write_table(args) -> int:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--envs", default="mcc,swimmer")
+    ap = base_parser(__doc__, envs="mcc,swimmer", seeds="0-4", workers=1)
     ap.add_argument("--collectors", default="ppo,trpo,sac")
     ap.add_argument("--hp", default="zoo")
-    ap.add_argument("--seeds", default="0-4")
-    ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--eval-episodes", type=int, default=100)
     ap.add_argument("--tables-only", action="store_true", help="rewrite the table, run nothing")
-    args = ap.parse_args()
+    args = parse_args(ap)
     if args.tables_only:
-        print(f"{write_table(args)} jobs in the table")
+        print(f"{write_table()} jobs in the table")
         return
+    grid = GridOptions(out=RUNS, workers=args.workers, progress=False)
     # cheapest first: PPO before SAC, MountainCar before Swimmer
     for collector in args.collectors.split(","):
-        for name in args.envs.split(","):
-            env_id, preset = ENVS[name]
+        for name in env_names(args.envs):
             jobs = collector_jobs(
-                env_id,
-                preset,
+                ENVS[name].env_id,
+                ENVS[name].plus,  # the improved preset: its stage 3 on the collector's data
                 [collector],
                 args.hp.split(","),
                 parse_seeds(args.seeds),
                 args.eval_episodes,
             )
-            run_grid(
+            grid.run(
                 jobs,
-                RUNS,
-                args.workers,
-                progress=False,
-                on_result=lambda job, _r: print(job.key, "jobs:", write_table(args), flush=True),
+                on_result=lambda job, _r: print(job.key, "jobs:", write_table(), flush=True),
             )
 
 

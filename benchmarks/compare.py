@@ -12,29 +12,25 @@ exactly where they were.  Each table names the equivalent `gaac benchmark` comma
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 from pathlib import Path
 
 import numpy as np
 
-from gaac.cli_grid import parse_seeds
-from gaac.experiments.baselines import ALGOS
+from gaac.experiments.bench import ENVS, base_parser, env_names, parse_args
 from gaac.experiments.compare import (
     PROTOCOLS,
     comparison_table,
     learning_curves_figure,
     run_benchmark,
 )
+from gaac.experiments.grid import GridOptions, parse_seeds
+from gaac.sb3 import ALGOS
 
 ROOT = Path(__file__).parent
 RUNS = ROOT / "runs" / "compare"
 RESULTS = ROOT / "results"
-ENVS = {
-    "mcc": ("MountainCarContinuous-v0", "mcc-paper"),
-    "swimmer": ("Swimmer-v5", "swimmer-paper"),
-}
 # cheapest first: GAAC and the on-policy baselines take seconds, SAC/TD3 minutes per run
 BATCHES = [
     (["gaac", "trpo", "ppo"], ["budget"]),
@@ -74,7 +70,7 @@ def summary_table(by_env: dict[str, dict[str, dict]]) -> str:
     names = list(by_env)
     head = ["algorithm", "hyper-parameters"]
     for n in names:
-        env = ENVS[n][0]
+        env = ENVS[n].env_id
         head += [f"{env} budget (a = μ)", f"{env} paper protocol", f"{env} paper's Table II"]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     order = sorted(cells, key=lambda k: (k[0] != "gaac", k[0], k[1] != "paper", k[1]))
@@ -111,9 +107,10 @@ def write_summary() -> None:
     )
 
 
-def expected_jobs(env_id: str, preset: str, seeds: str, hp: str) -> set[str]:
+def expected_jobs(name: str, seeds: str, hp: str) -> set[str]:
     """Every job key of the full grid: both GAAC presets and each baseline x hp, per seed."""
-    rows = [f"gaac-{p}" for p in (preset, preset.replace("paper", "plus"))]
+    env_id = ENVS[name].env_id
+    rows = [f"gaac-{p}" for p in (ENVS[name].paper, ENVS[name].plus)]
     rows += [f"{a}-{h}" for a in ALGOS for h in hp.split(",")]
     return {
         f"{env_id}/{protocol}/{row}/seed{s}"
@@ -125,7 +122,7 @@ def expected_jobs(env_id: str, preset: str, seeds: str, hp: str) -> set[str]:
 
 def write_tables(name: str, seeds: str, hp: str) -> int:
     """Rewrite benchmarks/results/compare-NAME.* from every cached job result."""
-    env_id, preset = ENVS[name]
+    env_id, preset, plus = ENVS[name].env_id, ENVS[name].paper, ENVS[name].plus
     out = RUNS / name
     results = {
         str(p.parent.relative_to(out)): json.loads(p.read_text())
@@ -134,10 +131,10 @@ def write_tables(name: str, seeds: str, hp: str) -> int:
     command = (
         f"python benchmarks/compare.py --envs {name} --seeds {seeds} --hp {hp} (the cached jobs "
         f"of gaac benchmark --env {env_id} --preset {preset} (and --preset "
-        f"{preset.replace('paper', 'plus')}) --algos gaac,sac,td3,ppo,trpo --protocol "
+        f"{plus}) --algos gaac,sac,td3,ppo,trpo --protocol "
         f"budget,paper --hp {hp} --out {out.relative_to(ROOT.parent)})"
     )
-    expected = expected_jobs(env_id, preset, seeds, hp)
+    expected = expected_jobs(name, seeds, hp)
     done = len(expected & set(results))
     status = f" (filled so far: {done} of {len(expected)} jobs)" if done < len(expected) else ""
     (RESULTS / f"compare-{name}.md").write_text(
@@ -154,10 +151,7 @@ def write_tables(name: str, seeds: str, hp: str) -> int:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--envs", default="mcc,swimmer")
-    ap.add_argument("--seeds", default="0-4")
-    ap.add_argument("--workers", type=int, default=1)
+    ap = base_parser(__doc__, envs="mcc,swimmer", seeds="0-4", workers=1)
     ap.add_argument("--hp", default="default,zoo")
     ap.add_argument("--algos", default="gaac,trpo,ppo,td3,sac", help="baselines to run")
     ap.add_argument("--protocols", default="budget,paper")
@@ -166,12 +160,8 @@ def main() -> None:
         action="store_true",
         help="rewrite the tables from the cached jobs, run nothing",
     )
-    args = ap.parse_args()
-    seeds = parse_seeds(args.seeds)
-    names = args.envs.split(",")
-    bad = [n for n in names if n not in ENVS]
-    if bad:
-        ap.error(f"--envs {args.envs!r}: unknown {bad}; accepted: {', '.join(ENVS)}")
+    args = parse_args(ap)
+    seeds, names = parse_seeds(args.seeds), env_names(args.envs)
     if args.tables_only:
         for name in names:
             print(f"{name}: {write_tables(name, args.seeds, args.hp)} jobs in the table")
@@ -184,18 +174,16 @@ def main() -> None:
         if not batch_algos or not protocols:
             continue
         for name in names:
-            env_id, preset = ENVS[name]
-            for p in (preset, preset.replace("paper", "plus")):
+            grid = GridOptions(out=RUNS / name, workers=args.workers, progress=False)
+            for preset in (ENVS[name].paper, ENVS[name].plus):
                 run_benchmark(
-                    env_id,
-                    p,
-                    ["gaac", *batch_algos],
-                    seeds,
-                    protocols,
-                    args.hp.split(","),
-                    RUNS / name,
-                    workers=args.workers,
-                    progress=False,
+                    grid,
+                    ENVS[name].env_id,
+                    preset,
+                    algos=["gaac", *batch_algos],
+                    seeds=seeds,
+                    protocols=protocols,
+                    hps=args.hp.split(","),
                 )
             n = write_tables(name, args.seeds, args.hp)
             print(f"{name}: {n} jobs done ({batch_algos}, {protocols})", flush=True)

@@ -16,29 +16,28 @@ another torch thread count).  Results: ``benchmarks/results/handoff-check.md`` (
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import tempfile
 import time
 from pathlib import Path
 
+from gaac.experiments.bench import ENVS, base_parser, parse_args
 from gaac.experiments.compare import HANDOFF
-from gaac.experiments.grid import Job, run_grid
+from gaac.experiments.grid import Job, current_fn, run_grid
+from gaac.sb3 import ALGOS, HP_SETS, ON_POLICY
 
 ROOT = Path(__file__).parent
 RUNS = ROOT / "runs" / "compare"
-ENVS = {"mcc": "MountainCarContinuous-v0", "swimmer": "Swimmer-v5"}
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--env", default="mcc", choices=sorted(ENVS))
-    ap.add_argument("--algo", default="sac", choices=["sac", "td3"])
-    ap.add_argument("--hp", default="zoo", choices=["default", "zoo"])
+    ap = base_parser(__doc__, env="mcc")
+    ap.add_argument("--algo", default="sac", choices=[a for a in ALGOS if a not in ON_POLICY])
+    ap.add_argument("--hp", default="zoo", choices=HP_SETS)
     ap.add_argument("--seed", type=int, default=1)
-    args = ap.parse_args()
-    env_id, tail = ENVS[args.env], f"{args.algo}-{args.hp}/seed{args.seed}"
+    args = parse_args(ap)
+    env_id, tail = ENVS[args.env].env_id, f"{args.algo}-{args.hp}/seed{args.seed}"
     cached = {
         p: json.loads((RUNS / args.env / env_id / p / tail / "result.json").read_text())
         for p in ("budget", "paper")
@@ -65,7 +64,7 @@ def check(env_id: str, tail: str, cached: dict, scratch: Path) -> list[str]:
 
     def run(protocol: str) -> dict:
         job = cached[protocol]["_job"]
-        j = Job(f"{env_id}/{protocol}/{tail}", job["fn"], job["kwargs"])
+        j = Job(f"{env_id}/{protocol}/{tail}", current_fn(job["fn"]), job["kwargs"])
         clock = time.perf_counter()
         result = run_grid([j], scratch, workers=1, progress=False)[j.key]
         rows.append(f"{protocol} job rerun: {time.perf_counter() - clock:.0f} s")

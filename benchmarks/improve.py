@@ -5,12 +5,12 @@
 Per seed, the faithful preset runs once (its stage 1 is shared); every variant reruns
 stages 2-3 on that same stage-1 data (``run(..., stage1_from=...)``), so differences between
 variants are the variants' own.  Jobs are cached under benchmarks/runs/improve/ (resumable);
-the table goes to benchmarks/results/improve-ENV.md.
+the table goes to benchmarks/results/improve-ENV.md.  The job function is
+:func:`gaac.experiments.improve.variant_job` (grid workers import it by name).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -18,17 +18,13 @@ from typing import Any
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # jobs name benchmarks.improve
-
-from gaac.cli_grid import parse_seeds  # noqa: E402
-from gaac.experiments.grid import Job, run_grid  # noqa: E402
+from gaac.experiments.bench import ENVS, base_parser, parse_args
+from gaac.experiments.collector_study import collector_overrides
+from gaac.experiments.grid import GridOptions, Job, parse_seeds
+from gaac.experiments.improve import EVAL, PRESET_KEY
 
 ROOT = Path(__file__).parent
-ENVS = {
-    "mcc": ("MountainCarContinuous-v0", "mcc-paper"),
-    "swimmer": ("Swimmer-v5", "swimmer-paper"),
-}
-EVAL = {"episodes": 80, "modes": ["stochastic", "shrunk", "deterministic"]}
+FN = "gaac.experiments.improve:variant_job"
 
 SUCC = {"select": {"mode": "successful"}}
 
@@ -106,7 +102,7 @@ VARIANTS.update(
             "fitness": RET_ALL,
             "ga": ENERGY(0.3, 2.0),
         },
-        "preset-mcc-plus": {"__preset__": "mcc-plus"},
+        "preset-mcc-plus": {PRESET_KEY: "mcc-plus"},
     }
 )
 # variants over a --base preset's own selection (e.g. --base mcc-plus --collector ppo)
@@ -179,28 +175,6 @@ def control(name: str) -> str | None:
 PAIRS = [(v, control(v)) for v in VARIANTS if control(v) is not None]
 
 
-def variant_job(
-    job_dir: Path,
-    preset: str,
-    env_id: str,
-    seed: int,
-    overrides: dict[str, Any],
-    stage1_from: str | None,
-) -> dict[str, Any]:
-    from gaac import apply_overrides, make_preset
-    from gaac.experiments.compare import run_or_resume
-
-    overrides = dict(overrides)
-    preset = overrides.pop("__preset__", preset)  # a variant may be a whole preset
-    cfg = apply_overrides(
-        make_preset(preset, env_id), {**overrides, "seed": seed, "evaluation": EVAL}
-    )
-    res = run_or_resume(cfg, Path(job_dir) / "run", stage1_from and Path(stage1_from))
-    s = res.summary()
-    s["returns"] = {m: e.returns.tolist() for m, e in res.evaluation.items()}
-    return s
-
-
 def table(
     env: str,
     results: dict[str, dict[str, Any]],
@@ -208,7 +182,7 @@ def table(
     names: list[str],
     pairs: list[tuple[str, str]],
 ) -> str:
-    env_id, preset = ENVS[env]
+    env_id = ENVS[env].env_id
     modes = EVAL["modes"]
     lines = [
         f"# GAAC variants on {env_id}, paired on the same stage-1 data",
@@ -265,9 +239,7 @@ def table(
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--env", default="mcc", choices=sorted(ENVS))
-    ap.add_argument("--seeds", default="0-4")
+    ap = base_parser(__doc__, env="mcc", seeds="0-4", workers=1)
     ap.add_argument("--variants", default=",".join(v for v in VARIANTS if v != "noGA"))
     ap.add_argument(
         "--base",
@@ -282,27 +254,24 @@ def main() -> None:
         "budget, as in benchmarks/collectors.py; the table goes to improve-ENV-COLLECTOR-HP.md",
     )
     ap.add_argument("--collector-hp", default="zoo")
-    ap.add_argument("--workers", type=int, default=1)
-    args = ap.parse_args()
-    env_id, preset = ENVS[args.env]
+    args = parse_args(ap)
+    env_id, preset = ENVS[args.env].env_id, ENVS[args.env].paper
     base_name, base_over, suffix = "paper", {}, ""
     if args.base and args.base != preset:
         preset, base_name = args.base, f"base-{args.base}"
         suffix = f"-base-{args.base}"  # the paper-base table (improve-ENV.md) stays as it is
     if args.collector:
-        from gaac.experiments.collectors import collector_overrides
-
         base_over = collector_overrides(preset, env_id, args.collector, args.collector_hp)
         suffix = f"-{args.collector}-{args.collector_hp}"
         base_name = f"base-{preset}{suffix}"
     seeds = parse_seeds(args.seeds)
     names = [n if n != "paper" else base_name for n in args.variants.split(",")]
     root = ROOT / "runs" / "improve"
-    fn = "benchmarks.improve:variant_job"
+    grid = GridOptions(out=root, workers=args.workers, progress=False)
     base = [
         Job(
             f"{args.env}/{base_name}/seed{s}",
-            fn,
+            FN,
             {
                 "preset": preset,
                 "env_id": env_id,
@@ -313,12 +282,12 @@ def main() -> None:
         )
         for s in seeds
     ]
-    results = run_grid(base, root, args.workers, progress=False)
+    results = grid.run(base)
     prefix = "" if base_name == "paper" else f"{base_name}+"
     jobs = [
         Job(
             f"{args.env}/{prefix}{name}/seed{s}",
-            fn,
+            FN,
             {
                 "preset": preset,
                 "env_id": env_id,
@@ -331,7 +300,7 @@ def main() -> None:
         if name != base_name
         for s in seeds
     ]
-    results.update(run_grid(jobs, root, args.workers, progress=False))
+    results.update(grid.run(jobs))
     names = [n if n == base_name else f"{prefix}{n}" for n in names]
     pairs = [(prefix + a, prefix + b) for a, b in PAIRS]
     if base_name != "paper":

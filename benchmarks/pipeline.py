@@ -9,32 +9,22 @@ benchmarks/results/pipeline.md.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
-import sys
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from benchmarks.speed import thread_settings, time_rounds, warm_up  # noqa: E402
-
-from gaac import apply_overrides, make_preset, run  # noqa: E402
-from gaac.envs import check_env_id, fit_scaler  # noqa: E402
+from gaac import apply_overrides, make_preset, run
+from gaac.envs import check_env_id, fit_scaler
+from gaac.experiments.bench import base_parser, parse_args, thread_settings, time_rounds, warm_up
+from gaac.experiments.grid import parse_seeds
 
 ROOT = Path(__file__).parent
 CACHE = ROOT / "results" / "pipeline"
 TABLE = ROOT / "results" / "pipeline.md"
 PAPER = {"mcc-paper": "95.68 ± 1.15 (30 episodes)", "swimmer-paper": "78.56 ± 29.9 (60 episodes)"}
-
-
-def seeds(text: str) -> list[int]:
-    if "-" in text:
-        a, b = text.split("-")
-        return list(range(int(a), int(b) + 1))
-    return [int(s) for s in text.split(",") if s]
 
 
 def run_job(preset: str, seed: int, episodes: int) -> dict:
@@ -168,17 +158,17 @@ def write_table(rows: list[dict], speed: list[dict], episodes: int) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--mcc-seeds", default="0-4")
-    ap.add_argument("--swimmer-seeds", default="0-2")
+    ap = base_parser(__doc__)
+    ap.add_argument("--mcc-seeds", default="0-4", help="seeds of mcc-paper, e.g. 0-4 or 0,2,5")
+    ap.add_argument("--swimmer-seeds", default="0-2", help="seeds of swimmer-paper, e.g. 0-2")
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--no-speed", action="store_true")
     ap.add_argument(
         "--remeasure-speed", action="store_true", help="time stage 1 again (ignore its cache)"
     )
-    args = ap.parse_args()
-    jobs = [("mcc-paper", s) for s in seeds(args.mcc_seeds)]
-    jobs += [("swimmer-paper", s) for s in seeds(args.swimmer_seeds)]
+    args = parse_args(ap, seed_flags=("mcc_seeds", "swimmer_seeds"))
+    jobs = [("mcc-paper", s) for s in parse_seeds(args.mcc_seeds, "--mcc-seeds")]
+    jobs += [("swimmer-paper", s) for s in parse_seeds(args.swimmer_seeds, "--swimmer-seeds")]
     rows, speed = [], []
     for preset, seed in jobs:
         rows.append(run_job(preset, seed, args.episodes))

@@ -11,12 +11,14 @@ the two would be the harness's.  Writes benchmarks/results/sb3-plain-check.md.
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
 
 import torch
+
+from gaac.experiments.bench import base_parser, parse_args
+from gaac.experiments.grid import parse_seeds
 
 ROOT = Path(__file__).parent
 OUT = ROOT / "results" / "sb3-plain-check.md"
@@ -58,12 +60,10 @@ def cached(seed: int) -> float | None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--seeds", default="0-2")
+    ap = base_parser(__doc__, seeds="0-2")
     ap.add_argument("--steps", type=int, default=60000)
-    args = ap.parse_args()
-    a, _, b = args.seeds.partition("-")
-    seeds = list(range(int(a), int(b or a) + 1))
+    args = parse_args(ap)
+    seeds = parse_seeds(args.seeds)
     torch.set_num_threads(1)
     lines = [
         "# Baseline harness cross-check: zoo TRPO on Swimmer-v5 in plain SB3",

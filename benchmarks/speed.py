@@ -8,7 +8,6 @@ processes on the two cores change every number.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -23,7 +22,7 @@ from gaac.collect import collect
 from gaac.config import GAConfig
 from gaac.envs import check_env_id, fit_scaler, make_env
 from gaac.evaluate import evaluate
-from gaac.experiments.grid import threads
+from gaac.experiments.bench import base_parser, clock, thread_settings, time_rounds, warm_up
 from gaac.fitness import fit_fitness
 from gaac.ga import evolve
 from gaac.presets import make_preset
@@ -35,12 +34,6 @@ STAGES = ("scaler", "stage1", "stage2", "stage3", "evaluation", "total")
 def train_seconds(sec: dict) -> float:
     """Stages 1-3 with the scaler's rollout, evaluation excluded."""
     return sec["scaler"] + sec["stage1"] + sec["stage2"] + sec["stage3"]
-
-
-def clock(fn):
-    t = time.perf_counter()
-    out = fn()
-    return time.perf_counter() - t, out
 
 
 def raw_sim(env_id: str, steps: int, limit: int, min_steps: int = 50_000) -> float:
@@ -61,36 +54,6 @@ def raw_sim(env_id: str, steps: int, limit: int, min_steps: int = 50_000) -> flo
         if te or tr:
             env.reset()
     return (time.perf_counter() - t) * steps / n
-
-
-def thread_settings() -> list[int]:
-    """Torch's default thread count and one thread (both learners are timed at each)."""
-    return sorted({torch.get_num_threads(), 1}, reverse=True)
-
-
-def warm_up(spec, cfg_collect, scaler, seed: int = 0) -> None:
-    """One tiny batched run, so one-time start-up costs stay out of the first timing."""
-    collect(
-        spec,
-        dataclasses.replace(cfg_collect, rounds=2, episodes_per_round=1, max_episode_steps=20),
-        scaler,
-        seed,
-    )
-
-
-def time_rounds(spec, c, scaler, seed: int, settings: list[int]):
-    """Seconds of the batched learner over ``c.rounds`` rounds and of the same rounds one
-    after the other, per torch thread count (keys: the count as text), and the batched result.
-    """
-    t_b, t_s = {}, {}
-    for n in settings:
-        with threads(n):
-            t_b[str(n)], res = clock(lambda: collect(spec, c, scaler, seed))
-            t_s[str(n)] = sum(
-                clock(lambda r=r: collect(spec, c, scaler, seed, round_ids=[r]))[0]
-                for r in range(c.rounds)
-            )
-    return t_b, t_s, res
 
 
 def stage1_table(rounds: list[int], limit: int) -> list[dict]:
@@ -183,7 +146,7 @@ def eval_table(episodes: int) -> dict:
 
 def sb3_rate(algo: str, hp: str, steps: int) -> float:
     """SB3 training steps per second on MountainCar (``hp``: 'default' or 'zoo')."""
-    from gaac.experiments.baselines import train
+    from gaac.experiments.baselines import train  # SB3 starts only where rates are measured
 
     spec = check_env_id("MountainCarContinuous-v0")
     _, _, _, secs = train(spec, algo, hp, 0, steps)
@@ -281,9 +244,8 @@ def targets(o: dict) -> list[dict]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
+    ap = base_parser(__doc__, out=ROOT)
     ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke check)")
-    ap.add_argument("--out", type=Path, default=ROOT, help="folder of speed.md and speed.json")
     args = ap.parse_args()
     q = args.quick
     out: dict = {

@@ -35,6 +35,8 @@ from gaac import apply_overrides, make_preset, streams
 from gaac.collect import Stage1Result, collect
 from gaac.envs import fit_scaler
 from gaac.evaluate import evaluate
+from gaac.experiments.bench import base_parser, parse_args
+from gaac.experiments.grid import parse_seeds
 from gaac.fitness import fit_fitness
 from gaac.ga import initial_population, selection_probs
 from gaac.optimise import choose_subset
@@ -46,17 +48,6 @@ REPORT = ROOT / "results" / "diagnostics.md"
 REPORT_JSON = ROOT / "results" / "diagnostics.json"
 FROZEN_LR = 1e-12
 EDGE = 0.05  # "near an edge": within 5 % of the box width
-
-
-def parse_seeds(text: str) -> list[int]:
-    out: list[int] = []
-    for part in text.split(","):
-        if "-" in part:
-            a, b = part.split("-")
-            out += range(int(a), int(b) + 1)
-        elif part:
-            out.append(int(part))
-    return out
 
 
 def _rates(successes: np.ndarray) -> dict:
@@ -509,11 +500,10 @@ def write_report(rows: list[dict], command: str, args: argparse.Namespace) -> No
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seeds", default="0-4")
+    ap = base_parser(__doc__.split("\n")[0], seeds="0-4")
     ap.add_argument("--rounds", type=int, default=10, help="stage-1 rounds M (paper: 10)")
     ap.add_argument("--episodes", type=int, default=80, help="evaluation episodes per mode")
-    args = ap.parse_args()
+    args = parse_args(ap)
     torch.set_num_threads(1)
     exe = os.path.relpath(sys.executable) if sys.executable.startswith(os.getcwd()) else "python"
     command = shlex.join([exe, *sys.argv])
