@@ -18,10 +18,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from gaac import apply_overrides, run
 from gaac.collect import collect
 from gaac.config import GAConfig
-from gaac.envs import check_env_id, fit_scaler, make_env
+from gaac.distill import new_policy
+from gaac.envs import StateScaler, check_env_id, fit_scaler, make_env
 from gaac.evaluate import evaluate
+from gaac.experiments.baselines import train
 from gaac.experiments.bench import base_parser, clock, thread_settings, time_rounds, warm_up
 from gaac.fitness import fit_fitness
 from gaac.ga import evolve
@@ -129,9 +132,6 @@ def ga_table(sizes: list[int], populations: list[int]) -> tuple[list[dict], dict
 
 
 def eval_table(episodes: int) -> dict:
-    from gaac.distill import new_policy
-    from gaac.envs import StateScaler
-
     spec = check_env_id("MountainCarContinuous-v0", 300)
     policy = new_policy(spec, (40, 40), StateScaler.identity(spec.obs_dim)).eval()
     t_vec, _ = clock(lambda: evaluate(policy, spec, episodes, 0, True, batch=episodes))
@@ -146,8 +146,6 @@ def eval_table(episodes: int) -> dict:
 
 def sb3_rate(algo: str, hp: str, steps: int) -> float:
     """SB3 training steps per second on MountainCar (``hp``: 'default' or 'zoo')."""
-    from gaac.experiments.baselines import train  # SB3 starts only where rates are measured
-
     spec = check_env_id("MountainCarContinuous-v0")
     _, _, _, secs = train(spec, algo, hp, 0, steps)
     return steps / secs
@@ -155,8 +153,6 @@ def sb3_rate(algo: str, hp: str, steps: int) -> float:
 
 def pipeline_seconds(preset: str, seed: int = 0, episodes: int = 100) -> dict:
     """Wall-clock per stage of one whole ``gaac run --preset PRESET`` in this process."""
-    from gaac import apply_overrides, run
-
     cfg = apply_overrides(make_preset(preset), {"seed": seed, "evaluation": {"episodes": episodes}})
     summary = run(cfg, progress=False).summary()
     return {"preset": preset, "seconds": summary["seconds"], "env_steps": summary["env_steps"]}

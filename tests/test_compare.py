@@ -6,9 +6,10 @@ import pytest
 
 from gaac.cli import main
 from gaac.errors import ConfigError
+from gaac.sb3 import ALGOS as SB3_ALGOS
 from gaac.zoo import zoo_hyperparams
 
-ALGOS = ["gaac", "sac", "td3", "ppo", "trpo"]
+ALGOS = ["gaac", *SB3_ALGOS]
 
 
 @pytest.fixture(scope="module")

@@ -254,3 +254,99 @@ def test_a_job_starts_only_after_the_job_it_follows(tmp_path):
     assert r["p0"]["start"] >= r["b0"]["end"] and r["p1"]["start"] >= r["b1"]["end"]
     assert r["b1"]["start"] < r["b0"]["end"]  # b1 ran beside b0, not after p0
     assert r["x"]["start"] < r["b1"]["end"]  # a ready job fills the worker p1 cannot use
+
+
+# ------------------------------------------------------------------ seeds, moved job functions
+
+SEED_CASES = {
+    "0-4": [0, 1, 2, 3, 4],
+    "0,2,5": [0, 2, 5],
+    "0-4,10": [0, 1, 2, 3, 4, 10],
+    "7": [7],
+    " 1 , 3-4": [1, 3, 4],
+}
+
+
+@pytest.mark.parametrize("text", SEED_CASES)
+def test_seed_lists_in_the_one_grammar(text):
+    from gaac.experiments.grid import parse_seeds
+
+    assert parse_seeds(text) == SEED_CASES[text]
+
+
+@pytest.mark.parametrize("text", ["", "a-b", "-1", "0,-2", "4-0", "0,0", "0-2,1", "0,", "1.5"])
+def test_bad_seed_lists_are_refused_naming_the_text_and_the_grammar(text):
+    from gaac.errors import ConfigError
+    from gaac.experiments.grid import SEED_GRAMMAR, parse_seeds
+
+    with pytest.raises(ConfigError) as err:
+        parse_seeds(text, "--mcc-seeds")
+    assert f"--mcc-seeds {text!r} is invalid" in str(err.value) and SEED_GRAMMAR in str(err.value)
+
+
+def test_seed_lists_round_trip():
+    from hypothesis import given
+    from hypothesis import strategies as st
+
+    from gaac.experiments.grid import parse_seeds
+
+    @given(st.lists(st.integers(0, 10_000), min_size=1, max_size=20, unique=True))
+    def check(seeds):
+        # written as items: runs of consecutive seeds as ranges, the others alone
+        items, i = [], 0
+        while i < len(seeds):
+            j = i
+            while j + 1 < len(seeds) and seeds[j + 1] == seeds[j] + 1:
+                j += 1
+            items.append(str(seeds[i]) if i == j else f"{seeds[i]}-{seeds[j]}")
+            i = j + 1
+        assert parse_seeds(",".join(items)) == seeds
+
+    check()
+
+
+def test_a_cached_result_of_a_moved_job_function_is_reused(tmp_path):
+    """Results name the function that made them; one that moved (grid.MOVED) keeps them valid."""
+    from gaac.artifacts import write_json
+    from gaac.experiments.grid import MOVED, load_result
+
+    old, new = "benchmarks.improve:variant_job", "gaac.experiments.improve:variant_job"
+    assert MOVED[old] == new
+    kwargs = {"preset": "mcc-paper", "seed": 0, "overrides": {"__preset__": "mcc-plus"}}
+    write_json(tmp_path / "j" / "result.json", {"d_1": 7, "_job": {"fn": old, "kwargs": kwargs}})
+    assert load_result(tmp_path, Job("j", new, kwargs)) == {"d_1": 7}
+    assert load_result(tmp_path, Job("j", old, kwargs)) == {"d_1": 7}
+    assert load_result(tmp_path, Job("j", new, {**kwargs, "seed": 1})) is None  # other args
+    assert load_result(tmp_path, Job("j", "gaac.experiments.grid:echo_job", kwargs)) is None
+
+
+def test_every_moved_job_function_exists_under_its_current_name():
+    import importlib
+
+    from gaac.experiments.grid import MOVED
+
+    for old, new in MOVED.items():
+        module, name = new.split(":")
+        assert callable(getattr(importlib.import_module(module), name)), old
+        assert old not in MOVED.values()  # one hop: the table maps straight to today's name
+
+
+def test_grid_options_refuse_an_unknown_backend(tmp_path):
+    from gaac.errors import ConfigError
+    from gaac.experiments.grid import GridOptions
+
+    with pytest.raises(ConfigError, match="'dask'; accepted: local, ray"):
+        GridOptions(out=tmp_path, backend="dask")
+
+
+def test_benchmark_front_refuses_unknown_envs_and_bad_seeds(capsys):
+    from gaac.experiments.bench import base_parser, parse_args
+
+    ap = base_parser("x", envs="mcc,swimmer", seeds="0-4", workers=1)
+    args = parse_args(ap, ["--seeds", "0-2,7"])
+    assert (args.envs, args.seeds, args.workers) == ("mcc,swimmer", "0-2,7", 1)
+    for argv in (["--envs", "mcc,hopper"], ["--seeds", "0-x"]):
+        with pytest.raises(SystemExit):
+            parse_args(ap, argv)
+    err = capsys.readouterr().err
+    assert "unknown ['hopper']; accepted: mcc, swimmer" in err and "'0-x' is invalid" in err

@@ -14,9 +14,15 @@ from typing import Annotated
 import tyro
 from rich.console import Console
 
+from gaac.artifacts import write_json, write_text
 from gaac.config import GAConfig
+from gaac.envs import check_env_id
 from gaac.errors import ConfigError
+from gaac.experiments.ablate import run_ablation, run_sweep
+from gaac.experiments.collector_study import collector_jobs, collector_table
+from gaac.experiments.compare import comparison_table, learning_curves_figure, run_benchmark
 from gaac.experiments.grid import Backend, GridOptions, parse_seeds
+from gaac.experiments.report import build_report
 from gaac.presets import make_preset, preset_for_env
 
 DEFAULT_ENV = "MountainCarContinuous-v0"
@@ -99,8 +105,6 @@ class ReportArgs:
 
 
 def _grid_common(args: GridArgs) -> str:
-    from gaac.envs import check_env_id
-
     preset = args.preset or preset_for_env(args.env)
     make_preset(preset, args.env)
     check_env_id(args.env)
@@ -118,9 +122,6 @@ def _grid(args: GridArgs) -> GridOptions:
 
 
 def cmd_ablate(argv: Sequence[str], console: Console) -> int:
-    from gaac.experiments.ablate import run_ablation
-    from gaac.experiments.report import build_report
-
     args = tyro.cli(AblateArgs, args=list(argv), prog="gaac ablate", description=AblateArgs.__doc__)
     preset = _grid_common(args)
     budget = make_preset(preset, args.env).collect.episodes
@@ -146,9 +147,6 @@ def cmd_ablate(argv: Sequence[str], console: Console) -> int:
 
 
 def cmd_sweep(argv: Sequence[str], console: Console) -> int:
-    from gaac.experiments.ablate import run_sweep
-    from gaac.experiments.report import build_report
-
     args = tyro.cli(
         SweepArgs, args=list(argv), prog="gaac sweep-eta", description=SweepArgs.__doc__
     )
@@ -180,8 +178,6 @@ def _print_report(paths: tuple[Path, Path], console: Console) -> int:
 
 
 def cmd_report(argv: Sequence[str], console: Console) -> int:
-    from gaac.experiments.report import build_report
-
     args = tyro.cli(ReportArgs, args=list(argv), prog="gaac report", description=ReportArgs.__doc__)
     md, page = build_report(args.folder, args.out, args.note)
     console.print(f"report: {md} and {page}")
@@ -189,9 +185,6 @@ def cmd_report(argv: Sequence[str], console: Console) -> int:
 
 
 def cmd_benchmark(argv: Sequence[str], console: Console) -> int:
-    from gaac.artifacts import write_json, write_text
-    from gaac.experiments.compare import comparison_table, learning_curves_figure, run_benchmark
-
     args = tyro.cli(
         BenchmarkArgs, args=list(argv), prog="gaac benchmark", description=BenchmarkArgs.__doc__
     )
@@ -211,8 +204,6 @@ def cmd_benchmark(argv: Sequence[str], console: Console) -> int:
     )
     command = "gaac benchmark " + " ".join(argv)
     if split(args.collectors):
-        from gaac.experiments.collector_study import collector_jobs, collector_table
-
         jobs = collector_jobs(
             args.env,
             preset,

@@ -192,7 +192,8 @@ def threads(n: int):
 
 @dataclass(frozen=True)
 class GridOptions:
-    """Where and how a grid runs: never part of a job's identity (its results are the same)."""
+    """Where and how a grid runs.  Of these only ``out`` can reach a job's identity (a job that
+    adopts another job's stage 1 names that job's folder); how jobs run never changes a result."""
 
     out: Path
     """Folder of the job results (a rerun skips finished jobs)."""
