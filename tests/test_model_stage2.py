@@ -83,6 +83,7 @@ def test_model_rollouts_of_a_population_equal_each_candidate_alone(model_run):
     together = model_returns(model, policy, flats, starts, noise, 0.1)
     for p in range(3):
         alone = model_returns(model, policy, flats[p : p + 1], starts, noise, 0.1)
+        assert alone.shape == (1, model.members, 3)
         torch.testing.assert_close(together[p], alone[0], rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(together[0], together[2])  # common random numbers
 
@@ -132,13 +133,21 @@ def test_stage3_is_the_kept_policy_and_w2_its_labels(model_run):
 
 
 def test_pessimism_scores_disagreement_low():
-    returns = torch.tensor([[1.0, 1.0, 1.0], [3.0, 0.0, 0.0]])
+    returns = torch.tensor([[1.0, 1.0, 1.0], [3.0, 0.0, 0.0]])[..., None]  # [P, E, K=1]
     assert pessimistic(returns, 0.0).tolist() == [1.0, 1.0]
     assert pessimistic(returns, 1.0)[1] < pessimistic(returns, 1.0)[0]
 
 
+def test_the_tail_scores_a_policy_by_its_worst_starts():
+    returns = torch.tensor([[[90.0, 90.0, 90.0, 90.0]], [[99.0, 99.0, 99.0, -1.0]]])
+    assert pessimistic(returns, 0.0)[1] > pessimistic(returns, 0.0)[0]  # the mean hides it
+    assert pessimistic(returns, 0.0, tail=0.25).tolist() == [90.0, -1.0]
+
+
 def test_model_config_refuses_bad_values():
-    with pytest.raises(ValueError, match="ModelConfig.route='pfm' is invalid; accepted: off, policy"):
+    with pytest.raises(
+        ValueError, match="ModelConfig.route='pfm' is invalid; accepted: off, policy"
+    ):
         ModelConfig(route="pfm")
     with pytest.raises(ValueError, match="holdout"):
         ModelConfig(holdout=1.0)
@@ -159,4 +168,6 @@ def test_kill_during_the_model_stage_then_resume_gives_the_same_files(model_run,
     run(None, out_dir=out, progress=False, resume=True)
     for name in ("search_policy.safetensors", "dynamics.safetensors", "policy.safetensors"):
         assert sha256(out / name) == sha256(reference / name), name
-    assert (out / "model_metrics.json").read_text() == (reference / "model_metrics.json").read_text()
+    assert (out / "model_metrics.json").read_text() == (
+        reference / "model_metrics.json"
+    ).read_text()

@@ -8,8 +8,7 @@ Datasets" (Banerjee, Chen, Noman, Zamani).  Python API::
     print(result.summary()["evaluation"])
 """
 
-__version__ = "0.1.0"
-
+from gaac._version import __version__  # noqa: F401 (gaac.__version__)
 from gaac.config import (  # noqa: E402
     CollectConfig,
     DistillConfig,

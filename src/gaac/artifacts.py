@@ -157,10 +157,10 @@ def versions() -> dict[str, str]:
     import gymnasium
     import torch
 
-    import gaac
+    from gaac._version import __version__
 
     return {
-        "gaac": gaac.__version__,
+        "gaac": __version__,
         "python": platform.python_version(),
         "torch": torch.__version__,
         "gymnasium": gymnasium.__version__,

@@ -121,6 +121,15 @@ class Stage1:
     """None when collected in this run; else where it was taken from (a run folder, minari:ID)."""
 
 
+@dataclass(frozen=True)
+class CollectorRun:
+    """What a collector hands back: stage 1 and the collector's own last policy."""
+
+    stage1: Stage1Result
+    final_actor: Any | None
+    """An :class:`gaac.evaluate.Actor` of the last round's trained model (None for 'ac')."""
+
+
 def collect(
     spec: EnvSpec,
     cfg: CollectConfig,

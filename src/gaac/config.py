@@ -104,7 +104,7 @@ class CollectConfig:
     max_episode_steps: int | None = None
     """Episode time limit; None keeps the environment's own limit."""
     collector: Collector = "ac"
-    """Who collects D_o: 'ac' (the paper's one-step actor-critic) or stable-baselines3 'ppo', 'sac', 'td3' / sb3-contrib 'trpo' (gaac.collectors)."""
+    """Who collects D_o: 'ac' (the paper's one-step actor-critic) or stable-baselines3 'ppo', 'sac', 'td3' / sb3-contrib 'trpo' (gaac.sb3_collect)."""
     collector_hp: HpSet = "default"
     """Hyper-parameters of an SB3 collector: 'default' (the library's) or 'zoo' (RL Baselines3 Zoo, MountainCar and Swimmer)."""
 
@@ -310,6 +310,8 @@ class ModelConfig:
     """Other start states (other action noise) on which a candidate must beat the current policy."""
     kappa: float = 1.0
     """Pessimism: fitness = mean - kappa * std of the model return over the members."""
+    tail: float = 1.0
+    """Share of the worst start states whose mean return scores a member (1.0: all; 0.25: a CVaR)."""
     action_noise: float = 0.05
     """Std of Gaussian noise on the policy's action in the rollouts, in units of the action half-range."""
     genes: SearchGenes = "head"
@@ -337,6 +339,8 @@ class ModelConfig:
         for name in ("kappa", "action_noise", "margin"):
             _positive(self, name, allow_zero=True)
         _sizes(self, "hidden")
+        if not 0.0 < self.tail <= 1.0:
+            raise ConfigError(f"ModelConfig.tail={self.tail!r} is invalid: it must be in (0, 1]")
         if not 0.0 < self.holdout < 1.0:
             raise ConfigError(
                 f"ModelConfig.holdout={self.holdout!r} is invalid: it must be in (0, 1)"

@@ -80,7 +80,7 @@ def model_returns(
     noise: torch.Tensor,
     act_scale: float,
 ) -> torch.Tensor:
-    """[P, E] mean model return over the K start states of each candidate under each member.
+    """[P, E, K] model return of each candidate under each member from each start state.
 
     ``starts`` [K, S]; ``noise`` [T, K, A] standard normal (times ``act_scale`` x the action
     half-range); T is the horizon.  Rollouts stop early once every trajectory has ended.
@@ -102,12 +102,18 @@ def model_returns(
         alive = alive * (1.0 - p)
         if float(alive.max()) < 1e-4:
             break
-    return ret.reshape(E, P, K).mean(-1).T
+    return ret.reshape(E, P, K).permute(1, 0, 2)
 
 
-def pessimistic(returns: torch.Tensor, kappa: float) -> torch.Tensor:
-    """[P, E] -> [P]: mean - kappa * std over the ensemble members."""
-    return returns.mean(-1) - kappa * returns.std(-1, correction=0)
+def pessimistic(returns: torch.Tensor, kappa: float, tail: float = 1.0) -> torch.Tensor:
+    """[P, E, K] -> [P]: per member the mean return of the worst ``tail`` share of the start
+    states (1.0: all of them; smaller: a CVaR that a policy failing from a few starts cannot
+    hide), then mean - kappa * std over the members."""
+    k = max(1, int(np.ceil(tail * returns.shape[-1])))
+    if k < returns.shape[-1]:
+        returns = torch.topk(returns, k, dim=-1, largest=False).values
+    per_member = returns.mean(-1)
+    return per_member.mean(-1) - kappa * per_member.std(-1, correction=0)
 
 
 def accept(current: float, candidate: float, margin: float) -> bool:
@@ -140,6 +146,52 @@ def start_states(d_o: Transitions, k: int, gen: np.random.Generator) -> np.ndarr
     return (lo + (hi - lo) * gen.random((k, first.shape[1]))).astype(np.float32)
 
 
+@dataclass(frozen=True)
+class Scorer:
+    """A search's fixed start states and noise: ``train(flat)`` scores candidates [P, D] for the
+    GA, ``validate(flat)`` on the held-out starts (both pessimistic model returns, [P])."""
+
+    model: DynamicsModel
+    policy: GaussianPolicy
+    cfg: ModelConfig
+    train_starts: torch.Tensor
+    train_noise: torch.Tensor
+    val_starts: torch.Tensor
+    val_noise: torch.Tensor
+
+    def _score(self, flat: torch.Tensor, starts: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        c = self.cfg
+        returns = model_returns(self.model, self.policy, flat, starts, noise, c.action_noise)
+        return pessimistic(returns, c.kappa, c.tail)
+
+    def train(self, flat: torch.Tensor) -> torch.Tensor:
+        return self._score(flat, self.train_starts, self.train_noise)
+
+    def validate(self, flat: torch.Tensor) -> torch.Tensor:
+        return self._score(flat, self.val_starts, self.val_noise)
+
+
+def scorer(
+    policy: GaussianPolicy,
+    model: DynamicsModel,
+    d_o: Transitions,
+    horizon: int,
+    cfg: ModelConfig,
+    seed: int,
+) -> Scorer:
+    """The start states (drawn like D_o's first states) and action noise of one search, from
+    the run's own streams: the same seed gives the same scorer."""
+    dev = policy.act_low.device
+    rng = streams.SEARCH_STARTS.numpy(seed)
+    train_s = torch.as_tensor(start_states(d_o, cfg.starts, rng), device=dev)
+    val_s = torch.as_tensor(start_states(d_o, cfg.validation_starts, rng), device=dev)
+    noise_gen = streams.SEARCH_NOISE.torch(seed)
+    A = policy.act_dim
+    train_n = torch.randn(horizon, cfg.starts, A, generator=noise_gen).to(dev)
+    val_n = torch.randn(horizon, cfg.validation_starts, A, generator=noise_gen).to(dev)
+    return Scorer(model, policy, cfg, train_s, train_n, val_s, val_n)
+
+
 def search(
     policy: GaussianPolicy,
     model: DynamicsModel,
@@ -153,24 +205,11 @@ def search(
 ) -> SearchResult:
     """Improve ``policy`` (trained on W_1) by the GA in the model; relabel D_1 with the result."""
     dev = policy.act_low.device
-    rng = streams.SEARCH_STARTS.numpy(seed)
-    train_s = torch.as_tensor(start_states(d_o, cfg.starts, rng), device=dev)
-    val_s = torch.as_tensor(start_states(d_o, cfg.validation_starts, rng), device=dev)
-    noise_gen = streams.SEARCH_NOISE.torch(seed)
-    A = policy.act_dim
-    train_n = torch.randn(horizon, cfg.starts, A, generator=noise_gen).to(dev)
-    val_n = torch.randn(horizon, cfg.validation_starts, A, generator=noise_gen).to(dev)
+    sc = scorer(policy, model, d_o, horizon, cfg, seed)
     idx = gene_index(policy, cfg.genes).to(dev)
-    base = flat_weights(policy).to(dev)
     ga_gen = streams.SEARCH_GA.torch(seed)
-
-    def score(flat: torch.Tensor, starts: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        return pessimistic(
-            model_returns(model, policy, flat, starts, noise, cfg.action_noise), cfg.kappa
-        )
-
-    current = base.clone()
-    cur_val = float(score(current[None], val_s, val_n)[0])
+    current = flat_weights(policy).to(dev)
+    cur_val = float(sc.validate(current[None])[0])
     start_val, kept, history, iterations = cur_val, [], [], []
     done = 0
     for it in range(cfg.iterations):
@@ -178,7 +217,7 @@ def search(
         def fitness(_states: torch.Tensor, genes: torch.Tensor, cur=current) -> torch.Tensor:
             flat = cur.expand(genes.shape[0], -1).clone()
             flat[:, idx] = genes
-            return score(flat, train_s, train_n)
+            return sc.train(flat)
 
         genes0 = current[idx][None]
         lo, hi = genes0[0] - cfg.radius, genes0[0] + cfg.radius
@@ -193,7 +232,7 @@ def search(
             history.append({"iteration": it + 1, **row})
         cand = current.clone()
         cand[idx] = res.theta[0]
-        cand_val = float(score(cand[None], val_s, val_n)[0]) if bool(res.improved[0]) else cur_val
+        cand_val = float(sc.validate(cand[None])[0]) if bool(res.improved[0]) else cur_val
         keep = bool(res.improved[0]) and accept(cur_val, cand_val, cfg.margin)
         iterations.append(
             {
@@ -208,13 +247,14 @@ def search(
         kept.append(keep)
         if keep:
             current, cur_val = cand, cand_val
-    final = _with_weights(policy, current.cpu())
+    final = with_weights(policy, current.cpu())
     with torch.no_grad():
         theta = final.params_scaled(torch.as_tensor(scaled_d1, device=dev)).cpu().numpy()
     return SearchResult(final, d1.with_theta(theta), start_val, cur_val, kept, history, iterations)
 
 
-def _with_weights(policy: GaussianPolicy, flat: torch.Tensor) -> GaussianPolicy:
+def with_weights(policy: GaussianPolicy, flat: torch.Tensor) -> GaussianPolicy:
+    """A copy of ``policy`` whose weights are ``flat`` (the layout of :func:`flat_weights`)."""
     out = copy.deepcopy(policy)
     offset = 0
     with torch.no_grad():

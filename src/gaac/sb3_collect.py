@@ -31,51 +31,23 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import typing
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
 from gaac import streams
-from gaac.collect import Stage1Result, collect
-from gaac.config import CollectConfig, Collector
+from gaac.collect import CollectorRun, Stage1Result
+from gaac.config import CollectConfig
 from gaac.dataset import Transitions
 from gaac.envs import EnvSpec, StateScaler
 from gaac.errors import ConfigError
 from gaac.nets import SIGMA_MIN, BatchedMLP, member_generators
 from gaac.sb3 import EpisodeLog, SB3Actor, build
 
-COLLECTORS: tuple[str, ...] = typing.get_args(Collector)
-"""Every stage-1 collector: 'ac' (ours) and the SB3 learners."""
 TD3_NOISE = 0.1
 """Default TD3 exploration noise std, as a fraction of the half range (SB3's examples)."""
-
-
-@dataclass(frozen=True)
-class CollectorRun:
-    """What a collector hands back: stage 1 and the collector's own last policy."""
-
-    stage1: Stage1Result
-    final_actor: Any | None
-    """An :class:`gaac.evaluate.Actor` of the last round's trained model (None for 'ac')."""
-
-
-def run_collector(
-    spec: EnvSpec,
-    cfg: CollectConfig,
-    scaler: StateScaler,
-    seed: int,
-    device: str = "cpu",
-    on_episode: Callable[[int], None] | None = None,
-) -> CollectorRun:
-    """Stage 1 with the configured collector (``cfg.collector``)."""
-    if cfg.collector == "ac":
-        return CollectorRun(collect(spec, cfg, scaler, seed, device, on_episode=on_episode), None)
-    return collect_sb3(spec, cfg, scaler, seed, on_episode)
 
 
 # --------------------------------------------------------------------- SB3 collectors

@@ -16,8 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from gaac.collect import Stage1, Stage1Result, collect
-from gaac.collectors import collect_sb3
+from gaac.collect import CollectorRun, Stage1, collect
 from gaac.config import RunConfig
 from gaac.envs import EnvSpec, StateScaler, check_env_id, fit_scaler
 from gaac.errors import ConfigError, NumericalError
@@ -25,15 +24,7 @@ from gaac.evaluate import evaluate_collector
 from gaac.nets import check_device
 from gaac.progress import Reporter
 from gaac.runfolder import NoFolder, RunFolder
-
-
-@dataclass(frozen=True)
-class CollectorRun:
-    """What a collector hands back: stage 1 and the collector's own last policy."""
-
-    stage1: Stage1Result
-    final_actor: Any | None
-    """An :class:`gaac.evaluate.Actor` of the last round's trained model (None for 'ac')."""
+from gaac.sb3_collect import collect_sb3
 
 
 def run_collector(
@@ -47,8 +38,7 @@ def run_collector(
     """Stage 1 with the configured collector (``cfg.collector``)."""
     if cfg.collector == "ac":
         return CollectorRun(collect(spec, cfg, scaler, seed, device, on_episode=on_episode), None)
-    out = collect_sb3(spec, cfg, scaler, seed, on_episode)
-    return CollectorRun(out.stage1, out.final_actor)
+    return collect_sb3(spec, cfg, scaler, seed, on_episode)
 
 
 class Source:

@@ -1,0 +1,177 @@
+"""Stage 2 judged in a learned model (preset mcc-model) against no GA, paired by seed.
+
+    python benchmarks/model_stage2.py [--env mcc] [--seeds 0-9] [--variants model,...]
+                                      [--workers 1] [--eval-episodes 100]
+
+Per seed, the base preset runs once with the GA off (``base``: stage 3 on W_1, a = mu); every
+variant reruns stages 2-3 with the model route on that same stage-1 data, starting from that
+same policy, so each difference is the variant's own.  Jobs are cached under
+benchmarks/runs/model-stage2/ (resumable); the tables go to
+benchmarks/results/model-stage2-ENV.md and .json: the paired returns per seed, and the
+model's accuracy (one-step and H-step errors, how its returns rank real ones).
+Tune on seeds >= 100; report on 0-9.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gaac.artifacts import write_json, write_text
+from gaac.experiments.bench import ENVS, base_parser, parse_args
+from gaac.experiments.grid import GridOptions, Job, parse_seeds
+
+ROOT = Path(__file__).parent
+VARIANTS: dict[str, dict[str, Any]] = {
+    "model": {},  # the preset mcc-model as it is
+    "robust": {"model": {"action_noise": 0.15, "kappa": 2.0}},
+    "cvar": {"model": {"tail": 0.25}},
+    "cvar-robust": {"model": {"tail": 0.25, "action_noise": 0.15}},
+}
+"""Overrides of the model preset (each over the preset's own model settings)."""
+MODEL_PRESET = {"mcc": "mcc-model"}
+BASE_PRESET = {"mcc": "mcc-plus"}
+
+
+def jobs(env: str, seeds: list[int], variants: list[str], eval_episodes: int, out: Path):
+    env_id = ENVS[env].env_id
+    base = [
+        Job(
+            f"{env}/base/seed{s}",
+            "gaac.experiments.model_study:base_job",
+            {
+                "preset": BASE_PRESET[env],
+                "env_id": env_id,
+                "seed": s,
+                "eval_episodes": eval_episodes,
+            },
+        )
+        for s in seeds
+    ]
+    model = [
+        Job(
+            f"{env}/{v}/seed{s}",
+            "gaac.experiments.model_study:model_job",
+            {
+                "preset": MODEL_PRESET[env],
+                "env_id": env_id,
+                "seed": s,
+                "eval_episodes": eval_episodes,
+                "stage1_from": str(out / f"{env}/base/seed{s}/run"),
+                "overrides": VARIANTS[v],
+            },
+        )
+        for v in variants
+        for s in seeds
+    ]
+    return base, model
+
+
+def _det(r: dict[str, Any]) -> dict[str, Any]:
+    return r["evaluation"]["deterministic"]
+
+
+def table(env: str, results: dict[str, dict], seeds: list[int], variants: list[str], cmd: str):
+    lines = [
+        f"# Stage 2 in a learned model on {ENVS[env].env_id}, paired with no GA",
+        "",
+        f"Produced by: `{cmd}`",
+        "",
+        "Base: `mcc-plus` with the GA off (stage 3 on W_1, the model route's starting policy); a = μ,"
+        " the same fresh evaluation episodes for both.  pred = the model's pessimistic validation"
+        " return (start → kept).  ρ = Spearman between predicted and real returns of the"
+        " starting, kept and 8 perturbed policies (30 episodes each).",
+        "",
+    ]
+    summary: dict[str, Any] = {}
+    for v in variants:
+        rows = [
+            (s, results.get(f"{env}/base/seed{s}"), results.get(f"{env}/{v}/seed{s}"))
+            for s in seeds
+        ]
+        rows = [(s, b, m) for s, b, m in rows if b is not None and m is not None]
+        if not rows:
+            continue
+        lines += [
+            f"## variant `{v}` {json.dumps(VARIANTS[v])}",
+            "",
+            "| seed | no GA | GA (model) | paired | failed (GA) | pred start → kept | kept runs | ρ | error at kept | stage 2 s |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        ]
+        diffs, gas, fails = [], [], 0
+        for s, b, m in rows:
+            nb, ng = _det(b)["mean"], _det(m)["mean"]
+            diffs.append(ng - nb)
+            gas.append(ng)
+            fails += int(_det(m)["failures"] or 0)
+            mm, probe = m["model"], m["probe"]
+            kept = "".join("✓" if i["kept"] else "✗" for i in mm["iterations"])
+            lines.append(
+                f"| {s} | {nb:.2f} | {ng:.2f} | {ng - nb:+.2f} | {_det(m)['failures']} | "
+                f"{mm['start_validation']:.2f} → {mm['final_validation']:.2f} | {kept} | "
+                f"{probe['spearman']:.2f} | {probe['final_error']:+.2f} | {m['seconds']['stage2']:.0f} |"
+            )
+        d, g = np.array(diffs), np.array(gas)
+        summary[v] = {
+            "seeds": len(rows),
+            "mean": float(g.mean()),
+            "min": float(g.min()),
+            "failed": fails,
+            "better": int((d > 0).sum()),
+            "worst_paired": float(d.min()),
+            "mean_paired": float(d.mean()),
+        }
+        lines += [
+            "",
+            f"Mean {g.mean():.2f} (min {g.min():.2f}), failed episodes {fails}; paired "
+            f"{d.mean():+.2f}, better on {(d > 0).sum()} of {len(d)} seeds, worst {d.min():+.2f}.",
+            "",
+        ]
+    lines += ["## The model's accuracy (held-out episodes of D_o)", ""]
+    lines += [
+        "| variant | seed | one-step RMSE per state dim (σ of Δs) | reward RMSE (σ) | termination error | open-loop RMSE H=10 / 50 / 100 (σ of s) | kept at epochs |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for v in variants[:1]:
+        for s in seeds:
+            m = results.get(f"{env}/{v}/seed{s}")
+            if m is None:
+                continue
+            mm = m["model"]
+            one, h = mm["one_step_error"], mm["horizon_error"]
+            lines.append(
+                f"| {v} | {s} | {', '.join(f'{x:.3f}' for x in one['state'])} | "
+                f"{one['reward'][0]:.3f} | {one['termination'][0]:.4f} | "
+                f"{h['H10']:.3f} / {h['H50']:.3f} / {h['H100']:.3f} | {mm['epochs']} |"
+            )
+    return "\n".join(lines) + "\n", summary
+
+
+def main() -> None:
+    ap = base_parser(__doc__, seeds="0-9", env="mcc", workers=1, out=ROOT / "runs/model-stage2")
+    ap.add_argument("--variants", default="model", help=f"comma-separated: {', '.join(VARIANTS)}")
+    ap.add_argument("--eval-episodes", type=int, default=100)
+    ap.add_argument("--results", type=Path, default=ROOT / "results")
+    args = parse_args(ap)
+    seeds = parse_seeds(args.seeds)
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    bad = [v for v in variants if v not in VARIANTS]
+    if bad:
+        ap.error(f"--variants: unknown {bad}; accepted: {', '.join(VARIANTS)}")
+    grid = GridOptions(args.out, workers=args.workers)
+    base, model = jobs(args.env, seeds, variants, args.eval_episodes, args.out)
+    results = grid.run(base)
+    results.update(grid.run(model))
+    cmd = f"python benchmarks/model_stage2.py --env {args.env} --seeds {args.seeds} --variants {args.variants}"
+    text, summary = table(args.env, results, seeds, variants, cmd)
+    name = f"model-stage2-{args.env}" + ("" if args.seeds == "0-9" else f"-seeds{args.seeds}")
+    write_text(args.results / f"{name}.md", text)
+    write_json(args.results / f"{name}.json", {"summary": summary, "results": results})
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

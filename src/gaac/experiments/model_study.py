@@ -1,0 +1,97 @@
+"""The jobs of ``benchmarks/model_stage2.py`` (stage 2 judged in a learned model), paired by seed.
+
+``base_job`` runs a preset without the GA (stage 3 on W_1: where the model route starts);
+``model_job`` reruns stages 2-3 on that job's stage-1 data with the model route, then probes
+the model as a judge: the starting policy, the kept one and ``probes`` random perturbations of
+the starting policy's searched weights are scored by the search's own validation scorer and
+evaluated in the real environment, so the job reports how well model returns rank real ones
+(Spearman) and the model's error at the final policy.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from gaac.evaluate import evaluate
+from gaac.experiments.jobs import gaac_config, run_or_resume
+from gaac.policy_search import flat_weights, gene_index, scorer, with_weights
+from gaac.runfolder import load_policy
+
+EVAL_MODES = {"modes": ["deterministic"], "primary": "deterministic"}
+
+
+def _summary(res) -> dict[str, Any]:
+    s = res.summary()
+    s["returns"] = {m: e.returns.tolist() for m, e in res.evaluation.items()}
+    return s
+
+
+def base_job(job_dir: Path, preset: str, env_id: str, seed: int, eval_episodes: int) -> dict:
+    """``preset`` with the GA off, a = mu on ``eval_episodes`` fresh episodes."""
+    over = {"ga": {"enabled": False}, "evaluation": {**EVAL_MODES, "episodes": eval_episodes}}
+    res = run_or_resume(gaac_config(preset, env_id, seed, over), Path(job_dir) / "run")
+    return _summary(res)
+
+
+def spearman(x: np.ndarray, y: np.ndarray) -> float:
+    """Rank correlation (average ranks for ties)."""
+
+    def ranks(v: np.ndarray) -> np.ndarray:
+        order = np.argsort(v, kind="stable")
+        r = np.empty(len(v))
+        r[order] = np.arange(len(v))
+        for value in np.unique(v):
+            r[v == value] = r[v == value].mean()
+        return r
+
+    rx, ry = ranks(np.asarray(x, float)), ranks(np.asarray(y, float))
+    if rx.std() == 0 or ry.std() == 0:
+        return float("nan")
+    return float(np.corrcoef(rx, ry)[0, 1])
+
+
+def model_job(
+    job_dir: Path,
+    preset: str,
+    env_id: str,
+    seed: int,
+    eval_episodes: int,
+    stage1_from: str,
+    overrides: dict[str, Any] | None = None,
+    probes: int = 8,
+    probe_episodes: int = 30,
+) -> dict[str, Any]:
+    """The model route on ``stage1_from``'s stage 1, and the model's accuracy as a judge."""
+    over = {**(overrides or {}), "evaluation": {**EVAL_MODES, "episodes": eval_episodes}}
+    cfg = gaac_config(preset, env_id, seed, over)
+    res = run_or_resume(cfg, Path(job_dir) / "run", Path(stage1_from))
+    out = _summary(res)
+    _, _, start = load_policy(Path(stage1_from))  # the base job's stage 3: the search's start
+    sc = scorer(
+        start, res.stage2.dynamics, res.stage1.data, res.spec.max_episode_steps, cfg.model, seed
+    )
+    base, idx = flat_weights(start), gene_index(start, cfg.model.genes)
+    gen = torch.Generator().manual_seed(seed)
+    flats = [base, flat_weights(res.policy)]
+    for k in range(probes):
+        bump = base.clone()
+        scale = cfg.model.radius * (k + 1) / probes
+        bump[idx] += scale * (2 * torch.rand(len(idx), generator=gen) - 1)
+        flats.append(bump)
+    predicted = sc.validate(torch.stack(flats)).numpy()
+    real = []
+    for flat in flats:
+        policy = with_weights(start, flat)
+        ev = evaluate(policy, res.spec, probe_episodes, seed, deterministic=True)
+        real.append(float(ev.returns.mean()))
+    out["probe"] = {
+        "predicted": predicted.tolist(),
+        "real": real,
+        "spearman": spearman(predicted, np.asarray(real)),
+        "final_error": float(predicted[1] - out["evaluation"]["deterministic"]["mean"]),
+    }
+    return out
