@@ -30,6 +30,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "robust": {"model": {"action_noise": 0.15, "kappa": 2.0}},
     "cvar": {"model": {"tail": 0.25}},
     "cvar-robust": {"model": {"tail": 0.25, "action_noise": 0.15}},
+    "more": {"model": {"iterations": 4}},
+    "robust-more": {"model": {"iterations": 4, "action_noise": 0.15, "kappa": 2.0}},
 }
 """Overrides of the model preset (each over the preset's own model settings)."""
 MODEL_PRESET = {"mcc": "mcc-model"}

@@ -15,7 +15,7 @@ import tyro
 from rich.console import Console
 
 from gaac.artifacts import write_json, write_text
-from gaac.config import GAConfig
+from gaac.config import DEFAULT_ENV, GAConfig
 from gaac.envs import check_env_id
 from gaac.errors import ConfigError
 from gaac.experiments.ablate import run_ablation, run_sweep
@@ -24,8 +24,6 @@ from gaac.experiments.compare import comparison_table, learning_curves_figure, r
 from gaac.experiments.grid import Backend, GridOptions, parse_seeds
 from gaac.experiments.report import build_report
 from gaac.presets import make_preset, preset_for_env
-
-DEFAULT_ENV = "MountainCarContinuous-v0"
 
 
 @dataclass(frozen=True)

@@ -311,18 +311,21 @@ def collect(
         returns[m] = np.nan
 
     steps_per_episode = np.maximum(lengths, 1)
-    return Stage1Result(
-        data=data,
-        returns=returns,
-        lengths=lengths,
-        successes=successes,
-        actor_loss=actor_loss_sum / steps_per_episode,
-        critic_loss=critic_loss_sum / steps_per_episode,
-        env_steps=env_steps,
-        round_ids=ids,
-        failed_rounds=failed,
-        actor_state=_stack([s for s in final_actor if s is not None]),
-        critic_state=_stack([s for s in final_critic if s is not None]),
+    record = {
+        "returns": returns,
+        "lengths": lengths,
+        "successes": successes,
+        "actor_loss": actor_loss_sum / steps_per_episode,
+        "critic_loss": critic_loss_sum / steps_per_episode,
+        "round_ids": np.asarray(ids, np.int64),
+    }
+    return Stage1Result.from_arrays(
+        data,
+        record,
+        env_steps,
+        failed,
+        _stack([s for s in final_actor if s is not None]),
+        _stack([s for s in final_critic if s is not None]),
     )
 
 
