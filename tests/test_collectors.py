@@ -164,3 +164,83 @@ def test_recording_does_not_change_what_the_learner_sees():
         weights.append(torch.cat([p.detach().flatten() for p in model.policy.parameters()]))
     assert sink.steps == 64 and len(sink.episodes) == 4  # 4 envs x 16 steps
     assert torch.equal(weights[0], weights[1])
+
+
+# ----------------------------------------------------------------- issue 17: ARS collector
+
+
+def _ars_cfg(smoke, episodes, steps=30, env="Swimmer-v5", **ars):
+    from gaac.config import apply_overrides
+
+    over = {"collector": "ars", "rounds": 1, "episodes_per_round": episodes}
+    over |= {"max_episode_steps": steps, "ars": ars}
+    return apply_overrides(smoke, {"env_id": env, "collect": over})
+
+
+def _episode_matrix(d, e):
+    rows = d.episode == e
+    m, *_ = np.linalg.lstsq(d.obs[rows].astype(np.float64), d.theta[rows, :2], rcond=None)
+    return m, rows
+
+
+def test_ars_theta_is_the_acting_perturbed_linear_policy(smoke):
+    from gaac.envs import check_env_id, fit_scaler
+
+    nu, lr = 0.3, 0.1
+    cfg = _ars_cfg(smoke, 7, learning_rate=lr, delta_std=nu)
+    spec = check_env_id("Swimmer-v5", 30)
+    out = collect_sb3(spec, cfg.collect, fit_scaler(spec, 50, 0)[0], seed=4)
+    res, d = out.stage1, out.stage1.data
+    _check_contract(res, cfg, spec)
+    assert res.env_steps == len(d) == 7 * 30  # the 8th candidate never stepped
+    # every episode is one deterministic linear policy: mu = M_k s exactly
+    mats = []
+    for e in range(7):
+        m, rows = _episode_matrix(d, e)
+        np.testing.assert_allclose(d.obs[rows] @ m, d.theta[rows, :2], atol=1e-5)
+        mats.append(m)
+    np.testing.assert_allclose(np.clip(d.theta[:, :2], -1, 1), d.action, atol=1e-6)
+    # episodes 2k, 2k+1 are w_k +- nu delta_k; zero init; w_1 = w_0 + lr / std(R) (R+ - R-) delta_0
+    np.testing.assert_allclose(mats[0] + mats[1], 0.0, atol=1e-5)
+    delta0 = (mats[0] - mats[1]) / (2 * nu)
+    r = res.returns[0]
+    w1 = lr / np.std(r[:2], ddof=1) * (r[0] - r[1]) * delta0
+    np.testing.assert_allclose((mats[2] + mats[3]) / 2, w1, rtol=1e-3, atol=1e-5)
+    # sigma: the std of the action over the perturbations, nu ||s|| per action
+    sigma = nu * np.linalg.norm(d.obs, axis=1)
+    np.testing.assert_allclose(d.theta[:, 2], sigma, rtol=1e-5)
+    np.testing.assert_allclose(d.theta[:, 3], sigma, rtol=1e-5)
+
+
+def test_ars_mlp_normalised_and_centre_relabel(smoke):
+    import torch
+
+    from gaac.envs import check_env_id, fit_scaler
+
+    spec = check_env_id("Swimmer-v5", 25)
+    scaler = fit_scaler(spec, 50, 0)[0]
+    cfg = _ars_cfg(smoke, 6, steps=25, policy="mlp", hidden=[4], normalize=True, n_delta=2)
+    out = collect_sb3(spec, cfg.collect, scaler, seed=2)  # clip(mu) == action is checked inside
+    _check_contract(out.stage1, cfg, spec)
+    mu = out.stage1.data.theta[:, :2]
+    assert (np.abs(mu) <= 1).all()  # tanh output mapped to the box
+    centre = dataclasses.replace(
+        cfg.collect, ars=dataclasses.replace(cfg.collect.ars, theta="centre")
+    )
+    out2 = collect_sb3(spec, centre, scaler, seed=2)
+    d2 = out2.stage1.data
+    np.testing.assert_array_equal(d2.action, out.stage1.data.action)  # same learner, same data
+    own = out2.final_actor.act(torch.as_tensor(d2.obs), deterministic=True).numpy()
+    np.testing.assert_allclose(d2.theta[:, :2], own, atol=1e-5)  # mu = final centre policy
+
+
+def test_ars_collector_runs_the_pipeline_and_counts_env_steps(smoke, tmp_path):
+    cfg = _ars_cfg(smoke, 5, steps=40, env="MountainCarContinuous-v0", n_delta=2)
+    s = run(cfg, out_dir=tmp_path / "ars", progress=False).summary()
+    assert s["collector"] == "ars" and s["collector_evaluation"]
+    assert s["stage1_steps"] == s["d_o"] and s["env_steps"] == s["stage1_steps"] + s["scaler_steps"]
+
+
+def test_ars_refuses_zoo_hyperparameters(smoke):
+    with pytest.raises(ConfigError, match="collect.ars"):
+        dataclasses.replace(smoke.collect, collector="ars", collector_hp="zoo")

@@ -25,8 +25,10 @@ DEFAULT_ENV = "MountainCarContinuous-v0"
 # choices read it with typing.get_args.
 SB3Algo = Literal["sac", "td3", "ppo", "trpo"]
 """Learners from stable-baselines3 / sb3-contrib (collectors and baselines)."""
-Collector = Literal["ac", SB3Algo]
-"""Who collects D_o: the paper's one-step actor-critic, or an SB3 learner."""
+Collector = Literal["ac", SB3Algo, "ars"]
+"""Who collects D_o: the paper's one-step actor-critic, an SB3 learner, or sb3-contrib's ARS."""
+ARSPolicyKind = Literal["linear", "mlp"]
+ARSTheta = Literal["acting", "centre"]
 HpSet = Literal["default", "zoo"]
 """Hyper-parameters of an SB3 learner: the library's defaults or the RL Baselines3 Zoo's."""
 SelectMode = Literal["per-round", "successful", "top-k", "all"]
@@ -80,6 +82,50 @@ def _sizes(obj: object, name: str) -> None:
 
 
 @dataclass(frozen=True)
+class ARSConfig:
+    """The ARS collector (sb3-contrib ``ARS``, Mania et al. 2018), used when collector='ars'.
+
+    One iteration evaluates 2 * n_delta perturbed deterministic policies ``w +- delta_std * d``
+    (one episode each), then moves the centre ``w`` along the n_top best directions."""
+
+    policy: ARSPolicyKind = "linear"
+    """'linear': a = clip(M s) (sb3-contrib LinearPolicy); 'mlp': ReLU MLP with tanh output."""
+    hidden: tuple[int, ...] = (16,)
+    """Hidden layer sizes of the 'mlp' policy."""
+    n_delta: int = 1
+    """Random directions per iteration (2 * n_delta episodes)."""
+    n_top: int | None = None
+    """Best directions used in the update (None: all n_delta)."""
+    learning_rate: float = 0.1
+    """Step size alpha (divided by n_top * the std of the iteration's returns)."""
+    delta_std: float = 0.3
+    """nu: std of the parameter perturbation."""
+    normalize: bool = False
+    """Normalise observations with running statistics (VecNormalize, ARS-V2); no reward scaling."""
+    zero_init: bool = True
+    """Start the centre policy at all-zero weights."""
+    with_bias: bool = False
+    """Linear policy with a bias (a = clip(M s + b))."""
+    alive_bonus_offset: float = 0.0
+    """Added to every reward in ARS's own return (cancels alive bonuses; recorded rewards are raw)."""
+    n_eval_episodes: int = 1
+    """Episodes per perturbed candidate."""
+    theta: ARSTheta = "acting"
+    """mu of the recorded theta: 'acting' the perturbed policy that acted (what chose a);
+    'centre' relabelled with the final centre policy's action at s (what ARS learned)."""
+
+    def __post_init__(self) -> None:
+        _literals(self)
+        for name in ("n_delta", "learning_rate", "delta_std", "n_eval_episodes"):
+            _positive(self, name)
+        _sizes(self, "hidden")
+        if self.n_top is not None and not 1 <= self.n_top <= self.n_delta:
+            raise ConfigError(
+                f"ARSConfig.n_top={self.n_top!r} is invalid: it must be in [1, n_delta={self.n_delta}]"
+            )
+
+
+@dataclass(frozen=True)
 class CollectConfig:
     """Stage 1 (paper Sec. III-A): M rounds of N episodes of one-step actor-critic."""
 
@@ -104,9 +150,11 @@ class CollectConfig:
     max_episode_steps: int | None = None
     """Episode time limit; None keeps the environment's own limit."""
     collector: Collector = "ac"
-    """Who collects D_o: 'ac' (the paper's one-step actor-critic) or stable-baselines3 'ppo', 'sac', 'td3' / sb3-contrib 'trpo' (gaac.sb3_collect)."""
+    """Who collects D_o: 'ac' (the paper's one-step actor-critic), stable-baselines3 'ppo', 'sac', 'td3' / sb3-contrib 'trpo', or sb3-contrib 'ars' (gaac.sb3_collect)."""
     collector_hp: HpSet = "default"
     """Hyper-parameters of an SB3 collector: 'default' (the library's) or 'zoo' (RL Baselines3 Zoo, MountainCar and Swimmer)."""
+    ars: ARSConfig = field(default_factory=ARSConfig)
+    """Settings of the 'ars' collector (collector_hp does not apply to it)."""
 
     def __post_init__(self) -> None:
         _literals(self)
@@ -120,6 +168,11 @@ class CollectConfig:
             )
         if self.max_episode_steps is not None:
             _positive(self, "max_episode_steps")
+        if self.collector == "ars" and self.collector_hp != "default":
+            raise ConfigError(
+                "CollectConfig.collector_hp applies to the SB3 learners only; the 'ars' "
+                "collector is set by collect.ars.*"
+            )
 
     @property
     def episodes(self) -> int:

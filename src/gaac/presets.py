@@ -12,6 +12,7 @@ from typing import Any
 
 from gaac.config import (
     DEFAULT_ENV,
+    ARSConfig,
     CollectConfig,
     DistillConfig,
     EvalConfig,
@@ -129,6 +130,22 @@ def _mcc_model(env_id: str) -> RunConfig:
     return dataclasses.replace(base, preset="mcc-model", model=ModelConfig(route="policy"))
 
 
+SWIMMER_ARS = ARSConfig(policy="linear", learning_rate=0.1, delta_std=0.3, n_delta=1)
+"""The ARS settings of swimmer-ars (benchmarks/results/ars-sweep.md, tuning seeds 100-104)."""
+
+
+def _swimmer_ars(env_id: str) -> RunConfig:
+    """Issue 17: stage 1 by sb3-contrib's ARS (a linear policy, one learner over the 60-episode
+    budget), then swimmer-plus's top-10 selection, return-to-go PFM and local tempered GA;
+    evaluated with a = mu."""
+    base = _swimmer_plus(env_id)
+    collect = dataclasses.replace(
+        base.collect, collector="ars", rounds=1, episodes_per_round=60, ars=SWIMMER_ARS
+    )
+    evaluation = dataclasses.replace(base.evaluation, primary="deterministic")
+    return dataclasses.replace(base, preset="swimmer-ars", collect=collect, evaluation=evaluation)
+
+
 def _generic_plus(env_id: str) -> RunConfig:
     """generic + the improved variant's options (top-10 episodes, return PFM, local GA)."""
     return _plus(_generic(env_id), "plus", top_k=10)
@@ -141,6 +158,7 @@ PRESETS = {
     "mcc-plus": _mcc_plus,
     "mcc-model": _mcc_model,
     "swimmer-plus": _swimmer_plus,
+    "swimmer-ars": _swimmer_ars,
     "plus": _generic_plus,
     "smoke": _smoke,
 }

@@ -29,6 +29,7 @@ BEO, the PFM, the GA and stage 3 then run unchanged on its data.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from collections.abc import Callable
@@ -39,7 +40,7 @@ import torch
 
 from gaac import streams
 from gaac.collect import CollectorRun, Stage1Result
-from gaac.config import CollectConfig
+from gaac.config import ARSConfig, CollectConfig
 from gaac.dataset import Transitions
 from gaac.envs import EnvSpec, StateScaler
 from gaac.errors import ConfigError
@@ -123,31 +124,13 @@ def collect_sb3(
     on_episode: Callable[[int], None] | None = None,
 ) -> CollectorRun:
     """M rounds of an SB3 learner (``cfg.collector``), N episodes each, one fresh model a round."""
-    algo, M, N, T = cfg.collector, cfg.rounds, cfg.episodes_per_round, spec.max_episode_steps
+    M, N = cfg.rounds, cfg.episodes_per_round
     parts, returns, lengths, succ, closs = [], [], [], [], []
     steps, done_eps, actor = 0, 0, None
+    learn_round = _ars_round if cfg.collector == "ars" else _sb3_round
     for m in range(M):
-        sink = _Sink(algo, spec, TD3_NOISE)
-        model, vecnorm = build(
-            spec,
-            algo,
-            cfg.collector_hp,
-            streams.SB3_MODEL.seed(seed, round=m),
-            N * T,
-            wrap=lambda env, sink=sink: _Recorder(env, sink),
-            td3_noise=TD3_NOISE,
-        )
-        sink.model, sink.vecnorm = model, vecnorm
-        if algo == "td3" and model.action_noise is not None:
-            sink.noise = float(np.mean(model.action_noise._sigma))  # noqa: SLF001 (SB3 field)
-        log = EpisodeLog(stop_after=N)
-        model.learn(total_timesteps=N * T * 2 + 10, callback=log.callback, progress_bar=False)
-        if len(sink.episodes) < N:
-            raise ConfigError(
-                f"collector {algo!r} ended round {m} after {len(sink.episodes)} of {N} episodes"
-            )
-        steps += sink.steps  # unfinished episodes of other sub-envs count too
-        episodes = sink.episodes[:N]
+        episodes, round_steps, actor = learn_round(spec, cfg, seed, m)
+        steps += round_steps  # unfinished episodes of other sub-envs count too
         data = _transitions(episodes, m)
         delta, _ = td0_deltas(data, scaler, cfg.gamma, streams.TD0_VALUE.seed(seed, round=m))
         parts.append(_with_delta(data, delta))
@@ -155,9 +138,6 @@ def collect_sb3(
         lengths.append([len(ep) for ep in episodes])
         succ.append([bool(ep[-1][5]) for ep in episodes])
         closs.append([float(np.mean(delta[data.episode == e] ** 2)) for e in range(N)])
-        if vecnorm is not None:
-            vecnorm.training = False
-        actor = SB3Actor(model, vecnorm)
         done_eps += N
         if on_episode is not None:
             on_episode(done_eps)
@@ -178,6 +158,223 @@ def collect_sb3(
         round_ids=tuple(range(M)),
     )
     return CollectorRun(stage1, actor)
+
+
+def _sb3_round(
+    spec: EnvSpec, cfg: CollectConfig, seed: int, m: int
+) -> tuple[list[list[tuple]], int, SB3Actor]:
+    """Round ``m`` of an SB3 learner: its first N episodes, its env steps, its frozen policy."""
+    algo, N, T = cfg.collector, cfg.episodes_per_round, spec.max_episode_steps
+    sink = _Sink(algo, spec, TD3_NOISE)
+    model, vecnorm = build(
+        spec,
+        algo,
+        cfg.collector_hp,
+        streams.SB3_MODEL.seed(seed, round=m),
+        N * T,
+        wrap=lambda env, sink=sink: _Recorder(env, sink),
+        td3_noise=TD3_NOISE,
+    )
+    sink.model, sink.vecnorm = model, vecnorm
+    if algo == "td3" and model.action_noise is not None:
+        sink.noise = float(np.mean(model.action_noise._sigma))  # noqa: SLF001 (SB3 field)
+    log = EpisodeLog(stop_after=N)
+    model.learn(total_timesteps=N * T * 2 + 10, callback=log.callback, progress_bar=False)
+    if len(sink.episodes) < N:
+        raise ConfigError(
+            f"collector {algo!r} ended round {m} after {len(sink.episodes)} of {N} episodes"
+        )
+    if vecnorm is not None:
+        vecnorm.training = False
+    return sink.episodes[:N], sink.steps, SB3Actor(model, vecnorm)
+
+
+# --------------------------------------------------------------------- ARS collector
+
+
+class _BudgetSpent(Exception):
+    """Raised inside ARS's candidate evaluation once the round's N episodes have ended."""
+
+
+class _ARSSink:
+    """The episodes of one ARS round, and which perturbed candidate is acting.
+
+    ARS (sb3-contrib, single process, one env) evaluates the candidates of an iteration one
+    after the other, ``n_eval_episodes`` episodes each, in the order of ``candidate_weights``
+    (``w + nu d_1 .. w + nu d_n, w - nu d_1 .. w - nu d_n``); so the acting candidate is
+    ``(episodes ended since the iteration began) // n_eval_episodes``.  Each recorded step
+    is checked against it: the env's action must equal ``clip(mu)``.
+
+    theta = [mu, sigma] at the policy input x (the state, normalised when ARS normalises):
+
+    * ``mu = f(x; w_k)``, the acting candidate's action before clipping (the linear policy's
+      ``M_k x``; the MLP's tanh output mapped to the box): the deterministic policy that
+      chose ``a = clip(mu)``, so stage 3 imitates the controller whose return selection saw;
+    * ``sigma_j = nu * ||grad_w f_j(x; w_k)||``, the std of action j over ARS's perturbations
+      ``w +- nu d``, ``d ~ N(0, I)`` (first order; exact for the linear policy, where it is
+      ``nu * ||x||``, ``nu * sqrt(||x||^2 + 1)`` with a bias): how far a sibling
+      perturbation would have acted at that state.  It is ARS's exploration at ``s``,
+      as PPO's sigma is PPO's, and it gives the GA a per-state scale.
+    """
+
+    def __init__(self, spec: EnvSpec, cfg: ARSConfig, budget: int) -> None:
+        self.cfg, self.budget = cfg, budget
+        self.low, self.high = spec.act_low.astype(np.float32), spec.act_high.astype(np.float32)
+        self.model = self.vecnorm = self.policy = self.candidates = None
+        self.episodes: list[list[tuple]] = []
+        self.inputs: list[np.ndarray] = []
+        self.steps, self.first, self.loaded = 0, 0, -1
+
+    def attach(self, model, vecnorm) -> None:
+        self.model, self.vecnorm = model, vecnorm
+        self.policy = copy.deepcopy(model.policy)  # the acting candidate's weights
+
+    def begin(self, candidates: torch.Tensor) -> None:
+        self.candidates, self.first, self.loaded = (
+            candidates.detach().clone(),
+            len(self.episodes),
+            -1,
+        )
+
+    def _acting(self) -> None:
+        k = (len(self.episodes) - self.first) // self.cfg.n_eval_episodes
+        if k != self.loaded:
+            self.policy.load_from_vector(self.candidates[k].cpu())
+            self.loaded = k
+
+    def policy_input(self, obs: np.ndarray) -> np.ndarray:
+        """``[B, obs]`` states -> the policy's inputs (normalised with the current statistics)."""
+        x = obs if self.vecnorm is None else self.vecnorm.normalize_obs(obs)
+        return np.asarray(x, np.float32)
+
+    def theta(self, obs: np.ndarray) -> np.ndarray:
+        if len(self.episodes) >= self.budget:  # no step of an episode past the budget
+            raise _BudgetSpent
+        self._acting()
+        x = self.policy_input(obs[None])
+        self.inputs.append(x[0])
+        mu = _ars_action(self.policy, torch.as_tensor(x), self.low, self.high)[0]
+        return np.concatenate([mu, np.full_like(mu, np.nan)]).astype(np.float32)
+
+    def finish(self, rows: list[tuple]) -> None:
+        x = torch.as_tensor(np.stack(self.inputs[-len(rows) :]))
+        self.inputs = []
+        sigma = self.cfg.delta_std * _ars_action_grad_norm(self.policy, x, self.low, self.high)
+        sigma = np.maximum(sigma, SIGMA_MIN).astype(np.float32)
+        A, out = len(self.low), []
+        for row, sg in zip(rows, sigma, strict=True):
+            obs, theta, act = row[0], row[1], row[2]
+            if not np.allclose(np.clip(theta[:A], self.low, self.high), act, atol=1e-4):
+                raise RuntimeError("ARS collector: the recorded candidate did not act")
+            out.append((obs, np.concatenate([theta[:A], sg]), act, *row[3:]))
+        self.episodes.append(out)
+
+
+def _ars_action(policy, x: torch.Tensor, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    with torch.no_grad():
+        return _ars_mu(policy, x, policy(x), low, high).numpy()
+
+
+def _ars_mu(policy, x, out: torch.Tensor, low: np.ndarray, high: np.ndarray) -> torch.Tensor:
+    """The policy's action before SB3's clip: a squashed (tanh) output is mapped to the box."""
+    if not policy.squash_output:
+        return out
+    lo, hi = torch.as_tensor(low), torch.as_tensor(high)
+    return lo + 0.5 * (out + 1.0) * (hi - lo)
+
+
+def _ars_action_grad_norm(policy, x: torch.Tensor, low, high) -> np.ndarray:
+    """``||grad_w f_j(x; w)||`` for every row of ``x`` and action j: ``[B, A]``."""
+    from torch.func import functional_call, jacrev, vmap
+
+    params = {k: v.detach() for k, v in policy.named_parameters()}
+
+    def f(p, xi):
+        out = functional_call(policy.action_net, p, (xi[None],))
+        return _ars_mu(policy, xi, out, low, high)[0]
+
+    net = {k.removeprefix("action_net."): v for k, v in params.items()}
+    jac = vmap(jacrev(f), in_dims=(None, 0))(net, x)
+    sq = sum(j.reshape(len(x), len(low), -1).pow(2).sum(-1) for j in jac.values())
+    return torch.sqrt(sq).numpy()
+
+
+def ars_model(spec: EnvSpec, cfg: ARSConfig, seed: int, sink: _ARSSink | None = None):
+    """sb3-contrib's ARS on one env (recording through ``sink`` when given), and its VecNormalize."""
+    from sb3_contrib import ARS
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from gaac.envs import make_env
+
+    class _RecordingARS(ARS):
+        def evaluate_candidates(self, candidate_weights, callback, async_eval):
+            if sink is not None:
+                sink.begin(candidate_weights)
+            return super().evaluate_candidates(candidate_weights, callback, async_eval)
+
+        def _do_one_update(self, callback, async_eval) -> None:
+            if sink is not None and len(sink.episodes) >= sink.budget:
+                raise _BudgetSpent
+            super()._do_one_update(callback, async_eval)
+
+    def env_fn() -> gym.Env:
+        env = make_env(spec.env_id, spec.max_episode_steps)
+        return _Recorder(env, sink) if sink is not None else env
+
+    venv = make_vec_env(env_fn, n_envs=1, seed=seed)
+    vecnorm = None
+    if cfg.normalize:
+        venv = vecnorm = VecNormalize(venv, norm_obs=True, norm_reward=False)
+    if cfg.policy == "linear":
+        policy, kwargs = "LinearPolicy", {"with_bias": cfg.with_bias}
+    else:
+        policy, kwargs = "MlpPolicy", {"net_arch": list(cfg.hidden)}
+    model = _RecordingARS(
+        policy,
+        venv,
+        n_delta=cfg.n_delta,
+        n_top=cfg.n_top,
+        learning_rate=cfg.learning_rate,
+        delta_std=cfg.delta_std,
+        zero_policy=cfg.zero_init,
+        alive_bonus_offset=cfg.alive_bonus_offset,
+        n_eval_episodes=cfg.n_eval_episodes,
+        policy_kwargs=kwargs,
+        seed=seed,
+        verbose=0,
+        device="cpu",
+    )
+    if sink is not None:
+        sink.attach(model, vecnorm)
+    return model, vecnorm
+
+
+def _ars_round(
+    spec: EnvSpec, cfg: CollectConfig, seed: int, m: int
+) -> tuple[list[list[tuple]], int, SB3Actor]:
+    """Round ``m`` of ARS: exactly N episodes (an unfinished last iteration makes no update)."""
+    N, T = cfg.episodes_per_round, spec.max_episode_steps
+    sink = _ARSSink(spec, cfg.ars, N)
+    model, vecnorm = ars_model(spec, cfg.ars, streams.SB3_MODEL.seed(seed, round=m), sink)
+    try:
+        model.learn(total_timesteps=N * T * cfg.ars.n_eval_episodes * 4 + 10, progress_bar=False)
+    except _BudgetSpent:
+        pass
+    if len(sink.episodes) < N:
+        raise ConfigError(f"collector 'ars' ended round {m} after {len(sink.episodes)} of {N}")
+    if vecnorm is not None:
+        vecnorm.training = False
+    if cfg.ars.theta == "centre":  # mu relabelled: the final centre policy's action at s
+        sink.episodes = [_relabel(ep, sink, model.policy) for ep in sink.episodes]
+    return sink.episodes, sink.steps, SB3Actor(model, vecnorm)
+
+
+def _relabel(episode: list[tuple], sink: _ARSSink, policy) -> list[tuple]:
+    x = sink.policy_input(np.stack([r[0] for r in episode]))
+    mu = _ars_action(policy, torch.as_tensor(x), sink.low, sink.high)
+    A = len(sink.low)
+    return [(r[0], np.concatenate([u, r[1][A:]]), *r[2:]) for r, u in zip(episode, mu, strict=True)]
 
 
 def _transitions(episodes: list[list[tuple]], round_id: int) -> Transitions:

@@ -1,0 +1,164 @@
+"""Issue 17: hyper-parameters of the ARS collector for Swimmer-v5 at GAAC's budget, resumably.
+
+    OMP_NUM_THREADS=1 python benchmarks/ars_sweep.py [--only NAME,...] [--seeds 100-104]
+                                                     [--episodes 60] [--eval-episodes 10]
+
+Each setting is ``collect.ars`` overrides; each (setting, seed) runs the ARS collector exactly
+as stage 1 runs it (``gaac.sb3_collect`` round 0 of seed s: same learner, same env steps; no
+TD(0) fit, which does not change what ARS does), then evaluates its final centre policy
+(a = clip(M s)) on fresh seeded episodes.  Tuning seeds only (100-104), never the evaluation
+seeds 0-4.  Every finished (setting, seed) is appended to benchmarks/results/ars-sweep.jsonl
+(a rerun skips it) and the table benchmarks/results/ars-sweep.md is rewritten.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gaac.config import apply_overrides
+from gaac.envs import check_env_id
+from gaac.evaluate import evaluate_policy
+from gaac.experiments.grid import parse_seeds
+from gaac.presets import make_preset
+from gaac.sb3_collect import _ars_round
+
+RESULTS = Path(__file__).parent / "results"
+LOG = RESULTS / "ars-sweep.jsonl"
+TABLE = RESULTS / "ars-sweep.md"
+ENV = "Swimmer-v5"
+
+BASE = {"policy": "linear", "learning_rate": 0.1, "delta_std": 0.3, "n_delta": 1}
+"""The issue's best (alpha 0.1, nu 0.3, one direction, linear, no normalisation)."""
+
+SETTINGS: dict[str, dict] = {
+    "base": {},
+    "lr0.05": {"learning_rate": 0.05},
+    "lr0.2": {"learning_rate": 0.2},
+    "nu0.2": {"delta_std": 0.2},
+    "nu0.5": {"delta_std": 0.5},
+    "nd2": {"n_delta": 2},
+    "nd2-top1": {"n_delta": 2, "n_top": 1},
+    "nd4-top2": {"n_delta": 4, "n_top": 2},
+    "norm": {"normalize": True},
+    "norm-nu0.1": {"normalize": True, "delta_std": 0.1},
+    "bias": {"with_bias": True},
+    "mlp16": {"policy": "mlp", "hidden": [16]},
+    "mlp16-norm": {"policy": "mlp", "hidden": [16], "normalize": True},
+    "zoo-lr0.02-nu0.01": {"learning_rate": 0.02, "delta_std": 0.01},
+}
+"""Around the issue's best, one change at a time (plus the zoo's values as a reference)."""
+
+
+def setting(name: str) -> dict:
+    return {**BASE, **SETTINGS[name]}
+
+
+def one(name: str, seed: int, episodes: int, eval_episodes: int) -> dict:
+    cfg = apply_overrides(
+        make_preset("swimmer-paper"),
+        {
+            "seed": seed,
+            "collect": {
+                "collector": "ars",
+                "rounds": 1,
+                "episodes_per_round": episodes,
+                "ars": setting(name),
+            },
+            "evaluation": {
+                "episodes": eval_episodes,
+                "modes": ["deterministic"],
+                "primary": "deterministic",
+            },
+        },
+    )
+    spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
+    clock = time.perf_counter()
+    eps, steps, actor = _ars_round(spec, cfg.collect, seed, 0)
+    secs = time.perf_counter() - clock
+    own = evaluate_policy(actor, spec, cfg)["deterministic"].summary()
+    rets = np.sort([sum(r[3] for r in ep) for ep in eps])[::-1]
+    return {
+        "setting": name,
+        "ars": setting(name),
+        "seed": seed,
+        "episodes": episodes,
+        "env_steps": steps,
+        "own": own["mean"],
+        "train_best": float(rets[0]),
+        "train_top10": float(rets[:10].mean()),
+        "collector_seconds": secs,
+    }
+
+
+def load() -> list[dict]:
+    if not LOG.exists():
+        return []
+    return [json.loads(line) for line in LOG.read_text().splitlines() if line.strip()]
+
+
+def write_table(rows: list[dict], command: str) -> None:
+    groups: dict[str, list[dict]] = {}
+    for r in rows:
+        groups.setdefault(r["setting"], []).append(r)
+    lines = [
+        "# ARS collector on Swimmer-v5: hyper-parameter sweep (tuning seeds only)\n",
+        f"Produced by: `{command}`\n",
+        "One ARS learner over the whole budget (60 episodes of 1000 steps, 60,000 env steps;"
+        " + 1,000 scaler steps in a GAAC run).  'own' = the final centre policy, deterministic,"
+        " mean over 10 fresh evaluation episodes, then mean ± std (min) over seeds 100-104;"
+        " 'top-10' = mean return of the 10 best training episodes (what top-k selection keeps)."
+        " Base: " + json.dumps(BASE) + ".\n",
+        "| setting | changes from base | seeds | own: mean ± std | own: min | per seed "
+        "| top-10 train | best train | collector s |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    order = sorted(groups, key=lambda n: -np.mean([r["own"] for r in groups[n]]))
+    for name in order:
+        rs = sorted(groups[name], key=lambda r: r["seed"])
+        own = np.array([r["own"] for r in rs])
+        lines.append(
+            f"| {name} | {json.dumps(SETTINGS.get(name, {}))} | {len(rs)} | "
+            f"{own.mean():.1f} ± {own.std():.1f} | {own.min():.1f} | "
+            f"{', '.join(f'{v:.0f}' for v in own)} | "
+            f"{np.mean([r['train_top10'] for r in rs]):.1f} | "
+            f"{np.mean([r['train_best'] for r in rs]):.1f} | "
+            f"{np.mean([r['collector_seconds'] for r in rs]):.0f} |"
+        )
+    TABLE.write_text("\n".join(lines) + "\n")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--only", default=",".join(SETTINGS))
+    ap.add_argument("--seeds", default="100-104")
+    ap.add_argument("--episodes", type=int, default=60)
+    ap.add_argument("--eval-episodes", type=int, default=10)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    seeds = parse_seeds(args.seeds)
+    if any(s < 100 for s in seeds):
+        raise SystemExit("tuning seeds only (>= 100): seeds 0-4 are the evaluation seeds")
+    rows = load()
+    done = {(r["setting"], r["seed"], r["episodes"]) for r in rows}
+    command = "OMP_NUM_THREADS=1 python benchmarks/ars_sweep.py"
+    for name in args.only.split(","):
+        for seed in seeds:
+            if (name, seed, args.episodes) in done:
+                continue
+            row = one(name, seed, args.episodes, args.eval_episodes)
+            print(json.dumps(row), flush=True)
+            with LOG.open("a") as f:
+                f.write(json.dumps(row) + "\n")
+            rows.append(row)
+            write_table(rows, command)
+    write_table(rows, command)
+
+
+if __name__ == "__main__":
+    main()
