@@ -52,6 +52,9 @@ VARIANTS = {
 }
 
 
+ALL_VARIANTS = tuple(VARIANTS)
+
+
 def centre_relabel(data: Transitions, actor) -> Transitions:
     """theta with mu = the final centre policy's pre-clip action at each state (sigma kept)."""
     obs = data.obs if actor.vecnorm is None else actor.vecnorm.normalize_obs(data.obs)
@@ -63,7 +66,8 @@ def centre_relabel(data: Transitions, actor) -> Transitions:
 
 
 def one_seed(seed: int, ars: dict, top_k: int) -> dict:
-    cfg = apply_overrides(make_preset("swimmer-ars"), {"seed": seed, "collect": {"ars": ars}})
+    over = {"seed": seed, "collect": {"ars": {**ars, "theta": "acting"}}}  # relabelled below
+    cfg = apply_overrides(make_preset("swimmer-ars"), over)
     only = dataclasses.replace(cfg.evaluation, modes=("deterministic",), primary="deterministic")
     cfg = dataclasses.replace(cfg, evaluation=only)
     spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
@@ -110,15 +114,16 @@ def write_table(rows: list[dict], command: str) -> None:
         + " | ".join(f"{v:.1f}" for v in own)
         + f" | {own.mean():.1f} | | |",
     ]
-    for name in VARIANTS:
-        have = [r for r in rows if name in r["variants"]]
-        if len(have) != len(rows):
-            continue
-        b = np.array([r["variants"][name]["mean"] for r in rows])
+    for name in ALL_VARIANTS:
+        have = [name in r["variants"] for r in rows]
+        b = np.array(
+            [r["variants"][name]["mean"] if h else np.nan for r, h in zip(rows, have, strict=True)]
+        )
+        d = (b - own)[have]
         lines.append(
             f"| (b) {name} | "
-            + " | ".join(f"{v:.1f}" for v in b)
-            + f" | {b.mean():.1f} | {np.mean(b - own):+.1f} | {int((b >= own).sum())}/{len(b)} |"
+            + " | ".join(f"{v:.1f}" if h else "—" for v, h in zip(b, have, strict=True))
+            + f" | {np.nanmean(b):.1f} | {d.mean():+.1f} | {int((d >= 0).sum())}/{len(d)} |"
         )
     TABLE.write_text("\n".join(lines) + "\n")
 
@@ -128,7 +133,14 @@ def main() -> None:
     ap.add_argument("--seeds", default="100-104")
     ap.add_argument("--ars", default="{}", help="JSON overrides of collect.ars")
     ap.add_argument("--top-k", type=int, default=10)
+    ap.add_argument(
+        "--variants", default=None, help="names of VARIANTS joined by ';' (default all)"
+    )
     args = ap.parse_args()
+    if args.variants:
+        keep = args.variants.split(";")
+        for name in [n for n in VARIANTS if n not in keep]:
+            del VARIANTS[name]
     torch.set_num_threads(1)
     ars = json.loads(args.ars)
     rows = [json.loads(x) for x in LOG.read_text().splitlines()] if LOG.exists() else []

@@ -130,20 +130,27 @@ def _mcc_model(env_id: str) -> RunConfig:
     return dataclasses.replace(base, preset="mcc-model", model=ModelConfig(route="policy"))
 
 
-SWIMMER_ARS = ARSConfig(policy="linear", learning_rate=0.1, delta_std=0.3, n_delta=1)
-"""The ARS settings of swimmer-ars (benchmarks/results/ars-sweep.md, tuning seeds 100-104)."""
+SWIMMER_ARS = ARSConfig(
+    policy="linear", learning_rate=0.1, delta_std=0.3, n_delta=1, theta="centre"
+)
+"""The ARS settings of swimmer-ars (benchmarks/results/ars-sweep.md, tuning seeds 100-104) and
+its theta: mu relabelled with the final centre policy (benchmarks/results/ars-stage3.md)."""
 
 
 def _swimmer_ars(env_id: str) -> RunConfig:
     """Issue 17: stage 1 by sb3-contrib's ARS (a linear policy, one learner over the 60-episode
-    budget), then swimmer-plus's top-10 selection, return-to-go PFM and local tempered GA;
-    evaluated with a = mu."""
+    budget, D_o's mu relabelled with its final centre policy), then swimmer-plus's top-10
+    selection, return-to-go PFM and local tempered GA; stage 3 a 64x64 network for 300 epochs
+    (it fits the linear centre policy: benchmarks/results/ars-stage3.md); evaluated with a = mu."""
     base = _swimmer_plus(env_id)
     collect = dataclasses.replace(
         base.collect, collector="ars", rounds=1, episodes_per_round=60, ars=SWIMMER_ARS
     )
     evaluation = dataclasses.replace(base.evaluation, primary="deterministic")
-    return dataclasses.replace(base, preset="swimmer-ars", collect=collect, evaluation=evaluation)
+    distill = DistillConfig(hidden=(64, 64), epochs=300)
+    return dataclasses.replace(
+        base, preset="swimmer-ars", collect=collect, evaluation=evaluation, distill=distill
+    )
 
 
 def _generic_plus(env_id: str) -> RunConfig:
