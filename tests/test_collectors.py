@@ -244,3 +244,10 @@ def test_ars_collector_runs_the_pipeline_and_counts_env_steps(smoke, tmp_path):
 def test_ars_refuses_zoo_hyperparameters(smoke):
     with pytest.raises(ConfigError, match="collect.ars"):
         dataclasses.replace(smoke.collect, collector="ars", collector_hp="zoo")
+
+
+def test_swimmer_ars_preset_is_one_ars_learner_over_the_budget():
+    cfg = make_preset("swimmer-ars")
+    assert cfg.env_id == "Swimmer-v5" and cfg.collect.collector == "ars"
+    assert (cfg.collect.rounds, cfg.collect.episodes) == (1, 60)
+    assert cfg.collect.ars.theta == "centre" and cfg.evaluation.primary == "deterministic"
