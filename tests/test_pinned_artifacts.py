@@ -55,7 +55,10 @@ def smoke_run(case: str, out: Path) -> dict[str, str]:
 
 
 def capability() -> str:
-    return f"{torch.backends.cpu.get_cpu_capability()} torch {torch.__version__}"
+    """What float results depend on: the CPU's instruction set, torch, and its thread count
+    (reductions split over other thread counts round differently)."""
+    cpu = torch.backends.cpu.get_cpu_capability()
+    return f"{cpu} torch {torch.__version__} threads {torch.get_num_threads()}"
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
