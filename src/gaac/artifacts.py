@@ -57,14 +57,17 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
-def read_json(path: Path) -> Any:
+def read_json(path: Path, limit: int | None = None) -> Any:
+    """Parse a JSON file, size-checked before it is read (``limits.MAX_JSON_BYTES``)."""
+    from gaac import limits
+
     path = Path(path)
+    raw = limits.read_bounded(path, limit or limits.MAX_JSON_BYTES, "file", ArtifactError)
     try:
-        return json.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise ArtifactError(f"missing file {str(path)!r}") from exc
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ArtifactError(f"file {str(path)!r} is not valid JSON: {exc}") from exc
+        return json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:  # JSONDecodeError too
+        why = "nested too deeply" if isinstance(exc, RecursionError) else str(exc)[:200]
+        raise ArtifactError(f"file {str(path)!r} is not valid JSON: {why}") from exc
 
 
 def save_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
@@ -76,16 +79,48 @@ def save_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
 
 
 def load_arrays(path: Path) -> dict[str, np.ndarray]:
-    """Load a safetensors file; any failure is an :class:`ArtifactError` naming the file."""
+    """Load a safetensors file; any failure is an :class:`ArtifactError` naming the file.
+
+    Its header is checked before the data is read: at most ``limits.MAX_HEADER_BYTES``, inside
+    the file, and the file no larger than the memory bound."""
     from safetensors.numpy import load_file
+
+    from gaac import limits
 
     path = Path(path)
     if not path.is_file():
         raise ArtifactError(f"missing file {str(path)!r}")
     try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(8)
+    except OSError as exc:
+        raise ArtifactError(f"cannot read {str(path)!r}: {exc.strerror or exc}") from exc
+    if len(head) == 8:
+        n = int.from_bytes(head, "little")
+        if n > limits.MAX_HEADER_BYTES or n + 8 > size:
+            raise ArtifactError(
+                f"file {str(path)!r} is not a valid safetensors file: its header claims {n} "
+                f"bytes (file {size} bytes, limit {limits.MAX_HEADER_BYTES})"
+            )
+    limits.check_array_bytes(size, f"file {str(path)!r}")
+    try:
         return dict(load_file(str(path)))
     except Exception as exc:  # safetensors raises several types for bad bytes
-        raise ArtifactError(f"file {str(path)!r} is not a valid safetensors file: {exc}") from exc
+        raise ArtifactError(
+            f"file {str(path)!r} is not a valid safetensors file: {str(exc)[:200]}"
+        ) from exc
+
+
+def check_finite(arrays: dict[str, np.ndarray], where: str, names=None) -> None:
+    """Refuse arrays (float ones; ``names`` or all) holding NaN or infinity, by name."""
+    for name in arrays if names is None else names:
+        value = arrays[name]
+        if np.issubdtype(value.dtype, np.floating) and not np.isfinite(value).all():
+            raise ArtifactError(
+                f"{where}: {name!r} holds NaN or infinite values; it cannot be used "
+                "(re-run the stage that wrote it)"
+            )
 
 
 def save_module(path: Path, module: Any) -> None:
@@ -110,6 +145,7 @@ def load_module(path: Path, module: Any) -> Any:
                 f"weights {str(path)!r}: {name!r} has shape {arrays[name].shape}, "
                 f"expected {tuple(tensor.shape)}"
             )
+    check_finite(arrays, f"weights {str(path)!r}")
     module.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in arrays.items()})
     return module
 
@@ -122,16 +158,45 @@ def sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def verify(run_dir: Path, name: str, manifest: dict[str, Any]) -> Path:
-    """Path of artifact ``name`` after checking it against the manifest's checksum."""
-    if Path(name).is_absolute() or ".." in Path(name).parts:
+def inside(run_dir: Path, name: str) -> Path:
+    """``run_dir / name``, checked to stay in the run folder: a plain name (no folder, no
+    ``..``), and, where it exists, no symbolic link and resolving inside the folder."""
+    if (
+        not isinstance(name, str)
+        or name in ("", ".", "..")
+        or "/" in name
+        or "\\" in name
+        or "\0" in name
+        or Path(name).is_absolute()
+    ):
         raise ArtifactError(f"artifact name {name!r} points outside the run folder")
     path = Path(run_dir) / name
+    if path.is_symlink():
+        raise ArtifactError(
+            f"{str(path)!r} is a symbolic link (to {str(os.readlink(path))!r}); a run folder "
+            "holds its own files: replace the link by the file or folder itself"
+        )
+    try:
+        real, home = path.resolve(), Path(run_dir).resolve()
+    except (OSError, RuntimeError) as exc:
+        raise ArtifactError(f"cannot resolve {str(path)!r}: {exc}") from exc
+    if real.parent != home:
+        raise ArtifactError(f"{str(path)!r} resolves outside its run folder, to {str(real)!r}")
+    return path
+
+
+def verify(run_dir: Path, name: str, manifest: dict[str, Any]) -> Path:
+    """Path of artifact ``name`` after checking it against the manifest's checksum (and that
+    it is a regular file of the run folder itself, no larger than the memory bound)."""
+    from gaac import limits
+
+    path = inside(run_dir, name)
     expected = manifest.get("artifacts", {}).get(name)
     if expected is None:
         raise ArtifactError(f"run folder {str(run_dir)!r} records no artifact {name!r}")
     if not path.is_file():
         raise ArtifactError(f"artifact {str(path)!r} is missing")
+    limits.check_array_bytes(path.stat().st_size, f"artifact {str(path)!r}")
     if sha256(path) != expected:
         raise ArtifactError(f"artifact {str(path)!r} is corrupted: its checksum does not match")
     return path
@@ -173,7 +238,7 @@ def read_manifest(run_dir: Path) -> dict[str, Any]:
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise ArtifactError(f"run folder {str(run_dir)!r} does not exist")
-    manifest = read_json(run_dir / "manifest.json")
+    manifest = read_json(inside(run_dir, "manifest.json"))
     if not isinstance(manifest, dict) or "format_version" not in manifest:
         raise ArtifactError(f"{str(run_dir / 'manifest.json')!r} is not a gaac manifest")
     version = manifest["format_version"]

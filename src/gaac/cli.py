@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import re
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -26,11 +27,19 @@ from typing import Annotated
 
 import tyro
 from rich.console import Console
+from rich.markup import escape as rich_escape
 from rich.table import Table
 
 from gaac.cli_grid import cmd_ablate, cmd_benchmark, cmd_report, cmd_sweep
 from gaac.cli_tools import cmd_export, cmd_play
-from gaac.config import DEFAULT_ENV, RunConfig, apply_overrides, load_yaml
+from gaac.config import (
+    DEFAULT_ENV,
+    EvalConfig,
+    RunConfig,
+    apply_overrides,
+    check_device_name,
+    load_yaml,
+)
 from gaac.errors import ConfigError, GaacError
 from gaac.presets import PRESETS, make_preset, preset_for_env
 
@@ -116,8 +125,14 @@ def cmd_resume(argv: Sequence[str], console: Console) -> int:
             f"--resume continues a run with its saved config; these options are not accepted "
             f"with it: {' '.join(extra)} (accepted: --quiet, --tensorboard)"
         )
-    out = Path(known.resume)
-    console.print(f"[bold]gaac run --resume[/] {out}")
+    out = Path(known.resume or "")
+    if not known.resume:
+        raise ConfigError("--resume needs the run folder to continue: --resume RUN_DIR")
+    from gaac.runfolder import RunFolder
+
+    folder = RunFolder.open(out, readonly=True)  # checked before anything is written
+    check_sizes(folder.config)
+    console.print(f"[bold]gaac run --resume[/] {rich_escape(str(out))}")
     result = run(
         None,
         out_dir=out,
@@ -136,11 +151,16 @@ def cmd_run(argv: Sequence[str], console: Console) -> int:
     if any(a == "--resume" or a.startswith("--resume=") for a in argv) and "--help" not in argv:
         return cmd_resume(argv, console)
     cfg, args = resolve_run_config(argv)
+    check_sizes(cfg, minari=args.from_minari is not None)
     out = args.out
     if out is None:
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-        out = Path("runs") / f"{cfg.env_id}-{cfg.preset}-seed{cfg.seed}-{stamp}"
-    console.print(f"[bold]gaac run[/] {cfg.env_id} preset={cfg.preset} seed={cfg.seed} -> {out}")
+        name = re.sub(r"[^A-Za-z0-9_.-]+", "_", f"{cfg.env_id}-{cfg.preset}-seed{cfg.seed}")
+        out = Path("runs") / f"{name}-{stamp}"
+    console.print(
+        f"[bold]gaac run[/] {rich_escape(cfg.env_id)} preset={rich_escape(cfg.preset)} "
+        f"seed={cfg.seed} -> {rich_escape(str(out))}"
+    )
     result = run(
         cfg,
         out_dir=out,
@@ -158,19 +178,42 @@ def cmd_eval(argv: Sequence[str], console: Console) -> int:
     import dataclasses
 
     from gaac.evaluate import evaluate_policy
+    from gaac.limits import check_evaluation
+    from gaac.nets import check_device
     from gaac.progress import Reporter
     from gaac.runfolder import load_policy
 
     args = tyro.cli(EvalArgs, args=list(argv), prog="gaac eval", description=EvalArgs.__doc__)
+    check_device_name(args.device)
+    check_device(args.device)  # as 'gaac run' does: no GPU, a clean refusal
+    if args.episodes is not None:
+        EvalConfig(episodes=args.episodes)  # the config's own range check, before any load
     cfg, spec, policy = load_policy(args.run_dir, args.device)
     if args.episodes is not None:
         cfg = dataclasses.replace(
             cfg, evaluation=dataclasses.replace(cfg.evaluation, episodes=args.episodes)
         )
     cfg = dataclasses.replace(cfg, device=args.device)
+    check_evaluation(cfg, spec)
     evaluation = evaluate_policy(policy, spec, cfg, Reporter(not args.quiet))
     print_evaluation({m: e.summary() for m, e in evaluation.items()}, console)
     return 0
+
+
+def check_sizes(cfg: RunConfig, minari: bool = False) -> None:
+    """The environment, the device, and the run's planned work and memory
+    (:func:`gaac.limits.check_run`), refused before any folder is made.  With ``minari`` the
+    dataset's own size is checked where it is read (:mod:`gaac.minari_io`)."""
+    from gaac.envs import check_env_id
+    from gaac.limits import check_evaluation, check_run
+    from gaac.nets import check_device
+
+    spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
+    check_device(cfg.device)
+    if minari:
+        check_evaluation(cfg, spec)
+    else:
+        check_run(cfg, spec)
 
 
 def print_evaluation(evaluation: dict, console: Console) -> None:
@@ -233,12 +276,16 @@ def print_summary(s: dict, console: Console) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """The ``gaac`` command; returns the exit code: 0 done, 2 refused (one line on what to
+    change: a value, a path, a file), 1 an internal error (a bug: ``--debug`` shows where)."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    argv = [a for a in argv if a != "--debug"]
     console = Console()
     if not argv or argv[0] in ("-h", "--help"):
         console.print(
             "usage: gaac {run,eval,benchmark,ablate,sweep-eta,report,export,play} [options]"
-            "   (gaac COMMAND --help for options)\n"
+            "   (gaac COMMAND --help for options; --debug: show the traceback of an error)\n"
             "  run        run GAAC end to end and write a run folder (or --resume one)\n"
             "  eval       re-evaluate the saved policy of a run folder\n"
             "  benchmark  GAAC vs SAC, TD3, PPO, TRPO at equal env budgets\n"
@@ -252,26 +299,72 @@ def main(argv: Sequence[str] | None = None) -> int:
     command, rest = argv[0], argv[1:]
     if command not in COMMANDS:
         console.print(
-            f"[red]error:[/] unknown command {command!r}; accepted: {', '.join(COMMANDS)}"
+            f"[red]error:[/] unknown command {_short(command)}; accepted: {', '.join(COMMANDS)}",
+            markup=True,
+            highlight=False,
         )
         return 2
+    commands = {
+        "run": cmd_run,
+        "eval": cmd_eval,
+        "benchmark": cmd_benchmark,
+        "ablate": cmd_ablate,
+        "sweep-eta": cmd_sweep,
+        "report": cmd_report,
+        "export": cmd_export,
+        "play": cmd_play,
+    }
     try:
-        commands = {
-            "run": cmd_run,
-            "eval": cmd_eval,
-            "benchmark": cmd_benchmark,
-            "ablate": cmd_ablate,
-            "sweep-eta": cmd_sweep,
-            "report": cmd_report,
-            "export": cmd_export,
-            "play": cmd_play,
-        }
         return commands[command](rest, console)
-    except GaacError as exc:
-        console.print(f"[red]error:[/] {exc}", soft_wrap=True)
-        return 2
     except SystemExit as exc:  # tyro's --help and its own parse errors (already printed)
         return exc.code if isinstance(exc.code, int) else 2
+    except KeyboardInterrupt:
+        _fail(console, debug, "interrupted (a run folder resumes with 'gaac run --resume DIR')")
+        return 130
+    except BaseException as exc:  # noqa: BLE001 - the one place every error is reported
+        message, code = explain(exc)
+        _fail(console, debug, message)
+        return code
+
+
+def explain(exc: BaseException) -> tuple[str, int]:
+    """One line for the user, and the exit code, of any error a command raised."""
+    if isinstance(exc, GaacError):
+        return str(exc), 2
+    if isinstance(exc, MemoryError):
+        return (
+            "out of memory: the run's sizes do not fit this machine; lower the sizes "
+            "(rounds, episodes, hidden widths, population) or use a larger machine"
+        ), 2
+    if isinstance(exc, OSError):
+        where = " -> ".join(repr(str(f)) for f in (exc.filename, exc.filename2) if f)
+        what = exc.strerror or str(exc) or type(exc).__name__
+        return (
+            f"{where + ': ' if where else ''}{what} ({type(exc).__name__}); check the path "
+            "and its permissions, or free disk space"
+        ), 2
+    if isinstance(exc, RecursionError):
+        return "input nested too deeply to be read (a file or value of absurd depth)", 2
+    text = str(exc)
+    if "CUDA" in text or "cuda" in text or "device" in text.lower():  # torch's own device errors
+        return f"device error: {text[:300]}; use --device cpu or check the GPU", 2
+    return (
+        f"internal error {type(exc).__name__}: {text[:300]} (a bug in gaac; rerun with "
+        "--debug for the traceback and report it)"
+    ), 1
+
+
+def _short(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 100 else text[:97] + "..."
+
+
+def _fail(console: Console, debug: bool, message: str) -> None:
+    if debug:
+        import traceback
+
+        traceback.print_exc()
+    console.print(f"[red]error:[/] {rich_escape(message)}", soft_wrap=True, highlight=False)
 
 
 if __name__ == "__main__":

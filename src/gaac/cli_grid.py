@@ -6,6 +6,7 @@ whose cached results make every grid resumable, and prints the tables it writes.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +24,7 @@ from gaac.experiments.collector_study import collector_jobs, collector_table
 from gaac.experiments.compare import comparison_table, learning_curves_figure, run_benchmark
 from gaac.experiments.grid import Backend, GridOptions, parse_seeds
 from gaac.experiments.report import build_report
+from gaac.limits import MAX_COUNT, MAX_SEED
 from gaac.presets import make_preset, preset_for_env
 
 
@@ -102,10 +104,43 @@ class ReportArgs:
     """A paragraph under the report's title (e.g. the command that produced the results)."""
 
 
+MAX_GRID_SEEDS = 10_000
+"""Most seeds of one grid."""
+
+
+def _in_range(flag: str, value: int, low: int, high: int) -> None:
+    if not low <= value <= high:
+        raise ConfigError(f"{flag} {value!r} is invalid: it must be in [{low}, {high}]")
+
+
+def _seeds(text: str, flag: str = "--seeds") -> list[int]:
+    """parse_seeds, after checking that the list is not absurdly long or large (a range
+    '0-99999999999' would otherwise be built in memory)."""
+    if len(text) > 10_000:
+        raise ConfigError(f"{flag} is {len(text)} characters long; give at most 10000")
+    total = 0
+    for a, b in re.findall(r"([0-9]+)(?:-([0-9]+))?", text):
+        low, high = int(a), int(b or a)
+        if high > MAX_SEED:
+            raise ConfigError(f"{flag} {text!r} is invalid: a seed is at most {MAX_SEED}")
+        total += max(high - low + 1, 1)
+    if total > MAX_GRID_SEEDS:
+        raise ConfigError(
+            f"{flag} {text!r} names {total} seeds; a grid takes at most {MAX_GRID_SEEDS}"
+        )
+    return parse_seeds(text, flag)
+
+
 def _grid_common(args: GridArgs) -> str:
     preset = args.preset or preset_for_env(args.env)
     make_preset(preset, args.env)
     check_env_id(args.env)
+    _seeds(args.seeds)
+    _in_range("--eval-episodes", args.eval_episodes, 1, MAX_COUNT)
+    for name in ("total_episodes", "curve_episodes"):
+        if hasattr(args, name):
+            _in_range(f"--{name.replace('_', '-')}", getattr(args, name), 0, MAX_COUNT)
+    _grid(args)  # --workers, --backend
     return preset
 
 
@@ -136,7 +171,7 @@ def cmd_ablate(argv: Sequence[str], console: Console) -> int:
         _grid(args),
         args.env,
         preset,
-        seeds=parse_seeds(args.seeds),
+        seeds=_seeds(args.seeds),
         eval_episodes=args.eval_episodes,
         total_episodes=args.total_episodes,
         curve_episodes=args.curve_episodes or None,
@@ -153,16 +188,18 @@ def cmd_sweep(argv: Sequence[str], console: Console) -> int:
         etas = [float(e) for e in args.etas.split(",") if e.strip()]
     except ValueError as exc:
         raise ConfigError(f"--etas {args.etas!r} is invalid: give numbers in (0, 1]") from exc
+    if not etas or len(etas) > 1000:
+        raise ConfigError(f"--etas {args.etas!r} is invalid: give 1 to 1000 numbers in (0, 1]")
     for eta in etas:
         GAConfig(eta=eta)  # the same check as a config value
-    if args.repeats is not None and args.repeats < 1:
-        raise ConfigError(f"--repeats {args.repeats} is invalid: it must be >= 1")
+    if args.repeats is not None:
+        _in_range("--repeats", args.repeats, 1, MAX_GRID_SEEDS)
     run_sweep(
         _grid(args),
         args.env,
         preset,
         etas=etas,
-        seeds=list(range(args.repeats)) if args.repeats else parse_seeds(args.seeds),
+        seeds=list(range(args.repeats)) if args.repeats else _seeds(args.seeds),
         eval_episodes=args.eval_episodes,
     )
     return _print_report(build_report(args.out), console)
@@ -194,7 +231,7 @@ def cmd_benchmark(argv: Sequence[str], console: Console) -> int:
         args.env,
         preset,
         algos=split(args.algos),
-        seeds=parse_seeds(args.seeds),
+        seeds=_seeds(args.seeds),
         protocols=split(args.protocol),
         hps=split(args.hp),
         eval_episodes=args.eval_episodes,
@@ -207,7 +244,7 @@ def cmd_benchmark(argv: Sequence[str], console: Console) -> int:
             preset,
             split(args.collectors),
             split(args.hp),
-            parse_seeds(args.seeds),
+            _seeds(args.seeds),
             args.eval_episodes,
         )
         done = grid.run(jobs)

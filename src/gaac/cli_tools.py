@@ -31,6 +31,8 @@ class ExportArgs:
     """Dataset id prefix; ids are PREFIX-do-v0, PREFIX-d1-v0, PREFIX-w2-v0 (default gaac/ENV/RUN)."""
     minari_root: Path | None = None
     """Folder of Minari datasets (default: MINARI_DATASETS_PATH or ~/.minari/datasets)."""
+    force: bool = False
+    """Replace an existing --onnx file (without it an existing file is refused)."""
 
 
 @dataclass(frozen=True)
@@ -48,7 +50,9 @@ class PlayArgs:
     seed: int = 0
     """Seed of the first episode."""
     fps: int | None = None
-    """Frames per second of the video (default: the environment's render_fps)."""
+    """Frames per second of the video (default: the environment's render_fps), 1 to 240."""
+    force: bool = False
+    """Replace an existing --video file (without it an existing file is refused)."""
 
 
 def cmd_export(argv: Sequence[str], console: Console) -> int:
@@ -58,7 +62,7 @@ def cmd_export(argv: Sequence[str], console: Console) -> int:
     if args.onnx is not None:
         from gaac.deploy import export_onnx
 
-        path = export_onnx(args.run_dir, args.onnx)
+        path = export_onnx(args.run_dir, args.onnx, force=args.force)
         console.print(f"ONNX policy (raw state -> mu, sigma): {path}")
     if args.minari:
         from gaac.minari_io import export_run
@@ -80,6 +84,7 @@ def cmd_play(argv: Sequence[str], console: Console) -> int:
         deterministic=not args.stochastic,
         seed=args.seed,
         fps=args.fps,
+        force=args.force,
     )
     for k, (ret, n) in enumerate(zip(result.returns, result.lengths, strict=True)):
         console.print(f"episode {k} (seed {args.seed + k}): return {ret:.2f}, {n} steps")

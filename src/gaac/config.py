@@ -8,6 +8,9 @@ docstrings are the command line's ``--help``.  Every value is checked where it e
 from __future__ import annotations
 
 import dataclasses
+import math
+import re
+import reprlib
 import types
 import typing
 from dataclasses import dataclass, field
@@ -16,6 +19,7 @@ from typing import Annotated, Any, Literal
 
 import tyro
 
+from gaac import limits
 from gaac.errors import ConfigError
 
 DEFAULT_ENV = "MountainCarContinuous-v0"
@@ -58,8 +62,52 @@ def _literals(obj: object) -> None:
             continue
         if any(v not in accepted for v in values):
             raise ConfigError(
-                f"{type(obj).__name__}.{name}={value!r} is invalid; accepted: {', '.join(accepted)}"
+                f"{type(obj).__name__}.{name}={_show(value)} is invalid; accepted: "
+                f"{', '.join(accepted)}"
             )
+
+
+_REPR = reprlib.Repr()
+_REPR.maxstring, _REPR.maxother, _REPR.maxlong = 80, 80, 40
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = 8
+_REPR.maxlevel = 3
+
+
+def _show(value: Any) -> str:
+    """``repr(value)``, cut short: a message names a value, never prints a whole file of it."""
+    return _REPR.repr(value)
+
+
+def _bounded(obj: object) -> None:
+    """Every float field finite; every integer field within what the machine can hold
+    (:func:`gaac.limits.int_bound`); every tuple of sizes within MAX_LAYERS x MAX_WIDTH."""
+    cls = type(obj).__name__
+    for f in dataclasses.fields(obj):
+        name, value = f.name, getattr(obj, f.name)
+        if value is None or isinstance(value, bool):
+            continue
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"{cls}.{name}={value!r} is invalid: it must be a finite number")
+        if isinstance(value, int):
+            low, high = limits.int_bound(name)
+            if value > high:
+                raise ConfigError(
+                    f"{cls}.{name}={_show(value)} is invalid: it must be at most {high}"
+                )
+            if value < low:
+                raise ConfigError(
+                    f"{cls}.{name}={_show(value)} is invalid: it must be at least {low}"
+                )
+        if isinstance(value, tuple) and all(isinstance(v, int) for v in value):
+            if len(value) > limits.MAX_LAYERS:
+                raise ConfigError(
+                    f"{cls}.{name} has {len(value)} layers; the limit is {limits.MAX_LAYERS}"
+                )
+            if any(v > limits.MAX_WIDTH for v in value):
+                raise ConfigError(
+                    f"{cls}.{name}={_show(value)} is invalid: a hidden layer is at most "
+                    f"{limits.MAX_WIDTH} wide"
+                )
 
 
 def _positive(obj: object, name: str, *, allow_zero: bool = False) -> None:
@@ -67,14 +115,16 @@ def _positive(obj: object, name: str, *, allow_zero: bool = False) -> None:
     ok = value >= 0 if allow_zero else value > 0
     if not ok:
         bound = ">= 0" if allow_zero else "> 0"
-        raise ConfigError(f"{type(obj).__name__}.{name}={value!r} is invalid: it must be {bound}")
+        raise ConfigError(
+            f"{type(obj).__name__}.{name}={_show(value)} is invalid: it must be {bound}"
+        )
 
 
 def _sizes(obj: object, name: str) -> None:
     value = getattr(obj, name)
     if len(value) == 0 or any(int(v) <= 0 for v in value):
         raise ConfigError(
-            f"{type(obj).__name__}.{name}={value!r} is invalid: hidden sizes must be a "
+            f"{type(obj).__name__}.{name}={_show(value)} is invalid: hidden sizes must be a "
             "non-empty list of positive integers"
         )
 
@@ -109,6 +159,7 @@ class CollectConfig:
     """Hyper-parameters of an SB3 collector: 'default' (the library's) or 'zoo' (RL Baselines3 Zoo, MountainCar and Swimmer)."""
 
     def __post_init__(self) -> None:
+        _bounded(self)
         _literals(self)
         for name in ("rounds", "episodes_per_round", "actor_lr", "critic_lr", "scaler_steps"):
             _positive(self, name)
@@ -139,6 +190,7 @@ class SelectConfig:
     """k of mode 'top-k'."""
 
     def __post_init__(self) -> None:
+        _bounded(self)
         _literals(self)
         _positive(self, "top_k")
 
@@ -172,6 +224,7 @@ class FitnessConfig:
     """0: rho is the refit model (paper).  kappa > 0: rho = mean - kappa * std over the CV ensemble (k fold models + refit), a fitness that distrusts what the members disagree on."""
 
     def __post_init__(self) -> None:
+        _bounded(self)
         _positive(self, "pessimism", allow_zero=True)
         for name in ("lr", "max_epochs", "batch_size"):
             _positive(self, name)
@@ -231,6 +284,7 @@ class GAConfig:
     """Genes the GA may change: all of theta (paper) or only mu (sigma kept as collected)."""
 
     def __post_init__(self) -> None:
+        _bounded(self)
         _literals(self)
         _positive(self, "margin", allow_zero=True)
         _positive(self, "penalty", allow_zero=True)
@@ -272,6 +326,7 @@ class DistillConfig:
     """Minibatch size."""
 
     def __post_init__(self) -> None:
+        _bounded(self)
         for name in ("lr", "epochs", "batch_size"):
             _positive(self, name)
         _sizes(self, "hidden")
@@ -364,6 +419,7 @@ class EvalConfig:
     """The acting mode this preset reports as its result (the paper's: stochastic)."""
 
     def __post_init__(self) -> None:
+        _bounded(self)
         _positive(self, "episodes")
         _positive(self, "shrink")
         _literals(self)
@@ -395,12 +451,29 @@ class RunConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self) -> None:
-        if self.seed < 0:
-            raise ConfigError(f"RunConfig.seed={self.seed!r} is invalid: it must be >= 0")
-        if not (self.device == "cpu" or self.device.startswith("cuda") or self.device == "mps"):
-            raise ConfigError(
-                f"RunConfig.device={self.device!r} is invalid: accepted 'cpu', 'cuda', 'cuda:N', 'mps'"
-            )
+        _bounded(self)
+        _bounded(self.model)  # ModelConfig's own check covers its rules, this the ranges
+        for name in ("env_id", "preset", "device"):
+            text = getattr(self, name)
+            if not isinstance(text, str) or not 0 < len(text) <= MAX_NAME:
+                raise ConfigError(
+                    f"RunConfig.{name}={_show(text)} is invalid: it must be a name of 1 to "
+                    f"{MAX_NAME} characters"
+                )
+        check_device_name(self.device, "RunConfig.device")
+
+
+MAX_NAME = 200
+"""Longest environment id, preset or device name."""
+_DEVICE = re.compile(r"cpu|mps|cuda(:[0-9]{1,3})?")
+
+
+def check_device_name(device: str, where: str = "--device") -> None:
+    """Refuse a device string torch would not parse: cpu, cuda, cuda:N, mps."""
+    if not isinstance(device, str) or _DEVICE.fullmatch(device) is None:
+        raise ConfigError(
+            f"{where}={_show(device)} is invalid: accepted 'cpu', 'cuda', 'cuda:N', 'mps'"
+        )
 
 
 # ----------------------------------------------------------------------------- overrides
@@ -418,28 +491,31 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
     if origin is Literal:
         if value not in args:
             raise ConfigError(
-                f"{where}={value!r} is invalid: accepted {', '.join(map(repr, args))}"
+                f"{where}={_show(value)} is invalid: accepted {', '.join(map(repr, args))}"
             )
         return value
     if origin is tuple:
         if not isinstance(value, list | tuple):
-            raise ConfigError(f"{where}={value!r} is invalid: expected a list")
+            raise ConfigError(f"{where}={_show(value)} is invalid: expected a list")
         return tuple(_coerce(v, args[0], where) for v in value)
     if annotation is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}={value!r} is invalid: expected true or false")
+            raise ConfigError(f"{where}={_show(value)} is invalid: expected true or false")
         return value
     if annotation is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}={value!r} is invalid: expected an integer")
+            raise ConfigError(f"{where}={_show(value)} is invalid: expected an integer")
         return value
     if annotation is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where}={value!r} is invalid: expected a number")
-        return float(value)
+            raise ConfigError(f"{where}={_show(value)} is invalid: expected a number")
+        try:
+            return float(value)
+        except OverflowError as exc:  # an integer beyond any float
+            raise ConfigError(f"{where}={_show(value)} is invalid: too large a number") from exc
     if annotation is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}={value!r} is invalid: expected a string")
+            raise ConfigError(f"{where}={_show(value)} is invalid: expected a string")
         return value
     raise ConfigError(f"{where}: unsupported field type {annotation!r}")
 
@@ -450,14 +526,17 @@ def apply_overrides(cfg: Any, overrides: dict[str, Any], where: str = "") -> Any
     Unknown keys and wrongly typed values raise :class:`ConfigError` naming the key.
     """
     if not isinstance(overrides, dict):
-        raise ConfigError(f"{where or 'config'}: expected a mapping, got {overrides!r}")
+        raise ConfigError(f"{where or 'config'}: expected a mapping, got {_show(overrides)}")
     hints = typing.get_type_hints(type(cfg))
     names = {f.name for f in dataclasses.fields(cfg)}
     changes: dict[str, Any] = {}
     for key, value in overrides.items():
-        path = f"{where}.{key}" if where else str(key)
+        name = key if isinstance(key, str) and len(key) <= 80 else _show(key)
+        path = f"{where}.{name}" if where else name
         if key not in names:
-            raise ConfigError(f"unknown config key {path!r}; accepted: {', '.join(sorted(names))}")
+            raise ConfigError(
+                f"unknown config key {path!r}; accepted: {', '.join(sorted(names))}"
+            )
         current = getattr(cfg, key)
         if dataclasses.is_dataclass(current):
             changes[key] = apply_overrides(current, value, path)
@@ -481,19 +560,32 @@ def from_dict(data: dict[str, Any]) -> RunConfig:
 
 
 def load_yaml(path: Path) -> dict[str, Any]:
-    """Read a YAML override file with ``yaml.safe_load`` (no Python objects, ever)."""
+    """Read a YAML override file with PyYAML's safe loader (no Python objects, ever).
+
+    The file is size-checked before it is read (``limits.MAX_YAML_BYTES``) and its node graph
+    before it is built: at most ``limits.MAX_YAML_NODES`` nodes with every alias expanded
+    (nested aliases cannot blow up) and ``limits.MAX_YAML_DEPTH`` levels.
+    """
     import yaml
 
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"cannot read config file {str(path)!r}: {exc.strerror}") from exc
+        raw = limits.read_bounded(Path(path), limits.MAX_YAML_BYTES, "config file")
+        text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ConfigError(f"config file {str(path)!r} is not UTF-8 text") from exc
+    loader = None
     try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"config file {str(path)!r} is not valid safe YAML: {exc}") from exc
+        loader = yaml.SafeLoader(text)
+        node = loader.get_single_node()
+        if node is not None:
+            _check_yaml_graph(node, str(path))
+        data = loader.construct_document(node) if node is not None else None
+    except (yaml.YAMLError, RecursionError) as exc:
+        why = "nested too deeply" if isinstance(exc, RecursionError) else str(exc)[:300]
+        raise ConfigError(f"config file {str(path)!r} is not valid safe YAML: {why}") from exc
+    finally:
+        if loader is not None:
+            loader.dispose()
     if data is None:
         return {}
     if not isinstance(data, dict):
@@ -501,3 +593,48 @@ def load_yaml(path: Path) -> dict[str, Any]:
             f"config file {str(path)!r} must hold a mapping nested by stage, e.g. 'ga: {{eta: 0.15}}'"
         )
     return data
+
+
+def _check_yaml_graph(root: Any, where: str) -> None:
+    """Refuse a YAML node graph that is recursive, deeper than MAX_YAML_DEPTH, or larger than
+    MAX_YAML_NODES once its aliases are expanded (counted without expanding them)."""
+    import yaml
+
+    sizes: dict[int, int] = {}
+    open_: set[int] = set()
+    stack: list[tuple[Any, int, bool]] = [(root, 1, False)]
+    while stack:
+        node, depth, done = stack.pop()
+        key = id(node)
+        if depth > limits.MAX_YAML_DEPTH:
+            raise ConfigError(
+                f"config file {where!r} nests deeper than {limits.MAX_YAML_DEPTH} levels"
+            )
+        if isinstance(node, yaml.ScalarNode):
+            sizes[key] = 1
+            continue
+        children = (
+            [c for pair in node.value for c in pair]
+            if isinstance(node, yaml.MappingNode)
+            else list(node.value)
+        )
+        if done:
+            open_.discard(key)
+            sizes[key] = 1 + sum(sizes[id(c)] for c in children)
+            if sizes[key] > limits.MAX_YAML_NODES:
+                raise ConfigError(
+                    f"config file {where!r} expands to more than {limits.MAX_YAML_NODES} nodes "
+                    "(nested aliases?); a config file needs a few dozen"
+                )
+            continue
+        if key in sizes:
+            continue
+        if key in open_:
+            raise ConfigError(f"config file {where!r} holds a recursive alias")
+        open_.add(key)
+        stack.append((node, depth, True))
+        for child in children:
+            if id(child) in open_:
+                raise ConfigError(f"config file {where!r} holds a recursive alias")
+            if id(child) not in sizes:
+                stack.append((child, depth + 1, False))

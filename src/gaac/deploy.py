@@ -12,7 +12,9 @@ off-screen renderer (``MUJOCO_GL=egl`` by default, or ``osmesa``).
 
 from __future__ import annotations
 
+import contextlib
 import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +25,8 @@ from gaac.envs import make_env
 from gaac.errors import ArtifactError, ConfigError, GaacError
 
 ONNX_INPUT, ONNX_OUTPUTS = "state", ("mu", "sigma")
+MAX_FPS = 240
+"""Fastest frame rate of a video."""
 MUJOCO_GL_PACKAGES = {
     "egl": "Debian/Ubuntu packages libegl1 and libgl1 (with Mesa: libegl-mesa0)",
     "osmesa": "Debian/Ubuntu package libosmesa6",
@@ -44,44 +48,74 @@ def _need(module: str, extra: str):
         ) from exc
 
 
-def export_onnx(run_dir: Path, path: Path, opset: int = 17) -> Path:
+def output_file(path: Path, flag: str, suffixes: tuple[str, ...], force: bool = False) -> Path:
+    """Check that ``path`` may be written by a command's ``flag``: it names a file with one of
+    ``suffixes`` in a folder that exists or can be made, and it does not exist yet (unless
+    ``force``: then an existing *file* is replaced, atomically).  Refused, naming the path."""
+    path = Path(path)
+    if str(path) in ("", ".") or path.name in ("", ".", ".."):
+        raise ConfigError(f"{flag} {str(path)!r} must name a file")
+    if path.suffix.lower() not in suffixes:
+        raise ConfigError(f"{flag} {str(path)!r} must end in {' or '.join(suffixes)}")
+    try:
+        if path.is_dir():
+            raise ConfigError(f"{flag} {str(path)!r} is a folder; name a file")
+        if (path.exists() or path.is_symlink()) and not force:
+            raise ArtifactError(
+                f"{flag} {str(path)!r} exists; pass --force to replace it, or name another "
+                "file (nothing was written)"
+            )
+        path.parent.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{path.name}.", delete=True)
+        probe.close()
+    except OSError as exc:
+        raise ArtifactError(
+            f"{flag} {str(path)!r} cannot be written: {exc.strerror or exc} (nothing was written)"
+        ) from exc
+    return path
+
+
+def export_onnx(run_dir: Path, path: Path, opset: int = 17, force: bool = False) -> Path:
     """Write the final policy of ``run_dir`` (scaler included) as an ONNX model at ``path``.
 
-    The batch axis is dynamic.  Returns ``path``.
+    The batch axis is dynamic.  An existing file is refused unless ``force``; the file is
+    written under a temporary name and renamed into place.  Returns ``path``.
     """
+    from gaac.artifacts import atomic_write
     from gaac.runfolder import load_policy
 
     _need("onnx", "deploy")
+    path = output_file(path, "--onnx", (".onnx",), force)
     _cfg, spec, policy = load_policy(Path(run_dir))
-    path = Path(path)
-    if path.suffix != ".onnx":
-        raise ConfigError(f"--onnx {str(path)!r} must name a .onnx file")
-    path.parent.mkdir(parents=True, exist_ok=True)
     example = torch.zeros(2, spec.obs_dim)
-    torch.onnx.export(
-        policy.cpu().eval(),
-        (example,),
-        str(path),
-        input_names=[ONNX_INPUT],
-        output_names=list(ONNX_OUTPUTS),
-        dynamic_axes={ONNX_INPUT: {0: "batch"}, "mu": {0: "batch"}, "sigma": {0: "batch"}},
-        opset_version=opset,
-        dynamo=False,  # the TorchScript exporter: one small static graph, no onnxscript needed
-    )
-    import onnx
 
-    model = onnx.load(str(path))
-    onnx.checker.check_model(model)
-    meta = {
-        "env_id": spec.env_id,
-        "act_low": ",".join(f"{v:.9g}" for v in spec.act_low),
-        "act_high": ",".join(f"{v:.9g}" for v in spec.act_high),
-        "producer": "gaac export",
-    }
-    for k, v in meta.items():
-        entry = model.metadata_props.add()
-        entry.key, entry.value = k, v
-    onnx.save(model, str(path))
+    def write(tmp: Path) -> None:
+        torch.onnx.export(
+            policy.cpu().eval(),
+            (example,),
+            str(tmp),
+            input_names=[ONNX_INPUT],
+            output_names=list(ONNX_OUTPUTS),
+            dynamic_axes={ONNX_INPUT: {0: "batch"}, "mu": {0: "batch"}, "sigma": {0: "batch"}},
+            opset_version=opset,
+            dynamo=False,  # the TorchScript exporter: one small static graph, no onnxscript
+        )
+        import onnx
+
+        model = onnx.load(str(tmp))
+        onnx.checker.check_model(model)
+        meta = {
+            "env_id": spec.env_id,
+            "act_low": ",".join(f"{v:.9g}" for v in spec.act_low),
+            "act_high": ",".join(f"{v:.9g}" for v in spec.act_high),
+            "producer": "gaac export",
+        }
+        for k, v in meta.items():
+            entry = model.metadata_props.add()
+            entry.key, entry.value = k, v
+        onnx.save(model, str(tmp))
+
+    atomic_write(path, write)
     return path
 
 
@@ -144,33 +178,47 @@ def play(
     deterministic: bool = True,
     seed: int = 0,
     fps: int | None = None,
+    force: bool = False,
 ) -> PlayResult:
     """Run ``episodes`` episodes of the saved policy, rendering each frame to ``video`` (MP4).
 
     Episodes are seeded ``seed, seed + 1, ...``; ``deterministic`` acts with ``a = mu``.
     Without ``video`` the episodes run without drawing (a quick look at the returns).
     """
-    from gaac.runfolder import load_config, load_policy
+    from gaac.limits import MAX_COUNT, MAX_ENV_STEPS, MAX_SEED
+    from gaac.runfolder import load_policy
 
-    if episodes < 1:
-        raise ConfigError(f"--episodes {episodes!r} is invalid: at least 1 episode")
-    if video is not None and Path(video).suffix.lower() not in (".mp4", ".gif"):
-        raise ConfigError(f"--video {str(video)!r} must end in .mp4 or .gif")
-    _, cfg = load_config(Path(run_dir))
+    if not 1 <= episodes <= MAX_COUNT:
+        raise ConfigError(f"--episodes {episodes!r} is invalid: it must be in [1, {MAX_COUNT}]")
+    if not 0 <= seed <= MAX_SEED - episodes:
+        raise ConfigError(
+            f"--seed {seed!r} is invalid: it must be in [0, {MAX_SEED - episodes}] (episodes "
+            "are seeded seed, seed+1, ...)"
+        )
+    if fps is not None and not 1 <= fps <= MAX_FPS:
+        raise ConfigError(f"--fps {fps!r} is invalid: it must be in [1, {MAX_FPS}]")
+    if video is not None:
+        video = output_file(video, "--video", (".mp4", ".gif"), force)
+    cfg, spec, policy = load_policy(Path(run_dir))  # checked before anything is drawn
+    if episodes * spec.max_episode_steps > MAX_ENV_STEPS:
+        raise ConfigError(
+            f"--episodes {episodes} x {spec.max_episode_steps} steps exceeds the limit of "
+            f"{MAX_ENV_STEPS:.0e} environment steps"
+        )
+    tmp = None
     if video is not None:  # first: a machine that cannot draw fails before any work
         imageio = _need("imageio", "video")
-        if Path(video).suffix.lower() == ".mp4":
+        if video.suffix.lower() == ".mp4":
             _need("imageio_ffmpeg", "video")
         env = _render_env(cfg.env_id, cfg.collect.max_episode_steps)
         fps = fps or int(env.metadata.get("render_fps", 30))
-        Path(video).parent.mkdir(parents=True, exist_ok=True)
-        mp4 = Path(video).suffix.lower() == ".mp4"
+        mp4 = video.suffix.lower() == ".mp4"
         extra = {"macro_block_size": 2} if mp4 else {}  # H.264 needs even sizes, no more
-        writer = imageio.get_writer(str(video), fps=fps, **extra)
+        tmp = video.parent / f".{video.name}.{os.getpid()}.tmp{video.suffix}"
+        writer = imageio.get_writer(str(tmp), fps=fps, **extra)
     else:
         env = make_env(cfg.env_id, cfg.collect.max_episode_steps)
         writer = None
-    _, spec, policy = load_policy(Path(run_dir))
     gen = torch.Generator().manual_seed(seed)
     returns, lengths, frames = [], [], 0
     try:
@@ -191,8 +239,18 @@ def play(
                 frames += 1
             returns.append(total)
             lengths.append(steps)
-    finally:
+    except BaseException:
         if writer is not None:
-            writer.close()
+            with contextlib.suppress(Exception):
+                writer.close()
+            Path(tmp).unlink(missing_ok=True)
+        raise
+    finally:
         env.close()
-    return PlayResult(returns, lengths, frames, Path(video) if video else None)
+    if writer is not None:
+        try:
+            writer.close()
+            os.replace(tmp, video)  # the finished video, under its name at once
+        finally:
+            Path(tmp).unlink(missing_ok=True)
+    return PlayResult(returns, lengths, frames, video)

@@ -30,11 +30,15 @@ from pathlib import Path
 
 import numpy as np
 
+from gaac.artifacts import check_finite, read_json
 from gaac.dataset import Transitions
 from gaac.envs import StateScaler
 from gaac.errors import ArtifactError, ConfigError
 
 KINDS = ("d_o", "d_1", "w_2")
+_ID_PART = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_-]*")
+MAX_ID = 200
+"""Longest dataset id (or prefix) accepted."""
 INFO_KEYS = ("theta", "delta", "round", "episode", "step", "improved")
 
 
@@ -61,6 +65,55 @@ def _root(root: Path | None):
             os.environ.pop("MINARI_DATASETS_PATH", None)
         else:
             os.environ["MINARI_DATASETS_PATH"] = old
+
+
+def check_dataset_id(dataset_id: str, flag: str = "--from-minari", version: bool = True) -> str:
+    """Refuse a Minari id (or, ``version`` False, an id prefix) outside the grammar
+    ``NAMESPACE/.../NAME-vN``: '/'-separated parts of letters, digits, '_' and '-', none empty
+    or '..', so every id names a folder inside the datasets root."""
+    text = dataset_id if isinstance(dataset_id, str) else ""
+    body = re.sub(r"-v[0-9]+$", "", text) if version else text
+    parts = body.split("/")
+    if (
+        not text
+        or len(text) > MAX_ID
+        or (version and body == text)
+        or len(parts) > 8
+        or any(_ID_PART.fullmatch(p) is None for p in parts)
+    ):
+        shape = "NAMESPACE/NAME-vN" if version else "NAMESPACE/NAME"
+        raise ConfigError(
+            f"{flag} {dataset_id!r} is invalid: give {shape}, '/'-separated parts of letters, "
+            f"digits, '_' and '-' (at most {MAX_ID} characters), e.g. gaac/mountaincar/run1"
+        )
+    return dataset_id
+
+
+def _datasets_root(root: Path | None) -> Path:
+    """The datasets folder (``root`` or Minari's default), checked to be a folder or creatable."""
+    base = Path(root) if root is not None else None
+    if base is None:
+        env = os.environ.get("MINARI_DATASETS_PATH")
+        base = Path(env) if env else Path.home() / ".minari" / "datasets"
+    try:
+        if base.exists() and not base.is_dir():
+            raise ConfigError(f"--minari-root {str(base)!r} is not a folder")
+        base.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ArtifactError(
+            f"Minari datasets folder {str(base)!r} cannot be used: {exc.strerror or exc}"
+        ) from exc
+    return base
+
+
+def _first_missing(base: Path, dataset_id: str) -> Path | None:
+    """The outermost folder of ``base / dataset_id`` that does not exist yet (made by us)."""
+    path = base
+    for part in dataset_id.split("/"):
+        path = path / part
+        if not path.exists():
+            return path
+    return None
 
 
 def default_prefix(env_id: str, run_dir: Path) -> str:
@@ -133,23 +186,30 @@ def export_run(
         "d_1": (d1, np.zeros(len(d1), bool)),
         "w_2": (stage2.w2, np.asarray(stage2.improved, bool)),
     }
-    prefix = prefix or default_prefix(cfg.env_id, run_dir)
+    if prefix is None:
+        prefix = default_prefix(cfg.env_id, run_dir)
+    check_dataset_id(prefix, "--minari-prefix", version=False)
     ids = {k: f"{prefix}-{k.replace('_', '')}-v0" for k in kinds}
     meta = {
         "gaac_scaler_mean": [float(v) for v in scaler.mean],
         "gaac_scaler_std": [float(v) for v in scaler.std],
-        "gaac_config": json.dumps(json.loads((Path(run_dir) / "config.json").read_text())),
+        "gaac_config": json.dumps(read_json(folder._file("config.json"))),
         "gaac_run_dir": str(Path(run_dir).resolve()),
     }
-    with _root(root):
+    base = _datasets_root(root)
+    made: list[Path] = []
+    with _root(base), _removed_on_failure(made):
         have = set(minari.list_local_datasets())
-        taken = [i for i in ids.values() if i in have]
+        taken = [i for i in ids.values() if i in have or (base / i).exists()]
         if taken:
             raise ArtifactError(
-                f"Minari dataset(s) {taken} already exist; choose another --prefix "
+                f"Minari dataset(s) {taken} already exist; choose another --minari-prefix "
                 "(nothing was overwritten)"
             )
         for kind, dataset_id in ids.items():
+            first = _first_missing(base, dataset_id)
+            if first is not None:
+                made.append(first)
             data, improved = sets[kind]
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", UserWarning)  # author/e-mail advice
@@ -168,6 +228,20 @@ def export_run(
                 )
             ds.storage.update_metadata({**meta, "gaac_kind": kind})
     return ids
+
+
+@contextmanager
+def _removed_on_failure(made: list[Path]):
+    """On any failure, remove the folders in ``made`` (ours: they did not exist before), so a
+    failed export never leaves a half-written dataset that breaks later imports."""
+    import shutil
+
+    try:
+        yield
+    except BaseException:
+        for path in reversed(made):
+            shutil.rmtree(path, ignore_errors=True)
+        raise
 
 
 def _info(infos: dict, key: str, T: int, default: np.ndarray) -> np.ndarray:
@@ -191,15 +265,18 @@ def load_transitions(dataset_id: str, root: Path | None = None) -> MinariImport:
     Episodes without ``round``/``episode`` infos become one round each.
     """
     minari = _minari()
+    check_dataset_id(dataset_id)
     with _root(root):
         if dataset_id not in minari.list_local_datasets():
             local = sorted(minari.list_local_datasets())
+            shown = ", ".join(local[:20]) + (", ..." if len(local) > 20 else "")
             raise ArtifactError(
-                f"no local Minari dataset {dataset_id!r}; local ones: {', '.join(local) or 'none'}"
+                f"no local Minari dataset {dataset_id!r}; local ones: {shown or 'none'}"
             )
         ds = minari.load_dataset(dataset_id)
         meta = ds.storage.metadata
         env_spec = ds.spec.env_spec
+        _check_dataset_size(ds, dataset_id)
         parts = []
         for n, ep in enumerate(ds.iterate_episodes()):
             infos = ep.infos or {}
@@ -231,6 +308,8 @@ def load_transitions(dataset_id: str, root: Path | None = None) -> MinariImport:
         raise ArtifactError(f"Minari dataset {dataset_id!r} holds no episodes")
     fields = Transitions.__dataclass_fields__
     data = Transitions(**{f: np.concatenate([getattr(p, f) for p in parts]) for f in fields})
+    floats = ("obs", "next_obs", "action", "theta", "reward", "delta")
+    check_finite({f: getattr(data, f) for f in floats}, f"Minari dataset {dataset_id!r}")
     if data.theta.shape[1] != 2 * data.action.shape[1]:
         raise ArtifactError(
             f"Minari dataset {dataset_id!r}: theta has width {data.theta.shape[1]}, expected "
@@ -246,6 +325,21 @@ def load_transitions(dataset_id: str, root: Path | None = None) -> MinariImport:
     if env_id is None:
         raise ArtifactError(f"Minari dataset {dataset_id!r} names no environment")
     return MinariImport(data, env_id, scaler, meta.get("gaac_kind"))
+
+
+def _check_dataset_size(ds, dataset_id: str) -> None:
+    """Refuse a dataset whose transitions would not fit the memory bound, before reading them
+    (float32 obs and next_obs, theta, action; the per-step scalars; a copy while joined)."""
+    from gaac.limits import check_array_bytes
+
+    try:
+        steps = int(ds.total_steps)
+        obs = int(np.prod(ds.observation_space.shape or (1,)))
+        act = int(np.prod(ds.action_space.shape or (1,)))
+    except (AttributeError, TypeError, ValueError) as exc:
+        raise ArtifactError(f"Minari dataset {dataset_id!r} has no readable sizes: {exc}") from exc
+    per_step = 4 * (2 * obs + 3 * act + 2) + 3 * 8 + 2
+    check_array_bytes(2 * steps * per_step, f"Minari dataset {dataset_id!r}")
 
 
 def as_stage1(imported: MinariImport):
@@ -269,6 +363,7 @@ def as_stage1(imported: MinariImport):
 def dataset_env_id(dataset_id: str, root: Path | None = None) -> str:
     """The environment id a local Minari dataset names (without reading its episodes)."""
     minari = _minari()
+    check_dataset_id(dataset_id)
     with _root(root):
         if dataset_id not in minari.list_local_datasets():
             raise ArtifactError(f"no local Minari dataset {dataset_id!r}")

@@ -23,8 +23,11 @@ Layout::
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime as _dt
+import functools
+import os
 import shutil
 import time
 from collections.abc import Callable
@@ -40,12 +43,35 @@ from gaac.dataset import Transitions
 from gaac.distill import Stage3Result, new_policy
 from gaac.dynamics import DynamicsModel
 from gaac.envs import EnvSpec, StateScaler, check_env_id
-from gaac.errors import ArtifactError, ConfigError
+from gaac.errors import ArtifactError, ConfigError, GaacError
 from gaac.evaluate import EvalResult
 from gaac.fitness import FitnessModel, FitnessResult
 from gaac.optimise import Stage2Result
 
 T = TypeVar("T")
+
+
+def _malformed(files: Callable[[], tuple[str, ...]]):
+    """A loader whose file parses but lacks a key or holds a value of the wrong kind raises an
+    :class:`ArtifactError` naming the run folder and the files it reads, never a KeyError."""
+
+    def wrap(load):
+        @functools.wraps(load)
+        def checked(self, *args, **kwargs):
+            try:
+                return load(self, *args, **kwargs)
+            except GaacError:
+                raise
+            except (KeyError, ValueError, TypeError, IndexError, RuntimeError) as exc:
+                raise ArtifactError(
+                    f"run folder {str(self.path)!r}: {', '.join(files())} do not hold what "
+                    f"gaac wrote ({type(exc).__name__}: {str(exc)[:200]}); start a new run "
+                    "folder (the files were edited or written by another program)"
+                ) from exc
+
+        return checked
+
+    return wrap
 
 
 class RunFolder:
@@ -73,33 +99,42 @@ class RunFolder:
 
     @staticmethod
     def create(path: Path, config: RunConfig) -> RunFolder:
-        """A new run folder; an existing run is never overwritten."""
+        """A new run folder at ``path``: a path that does not exist yet, or an existing empty
+        folder (never the current folder, a link, or a folder holding anything); an existing
+        run is never overwritten.  What this call created is removed again if it fails."""
         path = Path(path)
-        if (path / "manifest.json").exists():
-            raise ArtifactError(
-                f"{str(path)!r} already holds a run; choose another --out (nothing was overwritten)"
-            )
-        if path.exists() and not path.is_dir():
-            raise ArtifactError(f"--out {str(path)!r} exists and is not a folder")
-        path.mkdir(parents=True, exist_ok=True)
-        manifest = {
-            "format_version": artifacts.FORMAT_VERSION,
-            "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-            "versions": artifacts.versions(),
-            "git_revision": artifacts.git_revision(),
-            "env_id": config.env_id,
-            "seed": config.seed,
-            "preset": config.preset,
-            "device": config.device,
-            "stages_done": [],
-            "timings": {},
-            "env_steps": 0,
-            "artifacts": {},
-        }
-        artifacts.write_json(path / "config.json", to_dict(config))
-        folder = RunFolder(path, manifest, config)
-        folder._register("config.json")
-        folder._flush()
+        made = _new_folder(path)
+        try:
+            manifest = {
+                "format_version": artifacts.FORMAT_VERSION,
+                "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+                "versions": artifacts.versions(),
+                "git_revision": artifacts.git_revision(),
+                "env_id": config.env_id,
+                "seed": config.seed,
+                "preset": config.preset,
+                "device": config.device,
+                "stages_done": [],
+                "timings": {},
+                "env_steps": 0,
+                "artifacts": {},
+            }
+            artifacts.write_json(path / "config.json", to_dict(config))
+            folder = RunFolder(path, manifest, config)
+            folder._register("config.json")
+            folder._flush()
+        except BaseException as exc:
+            for name in ("manifest.json", "config.json"):
+                (path / name).unlink(missing_ok=True)
+            for folder_made in reversed(made):
+                with contextlib.suppress(OSError):
+                    folder_made.rmdir()
+            if isinstance(exc, OSError):
+                raise ArtifactError(
+                    f"cannot write the run folder {str(path)!r}: {exc.strerror or exc} "
+                    "(nothing was left behind)"
+                ) from exc
+            raise
         return folder
 
     # ---------------------------------------------------------------- writing
@@ -215,9 +250,16 @@ class RunFolder:
         """An existing run folder, for ``--resume`` (or reading): manifest and config checked."""
         manifest, cfg = load_config(path)
         folder = RunFolder(path, manifest, cfg)
+        for name in manifest["artifacts"]:  # every recorded file of the folder's own
+            artifacts.inside(path, name)
         if not readonly:
+            for sub in WRITTEN_FOLDERS:  # where a resumed run writes: no link out
+                sub_path = artifacts.inside(path, sub)
+                if sub_path.exists() and not sub_path.is_dir():
+                    raise ArtifactError(f"{str(sub_path)!r} must be a folder of the run")
             for tmp in Path(path).glob(".*.tmp"):  # left by a write that was killed
-                tmp.unlink()
+                if tmp.is_file() or tmp.is_symlink():
+                    tmp.unlink()
             manifest["resumed"] = int(manifest.get("resumed", 0)) + 1
         return folder
 
@@ -242,6 +284,7 @@ class RunFolder:
     def has(self, name: str) -> bool:
         return name in self.manifest["artifacts"]
 
+    @_malformed(lambda: (COLLECTOR_EVAL,))
     def load_collector_evaluation(self) -> dict[str, Any] | None:
         """The evaluation of an SB3 collector's own policy, where stage 1 had one."""
         if not self.has(COLLECTOR_EVAL):
@@ -251,12 +294,18 @@ class RunFolder:
     def _file(self, name: str) -> Path:
         return artifacts.verify(self.path, name, self.manifest)
 
+    @_malformed(lambda: STAGE1_FILES + ("manifest.json",))
     def load_stage1(self, spec: EnvSpec, cfg: RunConfig) -> Stage1:
         sc = artifacts.load_arrays(self._file("scaler.safetensors"))
         scaler = StateScaler(
             _array(sc, "mean", (spec.obs_dim,)), _array(sc, "std", (spec.obs_dim,))
         )
+        where = str(self.path / "scaler.safetensors")
+        artifacts.check_finite({"mean": scaler.mean, "std": scaler.std}, where)
+        if not (scaler.std > 0).all():
+            raise ArtifactError(f"{where!r}: 'std' must be positive")
         data, _ = Transitions.load(self._file("stage1_dataset.safetensors"))
+        _finite_data(data, self.path / "stage1_dataset.safetensors")
         if data.obs.shape[1] != spec.obs_dim or data.action.shape[1] != spec.act_dim:
             raise ArtifactError(
                 f"{str(self.path)!r}: the saved dataset does not fit environment {spec.env_id!r}"
@@ -280,10 +329,12 @@ class RunFolder:
             self.manifest.get("stage1_from"),
         )
 
+    @_malformed(lambda: ("selection.safetensors",))
     def load_d1_mask(self) -> np.ndarray:
         """[len(D_o)] the rows of D_1 that stage 2 optimised (saved with stage 2)."""
         return artifacts.load_arrays(self._file("selection.safetensors"))["d1_mask"].astype(bool)
 
+    @_malformed(lambda: STAGE2_FILES + (SEARCH_POLICY, DYNAMICS, MODEL_METRICS))
     def load_stage2(self, cfg: RunConfig, spec: EnvSpec) -> tuple[FitnessResult, Stage2Result]:
         path = self._file("pfm.safetensors")
         members = int(artifacts.load_arrays(path)["net.weights.0"].shape[0])  # 1, or the ensemble
@@ -296,6 +347,7 @@ class RunFolder:
         )
         artifacts.load_module(path, model)
         w2, extra = Transitions.load(self._file("stage2_w2.safetensors"))
+        _finite_data(w2, self.path / "stage2_w2.safetensors")
         metrics = artifacts.read_json(self._file("stage2_metrics.json"))
         pfm = metrics["pfm"]
         fitness = FitnessResult(
@@ -334,12 +386,14 @@ class RunFolder:
             )
         return fitness, stage2
 
+    @_malformed(lambda: STAGE3_FILES)
     def load_stage3(self, cfg: RunConfig, spec: EnvSpec) -> Stage3Result:
         policy = new_policy(spec, cfg.distill.hidden, StateScaler.identity(spec.obs_dim))
         artifacts.load_module(self._file("policy.safetensors"), policy)
         loss = artifacts.load_arrays(self._file("stage3_loss.safetensors"))["loss"]
         return Stage3Result(policy.to(cfg.device).eval(), loss)
 
+    @_malformed(lambda: ("evaluation_episodes.safetensors",))
     def load_evaluation(self, spec: EnvSpec) -> dict[str, EvalResult]:
         arrays = artifacts.load_arrays(self._file("evaluation_episodes.safetensors"))
         modes = sorted({k.split("/")[0] for k in arrays})
@@ -381,6 +435,62 @@ class NoFolder(RunFolder):
         pass
 
 
+WRITTEN_FOLDERS = ("logs", "tensorboard")
+"""Sub-folders a run writes into (learning curves): never links."""
+
+
+def _new_folder(path: Path) -> list[Path]:
+    """Check that ``path`` may become a new run folder, create it; return the folders made
+    (outermost first).  Refused, naming the path and why (nothing is written): the current
+    folder, a symbolic link, an existing file, a folder that holds anything (a run or not)."""
+    where = str(path)
+    try:
+        if where in ("", ".") or path.resolve() == Path.cwd().resolve():
+            raise ArtifactError(
+                f"--out {where!r} is the current folder; name a new folder for the run "
+                "(e.g. runs/NAME): gaac writes only into a new path or an empty folder"
+            )
+        if path.is_symlink():
+            raise ArtifactError(
+                f"--out {where!r} is a symbolic link (to {os.readlink(path)!r}); name a new "
+                "path or an empty folder (nothing was written)"
+            )
+        if (path / "manifest.json").exists():
+            raise ArtifactError(
+                f"{where!r} already holds a run; choose another --out (nothing was overwritten)"
+            )
+        if path.exists() and not path.is_dir():
+            raise ArtifactError(f"--out {where!r} exists and is not a folder")
+        if path.is_dir():
+            entries = sorted(p.name for p in path.iterdir())
+            if entries:
+                shown = ", ".join(entries[:5]) + (", ..." if len(entries) > 5 else "")
+                raise ArtifactError(
+                    f"--out {where!r} is a folder that is not empty ({len(entries)} entries: "
+                    f"{shown}) and holds no run; gaac writes only into a new path or an empty "
+                    "folder, so nothing of yours is replaced (nothing was written)"
+                )
+            return []
+        made = []
+        for parent in [path, *path.parents]:
+            if parent.exists() or parent.is_symlink():
+                break
+            made.append(parent)
+        made.reverse()
+        try:
+            path.mkdir(parents=True)
+        except BaseException:
+            for folder in reversed(made):
+                with contextlib.suppress(OSError):
+                    folder.rmdir()
+            raise
+        return made
+    except OSError as exc:
+        raise ArtifactError(
+            f"--out {where!r} cannot be created: {exc.strerror or exc} (nothing was written)"
+        ) from exc
+
+
 def _stage1_timings(manifest: dict[str, Any]) -> dict[str, float]:
     return {k: v for k, v in manifest["timings"].items() if k in ("scaler", "stage1")}
 
@@ -409,6 +519,14 @@ SEARCH_POLICY, DYNAMICS, MODEL_METRICS = (
 errors and the search's returns."""
 STAGE3_FILES = ("policy.safetensors", "stage3_loss.safetensors")
 EVAL_FILES = ("evaluation.json", "evaluation_episodes.safetensors", "summary.json")
+
+
+DATA_FIELDS = ("obs", "next_obs", "action", "theta", "reward", "delta")
+"""The float fields of a dataset that must be finite to be learnt from."""
+
+
+def _finite_data(data: Transitions, path: Path) -> None:
+    artifacts.check_finite({f: getattr(data, f) for f in DATA_FIELDS}, f"dataset {str(path)!r}")
 
 
 def _array(arrays: dict[str, np.ndarray], name: str, shape: tuple[int, ...]) -> np.ndarray:

@@ -208,6 +208,7 @@ class GridOptions:
 
     def __post_init__(self) -> None:
         _check_backend(self.backend)
+        _check_workers(self.workers)
 
     def run(
         self,
@@ -223,6 +224,20 @@ class GridOptions:
             address=self.address,
             progress=self.progress,
             on_result=on_result,
+        )
+
+
+MAX_WORKERS = 1024
+"""Most worker processes of a grid."""
+
+
+def _check_workers(workers: int | None) -> None:
+    if workers is not None and (
+        isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= MAX_WORKERS
+    ):
+        raise ConfigError(
+            f"--workers {workers!r} is invalid: it must be in [1, {MAX_WORKERS}] (or left out: "
+            "one per core)"
         )
 
 
@@ -246,6 +261,7 @@ def run_grid(
     Raises :class:`GridError` naming the failed jobs after all the others have finished.
     """
     _check_backend(backend)
+    _check_workers(workers)
     keys = [j.key for j in jobs]
     if len(set(keys)) != len(keys):
         raise ConfigError("job keys must be unique")

@@ -1,0 +1,227 @@
+"""The bounds of every input: value ranges, file sizes, and the memory and work a run may ask for.
+
+Three kinds of limit, each named in its refusal with the value and the bound:
+
+* **value ranges** (checked in the config's ``__post_init__``): a seed fits the generators
+  (``[0, MAX_SEED]``), a count (episodes, rounds, epochs, population, ...) is at most
+  ``MAX_COUNT``, an episode length or rollout at most ``MAX_STEPS``, a layer at most
+  ``MAX_WIDTH`` wide and a network at most ``MAX_LAYERS`` deep; every float is finite;
+* **file sizes** (checked before a file is read): JSON ``MAX_JSON_BYTES``, YAML
+  ``MAX_YAML_BYTES`` with at most ``MAX_YAML_NODES`` nodes after alias expansion and
+  ``MAX_YAML_DEPTH`` levels, a safetensors header ``MAX_HEADER_BYTES``;
+* **memory and work** (:func:`check_run`, once the environment's sizes are known): a
+  simple, documented upper estimate of the bytes each stage holds at once
+  (:func:`estimate_bytes`) must stay under :func:`memory_bound` (the machine's physical
+  memory, or the process's address-space limit where lower), and the environment steps of
+  stage 1 and of the evaluation under ``MAX_ENV_STEPS``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import resource
+import stat
+from pathlib import Path
+from typing import Any
+
+from gaac.errors import ArtifactError, ConfigError, GaacError
+
+MAX_SEED = 2**63 - 1
+"""Largest run seed: the int64 range every generator (numpy, torch) and file format holds."""
+MAX_COUNT = 10**6
+"""Largest count: episodes, rounds, epochs, generations, population, members, batch size, ..."""
+MAX_STEPS = 10**7
+"""Largest episode time limit and scaler rollout, in environment steps."""
+MAX_WIDTH = 2**16
+"""Widest hidden layer."""
+MAX_LAYERS = 64
+"""Most hidden layers of one network."""
+MAX_ENV_STEPS = 10**9
+"""Most environment steps one stage (stage 1, or the evaluation) may plan."""
+MAX_JSON_BYTES = 64 * 2**20
+"""Largest JSON file read (manifest, config, metrics)."""
+MAX_YAML_BYTES = 2**20
+"""Largest YAML override file read."""
+MAX_YAML_NODES = 100_000
+"""Most YAML nodes of a config file, counted with every alias expanded."""
+MAX_YAML_DEPTH = 64
+"""Deepest YAML nesting of a config file."""
+MAX_HEADER_BYTES = 100 * 2**20
+"""Largest safetensors header (its JSON table of tensors)."""
+MEMORY_SHARE = 0.75
+"""Share of :func:`memory_bound` a run's estimate may use."""
+
+_STEP_FIELDS = {"scaler_steps", "max_episode_steps"}
+
+
+def int_bound(name: str) -> tuple[int, int]:
+    """``(low, high)`` of the integer config field ``name``: the range a machine can hold
+    (a field's own rule, e.g. ``> 0``, is checked beside it)."""
+    if name == "seed":
+        return 0, MAX_SEED
+    if name in _STEP_FIELDS:
+        return -MAX_STEPS, MAX_STEPS
+    return -MAX_COUNT, MAX_COUNT
+
+
+def read_bounded(path: Path, limit: int, what: str, error: type[GaacError] = ConfigError) -> bytes:
+    """The bytes of the regular file ``path``, refused (``error`` naming the file and the
+    size) where it is larger than ``limit``: checked before it is read, and never more than
+    ``limit + 1`` bytes read (a file that grows while read is refused too)."""
+    path = Path(path)
+    try:
+        info = os.stat(path)
+        if not stat.S_ISREG(info.st_mode):
+            raise error(f"{what} {str(path)!r} is not a regular file")
+        if info.st_size > limit:
+            raise error(
+                f"{what} {str(path)!r} is {fmt_bytes(info.st_size)}, larger than the limit of "
+                f"{fmt_bytes(limit)}"
+            )
+        with open(path, "rb") as f:
+            data = f.read(limit + 1)
+    except FileNotFoundError as exc:
+        raise error(f"missing {what} {str(path)!r}") from exc
+    except OSError as exc:
+        raise error(f"cannot read {what} {str(path)!r}: {exc.strerror or exc}") from exc
+    if len(data) > limit:
+        raise error(f"{what} {str(path)!r} is larger than the limit of {fmt_bytes(limit)}")
+    return data
+
+
+def fmt_bytes(n: float) -> str:
+    for unit, size in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n >= size:
+            return f"{n / size:.1f} {unit}"
+    return f"{int(n)} B"
+
+
+def memory_bound() -> int:
+    """Bytes a run may plan for: physical memory, or the address-space / data rlimit if lower."""
+    bounds = []
+    try:
+        bounds.append(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - non-POSIX
+        pass
+    for limit in (resource.RLIMIT_AS, resource.RLIMIT_DATA):
+        soft = resource.getrlimit(limit)[0]
+        if soft != resource.RLIM_INFINITY and soft > 0:
+            bounds.append(soft)
+    return int(min(bounds)) if bounds else 2**40
+
+
+def _mlp_params(sizes: list[int]) -> int:
+    return sum(a * b + b for a, b in zip(sizes[:-1], sizes[1:], strict=False))
+
+
+def estimate_bytes(cfg: Any, spec: Any, d_o_rows: int | None = None) -> dict[str, int]:
+    """An upper estimate of the bytes each part of a run holds at once (float32 = 4 bytes).
+
+    * ``stage 1``: the buffers of all M rounds (run as one batched learner), each
+      ``N * T`` steps of ``obs, next_obs [S], theta [2A], action [A], noise [A]`` (float32)
+      plus delta, reward (float32), episode, step (int64), two flags (bool), kept twice
+      (buffers and the concatenated D_o), and the actor and critic of every round with
+      gradients and two Adam moments (4 copies); the scaler rollout's ``scaler_steps * S``
+      float64 states;
+    * ``stage 2``: the PFM ensemble (folds + 1 members, 4 copies) and its training rows; the GA
+      population ``|D'| * J * (S + 2A)`` with the fitness model's widest activation per
+      candidate, three copies (population, children, fitness), where ``|D'| <= eta * |D_o|``;
+      route 'policy': the dynamics ensemble (4 copies) and its rollouts;
+    * ``stage 3``: W_2 and the policy network (4 copies);
+    * ``evaluation``: the per-episode arrays of every mode (three 8-byte values).
+
+    ``d_o_rows``: the size of D_o where it is known (a Minari dataset), else ``M * N * T``.
+    """
+    S, A, T = int(spec.obs_dim), int(spec.act_dim), int(spec.max_episode_steps)
+    c = cfg.collect
+    M, N = int(c.rounds), int(c.episodes_per_round)
+    step = 4 * (2 * S + 2 * A + 2 * A + 2) + 8 * 2 + 2
+    rows = int(d_o_rows) if d_o_rows is not None else M * N * T
+    actor = _mlp_params([S, *c.actor_hidden, 2 * A])
+    critic = _mlp_params([S, *c.critic_hidden, 1])
+    parts = {}
+    if d_o_rows is None:
+        parts["stage 1"] = 2 * rows * step + M * 16 * (actor + critic) + 8 * S * c.scaler_steps
+    f, g = cfg.fitness, cfg.ga
+    members = f.folds + 1
+    pfm = members * 16 * _mlp_params([S + 2 * A, *f.hidden, 1])
+    pfm_rows = rows * 4 * (S + 2 * A + 2) * 3
+    d_prime = math.ceil(g.eta * rows) if g.enabled else 0
+    width = S + 2 * A + max(f.hidden) * (members if f.pessimism > 0 else 1)
+    ga = d_prime * g.population * width * 4 * 3
+    parts["stage 2"] = pfm + pfm_rows + ga
+    m = cfg.model
+    if m.route != "off":
+        dyn = m.members * 16 * _mlp_params([S + A, *m.hidden, S + 2])
+        rollouts = m.ga.population * m.members * max(m.starts, m.validation_starts)
+        parts["stage 2"] += dyn + rollouts * 4 * (S + A + max(m.hidden)) * 3
+    policy = 16 * _mlp_params([S, *cfg.distill.hidden, 2 * A])
+    parts["stage 3"] = rows * step + policy
+    parts["evaluation"] = cfg.evaluation.episodes * len(cfg.evaluation.modes) * 24
+    return {k: int(v) for k, v in parts.items()}
+
+
+def check_run(cfg: Any, spec: Any, d_o_rows: int | None = None) -> None:
+    """Refuse a run whose planned work or memory exceeds the bounds, before anything is
+    allocated or written: the message names the setting, the estimate and the bound.
+
+    ``d_o_rows``: the size of D_o where it is imported (a Minari dataset), else ``None``
+    (stage 1 collects ``M * N`` episodes of up to ``T`` steps)."""
+    c = cfg.collect
+    T = _episode_length(spec)
+    if d_o_rows is None:
+        steps = c.rounds * c.episodes_per_round * T
+        if steps > MAX_ENV_STEPS:
+            raise ConfigError(
+                f"stage 1 plans {steps:.3g} environment steps (collect.rounds={c.rounds} x "
+                f"collect.episodes_per_round={c.episodes_per_round} x {T} steps per episode); "
+                f"the limit is {MAX_ENV_STEPS:.0e}: lower collect.rounds or episodes_per_round"
+            )
+    check_evaluation(cfg, spec)
+    check_memory(estimate_bytes(cfg, spec, d_o_rows))
+
+
+def _episode_length(spec: Any) -> int:
+    T = int(spec.max_episode_steps)
+    if T > MAX_STEPS:
+        raise ConfigError(
+            f"episode length {T} (collect.max_episode_steps or the environment's limit) "
+            f"exceeds the limit of {MAX_STEPS} steps"
+        )
+    return T
+
+
+def check_evaluation(cfg: Any, spec: Any) -> None:
+    """Refuse an evaluation (``cfg.evaluation``) that plans more than MAX_ENV_STEPS steps."""
+    e, T = cfg.evaluation, _episode_length(spec)
+    steps = e.episodes * len(e.modes) * T
+    if steps > MAX_ENV_STEPS:
+        raise ConfigError(
+            f"the evaluation plans {steps:.3g} environment steps (evaluation.episodes="
+            f"{e.episodes} x {len(e.modes)} modes x {T} steps per episode); the limit is "
+            f"{MAX_ENV_STEPS:.0e}: lower evaluation.episodes (--episodes)"
+        )
+
+
+def check_memory(parts: dict[str, int], what: str = "this run") -> None:
+    """Refuse where the largest part of ``parts`` exceeds ``MEMORY_SHARE`` of the memory bound."""
+    bound = int(memory_bound() * MEMORY_SHARE)
+    stage, need = max(parts.items(), key=lambda kv: kv[1])
+    if need > bound:
+        raise ConfigError(
+            f"{what} would need about {fmt_bytes(need)} of memory in {stage} (estimate), "
+            f"more than the bound of {fmt_bytes(bound)} ({MEMORY_SHARE:.0%} of this machine's "
+            f"memory): lower the sizes of {stage} (rounds, episodes, hidden widths, "
+            "population, eta)"
+        )
+
+
+def check_array_bytes(nbytes: int, where: str) -> None:
+    """Refuse to load ``nbytes`` of arrays where they would not fit the memory bound."""
+    bound = int(memory_bound() * MEMORY_SHARE)
+    if nbytes > bound:
+        raise ArtifactError(
+            f"{where} would need {fmt_bytes(nbytes)} of memory to load, more than the bound "
+            f"of {fmt_bytes(bound)}"
+        )
