@@ -158,17 +158,20 @@ def sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def plain_name(name: Any) -> bool:
+    """A file name of the run folder itself: no folder part, no ``..``, no NUL."""
+    return (
+        isinstance(name, str)
+        and name not in ("", ".", "..")
+        and not any(c in name for c in "/\\\0")
+        and len(name) <= 255
+    )
+
+
 def inside(run_dir: Path, name: str) -> Path:
     """``run_dir / name``, checked to stay in the run folder: a plain name (no folder, no
     ``..``), and, where it exists, no symbolic link and resolving inside the folder."""
-    if (
-        not isinstance(name, str)
-        or name in ("", ".", "..")
-        or "/" in name
-        or "\\" in name
-        or "\0" in name
-        or Path(name).is_absolute()
-    ):
+    if not plain_name(name):
         raise ArtifactError(f"artifact name {name!r} points outside the run folder")
     path = Path(run_dir) / name
     if path.is_symlink():
@@ -195,7 +198,7 @@ def verify(run_dir: Path, name: str, manifest: dict[str, Any]) -> Path:
     if expected is None:
         raise ArtifactError(f"run folder {str(run_dir)!r} records no artifact {name!r}")
     if not path.is_file():
-        raise ArtifactError(f"artifact {str(path)!r} is missing")
+        raise ArtifactError(f"artifact {str(path)!r} is missing (or not a regular file)")
     limits.check_array_bytes(path.stat().st_size, f"artifact {str(path)!r}")
     if sha256(path) != expected:
         raise ArtifactError(f"artifact {str(path)!r} is corrupted: its checksum does not match")
@@ -272,6 +275,11 @@ def _check_schema(run_dir: Path, manifest: dict[str, Any]) -> None:
         raise ArtifactError(f"{where!r}: 'stages_done' must list stage names")
     if not all(isinstance(k, str) and isinstance(v, str) for k, v in manifest["artifacts"].items()):
         raise ArtifactError(f"{where!r}: 'artifacts' must map file names to checksums")
+    outside = [k for k in manifest["artifacts"] if not plain_name(k)]
+    if outside:
+        raise ArtifactError(
+            f"{where!r}: artifact name {outside[0][:100]!r} points outside the run folder"
+        )
     if not all(isinstance(v, int | float) for v in manifest["timings"].values()):
         raise ArtifactError(f"{where!r}: 'timings' must map stages to seconds")
     for key in ("scaler_steps", "stage1_steps"):

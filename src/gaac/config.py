@@ -534,9 +534,7 @@ def apply_overrides(cfg: Any, overrides: dict[str, Any], where: str = "") -> Any
         name = key if isinstance(key, str) and len(key) <= 80 else _show(key)
         path = f"{where}.{name}" if where else name
         if key not in names:
-            raise ConfigError(
-                f"unknown config key {path!r}; accepted: {', '.join(sorted(names))}"
-            )
+            raise ConfigError(f"unknown config key {path!r}; accepted: {', '.join(sorted(names))}")
         current = getattr(cfg, key)
         if dataclasses.is_dataclass(current):
             changes[key] = apply_overrides(current, value, path)

@@ -178,12 +178,15 @@ def play(
     deterministic: bool = True,
     seed: int = 0,
     fps: int | None = None,
-    force: bool = False,
+    force: bool = True,
 ) -> PlayResult:
     """Run ``episodes`` episodes of the saved policy, rendering each frame to ``video`` (MP4).
 
     Episodes are seeded ``seed, seed + 1, ...``; ``deterministic`` acts with ``a = mu``.
-    Without ``video`` the episodes run without drawing (a quick look at the returns).
+    Without ``video`` the episodes run without drawing (a quick look at the returns).  The
+    video is written under a temporary name and renamed into place when complete; with
+    ``force`` False an existing ``video`` is refused (``gaac play`` passes False unless
+    ``--force``).
     """
     from gaac.limits import MAX_COUNT, MAX_ENV_STEPS, MAX_SEED
     from gaac.runfolder import load_policy

@@ -169,6 +169,8 @@ def export_run(
     from gaac.runfolder import RunFolder
 
     minari = _minari()
+    if prefix is not None:  # before anything is read or written
+        check_dataset_id(prefix, "--minari-prefix", version=False)
     bad = [k for k in kinds if k not in KINDS]
     if bad:
         raise ConfigError(f"unknown dataset kinds {bad}; accepted: {', '.join(KINDS)}")
@@ -266,7 +268,7 @@ def load_transitions(dataset_id: str, root: Path | None = None) -> MinariImport:
     """
     minari = _minari()
     check_dataset_id(dataset_id)
-    with _root(root):
+    with _root(_datasets_root(root)):
         if dataset_id not in minari.list_local_datasets():
             local = sorted(minari.list_local_datasets())
             shown = ", ".join(local[:20]) + (", ..." if len(local) > 20 else "")
@@ -364,7 +366,7 @@ def dataset_env_id(dataset_id: str, root: Path | None = None) -> str:
     """The environment id a local Minari dataset names (without reading its episodes)."""
     minari = _minari()
     check_dataset_id(dataset_id)
-    with _root(root):
+    with _root(_datasets_root(root)):
         if dataset_id not in minari.list_local_datasets():
             raise ArtifactError(f"no local Minari dataset {dataset_id!r}")
         spec = minari.load_dataset(dataset_id).spec.env_spec
