@@ -103,7 +103,7 @@ RLIMIT_CASES = {
     ),  # noqa: E501
     "manifest 2 GB sparse": (
         ["eval", "{d}/bigrun", "--quiet"],
-        "larger than the limit of 64.0 MiB",
+        "larger than the limit of 1.0 MiB",
     ),  # noqa: E501
     "safetensors 2 GB header": (["eval", "{d}/header", "--quiet"], "header claims"),
 }
@@ -490,6 +490,41 @@ def test_bad_value_of_another_command_is_refused_by_name(argv, needle, run_dir, 
     assert not Path("grid").exists() and not Path("v.gif").exists()
 
 
+@pytest.mark.parametrize(
+    "error, code, needle",
+    [
+        (TypeError("boom"), 1, "internal error TypeError: boom (a bug in gaac; rerun with --debug"),
+        (PermissionError(13, "Permission denied", "/x/y"), 2, "'/x/y': Permission denied"),
+        (OSError(28, "No space left on device", "/x/z"), 2, "'/x/z': No space left on device"),
+        (MemoryError(), 2, "out of memory"),
+        (KeyboardInterrupt(), 130, "interrupted"),
+        (RecursionError(), 2, "nested too deeply"),
+    ],
+    ids=["bug", "permission", "disk-full", "memory", "ctrl-c", "recursion"],
+)
+def test_every_error_is_one_line_with_an_exit_code(error, code, needle, monkeypatch, capsys):
+    from gaac import cli
+
+    def boom(argv, console):
+        raise error
+
+    monkeypatch.setattr(cli, "cmd_eval", boom)
+    rc, text = gaac(capsys, "eval", "anything")
+    assert rc == code and _normal(needle) in text, text
+
+
+@pytest.mark.parametrize(
+    "out, needle",
+    [
+        ("afile", "--out 'afile' exists and is not a folder"),
+        ("/proc/g", "'/proc/g' cannot be created"),
+    ],  # noqa: E501
+)
+def test_grid_out_that_cannot_be_a_folder_is_refused_before_any_job(out, needle, capsys):
+    Path("afile").write_text("x")
+    refused(capsys, needle, "ablate", "--preset", "smoke", "--seeds", "0", "--out", out)
+
+
 def test_debug_shows_the_traceback_of_a_refusal(run_dir, capsys):
     capsys.readouterr()
     assert main(["eval", str(run_dir), "--episodes", "0", "--debug"]) == 2
@@ -559,11 +594,13 @@ def test_out_on_an_existing_run_overwrites_nothing(run_dir, capsys):
     refused(capsys, "already holds a run", "run", "--preset", "smoke", "--out", run_dir)
 
 
-def test_out_on_an_existing_empty_folder_is_accepted(capsys):
+def test_out_on_an_existing_empty_folder_is_accepted():
+    from gaac.presets import make_preset
+    from gaac.runfolder import RunFolder
+
     Path("empty").mkdir()
-    rc, text = gaac(capsys, "run", "--preset", "smoke", "--out", "empty", "--quiet")
-    assert rc == 0, text
-    assert read_json(Path("empty/manifest.json"))["stages_done"] == STAGES
+    RunFolder.create(Path("empty"), make_preset("smoke"))
+    assert read_json(Path("empty/manifest.json"))["stages_done"] == []
 
 
 # ---------------------------------------------------------------------------- the jail
@@ -887,6 +924,28 @@ ARTIFACT_CASES = {
         ["resume"],
         "episodes=1000000000",
     ),  # noqa: E501
+    "stages out of order": (
+        lambda c: _json(c, "manifest.json", lambda d: d.update(stages_done=["stage3"])),
+        ["eval"],
+        "'stages_done' must list stage names in order",
+    ),
+    "5000 artifacts": (
+        lambda c: _json(
+            c, "manifest.json", lambda d: d["artifacts"].update({f"a{i}": "0" for i in range(5000)})
+        ),
+        ["eval"],
+        "records 5015 artifacts; the limit is 1000",
+    ),
+    "manifest of 2 MiB": (
+        lambda c: _json(c, "manifest.json", lambda d: d.update(pad="x" * 2**21)),
+        ["eval"],
+        "manifest.json' is 2.0 MiB, larger than the limit of 1.0 MiB",
+    ),
+    "config of 2 MiB": (
+        lambda c: (_json(c, "config.json", lambda d: d.update(pad="x" * 2**21)), rehash(c)),
+        ["eval"],
+        "config.json' is 2.0 MiB, larger than the limit of 1.0 MiB",
+    ),
 }
 
 

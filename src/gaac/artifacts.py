@@ -241,7 +241,9 @@ def read_manifest(run_dir: Path) -> dict[str, Any]:
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise ArtifactError(f"run folder {str(run_dir)!r} does not exist")
-    manifest = read_json(inside(run_dir, "manifest.json"))
+    from gaac import limits
+
+    manifest = read_json(inside(run_dir, "manifest.json"), limits.MAX_MANIFEST_BYTES)
     if not isinstance(manifest, dict) or "format_version" not in manifest:
         raise ArtifactError(f"{str(run_dir / 'manifest.json')!r} is not a gaac manifest")
     version = manifest["format_version"]
@@ -255,6 +257,9 @@ def read_manifest(run_dir: Path) -> dict[str, Any]:
     _check_schema(run_dir, manifest)
     return manifest
 
+
+STAGE_ORDER = ("stage1", "stage2", "stage3", "evaluation")
+"""The stages of a run, in the order a manifest records them done."""
 
 _MANIFEST_TYPES: dict[str, type | tuple[type, ...]] = {
     "env_id": str,
@@ -271,8 +276,19 @@ def _check_schema(run_dir: Path, manifest: dict[str, Any]) -> None:
     for key, kind in _MANIFEST_TYPES.items():
         if not isinstance(manifest.get(key), kind) or isinstance(manifest.get(key), bool):
             raise ArtifactError(f"{where!r}: field {key!r} is missing or not a {kind.__name__}")
-    if not all(isinstance(s, str) for s in manifest["stages_done"]):
-        raise ArtifactError(f"{where!r}: 'stages_done' must list stage names")
+    done = manifest["stages_done"]
+    if done != list(STAGE_ORDER[: len(done)]):
+        raise ArtifactError(
+            f"{where!r}: 'stages_done' must list stage names in order, a beginning of "
+            f"{', '.join(STAGE_ORDER)}"
+        )
+    from gaac.limits import MAX_ARTIFACTS
+
+    if len(manifest["artifacts"]) > MAX_ARTIFACTS:
+        raise ArtifactError(
+            f"{where!r} records {len(manifest['artifacts'])} artifacts; the limit is "
+            f"{MAX_ARTIFACTS}"
+        )
     if not all(isinstance(k, str) and isinstance(v, str) for k, v in manifest["artifacts"].items()):
         raise ArtifactError(f"{where!r}: 'artifacts' must map file names to checksums")
     outside = [k for k in manifest["artifacts"] if not plain_name(k)]

@@ -18,7 +18,7 @@ from rich.console import Console
 from gaac.artifacts import write_json, write_text
 from gaac.config import DEFAULT_ENV, GAConfig
 from gaac.envs import check_env_id
-from gaac.errors import ConfigError
+from gaac.errors import ArtifactError, ConfigError
 from gaac.experiments.ablate import run_ablation, run_sweep
 from gaac.experiments.collector_study import collector_jobs, collector_table
 from gaac.experiments.compare import comparison_table, learning_curves_figure, run_benchmark
@@ -144,7 +144,20 @@ def _grid_common(args: GridArgs) -> str:
     return preset
 
 
+def _grid_folder(out: Path) -> None:
+    """A grid's --out: a folder (its cached results are reused), or one that can be made."""
+    try:
+        if str(out) in ("", "."):
+            raise ConfigError(f"--out {str(out)!r} is the current folder; name a folder")
+        if out.exists() and not out.is_dir():
+            raise ConfigError(f"--out {str(out)!r} exists and is not a folder")
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ArtifactError(f"--out {str(out)!r} cannot be created: {exc.strerror or exc}") from exc
+
+
 def _grid(args: GridArgs) -> GridOptions:
+    """The grid's options (checked); its --out is made when the grid starts."""
     return GridOptions(
         out=args.out,
         workers=args.workers,
@@ -167,6 +180,7 @@ def cmd_ablate(argv: Sequence[str], console: Console) -> int:
         raise ConfigError(
             f"--curve-episodes={args.curve_episodes} is invalid: accepted 0 (no extension) or more"
         )
+    _grid_folder(args.out)
     run_ablation(
         _grid(args),
         args.env,
@@ -194,6 +208,7 @@ def cmd_sweep(argv: Sequence[str], console: Console) -> int:
         GAConfig(eta=eta)  # the same check as a config value
     if args.repeats is not None:
         _in_range("--repeats", args.repeats, 1, MAX_GRID_SEEDS)
+    _grid_folder(args.out)
     run_sweep(
         _grid(args),
         args.env,
@@ -226,6 +241,7 @@ def cmd_benchmark(argv: Sequence[str], console: Console) -> int:
     preset = _grid_common(args)
     split = lambda text: [x.strip() for x in text.split(",") if x.strip()]  # noqa: E731
     grid = _grid(args)
+    _grid_folder(args.out)
     results = run_benchmark(
         grid,
         args.env,

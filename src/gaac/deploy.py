@@ -192,7 +192,9 @@ def play(
     from gaac.runfolder import load_policy
 
     if not 1 <= episodes <= MAX_COUNT:
-        raise ConfigError(f"--episodes {episodes!r} is invalid: it must be in [1, {MAX_COUNT}]")
+        raise ConfigError(
+            f"--episodes {episodes!r} is invalid: at least 1 episode, at most {MAX_COUNT}"
+        )
     if not 0 <= seed <= MAX_SEED - episodes:
         raise ConfigError(
             f"--seed {seed!r} is invalid: it must be in [0, {MAX_SEED - episodes}] (episodes "

@@ -6,7 +6,8 @@ Three kinds of limit, each named in its refusal with the value and the bound:
   (``[0, MAX_SEED]``), a count (episodes, rounds, epochs, population, ...) is at most
   ``MAX_COUNT``, an episode length or rollout at most ``MAX_STEPS``, a layer at most
   ``MAX_WIDTH`` wide and a network at most ``MAX_LAYERS`` deep; every float is finite;
-* **file sizes** (checked before a file is read): JSON ``MAX_JSON_BYTES``, YAML
+* **file sizes** (checked before a file is read): JSON ``MAX_JSON_BYTES`` (a manifest or
+  config ``MAX_MANIFEST_BYTES``), YAML
   ``MAX_YAML_BYTES`` with at most ``MAX_YAML_NODES`` nodes after alias expansion and
   ``MAX_YAML_DEPTH`` levels, a safetensors header ``MAX_HEADER_BYTES``;
 * **memory and work** (:func:`check_run`, once the environment's sizes are known): a
@@ -39,8 +40,12 @@ MAX_LAYERS = 64
 """Most hidden layers of one network."""
 MAX_ENV_STEPS = 10**9
 """Most environment steps one stage (stage 1, or the evaluation) may plan."""
-MAX_JSON_BYTES = 64 * 2**20
-"""Largest JSON file read (manifest, config, metrics)."""
+MAX_JSON_BYTES = 32 * 2**20
+"""Largest JSON file read (metrics, evaluations)."""
+MAX_MANIFEST_BYTES = 2**20
+"""Largest manifest.json or config.json read (a real one holds a few KiB)."""
+MAX_ARTIFACTS = 1000
+"""Most artifacts a manifest may record."""
 MAX_YAML_BYTES = 2**20
 """Largest YAML override file read."""
 MAX_YAML_NODES = 100_000

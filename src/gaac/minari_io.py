@@ -279,6 +279,7 @@ def load_transitions(dataset_id: str, root: Path | None = None) -> MinariImport:
         meta = ds.storage.metadata
         env_spec = ds.spec.env_spec
         _check_dataset_size(ds, dataset_id)
+        steps, limit_steps = 0, int(ds.total_steps)
         parts = []
         for n, ep in enumerate(ds.iterate_episodes()):
             infos = ep.infos or {}
@@ -289,6 +290,12 @@ def load_transitions(dataset_id: str, root: Path | None = None) -> MinariImport:
                     "2-3 need theta=[mu, sigma] and delta per step (export one with gaac export)"
                 )
             T = len(ep.rewards)
+            steps += T
+            if steps > limit_steps:  # the metadata's total_steps was wrong: stop reading
+                raise ArtifactError(
+                    f"Minari dataset {dataset_id!r} holds more steps than its metadata's "
+                    f"total_steps ({int(ds.total_steps)}); it cannot be trusted"
+                )
             obs = np.asarray(ep.observations, np.float32)
             act = np.asarray(ep.actions, np.float32).reshape(T, -1)
             parts.append(

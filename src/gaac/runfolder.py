@@ -539,10 +539,12 @@ def _array(arrays: dict[str, np.ndarray], name: str, shape: tuple[int, ...]) -> 
 
 
 def load_config(run_dir: Path) -> tuple[dict[str, Any], RunConfig]:
+    from gaac.limits import MAX_MANIFEST_BYTES
+
     manifest = artifacts.read_manifest(run_dir)
     path = artifacts.verify(run_dir, "config.json", manifest)
     try:
-        cfg = from_dict(artifacts.read_json(path))
+        cfg = from_dict(artifacts.read_json(path, MAX_MANIFEST_BYTES))
     except ConfigError as exc:
         raise ArtifactError(f"{str(path)!r} holds an invalid config: {exc}") from exc
     if cfg.env_id != manifest["env_id"]:
