@@ -149,22 +149,8 @@ KILL_POINTS = {
 }
 """Stage -> the artifact during whose write the run is SIGKILLed."""
 STAGES = ["stage1", "stage2", "stage3", "evaluation"]
-DETERMINISTIC = [
-    "config.json",
-    "scaler.safetensors",
-    "stage1_dataset.safetensors",
-    "stage1_actor.safetensors",
-    "stage1_critic.safetensors",
-    "stage1_episodes.safetensors",
-    "selection.safetensors",
-    "pfm.safetensors",
-    "stage2_w2.safetensors",
-    "stage2_metrics.json",
-    "policy.safetensors",
-    "stage3_loss.safetensors",
-    "evaluation.json",
-    "evaluation_episodes.safetensors",
-]
+TIMED = {"summary.json"}
+"""The artifact that holds timings (the manifest, which is no artifact, does too)."""
 
 
 def _normal(text: str) -> str:
@@ -1065,5 +1051,7 @@ def test_killed_mid_write_in_each_stage_resumes_to_identical_artifacts(
     rc, text = gaac(capsys, "run", "--resume", out, "--quiet")
     assert rc == 0, text
     assert not list(out.glob(".*.tmp"))
-    for name in DETERMINISTIC:
+    names = set(read_json(run_dir / "manifest.json")["artifacts"]) - TIMED
+    assert names == set(read_json(out / "manifest.json")["artifacts"]) - TIMED
+    for name in sorted(names):
         assert sha256(out / name) == sha256(run_dir / name), f"{name} differs after {stage}"

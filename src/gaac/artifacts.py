@@ -112,10 +112,9 @@ def load_arrays(path: Path) -> dict[str, np.ndarray]:
         ) from exc
 
 
-def check_finite(arrays: dict[str, np.ndarray], where: str, names=None) -> None:
-    """Refuse arrays (float ones; ``names`` or all) holding NaN or infinity, by name."""
-    for name in arrays if names is None else names:
-        value = arrays[name]
+def check_finite(arrays: dict[str, np.ndarray], where: str) -> None:
+    """Refuse float arrays holding NaN or infinity, naming the array and ``where``."""
+    for name, value in arrays.items():
         if np.issubdtype(value.dtype, np.floating) and not np.isfinite(value).all():
             raise ArtifactError(
                 f"{where}: {name!r} holds NaN or infinite values; it cannot be used "

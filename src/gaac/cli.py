@@ -299,8 +299,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     command, rest = argv[0], argv[1:]
     if command not in COMMANDS:
         console.print(
-            f"[red]error:[/] unknown command {_short(command)}; accepted: {', '.join(COMMANDS)}",
-            markup=True,
+            f"[red]error:[/] unknown command {rich_escape(_short(command))}; accepted: "
+            f"{', '.join(COMMANDS)}",
             highlight=False,
         )
         return 2
@@ -346,8 +346,8 @@ def explain(exc: BaseException) -> tuple[str, int]:
     if isinstance(exc, RecursionError):
         return "input nested too deeply to be read (a file or value of absurd depth)", 2
     text = str(exc)
-    if "CUDA" in text or "cuda" in text or "device" in text.lower():  # torch's own device errors
-        return f"device error: {text[:300]}; use --device cpu or check the GPU", 2
+    if isinstance(exc, RuntimeError | AssertionError) and re.search(r"CUDA|cuda|MPS", text):
+        return f"device error: {text[:300]}; use --device cpu or check the GPU", 2  # torch's
     return (
         f"internal error {type(exc).__name__}: {text[:300]} (a bug in gaac; rerun with "
         "--debug for the traceback and report it)"
