@@ -21,6 +21,7 @@ from gaac.config import RunConfig
 from gaac.envs import EnvSpec, StateScaler, check_env_id, fit_scaler
 from gaac.errors import ConfigError, NumericalError
 from gaac.evaluate import evaluate_collector
+from gaac.limits import check_run
 from gaac.nets import check_device
 from gaac.progress import Reporter
 from gaac.runfolder import NoFolder, RunFolder
@@ -118,11 +119,14 @@ def open_run(
             )
         folder = RunFolder.open(out_dir)
         spec = check_env_id(folder.config.env_id, folder.config.collect.max_episode_steps)
+        check_run(folder.config, spec)
         return OpenRun(folder.config, spec, folder, Collect())
     if config is None:
         raise ConfigError("run() needs a config (e.g. gaac.make_preset('mcc-paper'))")
     spec = check_env_id(config.env_id, config.collect.max_episode_steps)
     check_device(config.device)
+    if from_minari is None:  # an import is checked with its size below
+        check_run(config, spec)
     source: Source = Collect()
     if stage1_from is not None:
         other = RunFolder.open(stage1_from, readonly=True)
@@ -132,6 +136,7 @@ def open_run(
         source = FromFolder(other)
     if from_minari is not None:
         source = FromMinari(from_minari, _minari_import(from_minari, minari_root, config, spec))
+        check_run(config, spec, d_o_rows=len(source.imported.data))
     folder = RunFolder.create(out_dir, config) if out_dir is not None else NoFolder(config)
     if isinstance(source, FromFolder) and isinstance(folder, RunFolder):
         folder.adopt_stage1(source.folder)  # copied, so the new folder stands alone

@@ -27,8 +27,8 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Literal
 
-from gaac.artifacts import write_json
-from gaac.errors import ConfigError, GaacError
+from gaac.artifacts import read_json, write_json
+from gaac.errors import ArtifactError, ConfigError, GaacError
 from gaac.progress import Reporter
 
 RESULT = "result.json"
@@ -126,9 +126,9 @@ def load_result(root: Path, job: Job) -> dict[str, Any] | None:
     if not path.is_file():
         return None
     try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None  # a damaged result is recomputed, never trusted
+        data = read_json(path)
+    except ArtifactError:
+        return None  # a damaged (or oversized) result is recomputed, never trusted
     if not isinstance(data, dict):
         return None
     made_by = data.pop("_job", None)

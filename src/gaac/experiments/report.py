@@ -8,11 +8,10 @@ from __future__ import annotations
 
 import base64
 import html
-import json
 from pathlib import Path
 from typing import Any
 
-from gaac.artifacts import write_text
+from gaac.artifacts import read_json, write_text
 from gaac.errors import ArtifactError
 from gaac.experiments.ablate import ablation_table, episode_mix_table, sweep_table
 from gaac.experiments.compare import comparison_table, learning_curves_figure
@@ -26,9 +25,9 @@ def load_results(folder: Path) -> dict[str, dict[str, Any]]:
     results = {}
     for path in sorted(folder.rglob("result.json")):
         try:
-            data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError):
-            continue  # a damaged result is skipped, never trusted
+            data = read_json(path)
+        except ArtifactError:
+            continue  # a damaged (or oversized) result is skipped, never trusted
         if isinstance(data, dict) and "env_id" in data:
             results[str(path.parent.relative_to(folder))] = data
     if not results:
