@@ -139,9 +139,9 @@ def test_pessimism_scores_disagreement_low():
 
 
 def test_the_tail_scores_a_policy_by_its_worst_starts():
-    returns = torch.tensor([[[90.0, 90.0, 90.0, 90.0]], [[99.0, 99.0, 99.0, -1.0]]])
+    returns = torch.tensor([[[90.0, 90.0, 90.0, 90.0]], [[99.0, 99.0, 99.0, 70.0]]])
     assert pessimistic(returns, 0.0)[1] > pessimistic(returns, 0.0)[0]  # the mean hides it
-    assert pessimistic(returns, 0.0, tail=0.25).tolist() == [90.0, -1.0]
+    assert pessimistic(returns, 0.0, tail=0.25).tolist() == [90.0, 70.0]
 
 
 def test_model_config_refuses_bad_values():
