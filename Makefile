@@ -13,9 +13,11 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-## GAAC on MountainCarContinuous-v0 with the paper's settings (preset mcc-paper)
+## the best measured GAAC on MountainCarContinuous-v0 (preset mcc-model); the paper's exact
+## settings: .venv/bin/gaac run --preset mcc-paper
 run: venv
-	$(VENV)/bin/gaac run
+	$(VENV)/bin/gaac run --preset mcc-model
+	@echo "the paper's exact method: $(VENV)/bin/gaac run --preset mcc-paper"
 
 ## the whole test suite (tiny budgets; a few minutes on 2 cores)
 test: venv
