@@ -130,8 +130,7 @@ def cmd_resume(argv: Sequence[str], console: Console) -> int:
         raise ConfigError("--resume needs the run folder to continue: --resume RUN_DIR")
     from gaac.runfolder import RunFolder
 
-    folder = RunFolder.open(out, readonly=True)  # checked before anything is written
-    check_sizes(folder.config)
+    RunFolder.open(out, readonly=True)  # checked before anything is written
     console.print(f"[bold]gaac run --resume[/] {rich_escape(str(out))}")
     result = run(
         None,
@@ -150,8 +149,7 @@ def cmd_run(argv: Sequence[str], console: Console) -> int:
 
     if any(a == "--resume" or a.startswith("--resume=") for a in argv) and "--help" not in argv:
         return cmd_resume(argv, console)
-    cfg, args = resolve_run_config(argv)
-    check_sizes(cfg, minari=args.from_minari is not None)
+    cfg, args = resolve_run_config(argv)  # sizes, device and env: checked by run() itself
     out = args.out
     if out is None:
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -198,22 +196,6 @@ def cmd_eval(argv: Sequence[str], console: Console) -> int:
     evaluation = evaluate_policy(policy, spec, cfg, Reporter(not args.quiet))
     print_evaluation({m: e.summary() for m, e in evaluation.items()}, console)
     return 0
-
-
-def check_sizes(cfg: RunConfig, minari: bool = False) -> None:
-    """The environment, the device, and the run's planned work and memory
-    (:func:`gaac.limits.check_run`), refused before any folder is made.  With ``minari`` the
-    dataset's own size is checked where it is read (:mod:`gaac.minari_io`)."""
-    from gaac.envs import check_env_id
-    from gaac.limits import check_evaluation, check_run
-    from gaac.nets import check_device
-
-    spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
-    check_device(cfg.device)
-    if minari:
-        check_evaluation(cfg, spec)
-    else:
-        check_run(cfg, spec)
 
 
 def print_evaluation(evaluation: dict, console: Console) -> None:
