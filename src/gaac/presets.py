@@ -127,7 +127,10 @@ def _mcc_model(env_id: str) -> RunConfig:
     W_1-trained policy's output layer, judged by pessimistic model returns, kept only when
     held-out start states agree (gaac.policy_search)."""
     base = _mcc_plus(env_id)
-    return dataclasses.replace(base, preset="mcc-model", model=ModelConfig(route="policy"))
+    # kappa 2 and action noise 0.15: chosen on tuning seeds 100-104 over kappa 1 / noise 0.05
+    # (97.68 vs 97.13 a = mu, 1 vs 2 failed episodes; model-stage2-mcc-tuning.md)
+    model = ModelConfig(route="policy", kappa=2.0, action_noise=0.15)
+    return dataclasses.replace(base, preset="mcc-model", model=model)
 
 
 SWIMMER_ARS = ARSConfig(
