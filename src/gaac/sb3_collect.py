@@ -147,17 +147,15 @@ def collect_sb3(
             for f in Transitions.__dataclass_fields__
         }
     )
-    stage1 = Stage1Result(
-        data=data,
-        returns=np.asarray(returns, np.float64),
-        lengths=np.asarray(lengths, np.int64),
-        successes=np.asarray(succ, bool),
-        actor_loss=np.full((M, N), np.nan),
-        critic_loss=np.asarray(closs, np.float64),
-        env_steps=steps,
-        round_ids=tuple(range(M)),
-    )
-    return CollectorRun(stage1, actor)
+    record = {
+        "returns": np.asarray(returns, np.float64),
+        "lengths": np.asarray(lengths, np.int64),
+        "successes": np.asarray(succ, bool),
+        "actor_loss": np.full((M, N), np.nan),
+        "critic_loss": np.asarray(closs, np.float64),
+        "round_ids": np.arange(M, dtype=np.int64),
+    }
+    return CollectorRun(Stage1Result.from_arrays(data, record, steps), actor)
 
 
 def _sb3_round(
