@@ -30,10 +30,17 @@ from gaac.nets import BatchedMLP, member_generators
 class DynamicsModel(nn.Module):
     """``step(s [E, B, S], a [E, B, A]) -> (s', r, p_terminated)``, member e on row block e."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], members: int) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden: tuple[int, ...],
+        members: int,
+        generators: list[torch.Generator] | None = None,
+    ) -> None:
         super().__init__()
         self.obs_dim, self.act_dim, self.members = obs_dim, act_dim, members
-        self.net = BatchedMLP(members, [obs_dim + act_dim, *hidden, obs_dim + 2])
+        self.net = BatchedMLP(members, [obs_dim + act_dim, *hidden, obs_dim + 2], generators)
         for name, size in (("x", obs_dim + act_dim), ("d", obs_dim), ("r", 1)):
             self.register_buffer(f"{name}_mean", torch.zeros(size))
             self.register_buffer(f"{name}_std", torch.ones(size))
@@ -112,9 +119,8 @@ def fit_dynamics(
         std = v.std(0)
         return v.mean(0), np.where(std < 1e-8, 1.0, std)
 
-    model = DynamicsModel(S, A, tuple(cfg.hidden), E)
     gens = member_generators([streams.MODEL_INIT.seed(seed, member=e) for e in range(E)])
-    model.net = BatchedMLP(E, [S + A, *cfg.hidden, S + 2], gens)
+    model = DynamicsModel(S, A, tuple(cfg.hidden), E, gens)
     xm, xs = stats(x[train])
     dm, ds = stats(d[train])
     rm, rs = stats(r[live] if live.any() else r[train])
@@ -134,11 +140,10 @@ def fit_dynamics(
     keys = data.episode_keys()
     groups = np.unique(keys[train])
     boot = streams.MODEL_BOOT.numpy(seed)
-    weight = np.zeros((E, len(data)), np.float32)
-    for e in range(E):
-        counts = np.bincount(boot.integers(0, len(groups), len(groups)), minlength=len(groups))
-        per_group = dict(zip(groups.tolist(), counts.tolist(), strict=True))
-        weight[e] = np.array([per_group.get(int(k), 0) for k in keys], np.float32) * train
+    draws = [boot.integers(0, len(groups), len(groups)) for _ in range(E)]
+    counts = np.stack([np.bincount(d, minlength=len(groups)) for d in draws])  # [E, groups]
+    group_of_row = np.minimum(np.searchsorted(groups, keys), len(groups) - 1)
+    weight = (counts[:, group_of_row] * train).astype(np.float32)  # held-out rows: 0
 
     t = lambda v: torch.as_tensor(v, device=dev)  # noqa: E731
     X, D, R, T = t(x), t((d - dm) / ds), t((r - rm) / rs), t(term)
@@ -148,8 +153,12 @@ def fit_dynamics(
     order_gen = streams.MODEL_ORDER.torch(seed)
     rows = torch.as_tensor(np.nonzero(train)[0])
 
+    def outputs(idx: torch.Tensor) -> torch.Tensor:
+        xb = X[idx].expand(E, -1, -1)
+        return model.raw(xb[..., :S], xb[..., S:])
+
     def losses(idx: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-        out = model.raw(X[idx].expand(E, -1, -1)[..., :S], X[idx].expand(E, -1, -1)[..., S:])
+        out = outputs(idx)
         err = ((out[..., :S] - D[idx]) ** 2).mean(-1)
         err = err + ((out[..., S] - R[idx]) ** 2) * L[idx]
         err = err + F.binary_cross_entropy_with_logits(
@@ -196,12 +205,11 @@ def fit_dynamics(
         # the goal's (or a failure's) reward beyond the live reward, from the training rows
         ends = np.nonzero(train & data.terminated)[0]
         if len(ends):
-            idx = torch.as_tensor(ends, device=dev)
-            out = model.raw(X[idx].expand(E, -1, -1)[..., :S], X[idx].expand(E, -1, -1)[..., S:])
+            out = outputs(torch.as_tensor(ends, device=dev))
             r_live = (out[..., S] * model.r_std[0] + model.r_mean[0]).mean(0)
             model.bonus.fill_(float((torch.as_tensor(r[ends], device=dev) - r_live).mean()))
     model = model.eval()
-    one, horizon = _errors(model, data, held, dm, ds, rs, dev)
+    one, horizon = _errors(model, data, act, held, ds, rs, dev)
     return DynamicsResult(model, best_epoch, np.asarray(curve), one, horizon, _count(data, held))
 
 
@@ -210,12 +218,12 @@ def _count(data: Transitions, held: np.ndarray) -> int:
 
 
 @torch.no_grad()
-def _errors(model, data, held, dm, ds, rs, dev):
-    """Held-out one-step errors of the ensemble mean and open-loop H-step errors."""
-    S = data.obs.shape[1]
+def _errors(model, data, act, held, ds, rs, dev):
+    """Held-out one-step errors of the ensemble mean and open-loop H-step errors, with the
+    actions the environment applied (``act``: clipped to the box, as in training)."""
     E = model.members
     s = torch.as_tensor(data.obs[held], device=dev)
-    a = torch.as_tensor(data.action[held], device=dev)
+    a = torch.as_tensor(act[held], device=dev)
     nxt, r, p = model.step(s.expand(E, -1, -1), a.expand(E, -1, -1))
     d_err = ((nxt.mean(0) - s).cpu().numpy() - (data.next_obs - data.obs)[held]) / ds
     live = ~data.terminated[held]
@@ -229,18 +237,17 @@ def _errors(model, data, held, dm, ds, rs, dev):
     }
     state_std = data.obs.std(0)
     state_std = np.where(state_std < 1e-8, 1.0, state_std)
+    keys = data.episode_keys()
+    starts = [np.nonzero(held & (keys == k))[0] for k in np.unique(keys[held])]
     horizon = {}
-    for H in (10, 50, 100):
-        errs = []
-        for key in np.unique(data.episode_keys()[held]):
-            rows = np.nonzero(held & (data.episode_keys() == key))[0]
-            if len(rows) <= H:
-                continue
-            x = torch.as_tensor(data.obs[rows[0]], device=dev).expand(E, 1, S)
-            for t in range(H):
-                act = torch.as_tensor(data.action[rows[t]], device=dev).expand(E, 1, -1)
-                x, _, _ = model.step(x, act)
-            errs.append((x.mean(0)[0].cpu().numpy() - data.obs[rows[H]]) / state_std)
-        horizon[f"H{H}"] = float(np.sqrt(np.mean(np.square(errs)))) if errs else float("nan")
-    _ = S, dm
+    for H in (10, 50, 100):  # every held-out episode longer than H, replayed side by side
+        first = np.array([rows[0] for rows in starts if len(rows) > H], np.int64)
+        if len(first) == 0:
+            horizon[f"H{H}"] = float("nan")
+            continue
+        x = torch.as_tensor(data.obs[first], device=dev).expand(E, -1, -1)
+        for t in range(H):  # rows of an episode are consecutive, in time order
+            x, _, _ = model.step(x, torch.as_tensor(act[first + t], device=dev).expand(E, -1, -1))
+        errs = (x.mean(0).cpu().numpy() - data.obs[first + H]) / state_std
+        horizon[f"H{H}"] = float(np.sqrt(np.mean(np.square(errs))))
     return one, horizon

@@ -28,9 +28,12 @@ from torch.nn import functional as F
 from gaac import streams
 from gaac.config import ModelConfig
 from gaac.dataset import Transitions
-from gaac.dynamics import DynamicsModel
+from gaac.distill import distill
+from gaac.dynamics import DynamicsModel, fit_dynamics
 from gaac.ga import evolve
 from gaac.nets import GaussianPolicy
+from gaac.optimise import Stage2Result
+from gaac.progress import Reporter
 
 
 def flat_weights(policy: GaussianPolicy) -> torch.Tensor:
@@ -281,11 +284,6 @@ def optimise_in_model(
     whose every D_1 row is relabelled (D' = D_1) and which carries the kept policy, the model
     and its metrics.
     """
-    from gaac.distill import distill
-    from gaac.dynamics import fit_dynamics
-    from gaac.optimise import Stage2Result
-    from gaac.progress import Reporter
-
     reporter = reporter or Reporter(False)
     mcfg, seed = cfg.model, cfg.seed
     start = distill(d1, spec, scaler, cfg.distill, seed, device).policy
