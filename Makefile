@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: venv run test lint format bench bench-pipeline bench-speed clean
+.PHONY: venv run test docs-check lint format bench bench-pipeline bench-speed clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,11 @@ run: venv
 ## the whole test suite (tiny budgets; a few minutes on 2 cores)
 test: venv
 	$(PY) -m pytest
+
+## every command, link and name on README.md and docs/*.md, on tiny budgets (under a minute;
+## also part of 'make test'; its rules: docs/README.md)
+docs-check: venv
+	$(PY) -m pytest -q tests/test_docs.py
 
 lint: venv
 	$(VENV)/bin/ruff check .

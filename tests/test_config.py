@@ -20,10 +20,10 @@ def test_paper_presets_match_table_iii():
     assert (sw.ga.eta, sw.ga.stop_tol) == (0.15, 0.01)
 
 
-def test_env_picks_its_paper_preset_else_generic():
+def test_env_picks_its_paper_preset_else_auto():
     assert preset_for_env("Swimmer-v5") == "swimmer-paper"
     assert preset_for_env("MountainCarContinuous-v0") == "mcc-paper"
-    assert preset_for_env("Pendulum-v1") == "generic"
+    assert preset_for_env("Pendulum-v1") == "auto"
 
 
 @pytest.mark.parametrize(

@@ -32,6 +32,7 @@ def test_the_streams_of_a_run():
         "search_noise": (5, 5),
         "search_ga": (5, 6),
         "eval_actions": (4, "deterministic"),
+        "random_policy": (6, 0),
     }
 
 

@@ -39,6 +39,7 @@ from gaac.config import (
     apply_overrides,
     check_device_name,
     load_yaml,
+    to_dict,
 )
 from gaac.errors import ConfigError, GaacError
 from gaac.presets import PRESETS, make_preset, preset_for_env
@@ -66,6 +67,8 @@ class RunArgs:
     """Take D_o from this local Minari dataset (infos with theta, delta; see 'gaac export --minari') and run stages 2-3 on it; --env defaults to the dataset's."""
     minari_root: Path | None = None
     """Folder of Minari datasets (default: MINARI_DATASETS_PATH or ~/.minari/datasets)."""
+    dry_run: bool = False
+    """Print the resolved config (YAML, the form --config reads) and the env steps the run will use, then stop: nothing is run or written."""
 
 
 @dataclass(frozen=True)
@@ -141,7 +144,27 @@ def cmd_resume(argv: Sequence[str], console: Console) -> int:
     )
     print_summary(result.summary(), console)
     console.print(f"run folder: {out}")
+    write_report(out, console)
     return 0
+
+
+def write_report(out: Path, console: Console) -> None:
+    """Write the run's report.html and print its path; a report that fails is a warning,
+    never a failed run (the run folder is complete: 'gaac report DIR' rebuilds it)."""
+    try:
+        from gaac.experiments.run_report import build_run_report
+
+        path = build_run_report(out)
+    except Exception as exc:  # noqa: BLE001 - the run's results are saved whatever happens here
+        console.print(
+            f"[yellow]warning:[/] the report was not written ({type(exc).__name__}: "
+            f"{rich_escape(str(exc)[:300])}); the run folder is complete, and "
+            f"'gaac report {rich_escape(str(out))}' builds the report again",
+            soft_wrap=True,
+            highlight=False,
+        )
+        return
+    console.print(f"report: {path}", soft_wrap=True, highlight=False)
 
 
 def cmd_run(argv: Sequence[str], console: Console) -> int:
@@ -150,6 +173,8 @@ def cmd_run(argv: Sequence[str], console: Console) -> int:
     if any(a == "--resume" or a.startswith("--resume=") for a in argv) and "--help" not in argv:
         return cmd_resume(argv, console)
     cfg, args = resolve_run_config(argv)  # sizes, device and env: checked by run() itself
+    if args.dry_run:
+        return dry_run(cfg, console)
     out = args.out
     if out is None:
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -169,6 +194,38 @@ def cmd_run(argv: Sequence[str], console: Console) -> int:
     )
     print_summary(result.summary(), console)
     console.print(f"run folder: {out}")
+    write_report(out, console)
+    return 0
+
+
+def planned_steps(cfg: RunConfig, spec) -> str:
+    """The env steps a run will take: exact with a step budget, else at most M x N x T."""
+    c, T = cfg.collect, spec.max_episode_steps
+    if c.steps is not None:
+        total = c.scaler_steps + c.rounds * c.steps
+        return (
+            f"{total} env steps (scaler rollout {c.scaler_steps} + stage 1 {c.rounds} x "
+            f"{c.steps}; PPO/TRPO finish the rollout that crosses it)"
+        )
+    stage1 = c.rounds * c.episodes_per_round * T
+    return (
+        f"at most {c.scaler_steps + stage1} env steps (scaler rollout {c.scaler_steps} + stage 1 "
+        f"{c.rounds} x {c.episodes_per_round} episodes of at most {T} steps)"
+    )
+
+
+def dry_run(cfg: RunConfig, console: Console) -> int:
+    """``gaac run --dry-run``: the config a run would use and its env steps; nothing runs."""
+    import yaml
+
+    from gaac.envs import check_env_id
+    from gaac.limits import check_run
+
+    spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
+    check_run(cfg, spec)
+    text = yaml.safe_dump(to_dict(cfg), sort_keys=False, default_flow_style=None)
+    console.print(text, end="", markup=False, highlight=False, soft_wrap=True)
+    console.print(f"# {planned_steps(cfg, spec)}", markup=False, highlight=False, soft_wrap=True)
     return 0
 
 
@@ -240,6 +297,8 @@ def print_summary(s: dict, console: Console) -> None:
         "env steps (scaler + stage 1)",
         f"{s['env_steps']} ({s['scaler_steps']} + {s['stage1_steps']})",
     )
+    if s.get("budget_rule"):
+        table.add_row("budget rule (auto preset)", s["budget_rule"])
     secs = s["seconds"]
     table.add_row("seconds per stage", ", ".join(f"{k} {v:.1f}" for k, v in secs.items()))
     if s["failed_rounds"]:
@@ -255,6 +314,23 @@ def print_summary(s: dict, console: Console) -> None:
         f" ± {primary['std']:.2f}",
         soft_wrap=True,
     )
+    if s.get("versus_random"):
+        console.print(random_line(s), soft_wrap=True, highlight=False)
+
+
+def random_line(s: dict) -> str:
+    """The summary's line comparing the result to a random policy on the same episodes."""
+    v, rnd = s["versus_random"], s["random_policy"]
+    verdict = (
+        "it learned (the difference is above two standard errors)"
+        if v["learned"]
+        else "[yellow]it did NOT learn: no better than a random policy[/]"
+    )
+    return (
+        f"random policy on the same {rnd['episodes']} episodes: {rnd['mean']:.2f} ± "
+        f"{rnd['std']:.2f}; {v['mode']} - random = {v['difference']:+.2f} "
+        f"(s.e. {v['difference_se']:.2f}): {verdict}"
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -264,16 +340,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     debug = "--debug" in argv
     argv = [a for a in argv if a != "--debug"]
     console = Console()
+    if argv and argv[0] in ("--version", "-V"):
+        from gaac._version import __version__
+
+        console.print(f"gaac {__version__}", highlight=False)
+        return 0
     if not argv or argv[0] in ("-h", "--help"):
         console.print(
             "usage: gaac {run,eval,benchmark,ablate,sweep-eta,report,export,play} [options]"
-            "   (gaac COMMAND --help for options; --debug: show the traceback of an error)\n"
+            "   (gaac COMMAND --help for options; --debug: show the traceback of an error;"
+            " --version)\n"
             "  run        run GAAC end to end and write a run folder (or --resume one)\n"
             "  eval       re-evaluate the saved policy of a run folder\n"
             "  benchmark  GAAC vs SAC, TD3, PPO, TRPO at equal env budgets\n"
             "  ablate     the paper's ablations: AC, AC+GA, AC+BEO, GAAC\n"
             "  sweep-eta  the eta sweep (GA fraction), stage 1 shared per repeat\n"
-            "  report     a folder of results -> report.md + self-contained report.html\n"
+            "  report     a run folder -> its report.html; a folder of results -> report.md +"
+            " report.html\n"
             "  export     a run's policy as ONNX, its datasets as Minari datasets\n"
             "  play       render episodes of a saved policy to a video file"
         )

@@ -24,6 +24,7 @@ from gaac.experiments.collector_study import collector_jobs, collector_table
 from gaac.experiments.compare import comparison_table, learning_curves_figure, run_benchmark
 from gaac.experiments.grid import Backend, GridOptions, parse_seeds
 from gaac.experiments.report import build_report
+from gaac.experiments.run_report import build_run_report, is_run_folder
 from gaac.limits import MAX_COUNT, MAX_SEED
 from gaac.presets import make_preset, preset_for_env
 
@@ -94,12 +95,12 @@ class SweepArgs(GridArgs):
 
 @dataclass(frozen=True)
 class ReportArgs:
-    """Turn a folder of grid results into report.md and a self-contained report.html."""
+    """Build the report of a run folder (its self-contained report.html: every stage's curve, the evaluation, the key numbers), or turn a folder of grid results into report.md and a self-contained report.html."""
 
     folder: Annotated[Path, tyro.conf.Positional]
-    """Folder holding result.json files (from ablate, sweep-eta, benchmark)."""
+    """A run folder of 'gaac run' (it holds manifest.json and summary.json: its report.html is rebuilt), or a folder holding result.json files (from ablate, sweep-eta, benchmark)."""
     out: Path | None = None
-    """Where to write the report (default: the folder itself)."""
+    """Folder to write the report into (default: the folder itself)."""
     note: str = ""
     """A paragraph under the report's title (e.g. the command that produced the results)."""
 
@@ -229,6 +230,15 @@ def _print_report(paths: tuple[Path, Path], console: Console) -> int:
 
 def cmd_report(argv: Sequence[str], console: Console) -> int:
     args = tyro.cli(ReportArgs, args=list(argv), prog="gaac report", description=ReportArgs.__doc__)
+    if is_run_folder(args.folder):
+        page = build_run_report(args.folder, args.out, args.note)
+        console.print(f"report: {page}", soft_wrap=True, highlight=False)
+        return 0
+    if (args.folder / "manifest.json").is_file():
+        raise ArtifactError(
+            f"run folder {str(args.folder)!r} is not finished (no summary.json); continue it "
+            f"with 'gaac run --resume {args.folder}', then 'gaac report {args.folder}'"
+        )
     md, page = build_report(args.folder, args.out, args.note)
     console.print(f"report: {md} and {page}")
     return 0

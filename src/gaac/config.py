@@ -33,6 +33,8 @@ Collector = Literal["ac", SB3Algo, "ars"]
 """Who collects D_o: the paper's one-step actor-critic, an SB3 learner, or sb3-contrib's ARS."""
 ARSPolicyKind = Literal["linear", "mlp"]
 ARSTheta = Literal["acting", "centre"]
+SB3Theta = Literal["acting", "final"]
+"""theta of an SB3 collector's D_o: the acting policy's, or the round's final policy's."""
 HpSet = Literal["default", "zoo"]
 """Hyper-parameters of an SB3 learner: the library's defaults or the RL Baselines3 Zoo's."""
 SelectMode = Literal["per-round", "successful", "top-k", "all"]
@@ -205,6 +207,10 @@ class CollectConfig:
     """Hyper-parameters of an SB3 collector: 'default' (the library's) or 'zoo' (RL Baselines3 Zoo, MountainCar and Swimmer)."""
     ars: ARSConfig = field(default_factory=ARSConfig)
     """Settings of the 'ars' collector (collector_hp does not apply to it)."""
+    steps: int | None = None
+    """Env steps of each round instead of N episodes (SB3 collectors): the episodes that end within them are the round's; None: N episodes a round."""
+    theta: SB3Theta = "acting"
+    """theta of an SB3 collector's D_o: 'acting' (the policy that chose each action) or 'final' (mu, sigma of the round's final policy at every state)."""
 
     def __post_init__(self) -> None:
         _bounded(self)
@@ -219,6 +225,19 @@ class CollectConfig:
             )
         if self.max_episode_steps is not None:
             _positive(self, "max_episode_steps")
+        sb3 = self.collector in typing.get_args(SB3Algo)
+        if self.steps is not None:
+            _positive(self, "steps")
+            if not sb3:
+                raise ConfigError(
+                    f"CollectConfig.steps={self.steps!r} needs an SB3 collector "
+                    f"({', '.join(typing.get_args(SB3Algo))}); collector is {self.collector!r}"
+                )
+        if self.theta != "acting" and not sb3:
+            raise ConfigError(
+                f"CollectConfig.theta={self.theta!r} needs an SB3 collector "
+                f"({', '.join(typing.get_args(SB3Algo))}); the 'ars' collector has collect.ars.theta"
+            )
         if self.collector == "ars" and self.collector_hp != "default":
             raise ConfigError(
                 "CollectConfig.collector_hp applies to the SB3 learners only; the 'ars' "
@@ -227,7 +246,7 @@ class CollectConfig:
 
     @property
     def episodes(self) -> int:
-        """E = M * N, the episode budget of stage 1."""
+        """E = M * N, the episode budget of stage 1 (with ``steps``: N is not fixed)."""
         return self.rounds * self.episodes_per_round
 
 
@@ -470,6 +489,8 @@ class EvalConfig:
     """Factor on sigma of the 'shrunk' acting mode."""
     primary: ActingMode = "stochastic"
     """The acting mode this preset reports as its result (the paper's: stochastic)."""
+    random: bool = True
+    """Also evaluate a uniform random policy on the same episodes: the summary's line saying whether the policy beats it."""
 
     def __post_init__(self) -> None:
         _bounded(self)

@@ -8,6 +8,7 @@ batch of states in one forward pass per step.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -186,6 +187,49 @@ def evaluate_policy(
             )
         out[mode] = dataclasses.replace(result, mode=mode)
     return out
+
+
+class RandomActor:
+    """Uniform random actions in the action box, drawn from its own stream."""
+
+    def __init__(self, spec: EnvSpec, seed: int) -> None:
+        self.low = torch.as_tensor(spec.act_low, dtype=torch.float32)
+        self.high = torch.as_tensor(spec.act_high, dtype=torch.float32)
+        self.gen = streams.RANDOM_POLICY.torch(seed)
+
+    def act(
+        self, states: torch.Tensor, deterministic: bool, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        u = torch.rand((states.shape[0], len(self.low)), generator=self.gen)
+        return (self.low + u * (self.high - self.low)).to(states.device)
+
+
+def evaluate_random(spec: EnvSpec, cfg: RunConfig, reporter: Reporter | None = None) -> EvalResult:
+    """A uniform random policy on the run's own evaluation episodes (same seeds, same starts)."""
+    reporter = reporter or Reporter(False)
+    episodes = cfg.evaluation.episodes
+    with reporter.stage("evaluation: random policy", episodes, "evaluation") as update:
+        result = evaluate(
+            RandomActor(spec, cfg.seed), spec, episodes, cfg.seed, False, on_episodes=update
+        )
+    return dataclasses.replace(result, mode="random")
+
+
+def versus_random(policy: EvalResult, random: EvalResult) -> dict[str, Any]:
+    """The policy's return minus the random policy's, paired by evaluation episode (the same
+    seeds, so the same start states): the mean difference, its standard error, and whether
+    the policy learned (difference above two standard errors)."""
+    n = min(len(policy.returns), len(random.returns))
+    diff = np.asarray(policy.returns[:n], float) - np.asarray(random.returns[:n], float)
+    se = float(diff.std(ddof=1) / math.sqrt(n)) if n > 1 else float("nan")
+    mean = float(diff.mean())
+    return {
+        "mode": policy.mode,
+        "random_mean": float(np.mean(random.returns)),
+        "difference": mean,
+        "difference_se": se,
+        "learned": bool(mean > 0 and (n > 1 and mean > 2 * se)),
+    }
 
 
 def evaluate_collector(

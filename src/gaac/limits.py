@@ -57,7 +57,7 @@ MAX_HEADER_BYTES = 100 * 2**20
 MEMORY_SHARE = 0.75
 """Share of :func:`memory_bound` a run's estimate may use."""
 
-_STEP_FIELDS = {"scaler_steps", "max_episode_steps"}
+_STEP_FIELDS = {"scaler_steps", "max_episode_steps", "steps"}
 
 
 def int_bound(name: str) -> tuple[int, int]:
@@ -142,7 +142,8 @@ def estimate_bytes(cfg: Any, spec: Any, d_o_rows: int | None = None) -> dict[str
     c = cfg.collect
     M, N = int(c.rounds), int(c.episodes_per_round)
     step = 4 * (2 * S + 2 * A + 2 * A + 2) + 8 * 2 + 2
-    rows = int(d_o_rows) if d_o_rows is not None else M * N * T
+    planned = M * (int(c.steps) if getattr(c, "steps", None) is not None else N * T)
+    rows = int(d_o_rows) if d_o_rows is not None else planned
     actor = _mlp_params([S, *c.actor_hidden, 2 * A])
     critic = _mlp_params([S, *c.critic_hidden, 1])
     parts = {}
@@ -175,7 +176,13 @@ def check_run(cfg: Any, spec: Any, d_o_rows: int | None = None) -> None:
     (stage 1 collects ``M * N`` episodes of up to ``T`` steps)."""
     c = cfg.collect
     T = _episode_length(spec)
-    if d_o_rows is None:
+    if d_o_rows is None and getattr(c, "steps", None) is not None:
+        if c.rounds * c.steps > MAX_ENV_STEPS:
+            raise ConfigError(
+                f"stage 1 plans {c.rounds * c.steps:.3g} environment steps (collect.rounds="
+                f"{c.rounds} x collect.steps={c.steps}); the limit is {MAX_ENV_STEPS:.0e}"
+            )
+    elif d_o_rows is None:
         steps = c.rounds * c.episodes_per_round * T
         if steps > MAX_ENV_STEPS:
             raise ConfigError(

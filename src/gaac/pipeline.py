@@ -17,11 +17,12 @@ import numpy as np
 import torch
 
 from gaac.beo import BestEpisodes, select_episodes
+from gaac.budget import explain
 from gaac.collect import Stage1Result
 from gaac.config import RunConfig
 from gaac.distill import Stage3Result, distill
 from gaac.envs import EnvSpec, StateScaler
-from gaac.evaluate import EvalResult, evaluate_policy
+from gaac.evaluate import EvalResult, evaluate_policy, evaluate_random, versus_random
 from gaac.fitness import FitnessResult, fit_pfm
 from gaac.logs import RunLog
 from gaac.nets import GaussianPolicy
@@ -49,6 +50,8 @@ class RunResult:
     out_dir: Path | None
     collector_evaluation: dict[str, Any] | None = None
     """Evaluation summary of an SB3 collector's own last policy (None for 'ac')."""
+    random: EvalResult | None = None
+    """A uniform random policy on the same evaluation episodes (None: evaluation.random off)."""
 
     @property
     def policy(self) -> GaussianPolicy:
@@ -67,7 +70,9 @@ class RunResult:
             "env_id": cfg.env_id,
             "preset": cfg.preset,
             "seed": cfg.seed,
-            "episodes": cfg.collect.episodes,
+            "episodes": cfg.collect.episodes
+            if cfg.collect.steps is None
+            else int((self.stage1.lengths > 0).sum()),
             "best_episodes": len(self.beo.rounds),
             "successful_best_episodes": int(self.beo.successes.sum())
             if self.spec.has_success
@@ -92,6 +97,17 @@ class RunResult:
             "stage1_steps": self.stage1.env_steps,
             "seconds": self.timings,
             **({"model": self.stage2.model_metrics} if self.stage2.model_metrics else {}),
+            **self._versus_random(),
+            **({"budget_rule": explain(self.spec)} if cfg.collect.steps is not None else {}),
+        }
+
+    def _versus_random(self) -> dict[str, Any]:
+        if self.random is None:
+            return {}
+        primary = self.evaluation[self.config.evaluation.primary]
+        return {
+            "random_policy": self.random.summary(),
+            "versus_random": versus_random(primary, self.random),
         }
 
 
@@ -162,17 +178,22 @@ def run(
     )
     log.stage3(stage3_result)
 
-    evaluation = folder.step(
+    def evaluation_step() -> tuple[dict[str, EvalResult], EvalResult | None]:
+        policy_eval = evaluate_policy(stage3_result.policy, spec, cfg, reporter)
+        rand = evaluate_random(spec, cfg, reporter) if cfg.evaluation.random else None
+        return policy_eval, rand
+
+    evaluation, random_eval = folder.step(
         "evaluation",
-        lambda: evaluate_policy(stage3_result.policy, spec, cfg, reporter),
+        evaluation_step,
         lambda _: None,  # saved below, with the summary
-        lambda: folder.load_evaluation(spec),
+        lambda: (folder.load_evaluation(spec), folder.load_random(spec)),
     )
     timings = dict(folder.timings)
     timings["total"] = sum(v for k, v in timings.items() if k != "total")
     result = RunResult(
         cfg, spec, s1.scaler, s1.scaler_steps, stage1, beo, fitness, stage2_result,
-        stage3_result, evaluation, timings, folder.path, s1.collector_evaluation,
+        stage3_result, evaluation, timings, folder.path, s1.collector_evaluation, random_eval,
     )  # fmt: skip
     folder.save_evaluation(result)
     log.close()

@@ -10,6 +10,7 @@ import dataclasses
 import difflib
 from typing import Any
 
+from gaac.budget import budget_steps
 from gaac.config import (
     DEFAULT_ENV,
     ARSConfig,
@@ -22,6 +23,7 @@ from gaac.config import (
     RunConfig,
     SelectConfig,
 )
+from gaac.envs import check_env_id
 from gaac.errors import ConfigError
 
 
@@ -161,6 +163,38 @@ def _generic_plus(env_id: str) -> RunConfig:
     return _plus(_generic(env_id), "plus", top_k=10)
 
 
+AUTO_SCALER_STEPS = 1000
+
+
+def _auto(env_id: str) -> RunConfig:
+    """The default for a task without a preset (issue 21): stage 1 by stable-baselines3's SAC
+    with the library's defaults, one learner over the budget rule's steps (gaac.budget), D_o's
+    theta relabelled with its final policy; every episode kept (on tuning seeds 100-101 the 10
+    or 30 best lost to all of D_o: benchmarks/results/any-env-seeds100-101.md), no GA; stage 3
+    a 256x256 network (SAC's own actor size), evaluated with a = mu."""
+    spec = check_env_id(env_id)
+    steps = budget_steps(spec.obs_dim, spec.act_dim, spec.max_episode_steps)
+    return RunConfig(
+        env_id=env_id,
+        preset="auto",
+        collect=CollectConfig(
+            rounds=1,
+            episodes_per_round=1,
+            collector="sac",
+            steps=steps - AUTO_SCALER_STEPS,
+            theta="final",
+            scaler_steps=AUTO_SCALER_STEPS,
+        ),
+        select=SelectConfig(mode="all"),
+        fitness=FitnessConfig(
+            hidden=(64, 64), target="return", data="all", standardise_target=True
+        ),
+        ga=GAConfig(enabled=False),
+        distill=DistillConfig(hidden=(256, 256), epochs=100),
+        evaluation=EvalConfig(modes=("stochastic", "deterministic"), primary="deterministic"),
+    )
+
+
 PRESETS = {
     "mcc-paper": _mcc_paper,
     "swimmer-paper": _swimmer_paper,
@@ -170,6 +204,7 @@ PRESETS = {
     "swimmer-plus": _swimmer_plus,
     "swimmer-ars": _swimmer_ars,
     "plus": _generic_plus,
+    "auto": _auto,
     "smoke": _smoke,
 }
 """Preset name -> builder taking the env id."""
@@ -182,9 +217,10 @@ PAPER_PRESET_FOR_ENV = {
 
 
 def preset_for_env(env_id: str) -> str:
-    """The paper preset of an environment where there is one, else 'generic'."""
+    """The paper preset of an environment where there is one, else 'auto' (the default that
+    learns on a task nobody tuned: issue 21)."""
     family = env_id.split("/")[-1].split("-v")[0]
-    return PAPER_PRESET_FOR_ENV.get(family, "generic")
+    return PAPER_PRESET_FOR_ENV.get(family, "auto")
 
 
 def make_preset(name: str, env_id: str | None = None) -> RunConfig:

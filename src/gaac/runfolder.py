@@ -236,6 +236,10 @@ class RunFolder:
             arrays[f"{mode}/returns"] = e.returns
             arrays[f"{mode}/lengths"] = e.lengths
             arrays[f"{mode}/successes"] = e.successes.astype(np.uint8)
+        if getattr(result, "random", None) is not None:
+            for name in ("returns", "lengths"):
+                arrays[f"{RANDOM}/{name}"] = getattr(result.random, name)
+            arrays[f"{RANDOM}/successes"] = result.random.successes.astype(np.uint8)
         artifacts.save_arrays(self.path / "evaluation_episodes.safetensors", arrays)
         artifacts.write_json(self.path / "summary.json", result.summary())
         for name in EVAL_FILES:
@@ -396,7 +400,7 @@ class RunFolder:
     @_malformed(lambda: ("evaluation_episodes.safetensors",))
     def load_evaluation(self, spec: EnvSpec) -> dict[str, EvalResult]:
         arrays = artifacts.load_arrays(self._file("evaluation_episodes.safetensors"))
-        modes = sorted({k.split("/")[0] for k in arrays})
+        modes = sorted({k.split("/")[0] for k in arrays} - {RANDOM})
         return {
             m: EvalResult(
                 mode=m,
@@ -407,6 +411,20 @@ class RunFolder:
             )
             for m in modes
         }
+
+    @_malformed(lambda: ("evaluation_episodes.safetensors",))
+    def load_random(self, spec: EnvSpec) -> EvalResult | None:
+        """The random policy's evaluation saved beside the policy's (None: not run)."""
+        arrays = artifacts.load_arrays(self._file("evaluation_episodes.safetensors"))
+        if f"{RANDOM}/returns" not in arrays:
+            return None
+        return EvalResult(
+            mode=RANDOM,
+            returns=arrays[f"{RANDOM}/returns"],
+            lengths=arrays[f"{RANDOM}/lengths"],
+            successes=arrays[f"{RANDOM}/successes"].astype(bool),
+            has_success=spec.has_success,
+        )
 
 
 class NoFolder(RunFolder):
@@ -519,6 +537,8 @@ SEARCH_POLICY, DYNAMICS, MODEL_METRICS = (
 errors and the search's returns."""
 STAGE3_FILES = ("policy.safetensors", "stage3_loss.safetensors")
 EVAL_FILES = ("evaluation.json", "evaluation_episodes.safetensors", "summary.json")
+RANDOM = "random"
+"""Key prefix of the random policy's episodes in evaluation_episodes.safetensors."""
 
 
 DATA_FIELDS = ("obs", "next_obs", "action", "theta", "reward", "delta")

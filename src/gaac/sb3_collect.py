@@ -95,25 +95,33 @@ class _Sink:
 
     @torch.no_grad()
     def theta(self, obs: np.ndarray) -> np.ndarray:
+        """[2A] the acting policy's [mu, sigma] at ``obs`` (SAC/TD3 warm-up: the uniform's)."""
         m = self.model
-        half, mid = (self.high - self.low) / 2, (self.high + self.low) / 2
         if self.algo in ("sac", "td3") and m.num_timesteps < m.learning_starts:
             sigma = (self.high - self.low) / math.sqrt(12.0)  # SB3 samples U(low, high)
+            mid = (self.high + self.low) / 2
             return np.concatenate([mid, sigma]).astype(np.float32)
-        x = obs[None] if self.vecnorm is None else self.vecnorm.normalize_obs(obs[None])
+        return self.thetas(obs[None])[0]
+
+    @torch.no_grad()
+    def thetas(self, obs: np.ndarray) -> np.ndarray:
+        """[B, 2A] [mu, sigma] of the model as it is now at the states ``obs`` [B, S]."""
+        m = self.model
+        half, mid = (self.high - self.low) / 2, (self.high + self.low) / 2
+        x = obs if self.vecnorm is None else self.vecnorm.normalize_obs(obs)
         t, _ = m.policy.obs_to_tensor(x)
         if self.algo in ("ppo", "trpo"):
             dist = m.policy.get_distribution(t).distribution
-            mu, sigma = dist.mean[0].numpy(), dist.stddev[0].numpy()
+            mu, sigma = dist.mean.numpy(), dist.stddev.numpy()
         elif self.algo == "sac":
             mean, log_std, kw = m.actor.get_action_dist_params(t)
             dist = m.actor.action_dist.proba_distribution(mean, log_std, **kw).distribution
-            u, s = dist.mean[0].numpy(), dist.stddev[0].numpy()
+            u, s = dist.mean.numpy(), dist.stddev.numpy()
             mu, sigma = mid + half * np.tanh(u), s * (1 - np.tanh(u) ** 2) * half
         else:  # td3: deterministic actor in [-1, 1] plus Gaussian noise of std `noise`
-            mu, sigma = mid + half * m.actor(t)[0].numpy(), self.noise * half
+            mu, sigma = mid + half * m.actor(t).numpy(), self.noise * half
         sigma = np.maximum(np.broadcast_to(sigma, mu.shape), SIGMA_MIN)
-        return np.concatenate([mu, sigma]).astype(np.float32)
+        return np.concatenate([mu, sigma], axis=-1).astype(np.float32)
 
 
 def collect_sb3(
@@ -137,8 +145,8 @@ def collect_sb3(
         returns.append([sum(r[3] for r in ep) for ep in episodes])
         lengths.append([len(ep) for ep in episodes])
         succ.append([bool(ep[-1][5]) for ep in episodes])
-        closs.append([float(np.mean(delta[data.episode == e] ** 2)) for e in range(N)])
-        done_eps += N
+        closs.append([float(np.mean(delta[data.episode == e] ** 2)) for e in range(len(episodes))])
+        done_eps += N if cfg.steps is None else len(episodes)
         if on_episode is not None:
             on_episode(done_eps)
     data = Transitions(
@@ -147,21 +155,32 @@ def collect_sb3(
             for f in Transitions.__dataclass_fields__
         }
     )
+    width = max(len(r) for r in returns)  # N, or the most episodes a step-budget round ended
     record = {
-        "returns": np.asarray(returns, np.float64),
-        "lengths": np.asarray(lengths, np.int64),
-        "successes": np.asarray(succ, bool),
-        "actor_loss": np.full((M, N), np.nan),
-        "critic_loss": np.asarray(closs, np.float64),
+        "returns": _padded(returns, width, np.nan, np.float64),
+        "lengths": _padded(lengths, width, 0, np.int64),
+        "successes": _padded(succ, width, False, bool),
+        "actor_loss": np.full((M, width), np.nan),
+        "critic_loss": _padded(closs, width, np.nan, np.float64),
         "round_ids": np.arange(M, dtype=np.int64),
     }
     return CollectorRun(Stage1Result.from_arrays(data, record, steps), actor)
 
 
+def _padded(rows: list[list], width: int, fill, dtype) -> np.ndarray:
+    """[M, width] of ragged per-round lists, ``fill`` past each round's episodes."""
+    out = np.full((len(rows), width), fill, dtype)
+    for i, r in enumerate(rows):
+        out[i, : len(r)] = r
+    return out
+
+
 def _sb3_round(
     spec: EnvSpec, cfg: CollectConfig, seed: int, m: int
 ) -> tuple[list[list[tuple]], int, SB3Actor]:
-    """Round ``m`` of an SB3 learner: its first N episodes, its env steps, its frozen policy."""
+    """Round ``m`` of an SB3 learner: its first N episodes (with ``cfg.steps``: every episode
+    that ended within the round's steps), its env steps, its frozen policy; ``cfg.theta ==
+    'final'`` relabels every step's theta with the round's final policy."""
     algo, N, T = cfg.collector, cfg.episodes_per_round, spec.max_episode_steps
     sink = _Sink(algo, spec, TD3_NOISE)
     model, vecnorm = build(
@@ -169,22 +188,38 @@ def _sb3_round(
         algo,
         cfg.collector_hp,
         streams.SB3_MODEL.seed(seed, round=m),
-        N * T,
+        N * T if cfg.steps is None else cfg.steps,
         wrap=lambda env, sink=sink: _Recorder(env, sink),
         td3_noise=TD3_NOISE,
     )
     sink.model, sink.vecnorm = model, vecnorm
     if algo == "td3" and model.action_noise is not None:
         sink.noise = float(np.mean(model.action_noise._sigma))  # noqa: SLF001 (SB3 field)
-    log = EpisodeLog(stop_after=N)
-    model.learn(total_timesteps=N * T * 2 + 10, callback=log.callback, progress_bar=False)
-    if len(sink.episodes) < N:
-        raise ConfigError(
-            f"collector {algo!r} ended round {m} after {len(sink.episodes)} of {N} episodes"
-        )
+    if cfg.steps is None:
+        log = EpisodeLog(stop_after=N)
+        model.learn(total_timesteps=N * T * 2 + 10, callback=log.callback, progress_bar=False)
+        if len(sink.episodes) < N:
+            raise ConfigError(
+                f"collector {algo!r} ended round {m} after {len(sink.episodes)} of {N} episodes"
+            )
+        episodes = sink.episodes[:N]
+    else:
+        model.learn(total_timesteps=cfg.steps, progress_bar=False)
+        episodes = sink.episodes
+        if not episodes:
+            raise ConfigError(
+                f"collector {algo!r}: no episode ended within collect.steps={cfg.steps} "
+                f"(episodes last up to {T} steps); raise collect.steps"
+            )
     if vecnorm is not None:
         vecnorm.training = False
-    return sink.episodes[:N], sink.steps, SB3Actor(model, vecnorm)
+    if cfg.theta == "final":  # [mu, sigma] of the round's final policy at every state
+        episodes = [_relabelled(ep, sink.thetas(np.stack([r[0] for r in ep]))) for ep in episodes]
+    return episodes, sink.steps, SB3Actor(model, vecnorm)
+
+
+def _relabelled(episode: list[tuple], thetas: np.ndarray) -> list[tuple]:
+    return [(r[0], t, *r[2:]) for r, t in zip(episode, thetas, strict=True)]
 
 
 # --------------------------------------------------------------------- ARS collector

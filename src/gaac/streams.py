@@ -109,6 +109,9 @@ SEARCH_GA = _register("search_ga", (5, 6), "every draw of the GA over policies")
 
 # evaluation (SPEC "Evaluation")
 EVAL_ACTIONS = _register("eval_actions", (4, "deterministic"), "action noise of evaluation")
+RANDOM_POLICY = _register(
+    "random_policy", (6, 0), "the uniform random policy evaluated beside the run's (its reference)"
+)
 
 
 def eval_seed(seed: int, episode: int) -> int:

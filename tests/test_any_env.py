@@ -1,0 +1,202 @@
+"""Issue 21: the default for a task without a preset (``auto``), its budget rule, the step-budget
+SB3 collector with final-policy relabelling, the random-policy line, and the benchmark's
+normalised scores."""
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given
+from hypothesis import strategies as st
+from rich.console import Console
+
+from gaac import apply_overrides, make_preset, preset_for_env, run
+from gaac.budget import budget_steps, explain
+from gaac.cli import print_summary
+from gaac.envs import check_env_id
+from gaac.errors import ConfigError
+from gaac.evaluate import EvalResult, RandomActor, versus_random
+from gaac.experiments.any_env import normalised, stratified_ci
+from gaac.presets import AUTO_SCALER_STEPS
+from gaac.sb3_collect import collect_sb3
+
+
+def test_budget_rule_values_floor_and_cap():
+    assert budget_steps(3, 1, 200) == 10_000  # Pendulum: the floor
+    assert budget_steps(10, 2, 50) == 19_000  # Reacher: 1000 (5 + 10 + 4)
+    assert budget_steps(17, 6, 1000) == 34_000  # HalfCheetah
+    assert budget_steps(4, 1, 3000) == 30_000  # ten episodes of 3000 steps
+    assert budget_steps(376, 17, 1000) == 50_000  # Humanoid: the cap
+
+
+@given(st.integers(1, 400), st.integers(1, 40), st.integers(1, 10_000))
+def test_budget_rule_is_bounded_and_grows_with_the_task(obs, act, limit):
+    b = budget_steps(obs, act, limit)
+    assert 10_000 <= b <= 50_000
+    assert budget_steps(obs + 1, act, limit) >= b and budget_steps(obs, act + 1, limit) >= b
+    assert budget_steps(obs, act, limit + 1) >= b
+
+
+def test_a_task_without_a_preset_gets_auto_with_the_rule_budget():
+    assert preset_for_env("Pendulum-v1") == "auto"
+    cfg = make_preset("auto", "Pendulum-v1")
+    spec = check_env_id("Pendulum-v1")
+    assert cfg.collect.steps + cfg.collect.scaler_steps == budget_steps(3, 1, 200)
+    assert cfg.collect.collector == "sac" and cfg.collect.theta == "final"
+    assert cfg.evaluation.primary == "deterministic" and cfg.evaluation.random
+    assert "S=3, A=1, T=200: 10000 env steps" in explain(spec)
+
+
+def test_auto_refuses_what_it_cannot_handle_with_the_reason():
+    with pytest.raises(ConfigError, match="Discrete action space"):
+        make_preset("auto", "CartPole-v1")
+
+
+def test_step_budget_and_theta_flags_need_an_sb3_collector(smoke):
+    with pytest.raises(ConfigError, match="collect.steps|CollectConfig.steps=500 needs an SB3"):
+        dataclasses.replace(smoke.collect, steps=500)
+    with pytest.raises(ConfigError, match="CollectConfig.theta='final' needs an SB3"):
+        dataclasses.replace(smoke.collect, theta="final")
+    with pytest.raises(ConfigError, match="'latest'.*accepted: acting, final"):
+        dataclasses.replace(smoke.collect, collector="sac", theta="latest")
+
+
+def test_step_budget_round_keeps_every_ended_episode_and_relabels_with_the_final_policy(
+    smoke, mcc_spec, mcc_scaler
+):
+    cfg = dataclasses.replace(
+        smoke.collect, collector="ppo", rounds=1, steps=200, theta="final"
+    )  # 60-step episodes: 3 end within 200 steps, the 4th is cut
+    out = collect_sb3(mcc_spec, cfg, mcc_scaler, seed=2)
+    s1 = out.stage1
+    assert s1.env_steps >= 200 and s1.lengths.shape == (1, s1.env_steps // 60)
+    assert len(s1.data) == int(s1.lengths.sum()) == 60 * s1.lengths.shape[1]
+    # every theta is the final model's [mu, sigma] at that state (acting ones would differ)
+    acting = collect_sb3(mcc_spec, dataclasses.replace(cfg, theta="acting"), mcc_scaler, seed=2)
+    np.testing.assert_array_equal(acting.stage1.data.obs, s1.data.obs)  # same experience
+    mu = out.final_actor.act(torch.as_tensor(s1.data.obs), deterministic=True).numpy()
+    np.testing.assert_allclose(s1.data.theta[:, :1], np.clip(mu, -1, 1), atol=1e-5)
+    assert not np.allclose(acting.stage1.data.theta, s1.data.theta)
+
+
+def test_random_actor_stays_in_the_box_and_is_seeded():
+    spec = check_env_id("Pendulum-v1")
+    a = RandomActor(spec, 3).act(torch.zeros(500, 3), False).numpy()
+    b = RandomActor(spec, 3).act(torch.zeros(500, 3), False).numpy()
+    np.testing.assert_array_equal(a, b)
+    assert (a >= -2).all() and (a <= 2).all() and a.std() > 0.5
+
+
+def _ev(returns, mode="deterministic"):
+    r = np.asarray(returns, float)
+    return EvalResult(mode, r, np.ones(len(r), int), np.zeros(len(r), bool), False)
+
+
+def test_versus_random_is_paired_by_episode():
+    rand = _ev([-10.0, 0.0, 10.0, 20.0])
+    better = versus_random(_ev([-9.0, 1.2, 11.0, 20.9]), rand)
+    assert better["difference"] == pytest.approx(1.025) and better["learned"]
+    same = versus_random(_ev([-10.0, 0.5, 9.5, 20.0]), rand)
+    assert same["difference"] == pytest.approx(0.0) and not same["learned"]
+    worse = versus_random(_ev([-30.0, -20.0, -10.0, 0.0]), rand)
+    assert worse["difference"] == pytest.approx(-20.0) and not worse["learned"]
+
+
+@pytest.fixture(scope="module")
+def tiny_auto(tmp_path_factory):
+    cfg = apply_overrides(
+        make_preset("auto", "Pendulum-v1"),
+        {
+            "collect": {"steps": 300, "scaler_steps": 100},
+            "distill": {"epochs": 3},
+            "fitness": {"max_epochs": 2, "folds": 2},
+            "evaluation": {"episodes": 4},
+        },
+    )
+    out = tmp_path_factory.mktemp("auto") / "run"
+    return run(cfg, out_dir=out, progress=False), out
+
+
+def test_every_summary_prints_the_random_policy_beside_the_result(tiny_auto):
+    res, out = tiny_auto
+    s = json.loads((out / "summary.json").read_text())
+    assert s["random_policy"]["episodes"] == 4 and s["episodes"] == 1  # one 200-step episode
+    v = s["versus_random"]
+    det = res.evaluation["deterministic"].returns
+    assert v["difference"] == pytest.approx(float(np.mean(det - res.random.returns)))
+    assert s["env_steps"] == 400 and "10000 env steps" in s["budget_rule"]
+    # resumed, the random policy's episodes come back from the folder, not rerun
+    again = run(out_dir=out, resume=True, progress=False)
+    np.testing.assert_array_equal(again.random.returns, res.random.returns)
+    console = Console(width=200, record=True)
+    print_summary(s, console)
+    text = console.export_text()
+    assert "random policy on the same 4 episodes" in text
+    assert ("it learned" in text) == v["learned"] and ("did NOT learn" in text) != v["learned"]
+
+
+def test_the_random_reference_can_be_switched_off(tiny_auto, tmp_path):
+    res, _ = tiny_auto
+    cfg = apply_overrides(res.config, {"evaluation": {"random": False}})
+    off = run(cfg, out_dir=tmp_path / "off", progress=False)
+    assert off.random is None and "versus_random" not in off.summary()
+    np.testing.assert_array_equal(
+        off.evaluation["deterministic"].returns, res.evaluation["deterministic"].returns
+    )
+
+
+def _result(mean, random=None):
+    r = {"evaluation": {"deterministic": {"mean": mean}}, "env_steps": 100}
+    if random is not None:
+        r["random_policy"] = {"mean": random}
+    return r
+
+
+def test_normalised_scores_random_zero_best_baseline_one():
+    results = {}
+    for s in (0, 1):
+        results[f"t/auto/seed{s}"] = _result(5.0 + s, random=0.0)
+        results[f"t/ppo/seed{s}"] = _result(2.0)
+        results[f"t/sac/seed{s}"] = _result(10.0)
+        results[f"u/auto/seed{s}"] = _result(-1.0, random=0.0)
+        results[f"u/ppo/seed{s}"] = _result(-2.0)  # no baseline above random
+        results[f"u/sac/seed{s}"] = _result(-3.0)
+    norm = normalised(["t", "u", "missing"], [0, 1], results, ["auto"])
+    t = norm["tasks"]["t"]
+    assert t["best_baseline"] == "sac" and t["scores"]["sac"] == [1.0, 1.0]
+    assert t["scores"]["auto"] == [0.5, 0.6] and t["scores"]["ppo"] == [0.2, 0.2]
+    assert np.isnan(norm["tasks"]["u"]["scores"]["auto"]).all()
+    assert "missing" not in norm["tasks"]
+    assert norm["overall"]["auto"]["runs"] == 2  # tasks without a baseline above random: out
+
+
+def test_stratified_interval_keeps_every_task():
+    lo, hi = stratified_ci([np.zeros(5), np.ones(5)])
+    assert lo == hi == 0.5  # each resample holds five 0s and five 1s: IQM 0.5 every time
+
+
+def test_benchmark_writes_its_table(tmp_path):
+    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+    import any_env
+
+    results = {}
+    for s in (0,):
+        results[f"pendulum/auto/seed{s}"] = {
+            **_result(-300.0, random=-1200.0),
+            "collector_evaluation": {"deterministic": {"mean": -250.0}},
+        }
+        results[f"pendulum/ppo/seed{s}"] = _result(-1100.0)
+        results[f"pendulum/sac/seed{s}"] = _result(-200.0)
+    text, norm = any_env.table(["pendulum", "reacher"], [0], results, [], "cmd")
+    assert "1 of 2 tasks, filled so far" in text and "| Pendulum-v1 | 100 | -1200.0 |" in text
+    assert norm["tasks"]["pendulum"]["scores"]["auto"] == [pytest.approx(0.9)]
+
+
+def test_auto_uses_the_scaler_steps_the_rule_counts():
+    cfg = make_preset("auto", "InvertedPendulum-v5")
+    assert cfg.collect.scaler_steps == AUTO_SCALER_STEPS
+    assert cfg.collect.steps + AUTO_SCALER_STEPS == budget_steps(4, 1, 1000) == 11_000

@@ -1,0 +1,515 @@
+"""The docs check (``make docs-check``; part of ``make test``): no command on README.md or
+docs/*.md rots, no link dangles, the README stays a newcomer's page.
+
+What it reads (docs/README.md says the same for the pages' authors):
+
+* fenced ``bash`` / ``sh`` / ``shell`` blocks: commands, one a line (``\\`` continues a line,
+  ``#`` starts a comment, leading ``VAR=value`` assignments are dropped); in ``console`` blocks
+  only the lines starting with ``$ `` are commands.  Each command must match a rule:
+
+  - ``gaac run ...``: run in-process with ``--dry-run`` appended (resolves the config, checks
+    the env and the sizes, prints; nothing runs), exit code 0.  With ``--resume`` or
+    ``--from-minari`` (a run folder or dataset a page can only name) it is parsed instead;
+  - ``gaac COMMAND ...``: parsed by the command's own tyro dataclass (flags, types, choices);
+  - ``gaac --version`` / ``gaac --help``: run, exit code 0;
+  - ``python benchmarks/X.py ...``: the script exists and each ``--flag`` of the line is in its
+    ``--help`` (one helper process asks every script; a script without an argument parser
+    may be named only without flags, since ``--help`` would run it);
+  - ``python -m pytest FILES``: the files exist; ``make TARGET``: the Makefile has it;
+    ``pip install ... '.[EXTRAS]'`` / ``'gaac[EXTRAS]'``: pyproject.toml defines each extra;
+  - anything else fails, naming the line: add a rule here or tag the block ``text``.
+
+* fenced ``text`` blocks (synopses with ``[optional]`` parts and placeholders): each line
+  starting with ``gaac COMMAND`` (indented lines continue it) has its ``--flags`` checked
+  against ``gaac COMMAND --help``; inline code starting with ``gaac COMMAND`` or
+  ``python benchmarks/`` gets the same flag check, and inline code starting with ``--`` names
+  flags of some gaac command or benchmark script;
+* fenced ``python`` blocks: compiled, their imports executed; ``yaml`` / ``json`` blocks are
+  data, and a block with no tag or another one fails; inline code never crosses a line end;
+* every ``gaac.module.name`` in backticks resolves, unless ``→`` follows it (a former name);
+  every backticked ``benchmarks/``, ``tests/``, ``src/`` or ``docs/`` path exists;
+* every relative link resolves to a file of the repository, and its ``#anchor`` to a heading;
+* README.md has at most 150 lines; no file of the repository (tracked, or new and not
+  ignored) names the folder outside it that held the project's specification.
+"""
+
+from __future__ import annotations
+
+import ast
+import contextlib
+import functools
+import importlib
+import io
+import json
+import os
+import re
+import shlex
+import subprocess
+import sys
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+import tyro
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+README_MAX_LINES = 150
+SHELL_TAGS = {"bash", "sh", "shell", "console"}
+FENCE = re.compile(r"^```([\w-]*)[^\n]*\n(.*?)^```[ \t]*$", re.S | re.M)
+FLAG = re.compile(r"(?<![\w-])--[A-Za-z][\w.-]*")
+ENV_ASSIGN = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*=")
+
+
+def rel(path: Path) -> str:
+    return str(path.relative_to(ROOT))
+
+
+@dataclass(frozen=True)
+class Command:
+    page: str
+    line: int
+    text: str
+    kind: str  # "shell": run or parse; "synopsis": flag names only
+
+    def __str__(self) -> str:
+        return f"{self.page}:{self.line}: {self.text}"
+
+
+def fenced_blocks(page: Path) -> list[tuple[str, int, str]]:
+    """(tag, line number of the block's first line, body) of every fenced block."""
+    text = page.read_text(encoding="utf-8")
+    return [
+        (m.group(1).lower(), text.count("\n", 0, m.start(2)) + 1, m.group(2))
+        for m in FENCE.finditer(text)
+    ]
+
+
+def shell_commands(tag: str, start: int, body: str, page: str) -> list[Command]:
+    out: list[Command] = []
+    pending, first = "", start
+    for k, raw in enumerate(body.splitlines()):
+        line = raw.rstrip()
+        if tag == "console" and not pending:
+            if not line.startswith("$ "):
+                continue
+            line = line[2:]
+        if not pending:
+            first = start + k
+        if line.endswith("\\"):
+            pending += line[:-1] + " "
+            continue
+        full = (pending + line).strip()
+        pending = ""
+        if full and not full.startswith("#"):
+            out.append(Command(page, first, full, "shell"))
+    return out
+
+
+def synopsis_commands(start: int, body: str, page: str) -> list[Command]:
+    out: list[Command] = []
+    for k, line in enumerate(body.splitlines()):
+        if line.startswith("gaac "):
+            out.append(Command(page, start + k, line.strip(), "synopsis"))
+        elif line[:1].isspace() and out and line.strip():
+            last = out[-1]
+            out[-1] = Command(page, last.line, f"{last.text} {line.strip()}", "synopsis")
+    return out
+
+
+def inline_code(page: Path) -> list[tuple[int, str, str]]:
+    """(line, span, text after the span) of every inline code span outside fenced blocks."""
+    text = FENCE.sub(lambda m: "\n" * m.group(0).count("\n"), page.read_text(encoding="utf-8"))
+    return [
+        (text.count("\n", 0, m.start()) + 1, m.group(1), text[m.end() : m.end() + 3])
+        for m in re.finditer(r"`([^`\n]+)`", text)
+    ]
+
+
+def all_commands() -> list[Command]:
+    out: list[Command] = []
+    for page in PAGES:
+        for tag, start, body in fenced_blocks(page):
+            if tag in SHELL_TAGS:
+                out += shell_commands(tag, start, body, rel(page))
+            elif tag == "text":
+                out += synopsis_commands(start, body, rel(page))
+        for line, span, _ in inline_code(page):
+            if re.match(r"(gaac [a-z-]+|(\w+=\S+ )*python benchmarks/\S+\.py)", span):
+                out.append(Command(rel(page), line, span, "synopsis"))
+    return out
+
+
+COMMANDS = all_commands()
+
+
+def argv_of(cmd: Command) -> list[str]:
+    """The words of a command, without leading VAR=value assignments and a .venv/bin/ prefix."""
+    if cmd.kind == "synopsis":
+        words = cmd.text.split("#")[0].split()
+    else:
+        words = shlex.split(cmd.text, comments=True)
+    while words and ENV_ASSIGN.match(words[0]):
+        words = words[1:]
+    if words and words[0].startswith(".venv/bin/"):
+        words[0] = words[0].removeprefix(".venv/bin/")
+    return words
+
+
+# ---------------------------------------------------------------------------- gaac commands
+
+
+def _arg_classes() -> dict[str, type]:
+    from gaac.cli import EvalArgs
+    from gaac.cli_grid import AblateArgs, BenchmarkArgs, ReportArgs, SweepArgs
+    from gaac.cli_tools import ExportArgs, PlayArgs
+
+    return {
+        "eval": EvalArgs,
+        "benchmark": BenchmarkArgs,
+        "ablate": AblateArgs,
+        "sweep-eta": SweepArgs,
+        "report": ReportArgs,
+        "export": ExportArgs,
+        "play": PlayArgs,
+    }
+
+
+def test_every_gaac_command_has_a_parse_rule():
+    from gaac.cli import COMMANDS as CLI_COMMANDS
+
+    assert set(_arg_classes()) | {"run"} == set(CLI_COMMANDS)
+
+
+def parse_only(cls, args: list[str], default=None) -> None:
+    """Parse ``args`` with a command's tyro dataclass; fail with tyro's message if refused."""
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(err), contextlib.redirect_stderr(err):
+            tyro.cli(cls, args=args, default=default)
+    except SystemExit as exc:
+        pytest.fail(f"refused by the parser (exit {exc.code}):\n{err.getvalue()[-2000:]}")
+
+
+def check_gaac(cmd: Command, argv: list[str], capsys) -> None:
+    from gaac.cli import main
+
+    if len(argv) == 1 or argv[1].startswith("-"):
+        assert main(argv[1:]) == 0, f"{cmd}: exit code not 0"
+        return
+    command, rest = argv[1], argv[2:]
+    if command != "run":
+        parse_only(_arg_classes()[command], rest)
+        return
+    if any(a.split("=")[0] in ("--resume", "--from-minari") for a in rest):
+        from gaac.cli import RunArgs
+        from gaac.config import DEFAULT_ENV
+        from gaac.presets import make_preset, preset_for_env
+
+        parse_only(RunArgs, rest, default=RunArgs(make_preset(preset_for_env(DEFAULT_ENV))))
+        return
+    code = main(["run", *rest, "--dry-run"])
+    out = capsys.readouterr()
+    assert code == 0, f"{cmd}: exit code {code}\n{(out.out + out.err)[-3000:]}"
+    assert "env steps" in out.out  # the dry run's last line: the steps the run would take
+
+
+@functools.cache
+def gaac_help(command: str) -> str:
+    from gaac.cli import main
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf):
+        code = main([command, "--help"] if command else ["--help"])
+    assert code == 0, f"gaac {command} --help exited {code}"
+    return buf.getvalue()
+
+
+def check_synopsis(cmd: Command, argv: list[str]) -> None:
+    from gaac.cli import COMMANDS as CLI_COMMANDS
+
+    if argv[0] != "gaac":  # an inline python benchmarks/X.py span
+        check_python(cmd, argv)
+        return
+    if len(argv) > 1 and argv[1].isupper():  # gaac COMMAND, a placeholder
+        return
+    command = argv[1] if len(argv) > 1 and not argv[1].startswith("-") else ""
+    assert not command or command in CLI_COMMANDS, f"{cmd}: no command {command!r}"
+    if command == "":
+        flags = {f for f in FLAG.findall(cmd.text)}
+        assert flags <= {"--version", "--help", "--debug"}, f"{cmd}: unknown {flags}"
+        return
+    known = set(FLAG.findall(gaac_help(command)))
+    unknown = sorted(set(FLAG.findall(" ".join(argv[2:]))) - known)
+    assert not unknown, f"{cmd}: not flags of gaac {command}: {unknown}"
+
+
+# ------------------------------------------------------------------------- other commands
+
+
+def _script_of(words: list[str]) -> str | None:
+    return next((w for w in words if w.startswith("benchmarks/") and w.endswith(".py")), None)
+
+
+def has_parser(script: str) -> bool:
+    """Whether a script reads flags (``--help`` of one that does not would run it)."""
+    path = ROOT / script
+    return path.is_file() and bool(re.search(r"argparse|base_parser", path.read_text()))
+
+
+@functools.cache
+def benchmark_helps() -> dict[str, str]:
+    """``--help`` of every benchmark script a page uses with flags, from one helper process."""
+    scripts = sorted(
+        {
+            s
+            for c in COMMANDS
+            if (s := _script_of(argv_of(c))) and FLAG.search(c.text) and has_parser(s)
+        }
+    )
+    helper = (
+        "import contextlib, io, json, runpy, sys\n"
+        "out = {}\n"
+        "for path in sys.argv[1:]:\n"
+        "    buf = io.StringIO()\n"
+        "    sys.argv = [path, '--help']\n"
+        "    try:\n"
+        "        with contextlib.redirect_stdout(buf):\n"
+        "            runpy.run_path(path, run_name='__main__')\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+        "    out[path] = buf.getvalue()\n"
+        "print(json.dumps(out))\n"
+    )
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "COLUMNS": "120"}
+    res = subprocess.run(
+        [sys.executable, "-c", helper, *scripts],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=180,
+        env=env,
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def check_python(cmd: Command, argv: list[str]) -> None:
+    if argv[1:3] == ["-m", "pytest"]:
+        files = [a.split("::")[0] for a in argv[3:] if not a.startswith("-")]
+        missing = [f for f in files if not (ROOT / f).exists()]
+        assert files and not missing, f"{cmd}: missing test files {missing}"
+        return
+    if argv[1:3] == ["-m", "pip"]:
+        check_pip(cmd, argv[2:])
+        return
+    script = argv[1] if len(argv) > 1 else ""
+    assert script.startswith("benchmarks/") and script.endswith(".py"), (
+        f"{cmd}: no rule for this python command (tests/test_docs.py)"
+    )
+    if Path(script).stem.isupper():  # benchmarks/X.py, a placeholder on a page about the rules
+        return
+    assert (ROOT / script).is_file(), f"{cmd}: {script} does not exist"
+    flags = set(FLAG.findall(" ".join(argv[2:])))
+    if flags:
+        assert has_parser(script), f"{cmd}: {script} takes no flags (it has no argument parser)"
+        known = set(FLAG.findall(benchmark_helps()[script]))
+        assert flags <= known, f"{cmd}: not flags of {script}: {sorted(flags - known)}"
+
+
+@functools.cache
+def make_targets() -> set[str]:
+    text = (ROOT / "Makefile").read_text()
+    return set(re.findall(r"^([A-Za-z0-9_.-]+)\s*:(?!=)", text, re.M))
+
+
+@functools.cache
+def extras() -> set[str]:
+    data = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    return set(data["project"].get("optional-dependencies", {}))
+
+
+def check_pip(cmd: Command, argv: list[str]) -> None:
+    assert argv[1:2] == ["install"], f"{cmd}: only 'pip install' has a rule"
+    targets = [a for a in argv[2:] if not a.startswith("-")]
+    named = [
+        e.strip() for t in targets for m in re.findall(r"\[([^\]]*)\]", t) for e in m.split(",")
+    ]
+    assert targets and all(t.startswith((".", "gaac")) for t in targets), (
+        f"{cmd}: installs something other than this package"
+    )
+    assert set(named) <= extras(), f"{cmd}: unknown extras {sorted(set(named) - extras())}"
+
+
+@pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: f"{c.page}:{c.line}")
+def test_command(cmd: Command, capsys):
+    argv = argv_of(cmd)
+    assert argv, f"{cmd}: empty"
+    if cmd.kind == "synopsis":
+        check_synopsis(cmd, argv)
+    elif argv[0] == "gaac":
+        check_gaac(cmd, argv, capsys)
+    elif argv[0] in ("python", "python3"):
+        check_python(cmd, argv)
+    elif argv[0] == "make":
+        missing = [t for t in argv[1:] if not t.startswith("-") and t not in make_targets()]
+        assert len(argv) > 1 and not missing, f"{cmd}: no Makefile target {missing}"
+    elif argv[0] in ("pip", "pip3"):
+        check_pip(cmd, argv)
+    else:
+        pytest.fail(
+            f"{cmd}: no rule for {argv[0]!r} (add one to tests/test_docs.py or tag the block 'text')"
+        )
+
+
+def test_the_pages_hold_commands_of_every_kind():
+    kinds = {argv_of(c)[0] for c in COMMANDS if c.kind == "shell"}
+    assert {"gaac", "python", "make"} <= kinds
+    runs = [c for c in COMMANDS if c.kind == "shell" and argv_of(c)[:2] == ["gaac", "run"]]
+    assert len(runs) >= 10
+
+
+# ------------------------------------------------------------------------ python, names
+
+
+def test_python_blocks_compile_and_import():
+    blocks = [(p, s, b) for p in PAGES for tag, s, b in fenced_blocks(p) if tag == "python"]
+    assert blocks
+    for page, start, body in blocks:
+        tree = ast.parse(body, filename=f"{rel(page)}:{start}")
+        imports = [n for n in tree.body if isinstance(n, ast.Import | ast.ImportFrom)]
+        exec(compile(ast.Module(imports, type_ignores=[]), rel(page), "exec"), {})
+
+
+def resolve(name: str) -> object:
+    parts = name.split(".")
+    for cut in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:cut]))
+        except ModuleNotFoundError:
+            continue
+        for attr in parts[cut:]:
+            obj = getattr(obj, attr)
+        return obj
+    raise ModuleNotFoundError(name)
+
+
+def test_named_modules_and_files_exist():
+    bad = []
+    for page in PAGES:
+        for line, span, after in inline_code(page):
+            where = f"{rel(page)}:{line}: `{span}`"
+            if re.fullmatch(r"gaac(\.\w+)+", span) and not after.lstrip().startswith("→"):
+                try:
+                    resolve(span)
+                except (ImportError, AttributeError) as exc:
+                    bad.append(f"{where}: {exc}")
+            if re.fullmatch(r"(benchmarks|tests|src|docs)/[\w./-]+", span):
+                if not (ROOT / span).exists():
+                    bad.append(f"{where}: no such file")
+    assert not bad, "\n".join(bad)
+
+
+# ----------------------------------------------------------------------- links, the page
+
+
+def slug(heading: str) -> str:
+    """GitHub's anchor of a heading."""
+    text = re.sub(r"`|\*\*|\*", "", heading.strip().lower())
+    return re.sub(r"[^\w\- ]", "", text).replace(" ", "-")
+
+
+def anchors(page: Path) -> set[str]:
+    text = FENCE.sub("", page.read_text(encoding="utf-8"))
+    return {slug(m) for m in re.findall(r"^#{1,6}\s+(.*?)\s*#*\s*$", text, re.M)}
+
+
+def test_every_relative_link_resolves():
+    bad, seen = [], 0
+    for page in PAGES:
+        text = FENCE.sub("", page.read_text(encoding="utf-8"))
+        for target in re.findall(r"\]\(([^)\s]+)\)", text):
+            if re.match(r"[a-z]+:", target):
+                continue
+            seen += 1
+            path, _, anchor = target.partition("#")
+            dest = (page.parent / path).resolve() if path else page
+            if not dest.is_relative_to(ROOT) or not dest.exists():
+                bad.append(f"{rel(page)}: {target} does not resolve inside the repository")
+            elif anchor and dest.suffix == ".md" and anchor not in anchors(dest):
+                bad.append(f"{rel(page)}: {target}: no heading #{anchor}")
+    assert seen >= 5 and not bad, "\n".join(bad)
+
+
+def test_readme_is_a_short_page_with_the_any_env_section():
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert len(text.splitlines()) <= README_MAX_LINES
+    assert "## Any environment\n" in text and "<!-- any-env results -->" in text
+    for name in ("method", "experiments", "options", "reproducibility"):
+        assert f"(docs/{name}.md)" in text
+
+
+def repo_files() -> list[Path]:
+    res = subprocess.run(
+        ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
+        cwd=ROOT,
+        capture_output=True,
+        timeout=60,
+    )
+    if res.returncode != 0:
+        pytest.skip("not a git checkout: no list of the repository's files")
+    return [ROOT / n for n in res.stdout.decode().split("\0") if n and (ROOT / n).is_file()]
+
+
+def test_no_file_refers_to_a_path_outside_the_repository():
+    outside = [b".." + b"/shared", b"/work/" + b"shared"]  # spelled apart: this file holds them
+    bad = [
+        rel(p)
+        for p in repo_files()
+        if p.stat().st_size < 50_000_000 and any(o in p.read_bytes() for o in outside)
+    ]
+    assert not bad, f"these files refer to a folder outside the repository: {bad}"
+
+
+def test_inline_code_stays_on_one_line():
+    """An inline span broken over two lines would hide it from the checks above."""
+    bad = []
+    for page in PAGES:
+        text = FENCE.sub(lambda m: "\n" * m.group(0).count("\n"), page.read_text(encoding="utf-8"))
+        bad += [
+            f"{rel(page)}:{i}" for i, ln in enumerate(text.splitlines(), 1) if ln.count("`") % 2
+        ]
+    assert not bad, f"a backtick span crosses a line end at {bad}"
+
+
+def test_every_fenced_block_says_what_it_holds():
+    """An untagged block would escape the rules; these tags are the ones they know."""
+    known = SHELL_TAGS | {"text", "python", "yaml", "json"}
+    bad = [
+        f"{rel(p)}:{start}: ```{tag}"
+        for p in PAGES
+        for tag, start, _ in fenced_blocks(p)
+        if tag not in known
+    ]
+    assert not bad, f"tag these blocks with one of {sorted(known)}: {bad}"
+
+
+def test_every_flag_named_in_inline_code_exists():
+    """Inline `--name ...` spans (the options table, the method's choices) name real flags of
+    some gaac command or benchmark script; `--model.*` names a family that must exist."""
+    from gaac.cli import COMMANDS as CLI_COMMANDS
+
+    known = {f for c in ("", *CLI_COMMANDS) for f in FLAG.findall(gaac_help(c))}
+    known |= {f for text in benchmark_helps().values() for f in FLAG.findall(text)}
+    bad = []
+    for page in PAGES:
+        for line, span, _ in inline_code(page):
+            if not span.startswith("--") or span in ("--flag", "--flags"):
+                continue
+            for flag in FLAG.findall(span):
+                family = span[span.index(flag) + len(flag) :].startswith("*")
+                ok = any(k.startswith(flag) for k in known) if family else flag in known
+                if not ok:
+                    bad.append(f"{rel(page)}:{line}: {flag}")
+    assert not bad, "\n".join(bad)
