@@ -36,6 +36,7 @@ TASKS: dict[str, str] = {
 }
 """Short name -> Gymnasium id, cheapest first (a grid cut short keeps whole tasks)."""
 VARIANTS: dict[str, dict[str, Any]] = {
+    "nomodel": {"model": {"route": "off"}},  # auto without stage 2's GA: stage 3 on D_o
     "all": {"select": {"mode": "all"}},  # every episode, not the 10 best
     "top30": {"select": {"top_k": 30}},
     "all300": {"select": {"mode": "all"}, "distill": {"epochs": 300}},  # and 3x the epochs
@@ -49,6 +50,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
 }
 """Stage 2-3 variants of ``auto`` on the same stage 1 (overrides of the preset)."""
 FULL_VARIANTS: dict[str, dict[str, Any]] = {
+    "nomodel": {"model": {"route": "off"}},  # auto without stage 2's GA: stage 3 on D_o
     "acting": {"collect": {"theta": "acting"}},  # D_o's theta: the acting policy's
 }
 """Variants that change stage 1: whole runs of their own (same seeds)."""
@@ -88,7 +90,12 @@ def jobs(
 
 
 def table(
-    tasks: list[str], seeds: list[int], results: dict, variants: list[str], cmd: str
+    tasks: list[str],
+    seeds: list[int],
+    results: dict,
+    variants: list[str],
+    cmd: str,
+    note: str = "",
 ) -> tuple[str, dict]:
     methods = ["auto", *variants]
     norm = normalised(tasks, seeds, results, methods)
@@ -99,6 +106,7 @@ def table(
         "",
         f"Produced by: `{cmd}`",
         "",
+        *([note, ""] if note else []),
         "Seeds " + ", ".join(map(str, seeds)) + "; a = μ on the same fresh evaluation episodes for"
         " every method; PPO and SAC are stable-baselines3 with the library's defaults, trained for"
         " the auto run's env steps (the budget rule, scaler rollout included).  Normalised score ="
@@ -132,11 +140,11 @@ def table(
         )
     lines += ["", "Per seed (a = μ mean return):", ""]
     lines += [
-        "| task | seed | random | PPO | SAC | auto | "
+        "| task | seed | random | PPO | SAC | SAC (collector) | auto | "
         + " | ".join(variants)
         + (" |" if variants else "|")
     ]
-    lines += ["| --- " * (6 + len(variants)) + "|"]
+    lines += ["| --- " * (7 + len(variants)) + "|"]
     for t in tasks:
         for s in seeds:
             a = results.get(f"{t}/auto/seed{s}")
@@ -146,11 +154,11 @@ def table(
                 f"{results[k]['evaluation']['deterministic']['mean']:.1f}" if k in results else "–"
             )  # noqa: E731
             vs = [cell(f"{t}/{v}/seed{s}") for v in variants]
+            own = (a.get("collector_evaluation") or {}).get("deterministic", {}).get("mean")
             lines.append(
                 f"| {TASKS[t]} | {s} | {a['random_policy']['mean']:.1f} | {cell(f'{t}/ppo/seed{s}')} | "
-                f"{cell(f'{t}/sac/seed{s}')} | {cell(f'{t}/auto/seed{s}')} | "
-                + " | ".join(vs)
-                + (" |" if vs else "")
+                f"{cell(f'{t}/sac/seed{s}')} | {'–' if own is None else f'{own:.1f}'} | "
+                f"{cell(f'{t}/auto/seed{s}')} | " + " | ".join(vs) + (" |" if vs else "")
             )
     return "\n".join(lines) + "\n", norm
 
@@ -166,6 +174,7 @@ def main() -> None:
     ap.add_argument("--no-baselines", action="store_true", help="auto runs and variants only")
     ap.add_argument("--table-only", action="store_true", help="the table from finished jobs only")
     ap.add_argument("--budget", type=int, default=None, help="env steps instead of the rule's")
+    ap.add_argument("--note", default="", help="a paragraph under the table's title")
     args = parse_args(ap)
     seeds = parse_seeds(args.seeds)
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
@@ -185,7 +194,7 @@ def main() -> None:
     def write(job=None, result=None) -> None:  # after every job: a cut-short grid leaves a table
         if job is not None:
             results[job.key] = result
-        text, norm = table(tasks, seeds, results, variants, cmd)
+        text, norm = table(tasks, seeds, results, variants, cmd, args.note)
         write_text(args.results / f"{name}.md", text)
         write_json(args.results / f"{name}.json", {"normalised": norm, "results": results})
         return text
@@ -194,10 +203,12 @@ def main() -> None:
         for job in first + later:
             if (r := load_result(args.out, job)) is not None:
                 results[job.key] = r
-    else:
+    else:  # task by task, its variants right after it: a grid cut short leaves whole tasks
         grid = GridOptions(args.out, workers=args.workers)
-        results.update(grid.run(first, on_result=write))
-        results.update(grid.run(later, on_result=write))
+        for t in tasks:
+            mine = lambda js, t=t: [j for j in js if j.key.startswith(f"{t}/")]  # noqa: E731
+            results.update(grid.run(mine(first), on_result=write))
+            results.update(grid.run(mine(later), on_result=write))
     print(write())
 
 

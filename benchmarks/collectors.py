@@ -37,10 +37,19 @@ def write_table() -> int:
         "mcc-plus|swimmer-plus --collectors ppo,trpo,sac --hp zoo --seeds 0-4 --out "
         "benchmarks/runs/collectors)"
     )
+    if not results:  # no cache here (a fresh clone): keep the committed table
+        return 0
+    expected = {
+        f"{ENVS[e].env_id}/collectors/{c}-zoo/seed{s}"
+        for e in ("mcc", "swimmer")
+        for c in ("ppo", "trpo", "sac")
+        for s in range(5)
+    }
+    done = len(expected & set(results))
+    state = "complete" if done == len(expected) else "filled so far"
     (RESULTS / "collectors.md").write_text(
-        "# SB3 collectors: their own policy vs GAAC stage 3 on their data (filled so far)\n\n"
-        + collector_table(results, command)
-        + "\n"
+        f"# SB3 collectors: their own policy vs GAAC stage 3 on their data ({state}: {done} of "
+        f"the default grid's {len(expected)} jobs)\n\n" + collector_table(results, command) + "\n"
     )
     return len(results)
 

@@ -170,8 +170,10 @@ def _auto(env_id: str) -> RunConfig:
     """The default for a task without a preset (issue 21): stage 1 by stable-baselines3's SAC
     with the library's defaults, one learner over the budget rule's steps (gaac.budget), D_o's
     theta relabelled with its final policy; every episode kept (on tuning seeds 100-101 the 10
-    or 30 best lost to all of D_o: benchmarks/results/any-env-seeds100-101.md), no GA; stage 3
-    a 256x256 network (SAC's own actor size), evaluated with a = mu."""
+    or 30 best lost to all of D_o); stage 2 the GA over the policy's output layer in a learned
+    model (mcc-model's kappa 2, action noise 0.15: on seeds 100-101 InvertedPendulum 1000 vs
+    108 without it, Pendulum -214 vs -285, Reacher -16.5 vs -5.2; benchmarks/results/
+    any-env-seeds100-101.md); stage 3 a 256x256 network (SAC's own actor size), a = mu."""
     spec = check_env_id(env_id)
     steps = budget_steps(spec.obs_dim, spec.act_dim, spec.max_episode_steps)
     return RunConfig(
@@ -191,6 +193,7 @@ def _auto(env_id: str) -> RunConfig:
         ),
         ga=GAConfig(enabled=False),
         distill=DistillConfig(hidden=(256, 256), epochs=100),
+        model=ModelConfig(route="policy", kappa=2.0, action_noise=0.15),
         evaluation=EvalConfig(modes=("stochastic", "deterministic"), primary="deterministic"),
     )
 
