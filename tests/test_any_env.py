@@ -47,6 +47,7 @@ def test_a_task_without_a_preset_gets_auto_with_the_rule_budget():
     spec = check_env_id("Pendulum-v1")
     assert cfg.collect.steps + cfg.collect.scaler_steps == budget_steps(3, 1, 200)
     assert cfg.collect.collector == "sac" and cfg.collect.theta == "final"
+    assert cfg.select.mode == "all" and cfg.model.route == "policy"
     assert cfg.evaluation.primary == "deterministic" and cfg.evaluation.random
     assert "S=3, A=1, T=200: 10000 env steps" in explain(spec)
 
@@ -111,10 +112,16 @@ def tiny_auto(tmp_path_factory):
     cfg = apply_overrides(
         make_preset("auto", "Pendulum-v1"),
         {
-            "collect": {"steps": 300, "scaler_steps": 100},
+            "collect": {"steps": 500, "scaler_steps": 100},  # two 200-step episodes end
             "distill": {"epochs": 3},
             "fitness": {"max_epochs": 2, "folds": 2},
             "evaluation": {"episodes": 4},
+            "model": {  # the preset's stage 2 in a learned model, on a tiny budget
+                "max_epochs": 4,
+                "starts": 4,
+                "validation_starts": 4,
+                "ga": {"population": 6, "parents": 4, "generations": 2},
+            },
         },
     )
     out = tmp_path_factory.mktemp("auto") / "run"
@@ -124,11 +131,12 @@ def tiny_auto(tmp_path_factory):
 def test_every_summary_prints_the_random_policy_beside_the_result(tiny_auto):
     res, out = tiny_auto
     s = json.loads((out / "summary.json").read_text())
-    assert s["random_policy"]["episodes"] == 4 and s["episodes"] == 1  # one 200-step episode
+    assert s["random_policy"]["episodes"] == 4 and s["episodes"] == 2  # two 200-step episodes
     v = s["versus_random"]
     det = res.evaluation["deterministic"].returns
     assert v["difference"] == pytest.approx(float(np.mean(det - res.random.returns)))
-    assert s["env_steps"] == 400 and "10000 env steps" in s["budget_rule"]
+    assert s["env_steps"] == 600 and "10000 env steps" in s["budget_rule"]
+    assert s["model"]["iterations"] and s["d_1"] == s["d_o"] == 400  # all of D_o, then the model
     # resumed, the random policy's episodes come back from the folder, not rerun
     again = run(out_dir=out, resume=True, progress=False)
     np.testing.assert_array_equal(again.random.returns, res.random.returns)
