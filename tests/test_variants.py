@@ -136,9 +136,15 @@ def test_variant_reuses_stage1_and_no_ga_keeps_w1(tmp_path):
     assert set(res.evaluation) == {"stochastic", "shrunk", "deterministic"}
     assert res.evaluation["shrunk"].mode == "shrunk"
     changed = dataclasses.replace(make_preset("smoke"), seed=9)
-    with pytest.raises(ConfigError, match="cannot be reused: its seed"):
+    with pytest.raises(ConfigError, match="cannot be reused: seed is 0 there, 9 here"):
         run(changed, out_dir=tmp_path / "w", progress=False, stage1_from=base)
     assert not (tmp_path / "w").exists()  # refused before anything was written
+    other = apply_overrides(make_preset("smoke"), {"collect": {"actor_lr": 0.5, "rounds": 3}})
+    with pytest.raises(
+        ConfigError, match=r"collect.rounds is 2 there, 3 here; collect.actor_lr"
+    ) as e:
+        run(other, out_dir=tmp_path / "w", progress=False, stage1_from=base)
+    assert "critic_hidden" not in str(e.value)  # only the fields that differ are named
 
 
 def test_energy_objective_makes_mu_cheaper_within_the_model_margin():

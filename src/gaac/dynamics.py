@@ -102,7 +102,11 @@ def fit_dynamics(
     """Fit the ensemble on ``data`` (D_o): bootstrap per member, early stopping on held-out
     episodes, then the reported one-step and H-step errors on those episodes."""
     if len(np.unique(data.episode_keys())) < 2:
-        raise NumericalError("the dynamics model needs at least two episodes of D_o")
+        raise NumericalError(
+            "the dynamics model (model.route 'policy') needs at least two episodes of D_o; "
+            "stage 1 ended one: raise collect.steps (or collect.episodes_per_round), or set "
+            "--model.route off"
+        )
     dev = torch.device(device)
     S, A = data.obs.shape[1], data.action.shape[1]
     E = cfg.members

@@ -10,6 +10,7 @@ and the folder loads it or asks the source (:meth:`Source.take`).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -160,8 +161,22 @@ def _minari_import(dataset_id: str, root: Path | None, config: RunConfig, spec: 
 def check_same_stage1(source: RunConfig, cfg: RunConfig, where: Path) -> None:
     """Stage-1 data can be shared only between configs that would have collected the same."""
     for name in ("env_id", "seed", "collect"):
-        if getattr(source, name) != getattr(cfg, name):
+        theirs, ours = getattr(source, name), getattr(cfg, name)
+        if theirs != ours:
+            differ = _differences(theirs, ours, name)
             raise ConfigError(
-                f"stage 1 of {str(where)!r} cannot be reused: its {name} is "
-                f"{getattr(source, name)!r}, this run's is {getattr(cfg, name)!r}"
+                f"stage 1 of {str(where)!r} cannot be reused: {differ} (stage-1 data is shared "
+                "only between runs of the same env, seed and collect settings)"
             )
+
+
+def _differences(theirs: object, ours: object, name: str) -> str:
+    """'collect.steps is 500 there, 9000 here; ...': only the fields that differ."""
+    if not dataclasses.is_dataclass(theirs) or type(theirs) is not type(ours):
+        return f"{name} is {theirs!r} there, {ours!r} here"
+    parts = [
+        _differences(getattr(theirs, f.name), getattr(ours, f.name), f"{name}.{f.name}")
+        for f in dataclasses.fields(theirs)
+        if getattr(theirs, f.name) != getattr(ours, f.name)
+    ]
+    return "; ".join(parts)
