@@ -50,7 +50,6 @@ VARIANTS: dict[str, dict[str, Any]] = {
 }
 """Stage 2-3 variants of ``auto`` on the same stage 1 (overrides of the preset)."""
 FULL_VARIANTS: dict[str, dict[str, Any]] = {
-    "nomodel": {"model": {"route": "off"}},  # auto without stage 2's GA: stage 3 on D_o
     "acting": {"collect": {"theta": "acting"}},  # D_o's theta: the acting policy's
 }
 """Variants that change stage 1: whole runs of their own (same seeds)."""
