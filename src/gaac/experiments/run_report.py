@@ -185,8 +185,10 @@ def stage1_figure(run_dir: Path) -> tuple[Any, str]:
     """Every stage-1 episode's return over its round; the episodes of D_1 marked."""
     log = read_log(run_dir, "stage1_episodes")
     rounds, episodes, returns = (column(log, k) for k in ("round", "episode", "return"))
+    one_round = len(np.unique(rounds)) == 1  # one learner (a step budget): a learning curve
+    x = episodes if one_round else rounds
     fig, ax = _pyplot().subplots(figsize=(7, 3.8))
-    ax.plot(rounds, returns, "o", mfc="none", color="0.45", ms=5, label="episode (D_o)")
+    ax.plot(x, returns, "o", mfc="none", color="0.45", ms=5, label="episode (D_o)")
     caption = "Every stage-1 episode's return; filled stars: the episodes selected into D_1."
     selection = _selection(run_dir)
     if selection is None:
@@ -196,11 +198,11 @@ def stage1_figure(run_dir: Path) -> tuple[Any, str]:
         keep = np.array(
             [(int(r), int(e)) in chosen for r, e in zip(rounds, episodes, strict=True)], bool
         )
-        ax.plot(rounds[keep], returns[keep], "k*", ms=10, label="selected (D_1)")
-    failed = int(np.isnan(returns).sum())
+        ax.plot(x[keep], returns[keep], "k*", ms=10, label="selected (D_1)")
+    failed = int((np.isnan(returns) & (column(log, "length") > 0)).sum())  # 0 long: padding
     if failed:
         caption += f" {failed} episodes of failed rounds have no return and are not drawn."
-    ax.set_xlabel("round")
+    ax.set_xlabel("episode (in the order they ended)" if one_round else "round")
 
     _whole_x(ax)
     ax.set_ylabel("episode return")
