@@ -47,6 +47,14 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "model": {"route": "policy", "kappa": 2.0, "action_noise": 0.15},
     },
     "top10": {"select": {"mode": "top-k", "top_k": 10}},  # the first auto preset's selection
+    "allmodel-check2": {  # allmodel, kept only if 2 real episodes agree (model.real_check)
+        "select": {"mode": "all"},
+        "model": {"route": "policy", "kappa": 2.0, "action_noise": 0.15, "real_check": 2},
+    },
+    "allmodel-check5": {  # 5 real episodes of at most 200 steps (model.real_check_steps)
+        "select": {"mode": "all"},
+        "model": {"route": "policy", "kappa": 2.0, "action_noise": 0.15, "real_check": 5},
+    },
 }
 """Stage 2-3 variants of ``auto`` on the same stage 1 (overrides of the preset)."""
 FULL_VARIANTS: dict[str, dict[str, Any]] = {

@@ -171,3 +171,38 @@ def test_kill_during_the_model_stage_then_resume_gives_the_same_files(model_run,
     assert (out / "model_metrics.json").read_text() == (
         reference / "model_metrics.json"
     ).read_text()
+
+
+def test_real_check_keeps_the_search_only_where_the_real_env_agrees(tmp_path, monkeypatch):
+    import gaac.policy_search as ps
+
+    res = run(tiny(real_check=2), out_dir=tmp_path / "kept", progress=False)
+    check = res.stage2.model_metrics.get("real_check")
+    if check is not None:  # the search changed the policy: two real episodes of each judged it
+        assert check["episodes"] == 2 and len(check["start_returns"]) == 2
+        assert check["kept"] == (check["final"] > check["start"])
+        assert res.env_steps == res.scaler_steps + res.stage1.env_steps + check["steps"]
+        assert res.summary()["stage2_steps"] == check["steps"] > 0
+    # a check the final policy loses: the starting policy (trained on W_1) is kept
+    real = ps.real_check
+
+    def losing(start, final, spec, cfg, device="cpu"):
+        out = real(start, final, spec, cfg, device)
+        return {**out, "final": out["start"] - 1.0, "kept": False}
+
+    monkeypatch.setattr(ps, "real_check", losing)
+    monkeypatch.setattr(ps, "accept", lambda *_: True)  # the model keeps every GA's best
+    lost = run(tiny(real_check=2), out_dir=tmp_path / "lost", progress=False)
+    assert lost.stage2.model_metrics["real_check"]["kept"] is False
+    start = ps.distill(
+        lost.stage1.data.select(lost.beo.mask),
+        lost.spec,
+        lost.scaler,
+        lost.config.distill,
+        lost.config.seed,
+    ).policy
+    np.testing.assert_array_equal(
+        ps.flat_weights(lost.stage2.policy).numpy(), ps.flat_weights(start).numpy()
+    )
+    resumed = run(out_dir=tmp_path / "lost", resume=True, progress=False)
+    assert resumed.env_steps == lost.env_steps  # the check's steps come back with stage 2

@@ -293,9 +293,11 @@ def print_summary(s: dict, console: Console) -> None:
         f"{s['ga_improved_share']:.1%} ({s['ga_improved']}), "
         f"{s['ga_generations_mean']:.1f} generations",
     )
+    check = s.get("stage2_steps")
     table.add_row(
-        "env steps (scaler + stage 1)",
-        f"{s['env_steps']} ({s['scaler_steps']} + {s['stage1_steps']})",
+        "env steps (scaler + stage 1" + (" + stage 2's real check)" if check else ")"),
+        f"{s['env_steps']} ({s['scaler_steps']} + {s['stage1_steps']}"
+        + (f" + {check})" if check else ")"),
     )
     if s.get("budget_rule"):
         table.add_row("budget rule (auto preset)", s["budget_rule"])

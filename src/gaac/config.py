@@ -449,6 +449,10 @@ class ModelConfig:
     """A candidate is kept only if its validation return beats the current one's by more than this."""
     iterations: int = 2
     """GA runs, each starting from the policy the previous one kept."""
+    real_check: int = 0
+    """Real episodes (training seeds; their steps count in the run's env steps) on which the search's final policy must beat the starting one, else the starting policy is kept; 0: the model alone decides."""
+    real_check_steps: int = 200
+    """Length cap of the real check's episodes (the env's own limit where shorter): a policy that keeps a task alive does not spend a whole episode proving it."""
     ga: GAConfig = field(
         default_factory=lambda: GAConfig(
             population=32, parents=16, generations=15, grid_step=0.02, gauss_std=0.05,

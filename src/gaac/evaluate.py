@@ -116,6 +116,22 @@ def evaluate(
     )
 
 
+def returns_on_seeds(
+    policy: Actor,
+    spec: EnvSpec,
+    seeds: list[int],
+    deterministic: bool,
+    generator: torch.Generator,
+    device: str = "cpu",
+) -> tuple[np.ndarray, np.ndarray]:
+    """Returns and lengths of one episode per seed in ``seeds`` (a training-side check: the
+    caller's seeds, never the evaluation episodes')."""
+    ret, length, *_ = _run_batch(
+        policy, spec, seeds, deterministic, torch.device(device), generator, False
+    )
+    return ret, length
+
+
 def _run_batch(
     policy: Actor,
     spec: EnvSpec,

@@ -59,8 +59,15 @@ class RunResult:
 
     @property
     def env_steps(self) -> int:
-        """Every environment step of training: the scaler rollout plus stage 1."""
-        return self.scaler_steps + self.stage1.env_steps
+        """Every environment step of training: the scaler rollout, stage 1 and the real
+        episodes that checked stage 2's policy (``model.real_check``)."""
+        return self.scaler_steps + self.stage1.env_steps + self.stage2_steps
+
+    @property
+    def stage2_steps(self) -> int:
+        """Real env steps of stage 2 (its real check; 0 without one)."""
+        check = (self.stage2.model_metrics or {}).get("real_check") or {}
+        return int(check.get("steps", 0))
 
     def summary(self) -> dict[str, Any]:
         cfg = self.config
@@ -95,6 +102,7 @@ class RunResult:
             "env_steps": self.env_steps,
             "scaler_steps": self.scaler_steps,
             "stage1_steps": self.stage1.env_steps,
+            **({"stage2_steps": self.stage2_steps} if self.stage2_steps else {}),
             "seconds": self.timings,
             **({"model": self.stage2.model_metrics} if self.stage2.model_metrics else {}),
             **self._versus_random(),

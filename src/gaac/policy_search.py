@@ -18,6 +18,7 @@ kept policy relabels D_1's states with its theta: that is W_2, the optimised dat
 from __future__ import annotations
 
 import copy
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -29,6 +30,7 @@ from gaac import streams
 from gaac.config import ModelConfig
 from gaac.dataset import Transitions
 from gaac.distill import distill
+from gaac.evaluate import returns_on_seeds
 from gaac.dynamics import DynamicsModel, fit_dynamics
 from gaac.ga import evolve
 from gaac.nets import GaussianPolicy
@@ -268,6 +270,27 @@ def with_weights(policy: GaussianPolicy, flat: torch.Tensor) -> GaussianPolicy:
     return out.eval()
 
 
+def real_check(start, final, spec, cfg, device: str = "cpu") -> dict:
+    """The starting and the final policy on the same ``cfg.model.real_check`` real episodes
+    (training seeds of their own stream, at most ``real_check_steps`` long), acting as the run
+    is evaluated (a = mu where the primary mode is 'deterministic'); the final one is kept only
+    if its mean return is higher.  Every step taken is reported (the run counts them)."""
+    n, seed = cfg.model.real_check, cfg.seed
+    seeds = [streams.REAL_CHECK.seed(seed, episode=i) for i in range(n)]
+    cap = min(spec.max_episode_steps, cfg.model.real_check_steps)
+    spec = dataclasses.replace(spec, max_episode_steps=cap)
+    det = cfg.evaluation.primary == "deterministic"
+    out = {}
+    steps = 0
+    for name, policy in (("start", start), ("final", final)):
+        gen = streams.REAL_CHECK_ACTIONS.torch(seed)
+        ret, length = returns_on_seeds(policy, spec, seeds, det, gen, device)
+        out[name] = float(np.mean(ret))
+        out[f"{name}_returns"] = [float(r) for r in ret]
+        steps += int(length.sum())
+    return {**out, "episodes": n, "steps": steps, "kept": out["final"] > out["start"]}
+
+
 def optimise_in_model(
     d_o: Transitions,
     d1: Transitions,
@@ -295,6 +318,14 @@ def optimise_in_model(
         res = search(
             start, dyn.model, d_o, d1, scaler(d1.obs), spec.max_episode_steps, mcfg, seed, bar
         )
+    check = None
+    if mcfg.real_check > 0 and any(res.kept):  # the model changed the policy: ask the env
+        check = real_check(start, res.policy, spec, cfg, device)
+        if not check["kept"]:
+            with torch.no_grad():
+                s1 = torch.as_tensor(scaler(d1.obs), device=start.act_low.device)
+                theta = start.params_scaled(s1).cpu().numpy()
+            res = dataclasses.replace(res, policy=start, w2=d1.with_theta(theta))
     n = len(d1)
     metrics = {
         "one_step_error": dyn.one_step_error,
@@ -305,6 +336,7 @@ def optimise_in_model(
         "start_validation": res.start_validation,
         "final_validation": res.final_validation,
         "iterations": res.iterations,
+        **({"real_check": check} if check is not None else {}),
     }
     return Stage2Result(
         w2=res.w2,

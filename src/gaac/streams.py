@@ -106,6 +106,10 @@ MODEL_ORDER = _register("model_order", (5, 3), "minibatch order of model trainin
 SEARCH_STARTS = _register("search_starts", (5, 4), "start states of the model rollouts")
 SEARCH_NOISE = _register("search_noise", (5, 5), "action noise of the model rollouts")
 SEARCH_GA = _register("search_ga", (5, 6), "every draw of the GA over policies")
+REAL_CHECK = _register(
+    "real_check", (5, 7, "episode"), "reset of a real episode checking the search's policy"
+)
+REAL_CHECK_ACTIONS = _register("real_check_actions", (5, 8), "action noise of those episodes")
 
 # evaluation (SPEC "Evaluation")
 EVAL_ACTIONS = _register("eval_actions", (4, "deterministic"), "action noise of evaluation")
