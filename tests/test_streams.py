@@ -33,6 +33,8 @@ def test_the_streams_of_a_run():
         "search_ga": (5, 6),
         "eval_actions": (4, "deterministic"),
         "random_policy": (6, 0),
+        "real_check": (5, 7, "episode"),
+        "real_check_actions": (5, 8),
     }
 
 
