@@ -119,3 +119,11 @@ def test_improved_presets_differ_only_by_the_improvement_options(name, env):
     assert plus.fitness.hidden == paper.fitness.hidden and plus.distill == paper.distill
     assert plus.collect.rounds == paper.collect.rounds  # same episode budget
     assert plus.collect.episodes == paper.collect.episodes
+
+
+def test_every_preset_says_what_it_is():
+    from gaac.presets import DESCRIPTIONS, PRESETS, describe
+
+    assert set(DESCRIPTIONS) == set(PRESETS)
+    assert describe("mcc-paper").startswith("mcc-paper: faithful GAAC")
+    assert "improved GAAC" in describe("mcc-model")

@@ -42,7 +42,7 @@ from gaac.config import (
     to_dict,
 )
 from gaac.errors import ConfigError, GaacError
-from gaac.presets import PRESETS, make_preset, preset_for_env
+from gaac.presets import PRESETS, describe, make_preset, preset_for_env
 
 COMMANDS = ("run", "eval", "benchmark", "ablate", "sweep-eta", "report", "export", "play")
 
@@ -306,6 +306,7 @@ def print_summary(s: dict, console: Console) -> None:
     if s["failed_rounds"]:
         table.add_row("failed rounds", "; ".join(s["failed_rounds"].values()))
     console.print(table)
+    console.print(f"preset {describe(s['preset'])}", soft_wrap=True, highlight=False)
     print_evaluation(s["evaluation"], console)
     if s.get("collector_evaluation"):
         console.print(f"the {s['collector']} collector's own last policy:")

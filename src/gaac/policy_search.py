@@ -30,8 +30,8 @@ from gaac import streams
 from gaac.config import ModelConfig
 from gaac.dataset import Transitions
 from gaac.distill import distill
-from gaac.evaluate import returns_on_seeds
 from gaac.dynamics import DynamicsModel, fit_dynamics
+from gaac.evaluate import returns_on_seeds
 from gaac.ga import evolve
 from gaac.nets import GaussianPolicy
 from gaac.optimise import Stage2Result

@@ -219,6 +219,30 @@ PAPER_PRESET_FOR_ENV = {
 """Environment family (id without version) -> its paper preset."""
 
 
+DESCRIPTIONS = {
+    "mcc-paper": "faithful GAAC (the paper's method): Table III, MountainCar column",
+    "swimmer-paper": "faithful GAAC (the paper's method): Table III, Swimmer column",
+    "generic": "the paper's method with generic sizes (M=10, N=5) for tasks it does not cover",
+    "mcc-plus": "improved GAAC: the 5 best episodes, return-to-go PFM, local tempered GA, a = mu",
+    "mcc-model": "improved GAAC: the 5 best episodes, then the GA over whole policies judged in "
+    "a learned dynamics model, a = mu",
+    "swimmer-plus": "improved GAAC: actor lr 1e-4, the 10 best episodes, return-to-go PFM, "
+    "local tempered GA",
+    "swimmer-ars": "improved GAAC: ARS collects, the 10 best episodes relabelled by its final "
+    "policy, a 64x64 stage 3, a = mu",
+    "plus": "generic + the 10 best episodes, return-to-go PFM, local tempered GA",
+    "auto": "improved GAAC for any task: SAC collects for the budget rule's steps, all of D_o "
+    "relabelled by its final policy, the GA over the policy in a learned model, a = mu",
+    "smoke": "a tiny budget for tests, not for results",
+}
+"""One line per preset: what it is (the run's summary prints it)."""
+
+
+def describe(name: str) -> str:
+    """The summary's line naming the preset and what it is."""
+    return f"{name}: {DESCRIPTIONS.get(name, 'a preset without a description')}"
+
+
 def preset_for_env(env_id: str) -> str:
     """The paper preset of an environment where there is one, else 'auto' (the default that
     learns on a task nobody tuned: issue 21)."""
