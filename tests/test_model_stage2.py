@@ -206,3 +206,15 @@ def test_real_check_keeps_the_search_only_where_the_real_env_agrees(tmp_path, mo
     )
     resumed = run(out_dir=tmp_path / "lost", resume=True, progress=False)
     assert resumed.env_steps == lost.env_steps  # the check's steps come back with stage 2
+
+
+def test_a_model_run_on_an_unbounded_observation_box_resumes(tmp_path):
+    # MuJoCo's observation box is +-inf: the model keeps it, and the folder must load it back
+    cfg = apply_overrides(tiny(), {"env_id": "InvertedPendulum-v5"})
+    first = run(cfg, out_dir=tmp_path / "ip", progress=False)
+    assert torch.isinf(first.stage2.dynamics.obs_high).all()
+    again = run(out_dir=tmp_path / "ip", resume=True, progress=False)
+    assert torch.isinf(again.stage2.dynamics.obs_high).all()
+    np.testing.assert_array_equal(
+        again.evaluation["deterministic"].returns, first.evaluation["deterministic"].returns
+    )

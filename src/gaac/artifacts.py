@@ -128,8 +128,9 @@ def save_module(path: Path, module: Any) -> None:
     save_arrays(path, arrays)
 
 
-def load_module(path: Path, module: Any) -> Any:
-    """Load weights saved by :func:`save_module` into ``module`` (shapes must match)."""
+def load_module(path: Path, module: Any, infinite_ok: tuple[str, ...] = ()) -> Any:
+    """Load weights saved by :func:`save_module` into ``module`` (shapes must match; the
+    buffers named in ``infinite_ok`` may hold +-inf, never NaN)."""
     import torch
 
     arrays = load_arrays(path)
@@ -144,7 +145,12 @@ def load_module(path: Path, module: Any) -> Any:
                 f"weights {str(path)!r}: {name!r} has shape {arrays[name].shape}, "
                 f"expected {tuple(tensor.shape)}"
             )
-    check_finite(arrays, f"weights {str(path)!r}")
+    check_finite(
+        {k: v for k, v in arrays.items() if k not in infinite_ok}, f"weights {str(path)!r}"
+    )
+    for name in infinite_ok:
+        if name in arrays and np.isnan(arrays[name]).any():
+            raise ArtifactError(f"weights {str(path)!r}: {name!r} holds NaN values")
     module.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in arrays.items()})
     return module
 

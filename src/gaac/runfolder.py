@@ -381,7 +381,8 @@ class RunFolder:
             artifacts.load_module(self._file(SEARCH_POLICY), policy)
             m = cfg.model
             model = DynamicsModel(spec.obs_dim, spec.act_dim, m.hidden, m.members)
-            artifacts.load_module(self._file(DYNAMICS), model)
+            # the observation box: +-inf where unbounded (MuJoCo), and so in files saved so
+            artifacts.load_module(self._file(DYNAMICS), model, ("obs_low", "obs_high"))
             stage2 = dataclasses.replace(
                 stage2,
                 policy=policy.to(cfg.device).eval(),
