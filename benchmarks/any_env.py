@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from gaac.artifacts import write_json, write_text
-from gaac.experiments.any_env import BASELINES, normalised
+from gaac.experiments.any_env import AUTO_VERSION, BASELINES, normalised
 from gaac.experiments.bench import base_parser, parse_args
 from gaac.experiments.grid import GridOptions, Job, load_result, parse_seeds
 
@@ -37,6 +37,7 @@ TASKS: dict[str, str] = {
 """Short name -> Gymnasium id, cheapest first (a grid cut short keeps whole tasks)."""
 VARIANTS: dict[str, dict[str, Any]] = {
     "nomodel": {"model": {"route": "off"}},  # auto without stage 2's GA: stage 3 on D_o
+    "nocheck": {"model": {"real_check": 0}},  # auto's GA in the model, no real check
     "all": {"select": {"mode": "all"}},  # every episode, not the 10 best
     "top30": {"select": {"top_k": 30}},
     "all300": {"select": {"mode": "all"}, "distill": {"epochs": 300}},  # and 3x the epochs
@@ -79,16 +80,17 @@ def jobs(
             common = {"env_id": env_id, "seed": s, "eval_episodes": eval_episodes}
             if budget is not None:
                 common["budget"] = budget
-            first.append(Job(f"{t}/auto/seed{s}", "gaac.experiments.any_env:auto_job", common))
+            versioned = {**common, "version": AUTO_VERSION}  # a new preset: no stale cache
+            first.append(Job(f"{t}/auto/seed{s}", "gaac.experiments.any_env:auto_job", versioned))
             for a in BASELINES:
                 kw = {**common, "algo": a}
                 first.append(Job(f"{t}/{a}/seed{s}", "gaac.experiments.any_env:baseline_job", kw))
             for v in variants:
                 if v in FULL_VARIANTS:
-                    kw = {**common, "overrides": FULL_VARIANTS[v]}
+                    kw = {**versioned, "overrides": FULL_VARIANTS[v]}
                     first.append(Job(f"{t}/{v}/seed{s}", "gaac.experiments.any_env:auto_job", kw))
                     continue
-                kw = {**common, "stage1_from": str(out / f"{t}/auto/seed{s}/run")}
+                kw = {**versioned, "stage1_from": str(out / f"{t}/auto/seed{s}/run")}
                 kw["overrides"] = VARIANTS[v]
                 variant_jobs.append(
                     Job(f"{t}/{v}/seed{s}", "gaac.experiments.any_env:variant_job", kw)

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from rich.console import Console
 
 from gaac import apply_overrides, make_preset, preset_for_env, run
-from gaac.budget import budget_steps, explain
+from gaac.budget import budget_steps, check_reserve, explain
 from gaac.cli import print_summary
 from gaac.envs import check_env_id
 from gaac.errors import ConfigError
@@ -45,7 +45,9 @@ def test_a_task_without_a_preset_gets_auto_with_the_rule_budget():
     assert preset_for_env("Pendulum-v1") == "auto"
     cfg = make_preset("auto", "Pendulum-v1")
     spec = check_env_id("Pendulum-v1")
-    assert cfg.collect.steps + cfg.collect.scaler_steps == budget_steps(3, 1, 200)
+    reserve = check_reserve(200, cfg.model.real_check, cfg.model.real_check_steps)
+    assert reserve == 2 * 5 * 200  # two policies, five episodes, Pendulum's 200 steps
+    assert cfg.collect.steps + cfg.collect.scaler_steps + reserve == budget_steps(3, 1, 200)
     assert cfg.collect.collector == "sac" and cfg.collect.theta == "final"
     assert cfg.select.mode == "all" and cfg.model.route == "policy"
     assert cfg.evaluation.primary == "deterministic" and cfg.evaluation.random
@@ -121,6 +123,8 @@ def tiny_auto(tmp_path_factory):
                 "starts": 4,
                 "validation_starts": 4,
                 "ga": {"population": 6, "parents": 4, "generations": 2},
+                "real_check": 2,
+                "real_check_steps": 50,
             },
         },
     )
@@ -135,7 +139,10 @@ def test_every_summary_prints_the_random_policy_beside_the_result(tiny_auto):
     v = s["versus_random"]
     det = res.evaluation["deterministic"].returns
     assert v["difference"] == pytest.approx(float(np.mean(det - res.random.returns)))
-    assert s["env_steps"] == 600 and "10000 env steps" in s["budget_rule"]
+    assert (
+        s["env_steps"] == 600 + s.get("stage2_steps", 0) and "10000 env steps" in s["budget_rule"]
+    )
+    assert s.get("stage2_steps", 0) <= 2 * 2 * 50  # the real check: at most its reserve
     assert s["model"]["iterations"] and s["d_1"] == s["d_o"] == 400  # all of D_o, then the model
     # resumed, the random policy's episodes come back from the folder, not rerun
     again = run(out_dir=out, resume=True, progress=False)
@@ -207,4 +214,5 @@ def test_benchmark_writes_its_table(tmp_path):
 def test_auto_uses_the_scaler_steps_the_rule_counts():
     cfg = make_preset("auto", "InvertedPendulum-v5")
     assert cfg.collect.scaler_steps == AUTO_SCALER_STEPS
-    assert cfg.collect.steps + AUTO_SCALER_STEPS == budget_steps(4, 1, 1000) == 11_000
+    reserve = check_reserve(1000, 5, 200)  # episodes capped at 200 steps, not 1000
+    assert cfg.collect.steps + AUTO_SCALER_STEPS + reserve == budget_steps(4, 1, 1000) == 11_000

@@ -218,3 +218,26 @@ def test_a_model_run_on_an_unbounded_observation_box_resumes(tmp_path):
     np.testing.assert_array_equal(
         again.evaluation["deterministic"].returns, first.evaluation["deterministic"].returns
     )
+
+
+def test_a_diverging_model_rollout_earns_the_floor_never_a_nan():
+    from gaac.distill import new_policy
+    from gaac.dynamics import DynamicsModel
+
+    class Exploding(DynamicsModel):
+        def step(self, s, a):  # states double each step: they overflow float32 within ~130
+            return s * 2.0 + 1.0, torch.ones(s.shape[:-1]), torch.zeros(s.shape[:-1])
+
+    model = Exploding(2, 1, (4,), 2)
+    model.r_mean.fill_(1.0)
+    model.r_std.fill_(0.5)
+    from gaac.envs import StateScaler, check_env_id
+
+    spec = check_env_id("MountainCarContinuous-v0")
+    policy = new_policy(spec, (4,), StateScaler.identity(2))
+    flat = flat_weights(policy)[None]
+    T = 200
+    ret = model_returns(model, policy, flat, torch.ones(3, 2), torch.zeros(T, 3, 1), 0.0)
+    assert torch.isfinite(ret).all()
+    overflow = 127  # 2**128 overflows float32: reward 1 until then, then 1 - 3 * 0.5 = -0.5
+    assert ret.max() < overflow and ret.min() > overflow - 0.5 * (T - overflow) - 10

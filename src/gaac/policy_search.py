@@ -97,12 +97,21 @@ def model_returns(
     s = starts.expand(E, P, K, S).reshape(E, P * K, S)
     alive = torch.ones(E, P * K, device=s.device)
     ret = torch.zeros(E, P * K, device=s.device)
+    broken = torch.zeros(E, P * K, dtype=torch.bool, device=s.device)
+    floor = model.r_mean[0] - 3.0 * model.r_std[0]  # a diverged rollout earns this per step
     for t in range(T):
         by_policy = s.reshape(E, P, K, S).permute(1, 0, 2, 3).reshape(P, E * K, S)
         mu = batched_mu(policy, flat, by_policy).reshape(P, E, K, A).permute(1, 0, 2, 3)
         a = mu + act_scale * half * noise[t][None, None]
         a = torch.maximum(torch.minimum(a, high), low).reshape(E, P * K, A)
-        s, r, p = model.step(s, a)
+        nxt, r, p = model.step(s, a)
+        # a member whose prediction overflows knows nothing more of that rollout: it stays
+        # where it was, earning the floor reward until the horizon (never a NaN in the
+        # returns, and never a gain from leaving the model's range)
+        broken = broken | ~torch.isfinite(nxt).all(-1) | ~torch.isfinite(r) | ~torch.isfinite(p)
+        s = torch.where(broken[..., None], s, nxt)
+        r = torch.where(broken, floor, r)
+        p = torch.where(broken, torch.zeros_like(p), p)
         ret = ret + alive * r
         alive = alive * (1.0 - p)
         if float(alive.max()) < 1e-4:

@@ -10,7 +10,7 @@ import dataclasses
 import difflib
 from typing import Any
 
-from gaac.budget import budget_steps
+from gaac.budget import budget_steps, check_reserve
 from gaac.config import (
     DEFAULT_ENV,
     ARSConfig,
@@ -164,18 +164,32 @@ def _generic_plus(env_id: str) -> RunConfig:
 
 
 AUTO_SCALER_STEPS = 1000
+AUTO_CHECK_EPISODES, AUTO_CHECK_STEPS = 5, 200
+"""auto's real check of stage 2 (model.real_check, real_check_steps): chosen on tuning seeds
+100-101 over 2 episodes and over none (benchmarks/results/any-env-check-seeds100-101.md)."""
 
 
 def _auto(env_id: str) -> RunConfig:
     """The default for a task without a preset (issue 21): stage 1 by stable-baselines3's SAC
-    with the library's defaults, one learner over the budget rule's steps (gaac.budget), D_o's
-    theta relabelled with its final policy; every episode kept (on tuning seeds 100-101 the 10
-    or 30 best lost to all of D_o); stage 2 the GA over the policy's output layer in a learned
-    model (mcc-model's kappa 2, action noise 0.15: on seeds 100-101 InvertedPendulum 1000 vs
-    108 without it, Pendulum -214 vs -285, Reacher -16.5 vs -5.2; benchmarks/results/
-    any-env-seeds100-101.md); stage 3 a 256x256 network (SAC's own actor size), a = mu."""
+    with the library's defaults, one learner over the budget rule's steps (gaac.budget) less
+    the scaler rollout and the real check's reserve, D_o's theta relabelled with its final
+    policy; every episode kept (the 10 or 30 best lost to all of D_o on tuning seeds 100-101);
+    stage 2 the GA over the policy's output layer in a learned model (mcc-model's kappa 2,
+    action noise 0.15), its result kept only if it beats the starting policy on 5 real
+    episodes of at most 200 steps; stage 3 a 256x256 network (SAC's own actor size), a = mu.
+    Tuning seeds 100-101 (any-env-seeds100-101.md, any-env-check-seeds100-101.md): the check
+    keeps the model's gains (InvertedPendulum 1000 where SAC's policy holds ~100) and refuses
+    its losses (Reacher -5 where the unchecked search gave -13 to -20)."""
     spec = check_env_id(env_id)
     steps = budget_steps(spec.obs_dim, spec.act_dim, spec.max_episode_steps)
+    model = ModelConfig(
+        route="policy",
+        kappa=2.0,
+        action_noise=0.15,
+        real_check=AUTO_CHECK_EPISODES,
+        real_check_steps=AUTO_CHECK_STEPS,
+    )
+    reserve = check_reserve(spec.max_episode_steps, AUTO_CHECK_EPISODES, AUTO_CHECK_STEPS)
     return RunConfig(
         env_id=env_id,
         preset="auto",
@@ -183,7 +197,7 @@ def _auto(env_id: str) -> RunConfig:
             rounds=1,
             episodes_per_round=1,
             collector="sac",
-            steps=steps - AUTO_SCALER_STEPS,
+            steps=steps - AUTO_SCALER_STEPS - reserve,
             theta="final",
             scaler_steps=AUTO_SCALER_STEPS,
         ),
@@ -193,7 +207,7 @@ def _auto(env_id: str) -> RunConfig:
         ),
         ga=GAConfig(enabled=False),
         distill=DistillConfig(hidden=(256, 256), epochs=100),
-        model=ModelConfig(route="policy", kappa=2.0, action_noise=0.15),
+        model=model,
         evaluation=EvalConfig(modes=("stochastic", "deterministic"), primary="deterministic"),
     )
 
@@ -232,7 +246,8 @@ DESCRIPTIONS = {
     "policy, a 64x64 stage 3, a = mu",
     "plus": "generic + the 10 best episodes, return-to-go PFM, local tempered GA",
     "auto": "improved GAAC for any task: SAC collects for the budget rule's steps, all of D_o "
-    "relabelled by its final policy, the GA over the policy in a learned model, a = mu",
+    "relabelled by its final policy, the GA over the policy in a learned model, kept where 5 "
+    "real episodes agree, a = mu",
     "smoke": "a tiny budget for tests, not for results",
 }
 """One line per preset: what it is (the run's summary prints it)."""

@@ -18,17 +18,30 @@ from typing import Any
 import numpy as np
 import torch
 
-from gaac.budget import budget_steps
+from gaac.budget import budget_steps, check_reserve
 from gaac.envs import check_env_id
 from gaac.evaluate import evaluate
 from gaac.experiments.baselines import train
 from gaac.experiments.jobs import gaac_config, run_or_resume
 from gaac.experiments.stats import iqm
-from gaac.presets import AUTO_SCALER_STEPS
+from gaac.presets import AUTO_CHECK_EPISODES, AUTO_CHECK_STEPS, AUTO_SCALER_STEPS
 from gaac.sb3 import SB3Actor
 
 BASELINES = ("ppo", "sac")
 """The baselines of the table: SB3's PPO and SAC with the library's defaults."""
+
+
+AUTO_VERSION = 2
+"""Part of every auto and variant job's identity: 1 was auto without the real check (its
+results: benchmarks/results/any-env-v1.md); a changed preset gets a new number, so no cached
+result of the old one is taken for it."""
+
+
+def _stage1_steps(env_id: str, budget: int) -> int:
+    """Stage 1's steps of an auto run with ``budget`` env steps in all."""
+    spec = check_env_id(env_id)
+    reserve = check_reserve(spec.max_episode_steps, AUTO_CHECK_EPISODES, AUTO_CHECK_STEPS)
+    return budget - AUTO_SCALER_STEPS - reserve
 
 
 def _summary(res) -> dict[str, Any]:
@@ -46,12 +59,13 @@ def auto_job(
     eval_episodes: int,
     overrides: dict[str, Any] | None = None,
     budget: int | None = None,
+    version: int = AUTO_VERSION,
 ) -> dict[str, Any]:
     """The ``auto`` preset (with ``overrides``) on ``eval_episodes`` fresh episodes;
     ``budget`` replaces the rule's env steps (tests)."""
     over = {**(overrides or {}), "evaluation": {"episodes": eval_episodes}}
     if budget is not None:
-        over["collect"] = {**over.get("collect", {}), "steps": budget - AUTO_SCALER_STEPS}
+        over["collect"] = {**over.get("collect", {}), "steps": _stage1_steps(env_id, budget)}
     res = run_or_resume(gaac_config("auto", env_id, seed, over), Path(job_dir) / "run")
     return _summary(res)
 
@@ -64,11 +78,12 @@ def variant_job(
     stage1_from: str,
     overrides: dict[str, Any],
     budget: int | None = None,
+    version: int = AUTO_VERSION,
 ) -> dict[str, Any]:
     """Stages 2-3 of ``auto`` with ``overrides`` on the stage 1 of the run ``stage1_from``."""
     over = {**overrides, "evaluation": {"episodes": eval_episodes}}
     if budget is not None:
-        over["collect"] = {**over.get("collect", {}), "steps": budget - AUTO_SCALER_STEPS}
+        over["collect"] = {**over.get("collect", {}), "steps": _stage1_steps(env_id, budget)}
     cfg = gaac_config("auto", env_id, seed, over)
     res = run_or_resume(cfg, Path(job_dir) / "run", Path(stage1_from))
     return _summary(res)
