@@ -17,7 +17,7 @@ venv: $(STAMP)
 ## settings: .venv/bin/gaac run --preset mcc-paper
 run: venv
 	$(VENV)/bin/gaac run --preset mcc-model
-	@echo "the paper's exact method: $(VENV)/bin/gaac run --preset mcc-paper"
+	@echo "the paper's exact method: $(VENV)/bin/gaac run --preset mcc-paper (-22.7 a = mu over 5 seeds here; most episodes fail)"
 
 ## the whole test suite (tiny budgets; a few minutes on 2 cores)
 test: venv
