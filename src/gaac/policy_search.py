@@ -262,9 +262,15 @@ def search(
         if keep:
             current, cur_val = cand, cand_val
     final = with_weights(policy, current.cpu())
+    w2 = labelled(final, d1, scaled_d1)
+    return SearchResult(final, w2, start_val, cur_val, kept, history, iterations)
+
+
+def labelled(policy: GaussianPolicy, d1: Transitions, scaled_d1: np.ndarray) -> Transitions:
+    """D_1 relabelled with ``policy``'s theta at its (scaled) states: W_2."""
     with torch.no_grad():
-        theta = final.params_scaled(torch.as_tensor(scaled_d1, device=dev)).cpu().numpy()
-    return SearchResult(final, d1.with_theta(theta), start_val, cur_val, kept, history, iterations)
+        x = torch.as_tensor(scaled_d1, device=policy.act_low.device)
+        return d1.with_theta(policy.params_scaled(x).cpu().numpy())
 
 
 def with_weights(policy: GaussianPolicy, flat: torch.Tensor) -> GaussianPolicy:
@@ -323,18 +329,14 @@ def optimise_in_model(
         obs_box = (spec.obs_low, spec.obs_high)
         dyn = fit_dynamics(d_o, mcfg, seed, obs_box, (spec.act_low, spec.act_high), device, bar)
     gens = mcfg.iterations * mcfg.ga.generations
+    scaled_d1 = scaler(d1.obs)
     with reporter.stage("stage 2: GA over policies", gens) as bar:
-        res = search(
-            start, dyn.model, d_o, d1, scaler(d1.obs), spec.max_episode_steps, mcfg, seed, bar
-        )
+        res = search(start, dyn.model, d_o, d1, scaled_d1, spec.max_episode_steps, mcfg, seed, bar)
     check = None
     if mcfg.real_check > 0 and any(res.kept):  # the model changed the policy: ask the env
         check = real_check(start, res.policy, spec, cfg, device)
         if not check["kept"]:
-            with torch.no_grad():
-                s1 = torch.as_tensor(scaler(d1.obs), device=start.act_low.device)
-                theta = start.params_scaled(s1).cpu().numpy()
-            res = dataclasses.replace(res, policy=start, w2=d1.with_theta(theta))
+            res = dataclasses.replace(res, policy=start, w2=labelled(start, d1, scaled_d1))
     n = len(d1)
     metrics = {
         "one_step_error": dyn.one_step_error,

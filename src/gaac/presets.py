@@ -169,6 +169,15 @@ AUTO_CHECK_EPISODES, AUTO_CHECK_STEPS = 5, 200
 100-101 over 2 episodes and over none (benchmarks/results/any-env-check-seeds100-101.md)."""
 
 
+def auto_stage1_steps(spec: Any, budget: int | None = None) -> int:
+    """Stage 1's steps of an ``auto`` run with ``budget`` env steps in all (default: the
+    budget rule's): less the scaler rollout and the real check's reserve."""
+    if budget is None:
+        budget = budget_steps(spec.obs_dim, spec.act_dim, spec.max_episode_steps)
+    reserve = check_reserve(spec.max_episode_steps, AUTO_CHECK_EPISODES, AUTO_CHECK_STEPS)
+    return budget - AUTO_SCALER_STEPS - reserve
+
+
 def _auto(env_id: str) -> RunConfig:
     """The default for a task without a preset (issue 21): stage 1 by stable-baselines3's SAC
     with the library's defaults, one learner over the budget rule's steps (gaac.budget) less
@@ -181,7 +190,6 @@ def _auto(env_id: str) -> RunConfig:
     keeps the model's gains (InvertedPendulum 1000 where SAC's policy holds ~100) and refuses
     its losses (Reacher -5 where the unchecked search gave -13 to -20)."""
     spec = check_env_id(env_id)
-    steps = budget_steps(spec.obs_dim, spec.act_dim, spec.max_episode_steps)
     model = ModelConfig(
         route="policy",
         kappa=2.0,
@@ -189,7 +197,6 @@ def _auto(env_id: str) -> RunConfig:
         real_check=AUTO_CHECK_EPISODES,
         real_check_steps=AUTO_CHECK_STEPS,
     )
-    reserve = check_reserve(spec.max_episode_steps, AUTO_CHECK_EPISODES, AUTO_CHECK_STEPS)
     return RunConfig(
         env_id=env_id,
         preset="auto",
@@ -197,7 +204,7 @@ def _auto(env_id: str) -> RunConfig:
             rounds=1,
             episodes_per_round=1,
             collector="sac",
-            steps=steps - AUTO_SCALER_STEPS - reserve,
+            steps=auto_stage1_steps(spec),
             theta="final",
             scaler_steps=AUTO_SCALER_STEPS,
         ),

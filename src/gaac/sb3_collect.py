@@ -214,12 +214,24 @@ def _sb3_round(
     if vecnorm is not None:
         vecnorm.training = False
     if cfg.theta == "final":  # [mu, sigma] of the round's final policy at every state
-        episodes = [_relabelled(ep, sink.thetas(np.stack([r[0] for r in ep]))) for ep in episodes]
+        episodes = _relabelled(episodes, lambda ep: sink.thetas(_states(ep)))
     return episodes, sink.steps, SB3Actor(model, vecnorm)
 
 
-def _relabelled(episode: list[tuple], thetas: np.ndarray) -> list[tuple]:
-    return [(r[0], t, *r[2:]) for r, t in zip(episode, thetas, strict=True)]
+def _relabelled(
+    episodes: list[list[tuple]], theta_of: Callable[[list[tuple]], np.ndarray]
+) -> list[list[tuple]]:
+    """The episodes with every step's theta replaced by ``theta_of`` (an episode's rows ->
+    thetas [T, 2A]), one call per episode (once a round, off the hot path; a call over all of
+    a round's states would round differently from the committed runs')."""
+    out = []
+    for ep in episodes:
+        out.append([(r[0], t, *r[2:]) for r, t in zip(ep, theta_of(ep), strict=True)])
+    return out
+
+
+def _states(rows: list[tuple]) -> np.ndarray:
+    return np.stack([r[0] for r in rows])
 
 
 # --------------------------------------------------------------------- ARS collector
@@ -399,15 +411,15 @@ def _ars_round(
     if vecnorm is not None:
         vecnorm.training = False
     if cfg.ars.theta == "centre":  # mu relabelled: the final centre policy's action at s
-        sink.episodes = [_relabel(ep, sink, model.policy) for ep in sink.episodes]
+        A = len(sink.low)
+
+        def centre(rows: list[tuple]) -> np.ndarray:  # the acting sigma kept
+            x = torch.as_tensor(sink.policy_input(_states(rows)))
+            mu = _ars_action(model.policy, x, sink.low, sink.high)
+            return np.concatenate([mu, np.stack([r[1][A:] for r in rows])], 1).astype(np.float32)
+
+        sink.episodes = _relabelled(sink.episodes, centre)
     return sink.episodes, sink.steps, SB3Actor(model, vecnorm)
-
-
-def _relabel(episode: list[tuple], sink: _ARSSink, policy) -> list[tuple]:
-    x = sink.policy_input(np.stack([r[0] for r in episode]))
-    mu = _ars_action(policy, torch.as_tensor(x), sink.low, sink.high)
-    A = len(sink.low)
-    return [(r[0], np.concatenate([u, r[1][A:]]), *r[2:]) for r, u in zip(episode, mu, strict=True)]
 
 
 def _transitions(episodes: list[list[tuple]], round_id: int) -> Transitions:

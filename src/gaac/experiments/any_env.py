@@ -18,13 +18,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from gaac.budget import budget_steps, check_reserve
+from gaac.budget import budget_steps
 from gaac.envs import check_env_id
 from gaac.evaluate import evaluate
 from gaac.experiments.baselines import train
-from gaac.experiments.jobs import gaac_config, run_or_resume
+from gaac.experiments.jobs import gaac_config, run_or_resume, summary_with_returns
 from gaac.experiments.stats import iqm
-from gaac.presets import AUTO_CHECK_EPISODES, AUTO_CHECK_STEPS, AUTO_SCALER_STEPS
+from gaac.presets import auto_stage1_steps
 from gaac.sb3 import SB3Actor
 
 BASELINES = ("ppo", "sac")
@@ -35,21 +35,6 @@ AUTO_VERSION = 2
 """Part of every auto and variant job's identity: 1 was auto without the real check (its
 results: benchmarks/results/any-env-v1.md); a changed preset gets a new number, so no cached
 result of the old one is taken for it."""
-
-
-def _stage1_steps(env_id: str, budget: int) -> int:
-    """Stage 1's steps of an auto run with ``budget`` env steps in all."""
-    spec = check_env_id(env_id)
-    reserve = check_reserve(spec.max_episode_steps, AUTO_CHECK_EPISODES, AUTO_CHECK_STEPS)
-    return budget - AUTO_SCALER_STEPS - reserve
-
-
-def _summary(res) -> dict[str, Any]:
-    s = res.summary()
-    s["returns"] = {m: e.returns.tolist() for m, e in res.evaluation.items()}
-    if res.random is not None:
-        s["returns"]["random"] = res.random.returns.tolist()
-    return s
 
 
 def auto_job(
@@ -65,9 +50,12 @@ def auto_job(
     ``budget`` replaces the rule's env steps (tests)."""
     over = {**(overrides or {}), "evaluation": {"episodes": eval_episodes}}
     if budget is not None:
-        over["collect"] = {**over.get("collect", {}), "steps": _stage1_steps(env_id, budget)}
+        over["collect"] = {
+            **over.get("collect", {}),
+            "steps": auto_stage1_steps(check_env_id(env_id), budget),
+        }
     res = run_or_resume(gaac_config("auto", env_id, seed, over), Path(job_dir) / "run")
-    return _summary(res)
+    return summary_with_returns(res)
 
 
 def variant_job(
@@ -83,10 +71,13 @@ def variant_job(
     """Stages 2-3 of ``auto`` with ``overrides`` on the stage 1 of the run ``stage1_from``."""
     over = {**overrides, "evaluation": {"episodes": eval_episodes}}
     if budget is not None:
-        over["collect"] = {**over.get("collect", {}), "steps": _stage1_steps(env_id, budget)}
+        over["collect"] = {
+            **over.get("collect", {}),
+            "steps": auto_stage1_steps(check_env_id(env_id), budget),
+        }
     cfg = gaac_config("auto", env_id, seed, over)
     res = run_or_resume(cfg, Path(job_dir) / "run", Path(stage1_from))
-    return _summary(res)
+    return summary_with_returns(res)
 
 
 def baseline_job(

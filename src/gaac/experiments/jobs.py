@@ -43,6 +43,16 @@ def run_or_resume(cfg: RunConfig, run_dir: Path, stage1_from: Path | None = None
     return run(cfg, out_dir=run_dir, progress=False, stage1_from=stage1_from)
 
 
+def summary_with_returns(res: RunResult) -> dict[str, Any]:
+    """The run's summary and every evaluation episode's return per mode (and the random
+    policy's, where the run has one): what a job keeps to pair runs episode by episode."""
+    s = res.summary()
+    s["returns"] = {m: e.returns.tolist() for m, e in res.evaluation.items()}
+    if res.random is not None:
+        s["returns"]["random"] = res.random.returns.tolist()
+    return s
+
+
 def has_stage1(run_dir: Path) -> bool:
     """Whether the run in ``run_dir`` finished its stage 1 (so another run may adopt it)."""
     try:

@@ -17,24 +17,18 @@ import numpy as np
 import torch
 
 from gaac.evaluate import evaluate
-from gaac.experiments.jobs import gaac_config, run_or_resume
+from gaac.experiments.jobs import gaac_config, run_or_resume, summary_with_returns
 from gaac.policy_search import flat_weights, gene_index, scorer, with_weights
 from gaac.runfolder import load_policy
 
 EVAL_MODES = {"modes": ["deterministic"], "primary": "deterministic"}
 
 
-def _summary(res) -> dict[str, Any]:
-    s = res.summary()
-    s["returns"] = {m: e.returns.tolist() for m, e in res.evaluation.items()}
-    return s
-
-
 def base_job(job_dir: Path, preset: str, env_id: str, seed: int, eval_episodes: int) -> dict:
     """``preset`` with the GA off, a = mu on ``eval_episodes`` fresh episodes."""
     over = {"ga": {"enabled": False}, "evaluation": {**EVAL_MODES, "episodes": eval_episodes}}
     res = run_or_resume(gaac_config(preset, env_id, seed, over), Path(job_dir) / "run")
-    return _summary(res)
+    return summary_with_returns(res)
 
 
 def spearman(x: np.ndarray, y: np.ndarray) -> float:
@@ -69,7 +63,7 @@ def model_job(
     over = {**(overrides or {}), "evaluation": {**EVAL_MODES, "episodes": eval_episodes}}
     cfg = gaac_config(preset, env_id, seed, over)
     res = run_or_resume(cfg, Path(job_dir) / "run", Path(stage1_from))
-    out = _summary(res)
+    out = summary_with_returns(res)
     _, _, start = load_policy(Path(stage1_from))  # the base job's stage 3: the search's start
     sc = scorer(
         start, res.stage2.dynamics, res.stage1.data, res.spec.max_episode_steps, cfg.model, seed
