@@ -24,22 +24,26 @@ from gaac.experiments.compare import (
     comparison_table,
     learning_curves_figure,
     run_benchmark,
+    same_as_zoo,
 )
 from gaac.experiments.grid import GridOptions, parse_seeds
-from gaac.sb3 import ALGOS
+from gaac.sb3 import BASELINE_ALGOS
 
 ROOT = Path(__file__).parent
 RUNS = ROOT / "runs" / "compare"
 RESULTS = ROOT / "results"
 # cheapest first: GAAC and the on-policy baselines take seconds, SAC/TD3 minutes per run
 BATCHES = [
-    (["gaac", "trpo", "ppo"], ["budget"]),
-    (["gaac", "trpo", "ppo"], ["paper"]),
+    (["gaac", "trpo", "ppo", "ars"], ["budget"]),
+    (["gaac", "trpo", "ppo", "ars"], ["paper"]),
     # seed by seed, each paper job right after its budget job: it continues that run from
     # where it stopped (compare.HANDOFF, a local file), saving GAAC's budget of env steps
     (["td3", "sac"], ["budget", "paper"]),
 ]
 
+# GAAC presets beside each env's paper and plus ones: the best measured improved preset
+BEST = {"mcc": ["mcc-model"], "swimmer": ["swimmer-ars"]}
+HP_ALL = "default,zoo,zoo-norm99"
 
 # The paper's Table II (mean episode return of the evaluation episodes, paper protocol)
 PAPER_TABLE_II = {
@@ -107,11 +111,18 @@ def write_summary() -> None:
     )
 
 
+def presets(name: str) -> list[str]:
+    """The GAAC presets of an env's table: paper, plus and the best improved one(s)."""
+    return [ENVS[name].paper, ENVS[name].plus, *BEST.get(name, [])]
+
+
 def expected_jobs(name: str, seeds: str, hp: str) -> set[str]:
     """Every job key of the full grid: both GAAC presets and each baseline x hp, per seed."""
     env_id = ENVS[name].env_id
-    rows = [f"gaac-{p}" for p in (ENVS[name].paper, ENVS[name].plus)]
-    rows += [f"{a}-{h}" for a in ALGOS for h in hp.split(",")]
+    rows = [f"gaac-{p}" for p in presets(name)]
+    rows += [
+        f"{a}-{h}" for a in BASELINE_ALGOS for h in hp.split(",") if not same_as_zoo(env_id, a, h)
+    ]
     return {
         f"{env_id}/{protocol}/{row}/seed{s}"
         for protocol in PROTOCOLS
@@ -122,7 +133,7 @@ def expected_jobs(name: str, seeds: str, hp: str) -> set[str]:
 
 def write_tables(name: str, seeds: str, hp: str) -> int:
     """Rewrite benchmarks/results/compare-NAME.* from every cached job result."""
-    env_id, preset, plus = ENVS[name].env_id, ENVS[name].paper, ENVS[name].plus
+    env_id, preset = ENVS[name].env_id, ENVS[name].paper
     out = RUNS / name
     results = {
         str(p.parent.relative_to(out)): json.loads(p.read_text())
@@ -131,7 +142,7 @@ def write_tables(name: str, seeds: str, hp: str) -> int:
     command = (
         f"python benchmarks/compare.py --envs {name} --seeds {seeds} --hp {hp} (the cached jobs "
         f"of gaac benchmark --env {env_id} --preset {preset} (and --preset "
-        f"{plus}) --algos gaac,sac,td3,ppo,trpo --protocol "
+        f"{', '.join(presets(name)[1:])}) --algos gaac,sac,td3,ppo,trpo,ars --protocol "
         f"budget,paper --hp {hp} --out {out.relative_to(ROOT.parent)})"
     )
     expected = expected_jobs(name, seeds, hp)
@@ -152,8 +163,8 @@ def write_tables(name: str, seeds: str, hp: str) -> int:
 
 def main() -> None:
     ap = base_parser(__doc__, envs="mcc,swimmer", seeds="0-4", workers=1)
-    ap.add_argument("--hp", default="default,zoo")
-    ap.add_argument("--algos", default="gaac,trpo,ppo,td3,sac", help="baselines to run")
+    ap.add_argument("--hp", default=HP_ALL)
+    ap.add_argument("--algos", default="gaac,trpo,ppo,ars,td3,sac", help="baselines to run")
     ap.add_argument("--protocols", default="budget,paper")
     ap.add_argument(
         "--tables-only",
@@ -175,7 +186,7 @@ def main() -> None:
             continue
         for name in names:
             grid = GridOptions(out=RUNS / name, workers=args.workers, progress=False)
-            for preset in (ENVS[name].paper, ENVS[name].plus):
+            for preset in presets(name):
                 run_benchmark(
                     grid,
                     ENVS[name].env_id,

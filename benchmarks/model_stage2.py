@@ -25,6 +25,7 @@ from gaac.experiments.bench import ENVS, base_parser, parse_args
 from gaac.experiments.grid import GridOptions, Job, parse_seeds
 
 ROOT = Path(__file__).parent
+SWIM = {"route": "policy"}
 VARIANTS: dict[str, dict[str, Any]] = {
     "model": {},  # the preset mcc-model as it is
     "robust": {"model": {"action_noise": 0.15, "kappa": 2.0}},
@@ -34,10 +35,15 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "robust-more": {"model": {"iterations": 4, "action_noise": 0.15, "kappa": 2.0}},
     # the real check (issue 21's auto v2): kept only where 5 real episodes of <= 200 steps agree
     "check5": {"model": {"real_check": 5, "real_check_steps": 200}},
+    # Swimmer (--env swimmer): swimmer-ars's stage 1, the model route switched on over it
+    "swim-model": {"model": {**SWIM, "action_noise": 0.15, "kappa": 2.0}},
+    "swim-all": {"model": {**SWIM, "action_noise": 0.15, "kappa": 2.0, "genes": "all"}},
+    "swim-wide": {"model": {**SWIM, "action_noise": 0.15, "kappa": 2.0, "radius": 0.5}},
+    "swim-k0": {"model": {**SWIM, "action_noise": 0.05, "kappa": 0.0}},
 }
 """Overrides of the model preset (each over the preset's own model settings)."""
-MODEL_PRESET = {"mcc": "mcc-model"}
-BASE_PRESET = {"mcc": "mcc-plus"}
+MODEL_PRESET = {"mcc": "mcc-model", "swimmer": "swimmer-ars"}
+BASE_PRESET = {"mcc": "mcc-plus", "swimmer": "swimmer-ars"}
 
 
 def jobs(env: str, seeds: list[int], variants: list[str], eval_episodes: int, out: Path):
@@ -84,7 +90,7 @@ def table(env: str, results: dict[str, dict], seeds: list[int], variants: list[s
         "",
         f"Produced by: `{cmd}`",
         "",
-        "Base: `mcc-plus` with the GA off (stage 3 on W_1, the model route's starting policy); a = μ,"
+        f"Base: `{BASE_PRESET[env]}` with the GA off (stage 3 on W_1, the model route's starting policy); a = μ,"
         " the same fresh evaluation episodes for both.  pred = the model's pessimistic validation"
         " return (start → kept).  ρ = Spearman between predicted and real returns of the"
         " starting, kept and 8 perturbed policies (30 episodes each).",

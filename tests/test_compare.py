@@ -211,3 +211,40 @@ def test_sac_td3_paper_jobs_follow_their_budget_jobs():
     assert after == {
         f"{env}/paper/sac-zoo/seed{s}": f"{env}/budget/sac-zoo/seed{s}" for s in (0, 1)
     }  # PPO/TRPO keep no state to continue
+
+
+def test_ars_baseline_counts_its_steps_and_records_its_episodes(tmp_path):
+    """ARS as a baseline (issue 17): sb3-contrib's own ARS, every candidate's episode in the
+    curve, env steps = whole iterations (it finishes the one that crosses the budget), and the
+    paper protocol stops once its episodes are in (ARS itself ignores a stopping callback)."""
+    from gaac.experiments.compare import baseline_job
+
+    kw = {"env_id": "Swimmer-v5", "algo": "ars", "seed": 0, "budget_episodes": 2}
+    zoo = baseline_job(tmp_path / "z", hp="zoo", protocol="budget", budget_steps=3000,
+                       eval_episodes=1, max_episode_steps=100, **kw)  # fmt: skip
+    # zoo: one direction per iteration = 2 episodes of 100 steps; 3000 steps = 15 iterations
+    assert zoo["env_steps"] == 3000 and len(zoo["curve"]) == 30
+    default = baseline_job(tmp_path / "d", hp="default", protocol="budget", budget_steps=300,
+                           eval_episodes=1, max_episode_steps=100, **kw)  # fmt: skip
+    assert default["env_steps"] == 1600  # n_delta 8: one iteration is 16 episodes
+    paper = baseline_job(tmp_path / "p", hp="zoo", protocol="paper", budget_steps=200,
+                         eval_episodes=1, total_episodes=7, max_episode_steps=100, **kw)  # fmt: skip
+    assert len(paper["curve"]) == 7 and paper["evaluation"]["online"]["episodes"] == 5
+
+
+def test_zoo_norm99_changes_only_vecnormalize_gamma():
+    """The third hyper-parameter set: the zoo's values, VecNormalize's own gamma 0.99."""
+    from gaac.envs import check_env_id
+    from gaac.experiments.compare import same_as_zoo
+    from gaac.sb3 import build
+
+    spec = check_env_id("Swimmer-v5", 100)
+    zoo, vn = build(spec, "trpo", "zoo", 0, 2048)
+    new, vn99 = build(spec, "trpo", "zoo-norm99", 0, 2048)
+    assert (vn.gamma, vn99.gamma) == (0.9999, 0.99)
+    assert new.gamma == zoo.gamma == 0.9999 and new.n_steps == zoo.n_steps
+    assert same_as_zoo("Swimmer-v5", "sac", "zoo-norm99")  # the zoo normalises nothing there
+    assert not same_as_zoo("Swimmer-v5", "ppo", "zoo-norm99")
+    assert not same_as_zoo("Swimmer-v5", "sac", "zoo")
+    with pytest.raises(ConfigError, match="accepted: default, zoo, zoo-norm99"):
+        build(spec, "ppo", "tuned", 0, 100)

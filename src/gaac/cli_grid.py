@@ -55,14 +55,14 @@ class GridArgs:
 
 @dataclass(frozen=True)
 class BenchmarkArgs(GridArgs):
-    """GAAC against SB3 SAC, TD3, PPO and sb3-contrib TRPO at equal env budgets (paper Table II)."""
+    """GAAC against SB3 SAC, TD3, PPO and sb3-contrib TRPO (and ARS) at equal env budgets (paper Table II)."""
 
     algos: str = "gaac,sac,td3,ppo,trpo"
-    """Comma-separated algorithms: gaac, sac, td3, ppo, trpo."""
+    """Comma-separated algorithms: gaac, sac, td3, ppo, trpo, ars (sb3-contrib's ARS, a linear policy)."""
     protocol: str = "budget,paper"
     """Comma-separated protocols: 'budget' (train GAAC's steps, freeze, evaluate) and/or 'paper' (100-episode learning curve)."""
     hp: str = "default,zoo"
-    """Comma-separated baseline hyper-parameter sets: 'default' (library) and/or 'zoo' (tuned)."""
+    """Comma-separated baseline hyper-parameter sets: 'default' (library), 'zoo' (tuned) and/or 'zoo-norm99' (the zoo's, VecNormalize's reward statistics at its default gamma 0.99; run only where the zoo normalises)."""
     eval_episodes: int = 100
     """Fresh evaluation episodes per acting mode (budget protocol)."""
     total_episodes: int = 100

@@ -35,7 +35,7 @@ ARSPolicyKind = Literal["linear", "mlp"]
 ARSTheta = Literal["acting", "centre"]
 SB3Theta = Literal["acting", "final"]
 """theta of an SB3 collector's D_o: the acting policy's, or the round's final policy's."""
-HpSet = Literal["default", "zoo"]
+HpSet = Literal["default", "zoo", "zoo-norm99"]
 """Hyper-parameters of an SB3 learner: the library's defaults or the RL Baselines3 Zoo's."""
 SelectMode = Literal["per-round", "successful", "top-k", "all"]
 FitnessTarget = Literal["td", "return", "success"]
@@ -204,7 +204,7 @@ class CollectConfig:
     collector: Collector = "ac"
     """Who collects D_o: 'ac' (the paper's one-step actor-critic), stable-baselines3 'ppo', 'sac', 'td3' / sb3-contrib 'trpo', or sb3-contrib 'ars' (gaac.sb3_collect)."""
     collector_hp: HpSet = "default"
-    """Hyper-parameters of an SB3 collector: 'default' (the library's) or 'zoo' (RL Baselines3 Zoo, MountainCar and Swimmer)."""
+    """Hyper-parameters of an SB3 collector: 'default' (the library's), 'zoo' (RL Baselines3 Zoo, MountainCar and Swimmer) or 'zoo-norm99' (the zoo's, with VecNormalize's reward statistics at its default gamma 0.99)."""
     ars: ARSConfig = field(default_factory=ARSConfig)
     """Settings of the 'ars' collector (collector_hp does not apply to it)."""
     steps: int | None = None

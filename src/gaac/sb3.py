@@ -1,8 +1,10 @@
 """The stable-baselines3 adapter: what the stage-1 collectors and the baselines both use.
 
 Never re-implemented: :func:`build` makes the library's own classes (stable-baselines3's SAC,
-TD3, PPO and sb3-contrib's TRPO) with either the library defaults (the paper's setting) or the
-RL Baselines3 Zoo's tuned values (:mod:`gaac.zoo`); :class:`SB3Actor` puts a trained model
+TD3, PPO and sb3-contrib's TRPO and, as a baseline, ARS) with the library defaults (the paper's
+setting), the RL Baselines3 Zoo's tuned values (:mod:`gaac.zoo`), or the zoo's values with
+VecNormalize's reward statistics at its own default gamma 0.99 (``zoo-norm99``: the zoo passes
+the algorithm's gamma 0.9999, which on Swimmer at 60k steps is the weaker setting); :class:`SB3Actor` puts a trained model
 behind :class:`gaac.evaluate.Actor`, so it is evaluated on the same seeded episodes as GAAC;
 :class:`EpisodeLog` records (and can stop after) the training episodes.
 
@@ -28,6 +30,9 @@ from gaac.zoo import zoo_hyperparams
 
 ALGOS: tuple[str, ...] = typing.get_args(SB3Algo)
 """The SB3 learners, in the config's order (sac, td3, ppo, trpo)."""
+BASELINE_ALGOS: tuple[str, ...] = (*ALGOS, "ars")
+"""The baselines: the SB3 learners and sb3-contrib's ARS (a stage-1 collector of its own,
+gaac.sb3_collect, configured by collect.ars)."""
 HP_SETS: tuple[str, ...] = typing.get_args(HpSet)
 ON_POLICY: tuple[str, ...] = ("ppo", "trpo")
 """The learners that collect in rollouts of ``n_steps * n_envs`` (the others step by step)."""
@@ -50,7 +55,29 @@ def algo_class(name: str):
         from sb3_contrib import TRPO
 
         return TRPO
-    raise ConfigError(f"unknown baseline {name!r}; accepted: {', '.join(ALGOS)}")
+    if name == "ars":
+        return _baseline_ars()
+    raise ConfigError(f"unknown baseline {name!r}; accepted: {', '.join(BASELINE_ALGOS)}")
+
+
+class StopTraining(Exception):
+    """Raised by the ARS baseline when its callback asks to stop (ARS itself ignores that)."""
+
+
+def _baseline_ars():
+    """sb3-contrib's ARS, with one change in how it calls callbacks: SB3 callbacks see the
+    evaluation step's locals (so :class:`EpisodeLog` records ARS's episodes, one per perturbed
+    candidate) and a callback returning False stops training (:class:`StopTraining`)."""
+    from sb3_contrib import ARS
+
+    class BaselineARS(ARS):
+        def _trigger_callback(self, _locals, _globals, callback, n_envs) -> None:
+            self.num_timesteps += n_envs
+            callback.update_locals(_locals)
+            if callback.on_step() is False:
+                raise StopTraining
+
+    return BaselineARS
 
 
 def _schedule(value: Any) -> Any:
@@ -82,11 +109,16 @@ def build(
 
     if hp not in HP_SETS:
         raise ConfigError(f"unknown hyper-parameter set {hp!r}; accepted: {', '.join(HP_SETS)}")
-    params: dict[str, Any] = dict(zoo_hyperparams(spec.env_id, algo)) if hp == "zoo" else {}
+    zoo = hp in ("zoo", "zoo-norm99")
+    params: dict[str, Any] = dict(zoo_hyperparams(spec.env_id, algo)) if zoo else {}
     n_envs = int(params.pop("n_envs", 1))
+    if algo == "ars":
+        # the zoo's n_envs only spreads ARS's candidates over worker processes (AsyncEval);
+        # evaluated one after another on one env, every candidate still gets its own episode
+        n_envs = 1
     normalize = params.pop("normalize", False)
     params.pop("n_timesteps", None)
-    policy = params.pop("policy", "MlpPolicy")
+    policy = params.pop("policy", "LinearPolicy" if algo == "ars" else "MlpPolicy")
     noise_type = params.pop("noise_type", None)
     noise_std = params.pop("noise_std", None)
     if noise_type is not None:
@@ -117,7 +149,9 @@ def build(
     venv = make_vec_env(env_fn, n_envs=n_envs, seed=seed)
     if normalize:
         kw = normalize if isinstance(normalize, dict) else {}
-        venv = VecNormalize(venv, gamma=params.get("gamma", 0.99), **kw)
+        # the zoo gives VecNormalize the algorithm's gamma; zoo-norm99 keeps VecNormalize's own
+        gamma = 0.99 if hp == "zoo-norm99" else params.get("gamma", 0.99)
+        venv = VecNormalize(venv, gamma=gamma, **kw)
     model = algo_class(algo)(policy, venv, seed=seed, verbose=0, device="cpu", **params)
     return model, (venv if normalize else None)
 

@@ -1,7 +1,8 @@
 """Tuned hyper-parameters of the RL Baselines3 Zoo, for the paper's two environments.
 
-Source: DLR-RM/rl-baselines3-zoo, hyperparams/{sac,td3,ppo,trpo}.yml (sac/ppo/trpo at commit
-208b6fdf3a9aa24de44b2e068c6e5f6a07d97fcc, td3 at c6c209e7d487635f0b835fb916ec4468142b28ff),
+Source: DLR-RM/rl-baselines3-zoo, hyperparams/{sac,td3,ppo,trpo,ars}.yml (sac/ppo/trpo at commit
+208b6fdf3a9aa24de44b2e068c6e5f6a07d97fcc, td3 at c6c209e7d487635f0b835fb916ec4468142b28ff,
+ars at 0103d98346593a15bebf2a234a6127efcb2a8ef0: Swimmer-v3, "params closest to the original paper"),
 entries MountainCarContinuous-v0 and Swimmer-v4 with the yml's ``mujoco-defaults`` anchors
 merged in.  The zoo tunes Swimmer-v4; we use those values on Swimmer-v5.  ``policy_kwargs``
 strings of the yml are written here as dicts; 'lin_X' learning rates would be linear schedules.
@@ -112,6 +113,23 @@ ZOO: dict[tuple[str, str], dict[str, Any]] = {
         "cg_damping": 0.1,
         "n_critic_updates": 20,
         "learning_rate": 1e-3,
+    },
+    ("MountainCarContinuous", "ars"): {
+        "normalize": True,
+        "n_envs": 4,
+        "n_timesteps": 1e6,
+        "policy": "LinearPolicy",
+        "n_delta": 16,
+    },
+    ("Swimmer", "ars"): {
+        "n_envs": 1,
+        "policy": "LinearPolicy",
+        "n_timesteps": 2e6,
+        "learning_rate": 0.02,
+        "delta_std": 0.01,
+        "n_delta": 1,
+        "n_top": 1,
+        "alive_bonus_offset": 0,
     },
 }
 

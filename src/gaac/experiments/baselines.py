@@ -1,4 +1,4 @@
-"""Baselines from stable-baselines3 (SAC, TD3, PPO) and sb3-contrib (TRPO), paper Table II.
+"""Baselines from stable-baselines3 (SAC, TD3, PPO) and sb3-contrib (TRPO; and ARS), paper Table II.
 
 Never re-implemented: the SB3 adapter (:mod:`gaac.sb3`) builds the library's own classes
 with either the library defaults (the paper's setting) or the RL Baselines3 Zoo's tuned values
@@ -11,6 +11,8 @@ env steps.  Settings that collect in chunks -- PPO/TRPO rollouts of ``n_steps * 
 zoo's SAC ``train_freq: 32`` -- finish the chunk that crosses the budget, so they may use up
 to one chunk more (never fewer; the choice that favours the baseline); the table reports the
 steps each really used.  A budget smaller than one rollout shrinks ``n_steps`` to fit it.
+ARS checks its budget between iterations (2 * n_delta episodes), so it too finishes the
+iteration that crosses it.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import torch
 
 from gaac.envs import EnvSpec
 from gaac.experiments import sb3_resume
-from gaac.sb3 import EpisodeLog, build
+from gaac.sb3 import EpisodeLog, StopTraining, build
 
 CHECKPOINT_EVERY = 5000
 """Env steps between SAC/TD3 checkpoints (about 1.5 minutes of SAC's defaults here)."""
@@ -101,12 +103,15 @@ def train(
             prior = float(saved["seconds"])
         left = ck.prepare(model)
         callbacks.append(ck.callback)
-    model.learn(
-        total_timesteps=left,
-        callback=CallbackList(callbacks),
-        progress_bar=False,
-        reset_num_timesteps=ck is None or ck.resumed is None,
-    )
+    try:
+        model.learn(
+            total_timesteps=left,
+            callback=CallbackList(callbacks),
+            progress_bar=False,
+            reset_num_timesteps=ck is None or ck.resumed is None,
+        )
+    except StopTraining:  # ARS: its callback asked to stop (after stop_after_episodes)
+        pass
     seconds = prior + time.perf_counter() - clock
     if ck is not None:
         ck.finish()

@@ -32,7 +32,8 @@ from gaac.experiments.grid import RESULT, GridOptions, Job
 from gaac.experiments.jobs import gaac_config, has_stage1, online_summary, run_or_resume
 from gaac.experiments.stats import bootstrap_ci, iqm, prob_improvement
 from gaac.presets import make_preset
-from gaac.sb3 import ALGOS, HP_SETS, ON_POLICY, SB3Actor
+from gaac.sb3 import BASELINE_ALGOS, HP_SETS, SB3Actor
+from gaac.zoo import zoo_hyperparams
 
 Protocol = Literal["budget", "paper"]
 PROTOCOLS: tuple[str, ...] = typing.get_args(Protocol)
@@ -162,6 +163,21 @@ def _sibling(job_dir: Path, protocol: str) -> Path:
     return job_dir.parents[1].parent / protocol / job_dir.parent.name / job_dir.name
 
 
+CHAINED = ("sac", "td3")
+"""The baselines whose paper-protocol run continues the budget run (gaac.experiments.sb3_resume)."""
+
+
+def same_as_zoo(env_id: str, algo: str, hp: str) -> bool:
+    """Whether ``hp`` is 'zoo-norm99' where the zoo normalises nothing: the 'zoo' run itself
+    (such jobs are not run twice)."""
+    if hp != "zoo-norm99":
+        return False
+    try:
+        return not zoo_hyperparams(env_id, algo).get("normalize")
+    except ConfigError:
+        return False
+
+
 def benchmark_jobs(
     env_id: str,
     preset: str,
@@ -173,9 +189,9 @@ def benchmark_jobs(
     total_episodes: int,
 ) -> tuple[list[Job], Any]:
     """Phase-1 GAAC jobs, and a function making the phase-2 baseline jobs from their results."""
-    bad = [a for a in algos if a != "gaac" and a not in ALGOS]
+    bad = [a for a in algos if a != "gaac" and a not in BASELINE_ALGOS]
     if bad:
-        raise ConfigError(f"unknown algorithms {bad}; accepted: gaac, {', '.join(ALGOS)}")
+        raise ConfigError(f"unknown algorithms {bad}; accepted: gaac, {', '.join(BASELINE_ALGOS)}")
     for p in protocols:
         if p not in PROTOCOLS:
             raise ConfigError(f"unknown protocol {p!r}; accepted: {', '.join(PROTOCOLS)}")
@@ -206,11 +222,11 @@ def benchmark_jobs(
         """Seed by seed, the budget job first: a SAC/TD3 paper job continues its run."""
         jobs = []
         for algo in (a for a in algos if a != "gaac"):
-            for hp in hps:
+            for hp in (h for h in hps if not same_as_zoo(env_id, algo, h)):
                 for s in seeds:
                     ref = results[f"{env_id}/budget/gaac-{preset}/seed{s}"]
                     key = f"{env_id}/{{}}/{algo}-{hp}/seed{s}"
-                    chained = algo not in ON_POLICY and "budget" in protocols
+                    chained = algo in CHAINED and "budget" in protocols
                     for protocol in (p for p in PROTOCOLS if p in protocols):
                         kwargs = {
                             "env_id": env_id,
