@@ -51,8 +51,18 @@ SETTINGS: dict[str, dict] = {
     "mlp16": {"policy": "mlp", "hidden": [16]},
     "mlp16-norm": {"policy": "mlp", "hidden": [16], "normalize": True},
     "zoo-lr0.02-nu0.01": {"learning_rate": 0.02, "delta_std": 0.01},
+    # second pass (more seeds): the settings whose seeds spread least, and their combinations
+    "nu0.4": {"delta_std": 0.4},
+    "norm-nu0.5": {"normalize": True, "delta_std": 0.5},
+    "norm-lr0.2": {"normalize": True, "learning_rate": 0.2},
+    "norm-nu0.5-lr0.2": {"normalize": True, "delta_std": 0.5, "learning_rate": 0.2},
 }
 """Around the issue's best, one change at a time (plus the zoo's values as a reference)."""
+
+
+SECOND = ["base", "norm", "nu0.5", "nu0.4", "norm-nu0.5", "norm-lr0.2", "norm-nu0.5-lr0.2"]
+SECOND_SEEDS = "100-114"
+"""The second pass: 15 tuning seeds for the settings that spread least on the first."""
 
 
 def setting(name: str) -> dict:
@@ -102,6 +112,15 @@ def load() -> list[dict]:
     return [json.loads(line) for line in LOG.read_text().splitlines() if line.strip()]
 
 
+def seed_list(rows: list[dict]) -> str:
+    seeds = sorted({r["seed"] for r in rows})
+    return (
+        f"{seeds[0]}-{seeds[-1]}"
+        if seeds == list(range(seeds[0], seeds[-1] + 1))
+        else ", ".join(map(str, seeds))
+    )
+
+
 def write_table(rows: list[dict], command: str) -> None:
     groups: dict[str, list[dict]] = {}
     for r in rows:
@@ -111,7 +130,8 @@ def write_table(rows: list[dict], command: str) -> None:
         f"Produced by: `{command}`\n",
         "One ARS learner over the whole budget (60 episodes of 1000 steps, 60,000 env steps;"
         " + 1,000 scaler steps in a GAAC run).  'own' = the final centre policy, deterministic,"
-        " mean over 10 fresh evaluation episodes, then mean ± std (min) over seeds 100-104;"
+        " mean over 10 fresh evaluation episodes, then mean ± std (min) over the tuning seeds run"
+        f" ({seed_list(rows)}; never the evaluation seeds 0-4);"
         " 'top-10' = mean return of the 10 best training episodes (what top-k selection keeps)."
         " Base: " + json.dumps(BASE) + ".\n",
         "| setting | changes from base | seeds | own: mean ± std | own: min | per seed "
@@ -146,7 +166,11 @@ def main() -> None:
         raise SystemExit("tuning seeds only (>= 100): seeds 0-4 are the evaluation seeds")
     rows = load()
     done = {(r["setting"], r["seed"], r["episodes"]) for r in rows}
-    command = "OMP_NUM_THREADS=1 python benchmarks/ars_sweep.py"
+    command = (
+        "OMP_NUM_THREADS=1 python benchmarks/ars_sweep.py (first pass: seeds 100-104, 3 or 5 "
+        "seeds a setting); second pass: OMP_NUM_THREADS=1 python benchmarks/ars_sweep.py "
+        f"--seeds {SECOND_SEEDS} --only {','.join(SECOND)}"
+    )
     for name in args.only.split(","):
         for seed in seeds:
             if (name, seed, args.episodes) in done:

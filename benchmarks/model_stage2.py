@@ -32,6 +32,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "cvar": {"model": {"tail": 0.25}},
     "cvar-robust": {"model": {"tail": 0.25, "action_noise": 0.15}},
     "more": {"model": {"iterations": 4}},
+    "more-cvar": {"model": {"iterations": 4, "tail": 0.25}},
+    "all-genes": {"model": {"genes": "all", "radius": 0.05}},
     "robust-more": {"model": {"iterations": 4, "action_noise": 0.15, "kappa": 2.0}},
     # the real check (issue 21's auto v2): kept only where 5 real episodes of <= 200 steps agree
     "check5": {"model": {"real_check": 5, "real_check_steps": 200}},

@@ -1,6 +1,11 @@
 """Issue 7 speed benchmark: every figure a ratio measured in the same run.
 
     python benchmarks/speed.py [--quick] [--out DIR]        (make bench-speed)
+    python benchmarks/speed.py --improved mcc-model,swimmer-ars
+
+``--improved`` measures only the named presets' whole runs (stage 1 to evaluation) against
+the SB3 reference of their env trained for the same env steps (Swimmer: PPO zoo,
+MountainCar: TRPO zoo), and adds them to the existing speed.json / speed.md.
 
 Writes benchmarks/results/speed.md (and speed.json).  Run it on a quiet machine: other
 processes on the two cores change every number.
@@ -158,6 +163,24 @@ def pipeline_seconds(preset: str, seed: int = 0, episodes: int = 100) -> dict:
     return {"preset": preset, "seconds": summary["seconds"], "env_steps": summary["env_steps"]}
 
 
+IMPROVED_REFERENCE = {"Swimmer-v5": ("ppo", "zoo"), "MountainCarContinuous-v0": ("trpo", "zoo")}
+"""The SB3 run each improved preset's whole run is timed against (the issues' references)."""
+
+
+def improved_row(preset: str, seed: int = 0, episodes: int = 100) -> dict:
+    """One improved preset's whole run, and its env's SB3 reference trained (really, not
+    extrapolated) for the same env steps, in this process; the load average says how busy
+    the machine was."""
+    e = pipeline_seconds(preset, seed, episodes)
+    cfg = make_preset(preset)
+    env_id = cfg.env_id
+    algo, hp = IMPROVED_REFERENCE[env_id]
+    spec = check_env_id(env_id, cfg.collect.max_episode_steps)
+    _, _, _, secs = train(spec, algo, hp, seed, e["env_steps"])
+    return {**e, "env_id": env_id, "reference": f"{algo}/{hp}", "reference_s": secs,
+            "load": os.getloadavg()[0]}  # fmt: skip
+
+
 def profile_top(fn, rows: int = 8) -> list[dict]:
     """torch.profiler over one call of ``fn``: the ops with the most self CPU time."""
     from torch.profiler import ProfilerActivity, profile
@@ -242,7 +265,19 @@ def targets(o: dict) -> list[dict]:
 def main() -> None:
     ap = base_parser(__doc__, out=ROOT)
     ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke check)")
+    ap.add_argument("--improved", default="", help="comma-separated presets: only these, added")
     args = ap.parse_args()
+    if args.improved:
+        path = args.out / "speed.json"
+        out = json.loads(path.read_text())
+        rows = {r["preset"]: r for r in out.get("improved", [])}
+        for preset in args.improved.split(","):
+            rows[preset] = improved_row(preset)
+            print(rows[preset], flush=True)
+        out["improved"] = list(rows.values())
+        path.write_text(json.dumps(out, indent=1))
+        (args.out / "speed.md").write_text(render(out))
+        return
     q = args.quick
     out: dict = {
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, torch "
@@ -351,6 +386,27 @@ def render(o: dict) -> str:
             lines.append(
                 f"| {e['preset']} | {algo} | {hp} | {rate:.0f} | {t:.1f} | {train_s:.1f} | "
                 f"{t / train_s:.2f}x |"
+            )
+    if o.get("improved"):
+        lines += [
+            "",
+            "## Improved presets: the whole run against SB3 on the same env steps",
+            "",
+            "Measured by `python benchmarks/speed.py --improved PRESETS` (seed 0, 100 evaluation"
+            " episodes; the SB3 reference trained for the run's env steps in the same process;"
+            " load = the 1-minute load average at the end, 2 cores: other jobs shared them).",
+            "",
+            "| preset | env steps | stage 1 s | stage 2 s | stage 3 s | evaluation s | whole run s "
+            "| SB3 reference | its training s | GAAC / SB3 | load |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        ]
+        for e in o["improved"]:
+            sec = e["seconds"]
+            lines.append(
+                f"| {e['preset']} | {e['env_steps']} | {sec['stage1']:.1f} | {sec['stage2']:.1f} "
+                f"| {sec['stage3']:.1f} | {sec['evaluation']:.1f} | {sec['total']:.1f} | "
+                f"{e['reference']} | {e['reference_s']:.1f} | "
+                f"{sec['total'] / e['reference_s']:.2f}x | {e['load']:.1f} |"
             )
     for name, ops in o.get("profiles", {}).items():
         lines += [
