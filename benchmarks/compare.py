@@ -42,7 +42,8 @@ BATCHES = [
 ]
 
 # GAAC presets beside each env's paper and plus ones: the best measured improved preset
-BEST = {"mcc": ["mcc-model"], "swimmer": ["swimmer-ars"]}
+# (mcc-model has its own paired table, model-stage2-mcc.md: its rows here would rerun it)
+BEST = {"swimmer": ["swimmer-ars"]}
 HP_ALL = "default,zoo,zoo-norm99"
 
 # The paper's Table II (mean episode return of the evaluation episodes, paper protocol)

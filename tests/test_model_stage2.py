@@ -241,3 +241,24 @@ def test_a_diverging_model_rollout_earns_the_floor_never_a_nan():
     assert torch.isfinite(ret).all()
     overflow = 127  # 2**128 overflows float32: reward 1 until then, then 1 - 3 * 0.5 = -0.5
     assert ret.max() < overflow and ret.min() > overflow - 0.5 * (T - overflow) - 10
+
+
+def test_state_box_data_keeps_model_rollouts_near_what_d_o_saw(tmp_path):
+    """model.state_box 'data': on an unbounded observation box the model's states are clipped
+    to D_o's observed range widened by 10 %; 'env' leaves the env's box as it is."""
+    from gaac.policy_search import state_box
+
+    cfg = apply_overrides(tiny(), {"env_id": "InvertedPendulum-v5"})
+    res = run(apply_overrides(cfg, {"model": {"state_box": "data"}}), out_dir=tmp_path / "d",
+              progress=False)  # fmt: skip
+    d_o, spec = res.stage1.data, res.spec
+    lo, hi = state_box(d_o, spec, "data")
+    seen = np.concatenate([d_o.obs, d_o.next_obs])
+    span = seen.max(0) - seen.min(0)
+    np.testing.assert_allclose(lo, seen.min(0) - 0.1 * span, rtol=1e-6)
+    np.testing.assert_allclose(hi, seen.max(0) + 0.1 * span, rtol=1e-6)
+    np.testing.assert_array_equal(res.stage2.dynamics.obs_low.numpy(), lo)
+    env_lo, env_hi = state_box(d_o, spec, "env")
+    assert np.isinf(env_lo).all() and np.isinf(env_hi).all()
+    again = run(out_dir=tmp_path / "d", resume=True, progress=False)
+    np.testing.assert_array_equal(again.stage2.dynamics.obs_high.numpy(), hi)

@@ -47,6 +47,7 @@ GAGenes = Literal["theta", "mu"]
 ActingMode = Literal["stochastic", "deterministic", "shrunk"]
 ModelRoute = Literal["off", "policy"]
 SearchGenes = Literal["head", "all"]
+StateBox = Literal["env", "data"]
 
 
 def _literals(obj: object) -> None:
@@ -449,6 +450,8 @@ class ModelConfig:
     """A candidate is kept only if its validation return beats the current one's by more than this."""
     iterations: int = 2
     """GA runs, each starting from the policy the previous one kept."""
+    state_box: StateBox = "env"
+    """Where the model's predicted states are clipped: 'env' the env's observation box (often unbounded); 'data' also D_o's observed range widened by 10 % each side (a rollout cannot leave what the model was fitted on)."""
     real_check: int = 0
     """Real episodes (training seeds; their steps count in the run's env steps) on which the search's final policy must beat the starting one, else the starting policy is kept; 0: the model alone decides."""
     real_check_steps: int = 200

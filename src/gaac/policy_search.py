@@ -153,6 +153,20 @@ class SearchResult:
     """Per GA run: training and validation returns of the current and the best candidate."""
 
 
+def state_box(d_o: Transitions, spec, kind: str) -> tuple[np.ndarray, np.ndarray]:
+    """The box the model's states are clipped to: the env's observation box, and for 'data'
+    also D_o's observed range (states and next states) widened by 10 % of it each side."""
+    S = d_o.obs.shape[1]
+    lo = np.full(S, -np.inf) if spec.obs_low is None else np.asarray(spec.obs_low, np.float64)
+    hi = np.full(S, np.inf) if spec.obs_high is None else np.asarray(spec.obs_high, np.float64)
+    if kind == "data":
+        seen = np.concatenate([d_o.obs, d_o.next_obs])
+        s_lo, s_hi = seen.min(0), seen.max(0)
+        pad = 0.1 * (s_hi - s_lo)
+        lo, hi = np.maximum(lo, s_lo - pad), np.minimum(hi, s_hi + pad)
+    return lo.astype(np.float32), hi.astype(np.float32)
+
+
 def start_states(d_o: Transitions, k: int, gen: np.random.Generator) -> np.ndarray:
     """[k, S] drawn like D_o's first states: uniform per dimension over their observed range."""
     first = d_o.obs[d_o.step == 0]
@@ -326,7 +340,7 @@ def optimise_in_model(
     mcfg, seed = cfg.model, cfg.seed
     start = distill(d1, spec, scaler, cfg.distill, seed, device).policy
     with reporter.stage("stage 2: dynamics model", mcfg.max_epochs, "stage2") as bar:
-        obs_box = (spec.obs_low, spec.obs_high)
+        obs_box = state_box(d_o, spec, mcfg.state_box)
         dyn = fit_dynamics(d_o, mcfg, seed, obs_box, (spec.act_low, spec.act_high), device, bar)
     gens = mcfg.iterations * mcfg.ga.generations
     scaled_d1 = scaler(d1.obs)
