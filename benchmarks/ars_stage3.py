@@ -49,6 +49,9 @@ VARIANTS = {
     "centre, top-10, 4x400 e100": ("centre", "top", PAPER_NET),
     "centre, top-10, 64x64 e300": ("centre", "top", SMALL_NET),
     "centre, all D_o, 64x64 e100": ("centre", "all", dataclasses.replace(SMALL_NET, epochs=100)),
+    # the best episode alone, its own acting policy (BEO): ARS's best perturbation, not its end
+    "acting, top-1, 64x64 e300": ("acting", 1, SMALL_NET),
+    "centre, top-1, 64x64 e300": ("centre", 1, SMALL_NET),
 }
 
 
@@ -84,7 +87,10 @@ def one_seed(seed: int, ars: dict, top_k: int) -> dict:
     row["variants"] = {}
     for name, (theta, which, dcfg) in VARIANTS.items():
         d = data[theta]
-        w = d.select(beo.mask) if which == "top" else d
+        if isinstance(which, int):  # its own k
+            w = d.select(select_episodes(d, SelectConfig(mode="top-k", top_k=which)).mask)
+        else:
+            w = d.select(beo.mask) if which == "top" else d
         clock = time.perf_counter()
         s3 = distill(w, spec, scaler, dcfg, seed)
         ev = evaluate_policy(s3.policy, spec, cfg)["deterministic"]

@@ -56,13 +56,20 @@ SETTINGS: dict[str, dict] = {
     "norm-nu0.5": {"normalize": True, "delta_std": 0.5},
     "norm-lr0.2": {"normalize": True, "learning_rate": 0.2},
     "norm-nu0.5-lr0.2": {"normalize": True, "delta_std": 0.5, "learning_rate": 0.2},
+    # small perturbations (the zoo's nu 0.01: accurate finite differences), larger steps
+    "lr0.05-nu0.01": {"learning_rate": 0.05, "delta_std": 0.01},
+    "lr0.05-nu0.03": {"learning_rate": 0.05, "delta_std": 0.03},
+    "lr0.1-nu0.03": {"learning_rate": 0.1, "delta_std": 0.03},
+    "lr0.02-nu0.03": {"learning_rate": 0.02, "delta_std": 0.03},
 }
 """Around the issue's best, one change at a time (plus the zoo's values as a reference)."""
 
 
-SECOND = ["base", "norm", "nu0.5", "nu0.4", "norm-nu0.5", "norm-lr0.2", "norm-nu0.5-lr0.2"]
+SECOND = ["base", "norm", "nu0.5", "nu0.4", "zoo-lr0.02-nu0.01", "lr0.05-nu0.01",
+          "lr0.05-nu0.03", "lr0.1-nu0.03", "lr0.02-nu0.03"]  # fmt: skip
 SECOND_SEEDS = "100-114"
-"""The second pass: 15 tuning seeds for the settings that spread least on the first."""
+"""The second pass: 15 tuning seeds for the settings that spread least on the first, and small
+perturbations (the zoo's ARS scored 288-317 on 3 of 5 seeds as a Swimmer baseline)."""
 
 
 def setting(name: str) -> dict:
