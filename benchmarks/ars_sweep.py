@@ -65,11 +65,11 @@ SETTINGS: dict[str, dict] = {
 """Around the issue's best, one change at a time (plus the zoo's values as a reference)."""
 
 
-SECOND = ["base", "norm", "nu0.5", "nu0.4", "zoo-lr0.02-nu0.01", "lr0.05-nu0.01",
-          "lr0.05-nu0.03", "lr0.1-nu0.03", "lr0.02-nu0.03"]  # fmt: skip
+SECOND = ["base", "norm", "nu0.5", "nu0.4"]  # then zoo-lr0.02-nu0.01 on seeds 100-104 only
 SECOND_SEEDS = "100-114"
-"""The second pass: 15 tuning seeds for the settings that spread least on the first, and small
-perturbations (the zoo's ARS scored 288-317 on 3 of 5 seeds as a Swimmer baseline)."""
+"""The second pass: 15 tuning seeds for the settings that spread least on the first (the small
+perturbation settings below were added after the zoo's ARS scored 288-317 on 3 of 5 seeds as
+a Swimmer baseline; the zoo's own values ran on 5 seeds, the rest not yet)."""
 
 
 def setting(name: str) -> dict:
@@ -176,7 +176,8 @@ def main() -> None:
     command = (
         "OMP_NUM_THREADS=1 python benchmarks/ars_sweep.py (first pass: seeds 100-104, 3 or 5 "
         "seeds a setting); second pass: OMP_NUM_THREADS=1 python benchmarks/ars_sweep.py "
-        f"--seeds {SECOND_SEEDS} --only {','.join(SECOND)}"
+        f"--seeds {SECOND_SEEDS} --only {','.join(SECOND)}; then --seeds 100-104 --only "
+        "zoo-lr0.02-nu0.01"
     )
     for name in args.only.split(","):
         for seed in seeds:
