@@ -127,3 +127,16 @@ def test_every_preset_says_what_it_is():
     assert set(DESCRIPTIONS) == set(PRESETS)
     assert describe("mcc-paper").startswith("mcc-paper: faithful GAAC")
     assert "improved GAAC" in describe("mcc-model")
+
+
+def test_a_preset_without_env_runs_on_its_own_environment():
+    """`gaac run --preset swimmer-ars` is Swimmer (it once ran on the default MountainCar);
+    --env still wins, and no preset falls back to the default env's."""
+    assert resolve_run_config(["--preset", "swimmer-ars"])[0].env_id == "Swimmer-v5"
+    assert resolve_run_config(["--preset", "mcc-model"])[0].env_id == "MountainCarContinuous-v0"
+    cfg, _ = resolve_run_config(["--preset", "swimmer-paper", "--env", "Swimmer-v5", "--seed", "2"])
+    assert (cfg.env_id, cfg.seed) == ("Swimmer-v5", 2)
+    cfg, _ = resolve_run_config(["--preset", "mcc-paper", "--env", "Swimmer-v5"])
+    assert cfg.env_id == "Swimmer-v5"
+    cfg, _ = resolve_run_config([])
+    assert (cfg.env_id, cfg.preset) == ("MountainCarContinuous-v0", "mcc-paper")

@@ -88,7 +88,7 @@ class EvalArgs:
 def resolve_run_config(argv: Sequence[str]) -> tuple[RunConfig, RunArgs]:
     """Preset (from --preset or --env) < --config YAML < flags -> the RunConfig of a run."""
     pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--env", default=DEFAULT_ENV)
+    pre.add_argument("--env", default=None)  # None: the preset's own env (Swimmer for swimmer-*)
     pre.add_argument("--preset", default=None)
     pre.add_argument("--config", default=None)
     pre.add_argument("--from-minari", default=None)
@@ -99,7 +99,7 @@ def resolve_run_config(argv: Sequence[str]) -> tuple[RunConfig, RunArgs]:
 
         root = Path(known.minari_root) if known.minari_root else None
         known.env = dataset_env_id(known.from_minari, root)
-    preset = known.preset or preset_for_env(known.env)
+    preset = known.preset or preset_for_env(known.env or DEFAULT_ENV)
     base = make_preset(preset, known.env)
     if known.config:
         base = apply_overrides(base, load_yaml(Path(known.config)))
