@@ -45,8 +45,15 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # the model's states clipped to D_o's range (+10 %), trained longer and wider
     "swim-box": {"model": {**SWIM, "action_noise": 0.15, "kappa": 2.0, "state_box": "data"}},
     "swim-box-long": {
-        "model": {**SWIM, "action_noise": 0.15, "kappa": 2.0, "state_box": "data",
-                  "hidden": [128, 128], "max_epochs": 1000, "patience": 50}
+        "model": {
+            **SWIM,
+            "action_noise": 0.15,
+            "kappa": 2.0,
+            "state_box": "data",
+            "hidden": [128, 128],
+            "max_epochs": 1000,
+            "patience": 50,
+        }
     },  # fmt: skip
 }
 """Overrides of the model preset (each over the preset's own model settings)."""
