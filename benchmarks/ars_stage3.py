@@ -52,6 +52,10 @@ VARIANTS = {
     # the best episode alone, its own acting policy (BEO): ARS's best perturbation, not its end
     "acting, top-1, 64x64 e300": ("acting", 1, SMALL_NET),
     "centre, top-1, 64x64 e300": ("centre", 1, SMALL_NET),
+    # collect.ars.theta 'best': the best episode's policy relabels every state (a linear
+    # policy's M' recovered exactly from its episode, as tests/test_collectors.py checks)
+    "best, all D_o, 64x64 e100": ("best", "all", dataclasses.replace(SMALL_NET, epochs=100)),
+    "best, top-10, 64x64 e300": ("best", "top", SMALL_NET),
 }
 
 
@@ -68,6 +72,19 @@ def centre_relabel(data: Transitions, actor) -> Transitions:
     return dataclasses.replace(data, theta=theta)
 
 
+def best_relabel(data: Transitions) -> Transitions:
+    """theta with mu = the highest-return episode's linear policy at every state (sigma kept):
+    collect.ars.theta 'best' for the linear, unnormalised, bias-free policy."""
+    keys = data.episode_keys()
+    ids = np.unique(keys)
+    returns = np.array([data.reward[keys == k].sum() for k in ids])
+    rows = keys == ids[int(np.argmax(returns))]
+    A = data.action.shape[1]
+    m, *_ = np.linalg.lstsq(data.obs[rows].astype(np.float64), data.theta[rows, :A], rcond=None)
+    theta = np.concatenate([data.obs @ m, data.theta[:, A:]], axis=1).astype(np.float32)
+    return dataclasses.replace(data, theta=theta)
+
+
 def one_seed(seed: int, ars: dict, top_k: int) -> dict:
     over = {"seed": seed, "collect": {"ars": {**ars, "theta": "acting"}}}  # relabelled below
     cfg = apply_overrides(make_preset("swimmer-ars"), over)
@@ -81,7 +98,11 @@ def one_seed(seed: int, ars: dict, top_k: int) -> dict:
     row["env_steps"] = scaler_steps + run.stage1.env_steps
     own = evaluate_policy(run.final_actor, spec, cfg)["deterministic"]
     row["own"] = float(own.returns.mean())
-    data = {"acting": run.stage1.data, "centre": centre_relabel(run.stage1.data, run.final_actor)}
+    data = {
+        "acting": run.stage1.data,
+        "centre": centre_relabel(run.stage1.data, run.final_actor),
+        "best": best_relabel(run.stage1.data),
+    }
     beo = select_episodes(run.stage1.data, SelectConfig(mode="top-k", top_k=top_k))
     row["top_returns"] = [float(r) for r in beo.returns]
     row["variants"] = {}
@@ -103,7 +124,7 @@ def one_seed(seed: int, ars: dict, top_k: int) -> dict:
     return row
 
 
-def write_table(rows: list[dict], command: str) -> None:
+def write_table(rows: list[dict], command: str, table: Path = TABLE) -> None:
     rows = sorted(rows, key=lambda r: r["seed"])
     seeds = [r["seed"] for r in rows]
     own = np.array([r["own"] for r in rows])
@@ -131,7 +152,7 @@ def write_table(rows: list[dict], command: str) -> None:
             + " | ".join(f"{v:.1f}" if h else "—" for v, h in zip(b, have, strict=True))
             + f" | {np.nanmean(b):.1f} | {d.mean():+.1f} | {int((d >= 0).sum())}/{len(d)} |"
         )
-    TABLE.write_text("\n".join(lines) + "\n")
+    table.write_text("\n".join(lines) + "\n")
 
 
 def main() -> None:
@@ -139,6 +160,7 @@ def main() -> None:
     ap.add_argument("--seeds", default="100-104")
     ap.add_argument("--ars", default="{}", help="JSON overrides of collect.ars")
     ap.add_argument("--top-k", type=int, default=10)
+    ap.add_argument("--tag", default="", help="a name for this pass (rows of other passes kept)")
     ap.add_argument(
         "--variants", default=None, help="names of VARIANTS joined by ';' (default all)"
     )
@@ -150,17 +172,24 @@ def main() -> None:
     torch.set_num_threads(1)
     ars = json.loads(args.ars)
     rows = [json.loads(x) for x in LOG.read_text().splitlines()] if LOG.exists() else []
-    rows = [r for r in rows if r["ars"] == ars and r["top_k"] == args.top_k]
+    rows = [
+        r
+        for r in rows
+        if r["ars"] == ars and r["top_k"] == args.top_k and r.get("tag", "") == args.tag
+    ]
     done = {r["seed"] for r in rows}
     command = f"OMP_NUM_THREADS=1 python benchmarks/ars_stage3.py --seeds {args.seeds}"
+    if args.tag:
+        command += f" --tag {args.tag} --variants '{args.variants}'"
+    table = TABLE.with_name(f"ars-stage3-{args.tag}.md") if args.tag else TABLE
     for seed in parse_seeds(args.seeds):
         if seed in done:
             continue
-        row = one_seed(seed, ars, args.top_k)
+        row = {**one_seed(seed, ars, args.top_k), **({"tag": args.tag} if args.tag else {})}
         with LOG.open("a") as f:
             f.write(json.dumps(row) + "\n")
         rows.append(row)
-        write_table(rows, command)
+        write_table(rows, command, table)
 
 
 if __name__ == "__main__":

@@ -250,4 +250,24 @@ def test_swimmer_ars_preset_is_one_ars_learner_over_the_budget():
     cfg = make_preset("swimmer-ars")
     assert cfg.env_id == "Swimmer-v5" and cfg.collect.collector == "ars"
     assert (cfg.collect.rounds, cfg.collect.episodes) == (1, 60)
-    assert cfg.collect.ars.theta == "centre" and cfg.evaluation.primary == "deterministic"
+    assert cfg.collect.ars.theta == "best" and cfg.evaluation.primary == "deterministic"
+
+
+def test_ars_best_theta_is_the_best_episodes_policy_at_every_state(smoke):
+    """collect.ars.theta 'best': mu at every state of D_o = the linear policy that acted in the
+    highest-return episode (its own episode keeps its acting mu); actions and sigma unchanged."""
+    from gaac.envs import check_env_id, fit_scaler
+
+    spec = check_env_id("Swimmer-v5", 30)
+    scaler = fit_scaler(spec, 50, 0)[0]
+    acting = collect_sb3(spec, _ars_cfg(smoke, 7).collect, scaler, seed=4).stage1
+    best_cfg = _ars_cfg(smoke, 7, theta="best")
+    best = collect_sb3(spec, best_cfg.collect, scaler, seed=4).stage1
+    d, b = acting.data, best.data
+    np.testing.assert_array_equal(b.action, d.action)  # same learner, same episodes
+    np.testing.assert_array_equal(b.theta[:, 2:], d.theta[:, 2:])
+    e = int(np.argmax(acting.returns[0]))
+    m, rows = _episode_matrix(d, e)
+    np.testing.assert_allclose(b.theta[rows, :2], d.theta[rows, :2], atol=1e-6)
+    np.testing.assert_allclose(b.theta[:, :2], d.obs @ m, atol=1e-4)  # everywhere
+    assert not np.allclose(b.theta[~rows, :2], d.theta[~rows, :2])  # others relabelled

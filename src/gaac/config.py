@@ -32,7 +32,7 @@ SB3Algo = Literal["sac", "td3", "ppo", "trpo"]
 Collector = Literal["ac", SB3Algo, "ars"]
 """Who collects D_o: the paper's one-step actor-critic, an SB3 learner, or sb3-contrib's ARS."""
 ARSPolicyKind = Literal["linear", "mlp"]
-ARSTheta = Literal["acting", "centre"]
+ARSTheta = Literal["acting", "centre", "best"]
 SB3Theta = Literal["acting", "final"]
 """theta of an SB3 collector's D_o: the acting policy's, or the round's final policy's."""
 HpSet = Literal["default", "zoo", "zoo-norm99"]
@@ -165,7 +165,9 @@ class ARSConfig:
     """Episodes per perturbed candidate."""
     theta: ARSTheta = "acting"
     """mu of the recorded theta: 'acting' the perturbed policy that acted (what chose a);
-    'centre' relabelled with the final centre policy's action at s (what ARS learned)."""
+    'centre' relabelled with the final centre policy's action at s (what ARS learned);
+    'best' relabelled with the policy that acted in the round's highest-return episode (the
+    best controller ARS tried, at every state it visited)."""
 
     def __post_init__(self) -> None:
         _literals(self)

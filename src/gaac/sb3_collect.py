@@ -267,6 +267,7 @@ class _ARSSink:
         self.low, self.high = spec.act_low.astype(np.float32), spec.act_high.astype(np.float32)
         self.model = self.vecnorm = self.policy = self.candidates = None
         self.episodes: list[list[tuple]] = []
+        self.weights: list[torch.Tensor] = []  # per episode: the candidate that acted
         self.inputs: list[np.ndarray] = []
         self.steps, self.first, self.loaded = 0, 0, -1
 
@@ -313,6 +314,7 @@ class _ARSSink:
                 raise RuntimeError("ARS collector: the recorded candidate did not act")
             out.append((obs, np.concatenate([theta[:A], sg]), act, *row[3:]))
         self.episodes.append(out)
+        self.weights.append(self.candidates[self.loaded].clone())
 
 
 def _ars_action(policy, x: torch.Tensor, low: np.ndarray, high: np.ndarray) -> np.ndarray:
@@ -411,15 +413,25 @@ def _ars_round(
     if vecnorm is not None:
         vecnorm.training = False
     if cfg.ars.theta == "centre":  # mu relabelled: the final centre policy's action at s
-        A = len(sink.low)
-
-        def centre(rows: list[tuple]) -> np.ndarray:  # the acting sigma kept
-            x = torch.as_tensor(sink.policy_input(_states(rows)))
-            mu = _ars_action(model.policy, x, sink.low, sink.high)
-            return np.concatenate([mu, np.stack([r[1][A:] for r in rows])], 1).astype(np.float32)
-
-        sink.episodes = _relabelled(sink.episodes, centre)
+        sink.episodes = _relabelled(sink.episodes, _mu_of(model.policy, sink))
+    elif cfg.ars.theta == "best":  # mu relabelled: the best episode's acting policy at s
+        returns = [sum(float(r[3]) for r in ep) for ep in sink.episodes]
+        best = copy.deepcopy(model.policy)
+        best.load_from_vector(sink.weights[int(np.argmax(returns))].cpu())
+        sink.episodes = _relabelled(sink.episodes, _mu_of(best, sink))
     return sink.episodes, sink.steps, SB3Actor(model, vecnorm)
+
+
+def _mu_of(policy, sink: _ARSSink) -> Callable[[list[tuple]], np.ndarray]:
+    """An episode's rows -> theta with mu = ``policy``'s pre-clip action (the acting sigma kept)."""
+    A = len(sink.low)
+
+    def theta_of(rows: list[tuple]) -> np.ndarray:
+        x = torch.as_tensor(sink.policy_input(_states(rows)))
+        mu = _ars_action(policy, x, sink.low, sink.high)
+        return np.concatenate([mu, np.stack([r[1][A:] for r in rows])], 1).astype(np.float32)
+
+    return theta_of
 
 
 def _transitions(episodes: list[list[tuple]], round_id: int) -> Transitions:
