@@ -27,7 +27,8 @@ from gaac.experiments.grid import GridOptions, Job, parse_seeds
 ROOT = Path(__file__).parent
 SWIM = {"route": "policy"}
 VARIANTS: dict[str, dict[str, Any]] = {
-    "model": {},  # the preset mcc-model as it is
+    "model": {},  # the preset mcc-model as it is (4 GA runs since 2026-12-16; = "more")
+    "model-2runs": {"model": {"iterations": 2}},  # mcc-model before: 2 GA runs
     "robust": {"model": {"action_noise": 0.15, "kappa": 2.0}},
     "cvar": {"model": {"tail": 0.25}},
     "cvar-robust": {"model": {"tail": 0.25, "action_noise": 0.15}},
