@@ -394,7 +394,7 @@ def render(o: dict) -> str:
             "",
             "Measured by `python benchmarks/speed.py --improved PRESETS` (seed 0, 100 evaluation"
             " episodes; the SB3 reference trained for the run's env steps in the same process;"
-            " load = the 1-minute load average at the end, 2 cores: other jobs shared them).",
+            " load = the 1-minute load average at the end: about 2 is this job alone on the 2 cores).",
             "",
             "| preset | env steps | stage 1 s | stage 2 s | stage 3 s | evaluation s | whole run s "
             "| SB3 reference | its training s | GAAC / SB3 | load |",
