@@ -167,7 +167,8 @@ class ARSConfig:
     """mu of the recorded theta: 'acting' the perturbed policy that acted (what chose a);
     'centre' relabelled with the final centre policy's action at s (what ARS learned);
     'best' relabelled with the policy that acted in the round's highest-return episode (the
-    best controller ARS tried, at every state it visited)."""
+    best controller ARS tried, at every state it visited; with normalize, its inputs are
+    normalised with the round's final statistics, not those it acted with)."""
 
     def __post_init__(self) -> None:
         _literals(self)

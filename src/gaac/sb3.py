@@ -4,9 +4,10 @@ Never re-implemented: :func:`build` makes the library's own classes (stable-base
 TD3, PPO and sb3-contrib's TRPO and, as a baseline, ARS) with the library defaults (the paper's
 setting), the RL Baselines3 Zoo's tuned values (:mod:`gaac.zoo`), or the zoo's values with
 VecNormalize's reward statistics at its own default gamma 0.99 (``zoo-norm99``: the zoo passes
-the algorithm's gamma 0.9999, which on Swimmer at 60k steps is the weaker setting); :class:`SB3Actor` puts a trained model
-behind :class:`gaac.evaluate.Actor`, so it is evaluated on the same seeded episodes as GAAC;
-:class:`EpisodeLog` records (and can stop after) the training episodes.
+the algorithm's gamma 0.9999, which on Swimmer at 60k steps is the weaker setting);
+:class:`SB3Actor` puts a trained model behind :class:`gaac.evaluate.Actor`, so it is
+evaluated on the same seeded episodes as GAAC; :class:`EpisodeLog` records (and can stop
+after) the training episodes.
 
 Users: :mod:`gaac.sb3_collect` (SB3 learners as GAAC's stage 1) and
 :mod:`gaac.experiments.baselines` (the paper's Table II baselines, with their checkpoints).
