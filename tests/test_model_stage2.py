@@ -17,6 +17,7 @@ from gaac.artifacts import sha256
 from gaac.config import ModelConfig
 from gaac.dynamics import DynamicsModel
 from gaac.policy_search import (
+    _grouped_returns,
     accept,
     batched_mu,
     flat_weights,
@@ -86,6 +87,35 @@ def test_model_rollouts_of_a_population_equal_each_candidate_alone(model_run):
         assert alone.shape == (1, model.members, 3)
         torch.testing.assert_close(together[p], alone[0], rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(together[0], together[2])  # common random numbers
+
+
+class _Goal(DynamicsModel):
+    """x moves by the action; the episode ends (p exactly 1) once x passes 0.5."""
+
+    def step(self, s, a):
+        nxt = torch.cat([s[..., :1] + 0.05 * a, s[..., 1:] * 0.9 + a], -1)
+        p = (nxt[..., 0] > 0.5).float()
+        return nxt, -0.1 * a[..., 0] ** 2 + 100.0 * p, p
+
+
+def test_head_only_candidates_leave_the_batch_when_ended_and_score_the_same(model_run):
+    """The compacted rollouts (candidates differing only in the output layer: the GA's 'head'
+    genes) give the returns of the full batch, also when some rollouts end early and others
+    run to the horizon."""
+    res, _ = model_run
+    policy = res.policy
+    model = _Goal(2, 1, (4,), members=3)
+    base = flat_weights(policy)
+    idx = gene_index(policy, "head")
+    gen = torch.Generator().manual_seed(0)
+    flats = base.expand(6, -1).clone()
+    flats[:, idx] += 2.0 * torch.randn(6, len(idx), generator=gen)
+    starts = torch.rand(5, 2, generator=gen) - 0.5
+    noise = torch.randn(120, 5, 1, generator=gen)
+    fast = model_returns(model, policy, flats, starts, noise, 0.3)
+    grouped = _grouped_returns(model, policy, flats, starts, noise, 0.3)
+    assert ((fast > 50).sum() > 0) and ((fast < 50).sum() > 0)  # some ended, some did not
+    torch.testing.assert_close(fast, grouped, rtol=1e-5, atol=1e-4)
 
 
 def test_ensemble_member_equals_a_one_member_model():

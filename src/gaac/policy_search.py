@@ -76,6 +76,24 @@ def batched_mu(policy: GaussianPolicy, flat: torch.Tensor, states: torch.Tensor)
     return x[..., : policy.act_dim]
 
 
+def _shared_body(policy: GaussianPolicy, flat: torch.Tensor):
+    """``(body, W, b)`` when the candidates [P, D] differ only in the output layer (the GA's
+    'head' genes): the shared hidden layers as ``[(W [in, out], b [1, out])]`` and each
+    candidate's mean head ``W`` [P, H, A], ``b`` [P, A]; None where any hidden weight differs."""
+    layers, A = len(policy.net.weights), policy.act_dim
+    shapes = [p.shape[1:] for p in policy.net.weights] + [p.shape[1:] for p in policy.net.biases]
+    parts, offset = [], 0
+    for shape in shapes:
+        n = int(np.prod(shape))
+        parts.append(flat[:, offset : offset + n].reshape(flat.shape[0], *shape))
+        offset += n
+    body_parts = parts[: layers - 1] + parts[layers : 2 * layers - 1]
+    if any(not torch.equal(q, q[:1].expand_as(q)) for q in body_parts):
+        return None
+    body = [(parts[i][0], parts[layers + i][0]) for i in range(layers - 1)]
+    return body, parts[layers - 1][..., :A], parts[2 * layers - 1][:, 0, :A]
+
+
 @torch.no_grad()
 def model_returns(
     model: DynamicsModel,
@@ -89,7 +107,68 @@ def model_returns(
 
     ``starts`` [K, S]; ``noise`` [T, K, A] standard normal (times ``act_scale`` x the action
     half-range); T is the horizon.  Rollouts stop early once every trajectory has ended.
+    Where the candidates share their hidden layers (the 'head' genes), a (candidate, start)
+    whose every member's survival is exactly 0 leaves the batch: it can earn nothing more, so
+    the returns are those of the full batch, at the cost of the rollouts still running.
     """
+    shared = _shared_body(policy, flat)
+    if shared is None:
+        return _grouped_returns(model, policy, flat, starts, noise, act_scale)
+    body, W, b = shared
+    P, (K, S), E = flat.shape[0], starts.shape, model.members
+    T = noise.shape[0]
+    low, high = policy.act_low, policy.act_high
+    half = (high - low) / 2
+    dev = starts.device
+    cols = torch.arange(P * K, device=dev)  # the batch's columns: candidate p, start k at p K + k
+    s = starts.expand(E, P, K, S).reshape(E, P * K, S)
+    alive = torch.ones(E, P * K, device=dev)
+    ret = torch.zeros(E, P * K, device=dev)
+    out = torch.zeros(E, P * K, device=dev)
+    broken = torch.zeros(E, P * K, dtype=torch.bool, device=dev)
+    floor = model.r_mean[0] - 3.0 * model.r_std[0]  # a diverged rollout earns this per step
+    Wc, bc = W.repeat_interleave(K, 0), b.repeat_interleave(K, 0)  # [P K, H, A], [P K, A]
+    kc = cols % K  # each column's start state (and noise)
+    for t in range(T):
+        x = (s - policy.scaler_mean) / policy.scaler_std
+        for w_l, b_l in body:
+            x = F.elu(torch.matmul(x, w_l) + b_l)
+        mu = torch.einsum("enh,nha->ena", x, Wc) + bc
+        a = mu + act_scale * half * noise[t][kc][None]
+        a = torch.maximum(torch.minimum(a, high), low)
+        nxt, r, p = model.step(s, a)
+        # a member whose prediction overflows knows nothing more of that rollout: it stays
+        # where it was, earning the floor reward until the horizon (never a NaN in the
+        # returns, and never a gain from leaving the model's range)
+        broken = broken | ~torch.isfinite(nxt).all(-1) | ~torch.isfinite(r) | ~torch.isfinite(p)
+        s = torch.where(broken[..., None], s, nxt)
+        r = torch.where(broken, floor, r)
+        p = torch.where(broken, torch.zeros_like(p), p)
+        ret = ret + alive * r
+        alive = alive * (1.0 - p)
+        if float(alive.max()) < 1e-4:
+            break
+        ended = (alive == 0).all(0)
+        if int(ended.sum()) * 8 >= len(cols):  # compact when an eighth has ended
+            out[:, cols[ended]] = ret[:, ended]
+            keep = ~ended
+            cols, Wc, bc, kc = cols[keep], Wc[keep], bc[keep], kc[keep]
+            s, alive, ret, broken = s[:, keep], alive[:, keep], ret[:, keep], broken[:, keep]
+    out[:, cols] = ret
+    return out.reshape(E, P, K).permute(1, 0, 2)
+
+
+@torch.no_grad()
+def _grouped_returns(
+    model: DynamicsModel,
+    policy: GaussianPolicy,
+    flat: torch.Tensor,
+    starts: torch.Tensor,
+    noise: torch.Tensor,
+    act_scale: float,
+) -> torch.Tensor:
+    """:func:`model_returns` for candidates that differ anywhere: each one's own network over
+    its whole block of rollouts (no compaction)."""
     P, (K, S), E = flat.shape[0], starts.shape, model.members
     T, A = noise.shape[0], policy.act_dim
     low, high = policy.act_low, policy.act_high
