@@ -176,7 +176,7 @@ def test_the_tail_scores_a_policy_by_its_worst_starts():
 
 def test_model_config_refuses_bad_values():
     with pytest.raises(
-        ValueError, match="ModelConfig.route='pfm' is invalid; accepted: off, policy"
+        ValueError, match="ModelConfig.route=.pfm. is invalid; accepted: off, policy, state"
     ):
         ModelConfig(route="pfm")
     with pytest.raises(ValueError, match="holdout"):

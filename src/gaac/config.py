@@ -45,7 +45,7 @@ GAMutation = Literal["box", "literal"]
 GAObjective = Literal["fitness", "energy"]
 GAGenes = Literal["theta", "mu"]
 ActingMode = Literal["stochastic", "deterministic", "shrunk"]
-ModelRoute = Literal["off", "policy"]
+ModelRoute = Literal["off", "policy", "state"]
 SearchGenes = Literal["head", "all"]
 StateBox = Literal["env", "data"]
 
@@ -420,7 +420,7 @@ class ModelConfig:
     """
 
     route: ModelRoute = "off"
-    """'off': the paper's per-state GA under the PFM; 'policy': the GA over whole policies in the model."""
+    """'off': the paper's per-state GA under the PFM; 'policy': the GA over whole policies in the model; 'state': the per-state GA judged in the model, its distilled policy kept only if the model's return improves (gaac.state_search)."""
     members: int = 5
     """Ensemble members, each trained on its own bootstrap resample of the training episodes."""
     hidden: tuple[int, ...] = (64, 64)
@@ -459,6 +459,12 @@ class ModelConfig:
     """Real episodes (training seeds; their steps count in the run's env steps) on which the search's final policy must beat the starting one, else the starting policy is kept; 0: the model alone decides."""
     real_check_steps: int = 200
     """Length cap of the real check's episodes (the env's own limit where shorter): a policy that keeps a task alive does not spend a whole episode proving it."""
+    state_radius: float = 0.05
+    """Route 'state': half-width of each state's box around the current mu (halved after a rejected iteration)."""
+    state_samples: int = 256
+    """Route 'state': states per iteration whose mu the GA improves (from D_1's and the policy's model-visited states)."""
+    state_generations: int = 5
+    """Route 'state': GA generations per state (the other operators from ``ga``)."""
     ga: GAConfig = field(
         default_factory=lambda: GAConfig(
             population=32, parents=16, generations=15, grid_step=0.02, gauss_std=0.05,
@@ -471,7 +477,9 @@ class ModelConfig:
         _literals(self)
         for name in ("members", "lr", "max_epochs", "patience", "batch_size", "starts"):
             _positive(self, name)
-        for name in ("validation_starts", "iterations", "radius"):
+        for name in ("validation_starts", "iterations", "radius", "state_radius"):
+            _positive(self, name)
+        for name in ("state_samples", "state_generations"):
             _positive(self, name)
         for name in ("kappa", "action_noise", "margin"):
             _positive(self, name, allow_zero=True)

@@ -30,6 +30,7 @@ from gaac.optimise import Stage2Result, optimise_dataset
 from gaac.policy_search import optimise_in_model
 from gaac.progress import Reporter
 from gaac.sources import open_run
+from gaac.state_search import optimise_states_in_model
 
 
 @dataclass(frozen=True)
@@ -161,6 +162,9 @@ def run(
             fitness = fit_pfm(stage1.data, d1, cfg.fitness, seed, dev, on_epoch=bar)
         if cfg.model.route == "policy":  # the GA over whole policies, judged in a model
             return fitness, optimise_in_model(stage1.data, d1, spec, s1.scaler, cfg, dev, reporter)
+        if cfg.model.route == "state":  # the per-state GA judged in a model, policy-accepted
+            route = optimise_states_in_model
+            return fitness, route(stage1.data, d1, spec, s1.scaler, cfg, dev, reporter)
         with reporter.stage("stage 2: GA", cfg.ga.generations) as bar:
             bounds = (spec.act_low, spec.act_high)
             w2 = optimise_dataset(

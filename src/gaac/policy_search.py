@@ -116,20 +116,51 @@ def model_returns(
         return _grouped_returns(model, policy, flat, starts, noise, act_scale)
     body, W, b = shared
     P, (K, S), E = flat.shape[0], starts.shape, model.members
-    T = noise.shape[0]
+    s = starts.expand(E, P, K, S).reshape(E, P * K, S)
+    alive = torch.ones(E, P * K, device=s.device)
+    ret = torch.zeros(E, P * K, device=s.device)
+    Wc, bc = W.repeat_interleave(K, 0), b.repeat_interleave(K, 0)  # [P K, H, A], [P K, A]
+    kc = torch.arange(P * K, device=s.device) % K  # each column's start state (and noise)
+    out = shared_rollout(model, policy, body, s, alive, ret, Wc, bc, kc, noise, act_scale)
+    return out.reshape(E, P, K).permute(1, 0, 2)
+
+
+@torch.no_grad()
+def shared_rollout(
+    model: DynamicsModel,
+    policy: GaussianPolicy,
+    body: list[tuple[torch.Tensor, torch.Tensor]],
+    s: torch.Tensor,
+    alive: torch.Tensor,
+    ret: torch.Tensor,
+    Wc: torch.Tensor,
+    bc: torch.Tensor,
+    kc: torch.Tensor,
+    noise: torch.Tensor,
+    act_scale: float,
+) -> torch.Tensor:
+    """[E, N] returns of N columns rolled on in the model for ``len(noise)`` steps: states
+    ``s`` [E, N, S], survival ``alive`` and return so far ``ret`` [E, N]; column n acts with the
+    shared hidden layers ``body`` and its own head ``Wc[n]`` [H, A], ``bc[n]`` [A], plus
+    ``noise[t, kc[n]]`` times ``act_scale`` x the action half-range.  A column whose every
+    member's survival is exactly 0 leaves the batch (it can earn nothing more); the rollout
+    stops once no survival is above 1e-4."""
     low, high = policy.act_low, policy.act_high
     half = (high - low) / 2
-    dev = starts.device
-    cols = torch.arange(P * K, device=dev)  # the batch's columns: candidate p, start k at p K + k
-    s = starts.expand(E, P, K, S).reshape(E, P * K, S)
-    alive = torch.ones(E, P * K, device=dev)
-    ret = torch.zeros(E, P * K, device=dev)
-    out = torch.zeros(E, P * K, device=dev)
-    broken = torch.zeros(E, P * K, dtype=torch.bool, device=dev)
+    E, N = s.shape[:2]
+    cols = torch.arange(N, device=s.device)
+    out = torch.zeros(E, N, device=s.device)
+    broken = torch.zeros(E, N, dtype=torch.bool, device=s.device)
     floor = model.r_mean[0] - 3.0 * model.r_std[0]  # a diverged rollout earns this per step
-    Wc, bc = W.repeat_interleave(K, 0), b.repeat_interleave(K, 0)  # [P K, H, A], [P K, A]
-    kc = cols % K  # each column's start state (and noise)
-    for t in range(T):
+    for t in range(noise.shape[0]):
+        if float(alive.max()) < 1e-4:
+            break
+        ended = (alive == 0).all(0)
+        if int(ended.sum()) * 8 >= len(cols):  # compact when an eighth has ended
+            out[:, cols[ended]] = ret[:, ended]
+            keep = ~ended
+            cols, Wc, bc, kc = cols[keep], Wc[keep], bc[keep], kc[keep]
+            s, alive, ret, broken = s[:, keep], alive[:, keep], ret[:, keep], broken[:, keep]
         x = (s - policy.scaler_mean) / policy.scaler_std
         for w_l, b_l in body:
             x = F.elu(torch.matmul(x, w_l) + b_l)
@@ -146,16 +177,8 @@ def model_returns(
         p = torch.where(broken, torch.zeros_like(p), p)
         ret = ret + alive * r
         alive = alive * (1.0 - p)
-        if float(alive.max()) < 1e-4:
-            break
-        ended = (alive == 0).all(0)
-        if int(ended.sum()) * 8 >= len(cols):  # compact when an eighth has ended
-            out[:, cols[ended]] = ret[:, ended]
-            keep = ~ended
-            cols, Wc, bc, kc = cols[keep], Wc[keep], bc[keep], kc[keep]
-            s, alive, ret, broken = s[:, keep], alive[:, keep], ret[:, keep], broken[:, keep]
     out[:, cols] = ret
-    return out.reshape(E, P, K).permute(1, 0, 2)
+    return out
 
 
 @torch.no_grad()
@@ -399,6 +422,13 @@ def real_check(start, final, spec, cfg, device: str = "cpu") -> dict:
     return {**out, "episodes": n, "steps": steps, "kept": out["final"] > out["start"]}
 
 
+def fit_search_model(d_o: Transitions, spec, mcfg: ModelConfig, seed: int, device, reporter):
+    """The dynamics ensemble of a model route, fitted on D_o (its progress bar on ``reporter``)."""
+    with reporter.stage("stage 2: dynamics model", mcfg.max_epochs, "stage2") as bar:
+        obs_box = state_box(d_o, spec, mcfg.state_box)
+        return fit_dynamics(d_o, mcfg, seed, obs_box, (spec.act_low, spec.act_high), device, bar)
+
+
 def optimise_in_model(
     d_o: Transitions,
     d1: Transitions,
@@ -418,13 +448,19 @@ def optimise_in_model(
     reporter = reporter or Reporter(False)
     mcfg, seed = cfg.model, cfg.seed
     start = distill(d1, spec, scaler, cfg.distill, seed, device).policy
-    with reporter.stage("stage 2: dynamics model", mcfg.max_epochs, "stage2") as bar:
-        obs_box = state_box(d_o, spec, mcfg.state_box)
-        dyn = fit_dynamics(d_o, mcfg, seed, obs_box, (spec.act_low, spec.act_high), device, bar)
+    dyn = fit_search_model(d_o, spec, mcfg, seed, device, reporter)
     gens = mcfg.iterations * mcfg.ga.generations
     scaled_d1 = scaler(d1.obs)
     with reporter.stage("stage 2: GA over policies", gens) as bar:
         res = search(start, dyn.model, d_o, d1, scaled_d1, spec.max_episode_steps, mcfg, seed, bar)
+    return finish_search(start, res, dyn, d1, scaled_d1, spec, cfg, device)
+
+
+def finish_search(start, res: SearchResult, dyn, d1, scaled_d1, spec, cfg, device):
+    """A model route's search -> :class:`gaac.optimise.Stage2Result`: the real check (where
+    asked and the model changed the policy; a refused policy gives way to the starting one),
+    the model's metrics, W_2 = D_1 relabelled by the kept policy."""
+    mcfg = cfg.model
     check = None
     if mcfg.real_check > 0 and any(res.kept):  # the model changed the policy: ask the env
         check = real_check(start, res.policy, spec, cfg, device)

@@ -110,6 +110,10 @@ REAL_CHECK = _register(
     "real_check", (5, 7, "episode"), "reset of a real episode checking the search's policy"
 )
 REAL_CHECK_ACTIONS = _register("real_check_actions", (5, 8), "action noise of those episodes")
+STATE_GA = _register(
+    "state_ga", (5, 9), "every draw of the per-state GA in the model (route 'state')"
+)
+STATE_SAMPLES = _register("state_samples", (5, 10), "the states the per-state GA improves")
 
 # evaluation (SPEC "Evaluation")
 EVAL_ACTIONS = _register("eval_actions", (4, "deterministic"), "action noise of evaluation")
