@@ -76,15 +76,19 @@ def setting(name: str) -> dict:
     return {**BASE, **SETTINGS[name]}
 
 
-def one(name: str, seed: int, episodes: int, eval_episodes: int) -> dict:
+def one(name: str, seed: int, episodes: int, eval_episodes: int, rounds: int = 1) -> dict:
+    """``rounds`` independent learners of ``episodes // rounds`` episodes each (stage 1's rounds:
+    a fresh learner per round); 'own' is the centre policy of the round whose best training
+    episode is highest, the train columns are over every round's episodes."""
+    per = episodes // rounds
     cfg = apply_overrides(
         make_preset("swimmer-paper"),
         {
             "seed": seed,
             "collect": {
                 "collector": "ars",
-                "rounds": 1,
-                "episodes_per_round": episodes,
+                "rounds": rounds,
+                "episodes_per_round": per,
                 "ars": setting(name),
             },
             "evaluation": {
@@ -96,15 +100,19 @@ def one(name: str, seed: int, episodes: int, eval_episodes: int) -> dict:
     )
     spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
     clock = time.perf_counter()
-    eps, steps, actor = _ars_round(spec, cfg.collect, seed, 0)
+    learned = [_ars_round(spec, cfg.collect, seed, m) for m in range(rounds)]
     secs = time.perf_counter() - clock
-    own = evaluate_policy(actor, spec, cfg)["deterministic"].summary()
-    rets = np.sort([sum(r[3] for r in ep) for ep in eps])[::-1]
+    per_round = [[sum(r[3] for r in ep) for ep in eps] for eps, _, _ in learned]
+    best_round = int(np.argmax([max(r) for r in per_round]))
+    own = evaluate_policy(learned[best_round][2], spec, cfg)["deterministic"].summary()
+    rets = np.sort(np.concatenate(per_round))[::-1]
+    steps = sum(st for _, st, _ in learned)
     return {
-        "setting": name,
+        "setting": name if rounds == 1 else f"{name}-x{rounds}",
         "ars": setting(name),
         "seed": seed,
-        "episodes": episodes,
+        "episodes": per * rounds,
+        "rounds": rounds,
         "env_steps": steps,
         "own": own["mean"],
         "train_best": float(rets[0]),
@@ -126,6 +134,13 @@ def seed_list(rows: list[dict]) -> str:
         if seeds == list(range(seeds[0], seeds[-1] + 1))
         else ", ".join(map(str, seeds))
     )
+
+
+def changes(label: str) -> str:
+    """A table row's changes from the base: its setting, and its rounds where more than one."""
+    name, _, rounds = label.partition("-x")
+    text = json.dumps(SETTINGS.get(name, {}))
+    return text if not rounds else f"{text}, {rounds} learners of 60/{rounds} episodes"
 
 
 def write_table(rows: list[dict], command: str) -> None:
@@ -150,7 +165,7 @@ def write_table(rows: list[dict], command: str) -> None:
         rs = sorted(groups[name], key=lambda r: r["seed"])
         own = np.array([r["own"] for r in rs])
         lines.append(
-            f"| {name} | {json.dumps(SETTINGS.get(name, {}))} | {len(rs)} | "
+            f"| {name} | {changes(name)} | {len(rs)} | "
             f"{own.mean():.1f} ± {own.std():.1f} | {own.min():.1f} | "
             f"{', '.join(f'{v:.0f}' for v in own)} | "
             f"{np.mean([r['train_top10'] for r in rs]):.1f} | "
@@ -166,6 +181,9 @@ def main() -> None:
     ap.add_argument("--seeds", default="100-104")
     ap.add_argument("--episodes", type=int, default=60)
     ap.add_argument("--eval-episodes", type=int, default=10)
+    ap.add_argument(
+        "--rounds", type=int, default=1, help="independent learners sharing the episodes"
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
     seeds = parse_seeds(args.seeds)
@@ -177,13 +195,14 @@ def main() -> None:
         "OMP_NUM_THREADS=1 python benchmarks/ars_sweep.py (first pass: seeds 100-104, 3 or 5 "
         "seeds a setting); second pass: OMP_NUM_THREADS=1 python benchmarks/ars_sweep.py "
         f"--seeds {SECOND_SEEDS} --only {','.join(SECOND)}; then --seeds 100-104 --only "
-        "zoo-lr0.02-nu0.01"
+        "zoo-lr0.02-nu0.01; restarts: --seeds 100-114 --only base --rounds 2"
     )
     for name in args.only.split(","):
         for seed in seeds:
-            if (name, seed, args.episodes) in done:
+            label = name if args.rounds == 1 else f"{name}-x{args.rounds}"
+            if (label, seed, args.episodes) in done:
                 continue
-            row = one(name, seed, args.episodes, args.eval_episodes)
+            row = one(name, seed, args.episodes, args.eval_episodes, args.rounds)
             print(json.dumps(row), flush=True)
             with LOG.open("a") as f:
                 f.write(json.dumps(row) + "\n")

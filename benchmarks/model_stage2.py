@@ -34,6 +34,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "cvar-robust": {"model": {"tail": 0.25, "action_noise": 0.15}},
     "more": {"model": {"iterations": 4}},
     "more-cvar": {"model": {"iterations": 4, "tail": 0.25}},
+    "iter8": {"model": {"iterations": 8}},  # twice the GA runs of the preset
+    # the per-state route (model.route 'state'): per-state GA in the model, policy-accepted
+    "state": {"model": {"route": "state"}},
     "all-genes": {"model": {"genes": "all", "radius": 0.05}},
     "robust-more": {"model": {"iterations": 4, "action_noise": 0.15, "kappa": 2.0}},
     # the real check (issue 21's auto v2): kept only where 5 real episodes of <= 200 steps agree

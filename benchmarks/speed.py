@@ -2,10 +2,14 @@
 
     python benchmarks/speed.py [--quick] [--out DIR]        (make bench-speed)
     python benchmarks/speed.py --improved mcc-model,swimmer-ars
+    python benchmarks/speed.py --model-stage mcc-model [--model-seeds 0,1,2]
 
 ``--improved`` measures only the named presets' whole runs (stage 1 to evaluation) against
 the SB3 reference of their env trained for the same env steps (Swimmer: PPO zoo,
 MountainCar: TRPO zoo), and adds them to the existing speed.json / speed.md.
+``--model-stage`` times stage 2's model route of the named presets in parts (the dynamics
+fit, and the model rollouts of one GA population with and without the compaction of ended
+rollouts), also added to the existing files.
 
 Writes benchmarks/results/speed.md (and speed.json).  Run it on a quiet machine: other
 processes on the two cores change every number.
@@ -262,11 +266,71 @@ def targets(o: dict) -> list[dict]:
     return rows
 
 
+def model_stage_row(preset: str, seed: int = 0, population: int = 32) -> dict:
+    """The model route's parts on ``preset``'s stage 1 (seed ``seed``): the dynamics fit, and
+    one GA population (``population`` head perturbations of the starting policy inside the
+    preset's box, its training start states and noise) scored with the rollouts that drop
+    ended (candidate, start) columns and with the grouped ones that run every column."""
+    from gaac.policy_search import (
+        _grouped_returns,
+        fit_search_model,
+        flat_weights,
+        gene_index,
+        model_returns,
+        scorer,
+    )
+    from gaac.progress import Reporter
+
+    cfg = apply_overrides(
+        make_preset(preset), {"seed": seed, "ga": {"enabled": False}, "evaluation": {"episodes": 1}}
+    )
+    res = run(cfg, progress=False)  # stage 1 and the policy trained on W_1: the search's start
+    m = cfg.model
+    start = time.perf_counter()
+    dyn = fit_search_model(res.stage1.data, res.spec, m, seed, "cpu", Reporter(False))
+    fit_s = time.perf_counter() - start
+    sc = scorer(res.policy, dyn.model, res.stage1.data, res.spec.max_episode_steps, m, seed)
+    base, idx = flat_weights(res.policy), gene_index(res.policy, m.genes)
+    gen = torch.Generator().manual_seed(seed)
+    flats = base.expand(population, -1).clone()
+    flats[:, idx] += m.radius * (2 * torch.rand(population, len(idx), generator=gen) - 1)
+    row = {"preset": preset, "seed": seed, "fit_s": fit_s, "fit_epochs": dyn.epochs.tolist()}
+    T, K, E = res.spec.max_episode_steps, m.starts, m.members
+    for _ in range(2):  # alternating, the faster of two each: less at the mercy of the load
+        for name, fn in (("compacted", model_returns), ("grouped", _grouped_returns)):
+            clock_s = time.perf_counter()
+            fn(dyn.model, res.policy, flats, sc.train_starts, sc.train_noise, m.action_noise)
+            took = time.perf_counter() - clock_s
+            row[f"{name}_s"] = min(row.get(f"{name}_s", took), took)
+    row["rows"] = population * K * E
+    row["nominal_row_steps"] = population * K * E * T
+    row["load"] = os.getloadavg()[0]
+    return row
+
+
 def main() -> None:
     ap = base_parser(__doc__, out=ROOT)
     ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke check)")
     ap.add_argument("--improved", default="", help="comma-separated presets: only these, added")
+    ap.add_argument(
+        "--model-stage",
+        default="",
+        help="comma-separated presets: their model route's parts, added",
+    )
+    ap.add_argument("--model-seeds", default="0,1,2", help="the seeds of --model-stage's rows")
     args = ap.parse_args()
+    if args.model_stage:
+        path = args.out / "speed.json"
+        out = json.loads(path.read_text())
+        rows = {(r["preset"], r["seed"]): r for r in out.get("model_stage", [])}
+        for preset in args.model_stage.split(","):
+            for seed in (int(v) for v in args.model_seeds.split(",")):
+                rows[preset, seed] = model_stage_row(preset, seed)
+                print(rows[preset, seed], flush=True)
+        out["model_stage"] = list(rows.values())
+        path.write_text(json.dumps(out, indent=1))
+        (args.out / "speed.md").write_text(render(out))
+        return
     if args.improved:
         path = args.out / "speed.json"
         out = json.loads(path.read_text())
@@ -407,6 +471,32 @@ def render(o: dict) -> str:
                 f"| {sec['stage3']:.1f} | {sec['evaluation']:.1f} | {sec['total']:.1f} | "
                 f"{e['reference']} | {e['reference_s']:.1f} | "
                 f"{sec['total'] / e['reference_s']:.2f}x | {e['load']:.1f} |"
+            )
+    if o.get("model_stage"):
+        lines += [
+            "",
+            "## Stage 2's model route in parts",
+            "",
+            "Measured by `python benchmarks/speed.py --model-stage PRESETS --model-seeds 0,1,2`: the dynamics"
+            " ensemble's fit on D_o, then one GA population of 32 head perturbations scored in the"
+            " model (32 training start states × 5 members each, up to the time limit): rollouts"
+            " that drop a (candidate, start) once every member's survival is exactly 0, and the"
+            " grouped rollouts that run every column to the common stop (the same returns; the"
+            " faster of two alternating timings each).  A column ends only once every member's"
+            " termination probability has reached exactly 1 on the way, so the gain depends on"
+            " the fitted model."
+            " Row-steps/s counts every column to the time limit, so both rates are comparable.",
+            "",
+            "| preset | seed | model fit s | epochs (members) | population score s, compacted "
+            "| grouped | speed-up | row-steps/s, compacted | load |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        ]
+        for e in o["model_stage"]:
+            lines.append(
+                f"| {e['preset']} | {e['seed']} | {e['fit_s']:.1f} | {', '.join(map(str, e['fit_epochs']))} | "
+                f"{e['compacted_s']:.2f} | {e['grouped_s']:.2f} | "
+                f"{e['grouped_s'] / e['compacted_s']:.2f}x | "
+                f"{e['nominal_row_steps'] / e['compacted_s']:.3g} | {e['load']:.1f} |"
             )
     for name, ops in o.get("profiles", {}).items():
         lines += [
