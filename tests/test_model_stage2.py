@@ -292,3 +292,21 @@ def test_state_box_data_keeps_model_rollouts_near_what_d_o_saw(tmp_path):
     assert np.isinf(env_lo).all() and np.isinf(env_hi).all()
     again = run(out_dir=tmp_path / "d", resume=True, progress=False)
     np.testing.assert_array_equal(again.stage2.dynamics.obs_high.numpy(), hi)
+
+
+def test_final_starts_deploy_the_best_kept_iterate_on_fresh_starts(tmp_path):
+    """model.final_starts: the starting policy and each kept one are scored on fresh start
+    states; the deployed policy is the best of them there (its validation return the one it
+    was kept with), and a run that kept nothing deploys the start without a choice."""
+    res = run(tiny(final_starts=6, iterations=3), out_dir=tmp_path / "run", progress=False)
+    m = res.summary()["model"]
+    vals = [m["start_validation"]] + [it["validation_best"] for it in m["iterations"] if it["kept"]]
+    if len(vals) == 1:
+        assert "final_choice" not in m
+    else:
+        choice = m["final_choice"]
+        assert len(choice["returns"]) == len(vals)
+        assert choice["chosen"] == int(np.argmax(choice["returns"]))
+        assert m["final_validation"] == pytest.approx(vals[choice["chosen"]])
+    nothing = run(tiny(final_starts=6, margin=1e9), out_dir=tmp_path / "none", progress=False)
+    assert "final_choice" not in nothing.summary()["model"]

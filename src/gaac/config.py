@@ -453,6 +453,8 @@ class ModelConfig:
     """A candidate is kept only if its validation return beats the current one's by more than this."""
     iterations: int = 2
     """GA runs, each starting from the policy the previous one kept."""
+    final_starts: int = 0
+    """Where > 0: after the last GA run, the starting policy and every kept one are scored on this many fresh start states (and noise) of their own, and the best of them is deployed; 0: the last kept policy (the validation starts judged each acceptance, so they are not fresh at the end)."""
     state_box: StateBox = "env"
     """Where the model's predicted states are clipped: 'env' the env's observation box (often unbounded); 'data' also D_o's observed range widened by 10 % each side (a rollout cannot leave what the model was fitted on)."""
     real_check: int = 0
@@ -481,7 +483,7 @@ class ModelConfig:
             _positive(self, name)
         for name in ("state_samples", "state_generations"):
             _positive(self, name)
-        for name in ("kappa", "action_noise", "margin"):
+        for name in ("kappa", "action_noise", "margin", "final_starts"):
             _positive(self, name, allow_zero=True)
         _sizes(self, "hidden")
         if not 0.0 < self.tail <= 1.0:

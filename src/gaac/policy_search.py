@@ -253,6 +253,9 @@ class SearchResult:
     """Per GA run and generation: population fitness (training start states)."""
     iterations: list[dict[str, float]]
     """Per GA run: training and validation returns of the current and the best candidate."""
+    choice: dict | None = None
+    """``model.final_starts``: the kept iterates' returns on the fresh start states, and the
+    one deployed (None where the last kept policy is, as by default)."""
 
 
 def state_box(d_o: Transitions, spec, kind: str) -> tuple[np.ndarray, np.ndarray]:
@@ -341,6 +344,7 @@ def search(
     current = flat_weights(policy).to(dev)
     cur_val = float(sc.validate(current[None])[0])
     start_val, kept, history, iterations = cur_val, [], [], []
+    iterates = [(current, cur_val)]  # the starting policy and each one kept after it
     done = 0
     for it in range(cfg.iterations):
 
@@ -377,9 +381,30 @@ def search(
         kept.append(keep)
         if keep:
             current, cur_val = cand, cand_val
+            iterates.append((current, cur_val))
+    choice = None
+    if cfg.final_starts > 0 and len(iterates) > 1:
+        scores = final_scores(
+            torch.stack([w for w, _ in iterates]), policy, model, d_o, horizon, cfg, seed
+        )
+        pick = int(np.argmax(scores))
+        current, cur_val = iterates[pick]
+        choice = {"returns": [float(v) for v in scores], "chosen": pick}
     final = with_weights(policy, current.cpu())
     w2 = labelled(final, d1, scaled_d1)
-    return SearchResult(final, w2, start_val, cur_val, kept, history, iterations)
+    return SearchResult(final, w2, start_val, cur_val, kept, history, iterations, choice)
+
+
+def final_scores(flats, policy, model, d_o, horizon, cfg: ModelConfig, seed: int) -> np.ndarray:
+    """[n] pessimistic model returns of ``flats`` [n, D] from ``cfg.final_starts`` start states
+    and noise of their own streams: none of them chose or accepted any candidate."""
+    dev = flats.device
+    rng = streams.SEARCH_FINAL_STARTS.numpy(seed)
+    starts = torch.as_tensor(start_states(d_o, cfg.final_starts, rng), device=dev)
+    noise_gen = streams.SEARCH_FINAL_NOISE.torch(seed)
+    noise = torch.randn(horizon, cfg.final_starts, policy.act_dim, generator=noise_gen).to(dev)
+    returns = model_returns(model, policy, flats, starts, noise, cfg.action_noise)
+    return pessimistic(returns, cfg.kappa, cfg.tail).cpu().numpy()
 
 
 def labelled(policy: GaussianPolicy, d1: Transitions, scaled_d1: np.ndarray) -> Transitions:
@@ -476,6 +501,7 @@ def finish_search(start, res: SearchResult, dyn, d1, scaled_d1, spec, cfg, devic
         "start_validation": res.start_validation,
         "final_validation": res.final_validation,
         "iterations": res.iterations,
+        **({"final_choice": res.choice} if res.choice is not None else {}),
         **({"real_check": check} if check is not None else {}),
     }
     return Stage2Result(

@@ -114,6 +114,10 @@ STATE_GA = _register(
     "state_ga", (5, 9), "every draw of the per-state GA in the model (route 'state')"
 )
 STATE_SAMPLES = _register("state_samples", (5, 10), "the states the per-state GA improves")
+SEARCH_FINAL_STARTS = _register(
+    "search_final_starts", (5, 11), "start states choosing among the search's kept policies"
+)
+SEARCH_FINAL_NOISE = _register("search_final_noise", (5, 12), "action noise of those rollouts")
 
 # evaluation (SPEC "Evaluation")
 EVAL_ACTIONS = _register("eval_actions", (4, "deterministic"), "action noise of evaluation")
