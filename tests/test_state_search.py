@@ -123,3 +123,12 @@ def test_rejected_iterations_keep_the_starting_policy_and_halve_the_box(tmp_path
     assert [it["radius"] for it in its] == pytest.approx([0.05, 0.025])
     m = res.summary()["model"]
     assert m["final_validation"] == m["start_validation"]
+
+
+def test_the_report_says_the_ga_ran_per_state(state_run):
+    from gaac.experiments.run_report import build_run_report
+
+    _, folder = state_run
+    html = build_run_report(folder).read_text()
+    assert "followed by the current policy" in html
+    assert "return of the candidate policies" not in html

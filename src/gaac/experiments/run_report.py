@@ -265,6 +265,15 @@ def ga_figure(run_dir: Path, summary: dict[str, Any]) -> tuple[Any, str]:
         ax.set_ylabel("model return (fitness)")
         ax.legend(fontsize=8)
         fig.tight_layout()
+        its = (summary.get("model") or {}).get("iterations") or [{}]
+        if "improved_states" in its[0]:  # route 'state': the GA per state, then distilled
+            ax.set_ylabel("model value of a state's action (fitness)")
+            return fig, (
+                "Stage 2 in a learned model, per state: per search iteration the GA evolves "
+                "each sampled state's action mean, its fitness the model's (pessimistic) value "
+                "of that action followed by the current policy; the distilled result is kept "
+                "only if its model return beats the current policy's."
+            )
         return fig, (
             "Stage 2 in a learned model: per search iteration the GA evolves the policy's "
             "genes, its fitness the model's (pessimistic) return of the candidate policies."
