@@ -208,11 +208,10 @@ def main() -> None:
         write_json(args.results / f"{name}.json", {"normalised": norm, "results": results})
         return text
 
-    if args.table_only:
-        for job in first + later:
-            if (r := load_result(args.out, job)) is not None:
-                results[job.key] = r
-    else:  # task by task, its variants right after it: a grid cut short leaves whole tasks
+    for job in first + later:  # what earlier sittings finished: in every table written below
+        if (r := load_result(args.out, job)) is not None:
+            results[job.key] = r
+    if not args.table_only:  # task by task, its variants right after it: whole tasks first
         grid = GridOptions(args.out, workers=args.workers)
         for t in tasks:
             mine = lambda js, t=t: [j for j in js if j.key.startswith(f"{t}/")]  # noqa: E731

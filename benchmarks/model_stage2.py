@@ -35,6 +35,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "more": {"model": {"iterations": 4}},
     "more-cvar": {"model": {"iterations": 4, "tail": 0.25}},
     "iter8": {"model": {"iterations": 8}},  # twice the GA runs of the preset
+    # the best of the start and the kept policies on 128 fresh start states (model.final_starts)
+    "final128": {"model": {"final_starts": 128}},
     # the per-state route (model.route 'state'): per-state GA in the model, policy-accepted
     "state": {"model": {"route": "state"}},
     "all-genes": {"model": {"genes": "all", "radius": 0.05}},

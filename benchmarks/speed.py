@@ -282,10 +282,16 @@ def model_stage_row(preset: str, seed: int = 0, population: int = 32) -> dict:
     from gaac.progress import Reporter
 
     cfg = apply_overrides(
-        make_preset(preset), {"seed": seed, "ga": {"enabled": False}, "evaluation": {"episodes": 1}}
+        make_preset(preset),
+        {
+            "seed": seed,
+            "ga": {"enabled": False},
+            "model": {"route": "off"},
+            "evaluation": {"episodes": 1},
+        },
     )
     res = run(cfg, progress=False)  # stage 1 and the policy trained on W_1: the search's start
-    m = cfg.model
+    m = make_preset(preset).model
     start = time.perf_counter()
     dyn = fit_search_model(res.stage1.data, res.spec, m, seed, "cpu", Reporter(False))
     fit_s = time.perf_counter() - start
