@@ -125,6 +125,19 @@ def model_returns(
     return out.reshape(E, P, K).permute(1, 0, 2)
 
 
+def guarded(step, s, broken, floor):
+    """One model step ``(s', r, p)`` from states ``s``, where a member whose prediction
+    overflows knows nothing more of that rollout: it stays where it was (``broken`` from then
+    on), earning the ``floor`` reward until the horizon -- never a NaN in the returns, and
+    never a gain from leaving the model's range.  Returns ``(broken, s', r, p)``."""
+    nxt, r, p = step
+    broken = broken | ~torch.isfinite(nxt).all(-1) | ~torch.isfinite(r) | ~torch.isfinite(p)
+    s = torch.where(broken[..., None], s, nxt)
+    r = torch.where(broken, floor, r)
+    p = torch.where(broken, torch.zeros_like(p), p)
+    return broken, s, r, p
+
+
 @torch.no_grad()
 def shared_rollout(
     model: DynamicsModel,
@@ -167,14 +180,7 @@ def shared_rollout(
         mu = torch.einsum("enh,nha->ena", x, Wc) + bc
         a = mu + act_scale * half * noise[t][kc][None]
         a = torch.maximum(torch.minimum(a, high), low)
-        nxt, r, p = model.step(s, a)
-        # a member whose prediction overflows knows nothing more of that rollout: it stays
-        # where it was, earning the floor reward until the horizon (never a NaN in the
-        # returns, and never a gain from leaving the model's range)
-        broken = broken | ~torch.isfinite(nxt).all(-1) | ~torch.isfinite(r) | ~torch.isfinite(p)
-        s = torch.where(broken[..., None], s, nxt)
-        r = torch.where(broken, floor, r)
-        p = torch.where(broken, torch.zeros_like(p), p)
+        broken, s, r, p = guarded(model.step(s, a), s, broken, floor)
         ret = ret + alive * r
         alive = alive * (1.0 - p)
     out[:, cols] = ret
@@ -206,14 +212,7 @@ def _grouped_returns(
         mu = batched_mu(policy, flat, by_policy).reshape(P, E, K, A).permute(1, 0, 2, 3)
         a = mu + act_scale * half * noise[t][None, None]
         a = torch.maximum(torch.minimum(a, high), low).reshape(E, P * K, A)
-        nxt, r, p = model.step(s, a)
-        # a member whose prediction overflows knows nothing more of that rollout: it stays
-        # where it was, earning the floor reward until the horizon (never a NaN in the
-        # returns, and never a gain from leaving the model's range)
-        broken = broken | ~torch.isfinite(nxt).all(-1) | ~torch.isfinite(r) | ~torch.isfinite(p)
-        s = torch.where(broken[..., None], s, nxt)
-        r = torch.where(broken, floor, r)
-        p = torch.where(broken, torch.zeros_like(p), p)
+        broken, s, r, p = guarded(model.step(s, a), s, broken, floor)
         ret = ret + alive * r
         alive = alive * (1.0 - p)
         if float(alive.max()) < 1e-4:
