@@ -32,6 +32,10 @@ from gaac.progress import Reporter
 from gaac.sources import open_run
 from gaac.state_search import optimise_states_in_model
 
+MODEL_ROUTES = {"policy": optimise_in_model, "state": optimise_states_in_model}
+"""model.route -> stage 2 in a learned model: the GA over whole policies; the per-state GA
+whose distilled policy is kept only where the model's return improves."""
+
 
 @dataclass(frozen=True)
 class RunResult:
@@ -160,10 +164,8 @@ def run(
     def stage2() -> tuple[FitnessResult, Stage2Result]:
         with reporter.stage("stage 2: fitness model", cfg.fitness.max_epochs, "stage2") as bar:
             fitness = fit_pfm(stage1.data, d1, cfg.fitness, seed, dev, on_epoch=bar)
-        if cfg.model.route == "policy":  # the GA over whole policies, judged in a model
-            return fitness, optimise_in_model(stage1.data, d1, spec, s1.scaler, cfg, dev, reporter)
-        if cfg.model.route == "state":  # the per-state GA judged in a model, policy-accepted
-            route = optimise_states_in_model
+        if cfg.model.route != "off":  # stage 2 judged in a learned model
+            route = MODEL_ROUTES[cfg.model.route]
             return fitness, route(stage1.data, d1, spec, s1.scaler, cfg, dev, reporter)
         with reporter.stage("stage 2: GA", cfg.ga.generations) as bar:
             bounds = (spec.act_low, spec.act_high)

@@ -58,16 +58,22 @@ def gene_index(policy: GaussianPolicy, genes: str) -> torch.Tensor:
     return torch.cat([w_idx, b_idx])
 
 
+def _layer_parts(policy: GaussianPolicy, flat: torch.Tensor) -> list[torch.Tensor]:
+    """Weights ``flat`` [P, D] (the layout of :func:`flat_weights`) -> per layer its weight
+    [P, in, out], then per layer its bias [P, 1, out]."""
+    shapes = [p.shape[1:] for p in policy.net.weights] + [p.shape[1:] for p in policy.net.biases]
+    parts, offset = [], 0
+    for shape in shapes:
+        n = int(np.prod(shape))
+        parts.append(flat[:, offset : offset + n].reshape(flat.shape[0], *shape))
+        offset += n
+    return parts
+
+
 def batched_mu(policy: GaussianPolicy, flat: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
     """mu of P policies at once: weights ``flat`` [P, D], raw states [P, B, S] -> [P, B, A]."""
     x = (states - policy.scaler_mean) / policy.scaler_std
-    P, offset = flat.shape[0], 0
-    shapes = [p.shape[1:] for p in policy.net.weights] + [p.shape[1:] for p in policy.net.biases]
-    parts = []
-    for shape in shapes:
-        n = int(np.prod(shape))
-        parts.append(flat[:, offset : offset + n].reshape(P, *shape))
-        offset += n
+    parts = _layer_parts(policy, flat)
     layers = len(policy.net.weights)
     for i in range(layers):
         x = torch.baddbmm(parts[layers + i], x, parts[i])
@@ -81,12 +87,7 @@ def _shared_body(policy: GaussianPolicy, flat: torch.Tensor):
     'head' genes): the shared hidden layers as ``[(W [in, out], b [1, out])]`` and each
     candidate's mean head ``W`` [P, H, A], ``b`` [P, A]; None where any hidden weight differs."""
     layers, A = len(policy.net.weights), policy.act_dim
-    shapes = [p.shape[1:] for p in policy.net.weights] + [p.shape[1:] for p in policy.net.biases]
-    parts, offset = [], 0
-    for shape in shapes:
-        n = int(np.prod(shape))
-        parts.append(flat[:, offset : offset + n].reshape(flat.shape[0], *shape))
-        offset += n
+    parts = _layer_parts(policy, flat)
     body_parts = parts[: layers - 1] + parts[layers : 2 * layers - 1]
     if any(not torch.equal(q, q[:1].expand_as(q)) for q in body_parts):
         return None
@@ -125,6 +126,11 @@ def model_returns(
     return out.reshape(E, P, K).permute(1, 0, 2)
 
 
+def broken_floor(model: DynamicsModel) -> torch.Tensor:
+    """The reward a diverged rollout earns per step: three reward stds below the mean."""
+    return model.r_mean[0] - 3.0 * model.r_std[0]
+
+
 def guarded(step, s, broken, floor):
     """One model step ``(s', r, p)`` from states ``s``, where a member whose prediction
     overflows knows nothing more of that rollout: it stays where it was (``broken`` from then
@@ -151,9 +157,11 @@ def shared_rollout(
     kc: torch.Tensor,
     noise: torch.Tensor,
     act_scale: float,
+    broken: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """[E, N] returns of N columns rolled on in the model for ``len(noise)`` steps: states
-    ``s`` [E, N, S], survival ``alive`` and return so far ``ret`` [E, N]; column n acts with the
+    ``s`` [E, N, S], survival ``alive``, return so far ``ret`` and rollouts already broken
+    (:func:`guarded`; default none) [E, N]; column n acts with the
     shared hidden layers ``body`` and its own head ``Wc[n]`` [H, A], ``bc[n]`` [A], plus
     ``noise[t, kc[n]]`` times ``act_scale`` x the action half-range.  A column whose every
     member's survival is exactly 0 leaves the batch (it can earn nothing more); the rollout
@@ -163,8 +171,9 @@ def shared_rollout(
     E, N = s.shape[:2]
     cols = torch.arange(N, device=s.device)
     out = torch.zeros(E, N, device=s.device)
-    broken = torch.zeros(E, N, dtype=torch.bool, device=s.device)
-    floor = model.r_mean[0] - 3.0 * model.r_std[0]  # a diverged rollout earns this per step
+    if broken is None:
+        broken = torch.zeros(E, N, dtype=torch.bool, device=s.device)
+    floor = broken_floor(model)
     for t in range(noise.shape[0]):
         if float(alive.max()) < 1e-4:
             break
@@ -206,7 +215,7 @@ def _grouped_returns(
     alive = torch.ones(E, P * K, device=s.device)
     ret = torch.zeros(E, P * K, device=s.device)
     broken = torch.zeros(E, P * K, dtype=torch.bool, device=s.device)
-    floor = model.r_mean[0] - 3.0 * model.r_std[0]  # a diverged rollout earns this per step
+    floor = broken_floor(model)
     for t in range(T):
         by_policy = s.reshape(E, P, K, S).permute(1, 0, 2, 3).reshape(P, E * K, S)
         mu = batched_mu(policy, flat, by_policy).reshape(P, E, K, A).permute(1, 0, 2, 3)

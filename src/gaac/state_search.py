@@ -38,9 +38,11 @@ from gaac.policy_search import (
     _shared_body,
     accept,
     batched_mu,
+    broken_floor,
     finish_search,
     fit_search_model,
     flat_weights,
+    guarded,
     labelled,
     scorer,
     shared_rollout,
@@ -63,16 +65,13 @@ def q_values(
     E, (n, A) = model.members, actions.shape
     body, W, b = _shared_body(policy, flat_weights(policy)[None].to(states.device))
     a = torch.maximum(torch.minimum(actions, policy.act_high), policy.act_low)
-    nxt, r, p = model.step(states.expand(E, -1, -1), a.expand(E, -1, -1))
-    ok = torch.isfinite(nxt).all(-1) & torch.isfinite(r) & torch.isfinite(p)
-    floor = model.r_mean[0] - 3.0 * model.r_std[0]
-    nxt = torch.where(ok[..., None], nxt, states.expand(E, -1, -1))
-    r, p = torch.where(ok, r, floor), torch.where(ok, p, torch.zeros_like(p))
+    s = states.expand(E, -1, -1)
+    none = torch.zeros(E, n, dtype=torch.bool, device=states.device)
+    broken, nxt, r, p = guarded(model.step(s, a.expand(E, -1, -1)), s, none, broken_floor(model))
     noise = torch.zeros(max(horizon - 1, 0), 1, A, device=states.device)
     kc = torch.zeros(n, dtype=torch.long, device=states.device)
-    ret = shared_rollout(
-        model, policy, body, nxt, 1.0 - p, r, W.expand(n, -1, -1), b.expand(n, -1), kc, noise, 0.0
-    )
+    Wn, bn = W.expand(n, -1, -1), b.expand(n, -1)
+    ret = shared_rollout(model, policy, body, nxt, 1.0 - p, r, Wn, bn, kc, noise, 0.0, broken)
     return ret.mean(0) - kappa * ret.std(0, correction=0)
 
 
