@@ -37,6 +37,20 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "iter8": {"model": {"iterations": 8}},  # twice the GA runs of the preset
     # the best of the start and the kept policies on 128 fresh start states (model.final_starts)
     "final128": {"model": {"final_starts": 128}},
+    # the model trained to convergence: members stop at the 300-epoch cap on most seeds
+    "fit600": {"model": {"max_epochs": 600, "patience": 30}},
+    # twice the training and held-out start states of a candidate's score
+    "starts64": {"model": {"starts": 64, "validation_starts": 64}},
+    "iter8-fit600": {"model": {"iterations": 8, "max_epochs": 600, "patience": 30}},
+    # 32 more start states per set rolled out with no action noise (model.clean_starts)
+    "clean32": {"model": {"clean_starts": 32}},
+    "clean32-fit600": {"model": {"clean_starts": 32, "max_epochs": 600, "patience": 30}},
+    # each candidate also probed from beside its own balance points in each member (gaac.balance)
+    "probes": {"model": {"balance_probes": True}},
+    "probes-near": {"model": {"balance_probes": True, "balance_offset": 1e-4}},
+    # a stronger search per GA run: twice the generations; a box and mutations twice as wide
+    "gen30": {"model": {"ga": {"generations": 30}}},
+    "wide": {"model": {"radius": 0.4, "ga": {"gauss_std": 0.1, "grid_step": 0.04}}},
     # the per-state route (model.route 'state'): per-state GA in the model, policy-accepted
     "state": {"model": {"route": "state"}},
     "all-genes": {"model": {"genes": "all", "radius": 0.05}},
@@ -101,6 +115,33 @@ def jobs(env: str, seeds: list[int], variants: list[str], eval_episodes: int, ou
     return base, model
 
 
+CHECK_EPISODES = 1000
+"""Fresh episodes of each deployed policy in the check (the reported 100 first)."""
+
+
+def checks(env: str, seeds: list[int], variants: list[str], out: Path) -> list[Job]:
+    """A check job per finished base and variant job whose run folder is here (a clone has
+    only the committed result.json files: a check needs the policy): 1,000 episodes."""
+    return [
+        Job(
+            f"{env}/check-{v}/seed{s}",
+            "gaac.experiments.model_study:check_job",
+            {"run_dir": str(out / f"{env}/{v}/seed{s}/run"), "episodes": CHECK_EPISODES},
+        )
+        for v in ["base", *variants]
+        for s in seeds
+        if (out / f"{env}/{v}/seed{s}/result.json").exists()
+        and (out / f"{env}/{v}/seed{s}/run/policy.safetensors").exists()
+    ]
+
+
+def _checked(results: dict[str, dict], env: str, v: str, s: int) -> str:
+    c = results.get(f"{env}/check-{v}/seed{s}")
+    if c is None:
+        return "–"
+    return f"{c['mean']:.2f} ({c['failures']})"
+
+
 def _det(r: dict[str, Any]) -> dict[str, Any]:
     return r["evaluation"]["deterministic"]
 
@@ -114,7 +155,9 @@ def table(env: str, results: dict[str, dict], seeds: list[int], variants: list[s
         f"Base: `{BASE_PRESET[env]}` with the GA off (stage 3 on W_1, the model route's starting policy); a = μ,"
         " the same fresh evaluation episodes for both.  pred = the model's pessimistic validation"
         " return (start → kept).  ρ = Spearman between predicted and real returns of the"
-        " starting, kept and 8 perturbed policies (30 episodes each).",
+        " starting, kept and 8 perturbed policies (30 episodes each).  1,000 eps: the deployed"
+        " policy on 1,000 fresh episodes (the reported 100 first), mean (failed): a start state"
+        " the policy stays stuck from can be a few per cent of the start distribution.",
         "",
     ]
     summary: dict[str, Any] = {}
@@ -129,8 +172,8 @@ def table(env: str, results: dict[str, dict], seeds: list[int], variants: list[s
         lines += [
             f"## variant `{v}` {json.dumps(VARIANTS[v])}",
             "",
-            "| seed | no GA | GA (model) | paired | failed (GA) | pred start → kept | kept runs | ρ | error at kept | stage 2 s |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+            "| seed | no GA | GA (model) | paired | failed (GA) | pred start → kept | kept runs | ρ | error at kept | 1,000 eps: no GA | 1,000 eps: GA | stage 2 s |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
         ]
         diffs, gas, fails = [], [], 0
         for s, b, m in rows:
@@ -143,9 +186,12 @@ def table(env: str, results: dict[str, dict], seeds: list[int], variants: list[s
             lines.append(
                 f"| {s} | {nb:.2f} | {ng:.2f} | {ng - nb:+.2f} | {_det(m)['failures']} | "
                 f"{mm['start_validation']:.2f} → {mm['final_validation']:.2f} | {kept} | "
-                f"{probe['spearman']:.2f} | {probe['final_error']:+.2f} | {m['seconds']['stage2']:.0f} |"
+                f"{probe['spearman']:.2f} | {probe['final_error']:+.2f} | "
+                f"{_checked(results, env, 'base', s)} | {_checked(results, env, v, s)} | "
+                f"{m['seconds']['stage2']:.0f} |"
             )
         d, g = np.array(diffs), np.array(gas)
+        checked = [results.get(f"{env}/check-{v}/seed{s}") for s, _, _ in rows]
         summary[v] = {
             "seeds": len(rows),
             "mean": float(g.mean()),
@@ -154,11 +200,19 @@ def table(env: str, results: dict[str, dict], seeds: list[int], variants: list[s
             "better": int((d > 0).sum()),
             "worst_paired": float(d.min()),
             "mean_paired": float(d.mean()),
+            "check_failed": (
+                sum(int(c["failures"] or 0) for c in checked) if all(checked) else None
+            ),
         }
         lines += [
             "",
             f"Mean {g.mean():.2f} (min {g.min():.2f}), failed episodes {fails}; paired "
-            f"{d.mean():+.2f}, better on {(d > 0).sum()} of {len(d)} seeds, worst {d.min():+.2f}.",
+            f"{d.mean():+.2f}, better on {(d > 0).sum()} of {len(d)} seeds, worst {d.min():+.2f}."
+            + (
+                f"  On 1,000 episodes a seed: {summary[v]['check_failed']} failed."
+                if summary[v]["check_failed"] is not None
+                else ""
+            ),
             "",
         ]
     lines += ["## The model's accuracy (held-out episodes of D_o)", ""]
@@ -196,6 +250,7 @@ def main() -> None:
     base, model = jobs(args.env, seeds, variants, args.eval_episodes, args.out)
     results = grid.run(base)
     results.update(grid.run(model))
+    results.update(grid.run(checks(args.env, seeds, variants, args.out)))
     cmd = f"python benchmarks/model_stage2.py --env {args.env} --seeds {args.seeds} --variants {args.variants}"
     text, summary = table(args.env, results, seeds, variants, cmd)
     name = f"model-stage2-{args.env}" + ("" if args.seeds == "0-9" else f"-seeds{args.seeds}")

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from gaac import apply_overrides, make_preset, run
 from gaac.artifacts import sha256
+from gaac.balance import balance_points, probe_starts
 from gaac.config import ModelConfig
 from gaac.dynamics import DynamicsModel
 from gaac.policy_search import (
@@ -24,6 +25,8 @@ from gaac.policy_search import (
     gene_index,
     model_returns,
     pessimistic,
+    scorer,
+    stratified_starts,
 )
 from gaac.progress import KILL_ENV
 
@@ -174,6 +177,47 @@ def test_the_tail_scores_a_policy_by_its_worst_starts():
     assert pessimistic(returns, 0.0, tail=0.25).tolist() == [90.0, 70.0]
 
 
+def test_stratified_starts_put_one_state_in_every_stratum(model_run):
+    """The clean start states cover D_o's first-state box evenly: in each dimension that
+    varies, every one of the k equal strata holds exactly one state."""
+    d_o = model_run[0].stage1.data
+    first = d_o.obs[d_o.step == 0]
+    lo, hi = first.min(0), first.max(0)
+    k = 9
+    starts = stratified_starts(d_o, k, np.random.default_rng(0))
+    assert starts.shape == (k, first.shape[1])
+    assert (starts >= lo - 1e-6).all() and (starts <= hi + 1e-6).all()
+    varies = hi > lo
+    assert varies.any()
+    cells = np.floor((starts[:, varies] - lo[varies]) / (hi - lo)[varies] * k).clip(0, k - 1)
+    for j in range(cells.shape[1]):
+        assert sorted(cells[:, j].astype(int)) == list(range(k))
+
+
+def test_clean_starts_act_as_deployed_and_leave_the_noisy_draws_alone(model_run):
+    """model.clean_starts: k start states per set are appended with zero action noise (their
+    returns are the a = mu rollouts'), training's and validation's differ, and the noisy starts
+    and noise are those of the scorer without them."""
+    res, _ = model_run
+    policy, model, d_o = res.policy, res.stage2.dynamics, res.stage1.data
+    T = 40
+    cfg = ModelConfig(**{**TINY_MODEL, "ga": ModelConfig().ga, "action_noise": 0.3})
+    plain = scorer(policy, model, d_o, T, cfg, seed=3)
+    clean = scorer(policy, model, d_o, T, ModelConfig(**{**cfg.__dict__, "clean_starts": 3}), 3)
+    K = plain.train_starts.shape[0]
+    assert clean.train_starts.shape[0] == K + 3 and clean.val_starts.shape[0] == K + 3
+    torch.testing.assert_close(clean.train_starts[:K], plain.train_starts)
+    torch.testing.assert_close(clean.train_noise[:, :K], plain.train_noise)
+    assert (clean.train_noise[:, K:] == 0).all() and (clean.val_noise[:, K:] == 0).all()
+    assert not torch.allclose(clean.train_starts[K:], clean.val_starts[K:])
+    flat = flat_weights(policy)[None]
+    noisy = model_returns(
+        model, policy, flat, clean.train_starts[K:], clean.train_noise[:, K:], 0.3
+    )
+    exact = model_returns(model, policy, flat, clean.train_starts[K:], torch.zeros(T, 3, 1), 0.0)
+    torch.testing.assert_close(noisy, exact)
+
+
 def test_model_config_refuses_bad_values():
     with pytest.raises(
         ValueError, match="ModelConfig.route=.pfm. is invalid; accepted: off, policy, state"
@@ -181,6 +225,8 @@ def test_model_config_refuses_bad_values():
         ModelConfig(route="pfm")
     with pytest.raises(ValueError, match="holdout"):
         ModelConfig(holdout=1.0)
+    with pytest.raises(ValueError, match="ModelConfig.clean_starts=-1"):
+        ModelConfig(clean_starts=-1)
 
 
 def test_kill_during_the_model_stage_then_resume_gives_the_same_files(model_run, tmp_path):
@@ -310,3 +356,69 @@ def test_final_starts_deploy_the_best_kept_iterate_on_fresh_starts(tmp_path):
         assert m["final_validation"] == pytest.approx(vals[choice["chosen"]])
     nothing = run(tiny(final_starts=6, margin=1e9), out_dir=tmp_path / "none", progress=False)
     assert "final_choice" not in nothing.summary()["model"]
+
+
+class _Drift(DynamicsModel):
+    """x is pulled towards ``centre`` (where the step leaves it in place, whatever the
+    action's sign) plus the action; y never moves; never terminates."""
+
+    centre = 0.3
+
+    def step(self, s, a):
+        dx = -0.2 * (s[..., :1] - self.centre) + 0.1 * a
+        nxt = torch.cat([s[..., :1] + dx, s[..., 1:]], -1)
+        return nxt, torch.zeros_like(s[..., 0]), torch.zeros_like(s[..., 0])
+
+
+def test_balance_points_are_found_where_the_step_leaves_the_state_in_place():
+    """The search finds, per member and candidate, the state the closed loop holds still
+    (inside the box, fixed dimensions kept); with none in the box, it reports none."""
+    model = _Drift(2, 1, (4,), members=2)
+    lo, hi = torch.tensor([0.0, 0.5]), torch.tensor([1.0, 0.5])  # y fixed by the box
+    inits = torch.tensor([[0.05, 0.5], [0.9, 0.5], [0.6, 0.5]])
+    box = (torch.tensor([-1.0]), torch.tensor([1.0]))
+
+    def zero(states):  # two candidates: a = 0, and a = 0.5 (balance at x = 0.55)
+        return torch.stack([torch.zeros_like(states[0, :, :1]), 0.5 + 0 * states[1, :, :1]])
+
+    points, found = balance_points(model, zero, 2, lo, hi, inits, box)
+    assert found.all()
+    torch.testing.assert_close(
+        points[..., 0], torch.tensor([[0.3, 0.55], [0.3, 0.55]]), atol=2e-4, rtol=0
+    )
+    assert (points[..., 1] == 0.5).all()
+    _Drift.centre = 5.0  # the balance point leaves the box: none found
+    try:
+        _, none = balance_points(model, zero, 2, lo, hi, inits, box)
+    finally:
+        _Drift.centre = 0.3
+    assert not none.any()
+
+
+def test_probe_starts_sit_either_side_of_a_balance_point_or_fall_back():
+    lo, hi = torch.tensor([0.0, 0.5]), torch.tensor([2.0, 0.5])
+    points = torch.tensor([[[1.0, 0.5], [1.999, 0.5]]])  # [E=1, P=2, S]
+    found = torch.tensor([[True, False]])
+    fallback = torch.tensor([[0.1, 0.5], [0.2, 0.5]])
+    starts = probe_starts(points, found, fallback, lo, hi, offset=0.01)
+    torch.testing.assert_close(starts[0, 0], torch.tensor([[1.02, 0.5], [0.98, 0.5]]))
+    torch.testing.assert_close(starts[0, 1], fallback)
+
+
+def test_balance_probes_join_each_members_returns(model_run):
+    """model.balance_probes: the score is the pessimistic return over the ordinary starts and
+    each member's two probe starts (and nothing changes without it)."""
+    res, _ = model_run
+    policy, model, d_o = res.policy, res.stage2.dynamics, res.stage1.data
+    T = 30
+    cfg = ModelConfig(**{**TINY_MODEL, "ga": ModelConfig().ga, "kappa": 0.5})
+    on = ModelConfig(**{**cfg.__dict__, "balance_probes": True})
+    plain, probed = scorer(policy, model, d_o, T, cfg, 2), scorer(policy, model, d_o, T, on, 2)
+    flat = flat_weights(policy)[None].expand(3, -1).clone()
+    flat[1:] += 0.05 * torch.randn_like(flat[1:])
+    ordinary = model_returns(model, policy, flat, plain.train_starts, plain.train_noise, 0.05)
+    probes = probed.probe_returns(flat, T)
+    assert probes.shape == (3, model.members, 2)
+    both = pessimistic(torch.cat([ordinary, probes], -1), 0.5)
+    torch.testing.assert_close(probed.train(flat), both)
+    torch.testing.assert_close(plain.train(flat), pessimistic(ordinary, 0.5))

@@ -39,6 +39,8 @@ def test_the_streams_of_a_run():
         "state_samples": (5, 10),
         "search_final_starts": (5, 11),
         "search_final_noise": (5, 12),
+        "search_clean": (5, 13),
+        "search_balance": (5, 14),
     }
 
 

@@ -439,6 +439,12 @@ class ModelConfig:
     """Start states of the rollouts that score a candidate."""
     validation_starts: int = 32
     """Other start states (other action noise) on which a candidate must beat the current policy."""
+    balance_probes: bool = False
+    """Also roll each candidate out, in each member alone and with no action noise, from just beside its own closed-loop balance points in D_o's first-state box (states the model's step under mu leaves in place, found by gradient descent: gaac.balance): a policy that escapes such a point too slowly fails from a narrow band of start states that random noisy starts miss."""
+    balance_offset: float = 1e-3
+    """Distance of those start states from the balance point, in box widths per dimension."""
+    clean_starts: int = 0
+    """Start states rolled out with no action noise, added to both the training and the held-out ones (a stratified draw over D_o's first-state box, each set its own): the deployed a = mu is judged as it acts, where a noisy rollout can escape an equilibrium the noise-free policy stays in."""
     kappa: float = 1.0
     """Pessimism: fitness = mean - kappa * std of the model return over the members."""
     tail: float = 1.0
@@ -483,8 +489,9 @@ class ModelConfig:
             _positive(self, name)
         for name in ("state_samples", "state_generations"):
             _positive(self, name)
-        for name in ("kappa", "action_noise", "margin", "final_starts"):
+        for name in ("kappa", "action_noise", "margin", "final_starts", "clean_starts"):
             _positive(self, name, allow_zero=True)
+        _positive(self, "balance_offset", allow_zero=True)
         _sizes(self, "hidden")
         if not 0.0 < self.tail <= 1.0:
             raise ConfigError(f"ModelConfig.tail={self.tail!r} is invalid: it must be in (0, 1]")

@@ -27,6 +27,7 @@ import torch
 from torch.nn import functional as F
 
 from gaac import streams
+from gaac.balance import balance_points, probe_starts
 from gaac.config import ModelConfig
 from gaac.dataset import Transitions
 from gaac.distill import distill
@@ -106,7 +107,8 @@ def model_returns(
 ) -> torch.Tensor:
     """[P, E, K] model return of each candidate under each member from each start state.
 
-    ``starts`` [K, S]; ``noise`` [T, K, A] standard normal (times ``act_scale`` x the action
+    ``starts`` [K, S] (or [E, P, K, S]: each member and candidate its own); ``noise``
+    [T, K, A] standard normal (times ``act_scale`` x the action
     half-range); T is the horizon.  Rollouts stop early once every trajectory has ended.
     Where the candidates share their hidden layers (the 'head' genes), a (candidate, start)
     whose every member's survival is exactly 0 leaves the batch: it can earn nothing more, so
@@ -116,7 +118,7 @@ def model_returns(
     if shared is None:
         return _grouped_returns(model, policy, flat, starts, noise, act_scale)
     body, W, b = shared
-    P, (K, S), E = flat.shape[0], starts.shape, model.members
+    P, (K, S), E = flat.shape[0], starts.shape[-2:], model.members
     s = starts.expand(E, P, K, S).reshape(E, P * K, S)
     alive = torch.ones(E, P * K, device=s.device)
     ret = torch.zeros(E, P * K, device=s.device)
@@ -207,7 +209,7 @@ def _grouped_returns(
 ) -> torch.Tensor:
     """:func:`model_returns` for candidates that differ anywhere: each one's own network over
     its whole block of rollouts (no compaction)."""
-    P, (K, S), E = flat.shape[0], starts.shape, model.members
+    P, (K, S), E = flat.shape[0], starts.shape[-2:], model.members
     T, A = noise.shape[0], policy.act_dim
     low, high = policy.act_low, policy.act_high
     half = (high - low) / 2
@@ -280,11 +282,42 @@ def state_box(d_o: Transitions, spec, kind: str) -> tuple[np.ndarray, np.ndarray
     return lo.astype(np.float32), hi.astype(np.float32)
 
 
+def _first_box(d_o: Transitions) -> tuple[np.ndarray, np.ndarray]:
+    first = d_o.obs[d_o.step == 0]
+    return first.min(0), first.max(0)
+
+
 def start_states(d_o: Transitions, k: int, gen: np.random.Generator) -> np.ndarray:
     """[k, S] drawn like D_o's first states: uniform per dimension over their observed range."""
-    first = d_o.obs[d_o.step == 0]
-    lo, hi = first.min(0), first.max(0)
-    return (lo + (hi - lo) * gen.random((k, first.shape[1]))).astype(np.float32)
+    lo, hi = _first_box(d_o)
+    return (lo + (hi - lo) * gen.random((k, lo.shape[0]))).astype(np.float32)
+
+
+BALANCE_INITS = 8
+"""Stratified start points of the balance-point search (``model.balance_probes``)."""
+
+
+def stratified_starts(d_o: Transitions, k: int, gen: np.random.Generator) -> np.ndarray:
+    """[k, S] a Latin hypercube over D_o's first-state box: each dimension's range cut in k
+    equal strata, one state in each (no region of the start distribution wider than 1/k of a
+    dimension goes unvisited, as iid draws leave some)."""
+    lo, hi = _first_box(d_o)
+    S = lo.shape[0]
+    strata = np.stack([gen.permutation(k) for _ in range(S)], 1)  # [k, S]
+    u = (strata + gen.random((k, S))) / k
+    return (lo + (hi - lo) * u).astype(np.float32)
+
+
+def with_clean(
+    starts: torch.Tensor, noise: torch.Tensor, d_o: Transitions, k: int, gen: np.random.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``starts`` [K, S] and ``noise`` [T, K, A] with ``k`` stratified start states appended,
+    their noise zero: those rollouts act as the deployed policy does (a = mu)."""
+    if k == 0:
+        return starts, noise
+    clean = torch.as_tensor(stratified_starts(d_o, k, gen), device=starts.device)
+    zeros = noise.new_zeros(noise.shape[0], k, noise.shape[2])
+    return torch.cat([starts, clean]), torch.cat([noise, zeros], 1)
 
 
 @dataclass(frozen=True)
@@ -299,11 +332,38 @@ class Scorer:
     train_noise: torch.Tensor
     val_starts: torch.Tensor
     val_noise: torch.Tensor
+    box: tuple[torch.Tensor, torch.Tensor] | None = None
+    """D_o's first-state box, where ``cfg.balance_probes`` looks for balance points."""
+    balance_inits: torch.Tensor | None = None
+    """[M, S] where the balance-point search starts (stratified over the box)."""
 
     def _score(self, flat: torch.Tensor, starts: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         c = self.cfg
         returns = model_returns(self.model, self.policy, flat, starts, noise, c.action_noise)
+        if c.balance_probes:
+            returns = torch.cat([returns, self.probe_returns(flat, noise.shape[0])], -1)
         return pessimistic(returns, c.kappa, c.tail)
+
+    def probe_returns(self, flat: torch.Tensor, horizon: int) -> torch.Tensor:
+        """[P, E, 2] each member's noise-free return of each candidate from just beside that
+        candidate's balance point in that member (gaac.balance); ordinary start states where
+        it has none in the box."""
+        lo, hi = self.box
+        pol = self.policy
+        points, found = balance_points(
+            self.model,
+            lambda states: batched_mu(pol, flat, states),
+            flat.shape[0],
+            lo,
+            hi,
+            self.balance_inits,
+            (pol.act_low, pol.act_high),
+        )
+        starts = probe_starts(
+            points, found, self.balance_inits[:2], lo, hi, self.cfg.balance_offset
+        )
+        zeros = torch.zeros(horizon, 2, pol.act_dim, device=flat.device)
+        return model_returns(self.model, pol, flat, starts, zeros, 0.0)
 
     def train(self, flat: torch.Tensor) -> torch.Tensor:
         return self._score(flat, self.train_starts, self.train_noise)
@@ -330,7 +390,13 @@ def scorer(
     A = policy.act_dim
     train_n = torch.randn(horizon, cfg.starts, A, generator=noise_gen).to(dev)
     val_n = torch.randn(horizon, cfg.validation_starts, A, generator=noise_gen).to(dev)
-    return Scorer(model, policy, cfg, train_s, train_n, val_s, val_n)
+    clean_rng = streams.SEARCH_CLEAN.numpy(seed)
+    train_s, train_n = with_clean(train_s, train_n, d_o, cfg.clean_starts, clean_rng)
+    val_s, val_n = with_clean(val_s, val_n, d_o, cfg.clean_starts, clean_rng)
+    lo, hi = (torch.as_tensor(b, device=dev) for b in _first_box(d_o))
+    inits = stratified_starts(d_o, BALANCE_INITS, streams.SEARCH_BALANCE.numpy(seed))
+    inits_t = torch.as_tensor(inits, device=dev)
+    return Scorer(model, policy, cfg, train_s, train_n, val_s, val_n, (lo, hi), inits_t)
 
 
 def search(
@@ -411,6 +477,7 @@ def final_scores(flats, policy, model, d_o, horizon, cfg: ModelConfig, seed: int
     starts = torch.as_tensor(start_states(d_o, cfg.final_starts, rng), device=dev)
     noise_gen = streams.SEARCH_FINAL_NOISE.torch(seed)
     noise = torch.randn(horizon, cfg.final_starts, policy.act_dim, generator=noise_gen).to(dev)
+    starts, noise = with_clean(starts, noise, d_o, cfg.clean_starts, rng)
     returns = model_returns(model, policy, flats, starts, noise, cfg.action_noise)
     return pessimistic(returns, cfg.kappa, cfg.tail).cpu().numpy()
 

@@ -118,6 +118,12 @@ SEARCH_FINAL_STARTS = _register(
     "search_final_starts", (5, 11), "start states choosing among the search's kept policies"
 )
 SEARCH_FINAL_NOISE = _register("search_final_noise", (5, 12), "action noise of those rollouts")
+SEARCH_CLEAN = _register(
+    "search_clean", (5, 13), "stratified start states of the noise-free model rollouts"
+)
+SEARCH_BALANCE = _register(
+    "search_balance", (5, 14), "where the search for a policy's balance points starts"
+)
 
 # evaluation (SPEC "Evaluation")
 EVAL_ACTIONS = _register("eval_actions", (4, "deterministic"), "action noise of evaluation")

@@ -1,5 +1,8 @@
 """The jobs of ``benchmarks/model_stage2.py`` (stage 2 judged in a learned model), paired by seed.
 
+``check_job`` evaluates a finished job's deployed policy (a = mu) on many more fresh episodes
+(the reported ones first), where a policy's rare failures show: a start state it stays stuck
+from is a few per cent of the start distribution, which 100 episodes can miss.
 ``base_job`` runs a preset without the GA (stage 3 on W_1: where the model route starts);
 ``model_job`` reruns stages 2-3 on that job's stage-1 data with the model route, then probes
 the model as a judge: the starting policy, the kept one and ``probes`` random perturbations of
@@ -29,6 +32,13 @@ def base_job(job_dir: Path, preset: str, env_id: str, seed: int, eval_episodes: 
     over = {"ga": {"enabled": False}, "evaluation": {**EVAL_MODES, "episodes": eval_episodes}}
     res = run_or_resume(gaac_config(preset, env_id, seed, over), Path(job_dir) / "run")
     return summary_with_returns(res)
+
+
+def check_job(job_dir: Path, run_dir: str, episodes: int) -> dict[str, Any]:
+    """The deployed policy of ``run_dir`` on ``episodes`` fresh episodes, a = mu (its run's
+    evaluation seeds: the first ones are the episodes its summary reports)."""
+    cfg, spec, policy = load_policy(Path(run_dir))
+    return evaluate(policy, spec, episodes, cfg.seed, deterministic=True).summary()
 
 
 def spearman(x: np.ndarray, y: np.ndarray) -> float:

@@ -1,0 +1,94 @@
+"""Closed-loop balance points of policies in a learned model (beyond the paper).
+
+A deterministic policy ``a = mu(s)`` can hold a state still: where the model's step under
+``mu(s)`` leaves ``s`` where it is, a rollout started there (or close by) stays, or escapes only
+slowly.  On MountainCar such a point sits in the start distribution wherever ``mu(x, 0)`` just
+balances gravity; an energy-saving policy escapes it so slowly that a narrow band of start
+states never reaches the goal within the time limit -- rare failures that noisy rollouts from
+random start states do not see (the noise kicks them out, and a band a thousandth of the box
+wide is missed).  Each member of the ensemble puts its balance point a little elsewhere, so
+each member is probed at its own: :func:`balance_points` finds them by gradient descent inside
+the start box, :func:`probe_starts` places start states just beside them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+from gaac.dynamics import DynamicsModel
+
+STEPS = 100
+"""Adam steps of the balance-point search."""
+LR = (0.5, 1e-4)
+"""Its step size (on the box's logit coordinates), decaying geometrically from the first to
+the second over the steps: a balance point must be found far closer than the probes' offset."""
+TOLERANCE = 0.05
+"""A point counts as a balance point where the model's step moves it by less than this, in
+units of the model's state-change std (root mean square over the dimensions)."""
+
+
+def balance_points(
+    model: DynamicsModel,
+    mu: Callable[[torch.Tensor], torch.Tensor],
+    P: int,
+    lo: torch.Tensor,
+    hi: torch.Tensor,
+    inits: torch.Tensor,
+    act_box: tuple[torch.Tensor, torch.Tensor],
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(points [E, P, S], found [E, P])``: per member and candidate the state in the box
+    ``[lo, hi]`` that its step moves least, searched from each of ``inits`` [M, S]; ``found``
+    where that move is below :data:`TOLERANCE`.  ``mu(states [P, B, S]) -> [P, B, A]`` is the
+    candidates' mean action, clipped to ``act_box``.  Dimensions the box fixes (``lo == hi``)
+    stay fixed."""
+    E, (M, S) = model.members, inits.shape
+    width = (hi - lo).clamp_min(0)
+    free = width > 0
+    u0 = ((inits - lo) / torch.where(free, width, torch.ones_like(width))).clamp(1e-3, 1 - 1e-3)
+    z = torch.logit(u0).expand(E, P, M, S).clone().requires_grad_(True)
+    opt = torch.optim.Adam([z], lr=LR[0])
+    decay = torch.optim.lr_scheduler.ExponentialLR(opt, (LR[1] / LR[0]) ** (1 / STEPS))
+
+    def moved(zz: torch.Tensor) -> torch.Tensor:
+        s = torch.where(free, lo + width * torch.sigmoid(zz), lo)  # [E, P, M, S]
+        by_policy = s.permute(1, 0, 2, 3).reshape(P, E * M, S)
+        a = mu(by_policy).reshape(P, E, M, -1).permute(1, 0, 2, 3)
+        a = torch.maximum(torch.minimum(a, act_box[1]), act_box[0])
+        nxt, _, _ = model.step(s.reshape(E, P * M, S), a.reshape(E, P * M, -1))
+        step = (nxt.reshape(E, P, M, S) - s) / model.d_std
+        return s, step.pow(2).mean(-1).add(1e-20).sqrt()  # [E, P, M]: RMS move, sigma units
+
+    with torch.enable_grad():
+        for _ in range(STEPS):
+            _, loss = moved(z)
+            (grad,) = torch.autograd.grad(loss.sum(), z)
+            z.grad = grad
+            opt.step()
+            decay.step()
+    with torch.no_grad():
+        s, loss = moved(z)
+        best = loss.argmin(-1)  # [E, P]
+        idx = best[..., None, None].expand(E, P, 1, S)
+        points = torch.gather(s, 2, idx)[:, :, 0]
+        found = torch.gather(loss, 2, best[..., None])[..., 0] < TOLERANCE
+    return points.detach(), found
+
+
+def probe_starts(
+    points: torch.Tensor,
+    found: torch.Tensor,
+    fallback: torch.Tensor,
+    lo: torch.Tensor,
+    hi: torch.Tensor,
+    offset: float,
+) -> torch.Tensor:
+    """[E, P, 2, S] start states ``offset`` box widths either side of each balance point (in
+    every dimension the box lets vary), clipped to the box; where a member and candidate have
+    no balance point in the box, ``fallback`` [2, S] (ordinary start states)."""
+    width = (hi - lo).clamp_min(0)
+    step = offset * width
+    pair = torch.stack([points + step, points - step], 2)  # [E, P, 2, S]
+    pair = torch.maximum(torch.minimum(pair, hi), lo)
+    return torch.where(found[..., None, None], pair, fallback.expand_as(pair))
