@@ -23,7 +23,7 @@ from gaac.runfolder import RunFolder
 def main() -> None:
     ap = base_parser(__doc__, seeds="0-9", env="mcc")
     ap.add_argument("--runs", type=Path, default=Path(__file__).parent / "runs/model-stage2")
-    ap.add_argument("--variant", default="more")  # the preset mcc-model (4 GA runs)
+    ap.add_argument("--variant", default="probes-near")  # the preset mcc-model (since 2026-12-17)
     args = parse_args(ap)
     print(
         "| seed | one-step RMSE per state dim (σ of Δs) | reward RMSE (σ) | termination error "

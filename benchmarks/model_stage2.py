@@ -27,7 +27,7 @@ from gaac.experiments.grid import GridOptions, Job, parse_seeds
 ROOT = Path(__file__).parent
 SWIM = {"route": "policy"}
 VARIANTS: dict[str, dict[str, Any]] = {
-    "model": {},  # the preset mcc-model as it is (4 GA runs since 2026-12-16; = "more")
+    "model": {},  # the preset mcc-model as it is (balance probes since 2026-12-17: = probes-near)
     "model-2runs": {"model": {"iterations": 2}},  # mcc-model before: 2 GA runs
     "robust": {"model": {"action_noise": 0.15, "kappa": 2.0}},
     "cvar": {"model": {"tail": 0.25}},
@@ -77,6 +77,15 @@ VARIANTS: dict[str, dict[str, Any]] = {
     },  # fmt: skip
 }
 """Overrides of the model preset (each over the preset's own model settings)."""
+PRE_PROBES = [
+    *("model-2runs", "robust", "cvar", "cvar-robust", "more", "more-cvar", "iter8", "final128"),
+    *("state", "all-genes", "robust-more", "check5", "fit600", "starts64", "iter8-fit600"),
+    *("clean32", "clean32-fit600", "gen30", "wide"),
+]
+"""MountainCar variants measured before mcc-model probed balance points (2026-12-17): they
+name ``balance_probes: false``, as their runs had it, so each keeps its meaning."""
+for _name in PRE_PROBES:
+    VARIANTS[_name] = {"model": {**VARIANTS[_name].get("model", {}), "balance_probes": False}}
 MODEL_PRESET = {"mcc": "mcc-model", "swimmer": "swimmer-ars"}
 BASE_PRESET = {"mcc": "mcc-plus", "swimmer": "swimmer-ars"}
 
@@ -203,13 +212,15 @@ def table(env: str, results: dict[str, dict], seeds: list[int], variants: list[s
             "check_failed": (
                 sum(int(c["failures"] or 0) for c in checked) if all(checked) else None
             ),
+            "check_mean": (float(np.mean([c["mean"] for c in checked])) if all(checked) else None),
         }
         lines += [
             "",
             f"Mean {g.mean():.2f} (min {g.min():.2f}), failed episodes {fails}; paired "
             f"{d.mean():+.2f}, better on {(d > 0).sum()} of {len(d)} seeds, worst {d.min():+.2f}."
             + (
-                f"  On 1,000 episodes a seed: {summary[v]['check_failed']} failed."
+                f"  On 1,000 episodes a seed: mean {summary[v]['check_mean']:.2f}, "
+                f"{summary[v]['check_failed']} failed."
                 if summary[v]["check_failed"] is not None
                 else ""
             ),

@@ -127,12 +127,22 @@ def _swimmer_plus(env_id: str) -> RunConfig:
 def _mcc_model(env_id: str) -> RunConfig:
     """mcc-plus's stage 1 and selection, then stage 2 in a learned model: four GA runs over the
     W_1-trained policy's output layer, judged by pessimistic model returns, each kept only when
-    held-out start states agree (gaac.policy_search)."""
+    held-out start states agree (gaac.policy_search), each candidate also probed from beside its
+    own balance points in each member (gaac.balance)."""
     base = _mcc_plus(env_id)
     # kappa 2 and action noise 0.15: chosen on tuning seeds 100-104 over kappa 1 / noise 0.05
     # (97.68 vs 97.13 a = mu, 1 vs 2 failed episodes; model-stage2-mcc-tuning.md); 4 GA runs
-    # over 2: 97.99 vs 97.68, 0 vs 1 failed, better on 3 seeds, equal on 2 (same file)
-    model = ModelConfig(route="policy", kappa=2.0, action_noise=0.15, iterations=4)
+    # over 2: 97.99 vs 97.68, 0 vs 1 failed, better on 3 seeds, equal on 2 (same file);
+    # balance probes at 1e-4 box widths: on 1,000 episodes a seed 1 failed of 5,000 vs 11,
+    # mean 97.83 vs 97.78 (same file, 2026-12-17)
+    model = ModelConfig(
+        route="policy",
+        kappa=2.0,
+        action_noise=0.15,
+        iterations=4,
+        balance_probes=True,
+        balance_offset=1e-4,
+    )
     return dataclasses.replace(base, preset="mcc-model", model=model)
 
 
