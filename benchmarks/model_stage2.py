@@ -48,6 +48,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # each candidate also probed from beside its own balance points in each member (gaac.balance)
     "probes": {"model": {"balance_probes": True}},
     "probes-near": {"model": {"balance_probes": True, "balance_offset": 1e-4}},
+    # the probes must escape within half the time limit (model.balance_horizon)
+    "probes-half": {
+        "model": {"balance_probes": True, "balance_offset": 1e-4, "balance_horizon": 0.5}
+    },
     # a stronger search per GA run: twice the generations; a box and mutations twice as wide
     "gen30": {"model": {"ga": {"generations": 30}}},
     "wide": {"model": {"radius": 0.4, "ga": {"gauss_std": 0.1, "grid_step": 0.04}}},

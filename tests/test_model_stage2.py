@@ -227,6 +227,8 @@ def test_model_config_refuses_bad_values():
         ModelConfig(holdout=1.0)
     with pytest.raises(ValueError, match="ModelConfig.clean_starts=-1"):
         ModelConfig(clean_starts=-1)
+    with pytest.raises(ValueError, match=r"ModelConfig.balance_horizon=0.0 is invalid.*\(0, 1\]"):
+        ModelConfig(balance_horizon=0.0)
 
 
 def test_kill_during_the_model_stage_then_resume_gives_the_same_files(model_run, tmp_path):
@@ -422,3 +424,17 @@ def test_balance_probes_join_each_members_returns(model_run):
     both = pessimistic(torch.cat([ordinary, probes], -1), 0.5)
     torch.testing.assert_close(probed.train(flat), both)
     torch.testing.assert_close(plain.train(flat), pessimistic(ordinary, 0.5))
+    short = scorer(policy, model, d_o, T, ModelConfig(**{**on.__dict__, "balance_horizon": 0.5}), 2)
+    lo, hi = short.box
+    points, found = balance_points(
+        model,
+        lambda states: batched_mu(policy, flat, states),
+        3,
+        lo,
+        hi,
+        short.balance_inits,
+        (policy.act_low, policy.act_high),
+    )
+    starts = probe_starts(points, found, short.balance_inits[:2], lo, hi, on.balance_offset)
+    half = model_returns(model, policy, flat, starts, torch.zeros(15, 2, 1), 0.0)
+    torch.testing.assert_close(short.probe_returns(flat, T), half)  # 15 of the 30 steps

@@ -443,6 +443,8 @@ class ModelConfig:
     """Also roll each candidate out, in each member alone and with no action noise, from just beside its own closed-loop balance points in D_o's first-state box (states the model's step under mu leaves in place, found by gradient descent: gaac.balance): a policy that escapes such a point too slowly fails from a narrow band of start states that random noisy starts miss."""
     balance_offset: float = 1e-3
     """Distance of those start states from the balance point, in box widths per dimension."""
+    balance_horizon: float = 1.0
+    """Share of the time limit those probe rollouts get: below 1, a policy must escape its balance point with time to spare (the model's escape can be faster than the env's), else the probe earns what it earned by then."""
     clean_starts: int = 0
     """Start states rolled out with no action noise, added to both the training and the held-out ones (a stratified draw over D_o's first-state box, each set its own): the deployed a = mu is judged as it acts, where a noisy rollout can escape an equilibrium the noise-free policy stays in."""
     kappa: float = 1.0
@@ -492,6 +494,11 @@ class ModelConfig:
         for name in ("kappa", "action_noise", "margin", "final_starts", "clean_starts"):
             _positive(self, name, allow_zero=True)
         _positive(self, "balance_offset", allow_zero=True)
+        if not 0.0 < self.balance_horizon <= 1.0:
+            raise ConfigError(
+                f"ModelConfig.balance_horizon={self.balance_horizon!r} is invalid: it must be in "
+                "(0, 1]"
+            )
         _sizes(self, "hidden")
         if not 0.0 < self.tail <= 1.0:
             raise ConfigError(f"ModelConfig.tail={self.tail!r} is invalid: it must be in (0, 1]")

@@ -346,8 +346,8 @@ class Scorer:
 
     def probe_returns(self, flat: torch.Tensor, horizon: int) -> torch.Tensor:
         """[P, E, 2] each member's noise-free return of each candidate from just beside that
-        candidate's balance point in that member (gaac.balance); ordinary start states where
-        it has none in the box."""
+        candidate's balance point in that member (gaac.balance), over ``balance_horizon`` of
+        the ``horizon``; ordinary start states where it has none in the box."""
         lo, hi = self.box
         pol = self.policy
         points, found = balance_points(
@@ -362,7 +362,8 @@ class Scorer:
         starts = probe_starts(
             points, found, self.balance_inits[:2], lo, hi, self.cfg.balance_offset
         )
-        zeros = torch.zeros(horizon, 2, pol.act_dim, device=flat.device)
+        steps = max(1, int(round(self.cfg.balance_horizon * horizon)))
+        zeros = torch.zeros(steps, 2, pol.act_dim, device=flat.device)
         return model_returns(self.model, pol, flat, starts, zeros, 0.0)
 
     def train(self, flat: torch.Tensor) -> torch.Tensor:
