@@ -111,13 +111,28 @@ def _identity(job: Job) -> dict[str, Any]:
     return json.loads(json.dumps({"fn": job.fn, "kwargs": job.kwargs}, default=str))
 
 
-def _same_identity(made_by: Any, job: Job) -> bool:
+def _placed(value: Any, root: Path) -> Any:
+    """``value`` with every absolute path inside a grid root named like ``root`` written
+    relative to it: a job that names another job's folder (a ``stage1_from``) names the same
+    job from any clone, worktree or machine the results were copied to."""
+    if isinstance(value, dict):
+        return {k: _placed(v, root) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_placed(v, root) for v in value]
+    mark = f"/{root.name}/"
+    if isinstance(value, str) and value.startswith("/") and mark in value:
+        return "<root>/" + value.rsplit(mark, 1)[1]
+    return value
+
+
+def _same_identity(made_by: Any, job: Job, root: Path) -> bool:
     """Whether a stored identity is ``job``'s, moved functions compared under their current
-    names (:data:`MOVED`)."""
+    names (:data:`MOVED`) and paths inside the grid's root by their place in it."""
     if not isinstance(made_by, dict) or not isinstance(made_by.get("fn"), str):
         return False
     mine = _identity(job)
-    return {**made_by, "fn": current_fn(made_by["fn"])} == {**mine, "fn": current_fn(mine["fn"])}
+    theirs = {**made_by, "fn": current_fn(made_by["fn"])}
+    return _placed(theirs, root) == _placed({**mine, "fn": current_fn(mine["fn"])}, root)
 
 
 def load_result(root: Path, job: Job) -> dict[str, Any] | None:
@@ -132,7 +147,7 @@ def load_result(root: Path, job: Job) -> dict[str, Any] | None:
     if not isinstance(data, dict):
         return None
     made_by = data.pop("_job", None)
-    if made_by is not None and not _same_identity(made_by, job):
+    if made_by is not None and not _same_identity(made_by, job, Path(root)):
         return None  # same key, other arguments (e.g. another budget): stale
     return data
 
