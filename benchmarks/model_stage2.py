@@ -52,6 +52,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "probes-half": {
         "model": {"balance_probes": True, "balance_offset": 1e-4, "balance_horizon": 0.5}
     },
+    "probes-75": {
+        "model": {"balance_probes": True, "balance_offset": 1e-4, "balance_horizon": 0.75}
+    },
     # a stronger search per GA run: twice the generations; a box and mutations twice as wide
     "gen30": {"model": {"ga": {"generations": 30}}},
     "wide": {"model": {"radius": 0.4, "ga": {"gauss_std": 0.1, "grid_step": 0.04}}},
