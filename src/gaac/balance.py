@@ -51,7 +51,7 @@ def balance_points(
     opt = torch.optim.Adam([z], lr=LR[0])
     decay = torch.optim.lr_scheduler.ExponentialLR(opt, (LR[1] / LR[0]) ** (1 / STEPS))
 
-    def moved(zz: torch.Tensor) -> torch.Tensor:
+    def moved(zz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         s = torch.where(free, lo + width * torch.sigmoid(zz), lo)  # [E, P, M, S]
         by_policy = s.permute(1, 0, 2, 3).reshape(P, E * M, S)
         a = mu(by_policy).reshape(P, E, M, -1).permute(1, 0, 2, 3)

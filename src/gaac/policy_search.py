@@ -332,9 +332,9 @@ class Scorer:
     train_noise: torch.Tensor
     val_starts: torch.Tensor
     val_noise: torch.Tensor
-    box: tuple[torch.Tensor, torch.Tensor] | None = None
+    box: tuple[torch.Tensor, torch.Tensor]
     """D_o's first-state box, where ``cfg.balance_probes`` looks for balance points."""
-    balance_inits: torch.Tensor | None = None
+    balance_inits: torch.Tensor
     """[M, S] where the balance-point search starts (stratified over the box)."""
 
     def _score(self, flat: torch.Tensor, starts: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
