@@ -2,7 +2,8 @@
 
     OMP_NUM_THREADS=1 python benchmarks/ars_best_episode.py [--seeds 100-114] [--ars '{}']
 
-Per seed, the ARS collector of preset swimmer-ars (its collect section, ``--ars`` overrides of
+Per seed, the ARS collector of preset swimmer-ars as it was before 2026-12-17 (its collect section
+with presets.SWIMMER_ARS_V2: one learner, 60 episodes of 1000 steps; ``--ars`` overrides of
 collect.ars) collects D_o with theta 'acting'; then, on 20 fresh evaluation episodes (a =
 policy, deterministic): ARS's final centre policy, and the exact linear policies that acted in
 the three highest-return episodes (M' recovered from the episode's pre-clip mu = M' s by least
@@ -24,7 +25,7 @@ from gaac.config import apply_overrides
 from gaac.envs import check_env_id, fit_scaler
 from gaac.evaluate import evaluate
 from gaac.experiments.grid import parse_seeds
-from gaac.presets import make_preset
+from gaac.presets import SWIMMER_ARS_V2, make_preset
 from gaac.sb3_collect import collect_sb3
 
 RESULTS = Path(__file__).parent / "results"
@@ -44,7 +45,7 @@ class LinearActor:
 
 def one(seed: int, ars: dict, episodes: int) -> dict:
     over = {"seed": seed, "collect": {"ars": {**ars, "theta": "acting"}}}
-    cfg = apply_overrides(make_preset("swimmer-ars"), over)
+    cfg = apply_overrides(apply_overrides(make_preset("swimmer-ars"), SWIMMER_ARS_V2), over)
     spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
     scaler, _ = fit_scaler(spec, cfg.collect.scaler_steps, seed, cfg.collect.scaler)
     run = collect_sb3(spec, cfg.collect, scaler, seed)

@@ -33,7 +33,15 @@ def main() -> None:
     ap.add_argument("--env", default="Swimmer-v5", help="Gymnasium id")
     ap.add_argument("--label", default=None, help="results name (default: the preset)")
     ap.add_argument("--eval-episodes", type=int, default=100)
+    ap.add_argument(
+        "--set",
+        default=None,
+        help='JSON overrides of the preset, e.g. \'{"select": {"top_k": 40}}\' (name a --label)',
+    )
     args = ap.parse_args()
+    overrides = json.loads(args.set) if args.set else None
+    if overrides and not args.label:
+        raise SystemExit("--set needs a --label (its results must not overwrite the preset's)")
     torch.set_num_threads(1)
     label = args.label or args.preset
     runs = ROOT / "runs" / "ars" / label
@@ -45,7 +53,7 @@ def main() -> None:
             res = json.loads(cached.read_text())
         else:
             res = collector_job(
-                job, args.env, args.preset, "ars", "default", seed, args.eval_episodes
+                job, args.env, args.preset, "ars", "default", seed, args.eval_episodes, overrides
             )
             cached.write_text(json.dumps(res, indent=1))
         results[f"seed{seed}"] = res
@@ -64,7 +72,9 @@ def main() -> None:
         )
         command = (
             f"OMP_NUM_THREADS=1 python benchmarks/ars_collectors.py --seeds {args.seeds} "
-            f"--preset {args.preset}" + ("" if args.env == "Swimmer-v5" else f" --env {args.env}")
+            f"--preset {args.preset}"
+            + ("" if args.env == "Swimmer-v5" else f" --env {args.env}")
+            + (f" --label {args.label} --set '{args.set}'" if args.set else "")
         )
         (ROOT / "results" / f"ars-{label}.md").write_text(
             f"# {args.preset}: ARS's own policy vs stage 3 on its data (issue 17)\n\n"

@@ -2,7 +2,8 @@
 
     OMP_NUM_THREADS=1 python benchmarks/ars_stage3.py [--seeds 100-104] [--ars '{"n_delta": 1}']
 
-Per seed: the ARS collector of preset swimmer-ars (its ``collect`` section, overridden by
+Per seed: the ARS collector of preset swimmer-ars as it was before 2026-12-17 (its ``collect``
+section with presets.SWIMMER_ARS_V2: one learner, 60 episodes of 1000 steps; overridden by
 ``--ars``) collects D_o once; then on that same data and the same 100 fresh evaluation episodes
 (a = mu, deterministic):
 
@@ -34,7 +35,7 @@ from gaac.distill import distill
 from gaac.envs import check_env_id, fit_scaler
 from gaac.evaluate import evaluate_policy
 from gaac.experiments.grid import parse_seeds
-from gaac.presets import make_preset
+from gaac.presets import SWIMMER_ARS_V2, make_preset
 from gaac.sb3_collect import _ars_action, collect_sb3
 
 RESULTS = Path(__file__).parent / "results"
@@ -87,7 +88,7 @@ def best_relabel(data: Transitions) -> Transitions:
 
 def one_seed(seed: int, ars: dict, top_k: int) -> dict:
     over = {"seed": seed, "collect": {"ars": {**ars, "theta": "acting"}}}  # relabelled below
-    cfg = apply_overrides(make_preset("swimmer-ars"), over)
+    cfg = apply_overrides(apply_overrides(make_preset("swimmer-ars"), SWIMMER_ARS_V2), over)
     only = dataclasses.replace(cfg.evaluation, modes=("deterministic",), primary="deterministic")
     cfg = dataclasses.replace(cfg, evaluation=only)
     spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
@@ -132,7 +133,7 @@ def write_table(rows: list[dict], command: str, table: Path = TABLE) -> None:
         "# Stage 3 vs the ARS collector's own policy (issue 17 item 4), paired on the same D_o\n",
         f"Produced by: `{command}`\n",
         f"Swimmer-v5, ARS settings {json.dumps(rows[0]['ars']) if rows else ''} over preset "
-        "swimmer-ars's collect section; the same 100 fresh evaluation episodes, a = mu;"
+        "swimmer-ars's collect section as it was before 2026-12-17 (presets.SWIMMER_ARS_V2: one learner, 60 episodes of 1000 steps); the same 100 fresh evaluation episodes, a = mu;"
         " (a) the collector's final centre policy, (b) stage 3 without the GA.\n",
         "| policy | " + " | ".join(f"seed {s}" for s in seeds) + " | mean | (b) − (a) mean "
         "| seeds (b) ≥ (a) |",

@@ -61,6 +61,11 @@ SETTINGS: dict[str, dict] = {
     "lr0.05-nu0.03": {"learning_rate": 0.05, "delta_std": 0.03},
     "lr0.1-nu0.03": {"learning_rate": 0.1, "delta_std": 0.03},
     "lr0.02-nu0.03": {"learning_rate": 0.02, "delta_std": 0.03},
+    # shorter training episodes, the same env steps (--episodes 60000 / T): more iterations
+    "t500": {"rollout_steps": 500},
+    "t250": {"rollout_steps": 250},
+    "t125": {"rollout_steps": 125},
+    "t250-lr0.05": {"rollout_steps": 250, "learning_rate": 0.05},
 }
 """Around the issue's best, one change at a time (plus the zoo's values as a reference)."""
 
@@ -102,11 +107,11 @@ def one(name: str, seed: int, episodes: int, eval_episodes: int, rounds: int = 1
     clock = time.perf_counter()
     learned = [_ars_round(spec, cfg.collect, seed, m) for m in range(rounds)]
     secs = time.perf_counter() - clock
-    per_round = [[sum(r[3] for r in ep) for ep in eps] for eps, _, _ in learned]
+    per_round = [[sum(r[3] for r in ep) for ep in eps] for eps, *_ in learned]
     best_round = int(np.argmax([max(r) for r in per_round]))
     own = evaluate_policy(learned[best_round][2], spec, cfg)["deterministic"].summary()
     rets = np.sort(np.concatenate(per_round))[::-1]
-    steps = sum(st for _, st, _ in learned)
+    steps = sum(st for _, st, *_ in learned)
     return {
         "setting": name if rounds == 1 else f"{name}-x{rounds}",
         "ars": setting(name),
@@ -136,11 +141,11 @@ def seed_list(rows: list[dict]) -> str:
     )
 
 
-def changes(label: str) -> str:
+def changes(label: str, episodes: int) -> str:
     """A table row's changes from the base: its setting, and its rounds where more than one."""
     name, _, rounds = label.partition("-x")
     text = json.dumps(SETTINGS.get(name, {}))
-    return text if not rounds else f"{text}, {rounds} learners of 60/{rounds} episodes"
+    return text if not rounds else f"{text}, {rounds} learners of {episodes}/{rounds} episodes"
 
 
 def write_table(rows: list[dict], command: str) -> None:
@@ -151,7 +156,8 @@ def write_table(rows: list[dict], command: str) -> None:
         "# ARS collector on Swimmer-v5: hyper-parameter sweep (tuning seeds only)\n",
         f"Produced by: `{command}`\n",
         "One ARS learner over the whole budget (60 episodes of 1000 steps, 60,000 env steps;"
-        " + 1,000 scaler steps in a GAAC run).  'own' = the final centre policy, deterministic,"
+        " + 1,000 scaler steps in a GAAC run; a setting with rollout_steps T runs 60,000 / T"
+        " episodes of T steps, the same env steps; evaluation always the env's 1000).  'own' = the final centre policy, deterministic,"
         " mean over 10 fresh evaluation episodes, then mean ± std (min) over the tuning seeds run"
         f" ({seed_list(rows)}; never the evaluation seeds 0-4);"
         " 'top-10' = mean return of the 10 best training episodes (what top-k selection keeps)."
@@ -165,7 +171,7 @@ def write_table(rows: list[dict], command: str) -> None:
         rs = sorted(groups[name], key=lambda r: r["seed"])
         own = np.array([r["own"] for r in rs])
         lines.append(
-            f"| {name} | {changes(name)} | {len(rs)} | "
+            f"| {name} | {changes(name, rs[0]['episodes'])} | {len(rs)} | "
             f"{own.mean():.1f} ± {own.std():.1f} | {own.min():.1f} | "
             f"{', '.join(f'{v:.0f}' for v in own)} | "
             f"{np.mean([r['train_top10'] for r in rs]):.1f} | "

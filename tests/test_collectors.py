@@ -246,10 +246,13 @@ def test_ars_refuses_zoo_hyperparameters(smoke):
         dataclasses.replace(smoke.collect, collector="ars", collector_hp="zoo")
 
 
-def test_swimmer_ars_preset_is_one_ars_learner_over_the_budget():
+def test_swimmer_ars_preset_is_two_ars_learners_within_the_budget():
+    """Two learners of 120 episodes of 250 steps: the paper's 60 x 1000 env steps."""
     cfg = make_preset("swimmer-ars")
     assert cfg.env_id == "Swimmer-v5" and cfg.collect.collector == "ars"
-    assert (cfg.collect.rounds, cfg.collect.episodes) == (1, 60)
+    c = cfg.collect
+    assert (c.rounds, c.episodes_per_round, c.ars.rollout_steps) == (2, 120, 250)
+    assert c.rounds * c.episodes_per_round * c.ars.rollout_steps == 60 * 1000
     assert cfg.collect.ars.theta == "best" and cfg.evaluation.primary == "deterministic"
 
 
@@ -271,3 +274,72 @@ def test_ars_best_theta_is_the_best_episodes_policy_at_every_state(smoke):
     np.testing.assert_allclose(b.theta[rows, :2], d.theta[rows, :2], atol=1e-6)
     np.testing.assert_allclose(b.theta[:, :2], d.obs @ m, atol=1e-4)  # everywhere
     assert not np.allclose(b.theta[~rows, :2], d.theta[~rows, :2])  # others relabelled
+
+
+def test_ars_rollout_steps_cut_its_episodes_and_count_exactly(smoke, tmp_path):
+    """collect.ars.rollout_steps: ARS's episodes end (truncated) at that length, env steps
+    are exactly N x rollout, and the run's evaluation keeps the env's own limit."""
+    from gaac.envs import check_env_id, fit_scaler
+
+    spec = check_env_id("Swimmer-v5", 30)
+    cfg = _ars_cfg(smoke, 6, rollout_steps=10)
+    res = collect_sb3(spec, cfg.collect, fit_scaler(spec, 50, 0)[0], seed=4).stage1
+    d = res.data
+    assert res.env_steps == len(d) == 6 * 10
+    np.testing.assert_array_equal(res.lengths[0], np.full(6, 10))
+    assert d.truncated[d.step == 9].all() and not d.truncated[d.step < 9].any()
+    assert not d.terminated.any()
+    s = run(cfg, out_dir=tmp_path / "short", progress=False).summary()
+    assert s["stage1_steps"] == 60 and s["env_steps"] == 60 + s["scaler_steps"]
+    assert s["evaluation"]["stochastic"]["mean_length"] == 30  # the env's limit, not ARS's
+
+
+def test_ars_rollout_steps_longer_than_the_episode_limit_are_refused(smoke):
+    from gaac.envs import check_env_id
+    from gaac.limits import check_run
+
+    cfg = _ars_cfg(smoke, 4, rollout_steps=31)
+    with pytest.raises(ConfigError, match=r"rollout_steps=31 .*at most .*30 steps"):
+        check_run(cfg, check_env_id("Swimmer-v5", 30))
+    with pytest.raises(ConfigError, match="rollout_steps=0"):
+        _ars_cfg(smoke, 4, rollout_steps=0)
+
+
+def test_ars_best_theta_over_rounds_is_stage1s_best_episode_and_actor(smoke):
+    """Two ARS learners (rounds) with theta 'best': every state of both rounds is labelled by
+    the policy of the highest-return episode of either round, and the collector's policy is
+    that round's final centre (not the last round's)."""
+    import torch
+
+    from gaac.envs import check_env_id, fit_scaler
+
+    spec = check_env_id("Swimmer-v5", 30)
+    scaler = fit_scaler(spec, 50, 0)[0]
+    over = {"collect": {"rounds": 2}}
+    from gaac.config import apply_overrides
+
+    acting = collect_sb3(spec, apply_overrides(_ars_cfg(smoke, 6), over).collect, scaler, 4)
+    best = collect_sb3(
+        spec, apply_overrides(_ars_cfg(smoke, 6, theta="best"), over).collect, scaler, 4
+    )
+    d, b = acting.stage1.data, best.stage1.data
+    np.testing.assert_array_equal(b.action, d.action)
+    r = acting.stage1.returns  # [2, 6]
+    m_best, e_best = np.unravel_index(int(np.argmax(r)), r.shape)
+    rows = (d.round == m_best) & (d.episode == e_best)
+    mat, *_ = np.linalg.lstsq(d.obs[rows].astype(np.float64), d.theta[rows, :2], rcond=None)
+    np.testing.assert_allclose(b.theta[:, :2], d.obs @ mat, atol=1e-4)  # both rounds
+    assert set(np.unique(d.round)) == {0, 1}
+    assert m_best == 0  # seed 4: the first round's, so the last round's policy differs
+    # theta 'centre' with rounds: the collector's policy (the best round's final centre) at
+    # every state of both rounds -- round 0's centre, as a one-round run of the seed has it
+    centre = collect_sb3(
+        spec, apply_overrides(_ars_cfg(smoke, 6, theta="centre"), over).collect, scaler, 4
+    )
+    one = collect_sb3(spec, _ars_cfg(smoke, 6, theta="centre").collect, scaler, 4).stage1.data
+    c = centre.stage1.data
+    np.testing.assert_allclose(c.theta[c.round == 0], one.theta, atol=1e-6)
+    own = centre.final_actor.act(torch.as_tensor(c.obs), deterministic=True).numpy()
+    np.testing.assert_allclose(own, np.clip(c.theta[:, :2], -1, 1), atol=1e-5)
+    own_b = best.final_actor.act(torch.as_tensor(c.obs), deterministic=True).numpy()
+    np.testing.assert_allclose(own_b, own, atol=1e-6)  # the same collector policy either way

@@ -163,17 +163,24 @@ class ARSConfig:
     """Added to every reward in ARS's own return (cancels alive bonuses; recorded rewards are raw)."""
     n_eval_episodes: int = 1
     """Episodes per perturbed candidate."""
+    rollout_steps: int | None = None
+    """ARS's episodes end (truncated, as by a time limit) after this many steps; None: the env's time limit.  Evaluation and the scaler rollout keep the env's limit.  The same env steps in shorter episodes are more ARS iterations (with it, episodes_per_round counts these shorter episodes)."""
     theta: ARSTheta = "acting"
     """mu of the recorded theta: 'acting' the perturbed policy that acted (what chose a);
-    'centre' relabelled with the final centre policy's action at s (what ARS learned);
-    'best' relabelled with the policy that acted in the round's highest-return episode (the
-    best controller ARS tried, at every state it visited; with normalize, its inputs are
-    normalised with the round's final statistics, not those it acted with)."""
+    'centre' relabelled with the final centre policy's action at s (what ARS learned; with
+    several rounds, the centre of the round with stage 1's highest-return episode, the
+    collector's policy);
+    'best' relabelled with the policy that acted in stage 1's highest-return episode, over
+    every round (the best controller ARS tried, at every state stage 1 visited; with
+    normalize, its inputs are normalised with its round's final statistics, not those it
+    acted with)."""
 
     def __post_init__(self) -> None:
         _literals(self)
         for name in ("n_delta", "learning_rate", "delta_std", "n_eval_episodes"):
             _positive(self, name)
+        if self.rollout_steps is not None:
+            _positive(self, "rollout_steps")
         _sizes(self, "hidden")
         if self.n_top is not None and not 1 <= self.n_top <= self.n_delta:
             raise ConfigError(

@@ -146,27 +146,59 @@ def _mcc_model(env_id: str) -> RunConfig:
     return dataclasses.replace(base, preset="mcc-model", model=model)
 
 
-SWIMMER_ARS = ARSConfig(policy="linear", learning_rate=0.1, delta_std=0.3, n_delta=1, theta="best")
-"""The ARS settings of swimmer-ars (benchmarks/results/ars-sweep.md: the best of every setting
-over tuning seeds 100-114) and its theta: mu relabelled with the policy that acted in the
-highest-return episode (benchmarks/results/ars-stage3-best.md, seeds 105-111: stage 3 >= ARS's
-own policy on every seed; the final centre's labels: -0.5 mean, 6 of 15 seeds)."""
+SWIMMER_ARS_ROLLOUT = 250
+SWIMMER_ARS = ARSConfig(
+    policy="linear",
+    learning_rate=0.1,
+    delta_std=0.3,
+    n_delta=1,
+    theta="best",
+    rollout_steps=SWIMMER_ARS_ROLLOUT,
+)
+"""The ARS settings of swimmer-ars (benchmarks/results/ars-sweep.md: alpha 0.1, nu 0.3, one
+direction, linear, no normalisation -- the best of every setting over tuning seeds 100-114),
+training episodes of 250 steps (twice the iterations of 1000-step ones in the same env steps)
+and its theta: mu relabelled with the policy that acted in stage 1's highest-return episode
+(benchmarks/results/ars-stage3-best.md: stage 3 >= ARS's own policy on seeds 105-111; the
+final centre's labels: -0.5 mean, 6 of 15 seeds)."""
+
+SWIMMER_ARS_ROUNDS = 2
+"""Two independent ARS learners of half the budget each, the one with the best episode kept
+(ars-sweep.md, tuning seeds 100-114, final centre policy: one learner of 1000-step episodes
+264.4 (min 56.8), of 250-step episodes 281.5 (min 29), two of 250-step episodes 305.1 (min
+207.0); three 265.2, two of 500-step episodes 204.0).  A learner stalls in a slow gait now
+and then whatever its settings; the better of two rarely does."""
 
 
 def _swimmer_ars(env_id: str) -> RunConfig:
-    """Issue 17: stage 1 by sb3-contrib's ARS (a linear policy, one learner over the 60-episode
-    budget, D_o's mu relabelled with the policy of its best episode), then swimmer-plus's top-10
-    selection, return-to-go PFM and local tempered GA; stage 3 a 64x64 network for 300 epochs
-    (it fits the linear centre policy: benchmarks/results/ars-stage3.md); evaluated with a = mu."""
+    """Issue 17: stage 1 by sb3-contrib's ARS (a linear policy; two learners of 30,000 env
+    steps each, in 120 training episodes of 250 steps; D_o's mu relabelled with the policy of
+    stage 1's best episode), then swimmer-plus's top-10 selection, return-to-go PFM and local
+    tempered GA; stage 3 a 64x64 network for 300 epochs (it fits the linear centre policy:
+    benchmarks/results/ars-stage3.md); evaluated with a = mu on the env's 1000-step episodes."""
     base = _swimmer_plus(env_id)
+    # the paper's 60 episodes of 1000 steps (Swimmer's limit), in 250-step episodes
+    per_round = base.collect.episodes * 1000 // (SWIMMER_ARS_ROLLOUT * SWIMMER_ARS_ROUNDS)
     collect = dataclasses.replace(
-        base.collect, collector="ars", rounds=1, episodes_per_round=60, ars=SWIMMER_ARS
+        base.collect,
+        collector="ars",
+        rounds=SWIMMER_ARS_ROUNDS,
+        episodes_per_round=per_round,
+        ars=SWIMMER_ARS,
     )
     evaluation = dataclasses.replace(base.evaluation, primary="deterministic")
     distill = DistillConfig(hidden=(64, 64), epochs=300)
     return dataclasses.replace(
         base, preset="swimmer-ars", collect=collect, evaluation=evaluation, distill=distill
     )
+
+
+SWIMMER_ARS_V2 = {
+    "collect": {"rounds": 1, "episodes_per_round": 60, "ars": {"rollout_steps": None}}
+}
+"""Overrides of swimmer-ars that give its collection before 2026-12-17 (one learner, 60
+episodes of 1000 steps): the benchmarks that measured it (ars_stage3.py, ars_best_episode.py)
+keep their meaning."""
 
 
 def _generic_plus(env_id: str) -> RunConfig:

@@ -134,11 +134,25 @@ def collect_sb3(
     """M rounds of an SB3 learner (``cfg.collector``), N episodes each, one fresh model a round."""
     M, N = cfg.rounds, cfg.episodes_per_round
     parts, returns, lengths, succ, closs = [], [], [], [], []
-    steps, done_eps, actor = 0, 0, None
-    learn_round = _ars_round if cfg.collector == "ars" else _sb3_round
+    steps, done_eps = 0, 0
+    rounds, actors, labels = [], [], []
     for m in range(M):
-        episodes, round_steps, actor = learn_round(spec, cfg, seed, m)
+        if cfg.collector == "ars":
+            episodes, round_steps, actor, label = _ars_round(spec, cfg, seed, m)
+            labels.append(label)
+        else:
+            episodes, round_steps, actor = _sb3_round(spec, cfg, seed, m)
         steps += round_steps  # unfinished episodes of other sub-envs count too
+        rounds.append(episodes)
+        actors.append(actor)
+        done_eps += N if cfg.steps is None else len(episodes)
+        if on_episode is not None:
+            on_episode(done_eps)
+    # the collector's policy: the round with stage 1's highest-return episode (M = 1: its only)
+    best = int(np.argmax([max(sum(r[3] for r in ep) for ep in eps) for eps in rounds]))
+    if cfg.collector == "ars" and labels[best] is not None:  # 'centre' / 'best': that round's
+        rounds = [_relabelled(eps, labels[best]) for eps in rounds]
+    for m, episodes in enumerate(rounds):
         data = _transitions(episodes, m)
         delta, _ = td0_deltas(data, scaler, cfg.gamma, streams.TD0_VALUE.seed(seed, round=m))
         parts.append(_with_delta(data, delta))
@@ -146,9 +160,6 @@ def collect_sb3(
         lengths.append([len(ep) for ep in episodes])
         succ.append([bool(ep[-1][5]) for ep in episodes])
         closs.append([float(np.mean(delta[data.episode == e] ** 2)) for e in range(len(episodes))])
-        done_eps += N if cfg.steps is None else len(episodes)
-        if on_episode is not None:
-            on_episode(done_eps)
     data = Transitions(
         **{
             f: np.concatenate([getattr(p, f) for p in parts])
@@ -164,7 +175,7 @@ def collect_sb3(
         "critic_loss": _padded(closs, width, np.nan, np.float64),
         "round_ids": np.arange(M, dtype=np.int64),
     }
-    return CollectorRun(Stage1Result.from_arrays(data, record, steps), actor)
+    return CollectorRun(Stage1Result.from_arrays(data, record, steps), actors[best])
 
 
 def _padded(rows: list[list], width: int, fill, dtype) -> np.ndarray:
@@ -397,10 +408,26 @@ def ars_model(spec: EnvSpec, cfg: ARSConfig, seed: int, sink: _ARSSink | None = 
     return model, vecnorm
 
 
+def ars_rollout_spec(spec: EnvSpec, cfg: ARSConfig) -> EnvSpec:
+    """The env ARS trains in: ``spec`` with its episodes cut at ``cfg.rollout_steps``."""
+    T = cfg.rollout_steps
+    if T is None:
+        return spec
+    if T > spec.max_episode_steps:
+        raise ConfigError(
+            f"collect.ars.rollout_steps={T} is invalid: it must be at most the episode "
+            f"limit of {spec.env_id} ({spec.max_episode_steps} steps)"
+        )
+    return dataclasses.replace(spec, max_episode_steps=int(T))
+
+
 def _ars_round(
     spec: EnvSpec, cfg: CollectConfig, seed: int, m: int
-) -> tuple[list[list[tuple]], int, SB3Actor]:
-    """Round ``m`` of ARS: exactly N episodes (an unfinished last iteration makes no update)."""
+) -> tuple[list[list[tuple]], int, SB3Actor, Callable[[list[tuple]], np.ndarray]]:
+    """Round ``m`` of ARS: exactly N episodes (an unfinished last iteration makes no update),
+    of at most ``collect.ars.rollout_steps`` steps; its episodes, env steps, final policy and
+    the labeller ``collect.ars.theta`` names (episode rows -> theta; None for 'acting')."""
+    spec = ars_rollout_spec(spec, cfg.ars)
     N, T = cfg.episodes_per_round, spec.max_episode_steps
     sink = _ARSSink(spec, cfg.ars, N)
     model, vecnorm = ars_model(spec, cfg.ars, streams.SB3_MODEL.seed(seed, round=m), sink)
@@ -412,14 +439,13 @@ def _ars_round(
         raise ConfigError(f"collector 'ars' ended round {m} after {len(sink.episodes)} of {N}")
     if vecnorm is not None:
         vecnorm.training = False
-    if cfg.ars.theta == "centre":  # mu relabelled: the final centre policy's action at s
-        sink.episodes = _relabelled(sink.episodes, _mu_of(model.policy, sink))
-    elif cfg.ars.theta == "best":  # mu relabelled: the best episode's acting policy at s
+    labels = {"acting": None, "centre": _mu_of(model.policy, sink)}
+    if cfg.ars.theta == "best":
         returns = [sum(float(r[3]) for r in ep) for ep in sink.episodes]
         best = copy.deepcopy(model.policy)
         best.load_from_vector(sink.weights[int(np.argmax(returns))].cpu())
-        sink.episodes = _relabelled(sink.episodes, _mu_of(best, sink))
-    return sink.episodes, sink.steps, SB3Actor(model, vecnorm)
+        labels["best"] = _mu_of(best, sink)
+    return sink.episodes, sink.steps, SB3Actor(model, vecnorm), labels[cfg.ars.theta]
 
 
 def _mu_of(policy, sink: _ARSSink) -> Callable[[list[tuple]], np.ndarray]:

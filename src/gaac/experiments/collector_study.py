@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from gaac.config import apply_overrides
 from gaac.errors import ConfigError
 from gaac.experiments.grid import Job
 from gaac.experiments.jobs import gaac_config, run_or_resume
@@ -35,7 +36,11 @@ COLLECTOR_ALGOS: tuple[str, ...] = ALGOS
 
 
 def collector_overrides(preset: str, env_id: str, collector: str, hp: str) -> dict[str, Any]:
+    """X as the preset's stage 1: one learner over the preset's episodes -- or, where the
+    preset collects with X already (swimmer-ars), its own collection (rounds included)."""
     base = make_preset(preset, env_id)
+    if base.collect.collector == collector:
+        return {"collect": {"collector_hp": hp}} if collector != "ars" else {}
     select: dict[str, Any] = {}
     if base.select.mode == "per-round":
         select = {"mode": "top-k", "top_k": base.collect.rounds}
@@ -58,10 +63,12 @@ def collector_job(
     hp: str,
     seed: int,
     eval_episodes: int,
+    overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Grid job: (a) X's own policy, (b) stage 3 on its best episodes, (c) with the GA."""
+    """Grid job: (a) X's own policy, (b) stage 3 on its best episodes, (c) with the GA
+    (``overrides``: more changes to the preset, applied after the collector's)."""
     over = collector_overrides(preset, env_id, collector, hp)
-    cfg = gaac_config(preset, env_id, seed, over)
+    cfg = apply_overrides(gaac_config(preset, env_id, seed, over), overrides or {})
     cfg = dataclasses.replace(
         cfg, evaluation=dataclasses.replace(cfg.evaluation, episodes=eval_episodes)
     )
