@@ -201,7 +201,9 @@ def main() -> None:
         "OMP_NUM_THREADS=1 python benchmarks/ars_sweep.py (first pass: seeds 100-104, 3 or 5 "
         "seeds a setting); second pass: OMP_NUM_THREADS=1 python benchmarks/ars_sweep.py "
         f"--seeds {SECOND_SEEDS} --only {','.join(SECOND)}; then --seeds 100-104 --only "
-        "zoo-lr0.02-nu0.01; restarts: --seeds 100-114 --only base --rounds 2"
+        "zoo-lr0.02-nu0.01; restarts: --seeds 100-114 --only base --rounds 2; shorter "
+        "episodes: --seeds 100-114 --only t250 --episodes 240 [--rounds 2, --rounds 3], "
+        "--only t500 --episodes 120 --rounds 2"
     )
     for name in args.only.split(","):
         for seed in seeds:

@@ -253,7 +253,7 @@ def test_swimmer_ars_preset_is_two_ars_learners_within_the_budget():
     c = cfg.collect
     assert (c.rounds, c.episodes_per_round, c.ars.rollout_steps) == (2, 120, 250)
     assert c.rounds * c.episodes_per_round * c.ars.rollout_steps == 60 * 1000
-    assert cfg.collect.ars.theta == "best" and cfg.evaluation.primary == "deterministic"
+    assert cfg.collect.ars.theta == "centre" and cfg.evaluation.primary == "deterministic"
 
 
 def test_ars_best_theta_is_the_best_episodes_policy_at_every_state(smoke):

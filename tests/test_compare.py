@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from gaac.cli import main
@@ -248,3 +249,39 @@ def test_zoo_norm99_changes_only_vecnormalize_gamma():
     assert not same_as_zoo("Swimmer-v5", "sac", "zoo")
     with pytest.raises(ConfigError, match="accepted: default, zoo, zoo-norm99"):
         build(spec, "ppo", "tuned", 0, 100)
+
+
+def test_short_ars_episodes_count_in_episodes_of_the_env_limit(tmp_path):
+    """ARS training on episodes of T/4 steps: the protocols' budget is in T-step episodes (the
+    paper protocol's online episodes follow from it), and the curve sums every 4 training
+    returns into one per T env steps."""
+    from safetensors.numpy import load_file
+
+    from gaac.experiments.compare import gaac_job
+
+    env = "MountainCarContinuous-v0"
+    over = {
+        "collect": {
+            "collector": "ars",
+            "rounds": 2,
+            "episodes_per_round": 8,
+            "max_episode_steps": 40,
+            "ars": {"rollout_steps": 10},
+        }
+    }
+    kw = {"preset": "smoke", "env_id": env, "seed": 0, "eval_episodes": 2, "total_episodes": 6}
+    dirs = {p: tmp_path / env / p / "gaac-smoke" / "seed0" for p in ("budget", "paper")}
+    budget = gaac_job(dirs["budget"], protocol="budget", overrides=over, **kw)
+    assert budget["budget_episodes"] == 4  # 2 x 8 episodes of 10 steps = 4 of 40
+    assert len(budget["curve"]) == 4
+    episodes = load_file(str(dirs["budget"] / "run" / "stage1_episodes.safetensors"))
+    np.testing.assert_array_equal(episodes["lengths"], np.full((2, 8), 10))
+    rets = episodes["returns"].ravel()  # round-major, as run
+    np.testing.assert_allclose(budget["curve"], rets.reshape(4, 4).sum(1), rtol=1e-6)
+    paper = gaac_job(dirs["paper"], protocol="paper", overrides=over, **kw)
+    assert paper["evaluation"]["online"]["episodes"] == 2  # 6 - 4 episodes of 40 steps
+    bad = {"collect": {**over["collect"], "ars": {"rollout_steps": 15}}}
+    with pytest.raises(ConfigError, match="rollout_steps=15 must divide"):
+        gaac_job(
+            tmp_path / "bad" / "budget" / "g" / "seed0", protocol="budget", overrides=bad, **kw
+        )

@@ -152,15 +152,16 @@ SWIMMER_ARS = ARSConfig(
     learning_rate=0.1,
     delta_std=0.3,
     n_delta=1,
-    theta="best",
+    theta="centre",
     rollout_steps=SWIMMER_ARS_ROLLOUT,
 )
 """The ARS settings of swimmer-ars (benchmarks/results/ars-sweep.md: alpha 0.1, nu 0.3, one
 direction, linear, no normalisation -- the best of every setting over tuning seeds 100-114),
 training episodes of 250 steps (twice the iterations of 1000-step ones in the same env steps)
-and its theta: mu relabelled with the policy that acted in stage 1's highest-return episode
-(benchmarks/results/ars-stage3-best.md: stage 3 >= ARS's own policy on seeds 105-111; the
-final centre's labels: -0.5 mean, 6 of 15 seeds)."""
+and its theta: mu relabelled with the collector's policy, the final centre of the learner
+with the best episode (ars-tune-r2-t250-centre.md, tuning seeds 100-109: stage 3 within a few
+points of that policy on every seed; the best episode's policy, which a 250-step episode can
+flatter, ars-tune-r2-t250.md: -42 to +34)."""
 
 SWIMMER_ARS_ROUNDS = 2
 """Two independent ARS learners of half the budget each, the one with the best episode kept
@@ -172,8 +173,8 @@ and then whatever its settings; the better of two rarely does."""
 
 def _swimmer_ars(env_id: str) -> RunConfig:
     """Issue 17: stage 1 by sb3-contrib's ARS (a linear policy; two learners of 30,000 env
-    steps each, in 120 training episodes of 250 steps; D_o's mu relabelled with the policy of
-    stage 1's best episode), then swimmer-plus's top-10 selection, return-to-go PFM and local
+    steps each, in 120 training episodes of 250 steps; D_o's mu relabelled with the final
+    centre of the learner with the best episode), then swimmer-plus's top-10 selection, return-to-go PFM and local
     tempered GA; stage 3 a 64x64 network for 300 epochs (it fits the linear centre policy:
     benchmarks/results/ars-stage3.md); evaluated with a = mu on the env's 1000-step episodes."""
     base = _swimmer_plus(env_id)
@@ -194,11 +195,15 @@ def _swimmer_ars(env_id: str) -> RunConfig:
 
 
 SWIMMER_ARS_V2 = {
-    "collect": {"rounds": 1, "episodes_per_round": 60, "ars": {"rollout_steps": None}}
+    "collect": {
+        "rounds": 1,
+        "episodes_per_round": 60,
+        "ars": {"rollout_steps": None, "theta": "best"},
+    }
 }
-"""Overrides of swimmer-ars that give its collection before 2026-12-17 (one learner, 60
-episodes of 1000 steps): the benchmarks that measured it (ars_stage3.py, ars_best_episode.py)
-keep their meaning."""
+"""Overrides of swimmer-ars that give it as it was before 2026-12-17 (one learner, 60
+episodes of 1000 steps, best-episode labels): the benchmarks that measured it (ars_stage3.py,
+ars_best_episode.py) keep their meaning."""
 
 
 def _generic_plus(env_id: str) -> RunConfig:

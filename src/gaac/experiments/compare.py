@@ -51,7 +51,8 @@ def gaac_job(
 ) -> dict[str, Any]:
     """Grid job: GAAC under one protocol."""
     cfg = gaac_config(preset, env_id, seed, overrides)
-    budget_episodes = cfg.collect.episodes
+    group = _short_episodes(cfg)
+    budget_episodes = cfg.collect.episodes // group  # in episodes of the env's own length
     if protocol == "paper":
         n = max(total_episodes - budget_episodes, 1)
         cfg = dataclasses.replace(
@@ -83,7 +84,10 @@ def gaac_job(
         "steps_per_second": res.env_steps / max(train_s, 1e-9),
         "evaluation": {m: e.summary() for m, e in res.evaluation.items()},
     }
-    training = res.stage1.returns.ravel().tolist()  # round-major: the order they were run in
+    training = res.stage1.returns.ravel()  # round-major: the order they were run in
+    if group > 1:  # ARS's short training episodes: their return per env time limit of steps
+        training = training.reshape(-1, group).sum(1)
+    training = training.tolist()
     if protocol == "paper":
         online = res.evaluation["stochastic"].returns.tolist()
         out["curve"] = training + online
@@ -93,6 +97,23 @@ def gaac_job(
     else:
         out["curve"] = training
     return out
+
+
+def _short_episodes(cfg: Any) -> int:
+    """How many of stage 1's training episodes make one episode of the env's time limit: 1,
+    or ``T / collect.ars.rollout_steps`` where ARS trains on shorter ones (the protocols'
+    budgets are in episodes of T steps: the paper's 60 Swimmer episodes are 60,000 steps)."""
+    c = cfg.collect
+    if c.collector != "ars" or c.ars.rollout_steps is None:
+        return 1
+    T = check_env_id(cfg.env_id, c.max_episode_steps).max_episode_steps
+    if T % c.ars.rollout_steps or c.episodes_per_round % (T // c.ars.rollout_steps):
+        raise ConfigError(
+            f"collect.ars.rollout_steps={c.ars.rollout_steps} must divide the episode limit "
+            f"{T} and make whole episodes of each round's {c.episodes_per_round} for the "
+            "comparison's protocols"
+        )
+    return T // c.ars.rollout_steps
 
 
 def baseline_job(
