@@ -202,8 +202,9 @@ def main() -> None:
         "seeds a setting); second pass: OMP_NUM_THREADS=1 python benchmarks/ars_sweep.py "
         f"--seeds {SECOND_SEEDS} --only {','.join(SECOND)}; then --seeds 100-104 --only "
         "zoo-lr0.02-nu0.01; restarts: --seeds 100-114 --only base --rounds 2; shorter "
-        "episodes: --seeds 100-114 --only t250 --episodes 240 [--rounds 2, --rounds 3], "
-        "--only t500 --episodes 120 --rounds 2"
+        "episodes: --seeds 100-114 --only t250 --episodes 240, --only t500 --episodes 120 "
+        "--rounds 2; --seeds 100-129 --only t250 --episodes 240 --rounds 2; fresh seeds for "
+        "the base: --seeds 115-129 --only base"
     )
     for name in args.only.split(","):
         for seed in seeds:

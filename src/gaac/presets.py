@@ -159,16 +159,16 @@ SWIMMER_ARS = ARSConfig(
 direction, linear, no normalisation -- the best of every setting over tuning seeds 100-114),
 training episodes of 250 steps (twice the iterations of 1000-step ones in the same env steps)
 and its theta: mu relabelled with the collector's policy, the final centre of the learner
-with the best episode (ars-tune-r2-t250-centre.md, tuning seeds 100-109: stage 3 within a few
-points of that policy on every seed; the best episode's policy, which a 250-step episode can
-flatter, ars-tune-r2-t250.md: -42 to +34)."""
+with the best episode (ars-tune-r2-t250-centre.md, tuning seeds 100-109: stage 3 within 7
+points of that policy on 9 of 10 seeds; the best episode's policy, which a 250-step episode can
+flatter, ars-tune-r2-t250-best.md, seeds 100-104: -42 to +34)."""
 
 SWIMMER_ARS_ROUNDS = 2
 """Two independent ARS learners of half the budget each, the one with the best episode kept
-(ars-sweep.md, tuning seeds 100-114, final centre policy: one learner of 1000-step episodes
-264.4 (min 56.8), of 250-step episodes 281.5 (min 29), two of 250-step episodes 305.1 (min
-207.0); three 265.2, two of 500-step episodes 204.0).  A learner stalls in a slow gait now
-and then whatever its settings; the better of two rarely does."""
+(ars-sweep.md, final centre policy over tuning seeds 100-129: one learner of 1000-step
+episodes 216.4, 12 of 30 seeds below 200; two learners of 250-step episodes 268.8, 7 of 30).
+A learner stalls in a slow gait now and then whatever its settings; the better of two less
+often -- but still on about one seed in four."""
 
 
 def _swimmer_ars(env_id: str) -> RunConfig:

@@ -137,7 +137,8 @@ def collector_table(results: dict[str, dict[str, Any]], command: str) -> str:
     lines = [
         f"Produced by: `{command}`",
         "",
-        "(a) the collector's own policy at the end of the budget (one learner, all E episodes);"
+        "(a) the collector's own policy at the end of the budget (one learner over all E episodes;"
+        " with several rounds, that of the round holding the best episode);"
         " (b) stage 3 on its best episodes, no GA; (c) with the GA.  Same fresh seeded"
         " evaluation episodes for all three; mean ± std over seeds of the per-seed means.",
         "",
