@@ -423,7 +423,7 @@ def ars_rollout_spec(spec: EnvSpec, cfg: ARSConfig) -> EnvSpec:
 
 def _ars_round(
     spec: EnvSpec, cfg: CollectConfig, seed: int, m: int
-) -> tuple[list[list[tuple]], int, SB3Actor, Callable[[list[tuple]], np.ndarray]]:
+) -> tuple[list[list[tuple]], int, SB3Actor, Callable[[list[tuple]], np.ndarray] | None]:
     """Round ``m`` of ARS: exactly N episodes (an unfinished last iteration makes no update),
     of at most ``collect.ars.rollout_steps`` steps; its episodes, env steps, final policy and
     the labeller ``collect.ars.theta`` names (episode rows -> theta; None for 'acting')."""
