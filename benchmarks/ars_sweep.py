@@ -66,6 +66,7 @@ SETTINGS: dict[str, dict] = {
     "t250": {"rollout_steps": 250},
     "t125": {"rollout_steps": 125},
     "t250-lr0.05": {"rollout_steps": 250, "learning_rate": 0.05},
+    "t250-nd2-top1": {"rollout_steps": 250, "n_delta": 2, "n_top": 1},  # the better of two
 }
 """Around the issue's best, one change at a time (plus the zoo's values as a reference)."""
 
@@ -204,7 +205,8 @@ def main() -> None:
         "zoo-lr0.02-nu0.01; restarts: --seeds 100-114 --only base --rounds 2; shorter "
         "episodes: --seeds 100-114 --only t250 --episodes 240, --only t500 --episodes 120 "
         "--rounds 2; --seeds 100-129 --only t250 --episodes 240 --rounds 2; fresh seeds for "
-        "the base: --seeds 115-129 --only base"
+        "the base: --seeds 115-129 --only base; --seeds 100-129 --only t250-nd2-top1 --episodes 240 "
+        "--rounds 2"
     )
     for name in args.only.split(","):
         for seed in seeds:
