@@ -200,9 +200,8 @@ def cmd_run(argv: Sequence[str], console: Console) -> int:
 
 def planned_steps(cfg: RunConfig, spec) -> str:
     """The env steps a run will take: exact with a step budget, else at most M x N x T."""
-    c, T = cfg.collect, spec.max_episode_steps
-    if c.collector == "ars" and c.ars.rollout_steps is not None:
-        T = min(T, c.ars.rollout_steps)  # ARS's own episodes (a longer one is refused)
+    c = cfg.collect
+    T = c.episode_steps(spec.max_episode_steps, spec.env_id)
     if c.steps is not None:
         total = c.scaler_steps + c.rounds * c.steps
         return (

@@ -223,6 +223,20 @@ class CollectConfig:
     theta: SB3Theta = "acting"
     """theta of an SB3 collector's D_o: 'acting' (the policy that chose each action) or 'final' (mu, sigma of the round's final policy at every state)."""
 
+    def episode_steps(self, limit: int, env_id: str) -> int:
+        """The most steps a stage-1 episode takes in an env whose episodes last ``limit``:
+        ``limit``, or ``ars.rollout_steps`` where the ARS collector trains on shorter ones (a
+        longer one is refused: it would lift the env's own time limit)."""
+        T = self.ars.rollout_steps if self.collector == "ars" else None
+        if T is None:
+            return int(limit)
+        if T > limit:
+            raise ConfigError(
+                f"collect.ars.rollout_steps={T} is invalid: it must be at most the episode "
+                f"limit of {env_id} ({limit} steps)"
+            )
+        return int(T)
+
     def __post_init__(self) -> None:
         _bounded(self)
         _literals(self)

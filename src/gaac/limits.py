@@ -176,14 +176,7 @@ def check_run(cfg: Any, spec: Any, d_o_rows: int | None = None) -> None:
     (stage 1 collects ``M * N`` episodes of up to ``T`` steps)."""
     c = cfg.collect
     T = _episode_length(spec)
-    rollout = getattr(getattr(c, "ars", None), "rollout_steps", None)
-    if getattr(c, "collector", None) == "ars" and rollout is not None:
-        if rollout > T:
-            raise ConfigError(
-                f"collect.ars.rollout_steps={rollout} is invalid: it must be at most the "
-                f"episode limit of {spec.env_id} ({T} steps)"
-            )
-        T = int(rollout)
+    T = c.episode_steps(T, spec.env_id)  # ARS's own episodes may be shorter
     if d_o_rows is None and getattr(c, "steps", None) is not None:
         if c.rounds * c.steps > MAX_ENV_STEPS:
             raise ConfigError(

@@ -145,18 +145,18 @@ def collect_sb3(
         steps += round_steps  # unfinished episodes of other sub-envs count too
         rounds.append(episodes)
         actors.append(actor)
+        returns.append([sum(r[3] for r in ep) for ep in episodes])
         done_eps += N if cfg.steps is None else len(episodes)
         if on_episode is not None:
             on_episode(done_eps)
     # the collector's policy: the round with stage 1's highest-return episode (M = 1: its only)
-    best = int(np.argmax([max(sum(r[3] for r in ep) for ep in eps) for eps in rounds]))
+    best = int(np.argmax([max(r) for r in returns]))
     if cfg.collector == "ars" and labels[best] is not None:  # 'centre' / 'best': that round's
         rounds = [_relabelled(eps, labels[best]) for eps in rounds]
     for m, episodes in enumerate(rounds):
         data = _transitions(episodes, m)
         delta, _ = td0_deltas(data, scaler, cfg.gamma, streams.TD0_VALUE.seed(seed, round=m))
         parts.append(_with_delta(data, delta))
-        returns.append([sum(r[3] for r in ep) for ep in episodes])
         lengths.append([len(ep) for ep in episodes])
         succ.append([bool(ep[-1][5]) for ep in episodes])
         closs.append([float(np.mean(delta[data.episode == e] ** 2)) for e in range(len(episodes))])
@@ -408,27 +408,15 @@ def ars_model(spec: EnvSpec, cfg: ARSConfig, seed: int, sink: _ARSSink | None = 
     return model, vecnorm
 
 
-def ars_rollout_spec(spec: EnvSpec, cfg: ARSConfig) -> EnvSpec:
-    """The env ARS trains in: ``spec`` with its episodes cut at ``cfg.rollout_steps``."""
-    T = cfg.rollout_steps
-    if T is None:
-        return spec
-    if T > spec.max_episode_steps:
-        raise ConfigError(
-            f"collect.ars.rollout_steps={T} is invalid: it must be at most the episode "
-            f"limit of {spec.env_id} ({spec.max_episode_steps} steps)"
-        )
-    return dataclasses.replace(spec, max_episode_steps=int(T))
-
-
 def _ars_round(
     spec: EnvSpec, cfg: CollectConfig, seed: int, m: int
 ) -> tuple[list[list[tuple]], int, SB3Actor, Callable[[list[tuple]], np.ndarray] | None]:
     """Round ``m`` of ARS: exactly N episodes (an unfinished last iteration makes no update),
     of at most ``collect.ars.rollout_steps`` steps; its episodes, env steps, final policy and
     the labeller ``collect.ars.theta`` names (episode rows -> theta; None for 'acting')."""
-    spec = ars_rollout_spec(spec, cfg.ars)
-    N, T = cfg.episodes_per_round, spec.max_episode_steps
+    T = cfg.episode_steps(spec.max_episode_steps, spec.env_id)  # collect.ars.rollout_steps
+    spec = dataclasses.replace(spec, max_episode_steps=T)
+    N = cfg.episodes_per_round
     sink = _ARSSink(spec, cfg.ars, N)
     model, vecnorm = ars_model(spec, cfg.ars, streams.SB3_MODEL.seed(seed, round=m), sink)
     try:

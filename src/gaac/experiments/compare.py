@@ -107,13 +107,14 @@ def _short_episodes(cfg: Any) -> int:
     if c.collector != "ars" or c.ars.rollout_steps is None:
         return 1
     T = check_env_id(cfg.env_id, c.max_episode_steps).max_episode_steps
-    if T % c.ars.rollout_steps or c.episodes_per_round % (T // c.ars.rollout_steps):
+    short = c.episode_steps(T, cfg.env_id)
+    if T % short or c.episodes_per_round % (T // short):
         raise ConfigError(
-            f"collect.ars.rollout_steps={c.ars.rollout_steps} must divide the episode limit "
-            f"{T} and make whole episodes of each round's {c.episodes_per_round} for the "
-            "comparison's protocols"
+            f"collect.ars.rollout_steps={short} must divide the episode limit {T} and make "
+            f"whole episodes of each round's {c.episodes_per_round} for the comparison's "
+            "protocols"
         )
-    return T // c.ars.rollout_steps
+    return T // short
 
 
 def baseline_job(
