@@ -343,3 +343,42 @@ def test_ars_best_theta_over_rounds_is_stage1s_best_episode_and_actor(smoke):
     np.testing.assert_allclose(own, np.clip(c.theta[:, :2], -1, 1), atol=1e-5)
     own_b = best.final_actor.act(torch.as_tensor(c.obs), deterministic=True).numpy()
     np.testing.assert_allclose(own_b, own, atol=1e-6)  # the same collector policy either way
+
+
+def test_ars_learners_race_then_the_winner_goes_on_uninterrupted(smoke):
+    """collect.ars.learners 3 x trial_episodes 2 in a round of 12: exactly 12 episodes and
+    12 x 30 env steps; the last 8 are the learner whose trial held the best episode, and they
+    are what that learner does without the pause (seed 2: learner 0 wins, so they equal a
+    one-learner round of 8 episodes); the collector's policy and the centre labels are its."""
+    import torch
+
+    from gaac.envs import check_env_id, fit_scaler
+
+    spec = check_env_id("Swimmer-v5", 30)
+    scaler = fit_scaler(spec, 50, 0)[0]
+    race = collect_sb3(
+        spec, _ars_cfg(smoke, 12, learners=3, trial_episodes=2, theta="centre").collect, scaler, 2
+    )
+    one = collect_sb3(spec, _ars_cfg(smoke, 8, theta="centre").collect, scaler, 2).stage1
+    res, d, o = race.stage1, race.stage1.data, one.data
+    assert res.env_steps == len(d) == 12 * 30
+    r = res.returns[0]
+    assert r[4:6].max() > r[:4].max()  # the winner's trial (episodes 4-5) holds the best
+    won = d.episode >= 4
+    np.testing.assert_array_equal(d.action[won], o.action)  # learner 0, never paused
+    np.testing.assert_allclose(d.theta[won], o.theta, atol=1e-6)  # its final centre's labels
+    first = d.episode < 2  # the losers' trials: other learners (other seeds), not learner 0
+    assert not np.array_equal(d.action[first], o.action[o.episode < 2])
+    own = race.final_actor.act(torch.as_tensor(d.obs), deterministic=True).numpy()
+    np.testing.assert_allclose(own, np.clip(d.theta[:, :2], -1, 1), atol=1e-5)
+
+
+def test_ars_learner_trials_that_do_not_fit_are_refused(smoke):
+    with pytest.raises(ConfigError, match=r"trial_episodes=6 .*multiple of 4"):
+        _ars_cfg(smoke, 12, learners=2, trial_episodes=6, n_delta=2)
+    with pytest.raises(ConfigError, match=r"trial_episodes=4 .*one learner"):
+        _ars_cfg(smoke, 12, trial_episodes=4)
+    with pytest.raises(ConfigError, match=r"learners=3 x trial_episodes=6 .*episodes_per_round=12"):
+        _ars_cfg(smoke, 12, learners=3, trial_episodes=6)
+    with pytest.raises(ConfigError, match=r"trial_episodes=None"):
+        _ars_cfg(smoke, 12, learners=2)

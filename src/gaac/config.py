@@ -165,6 +165,14 @@ class ARSConfig:
     """Episodes per perturbed candidate."""
     rollout_steps: int | None = None
     """ARS's episodes end (truncated, as by a time limit) after this many steps; None: the env's time limit.  Evaluation and the scaler rollout keep the env's limit.  The same env steps in shorter episodes are more ARS iterations (with it, episodes_per_round counts these shorter episodes)."""
+    learners: int = 1
+    """Independent ARS learners a round starts.  With more than one, each trains for
+    trial_episodes episodes, then the one whose trial holds the highest-return episode goes on
+    alone for the round's remaining episodes (a cheap restart against the runs that stall in
+    a poor gait; every learner's episodes are the round's)."""
+    trial_episodes: int | None = None
+    """Episodes of each learner's trial (learners > 1): a whole number of iterations
+    (2 * n_delta * n_eval_episodes episodes each), learners * trial_episodes at most the round's episodes."""
     theta: ARSTheta = "acting"
     """mu of the recorded theta: 'acting' the perturbed policy that acted (what chose a);
     'centre' relabelled with the final centre policy's action at s (what ARS learned; with
@@ -181,10 +189,29 @@ class ARSConfig:
             _positive(self, name)
         if self.rollout_steps is not None:
             _positive(self, "rollout_steps")
+        _positive(self, "learners")
+        self._check_trial()
         _sizes(self, "hidden")
         if self.n_top is not None and not 1 <= self.n_top <= self.n_delta:
             raise ConfigError(
                 f"ARSConfig.n_top={self.n_top!r} is invalid: it must be in [1, n_delta={self.n_delta}]"
+            )
+
+    def _check_trial(self) -> None:
+        if self.learners == 1:
+            if self.trial_episodes is not None:
+                raise ConfigError(
+                    f"ARSConfig.trial_episodes={self.trial_episodes!r} is invalid with one "
+                    "learner: set collect.ars.learners > 1 or leave it unset"
+                )
+            return
+        per = 2 * self.n_delta * self.n_eval_episodes
+        K = self.trial_episodes
+        if K is None or K <= 0 or K % per:
+            raise ConfigError(
+                f"ARSConfig.trial_episodes={K!r} is invalid with learners={self.learners}: it "
+                f"must be a positive multiple of {per} (2 * n_delta * n_eval_episodes, one "
+                "iteration's episodes)"
             )
 
 
@@ -262,6 +289,16 @@ class CollectConfig:
             raise ConfigError(
                 f"CollectConfig.theta={self.theta!r} needs an SB3 collector "
                 f"({', '.join(typing.get_args(SB3Algo))}); the 'ars' collector has collect.ars.theta"
+            )
+        ars = self.ars
+        if (
+            self.collector == "ars"
+            and ars.learners * (ars.trial_episodes or 0) > self.episodes_per_round
+        ):
+            raise ConfigError(
+                f"collect.ars.learners={ars.learners} x trial_episodes={ars.trial_episodes} "
+                f"is invalid: more than collect.episodes_per_round={self.episodes_per_round} "
+                "(the trials are part of a round's episodes)"
             )
         if self.collector == "ars" and self.collector_hp != "default":
             raise ConfigError(

@@ -274,7 +274,7 @@ class _ARSSink:
     """
 
     def __init__(self, spec: EnvSpec, cfg: ARSConfig, budget: int) -> None:
-        self.cfg, self.budget = cfg, budget
+        self.cfg, self.budget, self.spec_steps = cfg, budget, int(spec.max_episode_steps)
         self.low, self.high = spec.act_low.astype(np.float32), spec.act_high.astype(np.float32)
         self.model = self.vecnorm = self.policy = self.candidates = None
         self.episodes: list[list[tuple]] = []
@@ -413,27 +413,71 @@ def _ars_round(
 ) -> tuple[list[list[tuple]], int, SB3Actor, Callable[[list[tuple]], np.ndarray] | None]:
     """Round ``m`` of ARS: exactly N episodes (an unfinished last iteration makes no update),
     of at most ``collect.ars.rollout_steps`` steps; its episodes, env steps, final policy and
-    the labeller ``collect.ars.theta`` names (episode rows -> theta; None for 'acting')."""
+    the labeller ``collect.ars.theta`` names (episode rows -> theta; None for 'acting').
+
+    With ``collect.ars.learners`` L > 1 the round starts L independent learners, each for
+    ``trial_episodes`` K episodes; the one whose trial holds the highest-return episode goes
+    on alone for the round's other N - L K episodes (its learning uninterrupted: the same
+    iterations as a learner that ran N - (L - 1) K episodes from the start).  The round's
+    episodes are every learner's (learner by learner, the winner's continuation last); its
+    policy, and the centre labels, are the winner's."""
     T = cfg.episode_steps(spec.max_episode_steps, spec.env_id)  # collect.ars.rollout_steps
     spec = dataclasses.replace(spec, max_episode_steps=T)
-    N = cfg.episodes_per_round
-    sink = _ARSSink(spec, cfg.ars, N)
-    model, vecnorm = ars_model(spec, cfg.ars, streams.SB3_MODEL.seed(seed, round=m), sink)
-    try:
-        model.learn(total_timesteps=N * T * cfg.ars.n_eval_episodes * 4 + 10, progress_bar=False)
-    except _BudgetSpent:
-        pass
-    if len(sink.episodes) < N:
-        raise ConfigError(f"collector 'ars' ended round {m} after {len(sink.episodes)} of {N}")
+    N, L, ars = cfg.episodes_per_round, cfg.ars.learners, cfg.ars
+    K = N if L == 1 else ars.trial_episodes  # L K <= N: CollectConfig checks it
+    learners = []
+    for j in range(L):  # learner 0 is the one-learner round's own (same seed)
+        s = streams.SB3_MODEL.seed(seed, round=m)
+        if j > 0:
+            s = streams.ARS_LEARNER.seed(seed, round=m, learner=j)
+        sink = _ARSSink(spec, ars, K)
+        model, vecnorm = ars_model(spec, ars, s, sink)
+        _ars_learn(model, sink, m)
+        # ARS draws its directions from the global torch generator, which the next learner's
+        # seeding resets: each learner's state is kept for a continuation
+        learners.append((sink, model, vecnorm, torch.get_rng_state()))
+    win = int(np.argmax([max(_returns(x[0].episodes)) for x in learners]))
+    sink, model, vecnorm, rng = learners[win]
+    if N > L * K:  # the winner goes on for the rest of the round, as if it had never paused
+        torch.set_rng_state(rng)
+        sink.budget = N - (L - 1) * K
+        _ars_learn(model, sink, m)
+    episodes = [
+        ep for j in (*(j for j in range(L) if j != win), win) for ep in learners[j][0].episodes
+    ]
+    steps = sum(sk.steps for sk, *_ in learners)
     if vecnorm is not None:
         vecnorm.training = False
     labels = {"acting": None, "centre": _mu_of(model.policy, sink)}
-    if cfg.ars.theta == "best":
-        returns = [sum(float(r[3]) for r in ep) for ep in sink.episodes]
-        best = copy.deepcopy(model.policy)
-        best.load_from_vector(sink.weights[int(np.argmax(returns))].cpu())
-        labels["best"] = _mu_of(best, sink)
-    return sink.episodes, sink.steps, SB3Actor(model, vecnorm), labels[cfg.ars.theta]
+    if ars.theta == "best":
+        sk, mdl, *_ = max(learners, key=lambda x: max(_returns(x[0].episodes)))
+        best = copy.deepcopy(mdl.policy)
+        best.load_from_vector(sk.weights[int(np.argmax(_returns(sk.episodes)))].cpu())
+        labels["best"] = _mu_of(best, sk)
+    return episodes, steps, SB3Actor(model, vecnorm), labels[ars.theta]
+
+
+def _returns(episodes: list[list[tuple]]) -> list[float]:
+    return [sum(float(r[3]) for r in ep) for ep in episodes]
+
+
+def _ars_learn(model, sink: _ARSSink, m: int) -> None:
+    """Train ``model`` until ``sink`` holds its budget of episodes (resumable: call again with a
+    larger budget and the same learner goes on where it stopped)."""
+    T = sink.spec_steps
+    need = sink.budget - len(sink.episodes)
+    try:
+        model.learn(
+            total_timesteps=need * T * sink.cfg.n_eval_episodes * 4 + 10,  # more than it needs
+            reset_num_timesteps=False,
+            progress_bar=False,
+        )
+    except _BudgetSpent:
+        pass
+    if len(sink.episodes) < sink.budget:
+        raise ConfigError(
+            f"collector 'ars' ended round {m} after {len(sink.episodes)} of {sink.budget}"
+        )
 
 
 def _mu_of(policy, sink: _ARSSink) -> Callable[[list[tuple]], np.ndarray]:

@@ -86,6 +86,9 @@ AC_NOISE = _register("ac_noise", (1, "round", 2), "the round's Gaussian action n
 EPISODE_RESET = _register("episode_reset", (1, "round", 3, "episode"), "reset of a round's episode")
 SB3_MODEL = _register("sb3_model", (1, "round", 4), "seed of an SB3 collector's model and envs")
 TD0_VALUE = _register("td0_value", (1, "round", 5), "the TD(0) value fit of an SB3 round")
+ARS_LEARNER = _register(
+    "ars_learner", (1, "round", 4, "learner"), "learner j >= 1 of an ARS round (0: sb3_model's)"
+)
 
 # stage 2 (paper Sec. III-B)
 PFM_FOLDS = _register("pfm_folds", (2, 0), "episodes -> cross-validation folds")
