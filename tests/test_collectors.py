@@ -246,14 +246,28 @@ def test_ars_refuses_zoo_hyperparameters(smoke):
         dataclasses.replace(smoke.collect, collector="ars", collector_hp="zoo")
 
 
-def test_swimmer_ars_preset_is_two_ars_learners_within_the_budget():
-    """Two learners of 120 episodes of 250 steps: the paper's 60 x 1000 env steps."""
+def test_swimmer_ars_preset_is_a_race_of_three_ars_learners_within_the_budget():
+    """One round of 240 episodes of 250 steps (the paper's 60 x 1000 env steps): three learners
+    race for 40 episodes each, the winner goes on for 120; the old presets stay reachable."""
+    from gaac.config import apply_overrides
+    from gaac.presets import SWIMMER_ARS_V2, SWIMMER_ARS_V3
+
     cfg = make_preset("swimmer-ars")
     assert cfg.env_id == "Swimmer-v5" and cfg.collect.collector == "ars"
     c = cfg.collect
-    assert (c.rounds, c.episodes_per_round, c.ars.rollout_steps) == (2, 120, 250)
+    assert (c.rounds, c.episodes_per_round, c.ars.rollout_steps) == (1, 240, 250)
     assert c.rounds * c.episodes_per_round * c.ars.rollout_steps == 60 * 1000
+    assert (c.ars.learners, c.ars.trial_episodes, c.ars.n_delta, c.ars.n_top) == (3, 40, 2, 1)
     assert cfg.collect.ars.theta == "centre" and cfg.evaluation.primary == "deterministic"
+    v3 = apply_overrides(cfg, SWIMMER_ARS_V3).collect
+    assert (v3.rounds, v3.episodes_per_round, v3.ars.learners, v3.ars.n_delta) == (2, 120, 1, 1)
+    v2 = apply_overrides(cfg, SWIMMER_ARS_V2).collect
+    assert (v2.rounds, v2.episodes_per_round, v2.ars.rollout_steps, v2.ars.theta) == (
+        1,
+        60,
+        None,
+        "best",
+    )
 
 
 def test_ars_best_theta_is_the_best_episodes_policy_at_every_state(smoke):
@@ -347,9 +361,10 @@ def test_ars_best_theta_over_rounds_is_stage1s_best_episode_and_actor(smoke):
 
 def test_ars_learners_race_then_the_winner_goes_on_uninterrupted(smoke):
     """collect.ars.learners 3 x trial_episodes 2 in a round of 12: exactly 12 episodes and
-    12 x 30 env steps; the last 8 are the learner whose trial held the best episode, and they
-    are what that learner does without the pause (seed 2: learner 0 wins, so they equal a
-    one-learner round of 8 episodes); the collector's policy and the centre labels are its."""
+    12 x 30 env steps, in the order they ran (trials 0-1, 2-3, 4-5, then the winner's 6);
+    the winner's trial held the best episode, and its 8 episodes are what that learner does
+    without the pause (seed 2: learner 0 wins, so they equal a one-learner round of 8
+    episodes); the collector's policy and the centre labels are its."""
     import torch
 
     from gaac.envs import check_env_id, fit_scaler
@@ -363,12 +378,12 @@ def test_ars_learners_race_then_the_winner_goes_on_uninterrupted(smoke):
     res, d, o = race.stage1, race.stage1.data, one.data
     assert res.env_steps == len(d) == 12 * 30
     r = res.returns[0]
-    assert r[4:6].max() > r[:4].max()  # the winner's trial (episodes 4-5) holds the best
-    won = d.episode >= 4
+    assert r[:2].max() > r[2:6].max()  # learner 0's trial (episodes 0-1) holds the best
+    won = (d.episode < 2) | (d.episode >= 6)
     np.testing.assert_array_equal(d.action[won], o.action)  # learner 0, never paused
     np.testing.assert_allclose(d.theta[won], o.theta, atol=1e-6)  # its final centre's labels
-    first = d.episode < 2  # the losers' trials: other learners (other seeds), not learner 0
-    assert not np.array_equal(d.action[first], o.action[o.episode < 2])
+    other = (d.episode >= 2) & (d.episode < 4)  # another learner (another seed)
+    assert not np.array_equal(d.action[other], o.action[o.episode < 2])
     own = race.final_actor.act(torch.as_tensor(d.obs), deterministic=True).numpy()
     np.testing.assert_allclose(own, np.clip(d.theta[:, :2], -1, 1), atol=1e-5)
 

@@ -147,44 +147,46 @@ def _mcc_model(env_id: str) -> RunConfig:
 
 
 SWIMMER_ARS_ROLLOUT = 250
+SWIMMER_ARS_LEARNERS, SWIMMER_ARS_TRIAL = 3, 40
 SWIMMER_ARS = ARSConfig(
     policy="linear",
     learning_rate=0.1,
     delta_std=0.3,
-    n_delta=1,
+    n_delta=2,
+    n_top=1,
     theta="centre",
     rollout_steps=SWIMMER_ARS_ROLLOUT,
+    learners=SWIMMER_ARS_LEARNERS,
+    trial_episodes=SWIMMER_ARS_TRIAL,
 )
-"""The ARS settings of swimmer-ars (benchmarks/results/ars-sweep.md: alpha 0.1, nu 0.3, one
-direction, linear, no normalisation -- the best of every setting over tuning seeds 100-114),
-training episodes of 250 steps (twice the iterations of 1000-step ones in the same env steps)
-and its theta: mu relabelled with the collector's policy, the final centre of the learner
-with the best episode (ars-tune-r2-t250-centre.md, tuning seeds 100-109: stage 3 within 7
-points of that policy on 9 of 10 seeds; the best episode's policy, which a 250-step episode can
-flatter, ars-tune-r2-t250-best.md, seeds 100-104: -42 to +34)."""
-
-SWIMMER_ARS_ROUNDS = 2
-"""Two independent ARS learners of half the budget each, the one with the best episode kept
-(ars-sweep.md, final centre policy over tuning seeds 100-129: one learner of 1000-step
-episodes 216.4, 12 of 30 seeds below 200; two learners of 250-step episodes 268.8, 7 of 30).
-A learner stalls in a slow gait now and then whatever its settings; the better of two less
-often -- but still on about one seed in four."""
+"""The ARS settings of swimmer-ars (benchmarks/results/ars-sweep.md: alpha 0.1, nu 0.3,
+linear, no normalisation -- the best of every setting over tuning seeds 100-114), two
+directions a step of which the better one moves the centre (n_delta 2, n_top 1: ars-sweep.md,
+tuning seeds 100-129, 284.1 against one direction's 268.8), training episodes of 250 steps
+(four times the iterations of 1000-step ones in the same env steps), and three learners that
+race for 40 episodes each, the one with the best episode going on for the other 120
+(ars-halving.md, tuning seeds 100-114: 311.2, one seed below 200, against two independent
+learners of 120 episodes 278.2, two below 200; one learner of 240 episodes 242.9, five below
+200).  Its theta: mu relabelled with the collector's policy, the winner's final centre
+(ars-tune-r2-t250-centre.md, tuning seeds 100-109: stage 3 within 7 points of that policy on 9
+of 10 seeds; the best episode's policy, which a 250-step episode can flatter,
+ars-tune-r2-t250-best.md, seeds 100-104: -42 to +34)."""
 
 
 def _swimmer_ars(env_id: str) -> RunConfig:
-    """Issue 17: stage 1 by sb3-contrib's ARS (a linear policy; two learners of 30,000 env
-    steps each, in 120 training episodes of 250 steps; D_o's mu relabelled with the final
-    centre of the learner with the best episode), then swimmer-plus's top-10 selection, return-to-go PFM and local
-    tempered GA; stage 3 a 64x64 network for 300 epochs (it fits the linear centre policy:
+    """Issue 17: stage 1 by sb3-contrib's ARS (a linear policy; one round of 240 training
+    episodes of 250 steps, 60,000 env steps: three learners race for 40 episodes each, the one
+    with the best episode goes on for 120 more; D_o's mu relabelled with the winner's final
+    centre), then swimmer-plus's top-10 selection, return-to-go PFM and local tempered GA;
+    stage 3 a 64x64 network for 300 epochs (it fits the linear centre policy:
     benchmarks/results/ars-stage3.md); evaluated with a = mu on the env's 1000-step episodes."""
     base = _swimmer_plus(env_id)
     # the paper's 60 episodes of 1000 steps (Swimmer's limit), in 250-step episodes
-    per_round = base.collect.episodes * 1000 // (SWIMMER_ARS_ROLLOUT * SWIMMER_ARS_ROUNDS)
     collect = dataclasses.replace(
         base.collect,
         collector="ars",
-        rounds=SWIMMER_ARS_ROUNDS,
-        episodes_per_round=per_round,
+        rounds=1,
+        episodes_per_round=base.collect.episodes * 1000 // SWIMMER_ARS_ROLLOUT,
         ars=SWIMMER_ARS,
     )
     evaluation = dataclasses.replace(base.evaluation, primary="deterministic")
@@ -194,16 +196,24 @@ def _swimmer_ars(env_id: str) -> RunConfig:
     )
 
 
+_ARS_ONE_DIRECTION = {"n_delta": 1, "n_top": None, "learners": 1, "trial_episodes": None}
 SWIMMER_ARS_V2 = {
     "collect": {
         "rounds": 1,
         "episodes_per_round": 60,
-        "ars": {"rollout_steps": None, "theta": "best"},
+        "ars": {"rollout_steps": None, "theta": "best", **_ARS_ONE_DIRECTION},
     }
 }
 """Overrides of swimmer-ars that give it as it was before 2026-12-17 (one learner, 60
 episodes of 1000 steps, best-episode labels): the benchmarks that measured it (ars_stage3.py,
 ars_best_episode.py) keep their meaning."""
+
+SWIMMER_ARS_V3 = {
+    "collect": {"rounds": 2, "episodes_per_round": 120, "ars": dict(_ARS_ONE_DIRECTION)}
+}
+"""Overrides of swimmer-ars that give it as it was on 2026-12-17 before the race (two
+independent learners, rounds, of 120 episodes of 250 steps, one direction a step;
+benchmarks/results/ars-swimmer-ars-v3.md)."""
 
 
 def _generic_plus(env_id: str) -> RunConfig:

@@ -419,8 +419,8 @@ def _ars_round(
     ``trial_episodes`` K episodes; the one whose trial holds the highest-return episode goes
     on alone for the round's other N - L K episodes (its learning uninterrupted: the same
     iterations as a learner that ran N - (L - 1) K episodes from the start).  The round's
-    episodes are every learner's (learner by learner, the winner's continuation last); its
-    policy, and the centre labels, are the winner's."""
+    episodes are every learner's, in the order they ran (the trials learner by learner, then
+    the winner's continuation); its policy, and the centre labels, are the winner's."""
     T = cfg.episode_steps(spec.max_episode_steps, spec.env_id)  # collect.ars.rollout_steps
     spec = dataclasses.replace(spec, max_episode_steps=T)
     N, L, ars = cfg.episodes_per_round, cfg.ars.learners, cfg.ars
@@ -442,9 +442,8 @@ def _ars_round(
         torch.set_rng_state(rng)
         sink.budget = N - (L - 1) * K
         _ars_learn(model, sink, m)
-    episodes = [
-        ep for j in (*(j for j in range(L) if j != win), win) for ep in learners[j][0].episodes
-    ]
+    # in the order they ran: every learner's trial, then the winner's continuation
+    episodes = [ep for sk, *_ in learners for ep in sk.episodes[:K]] + sink.episodes[K:]
     steps = sum(sk.steps for sk, *_ in learners)
     if vecnorm is not None:
         vecnorm.training = False
