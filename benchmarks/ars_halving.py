@@ -21,13 +21,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from ars_sweep import setting
 from gaac import streams
 from gaac.config import apply_overrides
 from gaac.envs import check_env_id
@@ -36,6 +36,9 @@ from gaac.experiments.grid import parse_seeds
 from gaac.presets import make_preset
 from gaac.sb3 import SB3Actor
 from gaac.sb3_collect import _ARSSink, _BudgetSpent, ars_model
+
+sys.path.insert(0, str(Path(__file__).parent))  # the sweep's settings, by name
+from ars_sweep import setting  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 LOG = RESULTS / "ars-halving.jsonl"

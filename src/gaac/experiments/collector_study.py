@@ -138,7 +138,8 @@ def collector_table(results: dict[str, dict[str, Any]], command: str) -> str:
         f"Produced by: `{command}`",
         "",
         "(a) the collector's own policy at the end of the budget (one learner over all E episodes;"
-        " with several rounds, that of the round holding the best episode);"
+        " with several rounds, that of the round holding the best episode; in an ARS race, the"
+        " winner's);"
         " (b) stage 3 on its best episodes, no GA; (c) with the GA.  Same fresh seeded"
         " evaluation episodes for all three; mean ± std over seeds of the per-seed means.",
         "",
