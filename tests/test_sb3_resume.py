@@ -111,12 +111,17 @@ def test_longer_run_continuing_a_shorter_one_is_the_longer_run(tmp_path, monkeyp
     short = train(spec, algo, hp, 3, 150, checkpoint=tmp_path / "b.safetensors", handoff=handoff)
     _same_run(train(spec, algo, hp, 3, 150), short, steps=150)  # saving it changes nothing
     assert handoff.is_file()
+    from gaac.experiments import sb3_state
+
+    handed = float(sb3_state.load(handoff).meta["extra"]["seconds"])  # at the hand-off
     longer = train(
         spec, algo, hp, 3, 400, 4, checkpoint=tmp_path / "p.safetensors", warm_start=handoff
     )
     assert adopted == [True]  # it did continue, not start over
     _same_run(whole, longer)
-    assert longer[3] > short[3]  # its seconds include the shorter run's
+    # its seconds include the shorter run's up to the hand-off (not the shorter run's total,
+    # which also counts the steps after it: which is larger depends on the machine's load)
+    assert 0 < handed < longer[3]
 
 
 def test_hand_off_that_does_not_fit_is_ignored(tmp_path, monkeypatch):
