@@ -35,7 +35,7 @@ from gaac.evaluate import evaluate_policy
 from gaac.experiments.grid import parse_seeds
 from gaac.presets import make_preset
 from gaac.sb3 import SB3Actor
-from gaac.sb3_collect import _ARSSink, _BudgetSpent, ars_model
+from gaac.sb3_collect import _ars_learn, _ARSSink, ars_model
 
 sys.path.insert(0, str(Path(__file__).parent))  # the sweep's settings, by name
 from ars_sweep import setting  # noqa: E402
@@ -65,12 +65,7 @@ def learner(name: str, seed: int, m: int) -> dict:
     own = []
     for k in CHECKS:
         sink.budget = k
-        try:
-            model.learn(total_timesteps=10**9, reset_num_timesteps=False, progress_bar=False)
-        except _BudgetSpent:
-            pass
-        if len(sink.episodes) != k:
-            raise RuntimeError(f"learner stopped at {len(sink.episodes)} episodes, not {k}")
+        _ars_learn(model, sink, m)  # the collector's own resumable training
         if vecnorm is not None:
             vecnorm.training = False
         own.append(

@@ -145,7 +145,7 @@ def collect_sb3(
         steps += round_steps  # unfinished episodes of other sub-envs count too
         rounds.append(episodes)
         actors.append(actor)
-        returns.append([sum(r[3] for r in ep) for ep in episodes])
+        returns.append(_returns(episodes))
         done_eps += N if cfg.steps is None else len(episodes)
         if on_episode is not None:
             on_episode(done_eps)
