@@ -52,6 +52,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "select": {"mode": "all"},
         "model": {"route": "policy", "kappa": 2.0, "action_noise": 0.15, "real_check": 2},
     },
+    "squash": {"distill": {"squash": True}},  # stage 3's mean inside the box: mid + half tanh
+    "squash300": {"distill": {"squash": True, "epochs": 300}},  # and 3x the epochs
     "allmodel-check5": {  # 5 real episodes of at most 200 steps (model.real_check_steps)
         "select": {"mode": "all"},
         "model": {"route": "policy", "kappa": 2.0, "action_noise": 0.15, "real_check": 5},

@@ -458,6 +458,9 @@ class DistillConfig:
     """Training epochs over W_2."""
     batch_size: int = 256
     """Minibatch size."""
+    squash: bool = False
+    """mu = the box's centre + half its width * tanh(output) (inside the action box, like a SAC
+    actor's) instead of the paper's linear mean output; needs a bounded action box."""
 
     def __post_init__(self) -> None:
         _bounded(self)

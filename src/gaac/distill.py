@@ -16,7 +16,7 @@ from gaac import streams
 from gaac.config import DistillConfig
 from gaac.dataset import Transitions
 from gaac.envs import EnvSpec, StateScaler
-from gaac.errors import NumericalError
+from gaac.errors import ConfigError, NumericalError
 from gaac.nets import GaussianPolicy
 
 
@@ -32,7 +32,14 @@ def new_policy(
     hidden: tuple[int, ...],
     scaler: StateScaler,
     generator: torch.Generator | None = None,
+    squash: bool = False,
 ) -> GaussianPolicy:
+    """A fresh stage-3 policy for ``spec`` (``squash``: its mean inside the action box)."""
+    if squash and not (np.isfinite(spec.act_low).all() and np.isfinite(spec.act_high).all()):
+        raise ConfigError(
+            f"distill.squash=True needs a bounded action box; {spec.env_id}'s is "
+            f"[{spec.act_low.tolist()}, {spec.act_high.tolist()}]: use distill.squash=False"
+        )
     return GaussianPolicy(
         spec.obs_dim,
         spec.act_dim,
@@ -42,6 +49,7 @@ def new_policy(
         torch.as_tensor(spec.act_low),
         torch.as_tensor(spec.act_high),
         generator,
+        squash,
     )
 
 
@@ -61,7 +69,7 @@ def distill(
     whose own labels W_2 are: its loss starts, and stays, at zero)."""
     dev = torch.device(device)
     gen = streams.POLICY_INIT.torch(seed)
-    policy = new_policy(spec, cfg.hidden, scaler, gen).to(dev)
+    policy = new_policy(spec, cfg.hidden, scaler, gen, cfg.squash).to(dev)
     if init is not None:
         policy.load_state_dict(init.state_dict())
     opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr)

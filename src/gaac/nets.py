@@ -79,6 +79,8 @@ class GaussianPolicy(nn.Module):
 
     Used for the stage-3 optimal policy (paper Sec. III-C); ``act`` samples
     ``a ~ N(mu, sigma)`` (stochastic) or returns ``mu`` (deterministic), clipped to the box.
+    ``squash``: ``mu = mid + half * tanh(z)`` of the network's output ``z`` (inside the action
+    box, as a SAC or TD3 actor's is) instead of ``mu = z`` (the paper's linear mean).
     """
 
     def __init__(
@@ -91,10 +93,12 @@ class GaussianPolicy(nn.Module):
         act_low: torch.Tensor,
         act_high: torch.Tensor,
         generator: torch.Generator | None = None,
+        squash: bool = False,
     ) -> None:
         super().__init__()
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.hidden = tuple(hidden)
+        self.squash = bool(squash)
         self.net = BatchedMLP(
             1, [obs_dim, *hidden, 2 * act_dim], [generator] if generator else None
         )
@@ -103,11 +107,18 @@ class GaussianPolicy(nn.Module):
         self.register_buffer("act_low", act_low.float().clone())
         self.register_buffer("act_high", act_high.float().clone())
 
+    def mean_out(self, z: torch.Tensor) -> torch.Tensor:
+        """The network's mean outputs ``z`` [..., A] -> mu (``z`` itself unless ``squash``)."""
+        if not self.squash:
+            return z
+        half = (self.act_high - self.act_low) / 2
+        return self.act_low + half + half * torch.tanh(z)
+
     def params_scaled(self, scaled_states: torch.Tensor) -> torch.Tensor:
-        """[B, obs] already-scaled states -> [B, 2A] raw network output (mu | sigma)."""
+        """[B, obs] already-scaled states -> [B, 2A] (mu | sigma)."""
         out = self.net(scaled_states[None])[0]
         mu, sigma = gaussian_head(out, self.act_dim)
-        return torch.cat([mu, sigma], dim=-1)
+        return torch.cat([self.mean_out(mu), sigma], dim=-1)
 
     def forward(self, states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Raw states [B, obs] -> (mu, sigma), each [B, A]."""

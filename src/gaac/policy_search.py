@@ -80,7 +80,7 @@ def batched_mu(policy: GaussianPolicy, flat: torch.Tensor, states: torch.Tensor)
         x = torch.baddbmm(parts[layers + i], x, parts[i])
         if i < layers - 1:
             x = F.elu(x)
-    return x[..., : policy.act_dim]
+    return policy.mean_out(x[..., : policy.act_dim])
 
 
 def _shared_body(policy: GaussianPolicy, flat: torch.Tensor):
@@ -188,7 +188,7 @@ def shared_rollout(
         x = (s - policy.scaler_mean) / policy.scaler_std
         for w_l, b_l in body:
             x = F.elu(torch.matmul(x, w_l) + b_l)
-        mu = torch.einsum("enh,nha->ena", x, Wc) + bc
+        mu = policy.mean_out(torch.einsum("enh,nha->ena", x, Wc) + bc)
         a = mu + act_scale * half * noise[t][kc][None]
         a = torch.maximum(torch.minimum(a, high), low)
         broken, s, r, p = guarded(model.step(s, a), s, broken, floor)

@@ -377,7 +377,12 @@ class RunFolder:
             history=list(metrics["ga_history"]),
         )
         if self.has(SEARCH_POLICY):
-            policy = new_policy(spec, cfg.distill.hidden, StateScaler.identity(spec.obs_dim))
+            policy = new_policy(
+                spec,
+                cfg.distill.hidden,
+                StateScaler.identity(spec.obs_dim),
+                squash=cfg.distill.squash,
+            )
             artifacts.load_module(self._file(SEARCH_POLICY), policy)
             m = cfg.model
             model = DynamicsModel(spec.obs_dim, spec.act_dim, m.hidden, m.members)
@@ -393,7 +398,9 @@ class RunFolder:
 
     @_malformed(lambda: STAGE3_FILES)
     def load_stage3(self, cfg: RunConfig, spec: EnvSpec) -> Stage3Result:
-        policy = new_policy(spec, cfg.distill.hidden, StateScaler.identity(spec.obs_dim))
+        policy = new_policy(
+            spec, cfg.distill.hidden, StateScaler.identity(spec.obs_dim), squash=cfg.distill.squash
+        )
         artifacts.load_module(self._file("policy.safetensors"), policy)
         loss = artifacts.load_arrays(self._file("stage3_loss.safetensors"))["loss"]
         return Stage3Result(policy.to(cfg.device).eval(), loss)
@@ -584,6 +591,8 @@ def load_policy(run_dir: Path, device: str = "cpu"):
             f"run folder {str(run_dir)!r} has no trained policy yet (stage 3 not done)"
         )
     spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
-    policy = new_policy(spec, cfg.distill.hidden, StateScaler.identity(spec.obs_dim))
+    policy = new_policy(
+        spec, cfg.distill.hidden, StateScaler.identity(spec.obs_dim), squash=cfg.distill.squash
+    )
     artifacts.load_module(artifacts.verify(run_dir, "policy.safetensors", manifest), policy)
     return cfg, spec, policy.to(device).eval()
