@@ -1,0 +1,180 @@
+"""Issue 17: which of the race winner's centres to deploy (tuning seeds only), resumably.
+
+    OMP_NUM_THREADS=1 python benchmarks/ars_checkpoint.py [--seeds 100-129] [--table-only]
+
+ARS's centre moves a lot from one iteration to the next on Swimmer (a learner's centre can
+score 334, 184, 156, 148 and 329 at 40, 80, ..., 200 episodes: ars-halving.jsonl), so the
+final centre, which swimmer-ars deploys, is one draw of a noisy walk.  Every iteration's
+2 * n_delta episodes are perturbations ``w +- nu d`` of that iteration's centre ``w`` (their
+mean weight), so their returns score the centre at no extra env step.  Per seed this runs
+swimmer-ars's own collector round (the race: ``collect.ars.learners`` learners of
+``trial_episodes`` each, the winner goes on; the same code, the same seeds), takes the
+winner's centres, and evaluates (10 fresh episodes of the env's 1000 steps) the one each rule
+picks:
+
+* ``final``: the last centre (what swimmer-ars deploys);
+* ``iterW``: the centre whose iteration, with the W - 1 before it, has the highest mean
+  return (W iterations of 2 * n_delta episodes each);
+* ``late-iterW``: the same over the second half of the winner's iterations only;
+* ``avgW``: the mean of the last W centres (the final one included): iterate averaging.
+
+Rows append to benchmarks/results/ars-checkpoint.jsonl (a rerun skips finished seeds); the
+table goes to benchmarks/results/ars-checkpoint.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gaac import streams
+from gaac.config import apply_overrides
+from gaac.envs import check_env_id
+from gaac.evaluate import evaluate_policy
+from gaac.experiments.grid import parse_seeds
+from gaac.presets import make_preset
+from gaac.sb3 import SB3Actor
+from gaac.sb3_collect import _ars_learn, _ARSSink, _returns, ars_model
+
+RESULTS = Path(__file__).parent / "results"
+LOG = RESULTS / "ars-checkpoint.jsonl"
+TABLE = RESULTS / "ars-checkpoint.md"
+WINDOWS = (1, 2, 3, 5)
+
+
+def race(cfg, spec):
+    """swimmer-ars's round 0, as ``gaac.sb3_collect._ars_round`` runs it: the winner's model,
+    its sink, and every iteration's centre and episode returns."""
+    c = cfg.collect
+    T = c.episode_steps(spec.max_episode_steps, spec.env_id)
+    short = dataclasses.replace(spec, max_episode_steps=T)
+    N, L, K = c.episodes_per_round, c.ars.learners, c.ars.trial_episodes
+    learners = []
+    for j in range(L):
+        s = streams.SB3_MODEL.seed(cfg.seed, round=0)
+        if j > 0:
+            s = streams.ARS_LEARNER.seed(cfg.seed, round=0, learner=j)
+        sink = _ARSSink(short, c.ars, K)
+        model, vecnorm = ars_model(short, c.ars, s, sink)
+        _ars_learn(model, sink, 0)
+        learners.append((sink, model, vecnorm, torch.get_rng_state()))
+    win = int(np.argmax([max(_returns(x[0].episodes)) for x in learners]))
+    sink, model, vecnorm, rng = learners[win]
+    torch.set_rng_state(rng)
+    sink.budget = N - (L - 1) * K
+    _ars_learn(model, sink, 0)
+    per = 2 * c.ars.n_delta * c.ars.n_eval_episodes
+    W = torch.stack(sink.weights).reshape(-1, per, sink.weights[0].numel())
+    R = np.asarray(_returns(sink.episodes)).reshape(-1, per)
+    return model, vecnorm, W.mean(1), R.mean(1), win
+
+
+AVERAGES = (5, 10, 20)
+
+
+def picks(R: np.ndarray) -> dict[str, int]:
+    """Rule -> the index of the centre it deploys (len(R) = the final centre, after the last update)."""
+    out: dict[str, int] = {"final": len(R)}
+    for w in WINDOWS:
+        smooth = np.array([R[max(0, i - w + 1) : i + 1].mean() for i in range(len(R))])
+        out[f"iter{w}"] = int(np.argmax(smooth))
+        half = len(R) // 2
+        out[f"late-iter{w}"] = half + int(np.argmax(smooth[half:]))
+    return out
+
+
+def run_seed(seed: int) -> dict:
+    cfg = apply_overrides(
+        make_preset("swimmer-ars"),
+        {"seed": seed, "evaluation": {"episodes": 10, "modes": ["deterministic"],
+                                      "primary": "deterministic"}},
+    )
+    spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
+    model, vecnorm, centres, R, win = race(cfg, spec)
+    final = model.policy.parameters_to_vector().copy()
+    scores: dict[int, float] = {}
+    chosen = picks(R)
+    every = np.concatenate([centres.cpu().numpy(), final[None]])  # [iterations + 1, params]
+
+    def score(vec: np.ndarray) -> float:
+        model.policy.load_from_vector(vec)
+        return evaluate_policy(SB3Actor(model, vecnorm), spec, cfg)["deterministic"].summary()[
+            "mean"
+        ]
+
+    for idx in sorted(set(chosen.values())):
+        scores[idx] = score(every[idx])
+    out = {k: scores[v] for k, v in chosen.items()}
+    for w in AVERAGES:
+        out[f"avg{w}"] = score(every[-w:].mean(0))
+    return {
+        "seed": seed,
+        "winner": win,
+        "iteration_returns": R.tolist(),
+        "picks": chosen,
+        "scores": out,
+    }
+
+
+def write_table(rows: list[dict], command: str) -> None:
+    keys = list(rows[0]["scores"])
+    keys.sort(key=lambda k: -np.mean([r["scores"][k] for r in rows]))
+    lines = [
+        "# ARS on Swimmer-v5: which centre of the race winner to deploy (tuning seeds only)\n",
+        f"Produced by: `{command}`\n",
+        "swimmer-ars's own stage-1 round (3 learners race for 40 episodes, the winner goes on"
+        " for 120); each rule's centre evaluated on 10 fresh episodes of 1000 steps. 'final':"
+        " the last centre (what swimmer-ars deploys); 'iterW': the centre whose iteration and"
+        " the W-1 before it have the highest mean training return (4 episodes of 250 steps an"
+        " iteration, no extra env step); 'late-': over the second half of the iterations only;"
+        " 'avgW': the mean of the last W centres' weights."
+        f" Seeds {', '.join(str(r['seed']) for r in rows)}.\n",
+        "| rule | seeds | mean | min | below 200 | paired vs final (mean) | per seed |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    base = np.array([r["scores"]["final"] for r in rows])
+    for k in keys:
+        v = np.array([r["scores"][k] for r in rows])
+        lines.append(
+            f"| {k} | {len(v)} | {v.mean():.1f} | {v.min():.1f} | {(v < 200).sum()} | "
+            f"{(v - base).mean():+.1f} | {', '.join(f'{x:.0f}' for x in v)} |"
+        )
+    TABLE.write_text("\n".join(lines) + "\n")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--seeds", default="100-129")
+    ap.add_argument("--table-only", action="store_true")
+    args = ap.parse_args()
+    seeds = parse_seeds(args.seeds)
+    if min(seeds) < 100:
+        sys.exit(f"--seeds {args.seeds!r}: tuning seeds only (100 and up)")
+    rows = {}
+    if LOG.exists():
+        rows = {(r := json.loads(line))["seed"]: r for line in LOG.read_text().splitlines()}
+    for seed in seeds:
+        if seed in rows or args.table_only:
+            continue
+        t = time.perf_counter()
+        rows[seed] = run_seed(seed)
+        with LOG.open("a") as f:
+            f.write(json.dumps(rows[seed]) + "\n")
+        s = rows[seed]["scores"]
+        print(f"seed {seed}: " + ", ".join(f"{k} {v:.1f}" for k, v in s.items())
+              + f" ({time.perf_counter() - t:.0f} s)", flush=True)
+    done = [rows[s] for s in seeds if s in rows]
+    if done:
+        write_table(done, "OMP_NUM_THREADS=1 python benchmarks/ars_checkpoint.py --seeds " + args.seeds)
+        print(TABLE.read_text())
+
+
+if __name__ == "__main__":
+    main()
