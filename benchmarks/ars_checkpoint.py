@@ -1,6 +1,7 @@
 """Issue 17: which of the race winner's centres to deploy (tuning seeds only), resumably.
 
-    OMP_NUM_THREADS=1 python benchmarks/ars_checkpoint.py [--seeds 100-129] [--table-only]
+    OMP_NUM_THREADS=1 python benchmarks/ars_checkpoint.py [--seeds 100-129] [--race L,K]
+                                                          [--table-only]
 
 ARS's centre moves a lot from one iteration to the next on Swimmer (a learner's centre can
 score 334, 184, 156, 148 and 329 at 40, 80, ..., 200 episodes: ars-halving.jsonl), so the
@@ -17,6 +18,10 @@ picks:
   return (W iterations of 2 * n_delta episodes each);
 * ``late-iterW``: the same over the second half of the winner's iterations only;
 * ``avgW``: the mean of the last W centres (the final one included): iterate averaging.
+
+``--race L,K`` races L learners of K episodes instead of the preset's (the budget kept: the
+winner goes on for the round's other 240 - L K episodes); its rows and table go to
+ars-checkpoint-raceLxK.jsonl / .md.
 
 Rows append to benchmarks/results/ars-checkpoint.jsonl (a rerun skips finished seeds); the
 table goes to benchmarks/results/ars-checkpoint.md.
@@ -90,12 +95,14 @@ def picks(R: np.ndarray) -> dict[str, int]:
     return out
 
 
-def run_seed(seed: int) -> dict:
-    cfg = apply_overrides(
-        make_preset("swimmer-ars"),
-        {"seed": seed, "evaluation": {"episodes": 10, "modes": ["deterministic"],
-                                      "primary": "deterministic"}},
-    )
+def run_seed(seed: int, race_lk: tuple[int, int] | None = None) -> dict:
+    over = {
+        "seed": seed,
+        "evaluation": {"episodes": 10, "modes": ["deterministic"], "primary": "deterministic"},
+    }
+    if race_lk is not None:
+        over["collect"] = {"ars": {"learners": race_lk[0], "trial_episodes": race_lk[1]}}
+    cfg = apply_overrides(make_preset("swimmer-ars"), over)
     spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
     model, vecnorm, centres, R, win = race(cfg, spec)
     final = model.policy.parameters_to_vector().copy()
@@ -123,14 +130,15 @@ def run_seed(seed: int) -> dict:
     }
 
 
-def write_table(rows: list[dict], command: str) -> None:
+def write_table(rows: list[dict], command: str, table: Path, race_lk: tuple[int, int]) -> None:
+    L, K = race_lk
     keys = list(rows[0]["scores"])
     keys.sort(key=lambda k: -np.mean([r["scores"][k] for r in rows]))
     lines = [
         "# ARS on Swimmer-v5: which centre of the race winner to deploy (tuning seeds only)\n",
         f"Produced by: `{command}`\n",
-        "swimmer-ars's own stage-1 round (3 learners race for 40 episodes, the winner goes on"
-        " for 120); each rule's centre evaluated on 10 fresh episodes of 1000 steps. 'final':"
+        f"swimmer-ars's own stage-1 round ({L} learners race for {K} episodes, the winner goes"
+        f" on for {240 - L * K}); each rule's centre evaluated on 10 fresh episodes of 1000 steps. 'final':"
         " the last centre (what swimmer-ars deploys); 'iterW': the centre whose iteration and"
         " the W-1 before it have the highest mean training return (4 episodes of 250 steps an"
         " iteration, no extra env step); 'late-': over the second half of the iterations only;"
@@ -146,34 +154,47 @@ def write_table(rows: list[dict], command: str) -> None:
             f"| {k} | {len(v)} | {v.mean():.1f} | {v.min():.1f} | {(v < 200).sum()} | "
             f"{(v - base).mean():+.1f} | {', '.join(f'{x:.0f}' for x in v)} |"
         )
-    TABLE.write_text("\n".join(lines) + "\n")
+    table.write_text("\n".join(lines) + "\n")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seeds", default="100-129")
+    ap.add_argument("--race", default=None, help="L,K: L learners of K episodes")
     ap.add_argument("--table-only", action="store_true")
     args = ap.parse_args()
+    race_lk = tuple(int(x) for x in args.race.split(",")) if args.race else None
+    log, table = LOG, TABLE
+    if race_lk is not None:
+        log = RESULTS / f"ars-checkpoint-race{race_lk[0]}x{race_lk[1]}.jsonl"
+        table = log.with_suffix(".md")
     seeds = parse_seeds(args.seeds)
     if min(seeds) < 100:
         sys.exit(f"--seeds {args.seeds!r}: tuning seeds only (100 and up)")
     rows = {}
-    if LOG.exists():
-        rows = {(r := json.loads(line))["seed"]: r for line in LOG.read_text().splitlines()}
+    if log.exists():
+        rows = {(r := json.loads(line))["seed"]: r for line in log.read_text().splitlines()}
     for seed in seeds:
         if seed in rows or args.table_only:
             continue
         t = time.perf_counter()
-        rows[seed] = run_seed(seed)
-        with LOG.open("a") as f:
+        rows[seed] = run_seed(seed, race_lk)
+        with log.open("a") as f:
             f.write(json.dumps(rows[seed]) + "\n")
         s = rows[seed]["scores"]
-        print(f"seed {seed}: " + ", ".join(f"{k} {v:.1f}" for k, v in s.items())
-              + f" ({time.perf_counter() - t:.0f} s)", flush=True)
+        print(
+            f"seed {seed}: "
+            + ", ".join(f"{k} {v:.1f}" for k, v in s.items())
+            + f" ({time.perf_counter() - t:.0f} s)",
+            flush=True,
+        )
     done = [rows[s] for s in seeds if s in rows]
     if done:
-        write_table(done, "OMP_NUM_THREADS=1 python benchmarks/ars_checkpoint.py --seeds " + args.seeds)
-        print(TABLE.read_text())
+        cmd = "OMP_NUM_THREADS=1 python benchmarks/ars_checkpoint.py --seeds " + args.seeds
+        cmd += f" --race {args.race}" if args.race else ""
+        preset = make_preset("swimmer-ars").collect.ars
+        write_table(done, cmd, table, race_lk or (preset.learners, preset.trial_episodes))
+        print(table.read_text())
 
 
 if __name__ == "__main__":
