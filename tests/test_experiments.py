@@ -369,3 +369,22 @@ def test_benchmark_front_refuses_unknown_envs_and_bad_seeds(capsys):
             parse_args(ap, argv)
     err = capsys.readouterr().err
     assert "unknown ['hopper']; accepted: mcc, swimmer" in err and "'0-x' is invalid" in err
+
+
+def test_a_job_whose_config_changed_never_takes_the_old_folders_result(tmp_path):
+    """A benchmark job resumes its own run folder; a folder holding another config (an older
+    preset under the same job key) is refused with the differing field named, and left as it
+    was, instead of being passed off as the new job's result."""
+    from gaac import apply_overrides, make_preset
+    from gaac.errors import ConfigError
+    from gaac.experiments.jobs import run_or_resume
+
+    cfg = apply_overrides(make_preset("smoke"), {"seed": 3, "evaluation": {"episodes": 2}})
+    first = run_or_resume(cfg, tmp_path / "run")
+    again = run_or_resume(cfg, tmp_path / "run")  # the same job: its own finished folder
+    assert again.summary()["evaluation"] == first.summary()["evaluation"]
+    before = sorted(p.name for p in (tmp_path / "run").iterdir())
+    changed = apply_overrides(cfg, {"distill": {"epochs": cfg.distill.epochs + 1}})
+    with pytest.raises(ConfigError, match=r"config\.distill\.epochs is \d+ there, \d+ here"):
+        run_or_resume(changed, tmp_path / "run")
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == before

@@ -163,19 +163,19 @@ def check_same_stage1(source: RunConfig, cfg: RunConfig, where: Path) -> None:
     for name in ("env_id", "seed", "collect"):
         theirs, ours = getattr(source, name), getattr(cfg, name)
         if theirs != ours:
-            differ = _differences(theirs, ours, name)
+            differ = config_differences(theirs, ours, name)
             raise ConfigError(
                 f"stage 1 of {str(where)!r} cannot be reused: {differ} (stage-1 data is shared "
                 "only between runs of the same env, seed and collect settings)"
             )
 
 
-def _differences(theirs: object, ours: object, name: str) -> str:
+def config_differences(theirs: object, ours: object, name: str) -> str:
     """'collect.steps is 500 there, 9000 here; ...': only the fields that differ."""
     if not dataclasses.is_dataclass(theirs) or type(theirs) is not type(ours):
         return f"{name} is {theirs!r} there, {ours!r} here"
     parts = [
-        _differences(getattr(theirs, f.name), getattr(ours, f.name), f"{name}.{f.name}")
+        config_differences(getattr(theirs, f.name), getattr(ours, f.name), f"{name}.{f.name}")
         for f in dataclasses.fields(theirs)
         if getattr(theirs, f.name) != getattr(ours, f.name)
     ]

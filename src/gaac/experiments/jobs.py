@@ -17,9 +17,11 @@ import numpy as np
 
 from gaac.artifacts import read_manifest
 from gaac.config import RunConfig, apply_overrides
-from gaac.errors import ArtifactError
+from gaac.errors import ArtifactError, ConfigError
 from gaac.pipeline import RunResult, run
 from gaac.presets import make_preset
+from gaac.runfolder import load_config
+from gaac.sources import config_differences
 
 Variant = Literal["AC", "AC+GA", "AC+BEO", "GAAC"]
 """The paper's ablation variants (Sec. V), in the order its tables and figures list them."""
@@ -39,6 +41,13 @@ def run_or_resume(cfg: RunConfig, run_dir: Path, stage1_from: Path | None = None
     (on the stage-1 artifacts of ``stage1_from`` where given)."""
     run_dir = Path(run_dir)
     if (run_dir / "manifest.json").exists():
+        _, theirs = load_config(run_dir)
+        if theirs != cfg:  # a job's config changed: its old folder is not its result
+            raise ConfigError(
+                f"run folder {str(run_dir)!r} holds another config than this job's: "
+                f"{config_differences(theirs, cfg, 'config')}; move the folder away to run the job "
+                "afresh (nothing in it is touched)"
+            )
         return run(None, out_dir=run_dir, progress=False, resume=True)
     return run(cfg, out_dir=run_dir, progress=False, stage1_from=stage1_from)
 
