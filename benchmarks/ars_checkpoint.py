@@ -19,6 +19,7 @@ picks:
 * ``late-iterW``: the same over the second half of the winner's iterations only;
 * ``avgW``: the mean of the last W centres (the final one included): iterate averaging.
 
+``--ars JSON --label NAME`` overrides the preset's ARS settings (results ars-checkpoint-NAME).
 ``--race L,K`` races L learners of K episodes instead of the preset's (the budget kept: the
 winner goes on for the round's other 240 - L K episodes); its rows and table go to
 ars-checkpoint-raceLxK.jsonl / .md.
@@ -95,13 +96,14 @@ def picks(R: np.ndarray) -> dict[str, int]:
     return out
 
 
-def run_seed(seed: int, race_lk: tuple[int, int] | None = None) -> dict:
+def run_seed(seed: int, race_lk: tuple[int, int] | None = None, ars: dict | None = None) -> dict:
     over = {
         "seed": seed,
         "evaluation": {"episodes": 10, "modes": ["deterministic"], "primary": "deterministic"},
     }
+    over["collect"] = {"ars": dict(ars or {})}
     if race_lk is not None:
-        over["collect"] = {"ars": {"learners": race_lk[0], "trial_episodes": race_lk[1]}}
+        over["collect"]["ars"].update(learners=race_lk[0], trial_episodes=race_lk[1])
     cfg = apply_overrides(make_preset("swimmer-ars"), over)
     spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
     model, vecnorm, centres, R, win = race(cfg, spec)
@@ -161,12 +163,22 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seeds", default="100-129")
     ap.add_argument("--race", default=None, help="L,K: L learners of K episodes")
+    ap.add_argument(
+        "--ars", default=None, help='JSON overrides of collect.ars, e.g. {"delta_std": 0.4}'
+    )
+    ap.add_argument("--label", default=None, help="results name suffix (with --ars)")
     ap.add_argument("--table-only", action="store_true")
     args = ap.parse_args()
+    ars = json.loads(args.ars) if args.ars else None
+    if ars is not None and not args.label:
+        ap.error("--ars needs --label (the results' name)")
     race_lk = tuple(int(x) for x in args.race.split(",")) if args.race else None
     log, table = LOG, TABLE
     if race_lk is not None:
         log = RESULTS / f"ars-checkpoint-race{race_lk[0]}x{race_lk[1]}.jsonl"
+        table = log.with_suffix(".md")
+    if args.label:
+        log = RESULTS / f"{log.stem}-{args.label}.jsonl"
         table = log.with_suffix(".md")
     seeds = parse_seeds(args.seeds)
     if min(seeds) < 100:
@@ -178,7 +190,7 @@ def main() -> None:
         if seed in rows or args.table_only:
             continue
         t = time.perf_counter()
-        rows[seed] = run_seed(seed, race_lk)
+        rows[seed] = run_seed(seed, race_lk, ars)
         with log.open("a") as f:
             f.write(json.dumps(rows[seed]) + "\n")
         s = rows[seed]["scores"]
@@ -192,6 +204,7 @@ def main() -> None:
     if done:
         cmd = "OMP_NUM_THREADS=1 python benchmarks/ars_checkpoint.py --seeds " + args.seeds
         cmd += f" --race {args.race}" if args.race else ""
+        cmd += f" --ars '{args.ars}' --label {args.label}" if args.ars else ""
         preset = make_preset("swimmer-ars").collect.ars
         write_table(done, cmd, table, race_lk or (preset.learners, preset.trial_episodes))
         print(table.read_text())
