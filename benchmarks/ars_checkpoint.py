@@ -31,7 +31,6 @@ table goes to benchmarks/results/ars-checkpoint.md.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import time
@@ -40,14 +39,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gaac import streams
 from gaac.config import apply_overrides
 from gaac.envs import check_env_id
 from gaac.evaluate import evaluate_policy
 from gaac.experiments.grid import parse_seeds
 from gaac.presets import make_preset
 from gaac.sb3 import SB3Actor
-from gaac.sb3_collect import _ars_learn, _ARSSink, _returns, ars_model
+from gaac.sb3_collect import _returns, ars_race
 
 RESULTS = Path(__file__).parent / "results"
 LOG = RESULTS / "ars-checkpoint.jsonl"
@@ -56,27 +54,12 @@ WINDOWS = (1, 2, 3, 5)
 
 
 def race(cfg, spec):
-    """swimmer-ars's round 0, as ``gaac.sb3_collect._ars_round`` runs it: the winner's model,
-    its sink, and every iteration's centre and episode returns."""
-    c = cfg.collect
-    T = c.episode_steps(spec.max_episode_steps, spec.env_id)
-    short = dataclasses.replace(spec, max_episode_steps=T)
-    N, L, K = c.episodes_per_round, c.ars.learners, c.ars.trial_episodes
-    learners = []
-    for j in range(L):
-        s = streams.SB3_MODEL.seed(cfg.seed, round=0)
-        if j > 0:
-            s = streams.ARS_LEARNER.seed(cfg.seed, round=0, learner=j)
-        sink = _ARSSink(short, c.ars, K)
-        model, vecnorm = ars_model(short, c.ars, s, sink)
-        _ars_learn(model, sink, 0)
-        learners.append((sink, model, vecnorm, torch.get_rng_state()))
-    win = int(np.argmax([max(_returns(x[0].episodes)) for x in learners]))
-    sink, model, vecnorm, rng = learners[win]
-    torch.set_rng_state(rng)
-    sink.budget = N - (L - 1) * K
-    _ars_learn(model, sink, 0)
-    per = 2 * c.ars.n_delta * c.ars.n_eval_episodes
+    """swimmer-ars's round 0, trained by the collector's own race
+    (:func:`gaac.sb3_collect.ars_race`): the winner's model, its VecNormalize, every
+    iteration's centre and mean episode return, and the winner's index."""
+    learners, win, _ = ars_race(spec, cfg.collect, cfg.seed, 0)
+    sink, model, vecnorm, _ = learners[win]
+    per = 2 * cfg.collect.ars.n_delta * cfg.collect.ars.n_eval_episodes
     W = torch.stack(sink.weights).reshape(-1, per, sink.weights[0].numel())
     R = np.asarray(_returns(sink.episodes)).reshape(-1, per)
     return model, vecnorm, W.mean(1), R.mean(1), win

@@ -421,6 +421,27 @@ def _ars_round(
     iterations as a learner that ran N - (L - 1) K episodes from the start).  The round's
     episodes are every learner's, in the order they ran (the trials learner by learner, then
     the winner's continuation); its policy, and the centre labels, are the winner's."""
+    learners, win, K = ars_race(spec, cfg, seed, m)
+    sink, model, vecnorm, _ = learners[win]
+    ars = cfg.ars
+    # in the order they ran: every learner's trial, then the winner's continuation
+    episodes = [ep for sk, *_ in learners for ep in sk.episodes[:K]] + sink.episodes[K:]
+    steps = sum(sk.steps for sk, *_ in learners)
+    if vecnorm is not None:
+        vecnorm.training = False
+    labels = {"acting": None, "centre": _mu_of(model.policy, sink)}
+    if ars.theta == "best":
+        sk, mdl, *_ = max(learners, key=lambda x: max(_returns(x[0].episodes)))
+        best = copy.deepcopy(mdl.policy)
+        best.load_from_vector(sk.weights[int(np.argmax(_returns(sk.episodes)))].cpu())
+        labels["best"] = _mu_of(best, sk)
+    return episodes, steps, SB3Actor(model, vecnorm), labels[ars.theta]
+
+
+def ars_race(spec: EnvSpec, cfg: CollectConfig, seed: int, m: int):
+    """Round ``m``'s learners trained as :func:`_ars_round` trains them: ``(learners, win,
+    K)``, each learner ``(sink, model, vecnorm, torch RNG state)``, the winner's index (its
+    training finished) and the trial's episodes K (N with one learner)."""
     T = cfg.episode_steps(spec.max_episode_steps, spec.env_id)  # collect.ars.rollout_steps
     spec = dataclasses.replace(spec, max_episode_steps=T)
     N, L, ars = cfg.episodes_per_round, cfg.ars.learners, cfg.ars
@@ -442,18 +463,7 @@ def _ars_round(
         torch.set_rng_state(rng)
         sink.budget = N - (L - 1) * K
         _ars_learn(model, sink, m)
-    # in the order they ran: every learner's trial, then the winner's continuation
-    episodes = [ep for sk, *_ in learners for ep in sk.episodes[:K]] + sink.episodes[K:]
-    steps = sum(sk.steps for sk, *_ in learners)
-    if vecnorm is not None:
-        vecnorm.training = False
-    labels = {"acting": None, "centre": _mu_of(model.policy, sink)}
-    if ars.theta == "best":
-        sk, mdl, *_ = max(learners, key=lambda x: max(_returns(x[0].episodes)))
-        best = copy.deepcopy(mdl.policy)
-        best.load_from_vector(sk.weights[int(np.argmax(_returns(sk.episodes)))].cpu())
-        labels["best"] = _mu_of(best, sk)
-    return episodes, steps, SB3Actor(model, vecnorm), labels[ars.theta]
+    return learners, win, K
 
 
 def _returns(episodes: list[list[tuple]]) -> list[float]:
