@@ -3,7 +3,6 @@ path that computes it (the policy, the batched GA rollouts), kept across a saved
 refused for an unbounded box; off, the paper's linear mean is unchanged."""
 
 import copy
-import dataclasses
 
 import numpy as np
 import pytest
@@ -79,14 +78,36 @@ def test_a_saved_squashed_policy_loads_as_it_was_trained(squashed_run):
     torch.testing.assert_close(loaded(s)[0], res.policy(s)[0])
 
 
-def test_squash_needs_a_bounded_action_box():
-    spec = check_env_id("MountainCarContinuous-v0")
-    open_box = dataclasses.replace(
-        spec, act_low=np.array([-np.inf], np.float32), act_high=np.array([np.inf], np.float32)
-    )
-    with pytest.raises(ConfigError, match=r"distill\.squash=True needs a bounded action box"):
-        new_policy(open_box, (8,), StateScaler.identity(spec.obs_dim), squash=True)
-    new_policy(open_box, (8,), StateScaler.identity(spec.obs_dim))  # linear: no bound needed
+class _OpenBoxEnv:
+    """A Box-action env whose action box has no bounds (no squash can map onto it)."""
+
+    def __new__(cls, **kwargs):
+        import gymnasium as gym
+
+        class Env(gym.Env):
+            observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+            action_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float32)
+
+            def reset(self, *, seed=None, options=None):
+                return np.zeros(2, np.float32), {}
+
+            def step(self, action):
+                return np.zeros(2, np.float32), 0.0, False, False, {}
+
+        return Env()
+
+
+def test_squash_needs_a_bounded_action_box_and_every_accepted_task_has_one():
+    """The squash maps onto the box's bounds; a task whose action box has none is refused
+    before any policy exists (the one place every EnvSpec comes from), squash or not."""
+    import gymnasium as gym
+
+    gym.register("GaacTest/OpenBox-v0", entry_point=_OpenBoxEnv, max_episode_steps=10)
+    with pytest.raises(ConfigError, match="'GaacTest/OpenBox-v0' has an unbounded action box"):
+        check_env_id("GaacTest/OpenBox-v0")
+    cfg = apply_overrides(make_preset("smoke"), {"env_id": "GaacTest/OpenBox-v0"})
+    with pytest.raises(ConfigError, match="unbounded action box"):
+        run(apply_overrides(cfg, {"distill": {"squash": True}}), progress=False)
 
 
 def test_an_exported_squashed_policy_squashes_in_onnx_too(squashed_run, tmp_path):

@@ -16,7 +16,7 @@ from gaac import streams
 from gaac.config import DistillConfig
 from gaac.dataset import Transitions
 from gaac.envs import EnvSpec, StateScaler
-from gaac.errors import ConfigError, NumericalError
+from gaac.errors import NumericalError
 from gaac.nets import GaussianPolicy
 
 
@@ -34,12 +34,8 @@ def new_policy(
     generator: torch.Generator | None = None,
     squash: bool = False,
 ) -> GaussianPolicy:
-    """A fresh stage-3 policy for ``spec`` (``squash``: its mean inside the action box)."""
-    if squash and not (np.isfinite(spec.act_low).all() and np.isfinite(spec.act_high).all()):
-        raise ConfigError(
-            f"distill.squash=True needs a bounded action box; {spec.env_id}'s is "
-            f"[{spec.act_low.tolist()}, {spec.act_high.tolist()}]: use distill.squash=False"
-        )
+    """A fresh stage-3 policy for ``spec`` (``squash``: its mean inside the action box, which
+    is bounded: :func:`gaac.envs.check_env_id` refuses any other)."""
     return GaussianPolicy(
         spec.obs_dim,
         spec.act_dim,

@@ -377,12 +377,7 @@ class RunFolder:
             history=list(metrics["ga_history"]),
         )
         if self.has(SEARCH_POLICY):
-            policy = new_policy(
-                spec,
-                cfg.distill.hidden,
-                StateScaler.identity(spec.obs_dim),
-                squash=cfg.distill.squash,
-            )
+            policy = _policy_shell(cfg, spec)
             artifacts.load_module(self._file(SEARCH_POLICY), policy)
             m = cfg.model
             model = DynamicsModel(spec.obs_dim, spec.act_dim, m.hidden, m.members)
@@ -398,9 +393,7 @@ class RunFolder:
 
     @_malformed(lambda: STAGE3_FILES)
     def load_stage3(self, cfg: RunConfig, spec: EnvSpec) -> Stage3Result:
-        policy = new_policy(
-            spec, cfg.distill.hidden, StateScaler.identity(spec.obs_dim), squash=cfg.distill.squash
-        )
+        policy = _policy_shell(cfg, spec)
         artifacts.load_module(self._file("policy.safetensors"), policy)
         loss = artifacts.load_arrays(self._file("stage3_loss.safetensors"))["loss"]
         return Stage3Result(policy.to(cfg.device).eval(), loss)
@@ -583,6 +576,13 @@ def load_config(run_dir: Path) -> tuple[dict[str, Any], RunConfig]:
     return manifest, cfg
 
 
+def _policy_shell(cfg: RunConfig, spec: EnvSpec):
+    """A stage-3 policy of ``cfg``'s shape for saved weights (and scaler buffers) to load into."""
+    return new_policy(
+        spec, cfg.distill.hidden, StateScaler.identity(spec.obs_dim), squash=cfg.distill.squash
+    )
+
+
 def load_policy(run_dir: Path, device: str = "cpu"):
     """The optimal policy of a finished run folder, checked against its manifest."""
     manifest, cfg = load_config(run_dir)
@@ -591,8 +591,6 @@ def load_policy(run_dir: Path, device: str = "cpu"):
             f"run folder {str(run_dir)!r} has no trained policy yet (stage 3 not done)"
         )
     spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
-    policy = new_policy(
-        spec, cfg.distill.hidden, StateScaler.identity(spec.obs_dim), squash=cfg.distill.squash
-    )
+    policy = _policy_shell(cfg, spec)
     artifacts.load_module(artifacts.verify(run_dir, "policy.safetensors", manifest), policy)
     return cfg, spec, policy.to(device).eval()
