@@ -17,7 +17,12 @@ picks:
 * ``iterW``: the centre whose iteration, with the W - 1 before it, has the highest mean
   return (W iterations of 2 * n_delta episodes each);
 * ``late-iterW``: the same over the second half of the winner's iterations only;
-* ``avgW``: the mean of the last W centres (the final one included): iterate averaging.
+* ``avgW``: the mean of the last W centres (the final one included): iterate averaging;
+* ``checked``: with ``collect.ars.checks``, the centre the round's full-length checks chose
+  (what swimmer-ars then deploys; the other rules see the winner's training only).
+
+The race runs without swimmer-ars's full-length checks (``collect.ars.checks`` 0: the preset
+as it was when these rules were measured, presets.SWIMMER_ARS_V4) unless ``--ars`` names them.
 
 ``--ars JSON --label NAME`` overrides the preset's ARS settings (results ars-checkpoint-NAME).
 ``--race L,K`` races L learners of K episodes instead of the preset's (the budget kept: the
@@ -45,7 +50,7 @@ from gaac.evaluate import evaluate_policy
 from gaac.experiments.grid import parse_seeds
 from gaac.presets import make_preset
 from gaac.sb3 import SB3Actor
-from gaac.sb3_collect import _returns, ars_race
+from gaac.sb3_collect import _returns, ars_checks, ars_race
 
 RESULTS = Path(__file__).parent / "results"
 LOG = RESULTS / "ars-checkpoint.jsonl"
@@ -60,9 +65,12 @@ def race(cfg, spec):
     learners, win, _ = ars_race(spec, cfg.collect, cfg.seed, 0)
     sink, model, vecnorm, _ = learners[win]
     per = 2 * cfg.collect.ars.n_delta * cfg.collect.ars.n_eval_episodes
-    W = torch.stack(sink.weights).reshape(-1, per, sink.weights[0].numel())
-    R = np.asarray(_returns(sink.episodes)).reshape(-1, per)
-    return model, vecnorm, W.mean(1), R.mean(1), win
+    n = len(sink.episodes) // per * per  # whole iterations
+    W = torch.stack(sink.weights[:n]).reshape(-1, per, sink.weights[0].numel())
+    R = np.asarray(_returns(sink.episodes[:n])).reshape(-1, per)
+    final = model.policy.parameters_to_vector().copy()
+    ars_checks(spec, cfg.collect, cfg.seed, 0, sink, model)  # collect.ars.checks: the best
+    return model, vecnorm, W.mean(1), R.mean(1), win, final
 
 
 AVERAGES = (5, 10, 20)
@@ -84,13 +92,13 @@ def run_seed(seed: int, race_lk: tuple[int, int] | None = None, ars: dict | None
         "seed": seed,
         "evaluation": {"episodes": 10, "modes": ["deterministic"], "primary": "deterministic"},
     }
-    over["collect"] = {"ars": dict(ars or {})}
+    over["collect"] = {"ars": {"checks": 0, **(ars or {})}}  # checks only where --ars asks
     if race_lk is not None:
         over["collect"]["ars"].update(learners=race_lk[0], trial_episodes=race_lk[1])
     cfg = apply_overrides(make_preset("swimmer-ars"), over)
     spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
-    model, vecnorm, centres, R, win = race(cfg, spec)
-    final = model.policy.parameters_to_vector().copy()
+    model, vecnorm, centres, R, win, final = race(cfg, spec)
+    deployed = model.policy.parameters_to_vector().copy()  # final, or the best check's centre
     scores: dict[int, float] = {}
     chosen = picks(R)
     every = np.concatenate([centres.cpu().numpy(), final[None]])  # [iterations + 1, params]
@@ -104,6 +112,8 @@ def run_seed(seed: int, race_lk: tuple[int, int] | None = None, ars: dict | None
     for idx in sorted(set(chosen.values())):
         scores[idx] = score(every[idx])
     out = {k: scores[v] for k, v in chosen.items()}
+    if cfg.collect.ars.checks:
+        out["checked"] = score(deployed)
     for w in AVERAGES:
         out[f"avg{w}"] = score(every[-w:].mean(0))
     return {
@@ -115,19 +125,25 @@ def run_seed(seed: int, race_lk: tuple[int, int] | None = None, ars: dict | None
     }
 
 
-def write_table(rows: list[dict], command: str, table: Path, race_lk: tuple[int, int]) -> None:
+def write_table(
+    rows: list[dict], command: str, table: Path, race_lk: tuple[int, int], checks: int
+) -> None:
     L, K = race_lk
+    cont = 240 - L * K - 4 * checks  # each 1000-step check replaces four 250-step episodes
     keys = list(rows[0]["scores"])
     keys.sort(key=lambda k: -np.mean([r["scores"][k] for r in rows]))
     lines = [
         "# ARS on Swimmer-v5: which centre of the race winner to deploy (tuning seeds only)\n",
         f"Produced by: `{command}`\n",
         f"swimmer-ars's own stage-1 round ({L} learners race for {K} episodes, the winner goes"
-        f" on for {240 - L * K}); each rule's centre evaluated on 10 fresh episodes of 1000 steps. 'final':"
+        f" on for {cont}"
+        + (f", then its last {checks} centres act for one 1000-step episode each" if checks else "")
+        + "); each rule's centre evaluated on 10 fresh episodes of 1000 steps. 'final':"
         " the last centre (what swimmer-ars deploys); 'iterW': the centre whose iteration and"
         " the W-1 before it have the highest mean training return (4 episodes of 250 steps an"
         " iteration, no extra env step); 'late-': over the second half of the iterations only;"
-        " 'avgW': the mean of the last W centres' weights."
+        " 'avgW': the mean of the last W centres' weights; 'checked': the centre whose check"
+        " scored highest (what the collector then deploys)."
         f" Seeds {', '.join(str(r['seed']) for r in rows)}.\n",
         "| rule | seeds | mean | min | below 200 | paired vs final (mean) | per seed |",
         "| --- | --- | --- | --- | --- | --- | --- |",
@@ -189,7 +205,8 @@ def main() -> None:
         cmd += f" --race {args.race}" if args.race else ""
         cmd += f" --ars '{args.ars}' --label {args.label}" if args.ars else ""
         preset = make_preset("swimmer-ars").collect.ars
-        write_table(done, cmd, table, race_lk or (preset.learners, preset.trial_episodes))
+        lk = race_lk or (preset.learners, preset.trial_episodes)
+        write_table(done, cmd, table, lk, (ars or {}).get("checks", 0))
         print(table.read_text())
 
 

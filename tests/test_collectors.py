@@ -12,7 +12,7 @@ from gaac.envs import StateScaler
 from gaac.errors import ConfigError
 from gaac.pipeline import run
 from gaac.presets import make_preset
-from gaac.sb3_collect import TD3_NOISE, collect_sb3, td0_deltas
+from gaac.sb3_collect import TD3_NOISE, ars_race, collect_sb3, td0_deltas
 
 
 def _cfg(smoke, collector, hp="default"):
@@ -248,9 +248,11 @@ def test_ars_refuses_zoo_hyperparameters(smoke):
 
 def test_swimmer_ars_preset_is_a_race_of_three_ars_learners_within_the_budget():
     """One round of 240 episodes of 250 steps (the paper's 60 x 1000 env steps): three learners
-    race for 40 episodes each, the winner goes on for 120; the old presets stay reachable."""
+    race for 40 episodes each, the winner goes on for 100, then 5 full-length checks (each in
+    place of 4 training episodes); the old presets stay reachable."""
     from gaac.config import apply_overrides
-    from gaac.presets import SWIMMER_ARS_V2, SWIMMER_ARS_V3
+    from gaac.envs import check_env_id
+    from gaac.presets import SWIMMER_ARS_V2, SWIMMER_ARS_V3, SWIMMER_ARS_V4
 
     cfg = make_preset("swimmer-ars")
     assert cfg.env_id == "Swimmer-v5" and cfg.collect.collector == "ars"
@@ -259,8 +261,12 @@ def test_swimmer_ars_preset_is_a_race_of_three_ars_learners_within_the_budget():
     assert c.rounds * c.episodes_per_round * c.ars.rollout_steps == 60 * 1000
     assert (c.ars.learners, c.ars.trial_episodes, c.ars.n_delta, c.ars.n_top) == (3, 40, 2, 1)
     assert cfg.collect.ars.theta == "centre" and cfg.evaluation.primary == "deterministic"
+    spec = check_env_id("Swimmer-v5")
+    assert c.ars.checks == 5 and c.ars_training_episodes(1000, spec.env_id) == 240 - 5 * 4
+    assert apply_overrides(cfg, SWIMMER_ARS_V4).collect.ars.checks == 0
     v3 = apply_overrides(cfg, SWIMMER_ARS_V3).collect
     assert (v3.rounds, v3.episodes_per_round, v3.ars.learners, v3.ars.n_delta) == (2, 120, 1, 1)
+    assert v3.ars.checks == 0
     v2 = apply_overrides(cfg, SWIMMER_ARS_V2).collect
     assert (v2.rounds, v2.episodes_per_round, v2.ars.rollout_steps, v2.ars.theta) == (
         1,
@@ -306,6 +312,78 @@ def test_ars_rollout_steps_cut_its_episodes_and_count_exactly(smoke, tmp_path):
     s = run(cfg, out_dir=tmp_path / "short", progress=False).summary()
     assert s["stage1_steps"] == 60 and s["env_steps"] == 60 + s["scaler_steps"]
     assert s["evaluation"]["stochastic"]["mean_length"] == 30  # the env's limit, not ARS's
+
+
+def test_ars_checks_end_the_round_with_full_length_episodes_of_the_last_centres(smoke):
+    """collect.ars.checks 3 with 10-step training episodes in a 20-step env: the learner
+    trains 16 - 3 x 2 = 10 episodes (exactly what a round of 10 does), then its final centre
+    and the centres of its last two iterations act for one 20-step episode each (theta: that
+    centre's M s, sigma nu ||s||); env steps stay 16 x 10; the round's policy is the centre
+    whose check scored highest."""
+    import torch
+
+    from gaac.envs import check_env_id, fit_scaler
+
+    spec = check_env_id("Swimmer-v5", 20)
+    scaler = fit_scaler(spec, 50, 0)[0]
+    cfg = _ars_cfg(smoke, 16, steps=20, rollout_steps=10, checks=3, theta="acting")
+    out = collect_sb3(spec, cfg.collect, scaler, seed=4)
+    plain = collect_sb3(spec, _ars_cfg(smoke, 10, steps=20, rollout_steps=10).collect, scaler, 4)
+    res, d, p = out.stage1, out.stage1.data, plain.stage1.data
+    assert res.env_steps == len(d) == 10 * 10 + 3 * 20 == 16 * 10
+    np.testing.assert_array_equal(res.lengths[0][:13], [10] * 10 + [20] * 3)
+    train = d.episode < 10
+    np.testing.assert_array_equal(d.action[train], p.action)  # the same learner, unchanged
+    final = plain.final_actor.act(torch.as_tensor(d.obs), deterministic=True).numpy()
+    last = d.episode == 10  # the final centre: the no-check round's policy
+    np.testing.assert_allclose(d.action[last], final[last], atol=1e-5)
+    learners, win, _ = ars_race(spec, _ars_cfg(smoke, 10, steps=20, rollout_steps=10).collect, 4, 0)
+    weights = torch.stack(learners[win][0].weights).numpy().reshape(5, 2, 2, -1)  # [it, +-, A, S]
+    for k, it in ((11, 4), (12, 3)):  # iterations 4, 3: their candidates are w +- nu d
+        rows = d.episode == k
+        np.testing.assert_allclose(
+            d.theta[rows, :2], d.obs[rows] @ weights[it].mean(0).T, atol=1e-5
+        )
+    checks = d.episode >= 10
+    sigma = 0.3 * np.linalg.norm(d.obs[checks], axis=1)
+    np.testing.assert_allclose(d.theta[checks, 2], sigma, rtol=1e-5)
+    r = res.returns[0][10:13]
+    best = d.episode == 10 + int(np.argmax(r))
+    own = out.final_actor.act(torch.as_tensor(d.obs[best]), deterministic=True).numpy()
+    np.testing.assert_allclose(own, d.action[best], atol=1e-5)  # the best check's centre
+    assert not np.allclose(r, r[0])  # the centres differ: a real choice
+
+
+def test_ars_checks_with_a_normalised_mlp_policy_deploy_the_best_check(smoke):
+    """The checks with ARS's MLP policy and observation normalisation (frozen statistics): the
+    env steps stay N x rollout, and the round's policy acts as the best check's centre did."""
+    import torch
+
+    from gaac.envs import check_env_id, fit_scaler
+
+    spec = check_env_id("Swimmer-v5", 20)
+    ars = {"rollout_steps": 10, "checks": 2, "policy": "mlp", "normalize": True}
+    cfg = _ars_cfg(smoke, 8, steps=20, **ars)
+    out = collect_sb3(spec, cfg.collect, fit_scaler(spec, 50, 0)[0], seed=3)
+    res, d = out.stage1, out.stage1.data
+    assert res.env_steps == len(d) == 8 * 10 == 4 * 10 + 2 * 20
+    best = d.episode == 4 + int(np.argmax(res.returns[0][4:6]))
+    own = out.final_actor.act(torch.as_tensor(d.obs[best]), deterministic=True).numpy()
+    np.testing.assert_allclose(own, d.action[best], atol=1e-5)
+
+
+def test_ars_checks_that_leave_the_winner_too_few_episodes_are_refused(smoke):
+    from gaac.envs import check_env_id
+    from gaac.limits import check_run
+
+    cfg = _ars_cfg(smoke, 16, steps=20, rollout_steps=10, checks=6)
+    with pytest.raises(ConfigError, match=r"checks=6 .*20 steps takes 2 .*leaves .*4 of"):
+        check_run(cfg, check_env_id("Swimmer-v5", 20))
+    race = _ars_cfg(smoke, 16, steps=20, rollout_steps=10, checks=3, learners=3, trial_episodes=4)
+    with pytest.raises(ConfigError, match=r"checks=3 .*leaves the winning learner 2 of .*16"):
+        check_run(race, check_env_id("Swimmer-v5", 20))
+    with pytest.raises(ConfigError, match=r"checks=-1"):
+        _ars_cfg(smoke, 4, checks=-1)
 
 
 def test_ars_rollout_steps_longer_than_the_episode_limit_are_refused(smoke):

@@ -285,3 +285,14 @@ def test_short_ars_episodes_count_in_episodes_of_the_env_limit(tmp_path):
         gaac_job(
             tmp_path / "bad" / "budget" / "g" / "seed0", protocol="budget", overrides=bad, **kw
         )
+
+
+def test_training_curve_groups_short_ars_episodes_per_time_limit_and_keeps_checks_whole():
+    """The comparison's training curve counts episodes of the env's own length: four 250-step
+    ARS episodes make one, a 1000-step check is one alone, padding past a round is skipped
+    (swimmer-ars's checks broke a reshape into fours)."""
+    from gaac.experiments.compare import _per_time_limit
+
+    returns = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 100.0, 200.0, np.nan])
+    lengths = np.array([250] * 8 + [1000, 1000, 0])
+    assert _per_time_limit(returns, lengths, 1000) == [10.0, 26.0, 100.0, 200.0]

@@ -173,6 +173,15 @@ class ARSConfig:
     trial_episodes: int | None = None
     """Episodes of each learner's trial (learners > 1): a whole number of iterations
     (2 * n_delta * n_eval_episodes episodes each), learners * trial_episodes at most the round's episodes."""
+    checks: int = 0
+    """Full-length check episodes that end the round: the winner's last ``checks`` centres
+    (its final one, then those of its last iterations) each act for one deterministic
+    episode of the env's own time limit, and the round's policy is the centre whose episode
+    scored highest.  ARS's centre moves a lot from one iteration to the next, and training
+    episodes shorter than the limit cannot see a gait that drifts off course later on.  Each
+    check takes the place of ceil(limit / rollout_steps) of the winner's training episodes,
+    so the round's env steps stay within its N training episodes'; the checks are episodes
+    of D_o like the others."""
     theta: ARSTheta = "acting"
     """mu of the recorded theta: 'acting' the perturbed policy that acted (what chose a);
     'centre' relabelled with the final centre policy's action at s (what ARS learned; with
@@ -190,6 +199,7 @@ class ARSConfig:
         if self.rollout_steps is not None:
             _positive(self, "rollout_steps")
         _positive(self, "learners")
+        _positive(self, "checks", allow_zero=True)
         self._check_trial()
         _sizes(self, "hidden")
         if self.n_top is not None and not 1 <= self.n_top <= self.n_delta:
@@ -263,6 +273,29 @@ class CollectConfig:
                 f"limit of {env_id} ({limit} steps)"
             )
         return int(T)
+
+    def ars_training_episodes(self, limit: int, env_id: str) -> int:
+        """An ARS round's training episodes: N less those its ``ars.checks`` full-length
+        check episodes take the place of (ceil(limit / rollout_steps) each).  Checks that
+        leave the winner fewer than its trial, or than an iteration for each checked centre
+        before its final one, are refused."""
+        ars, N = self.ars, self.episodes_per_round
+        if not ars.checks:
+            return N
+        cost = -(-int(limit) // self.episode_steps(limit, env_id))
+        per = 2 * ars.n_delta * ars.n_eval_episodes
+        trial = ars.trial_episodes or 0
+        winner = N - ars.checks * cost - (ars.learners - 1) * trial
+        need = max(per * (ars.checks - 1), trial, 1)
+        if winner < need:
+            raise ConfigError(
+                f"collect.ars.checks={ars.checks} is invalid here: each check of {limit} "
+                f"steps takes {cost} training episodes, which leaves the winning learner "
+                f"{winner} of the round's {N}; it needs at least {need} (its trial, and {per} "
+                "episodes, an iteration, for each checked centre before its final one): "
+                "lower collect.ars.checks or raise collect.episodes_per_round"
+            )
+        return N - ars.checks * cost
 
     def __post_init__(self) -> None:
         _bounded(self)

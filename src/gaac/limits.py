@@ -176,6 +176,8 @@ def check_run(cfg: Any, spec: Any, d_o_rows: int | None = None) -> None:
     (stage 1 collects ``M * N`` episodes of up to ``T`` steps)."""
     c = cfg.collect
     T = _episode_length(spec)
+    if getattr(c, "collector", None) == "ars":
+        c.ars_training_episodes(T, spec.env_id)  # refuses checks that leave too few
     T = c.episode_steps(T, spec.env_id)  # ARS's own episodes may be shorter
     if d_o_rows is None and getattr(c, "steps", None) is not None:
         if c.rounds * c.steps > MAX_ENV_STEPS:

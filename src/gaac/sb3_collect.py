@@ -420,15 +420,21 @@ def _ars_round(
     on alone for the round's other N - L K episodes (its learning uninterrupted: the same
     iterations as a learner that ran N - (L - 1) K episodes from the start).  The round's
     episodes are every learner's, in the order they ran (the trials learner by learner, then
-    the winner's continuation); its policy, and the centre labels, are the winner's."""
+    the winner's continuation); its policy, and the centre labels, are the winner's.
+
+    With ``collect.ars.checks`` C > 0 the winner trains C ceil(limit / rollout_steps)
+    episodes less, and its last C centres then act for one full-length episode each
+    (:func:`ars_checks`): the round's policy is the best of them, and the checks end the
+    round's episodes (fewer episodes than N, the same env steps at most)."""
     learners, win, K = ars_race(spec, cfg, seed, m)
     sink, model, vecnorm, _ = learners[win]
     ars = cfg.ars
-    # in the order they ran: every learner's trial, then the winner's continuation
-    episodes = [ep for sk, *_ in learners for ep in sk.episodes[:K]] + sink.episodes[K:]
-    steps = sum(sk.steps for sk, *_ in learners)
     if vecnorm is not None:
         vecnorm.training = False
+    _, check_steps = ars_checks(spec, cfg, seed, m, sink, model)
+    # in the order they ran: every learner's trial, the winner's continuation, its checks
+    episodes = [ep for sk, *_ in learners for ep in sk.episodes[:K]] + sink.episodes[K:]
+    steps = sum(sk.steps for sk, *_ in learners) + check_steps
     labels = {"acting": None, "centre": _mu_of(model.policy, sink)}
     if ars.theta == "best":
         sk, mdl, *_ = max(learners, key=lambda x: max(_returns(x[0].episodes)))
@@ -441,11 +447,13 @@ def _ars_round(
 def ars_race(spec: EnvSpec, cfg: CollectConfig, seed: int, m: int):
     """Round ``m``'s learners trained as :func:`_ars_round` trains them: ``(learners, win,
     K)``, each learner ``(sink, model, vecnorm, torch RNG state)``, the winner's index (its
-    training finished) and the trial's episodes K (N with one learner)."""
+    training finished) and the trial's episodes K (with one learner: the round's training
+    episodes, N less the checks' share)."""
     T = cfg.episode_steps(spec.max_episode_steps, spec.env_id)  # collect.ars.rollout_steps
+    L, ars = cfg.ars.learners, cfg.ars
+    train = cfg.ars_training_episodes(spec.max_episode_steps, spec.env_id)  # checks: fewer
     spec = dataclasses.replace(spec, max_episode_steps=T)
-    N, L, ars = cfg.episodes_per_round, cfg.ars.learners, cfg.ars
-    K = N if L == 1 else ars.trial_episodes  # L K <= N: CollectConfig checks it
+    K = train if L == 1 else ars.trial_episodes  # L K <= N: CollectConfig checks it
     learners = []
     for j in range(L):  # learner 0 is the one-learner round's own (same seed)
         s = streams.SB3_MODEL.seed(seed, round=m)
@@ -459,11 +467,61 @@ def ars_race(spec: EnvSpec, cfg: CollectConfig, seed: int, m: int):
         learners.append((sink, model, vecnorm, torch.get_rng_state()))
     win = int(np.argmax([max(_returns(x[0].episodes)) for x in learners]))
     sink, model, vecnorm, rng = learners[win]
-    if N > L * K:  # the winner goes on for the rest of the round, as if it had never paused
+    if train > L * K:  # the winner goes on for the rest of the round, as if it had never paused
         torch.set_rng_state(rng)
-        sink.budget = N - (L - 1) * K
+        sink.budget = train - (L - 1) * K
         _ars_learn(model, sink, m)
     return learners, win, K
+
+
+def ars_checks(
+    spec: EnvSpec, cfg: CollectConfig, seed: int, m: int, sink: _ARSSink, model
+) -> tuple[list[list[tuple]], int]:
+    """Round ``m``'s check episodes (``collect.ars.checks``), appended to the winner's
+    ``sink``: its final centre, then the centres of its last iterations (newest first), each
+    acting deterministically for one episode of ``spec``'s own time limit (theta recorded as
+    in training: the acting policy's mu and its perturbation sigma).  Loads the centre whose
+    check scored highest into ``model.policy``; returns the checks' rows and env steps."""
+    from gaac.envs import make_env
+
+    ars = cfg.ars
+    if not ars.checks:
+        return [], 0
+    per = 2 * ars.n_delta * ars.n_eval_episodes
+    n_it = len(sink.episodes) // per  # whole iterations: an unfinished one made no update
+    W = torch.stack(sink.weights[: n_it * per]).reshape(n_it, per, -1).mean(1)
+    final = torch.as_tensor(model.policy.parameters_to_vector())
+    centres = [final] + [W[n_it - 1 - k] for k in range(ars.checks - 1)]
+    env = make_env(spec.env_id, spec.max_episode_steps)
+    policy, episodes, steps = copy.deepcopy(model.policy), [], 0
+    A = len(sink.low)
+    for k, w in enumerate(centres):
+        policy.load_from_vector(w.detach().cpu().numpy())
+        obs, _ = env.reset(seed=streams.ARS_CHECK.seed(seed, round=m, check=k))
+        obs, rows, done = np.asarray(obs, np.float32), [], False
+        while not done:
+            x = torch.as_tensor(sink.policy_input(obs[None]))
+            mu = _ars_action(policy, x, sink.low, sink.high)[0].astype(np.float32)
+            act = np.clip(mu, sink.low, sink.high)
+            obs2, reward, term, trunc, _ = env.step(act)
+            seen = np.asarray(obs2, np.float32)
+            rows.append((obs, mu, act, float(reward), seen, bool(term), bool(trunc)))
+            obs, done = seen, term or trunc
+        steps += len(rows)
+        x = torch.as_tensor(sink.policy_input(_states(rows)))
+        sigma = ars.delta_std * _ars_action_grad_norm(policy, x, sink.low, sink.high)
+        sigma = np.maximum(sigma, SIGMA_MIN).astype(np.float32)
+        rows = [
+            (r[0], np.concatenate([r[1][:A], sg]), *r[2:])
+            for r, sg in zip(rows, sigma, strict=True)
+        ]
+        episodes.append(rows)
+    env.close()
+    best = int(np.argmax(_returns(episodes)))
+    model.policy.load_from_vector(centres[best].detach().cpu().numpy())
+    sink.episodes += episodes
+    sink.weights += [w.detach().clone() for w in centres]
+    return episodes, steps
 
 
 def _returns(episodes: list[list[tuple]]) -> list[float]:

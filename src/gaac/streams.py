@@ -89,6 +89,9 @@ TD0_VALUE = _register("td0_value", (1, "round", 5), "the TD(0) value fit of an S
 ARS_LEARNER = _register(
     "ars_learner", (1, "round", 4, "learner"), "learner j >= 1 of an ARS round (0: sb3_model's)"
 )
+ARS_CHECK = _register(
+    "ars_check", (1, "round", 6, "check"), "reset of an ARS round's full-length check episode"
+)
 
 # stage 2 (paper Sec. III-B)
 PFM_FOLDS = _register("pfm_folds", (2, 0), "episodes -> cross-validation folds")

@@ -86,8 +86,9 @@ def gaac_job(
     }
     training = res.stage1.returns.ravel()  # round-major: the order they were run in
     if group > 1:  # ARS's short training episodes: their return per env time limit of steps
-        training = training.reshape(-1, group).sum(1)
-    training = training.tolist()
+        T = check_env_id(cfg.env_id, cfg.collect.max_episode_steps).max_episode_steps
+        training = _per_time_limit(training, res.stage1.lengths.ravel(), T)
+    training = list(map(float, training))
     if protocol == "paper":
         online = res.evaluation["stochastic"].returns.tolist()
         out["curve"] = training + online
@@ -96,6 +97,20 @@ def gaac_job(
         }
     else:
         out["curve"] = training
+    return out
+
+
+def _per_time_limit(returns: np.ndarray, lengths: np.ndarray, T: int) -> list[float]:
+    """Training returns summed over consecutive episodes until they make ``T`` env steps (ARS's
+    short episodes four to a 1000-step episode; a full-length check alone); padding skipped."""
+    out, acc, steps = [], 0.0, 0
+    for r, n in zip(returns, lengths, strict=True):
+        if n == 0:  # past a round's last episode
+            continue
+        acc, steps = acc + float(r), steps + int(n)
+        if steps >= T:
+            out.append(acc)
+            acc, steps = 0.0, 0
     return out
 
 
