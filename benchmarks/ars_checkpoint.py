@@ -126,16 +126,20 @@ def run_seed(seed: int, race_lk: tuple[int, int] | None = None, ars: dict | None
 
 
 def write_table(
-    rows: list[dict], command: str, table: Path, race_lk: tuple[int, int], checks: int
+    rows: list[dict], command: str, table: Path, race_lk: tuple[int, int], ars: dict
 ) -> None:
     L, K = race_lk
-    cont = 240 - L * K - 4 * checks  # each 1000-step check replaces four 250-step episodes
+    checks, by_check = ars.get("checks", 0), ars.get("race_by") == "check"
+    # each 1000-step check replaces four 250-step episodes
+    cont = 240 - L * K - 4 * (checks + (L if by_check else 0))
     keys = list(rows[0]["scores"])
     keys.sort(key=lambda k: -np.mean([r["scores"][k] for r in rows]))
     lines = [
         "# ARS on Swimmer-v5: which centre of the race winner to deploy (tuning seeds only)\n",
         f"Produced by: `{command}`\n",
-        f"swimmer-ars's own stage-1 round ({L} learners race for {K} episodes, the winner goes"
+        f"swimmer-ars's own stage-1 round ({L} learners race for {K} episodes"
+        + (", each then checked over 1000 steps, the best check wins" if by_check else "")
+        + ", the winner goes"
         f" on for {cont}"
         + (f", then its last {checks} centres act for one 1000-step episode each" if checks else "")
         + "); each rule's centre evaluated on 10 fresh episodes of 1000 steps. 'final':"
@@ -206,7 +210,7 @@ def main() -> None:
         cmd += f" --ars '{args.ars}' --label {args.label}" if args.ars else ""
         preset = make_preset("swimmer-ars").collect.ars
         lk = race_lk or (preset.learners, preset.trial_episodes)
-        write_table(done, cmd, table, lk, (ars or {}).get("checks", 0))
+        write_table(done, cmd, table, lk, ars or {})
         print(table.read_text())
 
 

@@ -248,11 +248,12 @@ def test_ars_refuses_zoo_hyperparameters(smoke):
 
 def test_swimmer_ars_preset_is_a_race_of_three_ars_learners_within_the_budget():
     """One round of 240 episodes of 250 steps (the paper's 60 x 1000 env steps): three learners
-    race for 40 episodes each, the winner goes on for 100, then 5 full-length checks (each in
-    place of 4 training episodes); the old presets stay reachable."""
+    race for 40 episodes each, each learner's centre then checked over 1000 steps (the best
+    check wins), the winner goes on for 88, then 5 full-length checks (each check in place of 4
+    training episodes); the old presets stay reachable."""
     from gaac.config import apply_overrides
     from gaac.envs import check_env_id
-    from gaac.presets import SWIMMER_ARS_V2, SWIMMER_ARS_V3, SWIMMER_ARS_V4
+    from gaac.presets import SWIMMER_ARS_V2, SWIMMER_ARS_V3, SWIMMER_ARS_V4, SWIMMER_ARS_V5
 
     cfg = make_preset("swimmer-ars")
     assert cfg.env_id == "Swimmer-v5" and cfg.collect.collector == "ars"
@@ -262,8 +263,12 @@ def test_swimmer_ars_preset_is_a_race_of_three_ars_learners_within_the_budget():
     assert (c.ars.learners, c.ars.trial_episodes, c.ars.n_delta, c.ars.n_top) == (3, 40, 2, 1)
     assert cfg.collect.ars.theta == "centre" and cfg.evaluation.primary == "deterministic"
     spec = check_env_id("Swimmer-v5")
-    assert c.ars.checks == 5 and c.ars_training_episodes(1000, spec.env_id) == 240 - 5 * 4
-    assert apply_overrides(cfg, SWIMMER_ARS_V4).collect.ars.checks == 0
+    assert c.ars.checks == 5 and c.ars.race_by == "check"
+    assert c.ars_training_episodes(1000, spec.env_id) == 240 - (5 + 3) * 4
+    v4 = apply_overrides(cfg, SWIMMER_ARS_V4).collect.ars
+    assert (v4.checks, v4.race_by) == (0, "episode")
+    v5 = apply_overrides(cfg, SWIMMER_ARS_V5).collect.ars
+    assert (v5.checks, v5.race_by) == (5, "episode")
     v3 = apply_overrides(cfg, SWIMMER_ARS_V3).collect
     assert (v3.rounds, v3.episodes_per_round, v3.ars.learners, v3.ars.n_delta) == (2, 120, 1, 1)
     assert v3.ars.checks == 0
@@ -370,6 +375,34 @@ def test_ars_checks_with_a_normalised_mlp_policy_deploy_the_best_check(smoke):
     best = d.episode == 4 + int(np.argmax(res.returns[0][4:6]))
     own = out.final_actor.act(torch.as_tensor(d.obs[best]), deterministic=True).numpy()
     np.testing.assert_allclose(own, d.action[best], atol=1e-5)
+
+
+def test_ars_race_by_check_lets_each_learners_centre_act_over_the_full_limit(smoke):
+    """collect.ars.race_by 'check': after its 2-episode trial each of 3 learners' centre acts for
+    one 20-step episode (in place of 2 training episodes of 10 steps), the best of those checks
+    wins and goes on; env steps stay 16 x 10, the checks are D_o's episodes in the order they
+    ran, and a check acted as its learner's centre at the end of the trial."""
+    import torch
+
+    from gaac.envs import check_env_id, fit_scaler
+
+    spec = check_env_id("Swimmer-v5", 20)
+    ars = {"rollout_steps": 10, "learners": 3, "trial_episodes": 2, "race_by": "check"}
+    cfg = _ars_cfg(smoke, 16, steps=20, theta="acting", **ars)
+    out = collect_sb3(spec, cfg.collect, fit_scaler(spec, 50, 0)[0], seed=4)
+    res, d = out.stage1, out.stage1.data
+    assert res.env_steps == len(d) == 16 * 10
+    np.testing.assert_array_equal(res.lengths[0][:13], [10, 10, 20] * 3 + [10] * 4)
+    learners, win, _ = ars_race(spec, cfg.collect, 4, 0)
+    checks = res.returns[0][[2, 5, 8]]
+    assert win == int(np.argmax(checks)) and len(set(np.round(checks, 6))) == 3
+    sink = learners[win][0]
+    assert len(sink.episodes) == 6  # its trial, then 16 - 6 - 2 x 2 = 4 more
+    centre = torch.stack(sink.weights[2:4]).numpy().reshape(2, 2, -1).mean(0)  # [A, S]
+    rows = d.episode == 3 * win + 2
+    np.testing.assert_allclose(d.theta[rows, :2], d.obs[rows] @ centre.T, atol=1e-5)
+    with pytest.raises(ConfigError, match=r"race_by='check' is invalid with one learner"):
+        _ars_cfg(smoke, 8, race_by="check")
 
 
 def test_ars_checks_that_leave_the_winner_too_few_episodes_are_refused(smoke):

@@ -19,6 +19,7 @@ def test_the_streams_of_a_run():
         "td0_value": (1, "round", 5),
         "ars_learner": (1, "round", 4, "learner"),
         "ars_check": (1, "round", 6, "check"),
+        "ars_race_check": (1, "round", 7, "learner"),
         "pfm_folds": (2, 0),
         "pfm_init": (2, 1, "member"),
         "pfm_order": (2, 2),

@@ -33,6 +33,7 @@ Collector = Literal["ac", SB3Algo, "ars"]
 """Who collects D_o: the paper's one-step actor-critic, an SB3 learner, or sb3-contrib's ARS."""
 ARSPolicyKind = Literal["linear", "mlp"]
 ARSTheta = Literal["acting", "centre", "best"]
+ARSRaceBy = Literal["episode", "check"]
 SB3Theta = Literal["acting", "final"]
 """theta of an SB3 collector's D_o: the acting policy's, or the round's final policy's."""
 HpSet = Literal["default", "zoo", "zoo-norm99"]
@@ -173,6 +174,12 @@ class ARSConfig:
     trial_episodes: int | None = None
     """Episodes of each learner's trial (learners > 1): a whole number of iterations
     (2 * n_delta * n_eval_episodes episodes each), learners * trial_episodes at most the round's episodes."""
+    race_by: ARSRaceBy = "episode"
+    """How a race (learners > 1) is decided: 'episode', the learner whose trial holds the
+    highest-return training episode; 'check', the learner whose centre at the end of its trial
+    scores highest over one deterministic episode of the env's own time limit (each check in
+    place of ceil(limit / rollout_steps) of the winner's training episodes; the checks are
+    episodes of D_o)."""
     checks: int = 0
     """Full-length check episodes that end the round: the winner's last ``checks`` centres
     (its final one, then those of its last iterations) each act for one deterministic
@@ -200,6 +207,11 @@ class ARSConfig:
             _positive(self, "rollout_steps")
         _positive(self, "learners")
         _positive(self, "checks", allow_zero=True)
+        if self.race_by == "check" and self.learners == 1:
+            raise ConfigError(
+                "ARSConfig.race_by='check' is invalid with one learner: there is no race to "
+                "decide (set collect.ars.learners > 1, or race_by 'episode')"
+            )
         self._check_trial()
         _sizes(self, "hidden")
         if self.n_top is not None and not 1 <= self.n_top <= self.n_delta:
@@ -280,22 +292,24 @@ class CollectConfig:
         leave the winner fewer than its trial, or than an iteration for each checked centre
         before its final one, are refused."""
         ars, N = self.ars, self.episodes_per_round
-        if not ars.checks:
+        n_checks = ars.checks + (ars.learners if ars.race_by == "check" else 0)
+        if not n_checks:
             return N
         cost = -(-int(limit) // self.episode_steps(limit, env_id))
         per = 2 * ars.n_delta * ars.n_eval_episodes
         trial = ars.trial_episodes or 0
-        winner = N - ars.checks * cost - (ars.learners - 1) * trial
+        winner = N - n_checks * cost - (ars.learners - 1) * trial
         need = max(per * (ars.checks - 1), trial, 1)
         if winner < need:
             raise ConfigError(
-                f"collect.ars.checks={ars.checks} is invalid here: each check of {limit} "
+                f"collect.ars.checks={ars.checks} (with race_by={ars.race_by!r}: "
+                f"{n_checks} checks) is invalid here: each check of {limit} "
                 f"steps takes {cost} training episodes, which leaves the winning learner "
                 f"{winner} of the round's {N}; it needs at least {need} (its trial, and {per} "
                 "episodes, an iteration, for each checked centre before its final one): "
                 "lower collect.ars.checks or raise collect.episodes_per_round"
             )
-        return N - ars.checks * cost
+        return N - n_checks * cost
 
     def __post_init__(self) -> None:
         _bounded(self)

@@ -160,6 +160,7 @@ SWIMMER_ARS = ARSConfig(
     learners=SWIMMER_ARS_LEARNERS,
     trial_episodes=SWIMMER_ARS_TRIAL,
     checks=SWIMMER_ARS_CHECKS,
+    race_by="check",
 )
 """The ARS settings of swimmer-ars (benchmarks/results/ars-sweep.md: alpha 0.1, nu 0.3,
 linear, no normalisation -- the best of every setting over tuning seeds 100-114), two
@@ -169,8 +170,10 @@ tuning seeds 100-129, 284.1 against one direction's 268.8), training episodes of
 race for 40 episodes each, the one with the best episode going on for the other 120
 (ars-halving.md, tuning seeds 100-114: 311.2, one seed below 200, against two independent
 learners of 120 episodes 278.2, two below 200; one learner of 240 episodes 242.9, five below
-200).  Its theta: mu relabelled with the collector's policy, the winner's final centre
-(ars-tune-r2-t250-centre.md, tuning seeds 100-109: stage 3 within 7 points of that policy on 9
+200); the race decided by one 1000-step check of each learner's centre at the end of its
+trial rather than by its best training episode (ars-checkpoint-racecheck.md, tuning seeds
+100-159: 322.9, 2 of 60 below 200, against 319.2 and 4, +3.6 paired).  Its theta: mu
+relabelled with the collector's policy, the winner's final centre (ars-tune-r2-t250-centre.md, tuning seeds 100-109: stage 3 within 7 points of that policy on 9
 of 10 seeds; the best episode's policy, which a 250-step episode can flatter,
 ars-tune-r2-t250-best.md, seeds 100-104: -42 to +34).  The winner's last 5 centres then act
 for one full-length (1000-step) episode each, in place of 20 of its training episodes, and the
@@ -180,9 +183,9 @@ best of them is the collector's policy (ars-checkpoint-checks5.md, tuning seeds 
 def _swimmer_ars(env_id: str) -> RunConfig:
     """Issue 17: stage 1 by sb3-contrib's ARS (a linear policy; one round of 60,000 env
     steps in 250-step training episodes: three learners race for 40 episodes each, the one
-    with the best episode goes on for 100 more, then its last 5 centres act for one 1000-step
-    episode each and the best of them is the collector's policy; D_o's mu relabelled with that
-    centre), then swimmer-plus's top-10 selection, return-to-go PFM and local tempered GA;
+    whose centre then scores best over one 1000-step episode goes on for 88 more, then its
+    last 5 centres act for one 1000-step episode each and the best of them is the collector's
+    policy; D_o's mu relabelled with that centre), then swimmer-plus's top-10 selection, return-to-go PFM and local tempered GA;
     stage 3 a 64x64 network for 300 epochs (it fits the linear centre policy:
     benchmarks/results/ars-stage3.md); evaluated with a = mu on the env's 1000-step episodes."""
     base = _swimmer_plus(env_id)
@@ -202,7 +205,7 @@ def _swimmer_ars(env_id: str) -> RunConfig:
 
 
 _ARS_ONE_DIRECTION = {"n_delta": 1, "n_top": None, "learners": 1, "trial_episodes": None}
-_ARS_ONE_DIRECTION["checks"] = 0  # no race, no checks
+_ARS_ONE_DIRECTION.update(checks=0, race_by="episode")  # no race, no checks
 SWIMMER_ARS_V2 = {
     "collect": {
         "rounds": 1,
@@ -221,10 +224,15 @@ SWIMMER_ARS_V3 = {
 independent learners, rounds, of 120 episodes of 250 steps, one direction a step;
 benchmarks/results/ars-swimmer-ars-v3.md)."""
 
-SWIMMER_ARS_V4 = {"collect": {"ars": {"checks": 0}}}
-"""Overrides of swimmer-ars that give it as it was on 2026-12-17 before the checks (the race's
-winner trains for all its 120 episodes, its final centre is the collector's policy;
-benchmarks/results/ars-swimmer-ars-v4.md, ars-checkpoint.md)."""
+SWIMMER_ARS_V4 = {"collect": {"ars": {"checks": 0, "race_by": "episode"}}}
+"""Overrides of swimmer-ars that give it as it was on 2026-12-17 before the checks (the race
+decided by the best training episode, its winner trains for all its 120 episodes, its final
+centre is the collector's policy; benchmarks/results/ars-swimmer-ars-v4.md, ars-checkpoint.md)."""
+
+SWIMMER_ARS_V5 = {"collect": {"ars": {"race_by": "episode"}}}
+"""Overrides of swimmer-ars that give it as it was on the afternoon of 2026-12-17: the winner's
+5 checks, but the race decided by the best training episode (benchmarks/results/
+ars-swimmer-ars-v5.md, ars-checkpoint-checks5.md)."""
 
 
 def _generic_plus(env_id: str) -> RunConfig:

@@ -42,7 +42,7 @@ from gaac import streams
 from gaac.collect import CollectorRun, Stage1Result
 from gaac.config import ARSConfig, CollectConfig
 from gaac.dataset import Transitions
-from gaac.envs import EnvSpec, StateScaler
+from gaac.envs import EnvSpec, StateScaler, make_env
 from gaac.errors import ConfigError
 from gaac.nets import SIGMA_MIN, BatchedMLP, member_generators
 from gaac.sb3 import EpisodeLog, SB3Actor, build
@@ -281,6 +281,8 @@ class _ARSSink:
         self.weights: list[torch.Tensor] = []  # per episode: the candidate that acted
         self.inputs: list[np.ndarray] = []
         self.steps, self.first, self.loaded = 0, 0, -1
+        self.race_checks: list[list[tuple]] = []  # collect.ars.race_by 'check': its episode
+        self.race_weights: list[torch.Tensor] = []
 
     def attach(self, model, vecnorm) -> None:
         self.model, self.vecnorm = model, vecnorm
@@ -363,8 +365,6 @@ def ars_model(spec: EnvSpec, cfg: ARSConfig, seed: int, sink: _ARSSink | None = 
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from gaac.envs import make_env
-
     class _RecordingARS(ARS):
         def evaluate_candidates(self, candidate_weights, callback, async_eval):
             if sink is not None:
@@ -432,14 +432,18 @@ def _ars_round(
     if vecnorm is not None:
         vecnorm.training = False
     _, check_steps = ars_checks(spec, cfg, seed, m, sink, model)
-    # in the order they ran: every learner's trial, the winner's continuation, its checks
-    episodes = [ep for sk, *_ in learners for ep in sk.episodes[:K]] + sink.episodes[K:]
-    steps = sum(sk.steps for sk, *_ in learners) + check_steps
+    # in the order they ran: every learner's trial (and race check), the winner's
+    # continuation, its checks
+    episodes = [ep for sk, *_ in learners for ep in sk.episodes[:K] + sk.race_checks]
+    episodes += sink.episodes[K:]
+    steps = sum(sk.steps + sum(map(len, sk.race_checks)) for sk, *_ in learners) + check_steps
     labels = {"acting": None, "centre": _mu_of(model.policy, sink)}
     if ars.theta == "best":
-        sk, mdl, *_ = max(learners, key=lambda x: max(_returns(x[0].episodes)))
+        own = [(sk.episodes + sk.race_checks, sk.weights + sk.race_weights, mdl, sk)
+               for sk, mdl, *_ in learners]  # fmt: skip
+        eps, weights, mdl, sk = max(own, key=lambda x: max(_returns(x[0])))
         best = copy.deepcopy(mdl.policy)
-        best.load_from_vector(sk.weights[int(np.argmax(_returns(sk.episodes)))].cpu())
+        best.load_from_vector(weights[int(np.argmax(_returns(eps)))].cpu())
         labels["best"] = _mu_of(best, sk)
     return episodes, steps, SB3Actor(model, vecnorm), labels[ars.theta]
 
@@ -452,7 +456,7 @@ def ars_race(spec: EnvSpec, cfg: CollectConfig, seed: int, m: int):
     T = cfg.episode_steps(spec.max_episode_steps, spec.env_id)  # collect.ars.rollout_steps
     L, ars = cfg.ars.learners, cfg.ars
     train = cfg.ars_training_episodes(spec.max_episode_steps, spec.env_id)  # checks: fewer
-    spec = dataclasses.replace(spec, max_episode_steps=T)
+    full, spec = spec, dataclasses.replace(spec, max_episode_steps=T)
     K = train if L == 1 else ars.trial_episodes  # L K <= N: CollectConfig checks it
     learners = []
     for j in range(L):  # learner 0 is the one-learner round's own (same seed)
@@ -465,7 +469,17 @@ def ars_race(spec: EnvSpec, cfg: CollectConfig, seed: int, m: int):
         # ARS draws its directions from the global torch generator, which the next learner's
         # seeding resets: each learner's state is kept for a continuation
         learners.append((sink, model, vecnorm, torch.get_rng_state()))
-    win = int(np.argmax([max(_returns(x[0].episodes)) for x in learners]))
+        if L > 1 and ars.race_by == "check":  # its centre now, over the env's own limit
+            env = make_env(full.env_id, full.max_episode_steps)
+            centre = copy.deepcopy(model.policy)
+            reset = streams.ARS_RACE_CHECK.seed(seed, round=m, learner=j)
+            sink.race_checks.append(check_episode(env, centre, sink, reset))
+            sink.race_weights.append(torch.as_tensor(centre.parameters_to_vector()))
+            env.close()
+    if L > 1 and ars.race_by == "check":
+        win = int(np.argmax([_returns(x[0].race_checks)[0] for x in learners]))
+    else:
+        win = int(np.argmax([max(_returns(x[0].episodes)) for x in learners]))
     sink, model, vecnorm, rng = learners[win]
     if train > L * K:  # the winner goes on for the rest of the round, as if it had never paused
         torch.set_rng_state(rng)
@@ -482,8 +496,6 @@ def ars_checks(
     acting deterministically for one episode of ``spec``'s own time limit (theta recorded as
     in training: the acting policy's mu and its perturbation sigma).  Loads the centre whose
     check scored highest into ``model.policy``; returns the checks' rows and env steps."""
-    from gaac.envs import make_env
-
     ars = cfg.ars
     if not ars.checks:
         return [], 0
@@ -493,35 +505,39 @@ def ars_checks(
     final = torch.as_tensor(model.policy.parameters_to_vector())
     centres = [final] + [W[n_it - 1 - k] for k in range(ars.checks - 1)]
     env = make_env(spec.env_id, spec.max_episode_steps)
-    policy, episodes, steps = copy.deepcopy(model.policy), [], 0
-    A = len(sink.low)
+    policy, episodes = copy.deepcopy(model.policy), []
     for k, w in enumerate(centres):
         policy.load_from_vector(w.detach().cpu().numpy())
-        obs, _ = env.reset(seed=streams.ARS_CHECK.seed(seed, round=m, check=k))
-        obs, rows, done = np.asarray(obs, np.float32), [], False
-        while not done:
-            x = torch.as_tensor(sink.policy_input(obs[None]))
-            mu = _ars_action(policy, x, sink.low, sink.high)[0].astype(np.float32)
-            act = np.clip(mu, sink.low, sink.high)
-            obs2, reward, term, trunc, _ = env.step(act)
-            seen = np.asarray(obs2, np.float32)
-            rows.append((obs, mu, act, float(reward), seen, bool(term), bool(trunc)))
-            obs, done = seen, term or trunc
-        steps += len(rows)
-        x = torch.as_tensor(sink.policy_input(_states(rows)))
-        sigma = ars.delta_std * _ars_action_grad_norm(policy, x, sink.low, sink.high)
-        sigma = np.maximum(sigma, SIGMA_MIN).astype(np.float32)
-        rows = [
-            (r[0], np.concatenate([r[1][:A], sg]), *r[2:])
-            for r, sg in zip(rows, sigma, strict=True)
-        ]
-        episodes.append(rows)
+        seed_k = streams.ARS_CHECK.seed(seed, round=m, check=k)
+        episodes.append(check_episode(env, policy, sink, seed_k))
     env.close()
     best = int(np.argmax(_returns(episodes)))
     model.policy.load_from_vector(centres[best].detach().cpu().numpy())
     sink.episodes += episodes
     sink.weights += [w.detach().clone() for w in centres]
-    return episodes, steps
+    return episodes, sum(len(ep) for ep in episodes)
+
+
+def check_episode(env: gym.Env, policy, sink: _ARSSink, seed: int) -> list[tuple]:
+    """One deterministic episode of ARS ``policy`` in ``env`` from a reset with ``seed``: its
+    rows, theta = [mu, nu ||grad_w f||] as a training episode records it."""
+    obs, _ = env.reset(seed=seed)
+    obs, rows, done = np.asarray(obs, np.float32), [], False
+    while not done:
+        x = torch.as_tensor(sink.policy_input(obs[None]))
+        mu = _ars_action(policy, x, sink.low, sink.high)[0].astype(np.float32)
+        act = np.clip(mu, sink.low, sink.high)
+        obs2, reward, term, trunc, _ = env.step(act)
+        seen = np.asarray(obs2, np.float32)
+        rows.append((obs, mu, act, float(reward), seen, bool(term), bool(trunc)))
+        obs, done = seen, term or trunc
+    x = torch.as_tensor(sink.policy_input(_states(rows)))
+    sigma = sink.cfg.delta_std * _ars_action_grad_norm(policy, x, sink.low, sink.high)
+    sigma = np.maximum(sigma, SIGMA_MIN).astype(np.float32)
+    A = len(sink.low)
+    return [
+        (r[0], np.concatenate([r[1][:A], sg]), *r[2:]) for r, sg in zip(rows, sigma, strict=True)
+    ]
 
 
 def _returns(episodes: list[list[tuple]]) -> list[float]:

@@ -92,6 +92,9 @@ ARS_LEARNER = _register(
 ARS_CHECK = _register(
     "ars_check", (1, "round", 6, "check"), "reset of an ARS round's full-length check episode"
 )
+ARS_RACE_CHECK = _register(
+    "ars_race_check", (1, "round", 7, "learner"), "reset of an ARS learner's race-deciding check"
+)
 
 # stage 2 (paper Sec. III-B)
 PFM_FOLDS = _register("pfm_folds", (2, 0), "episodes -> cross-validation folds")
