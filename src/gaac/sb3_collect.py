@@ -315,11 +315,15 @@ class _ARSSink:
         mu = _ars_action(self.policy, torch.as_tensor(x), self.low, self.high)[0]
         return np.concatenate([mu, np.full_like(mu, np.nan)]).astype(np.float32)
 
+    def sigma(self, policy, x: torch.Tensor) -> np.ndarray:
+        """[B, A] ARS's perturbation spread ``nu ||grad_w f_j(x; w)||`` of ``policy`` at inputs ``x``."""
+        sigma = self.cfg.delta_std * _ars_action_grad_norm(policy, x, self.low, self.high)
+        return np.maximum(sigma, SIGMA_MIN).astype(np.float32)
+
     def finish(self, rows: list[tuple]) -> None:
         x = torch.as_tensor(np.stack(self.inputs[-len(rows) :]))
         self.inputs = []
-        sigma = self.cfg.delta_std * _ars_action_grad_norm(self.policy, x, self.low, self.high)
-        sigma = np.maximum(sigma, SIGMA_MIN).astype(np.float32)
+        sigma = self.sigma(self.policy, x)
         A, out = len(self.low), []
         for row, sg in zip(rows, sigma, strict=True):
             obs, theta, act = row[0], row[1], row[2]
@@ -458,6 +462,8 @@ def ars_race(spec: EnvSpec, cfg: CollectConfig, seed: int, m: int):
     train = cfg.ars_training_episodes(spec.max_episode_steps, spec.env_id)  # checks: fewer
     full, spec = spec, dataclasses.replace(spec, max_episode_steps=T)
     K = train if L == 1 else ars.trial_episodes  # L K <= N: CollectConfig checks it
+    by_check = ars.race_by == "check"  # CollectConfig refuses it with one learner
+    env = make_env(full.env_id, full.max_episode_steps) if by_check else None
     learners = []
     for j in range(L):  # learner 0 is the one-learner round's own (same seed)
         s = streams.SB3_MODEL.seed(seed, round=m)
@@ -469,14 +475,13 @@ def ars_race(spec: EnvSpec, cfg: CollectConfig, seed: int, m: int):
         # ARS draws its directions from the global torch generator, which the next learner's
         # seeding resets: each learner's state is kept for a continuation
         learners.append((sink, model, vecnorm, torch.get_rng_state()))
-        if L > 1 and ars.race_by == "check":  # its centre now, over the env's own limit
-            env = make_env(full.env_id, full.max_episode_steps)
+        if by_check:  # its centre now, over the env's own limit
             centre = copy.deepcopy(model.policy)
             reset = streams.ARS_RACE_CHECK.seed(seed, round=m, learner=j)
             sink.race_checks.append(check_episode(env, centre, sink, reset))
             sink.race_weights.append(torch.as_tensor(centre.parameters_to_vector()))
-            env.close()
-    if L > 1 and ars.race_by == "check":
+    if by_check:
+        env.close()
         win = int(np.argmax([_returns(x[0].race_checks)[0] for x in learners]))
     else:
         win = int(np.argmax([max(_returns(x[0].episodes)) for x in learners]))
@@ -531,9 +536,7 @@ def check_episode(env: gym.Env, policy, sink: _ARSSink, seed: int) -> list[tuple
         seen = np.asarray(obs2, np.float32)
         rows.append((obs, mu, act, float(reward), seen, bool(term), bool(trunc)))
         obs, done = seen, term or trunc
-    x = torch.as_tensor(sink.policy_input(_states(rows)))
-    sigma = sink.cfg.delta_std * _ars_action_grad_norm(policy, x, sink.low, sink.high)
-    sigma = np.maximum(sigma, SIGMA_MIN).astype(np.float32)
+    sigma = sink.sigma(policy, torch.as_tensor(sink.policy_input(_states(rows))))
     A = len(sink.low)
     return [
         (r[0], np.concatenate([r[1][:A], sg]), *r[2:]) for r, sg in zip(rows, sigma, strict=True)
