@@ -19,7 +19,9 @@ picks:
 * ``late-iterW``: the same over the second half of the winner's iterations only;
 * ``avgW``: the mean of the last W centres (the final one included): iterate averaging;
 * ``checked``: with ``collect.ars.checks``, the centre the round's full-length checks chose
-  (what swimmer-ars then deploys; the other rules see the winner's training only).
+  (what swimmer-ars then deploys; the other rules see the winner's training only);
+* ``pooled``: with the checks and ``race_by`` 'check', the centre with the best of every check
+  the round made, the race's included (``collect.ars.pool_checks``).
 
 The race runs without swimmer-ars's full-length checks (``collect.ars.checks`` 0: the preset
 as it was when these rules were measured, presets.SWIMMER_ARS_V4) unless ``--ars`` names them.
@@ -50,7 +52,7 @@ from gaac.evaluate import evaluate_policy
 from gaac.experiments.grid import parse_seeds
 from gaac.presets import make_preset
 from gaac.sb3 import SB3Actor
-from gaac.sb3_collect import _returns, ars_checks, ars_race
+from gaac.sb3_collect import _returns, ars_checks, ars_race, pooled_pick
 
 RESULTS = Path(__file__).parent / "results"
 LOG = RESULTS / "ars-checkpoint.jsonl"
@@ -69,8 +71,14 @@ def race(cfg, spec):
     W = torch.stack(sink.weights[:n]).reshape(-1, per, sink.weights[0].numel())
     R = np.asarray(_returns(sink.episodes[:n])).reshape(-1, per)
     final = model.policy.parameters_to_vector().copy()
-    ars_checks(spec, cfg.collect, cfg.seed, 0, sink, model)  # collect.ars.checks: the best
-    return model, vecnorm, W.mean(1), R.mean(1), win, final
+    checks, _ = ars_checks(spec, cfg.collect, cfg.seed, 0, sink, model)  # checks: the best
+    pooled = None  # 'pooled' (collect.ars.pool_checks): a learner's race check beat them
+    if checks and cfg.collect.ars.race_by == "check":
+        j = pooled_pick(learners, checks)
+        if j is not None:
+            sk, mdl, vn, _ = learners[j]
+            pooled = (mdl, vn, sk.race_weights[0].cpu().numpy())
+    return model, vecnorm, W.mean(1), R.mean(1), win, final, pooled
 
 
 AVERAGES = (5, 10, 20)
@@ -97,23 +105,23 @@ def run_seed(seed: int, race_lk: tuple[int, int] | None = None, ars: dict | None
         over["collect"]["ars"].update(learners=race_lk[0], trial_episodes=race_lk[1])
     cfg = apply_overrides(make_preset("swimmer-ars"), over)
     spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
-    model, vecnorm, centres, R, win, final = race(cfg, spec)
+    model, vecnorm, centres, R, win, final, pooled = race(cfg, spec)
     deployed = model.policy.parameters_to_vector().copy()  # final, or the best check's centre
     scores: dict[int, float] = {}
     chosen = picks(R)
     every = np.concatenate([centres.cpu().numpy(), final[None]])  # [iterations + 1, params]
 
-    def score(vec: np.ndarray) -> float:
-        model.policy.load_from_vector(vec)
-        return evaluate_policy(SB3Actor(model, vecnorm), spec, cfg)["deterministic"].summary()[
-            "mean"
-        ]
+    def score(vec: np.ndarray, mdl=model, vn=vecnorm) -> float:
+        mdl.policy.load_from_vector(vec)
+        return evaluate_policy(SB3Actor(mdl, vn), spec, cfg)["deterministic"].summary()["mean"]
 
     for idx in sorted(set(chosen.values())):
         scores[idx] = score(every[idx])
     out = {k: scores[v] for k, v in chosen.items()}
     if cfg.collect.ars.checks:
         out["checked"] = score(deployed)
+        if cfg.collect.ars.race_by == "check":
+            out["pooled"] = out["checked"] if pooled is None else score(pooled[2], *pooled[:2])
     for w in AVERAGES:
         out[f"avg{w}"] = score(every[-w:].mean(0))
     return {
@@ -147,7 +155,8 @@ def write_table(
         " the W-1 before it have the highest mean training return (4 episodes of 250 steps an"
         " iteration, no extra env step); 'late-': over the second half of the iterations only;"
         " 'avgW': the mean of the last W centres' weights; 'checked': the centre whose check"
-        " scored highest (what the collector then deploys)."
+        " scored highest (what the collector then deploys); 'pooled': the centre with the best"
+        " of all the round's checks, every learner's race check included (pool_checks)."
         f" Seeds {', '.join(str(r['seed']) for r in rows)}.\n",
         "| rule | seeds | mean | min | below 200 | paired vs final (mean) | per seed |",
         "| --- | --- | --- | --- | --- | --- | --- |",

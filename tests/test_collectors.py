@@ -2,6 +2,7 @@
 
 import dataclasses
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from gaac.envs import StateScaler
 from gaac.errors import ConfigError
 from gaac.pipeline import run
 from gaac.presets import make_preset
-from gaac.sb3_collect import TD3_NOISE, ars_race, collect_sb3, td0_deltas
+from gaac.sb3_collect import TD3_NOISE, ars_race, collect_sb3, pooled_pick, td0_deltas
 
 
 def _cfg(smoke, collector, hp="default"):
@@ -403,6 +404,46 @@ def test_ars_race_by_check_lets_each_learners_centre_act_over_the_full_limit(smo
     np.testing.assert_allclose(d.theta[rows, :2], d.obs[rows] @ centre.T, atol=1e-5)
     with pytest.raises(ConfigError, match=r"race_by='check' is invalid with one learner"):
         _ars_cfg(smoke, 8, race_by="check")
+
+
+def test_ars_pool_checks_deploys_the_centre_with_the_best_of_every_check(smoke):
+    """collect.ars.pool_checks: on seed 2 learner 0 wins the race with a check of 11.7 and then
+    its two final checks score 1.3 and 3.9; pooled, the round's policy (and the centre labels)
+    is learner 0's trial-end centre, which acted in that race check, where without pooling it
+    is the best final check's centre.  The episodes are the same either way."""
+    import torch
+
+    from gaac.envs import check_env_id, fit_scaler
+
+    spec = check_env_id("Swimmer-v5", 20)
+    scaler = fit_scaler(spec, 50, 0)[0]
+    ars = {"rollout_steps": 10, "learners": 3, "trial_episodes": 2, "race_by": "check"}
+    ars |= {"checks": 2, "theta": "centre"}
+    plain = collect_sb3(spec, _ars_cfg(smoke, 20, steps=20, **ars).collect, scaler, seed=2)
+    cfg = _ars_cfg(smoke, 20, steps=20, pool_checks=True, **ars)
+    out = collect_sb3(spec, cfg.collect, scaler, seed=2)
+    d, r = out.stage1.data, out.stage1.returns[0]
+    np.testing.assert_array_equal(d.action, plain.stage1.data.action)
+    race, final = r[[2, 5, 8]], r[-2:]
+    assert int(np.argmax(race)) == 0 and race.max() > final.max()  # the pooled case
+    for actor, ep in ((out.final_actor, 2), (plain.final_actor, 13 + int(np.argmax(final)))):
+        rows = d.episode == ep
+        own = actor.act(torch.as_tensor(d.obs[rows]), deterministic=True).numpy()
+        np.testing.assert_allclose(own, d.action[rows], atol=1e-5)  # acts as that check did
+    rows = d.episode == 2
+    np.testing.assert_allclose(np.clip(d.theta[rows, :2], -1, 1), d.action[rows], atol=1e-5)
+    with pytest.raises(ConfigError, match=r"pool_checks=True is invalid with race_by='episode'"):
+        _ars_cfg(smoke, 20, steps=20, checks=2, pool_checks=True)
+
+
+def test_pooled_pick_takes_any_learners_race_check_above_the_winners_checks():
+    def learner(race):
+        return (SimpleNamespace(race_checks=[[(None, None, None, race)]]), None, None, None)
+
+    learners = [learner(5.0), learner(9.0), learner(7.0)]
+    check = [[(None, None, None, 6.0)], [(None, None, None, 8.0)]]
+    assert pooled_pick(learners, check) == 1
+    assert pooled_pick(learners, [[(None, None, None, 9.0)]]) is None  # a tie: the winner's
 
 
 def test_ars_checks_that_leave_the_winner_too_few_episodes_are_refused(smoke):

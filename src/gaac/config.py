@@ -189,6 +189,11 @@ class ARSConfig:
     check takes the place of ceil(limit / rollout_steps) of the winner's training episodes,
     so the round's env steps stay within its N training episodes'; the checks are episodes
     of D_o like the others."""
+    pool_checks: bool = False
+    """The round's policy is the centre with the best check of all the round's full-length
+    checks -- every learner's race check (race_by 'check') as well as the winner's last
+    ``checks`` -- rather than of the winner's alone: a winner that stalls after the race gives
+    way to a centre that checked better, at no extra env step."""
     theta: ARSTheta = "acting"
     """mu of the recorded theta: 'acting' the perturbed policy that acted (what chose a);
     'centre' relabelled with the final centre policy's action at s (what ARS learned; with
@@ -211,6 +216,12 @@ class ARSConfig:
             raise ConfigError(
                 "ARSConfig.race_by='check' is invalid with one learner: there is no race to "
                 "decide (set collect.ars.learners > 1, or race_by 'episode')"
+            )
+        if self.pool_checks and (self.race_by != "check" or not self.checks):
+            raise ConfigError(
+                "ARSConfig.pool_checks=True is invalid with "
+                f"race_by={self.race_by!r} and checks={self.checks}: it pools the race's "
+                "checks with the winner's, so it needs race_by 'check' and checks >= 1"
             )
         self._check_trial()
         _sizes(self, "hidden")
@@ -508,12 +519,22 @@ class DistillConfig:
     squash: bool = False
     """mu = the box's centre + half its width * tanh(output) (inside the action box, like a SAC
     actor's) instead of the paper's linear mean output; needs a bounded action box."""
+    linear_skip: bool = False
+    """mu = the network's mean + a linear map of the (scaled) state, the map and the mean
+    output's bias set by least squares on W_2's mu and the network's mean weights by zero
+    before training: stage 3 starts at, and can keep, the best linear fit (a linear collector's
+    policy exactly); not with squash."""
 
     def __post_init__(self) -> None:
         _bounded(self)
         for name in ("lr", "epochs", "batch_size"):
             _positive(self, name)
         _sizes(self, "hidden")
+        if self.squash and self.linear_skip:
+            raise ConfigError(
+                "DistillConfig.linear_skip=True with squash=True is invalid: the skip adds a "
+                "linear map to the linear mean; choose one of them"
+            )
 
 
 @dataclass(frozen=True)

@@ -81,6 +81,8 @@ class GaussianPolicy(nn.Module):
     ``a ~ N(mu, sigma)`` (stochastic) or returns ``mu`` (deterministic), clipped to the box.
     ``squash``: ``mu = mid + half * tanh(z)`` of the network's output ``z`` (inside the action
     box, as a SAC or TD3 actor's is) instead of ``mu = z`` (the paper's linear mean).
+    ``skip``: ``mu = z + x K`` with ``K`` [obs, A] a linear map of the scaled state ``x`` beside
+    the network (parameter ``skip``; absent otherwise): the policy can be a linear one exactly.
     """
 
     def __init__(
@@ -94,11 +96,15 @@ class GaussianPolicy(nn.Module):
         act_high: torch.Tensor,
         generator: torch.Generator | None = None,
         squash: bool = False,
+        skip: bool = False,
     ) -> None:
         super().__init__()
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.hidden = tuple(hidden)
         self.squash = bool(squash)
+        if skip and squash:
+            raise ConfigError("a linear skip is for the linear mean; it cannot be squashed")
+        self.skip = nn.Parameter(torch.zeros(obs_dim, act_dim)) if skip else None
         self.net = BatchedMLP(
             1, [obs_dim, *hidden, 2 * act_dim], [generator] if generator else None
         )
@@ -107,8 +113,11 @@ class GaussianPolicy(nn.Module):
         self.register_buffer("act_low", act_low.float().clone())
         self.register_buffer("act_high", act_high.float().clone())
 
-    def mean_out(self, z: torch.Tensor) -> torch.Tensor:
-        """The network's mean outputs ``z`` [..., A] -> mu (``z`` itself unless ``squash``)."""
+    def mean_out(self, z: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """The network's mean outputs ``z`` [..., A] at scaled states ``x`` [..., obs] -> mu
+        (``z`` itself unless ``squash`` or ``skip``)."""
+        if self.skip is not None:
+            return z + torch.matmul(x, self.skip)
         if not self.squash:
             return z
         half = (self.act_high - self.act_low) / 2
@@ -118,7 +127,7 @@ class GaussianPolicy(nn.Module):
         """[B, obs] already-scaled states -> [B, 2A] (mu | sigma)."""
         out = self.net(scaled_states[None])[0]
         mu, sigma = gaussian_head(out, self.act_dim)
-        return torch.cat([self.mean_out(mu), sigma], dim=-1)
+        return torch.cat([self.mean_out(mu, scaled_states), sigma], dim=-1)
 
     def forward(self, states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Raw states [B, obs] -> (mu, sigma), each [B, A]."""

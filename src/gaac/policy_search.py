@@ -73,14 +73,15 @@ def _layer_parts(policy: GaussianPolicy, flat: torch.Tensor) -> list[torch.Tenso
 
 def batched_mu(policy: GaussianPolicy, flat: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
     """mu of P policies at once: weights ``flat`` [P, D], raw states [P, B, S] -> [P, B, A]."""
-    x = (states - policy.scaler_mean) / policy.scaler_std
+    scaled = (states - policy.scaler_mean) / policy.scaler_std
     parts = _layer_parts(policy, flat)
     layers = len(policy.net.weights)
+    x = scaled
     for i in range(layers):
         x = torch.baddbmm(parts[layers + i], x, parts[i])
         if i < layers - 1:
             x = F.elu(x)
-    return policy.mean_out(x[..., : policy.act_dim])
+    return policy.mean_out(x[..., : policy.act_dim], scaled)
 
 
 def _shared_body(policy: GaussianPolicy, flat: torch.Tensor):
@@ -185,10 +186,11 @@ def shared_rollout(
             keep = ~ended
             cols, Wc, bc, kc = cols[keep], Wc[keep], bc[keep], kc[keep]
             s, alive, ret, broken = s[:, keep], alive[:, keep], ret[:, keep], broken[:, keep]
-        x = (s - policy.scaler_mean) / policy.scaler_std
+        scaled = (s - policy.scaler_mean) / policy.scaler_std
+        x = scaled
         for w_l, b_l in body:
             x = F.elu(torch.matmul(x, w_l) + b_l)
-        mu = policy.mean_out(torch.einsum("enh,nha->ena", x, Wc) + bc)
+        mu = policy.mean_out(torch.einsum("enh,nha->ena", x, Wc) + bc, scaled)
         a = mu + act_scale * half * noise[t][kc][None]
         a = torch.maximum(torch.minimum(a, high), low)
         broken, s, r, p = guarded(model.step(s, a), s, broken, floor)

@@ -578,8 +578,9 @@ def load_config(run_dir: Path) -> tuple[dict[str, Any], RunConfig]:
 
 def _policy_shell(cfg: RunConfig, spec: EnvSpec):
     """A stage-3 policy of ``cfg``'s shape for saved weights (and scaler buffers) to load into."""
+    d = cfg.distill
     return new_policy(
-        spec, cfg.distill.hidden, StateScaler.identity(spec.obs_dim), squash=cfg.distill.squash
+        spec, d.hidden, StateScaler.identity(spec.obs_dim), squash=d.squash, skip=d.linear_skip
     )
 
 

@@ -433,14 +433,20 @@ def _ars_round(
     learners, win, K = ars_race(spec, cfg, seed, m)
     sink, model, vecnorm, _ = learners[win]
     ars = cfg.ars
-    if vecnorm is not None:
-        vecnorm.training = False
-    _, check_steps = ars_checks(spec, cfg, seed, m, sink, model)
+    for _, _, vn, _ in learners:
+        if vn is not None:
+            vn.training = False
+    checks, check_steps = ars_checks(spec, cfg, seed, m, sink, model)
     # in the order they ran: every learner's trial (and race check), the winner's
     # continuation, its checks
     episodes = [ep for sk, *_ in learners for ep in sk.episodes[:K] + sk.race_checks]
     episodes += sink.episodes[K:]
     steps = sum(sk.steps + sum(map(len, sk.race_checks)) for sk, *_ in learners) + check_steps
+    if ars.pool_checks:  # a learner's race check may beat every check of the winner's
+        j = pooled_pick(learners, checks)
+        if j is not None:
+            sink, model, vecnorm, _ = learners[j]
+            model.policy.load_from_vector(sink.race_weights[0].detach().cpu().numpy())
     labels = {"acting": None, "centre": _mu_of(model.policy, sink)}
     if ars.theta == "best":
         own = [(sk.episodes + sk.race_checks, sk.weights + sk.race_weights, mdl, sk)
@@ -491,6 +497,18 @@ def ars_race(spec: EnvSpec, cfg: CollectConfig, seed: int, m: int):
         sink.budget = train - (L - 1) * K
         _ars_learn(model, sink, m)
     return learners, win, K
+
+
+def pooled_pick(learners: list[tuple], checks: list[list[tuple]]) -> int | None:
+    """``collect.ars.pool_checks``: the learner whose race check (its trial-end centre over the
+    env's own limit) scored above every one of the winner's ``checks``, the best such; None
+    where the winner's best check is the best of all (ties go to the winner's)."""
+    best, pick = max(_returns(checks)), None
+    for j, (sk, *_) in enumerate(learners):
+        r = _returns(sk.race_checks)[0]
+        if r > best:
+            best, pick = r, j
+    return pick
 
 
 def ars_checks(
