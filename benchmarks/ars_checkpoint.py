@@ -100,7 +100,8 @@ def run_seed(seed: int, race_lk: tuple[int, int] | None = None, ars: dict | None
         "seed": seed,
         "evaluation": {"episodes": 10, "modes": ["deterministic"], "primary": "deterministic"},
     }
-    over["collect"] = {"ars": {"checks": 0, **(ars or {})}}  # checks only where --ars asks
+    # checks only where --ars asks; the checked centre (rule 'checked') never pooled
+    over["collect"] = {"ars": {"checks": 0, **(ars or {}), "pool_checks": False}}
     if race_lk is not None:
         over["collect"]["ars"].update(learners=race_lk[0], trial_episodes=race_lk[1])
     cfg = apply_overrides(make_preset("swimmer-ars"), over)

@@ -10,6 +10,9 @@ W_2 (after the GA), stage 3 is trained with and without the linear skip (the pre
 and epochs otherwise) and evaluated on the same episodes; (a) is the collector's own policy,
 the deployed centre, on those episodes too.  Reports every variant minus (a), per seed.
 
+Seeds 100-104 were run before swimmer-ars pooled its checks (presets.SWIMMER_ARS_V6); pooling
+changes none of those seeds' collectors (ars-checkpoint-pooled.md).
+
 Rows append to benchmarks/results/ars-skip.jsonl (a rerun skips finished seeds); the table goes
 to benchmarks/results/ars-skip.md.  Tune on seeds >= 100 only.
 """
@@ -70,7 +73,9 @@ def table(rows: list[dict], command: str) -> str:
         "Preset swimmer-ars (GA on); per seed one stage 1, one W_2; stage 3 (64x64, 300 epochs) "
         "on W_1 (D_1, no GA) or W_2, with `distill.linear_skip` or without; a = mu on the same "
         f"{rows[0]['episodes']} fresh episodes as (a), the collector's own deployed centre. "
-        f"Seeds {', '.join(str(r['seed']) for r in rows)}.",
+        f"Seeds {', '.join(str(r['seed']) for r in rows)} (100-104 run before the preset pooled "
+        "its checks, presets.SWIMMER_ARS_V6; pooling acts on none of them: "
+        "ars-checkpoint-pooled.md).",
         "",
         f"(a) own policy: mean {own.mean():.2f}.",
         "",

@@ -254,7 +254,13 @@ def test_swimmer_ars_preset_is_a_race_of_three_ars_learners_within_the_budget():
     training episodes); the old presets stay reachable."""
     from gaac.config import apply_overrides
     from gaac.envs import check_env_id
-    from gaac.presets import SWIMMER_ARS_V2, SWIMMER_ARS_V3, SWIMMER_ARS_V4, SWIMMER_ARS_V5
+    from gaac.presets import (
+        SWIMMER_ARS_V2,
+        SWIMMER_ARS_V3,
+        SWIMMER_ARS_V4,
+        SWIMMER_ARS_V5,
+        SWIMMER_ARS_V6,
+    )
 
     cfg = make_preset("swimmer-ars")
     assert cfg.env_id == "Swimmer-v5" and cfg.collect.collector == "ars"
@@ -264,7 +270,8 @@ def test_swimmer_ars_preset_is_a_race_of_three_ars_learners_within_the_budget():
     assert (c.ars.learners, c.ars.trial_episodes, c.ars.n_delta, c.ars.n_top) == (3, 40, 2, 1)
     assert cfg.collect.ars.theta == "centre" and cfg.evaluation.primary == "deterministic"
     spec = check_env_id("Swimmer-v5")
-    assert c.ars.checks == 5 and c.ars.race_by == "check"
+    assert c.ars.checks == 5 and c.ars.race_by == "check" and c.ars.pool_checks
+    assert not apply_overrides(cfg, SWIMMER_ARS_V6).collect.ars.pool_checks
     assert c.ars_training_episodes(1000, spec.env_id) == 240 - (5 + 3) * 4
     v4 = apply_overrides(cfg, SWIMMER_ARS_V4).collect.ars
     assert (v4.checks, v4.race_by) == (0, "episode")

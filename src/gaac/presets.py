@@ -161,6 +161,7 @@ SWIMMER_ARS = ARSConfig(
     trial_episodes=SWIMMER_ARS_TRIAL,
     checks=SWIMMER_ARS_CHECKS,
     race_by="check",
+    pool_checks=True,
 )
 """The ARS settings of swimmer-ars (benchmarks/results/ars-sweep.md: alpha 0.1, nu 0.3,
 linear, no normalisation -- the best of every setting over tuning seeds 100-114), two
@@ -177,15 +178,17 @@ relabelled with the collector's policy, the winner's final centre (ars-tune-r2-t
 of 10 seeds; the best episode's policy, which a 250-step episode can flatter,
 ars-tune-r2-t250-best.md, seeds 100-104: -42 to +34).  The winner's last 5 centres then act
 for one full-length (1000-step) episode each, in place of 20 of its training episodes, and the
-best of them is the collector's policy (ars-checkpoint-checks5.md, tuning seeds 100-159)."""
+best of them is the collector's policy (ars-checkpoint-checks5.md, tuning seeds 100-159), or
+the centre of a race check that beat them all (pool_checks: ars-checkpoint-pooled.md, tuning
+seeds 100-159, 325.6 against 323.2, better on the 5 of 60 seeds where it acts)."""
 
 
 def _swimmer_ars(env_id: str) -> RunConfig:
     """Issue 17: stage 1 by sb3-contrib's ARS (a linear policy; one round of 60,000 env
     steps in 250-step training episodes: three learners race for 40 episodes each, the one
     whose centre then scores best over one 1000-step episode goes on for 88 more, then its
-    last 5 centres act for one 1000-step episode each and the best of them is the collector's
-    policy; D_o's mu relabelled with that centre), then swimmer-plus's top-10 selection, return-to-go PFM and local tempered GA;
+    last 5 centres act for one 1000-step episode each and the best of them, or a race check's
+    centre that beat them, is the collector's policy; D_o's mu relabelled with that centre), then swimmer-plus's top-10 selection, return-to-go PFM and local tempered GA;
     stage 3 a 64x64 network for 300 epochs (it fits the linear centre policy:
     benchmarks/results/ars-stage3.md); evaluated with a = mu on the env's 1000-step episodes."""
     base = _swimmer_plus(env_id)
@@ -205,7 +208,7 @@ def _swimmer_ars(env_id: str) -> RunConfig:
 
 
 _ARS_ONE_DIRECTION = {"n_delta": 1, "n_top": None, "learners": 1, "trial_episodes": None}
-_ARS_ONE_DIRECTION.update(checks=0, race_by="episode")  # no race, no checks
+_ARS_ONE_DIRECTION.update(checks=0, race_by="episode", pool_checks=False)  # no race, no checks
 SWIMMER_ARS_V2 = {
     "collect": {
         "rounds": 1,
@@ -224,15 +227,20 @@ SWIMMER_ARS_V3 = {
 independent learners, rounds, of 120 episodes of 250 steps, one direction a step;
 benchmarks/results/ars-swimmer-ars-v3.md)."""
 
-SWIMMER_ARS_V4 = {"collect": {"ars": {"checks": 0, "race_by": "episode"}}}
+SWIMMER_ARS_V4 = {"collect": {"ars": {"checks": 0, "race_by": "episode", "pool_checks": False}}}
 """Overrides of swimmer-ars that give it as it was on 2026-12-17 before the checks (the race
 decided by the best training episode, its winner trains for all its 120 episodes, its final
 centre is the collector's policy; benchmarks/results/ars-swimmer-ars-v4.md, ars-checkpoint.md)."""
 
-SWIMMER_ARS_V5 = {"collect": {"ars": {"race_by": "episode"}}}
+SWIMMER_ARS_V5 = {"collect": {"ars": {"race_by": "episode", "pool_checks": False}}}
 """Overrides of swimmer-ars that give it as it was on the afternoon of 2026-12-17: the winner's
 5 checks, but the race decided by the best training episode (benchmarks/results/
 ars-swimmer-ars-v5.md, ars-checkpoint-checks5.md)."""
+
+SWIMMER_ARS_V6 = {"collect": {"ars": {"pool_checks": False}}}
+"""Overrides of swimmer-ars that give it as it was on the evening of 2026-12-17: the race by
+check and the winner's 5 checks, its policy always the winner's best check (benchmarks/results/
+ars-swimmer-ars-v6.md, ars-checkpoint-racecheck.md)."""
 
 
 def _generic_plus(env_id: str) -> RunConfig:
