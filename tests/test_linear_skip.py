@@ -13,9 +13,10 @@ from gaac import apply_overrides, make_preset, run
 from gaac.config import DistillConfig
 from gaac.distill import distill
 from gaac.errors import ConfigError
-from gaac.policy_search import _grouped_returns, batched_mu, flat_weights, gene_index, model_returns
+from gaac.policy_search import model_returns
 from gaac.runfolder import load_policy
-from test_model_stage2 import TINY_MODEL, _Goal
+from test_model_stage2 import TINY_MODEL
+from test_squash import batched_paths_agree
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +50,7 @@ def test_a_linear_skip_keeps_a_linear_policy_that_the_network_alone_only_approxi
     assert errors[False] > 10 * errors[True]  # an ELU network alone does not get there
 
 
-def test_the_skip_starts_at_the_least_squares_fit_and_stays_off_the_state_dict_when_off(skip_run):
+def test_the_skip_is_a_parameter_only_when_asked_for(skip_run):
     res, _ = skip_run
     assert res.policy.skip is not None and res.policy.skip.shape == (2, 1)
     off = make_preset("smoke").distill
@@ -61,29 +62,11 @@ def test_batched_rollouts_add_the_skip_as_the_policy_does(skip_run):
     res, _ = skip_run
     policy = res.policy
     assert float(policy.skip.abs().max()) > 0
-    base = flat_weights(policy)
-    flats = torch.stack([base, base + 0.5 * torch.randn_like(base)])
-    states = 30 * torch.randn(2, 7, 2)
-    together = batched_mu(policy, flats, states)
-    for p in range(2):
-        alone = copy.deepcopy(policy)
-        torch.nn.utils.vector_to_parameters(flats[p], alone.net.parameters())
-        torch.testing.assert_close(together[p], alone(states[p])[0])
-    model = _Goal(2, 1, (4,), members=3)
-    idx = gene_index(policy, "head")
-    gen = torch.Generator().manual_seed(0)
-    heads = base.expand(6, -1).clone()
-    heads[:, idx] += 0.3 * torch.randn(6, len(idx), generator=gen)
-    starts = 0.01 * torch.randn(5, 2, generator=gen)
-    noise = torch.randn(30, 5, 1, generator=gen)
-    fast = model_returns(model, policy, heads, starts, noise, 0.3)
-    torch.testing.assert_close(
-        fast, _grouped_returns(model, policy, heads, starts, noise, 0.3), rtol=1e-4, atol=1e-3
-    )
-    no_skip = copy.deepcopy(policy)
+    model, heads, starts, noise, fast = batched_paths_agree(policy)
+    other = copy.deepcopy(policy)
     with torch.no_grad():
-        no_skip.skip.mul_(-3.0)  # another skip: the rollouts use the policy's own
-    assert (model_returns(model, no_skip, heads, starts, noise, 0.3) - fast).abs().max() > 0.05
+        other.skip.mul_(-3.0)  # another skip: the rollouts use the policy's own
+    assert (model_returns(model, other, heads, starts, noise, 0.3) - fast).abs().max() > 0.05
 
 
 def test_a_saved_policy_with_a_skip_loads_and_exports_as_it_was_trained(skip_run, tmp_path):

@@ -41,10 +41,9 @@ def test_the_squashed_mean_stays_inside_the_box_where_a_linear_one_leaves_it():
     torch.testing.assert_close(sq(far)[1], lin(far)[1])  # sigma untouched
 
 
-def test_batched_rollouts_squash_as_the_policy_does(squashed_run):
-    res, _ = squashed_run
-    policy = res.policy
-    assert policy.squash
+def batched_paths_agree(policy):
+    """The batched mu and both model-rollout paths compute ``policy``'s own mean: returns
+    ``(model, heads, starts, noise, returns)`` for a test to vary the policy against."""
     base = flat_weights(policy)
     flats = torch.stack([base, base + 0.5 * torch.randn_like(base)])
     states = 30 * torch.randn(2, 7, 2)
@@ -65,6 +64,14 @@ def test_batched_rollouts_squash_as_the_policy_does(squashed_run):
     torch.testing.assert_close(
         fast, _grouped_returns(model, policy, heads, starts, noise, 0.3), rtol=1e-4, atol=1e-3
     )
+    return model, heads, starts, noise, fast
+
+
+def test_batched_rollouts_squash_as_the_policy_does(squashed_run):
+    res, _ = squashed_run
+    policy = res.policy
+    assert policy.squash
+    model, heads, starts, noise, fast = batched_paths_agree(policy)
     linear = copy.deepcopy(policy)
     linear.squash = False  # the same weights acting through a linear mean score otherwise
     assert (model_returns(model, linear, heads, starts, noise, 0.3) - fast).abs().max() > 0.05
