@@ -26,6 +26,7 @@ from gaac.policy_search import (
     model_returns,
     pessimistic,
     scorer,
+    stopped,
     stratified_starts,
 )
 from gaac.progress import KILL_ENV
@@ -229,6 +230,25 @@ def test_model_config_refuses_bad_values():
         ModelConfig(clean_starts=-1)
     with pytest.raises(ValueError, match=r"ModelConfig.balance_horizon=0.0 is invalid.*\(0, 1\]"):
         ModelConfig(balance_horizon=0.0)
+    with pytest.raises(ValueError, match="ModelConfig.stop_after=-1"):
+        ModelConfig(stop_after=-1)
+
+
+def test_stop_after_ends_the_runs_only_after_that_many_rejections_in_a_row():
+    assert not stopped([False, False, False], 0)  # 0: every run goes ahead
+    assert not stopped([False], 2)
+    assert not stopped([True, False, True, False], 2)
+    assert stopped([True, True, False, False], 2)
+    assert stopped([True, False], 1)
+
+
+def test_a_search_refused_twice_in_a_row_stops_before_its_last_runs(tmp_path):
+    """model.stop_after 2 over 5 runs with a margin no candidate clears: two runs happen, and
+    the run deploys the starting policy, as a run of two would."""
+    res = run(tiny(margin=1e9, iterations=5, stop_after=2), out_dir=tmp_path / "r", progress=False)
+    m = res.summary()["model"]
+    assert [it["kept"] for it in m["iterations"]] == [False, False]
+    assert m["final_validation"] == m["start_validation"]
 
 
 def test_kill_during_the_model_stage_then_resume_gives_the_same_files(model_run, tmp_path):

@@ -123,6 +123,8 @@ def test_rejected_iterations_keep_the_starting_policy_and_halve_the_box(tmp_path
     assert [it["radius"] for it in its] == pytest.approx([0.05, 0.025])
     m = res.summary()["model"]
     assert m["final_validation"] == m["start_validation"]
+    stop = run(tiny(margin=1e9, iterations=4, stop_after=1), out_dir=tmp_path / "s", progress=False)
+    assert [it["kept"] for it in stop.summary()["model"]["iterations"]] == [False]
 
 
 def test_the_report_says_the_ga_ran_per_state(state_run):

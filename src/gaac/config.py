@@ -589,7 +589,9 @@ class ModelConfig:
     margin: float = 0.0
     """A candidate is kept only if its validation return beats the current one's by more than this."""
     iterations: int = 2
-    """GA runs, each starting from the policy the previous one kept."""
+    """GA runs, each starting from the policy the previous one kept (at most this many: see stop_after)."""
+    stop_after: int = 0
+    """Stop the GA runs after this many rejected runs in a row (0: always run all ``iterations``): a search still being kept goes on, one the held-out start states have twice refused stops before it is given more chances to fit the model's errors."""
     final_starts: int = 0
     """Where > 0: after the last GA run, the starting policy and every kept one are scored on this many fresh start states (and noise) of their own, and the best of them is deployed; 0: the last kept policy (the validation starts judged each acceptance, so they are not fresh at the end)."""
     state_box: StateBox = "env"
@@ -620,7 +622,7 @@ class ModelConfig:
             _positive(self, name)
         for name in ("state_samples", "state_generations"):
             _positive(self, name)
-        for name in ("kappa", "action_noise", "margin", "final_starts", "clean_starts"):
+        for name in ("kappa", "action_noise", "margin", "final_starts", "clean_starts", "stop_after"):
             _positive(self, name, allow_zero=True)
         _positive(self, "balance_offset", allow_zero=True)
         if not 0.0 < self.balance_horizon <= 1.0:

@@ -244,6 +244,11 @@ def pessimistic(returns: torch.Tensor, kappa: float, tail: float = 1.0) -> torch
     return per_member.mean(-1) - kappa * per_member.std(-1, correction=0)
 
 
+def stopped(kept: list[bool], stop_after: int) -> bool:
+    """Whether the last ``stop_after`` GA runs were all rejected (never where it is 0)."""
+    return stop_after > 0 and len(kept) >= stop_after and not any(kept[-stop_after:])
+
+
 def accept(current: float, candidate: float, margin: float) -> bool:
     """Keep a candidate only if the model says it is better than the current policy by more
     than ``margin`` on held-out start states (never a worse, never an equal one)."""
@@ -459,6 +464,8 @@ def search(
         if keep:
             current, cur_val = cand, cand_val
             iterates.append((current, cur_val))
+        if stopped(kept, cfg.stop_after):
+            break
     choice = None
     if cfg.final_starts > 0 and len(iterates) > 1:
         scores = final_scores(

@@ -37,6 +37,7 @@ from gaac.policy_search import (
     SearchResult,
     _shared_body,
     accept,
+    stopped,
     batched_mu,
     broken_floor,
     finish_search,
@@ -187,6 +188,8 @@ def state_search(
             radius = radius / 2
         if on_iteration is not None:
             on_iteration(it + 1)
+        if stopped(kept, mcfg.stop_after):
+            break
     w2 = labelled(current, d1, scaler(d1.obs))
     return SearchResult(current, w2, start_val, cur_val, kept, history, iterations)
 
