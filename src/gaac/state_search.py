@@ -37,7 +37,6 @@ from gaac.policy_search import (
     SearchResult,
     _shared_body,
     accept,
-    stopped,
     batched_mu,
     broken_floor,
     finish_search,
@@ -47,6 +46,7 @@ from gaac.policy_search import (
     labelled,
     scorer,
     shared_rollout,
+    stopped,
 )
 from gaac.progress import Reporter
 
