@@ -622,7 +622,14 @@ class ModelConfig:
             _positive(self, name)
         for name in ("state_samples", "state_generations"):
             _positive(self, name)
-        for name in ("kappa", "action_noise", "margin", "final_starts", "clean_starts", "stop_after"):
+        for name in (
+            "kappa",
+            "action_noise",
+            "margin",
+            "final_starts",
+            "clean_starts",
+            "stop_after",
+        ):
             _positive(self, name, allow_zero=True)
         _positive(self, "balance_offset", allow_zero=True)
         if not 0.0 < self.balance_horizon <= 1.0:
