@@ -58,6 +58,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # up to 8 GA runs, ending after 2 rejected in a row (model.stop_after): a search still
     # being kept goes on, one refused twice stops
     "patient": {"model": {"iterations": 8, "stop_after": 2}},
+    # the same, a run kept only if it gains more than 0.2 on the held-out starts (model.margin)
+    "patient-m02": {"model": {"iterations": 8, "stop_after": 2, "margin": 0.2}},
     # a stronger search per GA run: twice the generations; a box and mutations twice as wide
     "gen30": {"model": {"ga": {"generations": 30}}},
     "wide": {"model": {"radius": 0.4, "ga": {"gauss_std": 0.1, "grid_step": 0.04}}},
