@@ -48,9 +48,14 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # each candidate also probed from beside its own balance points in each member (gaac.balance)
     "probes": {"model": {"balance_probes": True}},
     "probes-near": {"model": {"balance_probes": True, "balance_offset": 1e-4}},
+    # probes ten times nearer: escaping from there in time asks a more unstable balance point
+    "probes-1e-5": {"model": {"balance_probes": True, "balance_offset": 1e-5}},
     # the probes must escape within half the time limit (model.balance_horizon)
     "probes-half": {
         "model": {"balance_probes": True, "balance_offset": 1e-4, "balance_horizon": 0.5}
+    },
+    "probes-90": {
+        "model": {"balance_probes": True, "balance_offset": 1e-4, "balance_horizon": 0.9}
     },
     "probes-75": {
         "model": {"balance_probes": True, "balance_offset": 1e-4, "balance_horizon": 0.75}
@@ -263,6 +268,11 @@ def main() -> None:
     ap.add_argument("--variants", default="model", help=f"comma-separated: {', '.join(VARIANTS)}")
     ap.add_argument("--eval-episodes", type=int, default=100)
     ap.add_argument("--results", type=Path, default=ROOT / "results")
+    ap.add_argument(
+        "--no-checks",
+        action="store_true",
+        help="skip the 1,000-episode check of each deployed policy (the table shows –)",
+    )
     args = parse_args(ap)
     seeds = parse_seeds(args.seeds)
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
@@ -273,7 +283,8 @@ def main() -> None:
     base, model = jobs(args.env, seeds, variants, args.eval_episodes, args.out)
     results = grid.run(base)
     results.update(grid.run(model))
-    results.update(grid.run(checks(args.env, seeds, variants, args.out)))
+    if not args.no_checks:
+        results.update(grid.run(checks(args.env, seeds, variants, args.out)))
     cmd = f"python benchmarks/model_stage2.py --env {args.env} --seeds {args.seeds} --variants {args.variants}"
     text, summary = table(args.env, results, seeds, variants, cmd)
     name = f"model-stage2-{args.env}" + ("" if args.seeds == "0-9" else f"-seeds{args.seeds}")
