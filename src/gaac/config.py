@@ -591,7 +591,7 @@ class ModelConfig:
     iterations: int = 2
     """GA runs, each starting from the policy the previous one kept (at most this many: see stop_after)."""
     stop_after: int = 0
-    """Stop the GA runs after this many rejected runs in a row (0: always run all ``iterations``): a search still being kept goes on, one the held-out start states have twice refused stops before it is given more chances to fit the model's errors."""
+    """Stop the GA runs after this many rejected runs in a row (0: always run all ``iterations``): a search still being kept goes on, one the held-out start states have refused that many times in a row stops before it is given more chances to fit the model's errors."""
     final_starts: int = 0
     """Where > 0: after the last GA run, the starting policy and every kept one are scored on this many fresh start states (and noise) of their own, and the best of them is deployed; 0: the last kept policy (the validation starts judged each acceptance, so they are not fresh at the end)."""
     state_box: StateBox = "env"
