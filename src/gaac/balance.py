@@ -92,3 +92,40 @@ def probe_starts(
     pair = torch.stack([points + step, points - step], 2)  # [E, P, 2, S]
     pair = torch.maximum(torch.minimum(pair, hi), lo)
     return torch.where(found[..., None, None], pair, fallback.expand_as(pair))
+
+
+def closed_loop_rho(
+    model: DynamicsModel,
+    mu: Callable[[torch.Tensor], torch.Tensor],
+    points: torch.Tensor,
+    found: torch.Tensor,
+    act_box: tuple[torch.Tensor, torch.Tensor],
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(rho [P], any_found [P])``: per candidate the spectral radius of the closed-loop
+    step's Jacobian ``d step(s, mu(s)) / ds`` at its balance points ``points`` [E, P, S] (from
+    :func:`balance_points`), each member's Jacobian at its own point, averaged over the members
+    where ``found`` [E, P]; where no member found one, rho is 1 and ``any_found`` False.
+
+    Near a balance point the closed loop moves a small offset ``d`` to ``J d``: it escapes at
+    the rate ``rho - 1`` per step.  One member's own escape carries its own error in how the
+    state damps itself (MountainCar: its ``dv'/dv`` is off by up to 0.006, where the policy's
+    share, ``0.0015 dmu/dv``, is 0.01-0.04); the members' mean Jacobian averages much of that
+    out, and the policy's own slope ``dmu/ds`` enters it exactly."""
+    E, P, S = points.shape
+    with torch.enable_grad():
+        s = points.detach().clone().requires_grad_(True)
+        a = mu(s.permute(1, 0, 2)).permute(1, 0, 2)  # [E, P, A]
+        a = torch.maximum(torch.minimum(a, act_box[1]), act_box[0])
+        nxt, _, _ = model.step(s, a)
+        # each (member, candidate) row's next state depends on its own state only: one
+        # backward pass per state dimension gives that row of every Jacobian at once
+        rows = [
+            torch.autograd.grad(nxt[..., i].sum(), s, retain_graph=i < S - 1)[0] for i in range(S)
+        ]
+    jac = torch.stack(rows, -2)  # [E, P, S, S]: d next_i / d s_j
+    w = found.to(jac.dtype)[..., None, None]
+    count = w.sum(0)  # [P, 1, 1]
+    mean = (jac * w).sum(0) / count.clamp_min(1)
+    rho = torch.linalg.eigvals(mean.double()).abs().amax(-1).to(jac.dtype)
+    any_found = count[:, 0, 0] > 0
+    return torch.where(any_found, rho, torch.ones_like(rho)), any_found

@@ -574,6 +574,10 @@ class ModelConfig:
     """Distance of those start states from the balance point, in box widths per dimension."""
     balance_horizon: float = 1.0
     """Share of the time limit those probe rollouts get: below 1, a policy must escape its balance point with time to spare (the model's escape can be faster than the env's), else the probe earns what it earned by then."""
+    balance_rho: float = 0.0
+    """Where > 0: the least spectral radius a candidate's closed loop must have at its balance point in the model (gaac.balance.closed_loop_rho: each member's Jacobian of ``s -> step(s, mu(s))`` at its own balance point, the members' mean, then its largest eigenvalue's modulus); a candidate short of it loses ``balance_weight`` of its score per unit short.  A policy that balances gravity at rest escapes that point only as fast as this radius exceeds 1, and the members' Jacobian is nearer the env's there than their escape time is (MountainCar: docs/experiments.md); 0: off."""
+    balance_weight: float = 1000.0
+    """Return a candidate's score loses per unit of spectral radius below ``balance_rho``."""
     clean_starts: int = 0
     """Start states rolled out with no action noise, added to both the training and the held-out ones (a stratified draw over D_o's first-state box, each set its own): the deployed a = mu is judged as it acts, where a noisy rollout can escape an equilibrium the noise-free policy stays in."""
     kappa: float = 1.0
@@ -631,7 +635,8 @@ class ModelConfig:
             "stop_after",
         ):
             _positive(self, name, allow_zero=True)
-        _positive(self, "balance_offset", allow_zero=True)
+        for name in ("balance_offset", "balance_rho", "balance_weight"):
+            _positive(self, name, allow_zero=True)
         if not 0.0 < self.balance_horizon <= 1.0:
             raise ConfigError(
                 f"ModelConfig.balance_horizon={self.balance_horizon!r} is invalid: it must be in "

@@ -27,7 +27,7 @@ import torch
 from torch.nn import functional as F
 
 from gaac import streams
-from gaac.balance import balance_points, probe_starts
+from gaac.balance import balance_points, closed_loop_rho, probe_starts
 from gaac.config import ModelConfig
 from gaac.dataset import Transitions
 from gaac.distill import distill
@@ -347,31 +347,63 @@ class Scorer:
     def _score(self, flat: torch.Tensor, starts: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         c = self.cfg
         returns = model_returns(self.model, self.policy, flat, starts, noise, c.action_noise)
+        if not (c.balance_probes or c.balance_rho > 0):
+            return pessimistic(returns, c.kappa, c.tail)
+        points, found = self.balance(flat)
         if c.balance_probes:
-            returns = torch.cat([returns, self.probe_returns(flat, noise.shape[0])], -1)
-        return pessimistic(returns, c.kappa, c.tail)
+            probes = self.probe_returns(flat, noise.shape[0], points, found)
+            returns = torch.cat([returns, probes], -1)
+        score = pessimistic(returns, c.kappa, c.tail)
+        if c.balance_rho > 0:
+            score = score - c.balance_weight * self.rho_shortfall(flat, points, found)
+        return score
 
-    def probe_returns(self, flat: torch.Tensor, horizon: int) -> torch.Tensor:
-        """[P, E, 2] each member's noise-free return of each candidate from just beside that
-        candidate's balance point in that member (gaac.balance), over ``balance_horizon`` of
-        the ``horizon``; ordinary start states where it has none in the box."""
+    def _mu(self, flat: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
+        pol = self.policy
+        return lambda states: batched_mu(pol, flat, states)
+
+    def balance(self, flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each member's balance point of each candidate in D_o's first-state box
+        (gaac.balance.balance_points): ``(points [E, P, S], found [E, P])``."""
         lo, hi = self.box
         pol = self.policy
-        points, found = balance_points(
-            self.model,
-            lambda states: batched_mu(pol, flat, states),
-            flat.shape[0],
-            lo,
-            hi,
-            self.balance_inits,
-            (pol.act_low, pol.act_high),
+        act_box = (pol.act_low, pol.act_high)
+        return balance_points(
+            self.model, self._mu(flat), flat.shape[0], lo, hi, self.balance_inits, act_box
         )
+
+    def probe_returns(self, flat: torch.Tensor, horizon: int, points=None, found=None):
+        """[P, E, 2] each member's noise-free return of each candidate from just beside that
+        candidate's balance point in that member (gaac.balance), over ``balance_horizon`` of
+        the ``horizon``; ordinary start states where it has none in the box.  The balance
+        points are ``points``/``found`` where given, else found here."""
+        if points is None:
+            points, found = self.balance(flat)
+        lo, hi = self.box
+        pol = self.policy
         starts = probe_starts(
             points, found, self.balance_inits[:2], lo, hi, self.cfg.balance_offset
         )
         steps = max(1, int(round(self.cfg.balance_horizon * horizon)))
         zeros = torch.zeros(steps, 2, pol.act_dim, device=flat.device)
         return model_returns(self.model, pol, flat, starts, zeros, 0.0)
+
+    def rho(self, flat: torch.Tensor, points=None, found=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(rho [P], any_found [P])``: the spectral radius of each candidate's closed loop at
+        its balance point in the model (gaac.balance.closed_loop_rho; 1 where no member has
+        one in the box), at ``points``/``found`` where given, else found here."""
+        if points is None:
+            points, found = self.balance(flat)
+        pol = self.policy
+        act_box = (pol.act_low, pol.act_high)
+        return closed_loop_rho(self.model, self._mu(flat), points, found, act_box)
+
+    def rho_shortfall(self, flat: torch.Tensor, points, found) -> torch.Tensor:
+        """[P] how far each candidate's radius falls short of ``balance_rho`` (0 where it does
+        not, and where no member has a balance point in the box)."""
+        rho, any_found = self.rho(flat, points, found)
+        short = (self.cfg.balance_rho - rho).clamp_min(0)
+        return torch.where(any_found, short, torch.zeros_like(short))
 
     def train(self, flat: torch.Tensor) -> torch.Tensor:
         return self._score(flat, self.train_starts, self.train_noise)
@@ -460,6 +492,9 @@ def search(
                 "kept": keep,
             }
         )
+        if cfg.balance_rho > 0:  # where the closed loop's balance point stands (both policies)
+            rho, _ = sc.rho(torch.stack([current, cand]))
+            iterations[-1].update(rho_current=float(rho[0]), rho_best=float(rho[1]))
         kept.append(keep)
         if keep:
             current, cur_val = cand, cand_val
