@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from gaac import apply_overrides, make_preset, run
 from gaac.artifacts import sha256
-from gaac.balance import balance_points, probe_starts
+from gaac.balance import balance_points, closed_loop_rho, probe_starts
 from gaac.config import ModelConfig
 from gaac.dynamics import DynamicsModel
 from gaac.policy_search import (
@@ -232,6 +232,10 @@ def test_model_config_refuses_bad_values():
         ModelConfig(balance_horizon=0.0)
     with pytest.raises(ValueError, match="ModelConfig.stop_after=-1"):
         ModelConfig(stop_after=-1)
+    with pytest.raises(ValueError, match=r"ModelConfig.balance_rho=-1.02 is invalid: .*>= 0"):
+        ModelConfig(balance_rho=-1.02)
+    with pytest.raises(ValueError, match="ModelConfig.balance_weight=-1"):
+        ModelConfig(balance_weight=-1.0)
 
 
 def test_stop_after_ends_the_runs_only_after_that_many_rejections_in_a_row():
@@ -458,3 +462,86 @@ def test_balance_probes_join_each_members_returns(model_run):
     starts = probe_starts(points, found, short.balance_inits[:2], lo, hi, on.balance_offset)
     half = model_returns(model, policy, flat, starts, torch.zeros(15, 2, 1), 0.0)
     torch.testing.assert_close(short.probe_returns(flat, T), half)  # 15 of the 30 steps
+
+
+class _Linear:
+    """A linear model per member, ``s' = A_e s + B a``: the closed loop's Jacobian under
+    ``a = K s`` is ``A_e + B K`` exactly."""
+
+    def __init__(self, A: torch.Tensor, B: torch.Tensor):
+        self.A, self.B = A, B  # [E, S, S], [S, A]
+
+    def step(self, s, a):
+        nxt = torch.einsum("eij,epj->epi", self.A, s) + a @ self.B.T
+        return nxt, torch.zeros_like(s[..., 0]), torch.zeros_like(s[..., 0])
+
+
+def test_closed_loop_rho_is_the_spectral_radius_of_the_members_mean_jacobian():
+    """model.balance_rho's measure: the members' Jacobians (found ones only) averaged, then
+    the largest |eigenvalue|; the policy's slope enters through autograd, a clipped action
+    not at all; a candidate with no balance point anywhere gets 1 and no penalty."""
+    # MountainCar's step at the valley bottom: x' = x + v', v' = v - k x + b a
+    k, b = 0.0075, 0.0015
+    A = torch.tensor([[1 - k, 1.0], [-k, 1.0]])
+    members = torch.stack([A, A + torch.tensor([[0.0, 0.0], [0.0, 0.004]]), A - 0.5])
+    model = _Linear(members, torch.tensor([[b], [b]]))
+    K = torch.tensor([[0.0, 20.0], [0.0, 5.0], [0.0, 2000.0]])  # [P, S]: a = K_p s
+
+    def mu(states):  # [P, B, S] -> [P, B, 1], the third candidate clipped to [-1, 1]
+        return torch.einsum("ps,pbs->pb", K, states)[..., None]
+
+    points = torch.full((3, 3, 2), 1e-3)  # where the slope is linear and the third is clipped
+    found = torch.tensor([[True, True, True], [True, True, False], [False, False, False]])
+    box = (torch.tensor([-1.0]), torch.tensor([1.0]))
+    rho, any_found = closed_loop_rho(model, mu, points, found, box)
+    assert any_found.tolist() == [True, True, True]
+    want = []
+    for p, used in ((0, [0, 1]), (1, [0, 1]), (2, [0])):
+        J = members[used].mean(0)
+        if p < 2:
+            J = J + torch.tensor([[b], [b]]) @ K[p : p + 1]
+        want.append(torch.linalg.eigvals(J.double()).abs().max())
+    torch.testing.assert_close(rho, torch.stack(want).float())
+    assert rho[0] > rho[1] > 1.0  # a steeper push along v escapes faster
+    assert abs(float(rho[2]) - 1.0) < 2e-3  # clipped: the policy adds nothing, A alone
+    _, none = closed_loop_rho(model, mu, points, torch.zeros(3, 3, dtype=torch.bool), box)
+    assert not none.any()
+
+
+class _Valley(DynamicsModel):
+    """MountainCar's shape: a valley at x = -0.5 (inside its start box) that holds the car,
+    a push ``0.001 a``; every policy of the smoke run balances close to the bottom."""
+
+    def step(self, s, a):
+        v = s[..., 1:] - 0.1 * (s[..., :1] + 0.5) + 0.001 * a
+        nxt = torch.cat([s[..., :1] + v, v], -1)
+        return nxt, -0.1 * a[..., 0] ** 2, torch.zeros_like(s[..., 0])
+
+
+def test_balance_rho_takes_weight_per_unit_short_off_the_score(model_run):
+    """model.balance_rho: each candidate's score is the one without it, less balance_weight
+    times how far its radius (at the same balance points) falls short; none is lost above."""
+    res, _ = model_run
+    policy, d_o = res.policy, res.stage1.data
+    model = _Valley(2, 1, (4,), members=2)
+    T = 30
+    cfg = ModelConfig(**{**TINY_MODEL, "ga": ModelConfig().ga, "balance_probes": True})
+    flat = flat_weights(policy)[None].expand(3, -1).clone()
+    flat[1:] += 0.05 * torch.randn_like(flat[1:])
+    plain = scorer(policy, model, d_o, T, cfg, 2)
+    rho, found = plain.rho(flat)
+    assert found.all()
+    high = float(rho.max()) + 0.5
+    strict = ModelConfig(**{**cfg.__dict__, "balance_rho": high, "balance_weight": 10.0})
+    lax = ModelConfig(**{**cfg.__dict__, "balance_rho": float(rho.min()) - 0.5})
+    want = plain.train(flat) - 10.0 * (high - rho)
+    torch.testing.assert_close(scorer(policy, model, d_o, T, strict, 2).train(flat), want)
+    torch.testing.assert_close(scorer(policy, model, d_o, T, lax, 2).train(flat), plain.train(flat))
+
+
+def test_a_run_with_balance_rho_reports_each_runs_radius(tmp_path):
+    """The run's model metrics say where each GA run's current and best policies stood."""
+    res = run(tiny(balance_rho=1.05), out_dir=tmp_path / "r", progress=False)
+    its = res.summary()["model"]["iterations"]
+    assert len(its) == 2
+    assert all(np.isfinite(it["rho_current"]) and np.isfinite(it["rho_best"]) for it in its)
