@@ -68,16 +68,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # the preset, each candidate's score also losing 1000 per unit its closed loop's spectral
     # radius at its balance point falls short of 1.02 in the model (model.balance_rho)
     "rho": {"model": {"balance_probes": True, "balance_offset": 1e-4, "balance_rho": 1.02}},
-    # the same with patient's GA runs (up to 8, ending after 2 rejected in a row)
-    "patient-rho": {
-        "model": {
-            "balance_probes": True,
-            "balance_offset": 1e-4,
-            "balance_rho": 1.02,
-            "iterations": 8,
-            "stop_after": 2,
-        }
-    },
+    # a floor at the edge of the failures measured on the env (radius <= 1.0125 failed, >= 1.013
+    # did not; start-grid.md)
+    "rho012": {"model": {"balance_probes": True, "balance_offset": 1e-4, "balance_rho": 1.012}},
     # a stronger search per GA run: twice the generations; a box and mutations twice as wide
     "gen30": {"model": {"ga": {"generations": 30}}},
     "wide": {"model": {"radius": 0.4, "ga": {"gauss_std": 0.1, "grid_step": 0.04}}},
