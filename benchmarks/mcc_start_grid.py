@@ -11,6 +11,14 @@ the env stores it), and first checks that step against ``env.step`` on random st
 actions: a mismatch stops the script.  It reports the failing share of the start range, where
 the failing bands lie, the grid's mean return (the expected return over the start
 distribution, up to the grid's resolution) and the slowest success.
+
+It also reports the policy's closed-loop balance points at rest in the start range (where
+``0.0015 mu(x, 0)`` balances gravity, ``0.0025 cos 3x``) and the spectral radius there of the
+env's closed-loop step ``(x, v) -> (x + v', v')``, ``v' = v + 0.0015 mu(x, v) - 0.0025 cos 3x``
+(the policy's slopes by central differences): a start at distance d from such a point escapes
+as ``rho^t d``, so the failing band narrows as rho grows.  Where the run folder holds the model
+route's dynamics ensemble, the radius the search saw (``gaac.balance.closed_loop_rho``: the
+members' mean Jacobian at their own balance points) stands beside it.
 """
 
 from __future__ import annotations
@@ -22,8 +30,12 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from gaac import artifacts
 from gaac.artifacts import write_text
-from gaac.runfolder import load_policy
+from gaac.balance import closed_loop_rho
+from gaac.dynamics import DynamicsModel
+from gaac.policy_search import batched_mu, flat_weights
+from gaac.runfolder import DYNAMICS, load_policy
 
 LOW, HIGH, LIMIT = -0.6, -0.4, 999
 
@@ -68,8 +80,62 @@ def check_step(trials: int = 2000) -> None:
             raise SystemExit(f"the vectorised step differs from env.step at s={s}, a={a}")
 
 
+def _mu(policy, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+    obs = torch.as_tensor(np.stack([x, v], 1).astype(np.float32))
+    return np.clip(policy.act(obs, True).numpy()[:, 0].astype(np.float64), -1.0, 1.0)
+
+
+def balance_radii(policy, h: float = 1e-4) -> list[tuple[float, float]]:
+    """``[(x*, rho)]``: each balance point at rest in the start range (to 1e-5) and the
+    spectral radius of the env's closed-loop step there."""
+    xs = np.linspace(LOW, HIGH, 20001)
+    push = 0.0015 * _mu(policy, xs, np.zeros_like(xs)) - 0.0025 * np.cos(3 * xs)
+    out = []
+    for i in np.flatnonzero(np.sign(push[:-1]) != np.sign(push[1:])):
+        x, one, zero = np.array([xs[i]]), np.array([h]), np.array([0.0])
+        mu_v = (_mu(policy, x, one) - _mu(policy, x, -one))[0] / (2 * h)
+        mu_x = (_mu(policy, x + h, zero) - _mu(policy, x - h, zero))[0] / (2 * h)
+        a_x, a_v = 0.0015 * mu_x + 0.0075 * np.sin(3 * x[0]), 0.0015 * mu_v
+        jac = np.array([[1 + a_x, 1 + a_v], [a_x, 1 + a_v]])
+        out.append((float(x[0]), float(np.abs(np.linalg.eigvals(jac)).max())))
+    return out
+
+
+def model_radius(run_dir: Path, cfg, policy) -> float | None:
+    """The radius the model route's search saw for the deployed policy (None without a model):
+    its members' balance points found on a grid along v = 0, their mean Jacobian's radius."""
+    manifest = artifacts.read_manifest(run_dir)
+    if DYNAMICS not in manifest.get("artifacts", {}):
+        return None
+    m = cfg.model
+    model = DynamicsModel(2, 1, m.hidden, m.members)
+    artifacts.load_module(
+        artifacts.verify(run_dir, DYNAMICS, manifest), model, ("obs_low", "obs_high")
+    )
+    flat = flat_weights(policy)[None]
+    xs = torch.linspace(LOW, HIGH, 4001)
+    s = torch.stack([xs, torch.zeros_like(xs)], 1)
+
+    def mu(states):
+        return batched_mu(policy, flat, states)
+
+    with torch.no_grad():
+        a = mu(s[None])[0].clamp(-1.0, 1.0).expand(m.members, -1, -1)
+        moved = (model.step(s.expand(m.members, -1, -1), a)[0] - s).norm(dim=-1)  # [E, 4001]
+    best = moved.argmin(-1)
+    points = s[best][:, None]  # [E, P=1, S]
+    rho, _ = closed_loop_rho(
+        model,
+        mu,
+        points,
+        torch.ones(m.members, 1, dtype=torch.bool),
+        (policy.act_low, policy.act_high),
+    )
+    return float(rho[0])
+
+
 def sweep(run_dir: Path, points: int) -> dict:
-    _, _, policy = load_policy(run_dir)
+    cfg, _, policy = load_policy(run_dir)
     x0 = np.linspace(LOW, HIGH, points).astype(np.float32)
     x, v = x0.copy(), np.zeros(points, np.float32)
     ret, done, steps = np.zeros(points), np.zeros(points, bool), np.full(points, LIMIT)
@@ -92,6 +158,8 @@ def sweep(run_dir: Path, points: int) -> dict:
         "bands": bands,
         "mean": float(ret.mean()),
         "slowest_success": int(steps[done].max()) if done.any() else None,
+        "radii": balance_radii(policy),
+        "model_radius": model_radius(run_dir, cfg, policy),
     }
 
 
@@ -108,16 +176,18 @@ def main() -> None:
         f"Produced by: `python benchmarks/mcc_start_grid.py ... --points {args.points}` "
         "(a = μ from every start position of the grid, v = 0)",
         "",
-        "| run | grid mean | failed share of the start range | failing bands (x) | slowest success (steps) |",
-        "| --- | --- | --- | --- | --- |",
+        "| run | grid mean | failed share of the start range | failing bands (x) | slowest success (steps) | balance point x*: radius (env) | radius (model) |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for run in args.runs:
         r = sweep(run, args.points)
         bands = ", ".join(f"{a:.4f} … {b:.4f}" for a, b in r["bands"]) or "–"
         name = "/".join(run.parts[-4:-1]) if run.name == "run" else str(run)
+        radii = ", ".join(f"{x:.4f}: {rho:.4f}" for x, rho in r["radii"]) or "–"
+        mr = "–" if r["model_radius"] is None else f"{r['model_radius']:.4f}"
         lines.append(
             f"| {name} | {r['mean']:.2f} | {100 * r['failed_share']:.2f} % | {bands} | "
-            f"{r['slowest_success']} |"
+            f"{r['slowest_success']} | {radii} | {mr} |"
         )
         print(lines[-1], flush=True)
     if args.out is not None:
