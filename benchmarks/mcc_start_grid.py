@@ -85,14 +85,27 @@ def _mu(policy, x: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.clip(policy.act(obs, True).numpy()[:, 0].astype(np.float64), -1.0, 1.0)
 
 
+def _push(policy, x: np.ndarray) -> np.ndarray:
+    """The velocity change at rest: 0.0015 mu(x, 0) - 0.0025 cos 3x."""
+    return 0.0015 * _mu(policy, x, np.zeros_like(x)) - 0.0025 * np.cos(3 * x)
+
+
 def balance_radii(policy, h: float = 1e-4) -> list[tuple[float, float]]:
-    """``[(x*, rho)]``: each balance point at rest in the start range (to 1e-5) and the
-    spectral radius of the env's closed-loop step there."""
+    """``[(x*, rho)]``: each balance point at rest in the start range (a sign change of the
+    push on a grid, refined by bisection) and the spectral radius of the env's closed-loop
+    step there."""
     xs = np.linspace(LOW, HIGH, 20001)
-    push = 0.0015 * _mu(policy, xs, np.zeros_like(xs)) - 0.0025 * np.cos(3 * xs)
+    push = _push(policy, xs)
     out = []
     for i in np.flatnonzero(np.sign(push[:-1]) != np.sign(push[1:])):
-        x, one, zero = np.array([xs[i]]), np.array([h]), np.array([0.0])
+        lo, hi = xs[i], xs[i + 1]
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if np.sign(_push(policy, np.array([mid]))[0]) == np.sign(push[i]):
+                lo = mid
+            else:
+                hi = mid
+        x, one, zero = np.array([0.5 * (lo + hi)]), np.array([h]), np.array([0.0])
         mu_v = (_mu(policy, x, one) - _mu(policy, x, -one))[0] / (2 * h)
         mu_x = (_mu(policy, x + h, zero) - _mu(policy, x - h, zero))[0] / (2 * h)
         a_x, a_v = 0.0015 * mu_x + 0.0075 * np.sin(3 * x[0]), 0.0015 * mu_v

@@ -5,6 +5,7 @@ import copy
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -545,3 +546,40 @@ def test_a_run_with_balance_rho_reports_each_runs_radius(tmp_path):
     its = res.summary()["model"]["iterations"]
     assert len(its) == 2
     assert all(np.isfinite(it["rho_current"]) and np.isfinite(it["rho_best"]) for it in its)
+
+
+class _Pushing:
+    """A MountainCar policy ``mu = -10 (x + 0.52) + k v`` (it balances gravity at rest once,
+    near the valley bottom, and swings the car about it as the learned policies do), acting
+    as a run folder's policy does."""
+
+    def __init__(self, k: float):
+        self.k = k
+
+    def act(self, obs, deterministic):
+        x, v = obs[:, 0].double(), obs[:, 1].double()
+        return (-10 * (x + 0.52) + self.k * v)[:, None].float()
+
+
+@pytest.mark.parametrize("k", [8.0, 30.0])
+def test_the_start_grids_radius_is_how_fast_the_envs_own_step_escapes(k):
+    """benchmarks/mcc_start_grid.py's radius at a balance point: a start just beside it,
+    stepped by MountainCar's own equations under the policy, swings away as rho^t."""
+    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+    import mcc_start_grid as grid
+
+    policy = _Pushing(k)
+    (x_star, rho), *rest = grid.balance_radii(policy)
+    assert not rest and -0.55 < x_star < -0.5
+    x, v = np.array([x_star + 1e-7]), np.zeros(1)
+    dist = []
+    for _ in range(300):  # in float64: the float32 env state cannot hold an offset of 1e-7
+        a = policy.act(torch.as_tensor(np.stack([x, v], 1)), True).numpy()[:, 0].astype(np.float64)
+        v = v + 0.0015 * np.clip(a, -1, 1) - 0.0025 * np.cos(3 * x)
+        x = x + v
+        dist.append(abs(x[0] - x_star))
+    d = np.array(dist)
+    peaks = [t for t in range(50, 299) if d[t - 1] < d[t] > d[t + 1]]  # the swing's turns
+    rate = np.exp(np.polyfit(peaks, np.log(d[peaks]), 1)[0])
+    assert len(peaks) >= 5 and rate == pytest.approx(rho, abs=5e-4)
+    assert rho > 1.0
