@@ -71,6 +71,20 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # a floor at the edge of the failures measured on the env (radius <= 1.0125 failed, >= 1.013
     # did not; start-grid.md)
     "rho012": {"model": {"balance_probes": True, "balance_offset": 1e-4, "balance_rho": 1.012}},
+    # every weight a gene (radius 0.05, as all-genes), over the preset's probes; then with the
+    # radius floor: can a wider search keep the balance point unstable at less cost in energy?
+    "all-probes": {
+        "model": {"balance_probes": True, "balance_offset": 1e-4, "genes": "all", "radius": 0.05}
+    },
+    "all-rho012": {
+        "model": {
+            "balance_probes": True,
+            "balance_offset": 1e-4,
+            "genes": "all",
+            "radius": 0.05,
+            "balance_rho": 1.012,
+        }
+    },
     # a stronger search per GA run: twice the generations; a box and mutations twice as wide
     "gen30": {"model": {"ga": {"generations": 30}}},
     "wide": {"model": {"radius": 0.4, "ga": {"gauss_std": 0.1, "grid_step": 0.04}}},
