@@ -32,7 +32,7 @@ import torch
 
 from gaac import artifacts
 from gaac.artifacts import write_text
-from gaac.balance import closed_loop_rho
+from gaac.balance import balance_points, closed_loop_rho
 from gaac.dynamics import DynamicsModel
 from gaac.policy_search import batched_mu, flat_weights
 from gaac.runfolder import DYNAMICS, load_policy
@@ -115,8 +115,10 @@ def balance_radii(policy, h: float = 1e-4) -> list[tuple[float, float]]:
 
 
 def model_radius(run_dir: Path, cfg, policy) -> float | None:
-    """The radius the model route's search saw for the deployed policy (None without a model):
-    its members' balance points found on a grid along v = 0, their mean Jacobian's radius."""
+    """The radius the model route's search saw for the deployed policy (None without a model,
+    or where no member balances in the start box): its members' balance points found as the
+    search finds them (gaac.balance.balance_points, 8 starts spread over the box), their mean
+    Jacobian's radius."""
     manifest = artifacts.read_manifest(run_dir)
     if DYNAMICS not in manifest.get("artifacts", {}):
         return None
@@ -126,25 +128,16 @@ def model_radius(run_dir: Path, cfg, policy) -> float | None:
         artifacts.verify(run_dir, DYNAMICS, manifest), model, ("obs_low", "obs_high")
     )
     flat = flat_weights(policy)[None]
-    xs = torch.linspace(LOW, HIGH, 4001)
-    s = torch.stack([xs, torch.zeros_like(xs)], 1)
+    lo, hi = torch.tensor([LOW, 0.0]), torch.tensor([HIGH, 0.0])  # the start box, at rest
+    inits = torch.stack([torch.linspace(LOW, HIGH, 10)[1:-1], torch.zeros(8)], 1)
+    act_box = (policy.act_low, policy.act_high)
 
     def mu(states):
         return batched_mu(policy, flat, states)
 
-    with torch.no_grad():
-        a = mu(s[None])[0].clamp(-1.0, 1.0).expand(m.members, -1, -1)
-        moved = (model.step(s.expand(m.members, -1, -1), a)[0] - s).norm(dim=-1)  # [E, 4001]
-    best = moved.argmin(-1)
-    points = s[best][:, None]  # [E, P=1, S]
-    rho, _ = closed_loop_rho(
-        model,
-        mu,
-        points,
-        torch.ones(m.members, 1, dtype=torch.bool),
-        (policy.act_low, policy.act_high),
-    )
-    return float(rho[0])
+    points, found = balance_points(model, mu, 1, lo, hi, inits, act_box)
+    rho, any_found = closed_loop_rho(model, mu, points, found, act_box)
+    return float(rho[0]) if bool(any_found[0]) else None
 
 
 def sweep(run_dir: Path, points: int) -> dict:

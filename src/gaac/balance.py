@@ -111,7 +111,7 @@ def closed_loop_rho(
     state damps itself (MountainCar: its ``dv'/dv`` is off by up to 0.006, where the policy's
     share, ``0.0015 dmu/dv``, is 0.01-0.04); the members' mean Jacobian averages much of that
     out, and the policy's own slope ``dmu/ds`` enters it exactly."""
-    E, P, S = points.shape
+    S = points.shape[-1]
     with torch.enable_grad():
         s = points.detach().clone().requires_grad_(True)
         a = mu(s.permute(1, 0, 2)).permute(1, 0, 2)  # [E, P, A]
