@@ -65,6 +65,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "patient": {"model": {"iterations": 8, "stop_after": 2}},
     # the same, a run kept only if it gains more than 0.2 on the held-out starts (model.margin)
     "patient-m02": {"model": {"iterations": 8, "stop_after": 2, "margin": 0.2}},
+    # each GA run after the first trains on fresh start states and noise (model.resample)
+    "resample": {"model": {"resample": True}},
+    "patient-resample": {"model": {"iterations": 8, "stop_after": 2, "resample": True}},
     # the preset, each candidate's score also losing 1000 per unit its closed loop's spectral
     # radius at its balance point falls short of 1.02 in the model (model.balance_rho)
     "rho": {"model": {"balance_probes": True, "balance_offset": 1e-4, "balance_rho": 1.02}},

@@ -596,6 +596,8 @@ class ModelConfig:
     """GA runs, each starting from the policy the previous one kept (at most this many: see stop_after)."""
     stop_after: int = 0
     """Stop the GA runs after this many rejected runs in a row (0: always run all ``iterations``): a search still being kept goes on, one the held-out start states have refused that many times in a row stops before it is given more chances to fit the model's errors."""
+    resample: bool = False
+    """Each GA run after the first scores its candidates on training start states and action noise drawn afresh (a stream of its own per run; the held-out ones stay, so every acceptance is judged on the same starts): a run that follows a rejected one is not fitted to the same draws again, and the runs together see ``iterations`` times the starts.  False: every run trains on the same ones."""
     final_starts: int = 0
     """Where > 0: after the last GA run, the starting policy and every kept one are scored on this many fresh start states (and noise) of their own, and the best of them is deployed; 0: the last kept policy (the validation starts judged each acceptance, so they are not fresh at the end)."""
     state_box: StateBox = "env"

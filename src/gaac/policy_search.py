@@ -439,6 +439,22 @@ def scorer(
     return Scorer(model, policy, cfg, train_s, train_n, val_s, val_n, (lo, hi), inits_t)
 
 
+def resampled(sc: Scorer, d_o: Transitions, seed: int, iteration: int) -> Scorer:
+    """``sc`` with the training start states and action noise of GA run ``iteration`` (0 the
+    first: ``sc``'s own) drawn afresh from their own streams, the held-out ones kept
+    (``model.resample``)."""
+    if iteration == 0:
+        return sc
+    dev, cfg = sc.train_starts.device, sc.cfg
+    horizon, A = sc.train_noise.shape[0], sc.policy.act_dim
+    rng = streams.SEARCH_RESAMPLE_STARTS.numpy(seed, iteration=iteration)
+    starts = torch.as_tensor(start_states(d_o, cfg.starts, rng), device=dev)
+    gen = streams.SEARCH_RESAMPLE_NOISE.torch(seed, iteration=iteration)
+    noise = torch.randn(horizon, cfg.starts, A, generator=gen).to(dev)
+    starts, noise = with_clean(starts, noise, d_o, cfg.clean_starts, rng)
+    return dataclasses.replace(sc, train_starts=starts, train_noise=noise)
+
+
 def search(
     policy: GaussianPolicy,
     model: DynamicsModel,
@@ -461,11 +477,14 @@ def search(
     iterates = [(current, cur_val)]  # the starting policy and each one kept after it
     done = 0
     for it in range(cfg.iterations):
+        run_sc = resampled(sc, d_o, seed, it) if cfg.resample else sc
 
-        def fitness(_states: torch.Tensor, genes: torch.Tensor, cur=current) -> torch.Tensor:
+        def fitness(
+            _states: torch.Tensor, genes: torch.Tensor, cur=current, by=run_sc
+        ) -> torch.Tensor:
             flat = cur.expand(genes.shape[0], -1).clone()
             flat[:, idx] = genes
-            return sc.train(flat)
+            return by.train(flat)
 
         genes0 = current[idx][None]
         lo, hi = genes0[0] - cfg.radius, genes0[0] + cfg.radius

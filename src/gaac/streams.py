@@ -133,6 +133,16 @@ SEARCH_CLEAN = _register(
 SEARCH_BALANCE = _register(
     "search_balance", (5, 14), "where the search for a policy's balance points starts"
 )
+SEARCH_RESAMPLE_STARTS = _register(
+    "search_resample_starts",
+    (5, 15, "iteration"),
+    "training start states of a GA run after the first (model.resample)",
+)
+SEARCH_RESAMPLE_NOISE = _register(
+    "search_resample_noise",
+    (5, 16, "iteration"),
+    "training action noise of a GA run after the first (model.resample)",
+)
 
 # evaluation (SPEC "Evaluation")
 EVAL_ACTIONS = _register("eval_actions", (4, "deterministic"), "action noise of evaluation")
