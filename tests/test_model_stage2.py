@@ -26,6 +26,7 @@ from gaac.policy_search import (
     gene_index,
     model_returns,
     pessimistic,
+    resampled,
     scorer,
     stopped,
     stratified_starts,
@@ -218,6 +219,47 @@ def test_clean_starts_act_as_deployed_and_leave_the_noisy_draws_alone(model_run)
     )
     exact = model_returns(model, policy, flat, clean.train_starts[K:], torch.zeros(T, 3, 1), 0.0)
     torch.testing.assert_close(noisy, exact)
+
+
+def test_resample_draws_each_later_runs_training_starts_afresh_and_keeps_the_held_out(model_run):
+    """model.resample: run 0 trains on the scorer's own starts; each later run on its own
+    reproducible draw (inside D_o's first-state box, clean starts noise-free as before),
+    with the held-out starts and noise untouched."""
+    res, _ = model_run
+    policy, model, d_o = res.policy, res.stage2.dynamics, res.stage1.data
+    cfg = ModelConfig(**{**TINY_MODEL, "ga": ModelConfig().ga, "clean_starts": 2})
+    sc = scorer(policy, model, d_o, 40, cfg, seed=3)
+    assert resampled(sc, d_o, 3, 0) is sc
+    one, two = resampled(sc, d_o, 3, 1), resampled(sc, d_o, 3, 2)
+    for new in (one, two):
+        assert new.train_starts.shape == sc.train_starts.shape
+        assert new.train_noise.shape == sc.train_noise.shape
+        assert not torch.allclose(new.train_starts, sc.train_starts)
+        assert not torch.allclose(new.train_noise[:, :4], sc.train_noise[:, :4])
+        assert (new.train_noise[:, 4:] == 0).all()  # the clean starts stay noise-free
+        assert new.val_starts is sc.val_starts and new.val_noise is sc.val_noise
+        first = d_o.obs[d_o.step == 0]
+        assert (new.train_starts.numpy() >= first.min(0)).all()
+        assert (new.train_starts.numpy() <= first.max(0)).all()
+    assert not torch.allclose(one.train_starts, two.train_starts)
+    again = resampled(sc, d_o, 3, 1)
+    torch.testing.assert_close(again.train_starts, one.train_starts)
+    torch.testing.assert_close(again.train_noise, one.train_noise)
+
+
+def test_a_resampled_search_trains_its_first_run_as_before_and_its_second_on_new_starts(tmp_path):
+    """The first GA run of a search with model.resample is the plain search's own (same
+    training score of the starting policy, same outcome); the second run scores the policy it
+    starts from on other starts, so its training score differs from the plain run's."""
+    plain = run(tiny(iterations=2, margin=1e9), out_dir=tmp_path / "p", progress=False)
+    fresh = run(
+        tiny(iterations=2, margin=1e9, resample=True), out_dir=tmp_path / "f", progress=False
+    )
+    a, b = plain.summary()["model"]["iterations"], fresh.summary()["model"]["iterations"]
+    assert a[0] == b[0]
+    # both refused run 1 (the margin), so run 2 starts from the same policy in both
+    assert a[1]["validation_current"] == b[1]["validation_current"]
+    assert a[1]["train_current"] != b[1]["train_current"]
 
 
 def test_model_config_refuses_bad_values():

@@ -44,6 +44,8 @@ def test_the_streams_of_a_run():
         "search_final_noise": (5, 12),
         "search_clean": (5, 13),
         "search_balance": (5, 14),
+        "search_resample_starts": (5, 15, "iteration"),
+        "search_resample_noise": (5, 16, "iteration"),
     }
 
 
