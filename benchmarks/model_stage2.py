@@ -68,6 +68,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # each GA run after the first trains on fresh start states and noise (model.resample)
     "resample": {"model": {"resample": True}},
     "patient-resample": {"model": {"iterations": 8, "stop_after": 2, "resample": True}},
+    # the same, with the radius floor of rho012 (a candidate whose closed loop escapes its
+    # balance point slower than 1.012 a step in the model loses 1000 per unit short)
+    "patient-resample-rho012": {
+        "model": {"iterations": 8, "stop_after": 2, "resample": True, "balance_rho": 1.012}
+    },
     # the preset, each candidate's score also losing 1000 per unit its closed loop's spectral
     # radius at its balance point falls short of 1.02 in the model (model.balance_rho)
     "rho": {"model": {"balance_probes": True, "balance_offset": 1e-4, "balance_rho": 1.02}},
