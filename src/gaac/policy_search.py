@@ -329,8 +329,10 @@ def with_clean(
 
 @dataclass(frozen=True)
 class Scorer:
-    """A search's fixed start states and noise: ``train(flat)`` scores candidates [P, D] for the
-    GA, ``validate(flat)`` on the held-out starts (both pessimistic model returns, [P])."""
+    """A search's start states and noise: ``train(flat)`` scores candidates [P, D] for the
+    GA, ``validate(flat)`` on the held-out starts (both pessimistic model returns, [P]).  The
+    held-out ones are fixed for the whole search; the training ones too, unless
+    ``model.resample`` gives each later GA run its own (:func:`resampled`)."""
 
     model: DynamicsModel
     policy: GaussianPolicy
