@@ -327,6 +327,25 @@ def with_clean(
     return torch.cat([starts, clean]), torch.cat([noise, zeros], 1)
 
 
+def rollout_draws(
+    k: int,
+    d_o: Transitions,
+    horizon: int,
+    act_dim: int,
+    clean: int,
+    rng: np.random.Generator,
+    gen: torch.Generator,
+    clean_rng: np.random.Generator,
+    device,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(starts [k + clean, S], noise [horizon, k + clean, A])``: ``k`` start states drawn
+    like D_o's first states from ``rng``, their standard-normal action noise from ``gen``, and
+    ``clean`` noise-free stratified ones from ``clean_rng`` (:func:`with_clean`)."""
+    starts = torch.as_tensor(start_states(d_o, k, rng), device=device)
+    noise = torch.randn(horizon, k, act_dim, generator=gen).to(device)
+    return with_clean(starts, noise, d_o, clean, clean_rng)
+
+
 @dataclass(frozen=True)
 class Scorer:
     """A search's start states and noise: ``train(flat)`` scores candidates [P, D] for the
@@ -424,17 +443,12 @@ def scorer(
 ) -> Scorer:
     """The start states (drawn like D_o's first states) and action noise of one search, from
     the run's own streams: the same seed gives the same scorer."""
-    dev = policy.act_low.device
-    rng = streams.SEARCH_STARTS.numpy(seed)
-    train_s = torch.as_tensor(start_states(d_o, cfg.starts, rng), device=dev)
-    val_s = torch.as_tensor(start_states(d_o, cfg.validation_starts, rng), device=dev)
-    noise_gen = streams.SEARCH_NOISE.torch(seed)
-    A = policy.act_dim
-    train_n = torch.randn(horizon, cfg.starts, A, generator=noise_gen).to(dev)
-    val_n = torch.randn(horizon, cfg.validation_starts, A, generator=noise_gen).to(dev)
+    dev, A = policy.act_low.device, policy.act_dim
+    rng, gen = streams.SEARCH_STARTS.numpy(seed), streams.SEARCH_NOISE.torch(seed)
     clean_rng = streams.SEARCH_CLEAN.numpy(seed)
-    train_s, train_n = with_clean(train_s, train_n, d_o, cfg.clean_starts, clean_rng)
-    val_s, val_n = with_clean(val_s, val_n, d_o, cfg.clean_starts, clean_rng)
+    draw = (d_o, horizon, A, cfg.clean_starts, rng, gen, clean_rng, dev)
+    train_s, train_n = rollout_draws(cfg.starts, *draw)
+    val_s, val_n = rollout_draws(cfg.validation_starts, *draw)
     lo, hi = (torch.as_tensor(b, device=dev) for b in _first_box(d_o))
     inits = stratified_starts(d_o, BALANCE_INITS, streams.SEARCH_BALANCE.numpy(seed))
     inits_t = torch.as_tensor(inits, device=dev)
@@ -447,13 +461,13 @@ def resampled(sc: Scorer, d_o: Transitions, seed: int, iteration: int) -> Scorer
     (``model.resample``)."""
     if iteration == 0:
         return sc
-    dev, cfg = sc.train_starts.device, sc.cfg
-    horizon, A = sc.train_noise.shape[0], sc.policy.act_dim
+    cfg, horizon = sc.cfg, sc.train_noise.shape[0]
     rng = streams.SEARCH_RESAMPLE_STARTS.numpy(seed, iteration=iteration)
-    starts = torch.as_tensor(start_states(d_o, cfg.starts, rng), device=dev)
     gen = streams.SEARCH_RESAMPLE_NOISE.torch(seed, iteration=iteration)
-    noise = torch.randn(horizon, cfg.starts, A, generator=gen).to(dev)
-    starts, noise = with_clean(starts, noise, d_o, cfg.clean_starts, rng)
+    starts, noise = rollout_draws(
+        cfg.starts, d_o, horizon, sc.policy.act_dim, cfg.clean_starts, rng, gen, rng,
+        sc.train_starts.device,
+    )  # fmt: skip
     return dataclasses.replace(sc, train_starts=starts, train_noise=noise)
 
 
@@ -538,12 +552,12 @@ def search(
 def final_scores(flats, policy, model, d_o, horizon, cfg: ModelConfig, seed: int) -> np.ndarray:
     """[n] pessimistic model returns of ``flats`` [n, D] from ``cfg.final_starts`` start states
     and noise of their own streams: none of them chose or accepted any candidate."""
-    dev = flats.device
     rng = streams.SEARCH_FINAL_STARTS.numpy(seed)
-    starts = torch.as_tensor(start_states(d_o, cfg.final_starts, rng), device=dev)
-    noise_gen = streams.SEARCH_FINAL_NOISE.torch(seed)
-    noise = torch.randn(horizon, cfg.final_starts, policy.act_dim, generator=noise_gen).to(dev)
-    starts, noise = with_clean(starts, noise, d_o, cfg.clean_starts, rng)
+    gen = streams.SEARCH_FINAL_NOISE.torch(seed)
+    starts, noise = rollout_draws(
+        cfg.final_starts, d_o, horizon, policy.act_dim, cfg.clean_starts, rng, gen, rng,
+        flats.device,
+    )  # fmt: skip
     returns = model_returns(model, policy, flats, starts, noise, cfg.action_noise)
     return pessimistic(returns, cfg.kappa, cfg.tail).cpu().numpy()
 
