@@ -23,11 +23,14 @@ import numpy as np
 from gaac.artifacts import write_json, write_text
 from gaac.experiments.bench import ENVS, base_parser, parse_args
 from gaac.experiments.grid import GridOptions, Job, parse_seeds
+from gaac.presets import MCC_MODEL_V1
 
 ROOT = Path(__file__).parent
 SWIM = {"route": "policy"}
 VARIANTS: dict[str, dict[str, Any]] = {
-    "model": {},  # the preset mcc-model as it is (balance probes since 2026-12-17: = probes-near)
+    # every variant is an override of mcc-model as it was before the scale gene
+    # (presets.MCC_MODEL_V1); 'scale' is mcc-model since 2026-12-18
+    "model": {},  # mcc-model before the scale gene (balance probes since 2026-12-17: = probes-near)
     "model-2runs": {"model": {"iterations": 2}},  # mcc-model before: 2 GA runs
     "robust": {"model": {"action_noise": 0.15, "kappa": 2.0}},
     "cvar": {"model": {"tail": 0.25}},
@@ -67,6 +70,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "patient-m02": {"model": {"iterations": 8, "stop_after": 2, "margin": 0.2}},
     # each GA run after the first trains on fresh start states and noise (model.resample)
     "resample": {"model": {"resample": True}},
+    # the GA also scales the mean head by a factor in [0.5, 1.5] (model.scale_gene): a policy
+    # whose actions saturate can find the smaller amplitude that spends less energy
+    "scale": {"model": {"scale_gene": 0.5}},
+    "scale03": {"model": {"scale_gene": 0.3}},
     "patient-resample": {"model": {"iterations": 8, "stop_after": 2, "resample": True}},
     # the same, with the radius floor of rho012 (a candidate whose closed loop escapes its
     # balance point slower than 1.012 a step in the model loses 1000 per unit short)
@@ -135,6 +142,15 @@ MODEL_PRESET = {"mcc": "mcc-model", "swimmer": "swimmer-ars"}
 BASE_PRESET = {"mcc": "mcc-plus", "swimmer": "swimmer-ars"}
 
 
+def variant_overrides(env: str, v: str) -> dict[str, Any]:
+    """Variant ``v``'s overrides of the env's model preset: on MountainCar, of mcc-model as it
+    was before the scale gene (presets.MCC_MODEL_V1), the variant's own values winning."""
+    over = VARIANTS[v]
+    if env != "mcc":
+        return over
+    return {**over, "model": {**MCC_MODEL_V1["model"], **over.get("model", {})}}
+
+
 def jobs(env: str, seeds: list[int], variants: list[str], eval_episodes: int, out: Path):
     env_id = ENVS[env].env_id
     base = [
@@ -160,7 +176,7 @@ def jobs(env: str, seeds: list[int], variants: list[str], eval_episodes: int, ou
                 "seed": s,
                 "eval_episodes": eval_episodes,
                 "stage1_from": str(out / f"{env}/base/seed{s}/run"),
-                "overrides": VARIANTS[v],
+                "overrides": variant_overrides(env, v),
             },
         )
         for v in variants
@@ -211,7 +227,13 @@ def table(env: str, results: dict[str, dict], seeds: list[int], variants: list[s
         " return (start → kept).  ρ = Spearman between predicted and real returns of the"
         " starting, kept and 8 perturbed policies (30 episodes each).  1,000 eps: the deployed"
         " policy on 1,000 fresh episodes (the reported 100 first), mean (failed): a start state"
-        " the policy stays stuck from can be a few per cent of the start distribution.",
+        " the policy stays stuck from can be a few per cent of the start distribution."
+        + (
+            "  Every variant overrides mcc-model as it was before the scale gene"
+            " (`presets.MCC_MODEL_V1`); `scale` is mcc-model since 2026-12-18."
+            if env == "mcc"
+            else ""
+        ),
         "",
     ]
     summary: dict[str, Any] = {}

@@ -24,6 +24,7 @@ from gaac.policy_search import (
     batched_mu,
     flat_weights,
     gene_index,
+    gene_weights,
     model_returns,
     pessimistic,
     resampled,
@@ -79,6 +80,41 @@ def test_head_genes_are_the_mean_outputs_only(model_run):
     torch.nn.utils.vector_to_parameters(bumped, moved.net.parameters())
     torch.testing.assert_close(moved(states)[1], policy(states)[1])  # sigma untouched
     assert not torch.allclose(mu, policy(states)[0])
+
+
+def test_the_scale_gene_multiplies_mu_and_leaves_sigma_alone(model_run):
+    """model.scale_gene: the factor gene times the (unchanged) head genes gives c x mu, and the
+    head genes without it give the policy itself, for 'head' and 'all' genes alike."""
+    policy = model_run[0].policy
+    base, head = flat_weights(policy), gene_index(policy, "head")
+    states = torch.randn(5, 2)
+    mu, sigma = policy(states)
+    for genes in ("head", "all"):
+        idx = gene_index(policy, genes)
+        g = base[idx].expand(3, -1)
+        c = torch.tensor([[1.0], [0.5], [1.3]])
+        flats = gene_weights(base, torch.cat([g, c], 1), idx, head)
+        for p in range(3):
+            moved = copy.deepcopy(policy)
+            torch.nn.utils.vector_to_parameters(flats[p], moved.net.parameters())
+            torch.testing.assert_close(moved(states)[0], c[p] * mu)
+            torch.testing.assert_close(moved(states)[1], sigma)
+        torch.testing.assert_close(gene_weights(base, g, idx, None), base.expand(3, -1))
+
+
+def test_a_run_with_the_scale_gene_reports_each_runs_factor_inside_its_box(tmp_path):
+    """Each GA run's best factor lies in [1 - s, 1 + s]; the search still never ends below its
+    start; and the factor is folded into the head: the deployed policy's hidden layers are
+    the starting policy's (the plain search's, from the same W_1-trained start)."""
+    res = run(tiny(scale_gene=0.4, iterations=2), out_dir=tmp_path / "r", progress=False)
+    m = res.summary()["model"]
+    for it in m["iterations"]:
+        assert 0.6 <= it["scale"] <= 1.4
+    assert m["final_validation"] >= m["start_validation"]
+    plain = run(tiny(iterations=2), out_dir=tmp_path / "p", progress=False)
+    hidden = zip(res.policy.net.weights[:-1], plain.policy.net.weights[:-1], strict=True)
+    for a, b in hidden:
+        torch.testing.assert_close(a, b)  # the same W_1-trained start: only the head moves
 
 
 def test_model_rollouts_of_a_population_equal_each_candidate_alone(model_run):
@@ -277,6 +313,8 @@ def test_model_config_refuses_bad_values():
         ModelConfig(stop_after=-1)
     with pytest.raises(ValueError, match=r"ModelConfig.balance_rho=-1.02 is invalid: .*>= 0"):
         ModelConfig(balance_rho=-1.02)
+    with pytest.raises(ValueError, match=r"ModelConfig.scale_gene=1.0 is invalid.*\[0, 1\)"):
+        ModelConfig(scale_gene=1.0)
     with pytest.raises(ValueError, match="ModelConfig.balance_weight=-1"):
         ModelConfig(balance_weight=-1.0)
 

@@ -590,6 +590,8 @@ class ModelConfig:
     """Weights the GA changes: 'head' the output layer's mean part, 'all' every weight."""
     radius: float = 0.2
     """Half-width of the box B around the starting weights."""
+    scale_gene: float = 0.0
+    """Where > 0: the GA also changes one factor in [1 - s, 1 + s] on the output layer's mean part (its weights and bias; the factor of the policy's own mu where the mean is neither squashed nor skipped), folded into those weights when a run ends.  A policy whose actions saturate the action bound loses nothing in the model when one head weight shrinks, so the box around each weight cannot find the smaller amplitude that costs less; 0: off."""
     margin: float = 0.0
     """A candidate is kept only if its validation return beats the current one's by more than this."""
     iterations: int = 2
@@ -639,6 +641,11 @@ class ModelConfig:
             _positive(self, name, allow_zero=True)
         for name in ("balance_offset", "balance_rho", "balance_weight"):
             _positive(self, name, allow_zero=True)
+        if not 0.0 <= self.scale_gene < 1.0:
+            raise ConfigError(
+                f"ModelConfig.scale_gene={self.scale_gene!r} is invalid: it must be in [0, 1) "
+                "(the factor's box is [1 - s, 1 + s])"
+            )
         if not 0.0 < self.balance_horizon <= 1.0:
             raise ConfigError(
                 f"ModelConfig.balance_horizon={self.balance_horizon!r} is invalid: it must be in "

@@ -59,6 +59,20 @@ def gene_index(policy: GaussianPolicy, genes: str) -> torch.Tensor:
     return torch.cat([w_idx, b_idx])
 
 
+def gene_weights(
+    current: torch.Tensor, genes: torch.Tensor, idx: torch.Tensor, head: torch.Tensor | None
+) -> torch.Tensor:
+    """The GA's genes [P, n] (n = ``len(idx)``; one more, the factor on the mean head, where
+    ``head`` gives that head's positions: ``model.scale_gene``) -> whole weight vectors [P, D],
+    ``current`` [D] elsewhere."""
+    n = idx.numel()
+    flat = current.expand(genes.shape[0], -1).clone()
+    flat[:, idx] = genes[:, :n]
+    if head is not None:
+        flat[:, head] *= genes[:, n:]
+    return flat
+
+
 def _layer_parts(policy: GaussianPolicy, flat: torch.Tensor) -> list[torch.Tensor]:
     """Weights ``flat`` [P, D] (the layout of :func:`flat_weights`) -> per layer its weight
     [P, in, out], then per layer its bias [P, 1, out]."""
@@ -486,6 +500,11 @@ def search(
     dev = policy.act_low.device
     sc = scorer(policy, model, d_o, horizon, cfg, seed)
     idx = gene_index(policy, cfg.genes).to(dev)
+    head, n = gene_index(policy, "head").to(dev), idx.numel()  # the scale gene's weights
+
+    def candidates(cur: torch.Tensor, genes: torch.Tensor) -> torch.Tensor:
+        return gene_weights(cur, genes, idx, head if cfg.scale_gene > 0 else None)
+
     ga_gen = streams.SEARCH_GA.torch(seed)
     current = flat_weights(policy).to(dev)
     cur_val = float(sc.validate(current[None])[0])
@@ -498,12 +517,15 @@ def search(
         def fitness(
             _states: torch.Tensor, genes: torch.Tensor, cur=current, by=run_sc
         ) -> torch.Tensor:
-            flat = cur.expand(genes.shape[0], -1).clone()
-            flat[:, idx] = genes
-            return by.train(flat)
+            return by.train(candidates(cur, genes))
 
         genes0 = current[idx][None]
         lo, hi = genes0[0] - cfg.radius, genes0[0] + cfg.radius
+        if cfg.scale_gene > 0:  # the factor on the mean head, from 1
+            one = torch.ones(1, 1, device=dev, dtype=genes0.dtype)
+            genes0 = torch.cat([genes0, one], 1)
+            lo = torch.cat([lo, one[0] - cfg.scale_gene])
+            hi = torch.cat([hi, one[0] + cfg.scale_gene])
 
         def tick(u: int, _rows: int, offset=done) -> None:
             if on_generation is not None:
@@ -513,8 +535,7 @@ def search(
         done += cfg.ga.generations
         for row in res.history:
             history.append({"iteration": it + 1, **row})
-        cand = current.clone()
-        cand[idx] = res.theta[0]
+        cand = candidates(current, res.theta)[0]
         cand_val = float(sc.validate(cand[None])[0]) if bool(res.improved[0]) else cur_val
         keep = bool(res.improved[0]) and accept(cur_val, cand_val, cfg.margin)
         iterations.append(
@@ -527,6 +548,8 @@ def search(
                 "kept": keep,
             }
         )
+        if cfg.scale_gene > 0:  # the factor the run's best candidate puts on the mean head
+            iterations[-1]["scale"] = float(res.theta[0, n])
         if cfg.balance_rho > 0:  # where the closed loop's balance point stands (both policies)
             rho, _ = sc.rho(torch.stack([current, cand]))
             iterations[-1].update(rho_current=float(rho[0]), rho_best=float(rho[1]))
