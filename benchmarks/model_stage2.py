@@ -74,6 +74,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # whose actions saturate can find the smaller amplitude that spends less energy
     "scale": {"model": {"scale_gene": 0.5}},
     "scale03": {"model": {"scale_gene": 0.3}},
+    # the scale gene with rho012's radius floor: can the energy the factor saves pay for
+    # escaping the balance point fast enough that no band of start states fails?
+    "scale-rho012": {"model": {"scale_gene": 0.5, "balance_rho": 1.012}},
     "patient-resample": {"model": {"iterations": 8, "stop_after": 2, "resample": True}},
     # the same, with the radius floor of rho012 (a candidate whose closed loop escapes its
     # balance point slower than 1.012 a step in the model loses 1000 per unit short)

@@ -323,9 +323,9 @@ def test_a_cached_result_of_a_moved_job_function_is_reused(tmp_path):
 
 
 def test_a_cached_result_naming_a_folder_in_its_grid_is_reused_from_another_checkout(tmp_path):
-    """A job naming another job's folder by absolute path (a stage1_from) stays the same job
-    when the results were made in another clone or worktree; a folder elsewhere in the grid,
-    or another grid, does not."""
+    """A job naming another job's folder (a stage1_from) stays the same job when the results
+    were made in another clone or worktree, or with the grid's root given relative to the
+    working directory; a folder elsewhere in the grid, or another grid, does not."""
     from gaac.artifacts import write_json
     from gaac.experiments.grid import load_result
 
@@ -335,6 +335,10 @@ def test_a_cached_result_naming_a_folder_in_its_grid_is_reused_from_another_chec
     write_json(root / "j" / "result.json", {"d_1": 3, "_job": {"fn": fn, "kwargs": made}})
     here = {"seed": 1, "stage1_from": str(root / "mcc/base/seed1/run")}
     assert load_result(root, Job("j", fn, here)) == {"d_1": 3}
+    relative = {"seed": 1, "stage1_from": "benchmarks/runs/model-stage2/mcc/base/seed1/run"}
+    assert load_result(root, Job("j", fn, relative)) == {"d_1": 3}
+    write_json(root / "k" / "result.json", {"d_1": 4, "_job": {"fn": fn, "kwargs": relative}})
+    assert load_result(root, Job("k", fn, here)) == {"d_1": 4}
     other = {"seed": 1, "stage1_from": str(root / "mcc/base/seed2/run")}
     assert load_result(root, Job("j", fn, other)) is None
     grid = {"seed": 1, "stage1_from": str(tmp_path / "runs/any-env/mcc/base/seed1/run")}

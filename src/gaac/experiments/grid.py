@@ -112,16 +112,17 @@ def _identity(job: Job) -> dict[str, Any]:
 
 
 def _placed(value: Any, root: Path) -> Any:
-    """``value`` with every absolute path inside a grid root named like ``root`` written
-    relative to it: a job that names another job's folder (a ``stage1_from``) names the same
-    job from any clone, worktree or machine the results were copied to."""
+    """``value`` with every path inside a grid root named like ``root`` (absolute, or relative
+    to wherever the grid was started) written relative to it: a job that names another job's
+    folder (a ``stage1_from``) names the same job from any clone, worktree, machine or
+    working directory the results were copied to or run from."""
     if isinstance(value, dict):
         return {k: _placed(v, root) for k, v in value.items()}
     if isinstance(value, list):
         return [_placed(v, root) for v in value]
     mark = f"/{root.name}/"
-    if isinstance(value, str) and value.startswith("/") and mark in value:
-        return "<root>/" + value.rsplit(mark, 1)[1]
+    if isinstance(value, str) and mark in f"/{value}":
+        return "<root>/" + f"/{value}".rsplit(mark, 1)[1]
     return value
 
 
