@@ -129,7 +129,9 @@ def _mcc_model(env_id: str) -> RunConfig:
     W_1-trained policy's output layer, judged by pessimistic model returns, each kept only when
     held-out start states agree (gaac.policy_search), each candidate also probed from beside its
     own balance points in each member (gaac.balance), the GA also scaling the output layer's
-    mean part by a factor in [0.5, 1.5] (model.scale_gene)."""
+    mean part by a factor in [0.5, 1.5] (model.scale_gene), and a candidate whose closed loop
+    escapes its balance point slower than a spectral radius of 1.012 in the model penalised
+    (model.balance_rho)."""
     base = _mcc_plus(env_id)
     # kappa 2 and action noise 0.15: chosen on tuning seeds 100-104 over kappa 1 / noise 0.05
     # (97.68 vs 97.13 a = mu, 1 vs 2 failed episodes; model-stage2-mcc-tuning.md); 4 GA runs
@@ -137,7 +139,10 @@ def _mcc_model(env_id: str) -> RunConfig:
     # balance probes at 1e-4 box widths: on 1,000 episodes a seed 1 failed of 5,000 vs 11,
     # mean 97.83 vs 97.78 (same file, 2026-12-17); the scale gene: tuning seeds 100-109
     # (AVX2) 98.01 vs 97.52, 0 failed each, 97.95 vs 97.49 over the start range
-    # (model-stage2-avx2/model-stage2-mcc-seeds100-109.md, 2026-12-18)
+    # (model-stage2-avx2/model-stage2-mcc-seeds100-109.md, 2026-12-18); the radius floor
+    # 1.012 with it: same seeds 97.98 vs 98.01 (0 failed each), 97.98 vs 97.95 over the start
+    # range with the failing share of the start range 0.14 % vs 0.58 % (start-grid-scale.md,
+    # start-grid-scale-rho012.md, same folder, 2026-12-18)
     model = ModelConfig(
         route="policy",
         kappa=2.0,
@@ -146,13 +151,15 @@ def _mcc_model(env_id: str) -> RunConfig:
         balance_probes=True,
         balance_offset=1e-4,
         scale_gene=0.5,
+        balance_rho=1.012,
     )
     return dataclasses.replace(base, preset="mcc-model", model=model)
 
 
-MCC_MODEL_V1 = {"model": {"scale_gene": 0.0}}
-"""Overrides of mcc-model that give it as it was before 2026-12-18 (no scale gene): the
-variants of benchmarks/model_stage2.py are measured from it, so they keep their meaning."""
+MCC_MODEL_V1 = {"model": {"scale_gene": 0.0, "balance_rho": 0.0}}
+"""Overrides of mcc-model that give it as it was before 2026-12-18 (no scale gene, no radius
+floor): the variants of benchmarks/model_stage2.py are measured from it, so they keep their
+meaning."""
 
 
 SWIMMER_ARS_ROLLOUT = 250
