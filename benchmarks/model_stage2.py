@@ -78,6 +78,14 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # the scale gene with rho012's radius floor: can the energy the factor saves pay for
     # escaping the balance point fast enough that no band of start states fails?
     "scale-rho012": {"model": {"scale_gene": 0.5, "balance_rho": 1.012}},
+    # the same, D_1 the 5 best episodes that reached the goal (select.mode top-k-successful):
+    # where fewer than 5 did, top-5 fills D_1 with failed 999-step episodes whose distilled
+    # policy never reaches it (report seeds 5, 6, fresh seed 15); elsewhere D_1, and so the
+    # run, is scale-rho012's.  Its ρ column perturbs the base job's policy, not its own start.
+    "succ": {
+        "model": {"scale_gene": 0.5, "balance_rho": 1.012},
+        "select": {"mode": "top-k-successful"},
+    },
     "patient-resample": {"model": {"iterations": 8, "stop_after": 2, "resample": True}},
     # the same, with the radius floor of rho012 (a candidate whose closed loop escapes its
     # balance point slower than 1.012 a step in the model loses 1000 per unit short)
@@ -155,7 +163,15 @@ def variant_overrides(env: str, v: str) -> dict[str, Any]:
     return {**over, "model": {**MCC_MODEL_V1["model"], **over.get("model", {})}}
 
 
+def base_key(v: str) -> str:
+    """The no-GA job a variant is paired with: ``base``, or where the variant selects D_1 its
+    own way, ``base-<variant>`` (the base preset with that selection, on base's stage 1)."""
+    return f"base-{v}" if "select" in VARIANTS[v] else "base"
+
+
 def jobs(env: str, seeds: list[int], variants: list[str], eval_episodes: int, out: Path):
+    """(base, selected, model) jobs: the base preset without the GA; the same with each
+    selecting variant's D_1 on base's stage 1; each variant's model route on base's stage 1."""
     env_id = ENVS[env].env_id
     base = [
         Job(
@@ -170,23 +186,40 @@ def jobs(env: str, seeds: list[int], variants: list[str], eval_episodes: int, ou
         )
         for s in seeds
     ]
-    model = [
+    selected = [
         Job(
-            f"{env}/{v}/seed{s}",
-            "gaac.experiments.model_study:model_job",
+            f"{env}/{base_key(v)}/seed{s}",
+            "gaac.experiments.model_study:base_job",
             {
+                "preset": BASE_PRESET[env],
+                "env_id": env_id,
+                "seed": s,
+                "eval_episodes": eval_episodes,
+                "overrides": {"select": VARIANTS[v]["select"]},
+                "stage1_from": str(out / f"{env}/base/seed{s}/run"),
+            },
+        )
+        for v in variants
+        if base_key(v) != "base"
+        for s in seeds
+    ]
+    model = []
+    for v in variants:
+        for s in seeds:
+            kwargs = {
                 "preset": MODEL_PRESET[env],
                 "env_id": env_id,
                 "seed": s,
                 "eval_episodes": eval_episodes,
                 "stage1_from": str(out / f"{env}/base/seed{s}/run"),
                 "overrides": variant_overrides(env, v),
-            },
-        )
-        for v in variants
-        for s in seeds
-    ]
-    return base, model
+            }
+            if base_key(v) != "base":  # the search starts from that selection's policy
+                kwargs["start_from"] = str(out / f"{env}/{base_key(v)}/seed{s}/run")
+            model.append(
+                Job(f"{env}/{v}/seed{s}", "gaac.experiments.model_study:model_job", kwargs)
+            )
+    return base, selected, model
 
 
 CHECK_EPISODES = 1000
@@ -202,7 +235,7 @@ def checks(env: str, seeds: list[int], variants: list[str], out: Path) -> list[J
             "gaac.experiments.model_study:check_job",
             {"run_dir": str(out / f"{env}/{v}/seed{s}/run"), "episodes": CHECK_EPISODES},
         )
-        for v in ["base", *variants]
+        for v in dict.fromkeys(["base", *(base_key(x) for x in variants), *variants])
         for s in seeds
         if (out / f"{env}/{v}/seed{s}/result.json").exists()
         and (out / f"{env}/{v}/seed{s}/run/policy.safetensors").exists()
@@ -226,7 +259,8 @@ def table(env: str, results: dict[str, dict], seeds: list[int], variants: list[s
         "",
         f"Produced by: `{cmd}`",
         "",
-        f"Base: `{BASE_PRESET[env]}` with the GA off (stage 3 on W_1, the model route's starting policy); a = μ,"
+        f"Base: `{BASE_PRESET[env]}` with the GA off (stage 3 on W_1, the model route's starting policy;"
+        " a variant that selects D_1 its own way is paired with that selection's, `base-<variant>`); a = μ,"
         " the same fresh evaluation episodes for both.  pred = the model's pessimistic validation"
         " return (start → kept).  ρ = Spearman between predicted and real returns of the"
         " starting, kept and 8 perturbed policies (30 episodes each).  1,000 eps: the deployed"
@@ -244,7 +278,7 @@ def table(env: str, results: dict[str, dict], seeds: list[int], variants: list[s
     summary: dict[str, Any] = {}
     for v in variants:
         rows = [
-            (s, results.get(f"{env}/base/seed{s}"), results.get(f"{env}/{v}/seed{s}"))
+            (s, results.get(f"{env}/{base_key(v)}/seed{s}"), results.get(f"{env}/{v}/seed{s}"))
             for s in seeds
         ]
         rows = [(s, b, m) for s, b, m in rows if b is not None and m is not None]
@@ -268,7 +302,7 @@ def table(env: str, results: dict[str, dict], seeds: list[int], variants: list[s
                 f"| {s} | {nb:.2f} | {ng:.2f} | {ng - nb:+.2f} | {_det(m)['failures']} | "
                 f"{mm['start_validation']:.2f} → {mm['final_validation']:.2f} | {kept} | "
                 f"{probe['spearman']:.2f} | {probe['final_error']:+.2f} | "
-                f"{_checked(results, env, 'base', s)} | {_checked(results, env, v, s)} | "
+                f"{_checked(results, env, base_key(v), s)} | {_checked(results, env, v, s)} | "
                 f"{m['seconds']['stage2']:.0f} |"
             )
         d, g = np.array(diffs), np.array(gas)
@@ -335,8 +369,9 @@ def main() -> None:
     if bad:
         ap.error(f"--variants: unknown {bad}; accepted: {', '.join(VARIANTS)}")
     grid = GridOptions(args.out, workers=args.workers)
-    base, model = jobs(args.env, seeds, variants, args.eval_episodes, args.out)
+    base, selected, model = jobs(args.env, seeds, variants, args.eval_episodes, args.out)
     results = grid.run(base)
+    results.update(grid.run(selected))  # each needs its seed's base run
     results.update(grid.run(model))
     if not args.no_checks:
         results.update(grid.run(checks(args.env, seeds, variants, args.out)))

@@ -2,6 +2,7 @@
 model judges worse is never kept, and a run killed in the new stage resumes to the same files."""
 
 import copy
+import json
 import os
 import subprocess
 import sys
@@ -663,3 +664,22 @@ def test_the_start_grids_radius_is_how_fast_the_envs_own_step_escapes(k):
     rate = np.exp(np.polyfit(peaks, np.log(d[peaks]), 1)[0])
     assert len(peaks) >= 5 and rate == pytest.approx(rho, abs=5e-4)
     assert rho > 1.0
+
+
+def test_a_selecting_base_job_keeps_the_stage_1_it_is_given(tmp_path):
+    """Protects benchmarks/model_stage2.py's pairing of a variant that selects D_1 its own way:
+    its no-GA job runs on the base job's stage-1 data (not a new collection), with its own
+    selection, and the GA stays off."""
+    from gaac.experiments.model_study import base_job
+
+    first = base_job(tmp_path / "base", "smoke", "MountainCarContinuous-v0", 0, 2)
+    sel = {"select": {"mode": "top-k", "top_k": 1}}
+    own = base_job(
+        tmp_path / "own", "smoke", "MountainCarContinuous-v0", 0, 2, sel, str(tmp_path / "base/run")
+    )
+    a, b = (tmp_path / d / "run" for d in ("base", "own"))
+    assert sha256(b / "stage1_dataset.safetensors") == sha256(a / "stage1_dataset.safetensors")
+    manifest = json.loads((b / "manifest.json").read_text())
+    assert Path(manifest["stage1_from"]) == a  # taken from the base job, not collected again
+    assert own["best_episodes"] == 1 and first["best_episodes"] > 1
+    assert own["d_1"] == own["d_prime"] == 0 or own["ga_improved"] == 0

@@ -67,6 +67,27 @@ def test_successful_selection_keeps_only_successes_and_falls_back_to_beo():
     )
 
 
+def test_successful_top_k_never_keeps_a_failure_beside_a_success():
+    """Protects mcc-model's D_1 on seeds where fewer than k stage-1 episodes reach the goal:
+    top-k then fills D_1 with failed episodes (999 steps each, most of D_1), whose distilled
+    policy never reaches the goal."""
+    d = episodes_dataset()  # returns: successes 97, 96, 94; failures -5, -7, -2
+    mixed = select_episodes(d, SelectConfig(mode="top-k-successful", top_k=5))
+    assert list(zip(mixed.rounds, mixed.episodes, strict=True)) == [(0, 1), (1, 0), (1, 1)]
+    assert mixed.successes.all()
+    assert len(select_episodes(d, SelectConfig(mode="top-k", top_k=5)).rounds) == 5
+    # where the top k all succeeded, D_1 is top-k's, row for row
+    for k in (1, 2, 3):
+        a = select_episodes(d, SelectConfig(mode="top-k-successful", top_k=k))
+        b = select_episodes(d, SelectConfig(mode="top-k", top_k=k))
+        assert np.array_equal(a.mask, b.mask) and np.array_equal(a.returns, b.returns)
+    # no success anywhere: top-k's highest returns, failures and all
+    failed = dataclasses.replace(d, terminated=np.zeros(len(d), bool))
+    none = select_episodes(failed, SelectConfig(mode="top-k-successful", top_k=2))
+    top = select_episodes(failed, SelectConfig(mode="top-k", top_k=2))
+    assert np.array_equal(none.mask, top.mask) and len(none.rounds) == 2
+
+
 def test_returns_to_go_sum_the_rest_of_each_episode():
     d = episodes_dataset()
     g = d.returns_to_go(1.0)

@@ -54,7 +54,9 @@ def select_episodes(data: Transitions, cfg) -> BestEpisodes:
 
     'successful' keeps every episode that terminated (reached the goal) from any round, and
     only those; where no episode succeeded it falls back to BEO.  'top-k' keeps the k
-    highest-return episodes across all rounds; 'all' keeps D_o whole.
+    highest-return episodes across all rounds; 'top-k-successful' the k highest-return
+    episodes that succeeded (all of them where fewer did; 'top-k' where none did: then D_1
+    equals top-k's wherever top-k's episodes all succeeded); 'all' keeps D_o whole.
     """
     if cfg.mode == "per-round":
         return best_episode_only(data)
@@ -66,7 +68,10 @@ def select_episodes(data: Transitions, cfg) -> BestEpisodes:
         if not chosen:  # no episode succeeded: BEO is the best there is
             return best_episode_only(data)
     else:
-        chosen = sorted(summaries, key=lambda s: -s.ret)[: cfg.top_k]
+        ranked = sorted(summaries, key=lambda s: -s.ret)
+        if cfg.mode == "top-k-successful":
+            ranked = [s for s in ranked if s.terminated] or ranked
+        chosen = ranked[: cfg.top_k]
     chosen.sort(key=lambda s: (s.round, s.episode))
     rounds = np.array([s.round for s in chosen], np.int64)
     episodes = np.array([s.episode for s in chosen], np.int64)

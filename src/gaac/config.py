@@ -38,7 +38,7 @@ SB3Theta = Literal["acting", "final"]
 """theta of an SB3 collector's D_o: the acting policy's, or the round's final policy's."""
 HpSet = Literal["default", "zoo", "zoo-norm99"]
 """Hyper-parameters of an SB3 learner: the library's defaults or the RL Baselines3 Zoo's."""
-SelectMode = Literal["per-round", "successful", "top-k", "all"]
+SelectMode = Literal["per-round", "successful", "top-k", "top-k-successful", "all"]
 FitnessTarget = Literal["td", "return", "success"]
 FitnessData = Literal["selected", "all"]
 GABox = Literal["global", "local", "support"]
@@ -377,9 +377,12 @@ class SelectConfig:
     mode: SelectMode = "per-round"
     """'per-round': BEO, the best episode of every round (paper); 'successful': every episode
     that reached the task's goal, from any round, and only those (BEO where none did);
-    'top-k': the k highest-return episodes across rounds; 'all': no selection (AC+GA ablation)."""
+    'top-k': the k highest-return episodes across rounds; 'top-k-successful': the k
+    highest-return episodes that reached the goal (fewer where fewer did; 'top-k' where none
+    did), so a failed episode never joins D_1 beside a successful one; 'all': no selection
+    (AC+GA ablation)."""
     top_k: int = 10
-    """k of mode 'top-k'."""
+    """k of modes 'top-k' and 'top-k-successful'."""
 
     def __post_init__(self) -> None:
         _bounded(self)

@@ -27,10 +27,25 @@ from gaac.runfolder import load_policy
 EVAL_MODES = {"modes": ["deterministic"], "primary": "deterministic"}
 
 
-def base_job(job_dir: Path, preset: str, env_id: str, seed: int, eval_episodes: int) -> dict:
-    """``preset`` with the GA off, a = mu on ``eval_episodes`` fresh episodes."""
-    over = {"ga": {"enabled": False}, "evaluation": {**EVAL_MODES, "episodes": eval_episodes}}
-    res = run_or_resume(gaac_config(preset, env_id, seed, over), Path(job_dir) / "run")
+def base_job(
+    job_dir: Path,
+    preset: str,
+    env_id: str,
+    seed: int,
+    eval_episodes: int,
+    overrides: dict[str, Any] | None = None,
+    stage1_from: str | None = None,
+) -> dict:
+    """``preset`` (with ``overrides``) with the GA off, a = mu on ``eval_episodes`` fresh
+    episodes; on ``stage1_from``'s stage 1 where given (a variant's own D_1 selection, on the
+    same data)."""
+    over = {
+        **(overrides or {}),
+        "ga": {"enabled": False},
+        "evaluation": {**EVAL_MODES, "episodes": eval_episodes},
+    }
+    cfg = gaac_config(preset, env_id, seed, over)
+    res = run_or_resume(cfg, Path(job_dir) / "run", Path(stage1_from) if stage1_from else None)
     return summary_with_returns(res)
 
 
@@ -68,13 +83,16 @@ def model_job(
     overrides: dict[str, Any] | None = None,
     probes: int = 8,
     probe_episodes: int = 30,
+    start_from: str | None = None,
 ) -> dict[str, Any]:
-    """The model route on ``stage1_from``'s stage 1, and the model's accuracy as a judge."""
+    """The model route on ``stage1_from``'s stage 1, and the model's accuracy as a judge,
+    probed around the policy of ``start_from`` (default ``stage1_from``): the base job whose
+    stage 3 is the search's start."""
     over = {**(overrides or {}), "evaluation": {**EVAL_MODES, "episodes": eval_episodes}}
     cfg = gaac_config(preset, env_id, seed, over)
     res = run_or_resume(cfg, Path(job_dir) / "run", Path(stage1_from))
     out = summary_with_returns(res)
-    _, _, start = load_policy(Path(stage1_from))  # the base job's stage 3: the search's start
+    _, _, start = load_policy(Path(start_from or stage1_from))  # the search's start
     sc = scorer(
         start, res.stage2.dynamics, res.stage1.data, res.spec.max_episode_steps, cfg.model, seed
     )
