@@ -125,7 +125,8 @@ def _swimmer_plus(env_id: str) -> RunConfig:
 
 
 def _mcc_model(env_id: str) -> RunConfig:
-    """mcc-plus's stage 1 and selection, then stage 2 in a learned model: four GA runs over the
+    """mcc-plus's stage 1, its 5 best episodes that reached the goal (select.mode
+    top-k-successful: fewer where fewer did), then stage 2 in a learned model: four GA runs over the
     W_1-trained policy's output layer, judged by pessimistic model returns, each kept only when
     held-out start states agree (gaac.policy_search), each candidate also probed from beside its
     own balance points in each member (gaac.balance), the GA also scaling the output layer's
@@ -142,7 +143,12 @@ def _mcc_model(env_id: str) -> RunConfig:
     # (model-stage2-avx2/model-stage2-mcc-seeds100-109.md, 2026-12-18); the radius floor
     # 1.012 with it: same seeds 97.98 vs 98.01 (0 failed each), 97.98 vs 97.95 over the start
     # range with the failing share of the start range 0.14 % vs 0.58 % (start-grid-scale.md,
-    # start-grid-scale-rho012.md, same folder, 2026-12-18)
+    # start-grid-scale-rho012.md, same folder, 2026-12-18); the 5 best *successful* episodes:
+    # on the tuning seeds whose top 5 hold failures (118, 130, 131 of 100-139) 97.84, 97.30,
+    # -1.17 against 98.00, 96.52, -3.00 (100 failed episodes each, all on 131: one episode of
+    # 30 reached the goal); without the GA 91.99, 95.18, -27.56 against -0.02, -0.04, -0.01
+    # (model-stage2-avx2/model-stage2-mcc-seeds118,130,131.md, 2026-12-19); elsewhere D_1 is
+    # top-5's, so the run is the same
     model = ModelConfig(
         route="policy",
         kappa=2.0,
@@ -153,13 +159,14 @@ def _mcc_model(env_id: str) -> RunConfig:
         scale_gene=0.5,
         balance_rho=1.012,
     )
-    return dataclasses.replace(base, preset="mcc-model", model=model)
+    select = SelectConfig(mode="top-k-successful", top_k=5)
+    return dataclasses.replace(base, preset="mcc-model", select=select, model=model)
 
 
-MCC_MODEL_V1 = {"model": {"scale_gene": 0.0, "balance_rho": 0.0}}
+MCC_MODEL_V1 = {"model": {"scale_gene": 0.0, "balance_rho": 0.0}, "select": {"mode": "top-k"}}
 """Overrides of mcc-model that give it as it was before 2026-12-18 (no scale gene, no radius
-floor): the variants of benchmarks/model_stage2.py are measured from it, so they keep their
-meaning."""
+floor, and top-5 selection, failed episodes and all, as until 2026-12-19): the variants of
+benchmarks/model_stage2.py are measured from it, so they keep their meaning."""
 
 
 SWIMMER_ARS_ROLLOUT = 250
@@ -346,8 +353,8 @@ DESCRIPTIONS = {
     "swimmer-paper": "faithful GAAC (the paper's method): Table III, Swimmer column",
     "generic": "the paper's method with generic sizes (M=10, N=5) for tasks it does not cover",
     "mcc-plus": "improved GAAC: the 5 best episodes, return-to-go PFM, local tempered GA, a = mu",
-    "mcc-model": "improved GAAC: the 5 best episodes, then the GA over whole policies judged in "
-    "a learned dynamics model, a = mu",
+    "mcc-model": "improved GAAC: the 5 best episodes that reached the goal, then the GA over "
+    "whole policies judged in a learned dynamics model, a = mu",
     "swimmer-plus": "improved GAAC: actor lr 1e-4, the 10 best episodes, return-to-go PFM, "
     "local tempered GA",
     "swimmer-ars": "improved GAAC: ARS collects, the 10 best episodes relabelled by the policy "
