@@ -81,7 +81,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # the same, D_1 the 5 best episodes that reached the goal (select.mode top-k-successful):
     # where fewer than 5 did, top-5 fills D_1 with failed 999-step episodes whose distilled
     # policy never reaches it (report seeds 5, 6, fresh seed 15); elsewhere D_1, and so the
-    # run, is scale-rho012's.  Its ρ column perturbs the base job's policy, not its own start.
+    # run, is scale-rho012's.  Paired with its own no-GA job (base_key), whose policy is also
+    # the start its ρ column perturbs.
     "succ": {
         "model": {"scale_gene": 0.5, "balance_rho": 1.012},
         "select": {"mode": "top-k-successful"},
@@ -206,6 +207,7 @@ def jobs(env: str, seeds: list[int], variants: list[str], eval_episodes: int, ou
     ]
     model = []
     for v in variants:
+        start = base_key(v)
         for s in seeds:
             kwargs = {
                 "preset": MODEL_PRESET[env],
@@ -215,8 +217,8 @@ def jobs(env: str, seeds: list[int], variants: list[str], eval_episodes: int, ou
                 "stage1_from": str(out / f"{env}/base/seed{s}/run"),
                 "overrides": variant_overrides(env, v),
             }
-            if base_key(v) != "base":  # the search starts from that selection's policy
-                kwargs["start_from"] = str(out / f"{env}/{base_key(v)}/seed{s}/run")
+            if start != "base":  # the search starts from that selection's policy
+                kwargs["start_from"] = str(out / f"{env}/{start}/seed{s}/run")
             model.append(
                 Job(f"{env}/{v}/seed{s}", "gaac.experiments.model_study:model_job", kwargs)
             )

@@ -682,4 +682,4 @@ def test_a_selecting_base_job_keeps_the_stage_1_it_is_given(tmp_path):
     manifest = json.loads((b / "manifest.json").read_text())
     assert Path(manifest["stage1_from"]) == a  # taken from the base job, not collected again
     assert own["best_episodes"] == 1 and first["best_episodes"] > 1
-    assert own["d_1"] == own["d_prime"] == 0 or own["ga_improved"] == 0
+    assert own["ga_improved"] == 0  # the GA is off
