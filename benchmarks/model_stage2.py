@@ -87,6 +87,14 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "model": {"scale_gene": 0.5, "balance_rho": 1.012},
         "select": {"mode": "top-k-successful"},
     },
+    # succ, the dynamics model fitted under a Huber loss (model.loss): MountainCar's left wall
+    # stops the car dead, a velocity change ~20 standard deviations off the smooth dynamics;
+    # a few dozen such steps bent the squared-error fit around them, its held-out loss rose
+    # from epoch 9 and every member stopped there (fresh seed 15)
+    "huber": {
+        "model": {"scale_gene": 0.5, "balance_rho": 1.012, "loss": "huber"},
+        "select": {"mode": "top-k-successful"},
+    },
     "patient-resample": {"model": {"iterations": 8, "stop_after": 2, "resample": True}},
     # the same, with the radius floor of rho012 (a candidate whose closed loop escapes its
     # balance point slower than 1.012 a step in the model loses 1000 per unit short)
@@ -167,8 +175,12 @@ def variant_overrides(env: str, v: str) -> dict[str, Any]:
 
 def base_key(v: str) -> str:
     """The no-GA job a variant is paired with: ``base``, or where the variant selects D_1 its
-    own way, ``base-<variant>`` (the base preset with that selection, on base's stage 1)."""
-    return f"base-{v}" if "select" in VARIANTS[v] else "base"
+    own way, ``base-<w>`` for the first variant ``w`` with that selection (the base preset
+    with it, on base's stage 1): variants that select alike share one no-GA job."""
+    select = VARIANTS[v].get("select")
+    if select is None:
+        return "base"
+    return "base-" + next(w for w, over in VARIANTS.items() if over.get("select") == select)
 
 
 def jobs(env: str, seeds: list[int], variants: list[str], eval_episodes: int, out: Path):
@@ -188,9 +200,10 @@ def jobs(env: str, seeds: list[int], variants: list[str], eval_episodes: int, ou
         )
         for s in seeds
     ]
+    selecting = {base_key(v): v for v in variants if base_key(v) != "base"}
     selected = [
         Job(
-            f"{env}/{base_key(v)}/seed{s}",
+            f"{env}/{key}/seed{s}",
             "gaac.experiments.model_study:base_job",
             {
                 "preset": BASE_PRESET[env],
@@ -201,8 +214,7 @@ def jobs(env: str, seeds: list[int], variants: list[str], eval_episodes: int, ou
                 "stage1_from": str(out / f"{env}/base/seed{s}/run"),
             },
         )
-        for v in variants
-        if base_key(v) != "base"
+        for key, v in selecting.items()
         for s in seeds
     ]
     model = []

@@ -318,6 +318,10 @@ def test_model_config_refuses_bad_values():
         ModelConfig(scale_gene=1.0)
     with pytest.raises(ValueError, match="ModelConfig.balance_weight=-1"):
         ModelConfig(balance_weight=-1.0)
+    with pytest.raises(ValueError, match="ModelConfig.loss=.l1. is invalid; accepted: mse, huber"):
+        ModelConfig(loss="l1")
+    with pytest.raises(ValueError, match="ModelConfig.huber_delta=0"):
+        ModelConfig(huber_delta=0.0)
 
 
 def test_stop_after_ends_the_runs_only_after_that_many_rejections_in_a_row():
@@ -683,3 +687,55 @@ def test_a_selecting_base_job_keeps_the_stage_1_it_is_given(tmp_path):
     assert Path(manifest["stage1_from"]) == a  # taken from the base job, not collected again
     assert own["best_episodes"] == 1 and first["best_episodes"] > 1
     assert own["ga_improved"] == 0  # the GA is off
+
+
+def _linear_system(outliers: int, seed: int = 0):
+    """Ten 100-step episodes of s' = s + 0.1 a (s, a in [-1, 1]); ``outliers`` training steps
+    whose next state jumps by 5 instead (a wall that stops the smooth dynamics)."""
+    from gaac.dataset import Transitions
+
+    rng = np.random.default_rng(seed)
+    n, steps = 10, 100
+    obs = rng.uniform(-1, 1, (n * steps, 1)).astype(np.float32)
+    act = rng.uniform(-1, 1, (n * steps, 1)).astype(np.float32)
+    nxt = obs + 0.1 * act
+    nxt[rng.choice(n * steps, outliers, replace=False)] += 5.0
+    z = np.zeros(n * steps)
+    return Transitions(
+        obs=obs,
+        theta=np.concatenate([act, np.ones_like(act)], 1),
+        delta=z.astype(np.float32),
+        action=act,
+        reward=(-0.1 * act[:, 0] ** 2).astype(np.float32),
+        next_obs=nxt.astype(np.float32),
+        terminated=z.astype(bool),
+        truncated=z.astype(bool),
+        round=np.repeat(np.arange(n), steps).astype(np.int64),
+        episode=z.astype(np.int64),
+        step=np.tile(np.arange(steps), n).astype(np.int64),
+    )
+
+
+def test_a_huber_fit_is_pulled_less_by_a_few_steps_the_dynamics_do_not_explain():
+    """Protects model.loss 'huber' (MountainCar's left wall stopped the car dead in a few
+    dozen steps, and the squared-error fit bent around them): on data where 2 % of the steps
+    jump far off a linear system, the Huber-fitted ensemble predicts the clean steps closer
+    than the squared-error one, and both fit the clean system alike."""
+    from gaac.dynamics import fit_dynamics
+
+    box = (np.array([-np.inf], np.float32), np.array([np.inf], np.float32))
+    act_box = (np.array([-1.0], np.float32), np.array([1.0], np.float32))
+    clean = _linear_system(0)
+    probe = torch.tensor([[-0.5, 1.0], [0.0, -1.0], [0.5, 0.5]])  # (s, a)
+    truth = probe[:, :1] + 0.1 * probe[:, 1:]
+
+    def error(data, loss):
+        cfg = ModelConfig(route="policy", max_epochs=40, patience=40, loss=loss, members=2)
+        model = fit_dynamics(data, cfg, 0, box, act_box).model
+        with torch.no_grad():
+            s, _, _ = model.step(probe[:, :1].expand(2, -1, -1), probe[:, 1:].expand(2, -1, -1))
+        return float((s.mean(0) - truth).abs().max())
+
+    dirty = _linear_system(20)
+    assert error(dirty, "huber") < 0.5 * error(dirty, "mse")
+    assert error(clean, "huber") < 0.02 and error(clean, "mse") < 0.02

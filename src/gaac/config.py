@@ -48,6 +48,7 @@ GAGenes = Literal["theta", "mu"]
 ActingMode = Literal["stochastic", "deterministic", "shrunk"]
 ModelRoute = Literal["off", "policy", "state"]
 SearchGenes = Literal["head", "all"]
+ModelLoss = Literal["mse", "huber"]
 StateBox = Literal["env", "data"]
 
 
@@ -563,6 +564,10 @@ class ModelConfig:
     """Epoch limit of model training (early stopping on held-out episodes decides)."""
     patience: int = 20
     """Stop a member after this many epochs without a better held-out loss."""
+    loss: ModelLoss = "mse"
+    """The state-change and reward terms of the model's loss, in standardised units: 'mse' squared error (the held-out loss that stops training then leaves the reward out, as it did before 'huber' was added); 'huber' squared within ``huber_delta`` and linear beyond, in training and in the held-out loss (which also counts the held-out rows' reward): a few steps the smooth dynamics do not explain (MountainCar's car stopped dead at the left wall, 20 standard deviations of velocity change) then pull the fit no harder than a step ``huber_delta`` off, where under squared error they bend the fit around them, the held-out loss rises from the first epochs and training stops before it has learned the rest."""
+    huber_delta: float = 1.0
+    """Where ``loss`` is 'huber': the error, in standard deviations of the target, beyond which it counts linearly."""
     batch_size: int = 256
     """Minibatch size of model training."""
     holdout: float = 0.2
@@ -629,6 +634,7 @@ class ModelConfig:
         _literals(self)
         for name in ("members", "lr", "max_epochs", "patience", "batch_size", "starts"):
             _positive(self, name)
+        _positive(self, "huber_delta")
         for name in ("validation_starts", "iterations", "radius", "state_radius"):
             _positive(self, name)
         for name in ("state_samples", "state_generations"):

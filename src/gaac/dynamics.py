@@ -5,6 +5,11 @@ An ensemble of ``E`` MLPs (one :class:`BatchedMLP`) maps a standardised ``(s, a)
 standardised state change ``s' - s``, the reward of a step that does not end the episode, and
 the logit of ``terminated``.  Each member trains on its own bootstrap resample of the training
 episodes; whole episodes are held out for early stopping (each member keeps its best epoch).
+The state-change and reward errors are squared (``model.loss`` 'mse') or Huber ('huber': squared
+within ``model.huber_delta`` standard deviations, linear beyond), so a few steps the dynamics do
+not explain (MountainCar's left wall zeroes the velocity: a 20-sigma jump) neither drag the fit
+nor, held out, decide the early stop; under 'huber' the held-out loss also counts the reward
+(under 'mse' it never did, and stays so for reproducibility).
 A terminating step's reward is the live reward plus one learned constant, ``bonus`` (MountainCar:
 the goal's +100), so the model's return is ``sum_t alive_t (r_t + p_t bonus)`` with
 ``alive_{t+1} = alive_t (1 - p_t)``: a smooth, deterministic expectation over termination.
@@ -152,6 +157,8 @@ def fit_dynamics(
     t = lambda v: torch.as_tensor(v, device=dev)  # noqa: E731
     X, D, R, T = t(x), t((d - dm) / ds), t((r - rm) / rs), t(term)
     Wt, L = t(weight), t(live.astype(np.float32))
+    # the held-out loss's reward rows: none under 'mse' (as before 'huber'), else live ones
+    LH = L if cfg.loss == "mse" else t((held & ~data.terminated).astype(np.float32))
     H = t(held.astype(np.float32))
     opt = torch.optim.Adam(model.net.parameters(), lr=cfg.lr)
     order_gen = streams.MODEL_ORDER.torch(seed)
@@ -161,10 +168,17 @@ def fit_dynamics(
         xb = X[idx].expand(E, -1, -1)
         return model.raw(xb[..., :S], xb[..., S:])
 
-    def losses(idx: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    def fit_error(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        if cfg.loss == "mse":
+            return (pred - target) ** 2
+        # 2 x Huber: the squared error within delta, 2 delta |e| - delta^2 beyond
+        target = target.expand_as(pred)
+        return 2.0 * F.huber_loss(pred, target, reduction="none", delta=cfg.huber_delta)
+
+    def losses(idx: torch.Tensor, w: torch.Tensor, live_w: torch.Tensor) -> torch.Tensor:
         out = outputs(idx)
-        err = ((out[..., :S] - D[idx]) ** 2).mean(-1)
-        err = err + ((out[..., S] - R[idx]) ** 2) * L[idx]
+        err = fit_error(out[..., :S], D[idx]).mean(-1)
+        err = err + fit_error(out[..., S], R[idx]) * live_w[idx]
         err = err + F.binary_cross_entropy_with_logits(
             out[..., S + 1], T[idx].expand(E, -1), reduction="none"
         )
@@ -179,12 +193,12 @@ def fit_dynamics(
         order = rows[torch.randperm(len(rows), generator=order_gen)]
         for start in range(0, len(order), cfg.batch_size):
             idx = order[start : start + cfg.batch_size].to(dev)
-            loss = losses(idx, Wt[:, idx]).sum()
+            loss = losses(idx, Wt[:, idx], L).sum()
             opt.zero_grad()
             loss.backward()
             opt.step()
         with torch.no_grad():
-            val = losses(held_idx.to(dev), H[held_idx].expand(E, -1)).cpu().numpy()
+            val = losses(held_idx.to(dev), H[held_idx].expand(E, -1), LH).cpu().numpy()
         if not np.isfinite(val).all():
             raise NumericalError(
                 f"the dynamics model diverged (non-finite held-out loss at epoch {epoch + 1}); "
