@@ -95,6 +95,13 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "model": {"scale_gene": 0.5, "balance_rho": 1.012, "loss": "huber"},
         "select": {"mode": "top-k-successful"},
     },
+    # succ, refitted under the Huber loss only where the squared-error fit stopped at once
+    # (model.loss 'auto': most members kept an epoch before the patience of 20); elsewhere the
+    # run is succ's to the bit (huber lost 1.39 and an episode on tuning seed 101)
+    "auto-loss": {
+        "model": {"scale_gene": 0.5, "balance_rho": 1.012, "loss": "auto"},
+        "select": {"mode": "top-k-successful"},
+    },
     "patient-resample": {"model": {"iterations": 8, "stop_after": 2, "resample": True}},
     # the same, with the radius floor of rho012 (a candidate whose closed loop escapes its
     # balance point slower than 1.012 a step in the model loses 1000 per unit short)

@@ -318,7 +318,9 @@ def test_model_config_refuses_bad_values():
         ModelConfig(scale_gene=1.0)
     with pytest.raises(ValueError, match="ModelConfig.balance_weight=-1"):
         ModelConfig(balance_weight=-1.0)
-    with pytest.raises(ValueError, match="ModelConfig.loss=.l1. is invalid; accepted: mse, huber"):
+    with pytest.raises(
+        ValueError, match="ModelConfig.loss=.l1. is invalid; accepted: mse, huber, auto"
+    ):
         ModelConfig(loss="l1")
     with pytest.raises(ValueError, match="ModelConfig.huber_delta=0"):
         ModelConfig(huber_delta=0.0)
@@ -739,3 +741,33 @@ def test_a_huber_fit_is_pulled_less_by_a_few_steps_the_dynamics_do_not_explain()
     dirty = _linear_system(20)
     assert error(dirty, "huber") < 0.5 * error(dirty, "mse")
     assert error(clean, "huber") < 0.02 and error(clean, "mse") < 0.02
+
+
+def test_loss_auto_is_mse_to_the_bit_unless_that_fit_stopped_at_once():
+    """Protects model.loss 'auto' (mse, refitted under Huber only where most members kept an
+    epoch before the patience: fresh seed 15's members kept epochs 8-9 of a patience of 20):
+    where the mse fit trained on, 'auto' returns that very model; where every member's kept
+    epoch is below the patience (patience 50 over a 30-epoch cap), it returns the Huber fit."""
+    from gaac.dynamics import fit_dynamics, stopped_at_once
+
+    assert stopped_at_once(np.array([9, 9, 8, 8, 8]), 20)
+    assert not stopped_at_once(np.array([54, 34, 34, 35, 30]), 20)  # tuning seed 118
+    assert not stopped_at_once(np.array([5, 5, 300, 300, 300]), 20)
+    box = (np.array([-np.inf], np.float32), np.array([np.inf], np.float32))
+    act_box = (np.array([-1.0], np.float32), np.array([1.0], np.float32))
+    data = _linear_system(20)
+
+    def fit(loss, patience):
+        cfg = ModelConfig(route="policy", max_epochs=30, patience=patience, loss=loss, members=2)
+        return fit_dynamics(data, cfg, 0, box, act_box)
+
+    def same(a, b):
+        sa, sb = a.model.state_dict(), b.model.state_dict()
+        return all(torch.equal(sa[k], sb[k]) for k in sa)
+
+    mse, auto = fit("mse", 5), fit("auto", 5)
+    assert not stopped_at_once(mse.epochs, 5) and same(auto, mse)
+    assert auto.loss == "mse" and not auto.refitted
+    huber, auto = fit("huber", 50), fit("auto", 50)
+    assert same(auto, huber) and not same(auto, fit("mse", 50))
+    assert auto.loss == "huber" and auto.refitted

@@ -48,7 +48,7 @@ GAGenes = Literal["theta", "mu"]
 ActingMode = Literal["stochastic", "deterministic", "shrunk"]
 ModelRoute = Literal["off", "policy", "state"]
 SearchGenes = Literal["head", "all"]
-ModelLoss = Literal["mse", "huber"]
+ModelLoss = Literal["mse", "huber", "auto"]
 StateBox = Literal["env", "data"]
 
 
@@ -565,7 +565,7 @@ class ModelConfig:
     patience: int = 20
     """Stop a member after this many epochs without a better held-out loss."""
     loss: ModelLoss = "mse"
-    """The state-change and reward terms of the model's loss, in standardised units: 'mse' squared error (the held-out loss that stops training then leaves the reward out, as it did before 'huber' was added); 'huber' squared within ``huber_delta`` and linear beyond, in training and in the held-out loss (which also counts the held-out rows' reward): a few steps the smooth dynamics do not explain (MountainCar's car stopped dead at the left wall, 20 standard deviations of velocity change) then pull the fit no harder than a step ``huber_delta`` off, where under squared error they bend the fit around them, the held-out loss rises from the first epochs and training stops before it has learned the rest."""
+    """The state-change and reward terms of the model's loss, in standardised units: 'mse' squared error (the held-out loss that stops training then leaves the reward out, as it did before 'huber' was added); 'huber' squared within ``huber_delta`` and linear beyond, in training and in the held-out loss (which also counts the held-out rows' reward): a few steps the smooth dynamics do not explain (MountainCar's car stopped dead at the left wall, 20 standard deviations of velocity change) then pull the fit no harder than a step ``huber_delta`` off, where under squared error they bend the fit around them, the held-out loss rises from the first epochs and training stops before it has learned the rest; 'auto' fits 'mse' and refits with 'huber' only where that fit stopped at once (most members kept an epoch before ``patience``: the held-out loss was lowest within its first epochs), so elsewhere the model is mse's to the bit."""
     huber_delta: float = 1.0
     """Where ``loss`` is 'huber': the error, in standard deviations of the target, beyond which it counts linearly."""
     batch_size: int = 256

@@ -18,7 +18,7 @@ Predicted states are kept inside the observation box where the environment bound
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -83,6 +83,10 @@ class DynamicsResult:
     """Held-out open-loop error: RMSE (in units of the state's std) after H steps replaying the
     logged actions from each held-out episode's first state, H in 10, 50, 100."""
     holdout_episodes: int
+    loss: str = "mse"
+    """The loss of the kept fit ('mse' or 'huber')."""
+    refitted: bool = False
+    """``loss`` 'auto' only: the 'mse' fit stopped at once, so this is the 'huber' refit."""
 
 
 def _split_episodes(data: Transitions, share: float, seed: int) -> np.ndarray:
@@ -95,6 +99,12 @@ def _split_episodes(data: Transitions, share: float, seed: int) -> np.ndarray:
     return np.isin(keys, held)
 
 
+def stopped_at_once(epochs: np.ndarray, patience: int) -> bool:
+    """Whether most members kept an epoch before ``patience``: their held-out loss was lowest
+    within the first epochs and rose after (what held-out outliers do to a squared error)."""
+    return bool(np.median(epochs) < patience)
+
+
 def fit_dynamics(
     data: Transitions,
     cfg: ModelConfig,
@@ -105,7 +115,18 @@ def fit_dynamics(
     on_epoch=None,
 ) -> DynamicsResult:
     """Fit the ensemble on ``data`` (D_o): bootstrap per member, early stopping on held-out
-    episodes, then the reported one-step and H-step errors on those episodes."""
+    episodes, then the reported one-step and H-step errors on those episodes.  ``cfg.loss``
+    'auto' fits 'mse' and refits with 'huber' where that fit :func:`stopped_at_once`."""
+    if cfg.loss != "auto":
+        return _fit(data, cfg, seed, obs_box, act_box, device, on_epoch)
+    res = _fit(data, replace(cfg, loss="mse"), seed, obs_box, act_box, device, on_epoch)
+    if not stopped_at_once(res.epochs, cfg.patience):
+        return res
+    huber = replace(cfg, loss="huber")
+    return replace(_fit(data, huber, seed, obs_box, act_box, device, on_epoch), refitted=True)
+
+
+def _fit(data, cfg, seed, obs_box, act_box, device, on_epoch) -> DynamicsResult:
     if len(np.unique(data.episode_keys())) < 2:
         raise NumericalError(
             "the dynamics model (model.route 'policy') needs at least two episodes of D_o; "
@@ -228,7 +249,9 @@ def fit_dynamics(
             model.bonus.fill_(float((torch.as_tensor(r[ends], device=dev) - r_live).mean()))
     model = model.eval()
     one, horizon = _errors(model, data, act, held, ds, rs, dev)
-    return DynamicsResult(model, best_epoch, np.asarray(curve), one, horizon, _count(data, held))
+    return DynamicsResult(
+        model, best_epoch, np.asarray(curve), one, horizon, _count(data, held), cfg.loss
+    )
 
 
 def _count(data: Transitions, held: np.ndarray) -> int:

@@ -674,6 +674,8 @@ def finish_search(start, res: SearchResult, dyn, d1, scaled_d1, spec, cfg, devic
         "one_step_error": dyn.one_step_error,
         "horizon_error": dyn.horizon_error,
         "epochs": dyn.epochs.tolist(),
+        "loss": dyn.loss,
+        **({"refitted": True} if dyn.refitted else {}),
         "holdout_episodes": dyn.holdout_episodes,
         "bonus": float(dyn.model.bonus[0]),
         "start_validation": res.start_validation,

@@ -1,0 +1,87 @@
+"""Scan seeds for the dynamics fit that stops at once (issue 16): stage 1 of a preset, then the
+model route's dynamics fit alone, capped at a few epochs, per seed.
+
+    python benchmarks/model_fit_scan.py --seeds 132-199 [--preset mcc-model] [--max-epochs 60]
+
+A member whose held-out loss is lowest within its first ``patience`` epochs (MountainCar: the
+held-out episodes hold left-wall steps, 20-sigma outliers of the state change, that the fit
+explains ever worse) marks a seed whose model cannot be trusted; the search on fresh seed 15,
+whose five members kept epochs 8-9, deployed a policy that failed every episode.  One line per
+seed goes to benchmarks/results/model-fit-scan.jsonl (resumable: seeds already there are
+skipped); the table of flagged seeds is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gaac.beo import select_episodes
+from gaac.experiments.grid import parse_seeds
+from gaac.policy_search import fit_search_model
+from gaac.presets import make_preset
+from gaac.progress import Reporter
+from gaac.sources import open_run
+
+OUT = Path(__file__).parent / "results" / "model-fit-scan.jsonl"
+
+
+def scan(preset: str, seed: int, max_epochs: int, loss: str) -> dict:
+    cfg = dataclasses.replace(make_preset(preset), seed=seed)
+    opened = open_run(cfg, None)
+    t0 = time.perf_counter()
+    stage1 = opened.source.take(opened.spec, cfg, Reporter(False)).result
+    beo = select_episodes(stage1.data, cfg.select)
+    mcfg = dataclasses.replace(cfg.model, max_epochs=max_epochs, loss=loss)
+    dyn = fit_search_model(stage1.data, opened.spec, mcfg, seed, "cpu", Reporter(False))
+    return {
+        "preset": preset,
+        "seed": seed,
+        "loss": loss,
+        "max_epochs": max_epochs,
+        "patience": cfg.model.patience,
+        "epochs": dyn.epochs.tolist(),
+        "epochs_run": int(len(dyn.val_curve)),
+        "successful_selected": int(beo.successes.sum()),
+        "one_step_error": dyn.one_step_error,
+        "horizon_error": dyn.horizon_error,
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", default="132-199", help="seeds, e.g. 132-199 or 5,7")
+    p.add_argument("--preset", default="mcc-model", help="a preset with a model route")
+    p.add_argument("--max-epochs", type=int, default=60, help="cap on the fit's epochs")
+    p.add_argument("--loss", default="mse", choices=["mse", "huber"], help="model.loss")
+    p.add_argument("--out", type=Path, default=OUT, help="the jsonl file of results")
+    a = p.parse_args()
+    done = set()
+    if a.out.exists():
+        for line in a.out.read_text().splitlines():
+            r = json.loads(line)
+            done.add((r["preset"], r["seed"], r["loss"], r["max_epochs"]))
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    for seed in parse_seeds(a.seeds):
+        if (a.preset, seed, a.loss, a.max_epochs) in done:
+            continue
+        r = scan(a.preset, seed, a.max_epochs, a.loss)
+        with a.out.open("a") as f:
+            f.write(json.dumps(r) + "\n")
+        early = int(np.median(r["epochs"])) < r["patience"]
+        print(
+            f"seed {seed}: kept epochs {r['epochs']}, successful selected "
+            f"{r['successful_selected']}, H100 {r['horizon_error']['H100']:.3f}"
+            f"{'  EARLY STOP' if early else ''} ({r['seconds']:.0f} s)",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()
