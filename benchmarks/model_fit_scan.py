@@ -8,7 +8,8 @@ held-out episodes hold left-wall steps, 20-sigma outliers of the state change, t
 explains ever worse) marks a seed whose model cannot be trusted; the search on fresh seed 15,
 whose five members kept epochs 8-9, deployed a policy that failed every episode.  One line per
 seed goes to benchmarks/results/model-fit-scan.jsonl (resumable: seeds already there are
-skipped); the table of flagged seeds is printed.
+skipped); benchmarks/results/model-fit-scan.md sums up every line of that file: the seeds whose
+fit stopped at once, and how many of each seed's selected stage-1 episodes reached the goal.
 """
 
 from __future__ import annotations
@@ -29,6 +30,40 @@ from gaac.progress import Reporter
 from gaac.sources import open_run
 
 OUT = Path(__file__).parent / "results" / "model-fit-scan.jsonl"
+
+
+def early(r: dict) -> bool:
+    """The capped fit's view of :func:`gaac.dynamics.stopped_at_once`."""
+    return bool(np.median(r["epochs"]) < r["patience"])
+
+
+def summary(records: list[dict]) -> str:
+    """Markdown: per preset and loss, the flagged seeds and the stage-1 successes."""
+    out = ["# Dynamics fits that stop at once, and stage 1's successes", ""]
+    out.append(
+        "Produced by: `python benchmarks/model_fit_scan.py` (every line of model-fit-scan.jsonl)"
+    )
+    groups: dict[tuple, list[dict]] = {}
+    for r in records:
+        groups.setdefault((r["preset"], r["loss"]), []).append(r)
+    for (preset, loss), rs in sorted(groups.items()):
+        rs = sorted(rs, key=lambda r: r["seed"])
+        seeds = [r["seed"] for r in rs]
+        flagged = [r for r in rs if early(r)]
+        out += ["", f"## `{preset}`, loss `{loss}`: {len(rs)} seeds ({seeds[0]}-{seeds[-1]})", ""]
+        out.append(
+            f"Fit stopped at once (median kept epoch below the patience): {len(flagged)} "
+            + (", ".join(f"{r['seed']} {r['epochs']}" for r in flagged) or "none")
+        )
+        out += ["", "| selected stage-1 episodes that reached the goal | seeds | which |"]
+        out.append("| --- | --- | --- |")
+        counts: dict[int, list[int]] = {}
+        for r in rs:
+            counts.setdefault(r["successful_selected"], []).append(r["seed"])
+        for k in sorted(counts):
+            which = ", ".join(map(str, counts[k])) if len(counts[k]) <= 20 else "–"
+            out.append(f"| {k} | {len(counts[k])} | {which} |")
+    return "\n".join(out) + "\n"
 
 
 def scan(preset: str, seed: int, max_epochs: int, loss: str) -> dict:
@@ -74,13 +109,18 @@ def main() -> None:
         r = scan(a.preset, seed, a.max_epochs, a.loss)
         with a.out.open("a") as f:
             f.write(json.dumps(r) + "\n")
-        early = int(np.median(r["epochs"])) < r["patience"]
         print(
             f"seed {seed}: kept epochs {r['epochs']}, successful selected "
             f"{r['successful_selected']}, H100 {r['horizon_error']['H100']:.3f}"
-            f"{'  EARLY STOP' if early else ''} ({r['seconds']:.0f} s)",
+            f"{'  EARLY STOP' if early(r) else ''} ({r['seconds']:.0f} s)",
             flush=True,
         )
+    records = (
+        [json.loads(line) for line in a.out.read_text().splitlines()] if a.out.exists() else []
+    )
+    md = a.out.with_suffix(".md")
+    md.write_text(summary(records))
+    print(f"wrote {md}")
 
 
 if __name__ == "__main__":
