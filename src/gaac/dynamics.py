@@ -122,8 +122,9 @@ def fit_dynamics(
     res = _fit(data, replace(cfg, loss="mse"), seed, obs_box, act_box, device, on_epoch)
     if not stopped_at_once(res.epochs, cfg.patience):
         return res
-    huber = replace(cfg, loss="huber")
-    return replace(_fit(data, huber, seed, obs_box, act_box, device, on_epoch), refitted=True)
+    huber, ran = replace(cfg, loss="huber"), len(res.val_curve)
+    tick = None if on_epoch is None else lambda e: on_epoch(min(cfg.max_epochs, ran + e))
+    return replace(_fit(data, huber, seed, obs_box, act_box, device, tick), refitted=True)
 
 
 def _fit(data, cfg, seed, obs_box, act_box, device, on_epoch) -> DynamicsResult:
