@@ -37,6 +37,17 @@ def early(r: dict) -> bool:
     return bool(np.median(r["epochs"]) < r["patience"])
 
 
+def ranges(seeds: list[int]) -> str:
+    """Sorted seeds as '132-481, 532-581'."""
+    runs: list[list[int]] = []
+    for s in seeds:
+        if runs and s == runs[-1][1] + 1:
+            runs[-1][1] = s
+        else:
+            runs.append([s, s])
+    return ", ".join(f"{a}-{b}" if a < b else f"{a}" for a, b in runs)
+
+
 def summary(records: list[dict]) -> str:
     """Markdown: per preset and loss, the flagged seeds and the stage-1 successes."""
     out = ["# Dynamics fits that stop at once, and stage 1's successes", ""]
@@ -50,7 +61,7 @@ def summary(records: list[dict]) -> str:
         rs = sorted(rs, key=lambda r: r["seed"])
         seeds = [r["seed"] for r in rs]
         flagged = [r for r in rs if early(r)]
-        out += ["", f"## `{preset}`, loss `{loss}`: {len(rs)} seeds ({seeds[0]}-{seeds[-1]})", ""]
+        out += ["", f"## `{preset}`, loss `{loss}`: {len(rs)} seeds ({ranges(seeds)})", ""]
         out.append(
             f"Fit stopped at once (median kept epoch below the patience): {len(flagged)} "
             + (", ".join(f"{r['seed']} {r['epochs']}" for r in flagged) or "none")
