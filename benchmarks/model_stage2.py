@@ -29,8 +29,8 @@ ROOT = Path(__file__).parent
 SWIM = {"route": "policy"}
 VARIANTS: dict[str, dict[str, Any]] = {
     # every variant is an override of mcc-model as it was before the scale gene
-    # (presets.MCC_MODEL_V1); 'succ' is mcc-model since 2026-12-19 ('scale-rho012' from
-    # 2026-12-18, 'scale' earlier that day)
+    # (presets.MCC_MODEL_V1); 'auto-loss' is mcc-model since 2026-12-20 ('succ' from
+    # 2026-12-19, 'scale-rho012' from 2026-12-18, 'scale' earlier that day)
     "model": {},  # mcc-model before the scale gene (balance probes since 2026-12-17: = probes-near)
     "model-2runs": {"model": {"iterations": 2}},  # mcc-model before: 2 GA runs
     "robust": {"model": {"action_noise": 0.15, "kappa": 2.0}},
@@ -290,8 +290,8 @@ def table(env: str, results: dict[str, dict], seeds: list[int], variants: list[s
         " the policy stays stuck from can be a few per cent of the start distribution."
         + (
             "  Every variant overrides mcc-model as it was before the scale gene"
-            " (`presets.MCC_MODEL_V1`); `succ` is mcc-model since 2026-12-19"
-            " (`scale-rho012` from 2026-12-18, `scale` earlier that day)."
+            " (`presets.MCC_MODEL_V1`); `auto-loss` is mcc-model since 2026-12-20 (`succ` from"
+            " 2026-12-19, `scale-rho012` from 2026-12-18, `scale` earlier that day)."
             if env == "mcc"
             else ""
         ),

@@ -132,7 +132,8 @@ def _mcc_model(env_id: str) -> RunConfig:
     own balance points in each member (gaac.balance), the GA also scaling the output layer's
     mean part by a factor in [0.5, 1.5] (model.scale_gene), and a candidate whose closed loop
     escapes its balance point slower than a spectral radius of 1.012 in the model penalised
-    (model.balance_rho)."""
+    (model.balance_rho); the model refitted under a Huber loss where its squared-error fit
+    stopped at once (model.loss 'auto')."""
     base = _mcc_plus(env_id)
     # kappa 2 and action noise 0.15: chosen on tuning seeds 100-104 over kappa 1 / noise 0.05
     # (97.68 vs 97.13 a = mu, 1 vs 2 failed episodes; model-stage2-mcc-tuning.md); 4 GA runs
@@ -148,7 +149,12 @@ def _mcc_model(env_id: str) -> RunConfig:
     # -1.17 against 98.00, 96.52, -3.00 (100 failed episodes each, all on 131: one episode of
     # 30 reached the goal); without the GA 91.99, 95.18, -27.56 against -0.02, -0.04, -0.01
     # (model-stage2-avx2/model-stage2-mcc-seeds118,130,131.md, 2026-12-19); elsewhere D_1 is
-    # top-5's, so the run is the same
+    # top-5's, so the run is the same.  The model refitted under Huber where its squared-error
+    # fit stops at once (model.loss 'auto', 2026-12-20, AVX512): it fires on 2 of 400 tuning
+    # seeds, 143 and 422, 97.71 and 97.62 against 97.86 and 95.76, 0 failed each; elsewhere
+    # the run is the same to the bit (476: 97.64 both); fresh seed 15, a check: 96.72 against
+    # -21.74, every episode failed (model-stage2-avx512/model-stage2-mcc-seeds143.md,
+    # -seeds422.md, -seeds476.md, -seeds15.md; model-fit-scan.md)
     model = ModelConfig(
         route="policy",
         kappa=2.0,
@@ -158,15 +164,20 @@ def _mcc_model(env_id: str) -> RunConfig:
         balance_offset=1e-4,
         scale_gene=0.5,
         balance_rho=1.012,
+        loss="auto",
     )
     select = SelectConfig(mode="top-k-successful", top_k=5)
     return dataclasses.replace(base, preset="mcc-model", select=select, model=model)
 
 
-MCC_MODEL_V1 = {"model": {"scale_gene": 0.0, "balance_rho": 0.0}, "select": {"mode": "top-k"}}
+MCC_MODEL_V1 = {
+    "model": {"scale_gene": 0.0, "balance_rho": 0.0, "loss": "mse"},
+    "select": {"mode": "top-k"},
+}
 """Overrides of mcc-model that give it as it was before 2026-12-18 (no scale gene, no radius
-floor, and top-5 selection, failed episodes and all, as until 2026-12-19): the variants of
-benchmarks/model_stage2.py are measured from it, so they keep their meaning."""
+floor, top-5 selection, failed episodes and all, as until 2026-12-19, and the squared-error
+model fit, as until 2026-12-20): the variants of benchmarks/model_stage2.py are measured from
+it, so they keep their meaning."""
 
 
 SWIMMER_ARS_ROLLOUT = 250
