@@ -3,8 +3,11 @@
 A restructuring of the code (issue 18) must not change a single number a run writes.  The
 pinned digests were taken before the restructuring; three smoke runs cover the paper's path,
 the improved options (top-k selection, return-to-go PFM on all of D_o, a local tempered GA)
-and an SB3 collector.  Float arithmetic differs between CPU instruction sets, so the digests
-are compared only on the CPU capability they were taken on (others skip, saying why).
+and an SB3 collector.  Float arithmetic differs between CPU instruction sets, and between
+CPUs of one instruction set (an AMD EPYC with AVX512 writes other policies than the AVX512
+machine of the first pin), so digests are pinned per machine (``machines``: capability and
+CPU model) and compared on the machine they were taken on; the first pin (``cases``) stands for
+its capability wherever no machine of that capability has its own; others skip, saying why.
 """
 
 from __future__ import annotations
@@ -61,18 +64,43 @@ def capability() -> str:
     return f"{cpu} torch {torch.__version__} threads {torch.get_num_threads()}"
 
 
+def machine() -> str:
+    """The capability and the CPU's model name (Linux; 'unknown CPU' elsewhere)."""
+    cpuinfo = Path("/proc/cpuinfo")
+    lines = cpuinfo.read_text().splitlines() if cpuinfo.is_file() else []
+    model = next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("model name")), "")
+    return f"{capability()} | {model or 'unknown CPU'}"
+
+
+def pinned_cases(pinned: dict) -> dict | None:
+    """This machine's pinned digests: its own, else the first pin where it shares the
+    capability and no machine of that capability has a pin of its own, else None."""
+    machines = pinned.get("machines", {})
+    if machine() in machines:
+        return machines[machine()]
+    same = [m for m in machines if m.split(" | ")[0] == capability()]
+    return pinned["cases"] if pinned["capability"] == capability() and not same else None
+
+
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_smoke_run_artifacts_are_unchanged(case, tmp_path):
     pinned = json.loads(PINNED.read_text())
-    if pinned["capability"] != capability():
-        pytest.skip(f"digests pinned on {pinned['capability']!r}, this machine is {capability()!r}")
-    assert smoke_run(case, tmp_path / case) == pinned["cases"][case]
+    cases = pinned_cases(pinned)
+    if cases is None:
+        where = [pinned["capability"], *pinned.get("machines", {})]
+        pytest.skip(f"digests pinned on {where!r}, this machine is {machine()!r}")
+    assert smoke_run(case, tmp_path / case) == cases[case]
 
 
-if __name__ == "__main__":  # python tests/test_pinned_artifacts.py: (re)pin, on purpose only
+if __name__ == "__main__":  # python tests/test_pinned_artifacts.py: pin this machine, on purpose
     import tempfile
 
+    pinned = json.loads(PINNED.read_text()) if PINNED.is_file() else {}
     with tempfile.TemporaryDirectory() as tmp:
-        out = {"capability": capability(), "cases": {c: smoke_run(c, Path(tmp) / c) for c in CASES}}
-    PINNED.write_text(json.dumps(out, indent=1, sort_keys=True) + "\n")
-    print(f"pinned {sum(map(len, out['cases'].values()))} files on {out['capability']}")
+        cases = {c: smoke_run(c, Path(tmp) / c) for c in CASES}
+    if "cases" not in pinned:
+        pinned.update(capability=capability(), cases=cases)
+    else:
+        pinned.setdefault("machines", {})[machine()] = cases
+    PINNED.write_text(json.dumps(pinned, indent=1, sort_keys=True) + "\n")
+    print(f"pinned {sum(map(len, cases.values()))} files on {machine()}")
