@@ -2,6 +2,8 @@
 model route's dynamics fit alone, capped at a few epochs, per seed.
 
     python benchmarks/model_fit_scan.py --seeds 132-199 [--preset mcc-model] [--max-epochs 60]
+                                        [--collect '{"rounds": 30, "episodes_per_round": 1}']
+                                        [--stage1-only]
 
 A member whose held-out loss is lowest within its first ``patience`` epochs (MountainCar: the
 held-out episodes hold left-wall steps, 20-sigma outliers of the state change, that the fit
@@ -10,6 +12,8 @@ whose five members kept epochs 8-9, deployed a policy that failed every episode.
 seed goes to benchmarks/results/model-fit-scan.jsonl (resumable: seeds already there are
 skipped); benchmarks/results/model-fit-scan.md sums up every line of that file: the seeds whose
 fit stopped at once, and how many of each seed's selected stage-1 episodes reached the goal.
+``--collect`` overrides stage 1's settings (how often stage 1 finds the goal under them);
+``--stage1-only`` skips the fit.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from gaac.beo import select_episodes
+from gaac.config import apply_overrides
 from gaac.experiments.grid import parse_seeds
 from gaac.policy_search import fit_search_model
 from gaac.presets import make_preset
@@ -34,7 +39,7 @@ OUT = Path(__file__).parent / "results" / "model-fit-scan.jsonl"
 
 def early(r: dict) -> bool:
     """The capped fit's view of :func:`gaac.dynamics.stopped_at_once`."""
-    return bool(np.median(r["epochs"]) < r["patience"])
+    return "epochs" in r and bool(np.median(r["epochs"]) < r["patience"])
 
 
 def ranges(seeds: list[int]) -> str:
@@ -49,23 +54,30 @@ def ranges(seeds: list[int]) -> str:
 
 
 def summary(records: list[dict]) -> str:
-    """Markdown: per preset and loss, the flagged seeds and the stage-1 successes."""
+    """Markdown: per preset, loss and stage-1 overrides, the flagged seeds and the successes."""
     out = ["# Dynamics fits that stop at once, and stage 1's successes", ""]
     out.append(
         "Produced by: `python benchmarks/model_fit_scan.py` (every line of model-fit-scan.jsonl)"
     )
     groups: dict[tuple, list[dict]] = {}
     for r in records:
-        groups.setdefault((r["preset"], r["loss"]), []).append(r)
-    for (preset, loss), rs in sorted(groups.items()):
+        k = (r["preset"], r["loss"] or "", json.dumps(r.get("collect", {}), sort_keys=True))
+        groups.setdefault(k, []).append(r)
+    for (preset, loss, collect), rs in sorted(groups.items()):
         rs = sorted(rs, key=lambda r: r["seed"])
         seeds = [r["seed"] for r in rs]
         flagged = [r for r in rs if early(r)]
-        out += ["", f"## `{preset}`, loss `{loss}`: {len(rs)} seeds ({ranges(seeds)})", ""]
-        out.append(
-            f"Fit stopped at once (median kept epoch below the patience): {len(flagged)} "
-            + (", ".join(f"{r['seed']} {r['epochs']}" for r in flagged) or "none")
-        )
+        what = f"loss `{loss}`" if loss else "stage 1 only"
+        over = f", collect `{collect}`" if collect != "{}" else ""
+        out += ["", f"## `{preset}`, {what}{over}: {len(rs)} seeds ({ranges(seeds)})", ""]
+        if loss:
+            out.append(
+                f"Fit stopped at once (median kept epoch below the patience): {len(flagged)} "
+                + (", ".join(f"{r['seed']} {r['epochs']}" for r in flagged) or "none")
+            )
+        if all("successful_episodes" in r for r in rs):
+            n = sum(r["successful_episodes"] for r in rs) / len(rs)
+            out.append(f"Stage-1 episodes that reached the goal: {n:.2f} a seed on average.")
         out += ["", "| selected stage-1 episodes that reached the goal | seeds | which |"]
         out.append("| --- | --- | --- |")
         counts: dict[int, list[int]] = {}
@@ -77,27 +89,43 @@ def summary(records: list[dict]) -> str:
     return "\n".join(out) + "\n"
 
 
-def scan(preset: str, seed: int, max_epochs: int, loss: str) -> dict:
-    cfg = dataclasses.replace(make_preset(preset), seed=seed)
+def scan(preset: str, seed: int, max_epochs: int, loss: str, collect: dict, fit: bool) -> dict:
+    cfg = apply_overrides(make_preset(preset), {"seed": seed, "collect": collect})
     opened = open_run(cfg, None)
     t0 = time.perf_counter()
     stage1 = opened.source.take(opened.spec, cfg, Reporter(False)).result
     beo = select_episodes(stage1.data, cfg.select)
-    mcfg = dataclasses.replace(cfg.model, max_epochs=max_epochs, loss=loss)
-    dyn = fit_search_model(stage1.data, opened.spec, mcfg, seed, "cpu", Reporter(False))
-    return {
+    out = {
         "preset": preset,
         "seed": seed,
-        "loss": loss,
-        "max_epochs": max_epochs,
+        "loss": loss if fit else None,
+        "max_epochs": max_epochs if fit else None,
+        "collect": collect,
         "patience": cfg.model.patience,
-        "epochs": dyn.epochs.tolist(),
-        "epochs_run": int(len(dyn.val_curve)),
         "successful_selected": int(beo.successes.sum()),
-        "one_step_error": dyn.one_step_error,
-        "horizon_error": dyn.horizon_error,
-        "seconds": time.perf_counter() - t0,
+        "successful_episodes": int(sum(e.terminated for e in stage1.data.episodes())),
+        "episodes": len(stage1.data.episodes()),
     }
+    if fit:
+        mcfg = dataclasses.replace(cfg.model, max_epochs=max_epochs, loss=loss)
+        dyn = fit_search_model(stage1.data, opened.spec, mcfg, seed, "cpu", Reporter(False))
+        out.update(
+            epochs=dyn.epochs.tolist(),
+            epochs_run=int(len(dyn.val_curve)),
+            one_step_error=dyn.one_step_error,
+            horizon_error=dyn.horizon_error,
+        )
+    return {**out, "seconds": time.perf_counter() - t0}
+
+
+def key(r: dict) -> tuple:
+    """What a line of the jsonl was run with (lines before --collect had none)."""
+    return (
+        r["preset"],
+        r["loss"],
+        r["max_epochs"],
+        json.dumps(r.get("collect", {}), sort_keys=True),
+    )
 
 
 def main() -> None:
@@ -107,23 +135,37 @@ def main() -> None:
     p.add_argument("--max-epochs", type=int, default=60, help="cap on the fit's epochs")
     p.add_argument("--loss", default="mse", choices=["mse", "huber"], help="model.loss")
     p.add_argument("--out", type=Path, default=OUT, help="the jsonl file of results")
+    p.add_argument(
+        "--collect", type=json.loads, default={}, help="JSON overrides of stage 1 (collect.*)"
+    )
+    p.add_argument("--stage1-only", action="store_true", help="skip the dynamics fit")
     a = p.parse_args()
+    fit = not a.stage1_only
     done = set()
     if a.out.exists():
-        for line in a.out.read_text().splitlines():
-            r = json.loads(line)
-            done.add((r["preset"], r["seed"], r["loss"], r["max_epochs"]))
+        done = {(key(r), r["seed"]) for r in map(json.loads, a.out.read_text().splitlines())}
     a.out.parent.mkdir(parents=True, exist_ok=True)
     for seed in parse_seeds(a.seeds):
-        if (a.preset, seed, a.loss, a.max_epochs) in done:
+        mine = {
+            "preset": a.preset,
+            "loss": a.loss if fit else None,
+            "max_epochs": a.max_epochs if fit else None,
+            "collect": a.collect,
+        }
+        if (key(mine), seed) in done:
             continue
-        r = scan(a.preset, seed, a.max_epochs, a.loss)
+        r = scan(a.preset, seed, a.max_epochs, a.loss, a.collect, fit)
         with a.out.open("a") as f:
             f.write(json.dumps(r) + "\n")
+        fitted = (
+            f", kept epochs {r['epochs']}, H100 {r['horizon_error']['H100']:.3f}"
+            f"{'  EARLY STOP' if early(r) else ''}"
+            if fit
+            else ""
+        )
         print(
-            f"seed {seed}: kept epochs {r['epochs']}, successful selected "
-            f"{r['successful_selected']}, H100 {r['horizon_error']['H100']:.3f}"
-            f"{'  EARLY STOP' if early(r) else ''} ({r['seconds']:.0f} s)",
+            f"seed {seed}: {r['successful_episodes']} of {r['episodes']} episodes reached the "
+            f"goal, {r['successful_selected']} selected{fitted} ({r['seconds']:.0f} s)",
             flush=True,
         )
     records = (
