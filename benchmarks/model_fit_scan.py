@@ -28,6 +28,7 @@ import numpy as np
 
 from gaac.beo import select_episodes
 from gaac.config import apply_overrides
+from gaac.dynamics import stopped_at_once
 from gaac.experiments.grid import parse_seeds
 from gaac.policy_search import fit_search_model
 from gaac.presets import make_preset
@@ -39,7 +40,7 @@ OUT = Path(__file__).parent / "results" / "model-fit-scan.jsonl"
 
 def early(r: dict) -> bool:
     """The capped fit's view of :func:`gaac.dynamics.stopped_at_once`."""
-    return "epochs" in r and bool(np.median(r["epochs"]) < r["patience"])
+    return "epochs" in r and stopped_at_once(np.asarray(r["epochs"]), r["patience"])
 
 
 def ranges(seeds: list[int]) -> str:
@@ -95,6 +96,7 @@ def scan(preset: str, seed: int, max_epochs: int, loss: str, collect: dict, fit:
     t0 = time.perf_counter()
     stage1 = opened.source.take(opened.spec, cfg, Reporter(False)).result
     beo = select_episodes(stage1.data, cfg.select)
+    episodes = stage1.data.episodes()
     out = {
         "preset": preset,
         "seed": seed,
@@ -103,8 +105,8 @@ def scan(preset: str, seed: int, max_epochs: int, loss: str, collect: dict, fit:
         "collect": collect,
         "patience": cfg.model.patience,
         "successful_selected": int(beo.successes.sum()),
-        "successful_episodes": int(sum(e.terminated for e in stage1.data.episodes())),
-        "episodes": len(stage1.data.episodes()),
+        "successful_episodes": int(sum(e.terminated for e in episodes)),
+        "episodes": len(episodes),
     }
     if fit:
         mcfg = dataclasses.replace(cfg.model, max_epochs=max_epochs, loss=loss)
@@ -145,14 +147,16 @@ def main() -> None:
     if a.out.exists():
         done = {(key(r), r["seed"]) for r in map(json.loads, a.out.read_text().splitlines())}
     a.out.parent.mkdir(parents=True, exist_ok=True)
-    for seed in parse_seeds(a.seeds):
-        mine = {
+    mine = key(
+        {
             "preset": a.preset,
             "loss": a.loss if fit else None,
             "max_epochs": a.max_epochs if fit else None,
             "collect": a.collect,
         }
-        if (key(mine), seed) in done:
+    )
+    for seed in parse_seeds(a.seeds):
+        if (mine, seed) in done:
             continue
         r = scan(a.preset, seed, a.max_epochs, a.loss, a.collect, fit)
         with a.out.open("a") as f:
