@@ -102,6 +102,15 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "model": {"scale_gene": 0.5, "balance_rho": 1.012, "loss": "auto"},
         "select": {"mode": "top-k-successful"},
     },
+    # auto-loss on its own stage 1 of 30 rounds of 1 episode (a variant's 'collect': stage-1
+    # overrides, run by its own base job): the same 30 episodes, but at the preset's actor
+    # step a round's episodes reach the goal, or fail, together, and 10 rounds of 3 found
+    # it once or never on 10 of 400 tuning seeds (model-fit-scan.md); 30 x 1 found it 5-10 times
+    "s30": {
+        "model": {"scale_gene": 0.5, "balance_rho": 1.012, "loss": "auto"},
+        "select": {"mode": "top-k-successful"},
+        "collect": {"rounds": 30, "episodes_per_round": 1},
+    },
     "patient-resample": {"model": {"iterations": 8, "stop_after": 2, "resample": True}},
     # the same, with the radius floor of rho012 (a candidate whose closed loop escapes its
     # balance point slower than 1.012 a step in the model loses 1000 per unit short)
@@ -180,34 +189,62 @@ def variant_overrides(env: str, v: str) -> dict[str, Any]:
     return {**rest, **over, "model": {**MCC_MODEL_V1["model"], **over.get("model", {})}}
 
 
-def base_key(v: str) -> str:
-    """The no-GA job a variant is paired with: ``base``, or where the variant selects D_1 its
-    own way, ``base-<w>`` for the first variant ``w`` with that selection (the base preset
-    with it, on base's stage 1): variants that select alike share one no-GA job."""
-    select = VARIANTS[v].get("select")
-    if select is None:
+def stage1_key(v: str) -> str:
+    """The job whose stage 1 variant ``v`` runs on: ``base``, or where the variant collects
+    its own way (its ``collect`` overrides), ``stage1-<w>`` for the first variant ``w`` with
+    that collection (the base preset with it, GA off): variants that collect alike share it."""
+    collect = VARIANTS[v].get("collect")
+    if collect is None:
         return "base"
-    return "base-" + next(w for w, over in VARIANTS.items() if over.get("select") == select)
+    return "stage1-" + next(w for w, over in VARIANTS.items() if over.get("collect") == collect)
+
+
+def base_key(v: str) -> str:
+    """The no-GA job a variant is paired with: its stage-1 job, or where the variant selects
+    D_1 its own way, ``base-<w>`` for the first variant ``w`` with that selection and
+    collection (the base preset with both, on the stage-1 job's data): variants that select
+    and collect alike share one no-GA job."""
+    select, collect = VARIANTS[v].get("select"), VARIANTS[v].get("collect")
+    if select is None:
+        return stage1_key(v)
+    return "base-" + next(
+        w
+        for w, over in VARIANTS.items()
+        if over.get("select") == select and over.get("collect") == collect
+    )
+
+
+def _stage1_overrides(v: str) -> dict[str, Any]:
+    collect = VARIANTS[v].get("collect")
+    return {} if collect is None else {"collect": collect}
 
 
 def jobs(env: str, seeds: list[int], variants: list[str], eval_episodes: int, out: Path):
-    """(base, selected, model) jobs: the base preset without the GA; the same with each
-    selecting variant's D_1 on base's stage 1; each variant's model route on base's stage 1."""
+    """(base, selected, model) jobs: the base preset without the GA, on its own stage 1 and
+    on each collecting variant's; the same with each selecting variant's D_1 on its stage-1
+    job's data; each variant's model route on its stage-1 job's data."""
     env_id = ENVS[env].env_id
+
+    def run_of(key: str, s: int) -> str:
+        return str(out / f"{env}/{key}/seed{s}/run")
+
+    collecting = {stage1_key(v): v for v in ["model", *variants]}
     base = [
         Job(
-            f"{env}/base/seed{s}",
+            f"{env}/{key}/seed{s}",
             "gaac.experiments.model_study:base_job",
             {
                 "preset": BASE_PRESET[env],
                 "env_id": env_id,
                 "seed": s,
                 "eval_episodes": eval_episodes,
+                **({"overrides": _stage1_overrides(v)} if key != "base" else {}),
             },
         )
+        for key, v in collecting.items()
         for s in seeds
     ]
-    selecting = {base_key(v): v for v in variants if base_key(v) != "base"}
+    selecting = {base_key(v): v for v in variants if base_key(v) != stage1_key(v)}
     selected = [
         Job(
             f"{env}/{key}/seed{s}",
@@ -217,8 +254,8 @@ def jobs(env: str, seeds: list[int], variants: list[str], eval_episodes: int, ou
                 "env_id": env_id,
                 "seed": s,
                 "eval_episodes": eval_episodes,
-                "overrides": {"select": VARIANTS[v]["select"]},
-                "stage1_from": str(out / f"{env}/base/seed{s}/run"),
+                "overrides": {"select": VARIANTS[v]["select"], **_stage1_overrides(v)},
+                "stage1_from": run_of(stage1_key(v), s),
             },
         )
         for key, v in selecting.items()
@@ -233,11 +270,11 @@ def jobs(env: str, seeds: list[int], variants: list[str], eval_episodes: int, ou
                 "env_id": env_id,
                 "seed": s,
                 "eval_episodes": eval_episodes,
-                "stage1_from": str(out / f"{env}/base/seed{s}/run"),
+                "stage1_from": run_of(stage1_key(v), s),
                 "overrides": variant_overrides(env, v),
             }
-            if start != "base":  # the search starts from that selection's policy
-                kwargs["start_from"] = str(out / f"{env}/{start}/seed{s}/run")
+            if start != stage1_key(v):  # the search starts from that selection's policy
+                kwargs["start_from"] = run_of(start, s)
             model.append(
                 Job(f"{env}/{v}/seed{s}", "gaac.experiments.model_study:model_job", kwargs)
             )

@@ -1,0 +1,58 @@
+"""The paired grid of benchmarks/model_stage2.py: a variant that collects its own way runs on
+a stage 1 of its own, shared by its no-GA pair, and a variant that does not keeps the jobs
+(and so the cached results) it always had."""
+
+import importlib.util
+from pathlib import Path
+
+from gaac.experiments.jobs import gaac_config
+from gaac.sources import check_same_stage1
+
+SCRIPT = Path(__file__).parents[1] / "benchmarks" / "model_stage2.py"
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("model_stage2_bench", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _by_name(jobs):
+    return {j.key: j for j in jobs}
+
+
+def test_a_collecting_variant_runs_on_its_own_stage1_and_is_paired_on_it(tmp_path):
+    bench = _bench()
+    base, selected, model = bench.jobs("mcc", [100], ["succ", "s30"], 100, tmp_path)
+    base, selected, model = _by_name(base), _by_name(selected), _by_name(model)
+    assert set(base) == {"mcc/base/seed100", "mcc/stage1-s30/seed100"}
+    assert set(selected) == {"mcc/base-succ/seed100", "mcc/base-s30/seed100"}
+    own = tmp_path / "mcc/stage1-s30/seed100/run"
+    assert model["mcc/s30/seed100"].kwargs["stage1_from"] == str(own)
+    assert selected["mcc/base-s30/seed100"].kwargs["stage1_from"] == str(own)
+    assert model["mcc/s30/seed100"].kwargs["start_from"] == str(
+        tmp_path / "mcc/base-s30/seed100/run"
+    )
+    # every job on that stage 1 would have collected the same (the run refuses it otherwise)
+    source = base["mcc/stage1-s30/seed100"].kwargs
+    source_cfg = gaac_config(source["preset"], source["env_id"], 100, source.get("overrides"))
+    assert (source_cfg.collect.rounds, source_cfg.collect.episodes_per_round) == (30, 1)
+    for job in (selected["mcc/base-s30/seed100"], model["mcc/s30/seed100"]):
+        k = job.kwargs
+        check_same_stage1(
+            source_cfg, gaac_config(k["preset"], k["env_id"], 100, k["overrides"]), own
+        )
+
+
+def test_variants_that_collect_as_the_preset_keep_their_jobs(tmp_path):
+    bench = _bench()
+    base, selected, model = bench.jobs("mcc", [3], ["succ", "scale"], 100, tmp_path)
+    assert [j.key for j in base] == ["mcc/base/seed3"]
+    assert "overrides" not in base[0].kwargs  # the stored base jobs' identity
+    assert selected[0].kwargs["overrides"] == {"select": {"mode": "top-k-successful"}}
+    assert selected[0].kwargs["stage1_from"] == str(tmp_path / "mcc/base/seed3/run")
+    scale = _by_name(model)["mcc/scale/seed3"].kwargs
+    assert "start_from" not in scale and scale["stage1_from"] == str(
+        tmp_path / "mcc/base/seed3/run"
+    )
