@@ -8,6 +8,8 @@ CPUs of one instruction set (an AMD EPYC with AVX512 writes other policies than 
 machine of the first pin), so digests are pinned per machine (``machines``: capability and
 CPU model) and compared on the machine they were taken on; the first pin (``cases``) stands for
 its capability wherever no machine of that capability has its own; others skip, saying why.
+A machine pinned later was pinned from the code of its day (AVX2 on an AMD EPYC: 2026-12-22,
+when no AVX2 machine had a pin): it guards the changes after that day there, not those before.
 """
 
 from __future__ import annotations
