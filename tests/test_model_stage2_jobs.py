@@ -3,6 +3,7 @@ a stage 1 of its own, shared by its no-GA pair, and a variant that does not keep
 (and so the cached results) it always had."""
 
 import importlib.util
+import json
 from pathlib import Path
 
 from gaac.experiments.jobs import gaac_config
@@ -56,3 +57,41 @@ def test_variants_that_collect_as_the_preset_keep_their_jobs(tmp_path):
     assert "start_from" not in scale and scale["stage1_from"] == str(
         tmp_path / "mcc/base/seed3/run"
     )
+
+
+def _versus():
+    path = SCRIPT.with_name("model_stage2_versus.py")
+    spec = importlib.util.spec_from_file_location("model_stage2_versus_bench", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _store(tree: Path, v: str, s: int, mean: float, epochs: list[int], successes: int = 5):
+    d = tree / "mcc" / v / f"seed{s}"
+    d.mkdir(parents=True)
+    r = {
+        "evaluation": {"deterministic": {"mean": mean, "failures": 0}},
+        "model": {"epochs": epochs},
+        "successful_best_episodes": successes,
+    }
+    (d / "result.json").write_text(json.dumps(r))
+
+
+def test_a_stored_run_stands_for_mcc_model_only_where_it_equals_it(tmp_path):
+    versus = _versus()
+    _store(tmp_path, "s30", 1, 98.0, [300] * 5)
+    _store(tmp_path, "s30", 2, 98.0, [300] * 5)
+    _store(tmp_path, "s30", 3, 98.0, [300] * 5)
+    _store(tmp_path, "s30", 4, 98.0, [300] * 5)
+    _store(tmp_path, "scale-rho012", 1, 97.0, [300] * 5)  # stands in
+    _store(tmp_path, "scale-rho012", 2, 97.0, [300] * 5, successes=3)  # other D_1
+    _store(tmp_path, "succ", 3, 97.0, [9, 9, 9, 300, 300])  # 'auto' would have refitted
+    _store(tmp_path, "auto-loss", 4, 96.0, [9, 9, 9, 300, 300])  # its own run wins
+    _store(tmp_path, "succ", 4, 97.0, [300] * 5)
+    text, summary = versus.table(tmp_path, "s30", "auto-loss", [1, 2, 3, 4], "cmd")
+    assert [(r["seed"], r["b_run"]) for r in summary["rows"]] == [
+        (1, "scale-rho012"),
+        (4, "auto-loss"),
+    ]
+    assert summary["b_mean"] == 96.5 and "| 4 | 98.00 (0) | 96.00 (0) | auto-loss | +2.00 |" in text

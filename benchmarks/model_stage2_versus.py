@@ -1,0 +1,137 @@
+"""Two arms of benchmarks/model_stage2.py paired by seed, read from its stored results.
+
+    python benchmarks/model_stage2_versus.py --a s30 --b auto-loss [--seeds 100-109]
+                                             [--tree benchmarks/runs/model-stage2-avx2]
+
+model_stage2.py pairs each variant with its own no-GA job; this pairs two variants' whole
+runs (stage 1 to evaluation), e.g. a variant that collects its own way against mcc-model as
+it is.  Nothing is run: each arm's result.json is read from the tree.  Where arm b's own job
+is missing on a seed, a stored run that equals it to the bit stands in (``STAND_INS``): for
+``auto-loss`` (mcc-model since 2026-12-20), ``succ`` where that run's model fit did not stop
+at once (so 'auto' would not have refitted), and ``scale-rho012`` where moreover its stage 1
+had at least 5 successful best episodes (so top-5 and top-5-successful select the same D_1).
+The table names the run that stood in.  Writes benchmarks/results/<--name>.md and .json.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gaac.artifacts import write_json, write_text
+from gaac.dynamics import stopped_at_once
+from gaac.experiments.bench import base_parser, parse_args
+from gaac.experiments.grid import parse_seeds
+from gaac.presets import make_preset
+
+ROOT = Path(__file__).parent
+PATIENCE = make_preset("mcc-model", "MountainCarContinuous-v0").model.patience
+TOP_K = make_preset("mcc-model", "MountainCarContinuous-v0").select.top_k
+
+
+def _fit_trained_on(r: dict[str, Any]) -> bool:
+    return not stopped_at_once(np.asarray(r["model"]["epochs"]), PATIENCE)
+
+
+STAND_INS: dict[str, list[tuple[str, Any]]] = {
+    "auto-loss": [
+        ("succ", _fit_trained_on),
+        ("scale-rho012", lambda r: _fit_trained_on(r) and r["successful_best_episodes"] >= TOP_K),
+    ]
+}
+"""Per variant: (stored variant, when its run equals this variant's) in order of preference."""
+
+
+def _read(tree: Path, v: str, s: int) -> dict[str, Any] | None:
+    path = tree / "mcc" / v / f"seed{s}" / "result.json"
+    if not path.is_file():
+        return None
+    data = json.loads(path.read_text())
+    data.pop("_job", None)
+    return data
+
+
+def arm(tree: Path, v: str, s: int) -> tuple[str, dict[str, Any]] | None:
+    """Variant ``v``'s stored run on seed ``s`` (or a run that equals it), and which it is."""
+    own = _read(tree, v, s)
+    if own is not None:
+        return v, own
+    for other, same in STAND_INS.get(v, []):
+        r = _read(tree, other, s)
+        if r is not None and same(r):
+            return other, r
+    return None
+
+
+def _det(r: dict[str, Any]) -> tuple[float, int]:
+    e = r["evaluation"]["deterministic"]
+    return float(e["mean"]), int(e["failures"] or 0)
+
+
+def table(tree: Path, a: str, b: str, seeds: list[int], cmd: str) -> tuple[str, dict[str, Any]]:
+    lines = [
+        f"# `{a}` against `{b}` on MountainCarContinuous-v0, whole runs paired by seed",
+        "",
+        f"Produced by: `{cmd}`",
+        "",
+        f"From the stored runs of `{tree.as_posix()}`; a = μ on 100 fresh episodes (failed in"
+        " brackets).  'run' names the stored variant that stands for the arm where it is not the"
+        " arm's own (it equals it to the bit; see the script).  Seeds without both arms are left out.",
+        "",
+        f"| seed | {a} | {b} | {b}: run | {a} − {b} |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    rows = []
+    for s in seeds:
+        ra, rb = arm(tree, a, s), arm(tree, b, s)
+        if ra is None or rb is None:
+            continue
+        (ma, fa), (mb, fb) = _det(ra[1]), _det(rb[1])
+        rows.append({"seed": s, "a": ma, "a_failed": fa, "b": mb, "b_failed": fb, "b_run": rb[0]})
+        lines.append(f"| {s} | {ma:.2f} ({fa}) | {mb:.2f} ({fb}) | {rb[0]} | {ma - mb:+.2f} |")
+    if not rows:
+        return "\n".join([*lines, "", "No seed has both arms."]) + "\n", {"rows": []}
+    da = np.array([r["a"] - r["b"] for r in rows])
+    summary = {
+        "seeds": len(rows),
+        "a_mean": float(np.mean([r["a"] for r in rows])),
+        "b_mean": float(np.mean([r["b"] for r in rows])),
+        "a_failed": sum(r["a_failed"] for r in rows),
+        "b_failed": sum(r["b_failed"] for r in rows),
+        "a_better": int((da > 0).sum()),
+        "worst": float(da.min()),
+        "rows": rows,
+    }
+    lines += [
+        "",
+        f"Over {summary['seeds']} seeds: `{a}` {summary['a_mean']:.2f} ({summary['a_failed']} failed"
+        f" episodes), `{b}` {summary['b_mean']:.2f} ({summary['b_failed']} failed); `{a}` better on"
+        f" {summary['a_better']}, worst {summary['worst']:+.2f}.",
+    ]
+    return "\n".join(lines) + "\n", summary
+
+
+def main() -> None:
+    ap = base_parser(__doc__, seeds="0-9")
+    ap.add_argument("--a", required=True, help="the variant under test")
+    ap.add_argument("--b", required=True, help="the variant it is paired with")
+    ap.add_argument("--tree", type=Path, default=ROOT / "runs/model-stage2-avx2")
+    ap.add_argument("--results", type=Path, default=ROOT / "results/model-stage2-avx2")
+    ap.add_argument("--name", default=None, help="file name (default: versus-A-B-seedsS)")
+    args = parse_args(ap)
+    seeds = parse_seeds(args.seeds)
+    cmd = f"python benchmarks/model_stage2_versus.py --a {args.a} --b {args.b} --seeds {args.seeds}"
+    if args.tree != ap.get_default("tree"):
+        cmd += f" --tree {args.tree.as_posix()}"
+    text, summary = table(args.tree, args.a, args.b, seeds, cmd)
+    name = args.name or f"versus-{args.a}-{args.b}-seeds{args.seeds}"
+    write_text(args.results / f"{name}.md", text)
+    write_json(args.results / f"{name}.json", summary)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
