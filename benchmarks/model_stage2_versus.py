@@ -66,6 +66,14 @@ def arm(tree: Path, v: str, s: int) -> tuple[str, dict[str, Any]] | None:
     return None
 
 
+def _shown(path: Path) -> str:
+    """``path`` as a reader of the repository would type it (relative where it can be)."""
+    try:
+        return path.resolve().relative_to(Path.cwd()).as_posix()
+    except ValueError:
+        return path.as_posix()
+
+
 def _det(r: dict[str, Any]) -> tuple[float, int]:
     e = r["evaluation"]["deterministic"]
     return float(e["mean"]), int(e["failures"] or 0)
@@ -77,7 +85,7 @@ def table(tree: Path, a: str, b: str, seeds: list[int], cmd: str) -> tuple[str, 
         "",
         f"Produced by: `{cmd}`",
         "",
-        f"From the stored runs of `{tree.as_posix()}`; a = μ on 100 fresh episodes (failed in"
+        f"From the stored runs of `{_shown(tree)}`; a = μ on 100 fresh episodes (failed in"
         " brackets).  'run' names the stored variant that stands for the arm where it is not the"
         " arm's own (it equals it to the bit; see the script).  Seeds without both arms are left out.",
         "",
@@ -125,7 +133,9 @@ def main() -> None:
     seeds = parse_seeds(args.seeds)
     cmd = f"python benchmarks/model_stage2_versus.py --a {args.a} --b {args.b} --seeds {args.seeds}"
     if args.tree != ap.get_default("tree"):
-        cmd += f" --tree {args.tree.as_posix()}"
+        cmd += f" --tree {_shown(args.tree)}"
+    if args.name:
+        cmd += f" --name {args.name}"
     text, summary = table(args.tree, args.a, args.b, seeds, cmd)
     name = args.name or f"versus-{args.a}-{args.b}-seeds{args.seeds}"
     write_text(args.results / f"{name}.md", text)
