@@ -5,7 +5,9 @@
 
 Per seed, the base preset runs once with the GA off (``base``: stage 3 on W_1, a = mu); every
 variant reruns stages 2-3 with the model route on that same stage-1 data, starting from that
-same policy, so each difference is the variant's own.  Jobs are cached under
+same policy, so each difference is the variant's own.  A variant that collects its own way
+(``collect``) gets a stage 1 of its own (``stage1-<variant>``: the base preset with it), and
+its no-GA pair and model route run on that.  Jobs are cached under
 benchmarks/runs/model-stage2/ (resumable); the tables go to
 benchmarks/results/model-stage2-ENV.md and .json: the paired returns per seed, and the
 model's accuracy (one-step and H-step errors, how its returns rank real ones).
@@ -103,9 +105,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "select": {"mode": "top-k-successful"},
     },
     # auto-loss on its own stage 1 of 30 rounds of 1 episode (a variant's 'collect': stage-1
-    # overrides, run by its own base job): the same 30 episodes, but at the preset's actor
-    # step a round's episodes reach the goal, or fail, together, and 10 rounds of 3 found
-    # it once or never on 10 of 400 tuning seeds (model-fit-scan.md); 30 x 1 found it 5-10 times
+    # overrides, run by its own stage-1 job, stage1-s30): the same 30 episodes, but at the
+    # preset's actor step a round's episodes reach the goal, or fail, together, and 10 rounds
+    # of 3 found it once or never on 10 of 400 tuning seeds (model-fit-scan.md); 30 x 1 found
+    # it 4-10 times on each of them and on 131
     "s30": {
         "model": {"scale_gene": 0.5, "balance_rho": 1.012, "loss": "auto"},
         "select": {"mode": "top-k-successful"},
@@ -319,7 +322,8 @@ def table(env: str, results: dict[str, dict], seeds: list[int], variants: list[s
         f"Produced by: `{cmd}`",
         "",
         f"Base: `{BASE_PRESET[env]}` with the GA off (stage 3 on W_1, the model route's starting policy;"
-        " a variant that selects D_1 its own way is paired with that selection's, `base-<variant>`); a = μ,"
+        " a variant that selects D_1 its own way is paired with that selection's, `base-<variant>`,"
+        " on its own stage 1, `stage1-<variant>`, where it collects its own way); a = μ,"
         " the same fresh evaluation episodes for both.  pred = the model's pessimistic validation"
         " return (start → kept).  ρ = Spearman between predicted and real returns of the"
         " starting, kept and 8 perturbed policies (30 episodes each).  1,000 eps: the deployed"
