@@ -421,6 +421,12 @@ def main() -> None:
     ap.add_argument("--eval-episodes", type=int, default=100)
     ap.add_argument("--results", type=Path, default=ROOT / "results")
     ap.add_argument(
+        "--name",
+        default=None,
+        help="the tables' file name (default: model-stage2-ENV, with -seedsS unless seeds 0-9;"
+        " name other variants' runs of the same seeds, or their tables replace the stored ones)",
+    )
+    ap.add_argument(
         "--no-checks",
         action="store_true",
         help="skip the 1,000-episode check of each deployed policy (the table shows –)",
@@ -439,8 +445,12 @@ def main() -> None:
     if not args.no_checks:
         results.update(grid.run(checks(args.env, seeds, variants, args.out)))
     cmd = f"python benchmarks/model_stage2.py --env {args.env} --seeds {args.seeds} --variants {args.variants}"
+    name = args.name or (
+        f"model-stage2-{args.env}" + ("" if args.seeds == "0-9" else f"-seeds{args.seeds}")
+    )
+    if args.name:
+        cmd += f" --name {args.name}"
     text, summary = table(args.env, results, seeds, variants, cmd)
-    name = f"model-stage2-{args.env}" + ("" if args.seeds == "0-9" else f"-seeds{args.seeds}")
     write_text(args.results / f"{name}.md", text)
     write_json(args.results / f"{name}.json", {"summary": summary, "results": results})
     print(text)
