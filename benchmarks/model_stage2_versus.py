@@ -15,21 +15,20 @@ The table names the run that stood in.  Writes benchmarks/results/<--name>.md an
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from gaac.artifacts import write_json, write_text
+from gaac.artifacts import read_json, write_json, write_text
 from gaac.dynamics import stopped_at_once
 from gaac.experiments.bench import base_parser, parse_args
 from gaac.experiments.grid import parse_seeds
 from gaac.presets import make_preset
 
 ROOT = Path(__file__).parent
-PATIENCE = make_preset("mcc-model", "MountainCarContinuous-v0").model.patience
-TOP_K = make_preset("mcc-model", "MountainCarContinuous-v0").select.top_k
+_MCC_MODEL = make_preset("mcc-model", "MountainCarContinuous-v0")
+PATIENCE, TOP_K = _MCC_MODEL.model.patience, _MCC_MODEL.select.top_k
 
 
 def _fit_trained_on(r: dict[str, Any]) -> bool:
@@ -49,7 +48,7 @@ def _read(tree: Path, v: str, s: int) -> dict[str, Any] | None:
     path = tree / "mcc" / v / f"seed{s}" / "result.json"
     if not path.is_file():
         return None
-    data = json.loads(path.read_text())
+    data = read_json(path)
     data.pop("_job", None)
     return data
 

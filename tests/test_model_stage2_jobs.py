@@ -12,8 +12,9 @@ from gaac.sources import check_same_stage1
 SCRIPT = Path(__file__).parents[1] / "benchmarks" / "model_stage2.py"
 
 
-def _bench():
-    spec = importlib.util.spec_from_file_location("model_stage2_bench", SCRIPT)
+def _script(name: str = SCRIPT.name):
+    """A script of benchmarks/ as a module (they are run as files, not imported as a package)."""
+    spec = importlib.util.spec_from_file_location(Path(name).stem, SCRIPT.with_name(name))
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -24,7 +25,7 @@ def _by_name(jobs):
 
 
 def test_a_collecting_variant_runs_on_its_own_stage1_and_is_paired_on_it(tmp_path):
-    bench = _bench()
+    bench = _script()
     base, selected, model = bench.jobs("mcc", [100], ["succ", "s30"], 100, tmp_path)
     base, selected, model = _by_name(base), _by_name(selected), _by_name(model)
     assert set(base) == {"mcc/base/seed100", "mcc/stage1-s30/seed100"}
@@ -47,7 +48,7 @@ def test_a_collecting_variant_runs_on_its_own_stage1_and_is_paired_on_it(tmp_pat
 
 
 def test_variants_that_collect_as_the_preset_keep_their_jobs(tmp_path):
-    bench = _bench()
+    bench = _script()
     base, selected, model = bench.jobs("mcc", [3], ["succ", "scale"], 100, tmp_path)
     assert [j.key for j in base] == ["mcc/base/seed3"]
     assert "overrides" not in base[0].kwargs  # the stored base jobs' identity
@@ -57,14 +58,6 @@ def test_variants_that_collect_as_the_preset_keep_their_jobs(tmp_path):
     assert "start_from" not in scale and scale["stage1_from"] == str(
         tmp_path / "mcc/base/seed3/run"
     )
-
-
-def _versus():
-    path = SCRIPT.with_name("model_stage2_versus.py")
-    spec = importlib.util.spec_from_file_location("model_stage2_versus_bench", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _store(tree: Path, v: str, s: int, mean: float, epochs: list[int], successes: int = 5):
@@ -79,7 +72,7 @@ def _store(tree: Path, v: str, s: int, mean: float, epochs: list[int], successes
 
 
 def test_a_stored_run_stands_for_mcc_model_only_where_it_equals_it(tmp_path):
-    versus = _versus()
+    versus = _script("model_stage2_versus.py")
     _store(tmp_path, "s30", 1, 98.0, [300] * 5)
     _store(tmp_path, "s30", 2, 98.0, [300] * 5)
     _store(tmp_path, "s30", 3, 98.0, [300] * 5)
