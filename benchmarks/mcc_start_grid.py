@@ -34,7 +34,7 @@ from gaac import artifacts
 from gaac.artifacts import write_text
 from gaac.balance import balance_points, closed_loop_rho
 from gaac.dynamics import DynamicsModel
-from gaac.policy_search import batched_mu, flat_weights
+from gaac.rollouts import batched_mu, flat_weights
 from gaac.runfolder import DYNAMICS, load_policy
 
 LOW, HIGH, LIMIT = -0.6, -0.4, 999

@@ -271,15 +271,9 @@ def model_stage_row(preset: str, seed: int = 0, population: int = 32) -> dict:
     one GA population (``population`` head perturbations of the starting policy inside the
     preset's box, its training start states and noise) scored with the rollouts that drop
     ended (candidate, start) columns and with the grouped ones that run every column."""
-    from gaac.policy_search import (
-        _grouped_returns,
-        fit_search_model,
-        flat_weights,
-        gene_index,
-        model_returns,
-        scorer,
-    )
+    from gaac.policy_search import fit_search_model, scorer
     from gaac.progress import Reporter
+    from gaac.rollouts import _grouped_returns, flat_weights, gene_index, model_returns
 
     cfg = apply_overrides(
         make_preset(preset),

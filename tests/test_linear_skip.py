@@ -13,7 +13,7 @@ from gaac import apply_overrides, make_preset, run
 from gaac.config import DistillConfig
 from gaac.distill import distill
 from gaac.errors import ConfigError
-from gaac.policy_search import model_returns
+from gaac.rollouts import model_returns
 from gaac.runfolder import load_policy
 from test_model_stage2 import TINY_MODEL
 from test_squash import batched_paths_agree

@@ -19,21 +19,17 @@ from gaac.artifacts import sha256
 from gaac.balance import balance_points, closed_loop_rho, probe_starts
 from gaac.config import ModelConfig
 from gaac.dynamics import DynamicsModel
-from gaac.policy_search import (
+from gaac.policy_search import accept, resampled, scorer, stopped, stratified_starts
+from gaac.progress import KILL_ENV
+from gaac.rollouts import (
     _grouped_returns,
-    accept,
     batched_mu,
     flat_weights,
     gene_index,
     gene_weights,
     model_returns,
     pessimistic,
-    resampled,
-    scorer,
-    stopped,
-    stratified_starts,
 )
-from gaac.progress import KILL_ENV
 
 TINY_MODEL = {
     "route": "policy",
@@ -392,7 +388,7 @@ def test_real_check_keeps_the_search_only_where_the_real_env_agrees(tmp_path, mo
         lost.config.seed,
     ).policy
     np.testing.assert_array_equal(
-        ps.flat_weights(lost.stage2.policy).numpy(), ps.flat_weights(start).numpy()
+        flat_weights(lost.stage2.policy).numpy(), flat_weights(start).numpy()
     )
     resumed = run(out_dir=tmp_path / "lost", resume=True, progress=False)
     assert resumed.env_steps == lost.env_steps  # the check's steps come back with stage 2

@@ -12,7 +12,7 @@ from gaac import apply_overrides, make_preset, run
 from gaac.distill import new_policy
 from gaac.envs import StateScaler, check_env_id
 from gaac.errors import ConfigError
-from gaac.policy_search import _grouped_returns, batched_mu, flat_weights, gene_index, model_returns
+from gaac.rollouts import _grouped_returns, batched_mu, flat_weights, gene_index, model_returns
 from gaac.runfolder import load_policy
 from test_model_stage2 import TINY_MODEL, _Goal
 

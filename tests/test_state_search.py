@@ -12,8 +12,8 @@ import torch
 
 from gaac import apply_overrides, make_preset, run
 from gaac.artifacts import sha256
-from gaac.policy_search import flat_weights, model_returns
 from gaac.progress import KILL_ENV
+from gaac.rollouts import flat_weights, model_returns
 from gaac.state_search import pooled, q_values, visited_states
 
 TINY_STATE = {

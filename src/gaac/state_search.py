@@ -35,20 +35,22 @@ from gaac.ga import evolve
 from gaac.nets import GaussianPolicy
 from gaac.policy_search import (
     SearchResult,
-    _shared_body,
     accept,
-    batched_mu,
-    broken_floor,
     finish_search,
     fit_search_model,
-    flat_weights,
-    guarded,
     labelled,
     scorer,
-    shared_rollout,
     stopped,
 )
 from gaac.progress import Reporter
+from gaac.rollouts import (
+    _shared_body,
+    batched_mu,
+    broken_floor,
+    flat_weights,
+    guarded,
+    shared_rollout,
+)
 
 
 @torch.no_grad()

@@ -21,7 +21,8 @@ import torch
 
 from gaac.evaluate import evaluate
 from gaac.experiments.jobs import gaac_config, run_or_resume, summary_with_returns
-from gaac.policy_search import flat_weights, gene_index, scorer, with_weights
+from gaac.policy_search import scorer
+from gaac.rollouts import flat_weights, gene_index, with_weights
 from gaac.runfolder import load_policy
 
 EVAL_MODES = {"modes": ["deterministic"], "primary": "deterministic"}

@@ -1,0 +1,253 @@
+"""Batched rollouts of whole policies in the learned dynamics model: the machinery that scores
+stage 2's candidates (:mod:`gaac.policy_search`, :mod:`gaac.state_search`).
+
+A candidate is a weight vector in the layout of :func:`flat_weights`; :func:`batched_mu` acts
+with P of them at once, and :func:`model_returns` rolls them out under each member of the
+ensemble from K start states under the same action noise (common random numbers), [P, E, K].
+Where the candidates share their hidden layers (the GA's 'head' genes) one shared body acts for
+all and the columns that have ended leave the batch (:func:`shared_rollout`); otherwise each
+candidate runs its own network (:func:`_grouped_returns`).  :func:`pessimistic` turns the
+returns into the GA's fitness, ``mean - kappa * std`` over the members.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from gaac.dynamics import DynamicsModel
+from gaac.nets import GaussianPolicy
+
+
+def flat_weights(policy: GaussianPolicy) -> torch.Tensor:
+    """[D] every weight and bias of the policy network, in parameter order."""
+    return torch.cat([p.detach().reshape(-1) for p in policy.net.parameters()])
+
+
+def gene_index(policy: GaussianPolicy, genes: str) -> torch.Tensor:
+    """Positions in :func:`flat_weights` the GA may change: all, or the last layer's mean part."""
+    sizes = [p.numel() for p in policy.net.parameters()]
+    total = sum(sizes)
+    if genes == "all":
+        return torch.arange(total)
+    A = policy.act_dim
+    w, b = policy.net.weights[-1], policy.net.biases[-1]  # [1, H, 2A], [1, 1, 2A]
+    w_start = sum(sizes[: len(policy.net.weights) - 1])  # weights come first, then biases
+    w_idx = w_start + torch.arange(w.numel()).reshape(w.shape)[..., :A].reshape(-1)
+    b_start = total - b.numel()
+    b_idx = b_start + torch.arange(b.numel()).reshape(b.shape)[..., :A].reshape(-1)
+    return torch.cat([w_idx, b_idx])
+
+
+def gene_weights(
+    current: torch.Tensor, genes: torch.Tensor, idx: torch.Tensor, head: torch.Tensor | None
+) -> torch.Tensor:
+    """The GA's genes [P, n] (n = ``len(idx)``; one more, the factor on the mean head, where
+    ``head`` gives that head's positions: ``model.scale_gene``) -> whole weight vectors [P, D],
+    ``current`` [D] elsewhere."""
+    n = idx.numel()
+    flat = current.expand(genes.shape[0], -1).clone()
+    flat[:, idx] = genes[:, :n]
+    if head is not None:
+        flat[:, head] *= genes[:, n:]
+    return flat
+
+
+def _layer_parts(policy: GaussianPolicy, flat: torch.Tensor) -> list[torch.Tensor]:
+    """Weights ``flat`` [P, D] (the layout of :func:`flat_weights`) -> per layer its weight
+    [P, in, out], then per layer its bias [P, 1, out]."""
+    shapes = [p.shape[1:] for p in policy.net.weights] + [p.shape[1:] for p in policy.net.biases]
+    parts, offset = [], 0
+    for shape in shapes:
+        n = int(np.prod(shape))
+        parts.append(flat[:, offset : offset + n].reshape(flat.shape[0], *shape))
+        offset += n
+    return parts
+
+
+def batched_mu(policy: GaussianPolicy, flat: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
+    """mu of P policies at once: weights ``flat`` [P, D], raw states [P, B, S] -> [P, B, A]."""
+    scaled = (states - policy.scaler_mean) / policy.scaler_std
+    parts = _layer_parts(policy, flat)
+    layers = len(policy.net.weights)
+    x = scaled
+    for i in range(layers):
+        x = torch.baddbmm(parts[layers + i], x, parts[i])
+        if i < layers - 1:
+            x = F.elu(x)
+    return policy.mean_out(x[..., : policy.act_dim], scaled)
+
+
+def _shared_body(policy: GaussianPolicy, flat: torch.Tensor):
+    """``(body, W, b)`` when the candidates [P, D] differ only in the output layer (the GA's
+    'head' genes): the shared hidden layers as ``[(W [in, out], b [1, out])]`` and each
+    candidate's mean head ``W`` [P, H, A], ``b`` [P, A]; None where any hidden weight differs."""
+    layers, A = len(policy.net.weights), policy.act_dim
+    parts = _layer_parts(policy, flat)
+    body_parts = parts[: layers - 1] + parts[layers : 2 * layers - 1]
+    if any(not torch.equal(q, q[:1].expand_as(q)) for q in body_parts):
+        return None
+    body = [(parts[i][0], parts[layers + i][0]) for i in range(layers - 1)]
+    return body, parts[layers - 1][..., :A], parts[2 * layers - 1][:, 0, :A]
+
+
+@torch.no_grad()
+def model_returns(
+    model: DynamicsModel,
+    policy: GaussianPolicy,
+    flat: torch.Tensor,
+    starts: torch.Tensor,
+    noise: torch.Tensor,
+    act_scale: float,
+) -> torch.Tensor:
+    """[P, E, K] model return of each candidate under each member from each start state.
+
+    ``starts`` [K, S] (or [E, P, K, S]: each member and candidate its own); ``noise``
+    [T, K, A] standard normal (times ``act_scale`` x the action
+    half-range); T is the horizon.  Rollouts stop early once every trajectory has ended.
+    Where the candidates share their hidden layers (the 'head' genes), a (candidate, start)
+    whose every member's survival is exactly 0 leaves the batch: it can earn nothing more, so
+    the returns are those of the full batch, at the cost of the rollouts still running.
+    """
+    shared = _shared_body(policy, flat)
+    if shared is None:
+        return _grouped_returns(model, policy, flat, starts, noise, act_scale)
+    body, W, b = shared
+    P, (K, S), E = flat.shape[0], starts.shape[-2:], model.members
+    s = starts.expand(E, P, K, S).reshape(E, P * K, S)
+    alive = torch.ones(E, P * K, device=s.device)
+    ret = torch.zeros(E, P * K, device=s.device)
+    Wc, bc = W.repeat_interleave(K, 0), b.repeat_interleave(K, 0)  # [P K, H, A], [P K, A]
+    kc = torch.arange(P * K, device=s.device) % K  # each column's start state (and noise)
+    out = shared_rollout(model, policy, body, s, alive, ret, Wc, bc, kc, noise, act_scale)
+    return out.reshape(E, P, K).permute(1, 0, 2)
+
+
+def broken_floor(model: DynamicsModel) -> torch.Tensor:
+    """The reward a diverged rollout earns per step: three reward stds below the mean."""
+    return model.r_mean[0] - 3.0 * model.r_std[0]
+
+
+def guarded(step, s, broken, floor):
+    """One model step ``(s', r, p)`` from states ``s``, where a member whose prediction
+    overflows knows nothing more of that rollout: it stays where it was (``broken`` from then
+    on), earning the ``floor`` reward until the horizon -- never a NaN in the returns, and
+    never a gain from leaving the model's range.  Returns ``(broken, s', r, p)``."""
+    nxt, r, p = step
+    broken = broken | ~torch.isfinite(nxt).all(-1) | ~torch.isfinite(r) | ~torch.isfinite(p)
+    s = torch.where(broken[..., None], s, nxt)
+    r = torch.where(broken, floor, r)
+    p = torch.where(broken, torch.zeros_like(p), p)
+    return broken, s, r, p
+
+
+@torch.no_grad()
+def shared_rollout(
+    model: DynamicsModel,
+    policy: GaussianPolicy,
+    body: list[tuple[torch.Tensor, torch.Tensor]],
+    s: torch.Tensor,
+    alive: torch.Tensor,
+    ret: torch.Tensor,
+    Wc: torch.Tensor,
+    bc: torch.Tensor,
+    kc: torch.Tensor,
+    noise: torch.Tensor,
+    act_scale: float,
+    broken: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """[E, N] returns of N columns rolled on in the model for ``len(noise)`` steps: states
+    ``s`` [E, N, S], survival ``alive``, return so far ``ret`` and rollouts already broken
+    (:func:`guarded`; default none) [E, N]; column n acts with the
+    shared hidden layers ``body`` and its own head ``Wc[n]`` [H, A], ``bc[n]`` [A], plus
+    ``noise[t, kc[n]]`` times ``act_scale`` x the action half-range.  A column whose every
+    member's survival is exactly 0 leaves the batch (it can earn nothing more); the rollout
+    stops once no survival is above 1e-4."""
+    low, high = policy.act_low, policy.act_high
+    half = (high - low) / 2
+    E, N = s.shape[:2]
+    cols = torch.arange(N, device=s.device)
+    out = torch.zeros(E, N, device=s.device)
+    if broken is None:
+        broken = torch.zeros(E, N, dtype=torch.bool, device=s.device)
+    floor = broken_floor(model)
+    for t in range(noise.shape[0]):
+        if float(alive.max()) < 1e-4:
+            break
+        ended = (alive == 0).all(0)
+        if int(ended.sum()) * 8 >= len(cols):  # compact when an eighth has ended
+            out[:, cols[ended]] = ret[:, ended]
+            keep = ~ended
+            cols, Wc, bc, kc = cols[keep], Wc[keep], bc[keep], kc[keep]
+            s, alive, ret, broken = s[:, keep], alive[:, keep], ret[:, keep], broken[:, keep]
+        scaled = (s - policy.scaler_mean) / policy.scaler_std
+        x = scaled
+        for w_l, b_l in body:
+            x = F.elu(torch.matmul(x, w_l) + b_l)
+        mu = policy.mean_out(torch.einsum("enh,nha->ena", x, Wc) + bc, scaled)
+        a = mu + act_scale * half * noise[t][kc][None]
+        a = torch.maximum(torch.minimum(a, high), low)
+        broken, s, r, p = guarded(model.step(s, a), s, broken, floor)
+        ret = ret + alive * r
+        alive = alive * (1.0 - p)
+    out[:, cols] = ret
+    return out
+
+
+@torch.no_grad()
+def _grouped_returns(
+    model: DynamicsModel,
+    policy: GaussianPolicy,
+    flat: torch.Tensor,
+    starts: torch.Tensor,
+    noise: torch.Tensor,
+    act_scale: float,
+) -> torch.Tensor:
+    """:func:`model_returns` for candidates that differ anywhere: each one's own network over
+    its whole block of rollouts (no compaction)."""
+    P, (K, S), E = flat.shape[0], starts.shape[-2:], model.members
+    T, A = noise.shape[0], policy.act_dim
+    low, high = policy.act_low, policy.act_high
+    half = (high - low) / 2
+    s = starts.expand(E, P, K, S).reshape(E, P * K, S)
+    alive = torch.ones(E, P * K, device=s.device)
+    ret = torch.zeros(E, P * K, device=s.device)
+    broken = torch.zeros(E, P * K, dtype=torch.bool, device=s.device)
+    floor = broken_floor(model)
+    for t in range(T):
+        by_policy = s.reshape(E, P, K, S).permute(1, 0, 2, 3).reshape(P, E * K, S)
+        mu = batched_mu(policy, flat, by_policy).reshape(P, E, K, A).permute(1, 0, 2, 3)
+        a = mu + act_scale * half * noise[t][None, None]
+        a = torch.maximum(torch.minimum(a, high), low).reshape(E, P * K, A)
+        broken, s, r, p = guarded(model.step(s, a), s, broken, floor)
+        ret = ret + alive * r
+        alive = alive * (1.0 - p)
+        if float(alive.max()) < 1e-4:
+            break
+    return ret.reshape(E, P, K).permute(1, 0, 2)
+
+
+def pessimistic(returns: torch.Tensor, kappa: float, tail: float = 1.0) -> torch.Tensor:
+    """[P, E, K] -> [P]: per member the mean return of the worst ``tail`` share of the start
+    states (1.0: all of them; smaller: a CVaR that a policy failing from a few starts cannot
+    hide), then mean - kappa * std over the members."""
+    k = max(1, int(np.ceil(tail * returns.shape[-1])))
+    if k < returns.shape[-1]:
+        returns = torch.topk(returns, k, dim=-1, largest=False).values
+    per_member = returns.mean(-1)
+    return per_member.mean(-1) - kappa * per_member.std(-1, correction=0)
+
+
+def with_weights(policy: GaussianPolicy, flat: torch.Tensor) -> GaussianPolicy:
+    """A copy of ``policy`` whose weights are ``flat`` (the layout of :func:`flat_weights`)."""
+    out = copy.deepcopy(policy)
+    offset = 0
+    with torch.no_grad():
+        for p in out.net.parameters():
+            n = p.numel()
+            p.copy_(flat[offset : offset + n].reshape(p.shape).to(p.device))
+            offset += n
+    return out.eval()
