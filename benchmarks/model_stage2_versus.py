@@ -2,6 +2,7 @@
 
     python benchmarks/model_stage2_versus.py --a s30 --b auto-loss [--seeds 100-109]
                                              [--tree benchmarks/runs/model-stage2-avx2]
+                                             [--weak 174,229 --weak-share 13/400]
 
 model_stage2.py pairs each variant with its own no-GA job; this pairs two variants' whole
 runs (stage 1 to evaluation), e.g. a variant that collects its own way against mcc-model as
@@ -10,7 +11,12 @@ is missing on a seed, a stored run that equals it to the bit stands in (``STAND_
 ``auto-loss`` (mcc-model since 2026-12-20), ``succ`` where that run's model fit did not stop
 at once (so 'auto' would not have refitted), and ``scale-rho012`` where moreover its stage 1
 had at least 5 successful best episodes (so top-5 and top-5-successful select the same D_1).
-The table names the run that stood in.  Writes benchmarks/results/<--name>.md and .json.
+The table names the run that stood in.  ``--weak`` splits the seeds into two strata, the
+weak ones named and the rest, and adds each arm's expected return and failed episodes a seed
+over seeds drawn like the tuning seeds: ``share`` x its mean over the weak seeds + (1 - share)
+x its mean over the others, ``--weak-share`` being the weak seeds' share of all seeds (a
+fraction, e.g. 13/400 from a scan that counted them).  Writes benchmarks/results/<--name>.md
+and .json.
 """
 
 from __future__ import annotations
@@ -78,7 +84,71 @@ def _det(r: dict[str, Any]) -> tuple[float, int]:
     return float(e["mean"]), int(e["failures"] or 0)
 
 
-def table(tree: Path, a: str, b: str, seeds: list[int], cmd: str) -> tuple[str, dict[str, Any]]:
+def share(text: str) -> float:
+    """``'13/400'`` or ``'0.0325'`` -> a fraction in [0, 1]."""
+    try:
+        num, _, den = text.partition("/")
+        value = float(num) / float(den) if den else float(num)
+    except (ValueError, ZeroDivisionError):
+        raise ValueError(f"--weak-share {text!r}: give a fraction, like 13/400 or 0.0325") from None
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"--weak-share {text!r} is {value}: a share lies in [0, 1]")
+    return value
+
+
+def stratified(rows: list[dict[str, Any]], weak: set[int], w: float) -> dict[str, Any]:
+    """Per arm the expected return and failed episodes a seed, the strata weighted ``w`` (the
+    seeds in ``weak``) and ``1 - w`` (the others); a stratum without a seed has no estimate."""
+    strata = {
+        "weak": [r for r in rows if r["seed"] in weak],
+        "ordinary": [r for r in rows if r["seed"] not in weak],
+    }
+    if not strata["weak"] or not strata["ordinary"]:
+        raise ValueError(
+            f"--weak: both strata need a seed with both arms (weak {len(strata['weak'])}, "
+            f"ordinary {len(strata['ordinary'])})"
+        )
+    out: dict[str, Any] = {"share": w}
+    for name, rs in strata.items():
+        out[name] = {
+            "seeds": [r["seed"] for r in rs],
+            **{k: float(np.mean([r[k] for r in rs])) for k in ("a", "b", "a_failed", "b_failed")},
+        }
+    for k in ("a", "b", "a_failed", "b_failed"):
+        out[f"expected_{k}"] = w * out["weak"][k] + (1 - w) * out["ordinary"][k]
+    return out
+
+
+def _stratified_lines(st: dict[str, Any], a: str, b: str) -> list[str]:
+    lines = [
+        "",
+        f"## Stratified: weak seeds weighted {st['share']:.4f}, the others {1 - st['share']:.4f}",
+        "",
+        f"| stratum | seeds | {a} | {b} | {a}: failed a seed | {b}: failed a seed |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for name in ("weak", "ordinary"):
+        s = st[name]
+        lines.append(
+            f"| {name} | {len(s['seeds'])} | {s['a']:.2f} | {s['b']:.2f} | {s['a_failed']:.2f} |"
+            f" {s['b_failed']:.2f} |"
+        )
+    lines.append(
+        f"| **expected a seed** | | **{st['expected_a']:.2f}** | **{st['expected_b']:.2f}** |"
+        f" **{st['expected_a_failed']:.2f}** | **{st['expected_b_failed']:.2f}** |"
+    )
+    return lines
+
+
+def table(
+    tree: Path,
+    a: str,
+    b: str,
+    seeds: list[int],
+    cmd: str,
+    weak: set[int] | None = None,
+    weak_share: float = 0.0,
+) -> tuple[str, dict[str, Any]]:
     lines = [
         f"# `{a}` against `{b}` on MountainCarContinuous-v0, whole runs paired by seed",
         "",
@@ -118,6 +188,9 @@ def table(tree: Path, a: str, b: str, seeds: list[int], cmd: str) -> tuple[str, 
         f" episodes), `{b}` {summary['b_mean']:.2f} ({summary['b_failed']} failed); `{a}` better on"
         f" {summary['a_better']}, worst {summary['worst']:+.2f}.",
     ]
+    if weak is not None:
+        summary["stratified"] = stratified(rows, weak, weak_share)
+        lines += _stratified_lines(summary["stratified"], a, b)
     return "\n".join(lines) + "\n", summary
 
 
@@ -128,14 +201,32 @@ def main() -> None:
     ap.add_argument("--tree", type=Path, default=ROOT / "runs/model-stage2-avx2")
     ap.add_argument("--results", type=Path, default=ROOT / "results/model-stage2-avx2")
     ap.add_argument("--name", default=None, help="file name (default: versus-A-B-seedsS)")
+    ap.add_argument("--weak", default=None, help="seeds of the weak stratum (of --seeds)")
+    ap.add_argument("--weak-share", default=None, help="the weak seeds' share of all seeds: 13/400")
     args = parse_args(ap)
     seeds = parse_seeds(args.seeds)
+    if (args.weak is None) != (args.weak_share is None):
+        ap.error("--weak and --weak-share go together")
+    weak, w = None, 0.0
+    if args.weak is not None:
+        weak = set(parse_seeds(args.weak))
+        if not weak <= set(seeds):
+            ap.error(f"--weak {args.weak}: seeds {sorted(weak - set(seeds))} are not in --seeds")
+        try:
+            w = share(args.weak_share)
+        except ValueError as e:
+            ap.error(str(e))
     cmd = f"python benchmarks/model_stage2_versus.py --a {args.a} --b {args.b} --seeds {args.seeds}"
     if args.tree != ap.get_default("tree"):
         cmd += f" --tree {_shown(args.tree)}"
     if args.name:
         cmd += f" --name {args.name}"
-    text, summary = table(args.tree, args.a, args.b, seeds, cmd)
+    if weak is not None:
+        cmd += f" --weak {args.weak} --weak-share {args.weak_share}"
+    try:
+        text, summary = table(args.tree, args.a, args.b, seeds, cmd, weak, w)
+    except ValueError as e:
+        ap.error(str(e))
     name = args.name or f"versus-{args.a}-{args.b}-seeds{args.seeds}"
     write_text(args.results / f"{name}.md", text)
     write_json(args.results / f"{name}.json", summary)

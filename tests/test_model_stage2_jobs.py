@@ -4,7 +4,10 @@ a stage 1 of its own, shared by its no-GA pair, and a variant that does not keep
 
 import importlib.util
 import json
+import re
 from pathlib import Path
+
+import pytest
 
 from gaac.experiments.jobs import gaac_config
 from gaac.sources import check_same_stage1
@@ -88,3 +91,24 @@ def test_a_stored_run_stands_for_mcc_model_only_where_it_equals_it(tmp_path):
         (4, "auto-loss"),
     ]
     assert summary["b_mean"] == 96.5 and "| 4 | 98.00 (0) | 96.00 (0) | auto-loss | +2.00 |" in text
+
+
+def test_the_stratified_expectation_weights_each_stratum_by_its_share(tmp_path):
+    """Protects the adoption rule of s30 (docs/experiments.md): each stratum's mean counts by
+    its share of all seeds, not by how many of its seeds were run."""
+    versus = _script("model_stage2_versus.py")
+    for s, a, b in [(1, 98.0, 0.0), (2, 97.0, 97.5), (3, 97.0, 98.5)]:
+        _store(tmp_path, "s30", s, a, [300] * 5)
+        _store(tmp_path, "auto-loss", s, b, [300] * 5)
+    text, summary = versus.table(tmp_path, "s30", "auto-loss", [1, 2, 3], "cmd", {1}, 0.1)
+    st = summary["stratified"]
+    assert st["weak"]["seeds"] == [1] and st["ordinary"]["seeds"] == [2, 3]
+    assert abs(st["expected_a"] - (0.1 * 98.0 + 0.9 * 97.0)) < 1e-9
+    assert abs(st["expected_b"] - (0.1 * 0.0 + 0.9 * 98.0)) < 1e-9
+    assert "| **expected a seed** | | **97.10** | **88.20** |" in text
+    assert versus.share("13/400") == 13 / 400
+    for bad in ("1/0", "x", "1.5"):
+        with pytest.raises(ValueError, match=re.escape(repr(bad))):
+            versus.share(bad)
+    with pytest.raises(ValueError, match="both strata"):  # a stratum with no seed
+        versus.table(tmp_path, "s30", "auto-loss", [2, 3], "cmd", {1}, 0.1)
