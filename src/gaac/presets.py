@@ -125,7 +125,9 @@ def _swimmer_plus(env_id: str) -> RunConfig:
 
 
 def _mcc_model(env_id: str) -> RunConfig:
-    """mcc-plus's stage 1, its 5 best episodes that reached the goal (select.mode
+    """mcc-plus's stage 1 in 30 rounds of 1 episode (30 independent tries at the goal, where
+    10 rounds of 3 give 10: within a round the actor, at lr 1e-5, barely changes, so a round's
+    episodes succeed or fail together), its 5 best episodes that reached the goal (select.mode
     top-k-successful: fewer where fewer did), then stage 2 in a learned model: four GA runs over the
     W_1-trained policy's output layer, judged by pessimistic model returns, each kept only when
     held-out start states agree (gaac.policy_search), each candidate also probed from beside its
@@ -167,17 +169,21 @@ def _mcc_model(env_id: str) -> RunConfig:
         loss="auto",
     )
     select = SelectConfig(mode="top-k-successful", top_k=5)
-    return dataclasses.replace(base, preset="mcc-model", select=select, model=model)
+    collect = dataclasses.replace(base.collect, rounds=30, episodes_per_round=1)
+    return dataclasses.replace(
+        base, preset="mcc-model", collect=collect, select=select, model=model
+    )
 
 
 MCC_MODEL_V1 = {
     "model": {"scale_gene": 0.0, "balance_rho": 0.0, "loss": "mse"},
     "select": {"mode": "top-k"},
+    "collect": {"rounds": 10, "episodes_per_round": 3},
 }
 """Overrides of mcc-model that give it as it was before 2026-12-18 (no scale gene, no radius
-floor, top-5 selection, failed episodes and all, as until 2026-12-19, and the squared-error
-model fit, as until 2026-12-20): the variants of benchmarks/model_stage2.py are measured from
-it, so they keep their meaning."""
+floor, top-5 selection, failed episodes and all, as until 2026-12-19, the squared-error
+model fit, as until 2026-12-20, and stage 1 in 10 rounds of 3 episodes, as until 2026-12-22):
+the variants of benchmarks/model_stage2.py are measured from it, so they keep their meaning."""
 
 
 SWIMMER_ARS_ROLLOUT = 250
@@ -364,8 +370,8 @@ DESCRIPTIONS = {
     "swimmer-paper": "faithful GAAC (the paper's method): Table III, Swimmer column",
     "generic": "the paper's method with generic sizes (M=10, N=5) for tasks it does not cover",
     "mcc-plus": "improved GAAC: the 5 best episodes, return-to-go PFM, local tempered GA, a = mu",
-    "mcc-model": "improved GAAC: the 5 best episodes that reached the goal, then the GA over "
-    "whole policies judged in a learned dynamics model, a = mu",
+    "mcc-model": "improved GAAC: stage 1 in 30 one-episode rounds, the 5 best episodes that "
+    "reached the goal, then the GA over whole policies judged in a learned dynamics model, a = mu",
     "swimmer-plus": "improved GAAC: actor lr 1e-4, the 10 best episodes, return-to-go PFM, "
     "local tempered GA",
     "swimmer-ars": "improved GAAC: ARS collects, the 10 best episodes relabelled by the policy "
