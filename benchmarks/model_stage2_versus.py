@@ -8,7 +8,7 @@ model_stage2.py pairs each variant with its own no-GA job; this pairs two varian
 runs (stage 1 to evaluation), e.g. a variant that collects its own way against mcc-model as
 it is.  Nothing is run: each arm's result.json is read from the tree.  Where arm b's own job
 is missing on a seed, a stored run that equals it to the bit stands in (``STAND_INS``): for
-``auto-loss`` (mcc-model since 2026-12-20), ``succ`` where that run's model fit did not stop
+``auto-loss`` (mcc-model from 2026-12-20 to 2026-12-22), ``succ`` where that run's model fit did not stop
 at once (so 'auto' would not have refitted), and ``scale-rho012`` where moreover its stage 1
 had at least 5 successful best episodes (so top-5 and top-5-successful select the same D_1).
 The table names the run that stood in.  ``--weak`` splits the seeds into two strata, the

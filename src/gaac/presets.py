@@ -156,7 +156,12 @@ def _mcc_model(env_id: str) -> RunConfig:
     # seeds, 143 and 422, 97.71 and 97.62 against 97.86 and 95.76, 0 failed each; elsewhere
     # the run is the same to the bit (476: 97.64 both); fresh seed 15, a check: 96.72 against
     # -21.74, every episode failed (model-stage2-avx512/model-stage2-mcc-seeds143.md,
-    # -seeds422.md, -seeds476.md, -seeds15.md; model-fit-scan.md)
+    # -seeds422.md, -seeds476.md, -seeds15.md; model-fit-scan.md).  Stage 1 in 30 rounds of 1
+    # (2026-12-22, AVX2, the rule written before the runs in docs/experiments.md): over tuning
+    # seeds, stratified by whether 10 x 3 selects at most 2 successful episodes (13 of 400
+    # seeds), expected 97.59 a seed against 95.61 and 0.34 failed episodes against 2.33 (the
+    # weak stratum, 14 seeds: 90.52 against 26.77; the others, 18: 97.83 against 97.93)
+    # (model-stage2-avx2/versus-s30-auto-loss-stratified.md)
     model = ModelConfig(
         route="policy",
         kappa=2.0,
