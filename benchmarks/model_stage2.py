@@ -115,6 +115,14 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "select": {"mode": "top-k-successful"},
         "collect": {"rounds": 30, "episodes_per_round": 1},
     },
+    # s30 with model.return_guard: the search's policy deployed only where its pessimistic
+    # return alone on the held-out starts (no probes, no radius penalty) is not below the
+    # start's (benchmarks/model_guard.py: where it refuses, the run is base-s30's)
+    "guard": {
+        "model": {"scale_gene": 0.5, "balance_rho": 1.012, "loss": "auto", "return_guard": True},
+        "select": {"mode": "top-k-successful"},
+        "collect": {"rounds": 30, "episodes_per_round": 1},
+    },
     "patient-resample": {"model": {"iterations": 8, "stop_after": 2, "resample": True}},
     # the same, with the radius floor of rho012 (a candidate whose closed loop escapes its
     # balance point slower than 1.012 a step in the model loses 1000 per unit short)

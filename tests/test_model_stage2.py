@@ -19,7 +19,14 @@ from gaac.artifacts import sha256
 from gaac.balance import balance_points, closed_loop_rho, probe_starts
 from gaac.config import ModelConfig
 from gaac.dynamics import DynamicsModel
-from gaac.policy_search import accept, resampled, scorer, stopped, stratified_starts
+from gaac.policy_search import (
+    accept,
+    resampled,
+    return_guard,
+    scorer,
+    stopped,
+    stratified_starts,
+)
 from gaac.progress import KILL_ENV
 from gaac.rollouts import (
     _grouped_returns,
@@ -767,3 +774,59 @@ def test_loss_auto_is_mse_to_the_bit_unless_that_fit_stopped_at_once():
     huber, auto = fit("huber", 50), fit("auto", 50)
     assert same(auto, huber) and not same(auto, fit("mse", 50))
     assert auto.loss == "huber" and auto.refitted
+
+
+def test_the_guards_return_leaves_out_the_probes_and_the_radius_penalty(model_run):
+    """model.return_guard judges by the return alone on the held-out starts: a scorer with
+    probes and a radius floor gives the same as a plain one, whose return is its score."""
+    res, _ = model_run
+    policy, d_o = res.policy, res.stage1.data
+    model = _Valley(2, 1, (4,), members=2)
+    cfg = ModelConfig(**{**TINY_MODEL, "ga": ModelConfig().ga})
+    flat = flat_weights(policy)[None].expand(3, -1).clone()
+    flat[1:] += 0.05 * torch.randn_like(flat[1:])
+    plain = scorer(policy, model, d_o, 30, cfg, 2)
+    shaped_cfg = ModelConfig(**{**cfg.__dict__, "balance_probes": True, "balance_rho": 9.0})
+    shaped = scorer(policy, model, d_o, 30, shaped_cfg, 2)
+    assert not torch.allclose(shaped.validate(flat), plain.validate(flat))
+    torch.testing.assert_close(shaped.validate_returns(flat), plain.validate(flat))
+
+
+class _Returns:
+    def __init__(self, start, final):
+        self.values = torch.tensor([start, final])
+
+    def validate_returns(self, flat):
+        assert flat.shape[0] == 2
+        return self.values
+
+
+@pytest.mark.parametrize(
+    "start, final, deployed",
+    [(1.0, 2.0, True), (2.0, 2.0, True), (2.0, 1.0, False), (1.0, float("nan"), False)],
+)
+def test_the_guard_deploys_the_search_only_where_its_return_is_not_lower(start, final, deployed):
+    verdict = return_guard(_Returns(start, final), torch.zeros(3), torch.ones(3))
+    assert verdict["deployed"] is deployed
+
+
+def test_a_guarded_run_deploys_the_start_where_the_guard_refuses(tmp_path, monkeypatch):
+    """Where the guard refuses, the run's policy is the starting one (that of a search that
+    kept nothing) and W_2 its labels; where it agrees, the unguarded run's; it is recorded."""
+    import gaac.policy_search as ps
+
+    ours = tiny(return_guard=True)
+    unguarded = run(tiny(), out_dir=tmp_path / "plain", progress=False)
+    assert any(unguarded.summary()["model"]["iterations"][i]["kept"] for i in range(2))
+    start = run(tiny(margin=1e9), out_dir=tmp_path / "none", progress=False)
+    for values, like in (((1.0, 0.0), start), ((0.0, 1.0), unguarded)):
+        monkeypatch.setattr(
+            ps.Scorer, "validate_returns", lambda self, f, v=values: torch.tensor(v)
+        )
+        res = run(ours, out_dir=tmp_path / f"g{values[0]}", progress=False)
+        theirs = like.policy.state_dict()
+        for name, value in res.policy.state_dict().items():
+            torch.testing.assert_close(value, theirs[name], rtol=0, atol=0)
+        np.testing.assert_array_equal(res.stage2.w2.theta, like.stage2.w2.theta)
+        guard = res.summary()["model"]["return_guard"]
+        assert guard == {"start": values[0], "final": values[1], "deployed": values[1] >= values[0]}

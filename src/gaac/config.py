@@ -610,6 +610,8 @@ class ModelConfig:
     """Each GA run after the first scores its candidates on training start states and action noise drawn afresh (a stream of its own per run; the held-out ones stay, so every acceptance is judged on the same starts): a run that follows a rejected one is not fitted to the same draws again, and the runs together see ``iterations`` times the starts.  False: every run trains on the same ones."""
     final_starts: int = 0
     """Where > 0: after the last GA run, the starting policy and every kept one are scored on this many fresh start states (and noise) of their own, and the best of them is deployed; 0: the last kept policy (the validation starts judged each acceptance, so they are not fresh at the end)."""
+    return_guard: bool = False
+    """After the search (and ``final_starts``' choice), deploy the starting policy where the search's policy has a lower pessimistic model return than it on the held-out start states, the return alone (no balance probes, no ``balance_rho`` penalty): the search accepts by a score that those terms shape, and a gain that is the radius penalty lifted, with the return itself lower, does not reach the env (MountainCar: docs/experiments.md).  False: the search's policy whatever its return."""
     state_box: StateBox = "env"
     """Where the model's predicted states are clipped: 'env' the env's observation box (often unbounded); 'data' also D_o's observed range widened by 10 % each side (a rollout cannot leave what the model was fitted on)."""
     real_check: int = 0

@@ -11,8 +11,10 @@ only if better) run on the weight vectors, vectorised over the population.
 
 The best candidate of a GA run is kept only if it also beats the current policy on held-out
 start states under other noise (:func:`accept`); a rejected run leaves the policy as it was,
-so the search can never return a policy the model judges worse than where it started.  The
-kept policy relabels D_1's states with its theta: that is W_2, the optimised dataset.
+so the search can never return a policy the model judges worse than where it started.  With
+``model.return_guard`` the starting policy also stays where the search's policy has the lower
+return alone (:func:`return_guard`).  The kept policy relabels D_1's states with its theta:
+that is W_2, the optimised dataset.
 """
 
 from __future__ import annotations
@@ -57,6 +59,17 @@ def accept(current: float, candidate: float, margin: float) -> bool:
     return bool(np.isfinite(candidate) and candidate > current + margin)
 
 
+def return_guard(sc: Scorer, start: torch.Tensor, final: torch.Tensor) -> dict:
+    """``model.return_guard``'s verdict on the search's policy ``final`` [D] against the
+    starting one ``start`` [D]: their returns alone on the held-out starts
+    (:meth:`Scorer.validate_returns`) and ``deployed``, whether ``final`` keeps its place
+    (its return at least the start's; a non-finite one never does)."""
+    r = sc.validate_returns(torch.stack([start, final]))
+    r_start, r_final = float(r[0]), float(r[1])
+    deployed = bool(np.isfinite(r_final) and (r_final >= r_start or not np.isfinite(r_start)))
+    return {"start": r_start, "final": r_final, "deployed": deployed}
+
+
 @dataclass(frozen=True)
 class SearchResult:
     policy: GaussianPolicy
@@ -75,6 +88,10 @@ class SearchResult:
     choice: dict | None = None
     """``model.final_starts``: the kept iterates' returns on the fresh start states, and the
     one deployed (None where the last kept policy is, as by default)."""
+    guard: dict | None = None
+    """``model.return_guard``: the starting and the search's policy's returns alone on the
+    held-out starts, and whether the search's was deployed (None where the guard is off or
+    the search kept nothing)."""
 
 
 def state_box(d_o: Transitions, spec, kind: str) -> tuple[np.ndarray, np.ndarray]:
@@ -234,6 +251,15 @@ class Scorer:
     def validate(self, flat: torch.Tensor) -> torch.Tensor:
         return self._score(flat, self.val_starts, self.val_noise)
 
+    def validate_returns(self, flat: torch.Tensor) -> torch.Tensor:
+        """[P] the pessimistic model return on the held-out starts alone: no balance probes,
+        no radius penalty (``model.return_guard``)."""
+        c = self.cfg
+        returns = model_returns(
+            self.model, self.policy, flat, self.val_starts, self.val_noise, c.action_noise
+        )
+        return pessimistic(returns, c.kappa, c.tail)
+
 
 def scorer(
     policy: GaussianPolicy,
@@ -355,9 +381,14 @@ def search(
         pick = int(np.argmax(scores))
         current, cur_val = iterates[pick]
         choice = {"returns": [float(v) for v in scores], "chosen": pick}
+    guard = None
+    if cfg.return_guard and any(kept):
+        guard = return_guard(sc, iterates[0][0], current)
+        if not guard["deployed"]:  # the search's gain was not in the return: the start stays
+            current, cur_val = iterates[0]
     final = with_weights(policy, current.cpu())
     w2 = labelled(final, d1, scaled_d1)
-    return SearchResult(final, w2, start_val, cur_val, kept, history, iterations, choice)
+    return SearchResult(final, w2, start_val, cur_val, kept, history, iterations, choice, guard)
 
 
 def final_scores(flats, policy, model, d_o, horizon, cfg: ModelConfig, seed: int) -> np.ndarray:
@@ -458,6 +489,7 @@ def finish_search(start, res: SearchResult, dyn, d1, scaled_d1, spec, cfg, devic
         "final_validation": res.final_validation,
         "iterations": res.iterations,
         **({"final_choice": res.choice} if res.choice is not None else {}),
+        **({"return_guard": res.guard} if res.guard is not None else {}),
         **({"real_check": check} if check is not None else {}),
     }
     return Stage2Result(

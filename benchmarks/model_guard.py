@@ -1,0 +1,174 @@
+"""What ``model.return_guard`` would have done to stored runs of benchmarks/model_stage2.py.
+
+    python benchmarks/model_guard.py --variants s30 [--seeds 0-9,100-109]
+                                     [--tree benchmarks/runs/model-stage2-avx2]
+                                     [--name model-guard-s30]
+
+For each stored run of a variant with the model route (and its no-GA job, whose policy is the
+search's starting one: checked against the run's own start score), the dynamics ensemble is
+reloaded and :func:`gaac.policy_search.return_guard` judges the deployed policy against the
+starting one on the search's own held-out start states.  Where the guard refuses, the guarded
+run *is* the no-GA job (the start is deployed, stage 3 warm-started on its own labels leaves
+it as it is), so its evaluation is the no-GA job's on the same episodes: nothing is rerun.
+Runs of several variants that are the same to the bit (same seed, same policies) count once.
+Without ``--seeds`` every stored seed of each variant.  Needs the run folders (kept locally,
+not committed).  MountainCar runs only.  Writes benchmarks/results/<the tree's name>/<--name>.md and
+.json.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from gaac.artifacts import read_json, sha256, write_json, write_text
+from gaac.envs import check_env_id
+from gaac.experiments.bench import base_parser, parse_args
+from gaac.experiments.grid import parse_seeds
+from gaac.policy_search import return_guard, scorer
+from gaac.rollouts import flat_weights
+from gaac.runfolder import RunFolder
+
+sys.path.insert(0, str(Path(__file__).parent))
+from model_stage2 import base_key  # noqa: E402  (the no-GA job each variant is paired with)
+
+ROOT = Path(__file__).parent
+
+
+def _stored_seeds(tree: Path, v: str) -> list[int]:
+    folder = tree / "mcc" / v
+    return sorted(int(p.name[4:]) for p in folder.glob("seed*") if (p / "result.json").is_file())
+
+
+def _det(r: dict[str, Any]) -> tuple[float, int]:
+    e = r.get("result", r)["evaluation"]["deterministic"]
+    return float(e["mean"]), int(e["failures"] or 0)
+
+
+def judge(tree: Path, v: str, seed: int) -> dict[str, Any] | None:
+    """The guard's verdict on variant ``v``'s run of ``seed`` (None where a job or its run
+    folder is missing)."""
+    run_dir, base_dir = (tree / "mcc" / k / f"seed{seed}" for k in (v, base_key(v)))
+    if not all((d / "result.json").is_file() and (d / "run").is_dir() for d in (run_dir, base_dir)):
+        return None  # a job not run, or its run folder not kept
+    folder = RunFolder.open(run_dir / "run", readonly=True)
+    base = RunFolder.open(base_dir / "run", readonly=True)
+    cfg = folder.config
+    spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
+    d_o = folder.load_stage1(spec, cfg).result.data
+    stage2 = folder.load_stage2(cfg, spec)[1]
+    model, final = stage2.dynamics.cpu(), stage2.policy.cpu()
+    start = base.load_stage3(base.config, spec).policy.cpu()
+    sc = scorer(start, model, d_o, spec.max_episode_steps, cfg.model, cfg.seed)
+    flats = torch.stack([flat_weights(start), flat_weights(final)])
+    with torch.no_grad():
+        score = sc.validate(flats).numpy()
+        verdict = return_guard(sc, flats[0], flats[1])
+    metrics = stage2.model_metrics
+    if not np.isclose(score[0], metrics["start_validation"], rtol=1e-4, atol=1e-3):
+        raise SystemExit(
+            f"{base_dir}: its policy scores {score[0]:.4f} in {run_dir}'s search, which started "
+            f"from one scoring {metrics['start_validation']:.4f}: not the search's start"
+        )
+    kept = any(it["kept"] for it in metrics["iterations"])
+    fires = kept and not verdict["deployed"]
+    ga, ga_failed = _det(read_json(run_dir / "result.json"))
+    no_ga, no_ga_failed = _det(read_json(base_dir / "result.json"))
+    guarded, guarded_failed = (no_ga, no_ga_failed) if fires else (ga, ga_failed)
+    key = (
+        seed,
+        sha256(run_dir / "run/search_policy.safetensors"),
+        sha256(base_dir / "run/policy.safetensors"),
+    )
+    return {
+        "variant": v,
+        "seed": seed,
+        "key": "/".join(map(str, key)),
+        "no_ga": no_ga,
+        "no_ga_failed": no_ga_failed,
+        "ga": ga,
+        "ga_failed": ga_failed,
+        "score": [float(score[0]), float(score[1])],
+        "return": [verdict["start"], verdict["final"]],
+        "kept": kept,
+        "fires": fires,
+        "guarded": guarded,
+        "guarded_failed": guarded_failed,
+    }
+
+
+def table(rows: list[dict[str, Any]], cmd: str) -> str:
+    lines = [
+        "# `model.return_guard` on stored runs: the search's policy against its start",
+        "",
+        f"Produced by: `{cmd}`",
+        "",
+        "score = what the search accepts by (pessimistic model return on its held-out starts, "
+        "balance probes, less the radius penalty); return = the pessimistic return alone "
+        "there (the guard's measure). Where the guard fires the guarded run is the no-GA job. "
+        "a = μ, 100 fresh episodes, the same for every arm.",
+        "",
+        "| variant | seed | no GA | GA | score start → GA | return start → GA | fires | guarded | guarded − GA |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        f = lambda m, n: f"{m:.2f}" + (f" ({n} failed)" if n else "")  # noqa: E731
+        lines.append(
+            f"| {r['variant']} | {r['seed']} | {f(r['no_ga'], r['no_ga_failed'])} | "
+            f"{f(r['ga'], r['ga_failed'])} | {r['score'][0]:.2f} → {r['score'][1]:.2f} | "
+            f"{r['return'][0]:.2f} → {r['return'][1]:.2f} | {'**yes**' if r['fires'] else ''} | "
+            f"{f(r['guarded'], r['guarded_failed'])} | {r['guarded'] - r['ga']:+.2f} |"
+        )
+    fired = [r for r in rows if r["fires"]]
+    named = ", ".join(f"{r['variant']} {r['seed']}" for r in fired)
+    worst = min((r["guarded"] - r["ga"] for r in fired), default=0.0)
+    lines += [
+        "",
+        f"{len(rows)} runs (equal ones once); the guard fires on {len(fired)}"
+        + (f" ({named})" if fired else "")
+        + f". Mean GA {np.mean([r['ga'] for r in rows]):.2f}, guarded "
+        f"{np.mean([r['guarded'] for r in rows]):.2f}; failed episodes GA "
+        f"{sum(r['ga_failed'] for r in rows)}, guarded {sum(r['guarded_failed'] for r in rows)}; "
+        f"where it fires, guarded − GA worst {worst:+.2f}.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    ap = base_parser(__doc__)
+    ap.add_argument("--variants", required=True, help="comma-separated variants of model_stage2")
+    ap.add_argument("--seeds", default=None, help="seeds (default: every stored one)")
+    ap.add_argument("--tree", type=Path, default=ROOT / "runs/model-stage2-avx2")
+    ap.add_argument(
+        "--name", default=None, help="results file name (default model-guard-<variants>)"
+    )
+    args = parse_args(ap)
+    variants = [v for v in args.variants.split(",") if v]
+    torch.set_num_threads(1)
+    rows, seen = [], set()
+    for v in variants:
+        seeds = parse_seeds(args.seeds) if args.seeds else _stored_seeds(args.tree, v)
+        for seed in seeds:
+            r = judge(args.tree, v, seed)
+            if r is None or r["key"] in seen:
+                continue
+            seen.add(r["key"])
+            rows.append(r)
+            print(f"{v} {seed}: return {r['return'][0]:.2f} -> {r['return'][1]:.2f}"
+                  f"{'  FIRES' if r['fires'] else ''}", flush=True)  # fmt: skip
+    if not rows:
+        raise SystemExit(f"no stored run pair of {variants} in {args.tree}")
+    name = args.name or f"model-guard-{'-'.join(variants)}"
+    results = ROOT / "results" / args.tree.name
+    cmd = "python benchmarks/model_guard.py " + " ".join(sys.argv[1:])
+    write_text(results / f"{name}.md", table(rows, cmd))
+    write_json(results / f"{name}.json", {"command": cmd, "runs": rows})
+    print(table(rows, cmd))
+
+
+if __name__ == "__main__":
+    main()
