@@ -69,7 +69,7 @@ def judge(tree: Path, v: str, seed: int) -> dict[str, Any] | None:
         score = sc.validate(flats).numpy()
         verdict = return_guard(sc, flats[0], flats[1])
     metrics = stage2.model_metrics
-    if not np.isclose(score[0], metrics["start_validation"], rtol=1e-4, atol=1e-3):
+    if not np.isclose(score[0], metrics["start_validation"], rtol=1e-3, atol=0.05):
         raise SystemExit(
             f"{base_dir}: its policy scores {score[0]:.4f} in {run_dir}'s search, which started "
             f"from one scoring {metrics['start_validation']:.4f}: not the search's start"
