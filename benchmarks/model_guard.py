@@ -1,13 +1,16 @@
-"""What ``model.return_guard`` would have done to stored runs of benchmarks/model_stage2.py.
+"""What ``model.return_guard`` and ``model.success_guard`` would have done to stored runs of
+benchmarks/model_stage2.py.
 
-    python benchmarks/model_guard.py --variants s30 [--seeds 0-9,100-109]
+    python benchmarks/model_guard.py --variants s30 [--seeds 0-9,100-109] [--success-guard 5]
                                      [--tree benchmarks/runs/model-stage2-avx2]
                                      [--name model-guard-s30]
 
 For each stored run of a variant with the model route (and its no-GA job, whose policy is the
 search's starting one: checked against the run's own start score), the dynamics ensemble is
 reloaded and :func:`gaac.policy_search.return_guard` judges the deployed policy against the
-starting one on the search's own held-out start states.  Where the guard refuses, the guarded
+starting one on the search's own held-out start states, :func:`gaac.policy_search.success_guard`
+(with ``--success-guard`` D_1 successes needed) against the floor of a goal reached.  Where a
+guard refuses, the guarded
 run *is* the no-GA job (the start is deployed, stage 3 warm-started on its own labels leaves
 it as it is), so its evaluation is the no-GA job's on the same episodes: nothing is rerun.
 Runs of several variants that are the same to the bit (same seed, same policies) count once.
@@ -29,7 +32,7 @@ from gaac.artifacts import read_json, sha256, write_json, write_text
 from gaac.envs import check_env_id
 from gaac.experiments.bench import base_parser, parse_args
 from gaac.experiments.grid import parse_seeds
-from gaac.policy_search import return_guard, scorer
+from gaac.policy_search import goal_episodes, return_guard, scorer, success_guard
 from gaac.rollouts import flat_weights
 from gaac.runfolder import RunFolder
 
@@ -49,7 +52,7 @@ def _det(r: dict[str, Any]) -> tuple[float, int]:
     return float(e["mean"]), int(e["failures"] or 0)
 
 
-def judge(tree: Path, v: str, seed: int) -> dict[str, Any] | None:
+def judge(tree: Path, v: str, seed: int, need: int) -> dict[str, Any] | None:
     """The guard's verdict on variant ``v``'s run of ``seed`` (None where a job or its run
     folder is missing)."""
     run_dir, base_dir = (tree / "mcc" / k / f"seed{seed}" for k in (v, base_key(v)))
@@ -65,9 +68,11 @@ def judge(tree: Path, v: str, seed: int) -> dict[str, Any] | None:
     start = base.load_stage3(base.config, spec).policy.cpu()
     sc = scorer(start, model, d_o, spec.max_episode_steps, cfg.model, cfg.seed)
     flats = torch.stack([flat_weights(start), flat_weights(final)])
+    successes = goal_episodes(d_o.select(folder.load_d1_mask())) if spec.has_success else 0
     with torch.no_grad():
         score = sc.validate(flats).numpy()
         verdict = return_guard(sc, flats[0], flats[1])
+        floor = success_guard(sc, flats[1], successes, need)
     metrics = stage2.model_metrics
     if not np.isclose(score[0], metrics["start_validation"], rtol=1e-3, atol=0.05):
         raise SystemExit(
@@ -76,9 +81,11 @@ def judge(tree: Path, v: str, seed: int) -> dict[str, Any] | None:
         )
     kept = any(it["kept"] for it in metrics["iterations"])
     fires = kept and not verdict["deployed"]
+    floor_fires = kept and floor is not None and not floor["deployed"]
     ga, ga_failed = _det(read_json(run_dir / "result.json"))
     no_ga, no_ga_failed = _det(read_json(base_dir / "result.json"))
     guarded, guarded_failed = (no_ga, no_ga_failed) if fires else (ga, ga_failed)
+    floored, floored_failed = (no_ga, no_ga_failed) if floor_fires else (ga, ga_failed)
     key = (
         seed,
         sha256(run_dir / "run/search_policy.safetensors"),
@@ -98,22 +105,43 @@ def judge(tree: Path, v: str, seed: int) -> dict[str, Any] | None:
         "fires": fires,
         "guarded": guarded,
         "guarded_failed": guarded_failed,
+        "d1_successes": successes,
+        "success_fires": floor_fires,
+        "success_guarded": floored,
+        "success_guarded_failed": floored_failed,
     }
 
 
-def table(rows: list[dict[str, Any]], cmd: str) -> str:
+def _summary(rows: list[dict[str, Any]], fires: str, out: str, what: str) -> str:
+    fired = [r for r in rows if r[fires]]
+    named = ", ".join(f"{r['variant']} {r['seed']}" for r in fired)
+    worst = min((r[out] - r["ga"] for r in fired), default=0.0)
+    return (
+        f"{what}: fires on {len(fired)} of {len(rows)} runs (equal ones once)"
+        + (f" ({named})" if fired else "")
+        + f". Mean GA {np.mean([r['ga'] for r in rows]):.2f}, guarded "
+        f"{np.mean([r[out] for r in rows]):.2f}; failed episodes GA "
+        f"{sum(r['ga_failed'] for r in rows)}, guarded {sum(r[out + '_failed'] for r in rows)}; "
+        f"where it fires, guarded − GA worst {worst:+.2f}."
+    )
+
+
+def table(rows: list[dict[str, Any]], cmd: str, need: int) -> str:
     lines = [
-        "# `model.return_guard` on stored runs: the search's policy against its start",
+        "# `model.return_guard` and `model.success_guard` on stored runs",
         "",
         f"Produced by: `{cmd}`",
         "",
         "score = what the search accepts by (pessimistic model return on its held-out starts, "
         "balance probes, less the radius penalty); return = the pessimistic return alone "
-        "there (the guard's measure). Where the guard fires the guarded run is the no-GA job. "
+        "there (the return guard's measure: it fires where the GA's is the lower). The success "
+        f"guard fires where D_1 holds at least {need} episodes that reached the goal and the "
+        "GA's return alone is below 0. Where a guard fires the guarded run is the no-GA job. "
         "a = μ, 100 fresh episodes, the same for every arm.",
         "",
-        "| variant | seed | no GA | GA | score start → GA | return start → GA | fires | guarded | guarded − GA |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| variant | seed | no GA | GA | score start → GA | return start → GA | return guard "
+        "| guarded − GA | D_1 successes | success guard | guarded − GA |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         f = lambda m, n: f"{m:.2f}" + (f" ({n} failed)" if n else "")  # noqa: E731
@@ -121,19 +149,14 @@ def table(rows: list[dict[str, Any]], cmd: str) -> str:
             f"| {r['variant']} | {r['seed']} | {f(r['no_ga'], r['no_ga_failed'])} | "
             f"{f(r['ga'], r['ga_failed'])} | {r['score'][0]:.2f} → {r['score'][1]:.2f} | "
             f"{r['return'][0]:.2f} → {r['return'][1]:.2f} | {'**yes**' if r['fires'] else ''} | "
-            f"{f(r['guarded'], r['guarded_failed'])} | {r['guarded'] - r['ga']:+.2f} |"
+            f"{r['guarded'] - r['ga']:+.2f} | {r['d1_successes']} | "
+            f"{'**yes**' if r['success_fires'] else ''} | {r['success_guarded'] - r['ga']:+.2f} |"
         )
-    fired = [r for r in rows if r["fires"]]
-    named = ", ".join(f"{r['variant']} {r['seed']}" for r in fired)
-    worst = min((r["guarded"] - r["ga"] for r in fired), default=0.0)
     lines += [
         "",
-        f"{len(rows)} runs (equal ones once); the guard fires on {len(fired)}"
-        + (f" ({named})" if fired else "")
-        + f". Mean GA {np.mean([r['ga'] for r in rows]):.2f}, guarded "
-        f"{np.mean([r['guarded'] for r in rows]):.2f}; failed episodes GA "
-        f"{sum(r['ga_failed'] for r in rows)}, guarded {sum(r['guarded_failed'] for r in rows)}; "
-        f"where it fires, guarded − GA worst {worst:+.2f}.",
+        _summary(rows, "fires", "guarded", "Return guard"),
+        "",
+        _summary(rows, "success_fires", "success_guarded", f"Success guard ({need} successes)"),
     ]
     return "\n".join(lines) + "\n"
 
@@ -153,21 +176,21 @@ def main() -> None:
     for v in variants:
         seeds = parse_seeds(args.seeds) if args.seeds else _stored_seeds(args.tree, v)
         for seed in seeds:
-            r = judge(args.tree, v, seed)
+            r = judge(args.tree, v, seed, args.success_guard)
             if r is None or r["key"] in seen:
                 continue
             seen.add(r["key"])
             rows.append(r)
             print(f"{v} {seed}: return {r['return'][0]:.2f} -> {r['return'][1]:.2f}"
-                  f"{'  FIRES' if r['fires'] else ''}", flush=True)  # fmt: skip
+                  f"{'  FIRES' if r['fires'] else ''}{'  SUCCESS-FIRES' if r['success_fires'] else ''}", flush=True)  # fmt: skip
     if not rows:
         raise SystemExit(f"no stored run pair of {variants} in {args.tree}")
     name = args.name or f"model-guard-{'-'.join(variants)}"
     results = ROOT / "results" / args.tree.name
     cmd = "python benchmarks/model_guard.py " + " ".join(sys.argv[1:])
-    write_text(results / f"{name}.md", table(rows, cmd))
+    write_text(results / f"{name}.md", table(rows, cmd, args.success_guard))
     write_json(results / f"{name}.json", {"command": cmd, "runs": rows})
-    print(table(rows, cmd))
+    print(table(rows, cmd, args.success_guard))
 
 
 if __name__ == "__main__":

@@ -612,6 +612,8 @@ class ModelConfig:
     """Where > 0: after the last GA run, the starting policy and every kept one are scored on this many fresh start states (and noise) of their own, and the best of them is deployed; 0: the last kept policy (the validation starts judged each acceptance, so they are not fresh at the end)."""
     return_guard: bool = False
     """After the search (and ``final_starts``' choice), deploy the starting policy where the search's policy has a lower pessimistic model return than it on the held-out start states, the return alone (no balance probes, no ``balance_rho`` penalty): the search accepts by a score that those terms shape, and a gain that is the radius penalty lifted, with the return itself lower, does not reach the env (MountainCar: docs/experiments.md).  False: the search's policy whatever its return."""
+    success_guard: int = 0
+    """Where > 0, on an env with a success test: if D_1 holds at least this many episodes that reached the goal and the model's pessimistic return alone for the search's policy on the held-out starts (:attr:`return_guard`'s measure) is below 0, the return under which no MountainCarContinuous episode reached the goal, the starting policy is deployed: the model then says its own result fails where the data say the start's episodes did not.  0: off."""
     state_box: StateBox = "env"
     """Where the model's predicted states are clipped: 'env' the env's observation box (often unbounded); 'data' also D_o's observed range widened by 10 % each side (a rollout cannot leave what the model was fitted on)."""
     real_check: int = 0
@@ -648,6 +650,7 @@ class ModelConfig:
             "final_starts",
             "clean_starts",
             "stop_after",
+            "success_guard",
         ):
             _positive(self, name, allow_zero=True)
         for name in ("balance_offset", "balance_rho", "balance_weight"):

@@ -13,7 +13,9 @@ The best candidate of a GA run is kept only if it also beats the current policy 
 start states under other noise (:func:`accept`); a rejected run leaves the policy as it was,
 so the search can never return a policy the model judges worse than where it started.  With
 ``model.return_guard`` the starting policy also stays where the search's policy has the lower
-return alone (:func:`return_guard`).  The kept policy relabels D_1's states with its theta:
+return alone (:func:`return_guard`), and with ``model.success_guard`` where D_1 reached the
+goal often enough and the model rates the search's policy as failing (:func:`success_guard`).
+The kept policy relabels D_1's states with its theta:
 that is W_2, the optimised dataset.
 """
 
@@ -70,6 +72,30 @@ def return_guard(sc: Scorer, start: torch.Tensor, final: torch.Tensor) -> dict:
     return {"start": r_start, "final": r_final, "deployed": deployed}
 
 
+SUCCESS_RETURN = 0.0
+"""``model.success_guard``'s floor: on MountainCarContinuous an episode that reaches the goal
+earns 100 less at most 99.9 of energy, one that does not earns at most 0."""
+
+
+def goal_episodes(d1: Transitions) -> int:
+    """How many of D_1's episodes reached the goal (ended by termination: the success test of
+    the envs that have one)."""
+    keys = d1.round.astype(np.int64) * (int(d1.episode.max(initial=0)) + 1) + d1.episode
+    return len(np.unique(keys[d1.terminated.astype(bool)]))
+
+
+def success_guard(sc: Scorer, final: torch.Tensor, successes: int, need: int) -> dict | None:
+    """``model.success_guard``'s verdict on the search's policy ``final`` [D]: None where D_1's
+    ``successes`` fall short of ``need`` (the guard does not apply), else the policy's return
+    alone on the held-out starts and ``deployed``, whether it is at least
+    :data:`SUCCESS_RETURN` (a non-finite one never is)."""
+    if need <= 0 or successes < need:
+        return None
+    r = float(sc.validate_returns(final[None])[0])
+    deployed = bool(np.isfinite(r) and r >= SUCCESS_RETURN)
+    return {"successes": successes, "final": r, "deployed": deployed}
+
+
 @dataclass(frozen=True)
 class SearchResult:
     policy: GaussianPolicy
@@ -92,6 +118,10 @@ class SearchResult:
     """``model.return_guard``: the starting and the search's policy's returns alone on the
     held-out starts, and whether the search's was deployed (None where the guard is off or
     the search kept nothing)."""
+    success: dict | None = None
+    """``model.success_guard``: D_1's successful episodes, the search's policy's return alone
+    and whether it was deployed (None where the guard is off, does not apply or the search
+    kept nothing)."""
 
 
 def state_box(d_o: Transitions, spec, kind: str) -> tuple[np.ndarray, np.ndarray]:
@@ -309,8 +339,10 @@ def search(
     cfg: ModelConfig,
     seed: int,
     on_generation: Callable[[int], None] | None = None,
+    successes: int = 0,
 ) -> SearchResult:
-    """Improve ``policy`` (trained on W_1) by the GA in the model; relabel D_1 with the result."""
+    """Improve ``policy`` (trained on W_1) by the GA in the model; relabel D_1 with the result.
+    ``successes``: D_1's episodes that reached the goal (``model.success_guard``)."""
     dev = policy.act_low.device
     sc = scorer(policy, model, d_o, horizon, cfg, seed)
     idx = gene_index(policy, cfg.genes).to(dev)
@@ -381,14 +413,20 @@ def search(
         pick = int(np.argmax(scores))
         current, cur_val = iterates[pick]
         choice = {"returns": [float(v) for v in scores], "chosen": pick}
-    guard = None
+    guard = success = None
     if cfg.return_guard and any(kept):
         guard = return_guard(sc, iterates[0][0], current)
         if not guard["deployed"]:  # the search's gain was not in the return: the start stays
             current, cur_val = iterates[0]
+    if any(kept):
+        success = success_guard(sc, current, successes, cfg.success_guard)
+        if success is not None and not success["deployed"]:  # the model says it fails
+            current, cur_val = iterates[0]
     final = with_weights(policy, current.cpu())
     w2 = labelled(final, d1, scaled_d1)
-    return SearchResult(final, w2, start_val, cur_val, kept, history, iterations, choice, guard)
+    return SearchResult(
+        final, w2, start_val, cur_val, kept, history, iterations, choice, guard, success
+    )
 
 
 def final_scores(flats, policy, model, d_o, horizon, cfg: ModelConfig, seed: int) -> np.ndarray:
@@ -462,7 +500,9 @@ def optimise_in_model(
     gens = mcfg.iterations * mcfg.ga.generations
     scaled_d1 = scaler(d1.obs)
     with reporter.stage("stage 2: GA over policies", gens) as bar:
-        res = search(start, dyn.model, d_o, d1, scaled_d1, spec.max_episode_steps, mcfg, seed, bar)
+        wins = goal_episodes(d1) if spec.has_success else 0
+        horizon = spec.max_episode_steps
+        res = search(start, dyn.model, d_o, d1, scaled_d1, horizon, mcfg, seed, bar, wins)
     return finish_search(start, res, dyn, d1, scaled_d1, spec, cfg, device)
 
 
@@ -490,6 +530,7 @@ def finish_search(start, res: SearchResult, dyn, d1, scaled_d1, spec, cfg, devic
         "iterations": res.iterations,
         **({"final_choice": res.choice} if res.choice is not None else {}),
         **({"return_guard": res.guard} if res.guard is not None else {}),
+        **({"success_guard": res.success} if res.success is not None else {}),
         **({"real_check": check} if check is not None else {}),
     }
     return Stage2Result(
