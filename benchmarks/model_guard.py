@@ -167,6 +167,9 @@ def main() -> None:
     ap.add_argument("--seeds", default=None, help="seeds (default: every stored one)")
     ap.add_argument("--tree", type=Path, default=ROOT / "runs/model-stage2-avx2")
     ap.add_argument(
+        "--success-guard", type=int, default=5, help="D_1 successes the success guard needs"
+    )
+    ap.add_argument(
         "--name", default=None, help="results file name (default model-guard-<variants>)"
     )
     args = parse_args(ap)

@@ -123,6 +123,13 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "select": {"mode": "top-k-successful"},
         "collect": {"rounds": 30, "episodes_per_round": 1},
     },
+    # s30 with model.success_guard 5: where D_1 holds 5 successful episodes and the model
+    # rates the search's policy below 0 (it fails), the starting policy is deployed
+    "success-guard": {
+        "model": {"scale_gene": 0.5, "balance_rho": 1.012, "loss": "auto", "success_guard": 5},
+        "select": {"mode": "top-k-successful"},
+        "collect": {"rounds": 30, "episodes_per_round": 1},
+    },
     "patient-resample": {"model": {"iterations": 8, "stop_after": 2, "resample": True}},
     # the same, with the radius floor of rho012 (a candidate whose closed loop escapes its
     # balance point slower than 1.012 a step in the model loses 1000 per unit short)

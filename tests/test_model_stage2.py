@@ -21,11 +21,13 @@ from gaac.config import ModelConfig
 from gaac.dynamics import DynamicsModel
 from gaac.policy_search import (
     accept,
+    goal_episodes,
     resampled,
     return_guard,
     scorer,
     stopped,
     stratified_starts,
+    success_guard,
 )
 from gaac.progress import KILL_ENV
 from gaac.rollouts import (
@@ -830,3 +832,62 @@ def test_a_guarded_run_deploys_the_start_where_the_guard_refuses(tmp_path, monke
         np.testing.assert_array_equal(res.stage2.w2.theta, like.stage2.w2.theta)
         guard = res.summary()["model"]["return_guard"]
         assert guard == {"start": values[0], "final": values[1], "deployed": values[1] >= values[0]}
+
+
+class _Final:
+    def __init__(self, value):
+        self.value = value
+
+    def validate_returns(self, flat):
+        assert flat.shape[0] == 1
+        return torch.tensor([self.value])
+
+
+@pytest.mark.parametrize(
+    "successes, need, final, verdict",
+    [
+        (5, 5, -3.7, False),  # the model says the search's policy fails: the start stays
+        (5, 5, 0.0, True),
+        (5, 5, 96.0, True),
+        (6, 5, float("nan"), False),
+        (4, 5, -3.7, None),  # too few successful D_1 episodes: the guard does not apply
+        (5, 0, -3.7, None),  # off
+    ],
+)
+def test_the_success_guard_refuses_a_policy_the_model_says_fails(successes, need, final, verdict):
+    out = success_guard(_Final(final), torch.zeros(3), successes, need)
+    if verdict is None:
+        assert out is None
+    else:
+        assert out["deployed"] is verdict and out["successes"] == successes
+
+
+def test_goal_episodes_counts_d1_episodes_ended_by_termination(model_run):
+    d_o = model_run[0].stage1.data
+    keys = set(zip(d_o.round.tolist(), d_o.episode.tolist(), strict=True))
+    ended = {(r, e) for r, e, t in zip(d_o.round, d_o.episode, d_o.terminated, strict=True) if t}
+    assert goal_episodes(d_o) == len(ended) <= len(keys)
+    one = d_o.select(d_o.round == d_o.round[0])
+    assert goal_episodes(one) == len({(r, e) for r, e in ended if r == d_o.round[0]})
+
+
+def test_a_run_whose_model_says_its_search_fails_deploys_the_start(tmp_path, monkeypatch):
+    """model.success_guard in a whole run: with D_1's successes enough and the model's return
+    of the search's policy below 0, the run's policy is the starting one (that of a search
+    that kept nothing); with too few successes the guard is silent and the search's stays."""
+    import gaac.policy_search as ps
+
+    unguarded = run(tiny(), out_dir=tmp_path / "plain", progress=False)
+    start = run(tiny(margin=1e9), out_dir=tmp_path / "none", progress=False)
+    monkeypatch.setattr(ps.Scorer, "validate_returns", lambda self, f: torch.full((1,), -5.0))
+    monkeypatch.setattr(ps, "goal_episodes", lambda d1: 3)
+    monkeypatch.setattr(ps, "_has_success", lambda spec: True)
+    for need, like in ((3, start), (4, unguarded)):
+        res = run(tiny(success_guard=need), out_dir=tmp_path / f"g{need}", progress=False)
+        theirs = like.policy.state_dict()
+        for name, value in res.policy.state_dict().items():
+            torch.testing.assert_close(value, theirs[name], rtol=0, atol=0)
+        guard = res.summary()["model"].get("success_guard")
+        assert (guard is not None) == (need == 3)
+        if guard is not None:
+            assert guard == {"successes": 3, "final": -5.0, "deployed": False}

@@ -112,3 +112,41 @@ def test_the_stratified_expectation_weights_each_stratum_by_its_share(tmp_path):
             versus.share(bad)
     with pytest.raises(ValueError, match="both strata"):  # a stratum with no seed
         versus.table(tmp_path, "s30", "auto-loss", [2, 3], "cmd", {1}, 0.1)
+
+
+def test_the_guard_script_reads_a_refused_run_as_its_no_ga_job(tmp_path, monkeypatch):
+    """benchmarks/model_guard.py: a stored model run is judged against its no-GA job (the
+    search's start, checked by its score), and where a guard fires the guarded result is
+    the no-GA job's evaluation, elsewhere the run's own."""
+    from gaac import apply_overrides, make_preset, run
+
+    guard = _script("model_guard.py")
+    model = {"route": "policy", "max_epochs": 4, "starts": 4, "validation_starts": 4}
+    model["ga"] = {"population": 6, "parents": 4, "generations": 2}
+    smoke = make_preset("smoke")
+    arms = {
+        "s30": apply_overrides(smoke, {"seed": 1, "model": model}),
+        "base-s30": apply_overrides(smoke, {"seed": 1, "ga": {"enabled": False}}),
+    }
+    for v, cfg in arms.items():
+        d = tmp_path / "mcc" / v / "seed1"
+        res = run(cfg, out_dir=d / "run", progress=False)
+        (d / "result.json").write_text(json.dumps({"result": res.summary()}))
+    row = guard.judge(tmp_path, "s30", 1, 5)
+    summaries = {
+        v: json.loads((tmp_path / "mcc" / v / "seed1/result.json").read_text())["result"]
+        for v in arms
+    }
+    ga, no_ga = (summaries[v]["evaluation"]["deterministic"]["mean"] for v in arms)
+    assert row["kept"], "the tiny search must keep something for this test to say anything"
+    assert (row["ga"], row["no_ga"]) == (ga, no_ga)
+    assert row["guarded"] == (no_ga if row["fires"] else ga)
+    assert row["fires"] == (row["kept"] and row["return"][1] < row["return"][0])
+    with_wins = guard.judge(tmp_path, "s30", 1, 0)  # a guard needing no success never applies
+    assert not with_wins["success_fires"] and with_wins["success_guarded"] == ga
+    monkeypatch.setattr(guard, "success_guard", lambda sc, f, wins, need: {"deployed": False})
+    forced = guard.judge(tmp_path, "s30", 1, 5)
+    assert forced["success_fires"] == forced["kept"]
+    assert forced["success_guarded"] == (no_ga if forced["kept"] else ga)
+    text = guard.table([row], "cmd", 5)
+    assert "Return guard: fires on" in text and "Success guard (5 successes)" in text

@@ -84,6 +84,10 @@ def goal_episodes(d1: Transitions) -> int:
     return len(np.unique(keys[d1.terminated.astype(bool)]))
 
 
+def _has_success(spec) -> bool:
+    return bool(spec.has_success)
+
+
 def success_guard(sc: Scorer, final: torch.Tensor, successes: int, need: int) -> dict | None:
     """``model.success_guard``'s verdict on the search's policy ``final`` [D]: None where D_1's
     ``successes`` fall short of ``need`` (the guard does not apply), else the policy's return
@@ -500,7 +504,7 @@ def optimise_in_model(
     gens = mcfg.iterations * mcfg.ga.generations
     scaled_d1 = scaler(d1.obs)
     with reporter.stage("stage 2: GA over policies", gens) as bar:
-        wins = goal_episodes(d1) if spec.has_success else 0
+        wins = goal_episodes(d1) if _has_success(spec) else 0
         horizon = spec.max_episode_steps
         res = search(start, dyn.model, d_o, d1, scaled_d1, horizon, mcfg, seed, bar, wins)
     return finish_search(start, res, dyn, d1, scaled_d1, spec, cfg, device)
