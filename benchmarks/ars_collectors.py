@@ -74,7 +74,8 @@ def main() -> None:
             f"OMP_NUM_THREADS=1 python benchmarks/ars_collectors.py --seeds {args.seeds} "
             f"--preset {args.preset}"
             + ("" if args.env == "Swimmer-v5" else f" --env {args.env}")
-            + (f" --label {args.label} --set '{args.set}'" if args.set else "")
+            + (f" --label {args.label}" if args.label else "")
+            + (f" --set '{args.set}'" if args.set else "")
         )
         (ROOT / "results" / f"ars-{label}.md").write_text(
             f"# {args.preset}: ARS's own policy vs stage 3 on its data (issue 17)\n\n"

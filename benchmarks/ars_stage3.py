@@ -131,7 +131,8 @@ def write_table(rows: list[dict], command: str, table: Path = TABLE) -> None:
     own = np.array([r["own"] for r in rows])
     lines = [
         "# Stage 3 vs the ARS collector's own policy (issue 17 item 4), paired on the same D_o\n",
-        f"Produced by: `{command}`\n",
+        f"Produced by: `{command}` (the last command; the table holds every stored seed: its "
+        "earlier runs named their own)\n",
         f"Swimmer-v5, ARS settings {json.dumps(rows[0]['ars']) if rows else ''} over preset "
         "swimmer-ars's collect section as it was before 2026-12-17 (presets.SWIMMER_ARS_V2: one learner, 60 episodes of 1000 steps); the same 100 fresh evaluation episodes, a = mu;"
         " (a) the collector's final centre policy, (b) stage 3 without the GA.\n",
