@@ -115,14 +115,6 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "select": {"mode": "top-k-successful"},
         "collect": {"rounds": 30, "episodes_per_round": 1},
     },
-    # s30 with model.return_guard: the search's policy deployed only where its pessimistic
-    # return alone on the held-out starts (no probes, no radius penalty) is not below the
-    # start's (benchmarks/model_guard.py: where it refuses, the run is base-s30's)
-    "guard": {
-        "model": {"scale_gene": 0.5, "balance_rho": 1.012, "loss": "auto", "return_guard": True},
-        "select": {"mode": "top-k-successful"},
-        "collect": {"rounds": 30, "episodes_per_round": 1},
-    },
     # s30 with model.success_guard 5: where D_1 holds 5 successful episodes and the model
     # rates the search's policy below 0 (it fails), the starting policy is deployed
     "success-guard": {
