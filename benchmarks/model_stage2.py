@@ -31,9 +31,10 @@ ROOT = Path(__file__).parent
 SWIM = {"route": "policy"}
 VARIANTS: dict[str, dict[str, Any]] = {
     # every variant is an override of mcc-model as it was before the scale gene
-    # (presets.MCC_MODEL_V1, stage 1 in 10 rounds of 3); 's30' is mcc-model since 2026-12-22
-    # ('auto-loss' from 2026-12-20, 'succ' from 2026-12-19, 'scale-rho012' from 2026-12-18,
-    # 'scale' earlier that day)
+    # (presets.MCC_MODEL_V1, stage 1 in 10 rounds of 3, no success guard); 'success-guard' is
+    # mcc-model since late 2026-12-22 ('s30' from earlier that day, 'auto-loss' from
+    # 2026-12-20, 'succ' from 2026-12-19, 'scale-rho012' from 2026-12-18, 'scale' earlier that
+    # day)
     "model": {},  # mcc-model before the scale gene (balance probes since 2026-12-17: = probes-near)
     "model-2runs": {"model": {"iterations": 2}},  # mcc-model before: 2 GA runs
     "robust": {"model": {"action_noise": 0.15, "kappa": 2.0}},
@@ -109,14 +110,15 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # overrides, run by its own stage-1 job, stage1-s30): the same 30 episodes, but at the
     # preset's actor step a round's episodes reach the goal, or fail, together, and 10 rounds
     # of 3 found it once or never on 10 of 400 tuning seeds (model-fit-scan.md); 30 x 1 found
-    # it 4-10 times on each of them and on 131; mcc-model since 2026-12-22 (docs/experiments.md)
+    # it 4-10 times on each of them and on 131; mcc-model from 2026-12-22 (docs/experiments.md)
     "s30": {
         "model": {"scale_gene": 0.5, "balance_rho": 1.012, "loss": "auto"},
         "select": {"mode": "top-k-successful"},
         "collect": {"rounds": 30, "episodes_per_round": 1},
     },
     # s30 with model.success_guard 5: where D_1 holds 5 successful episodes and the model
-    # rates the search's policy below 0 (it fails), the starting policy is deployed
+    # rates the search's policy below 0 (it fails), the starting policy is deployed;
+    # mcc-model since late 2026-12-22 (docs/experiments.md, "A guard for the break on 248")
     "success-guard": {
         "model": {"scale_gene": 0.5, "balance_rho": 1.012, "loss": "auto", "success_guard": 5},
         "select": {"mode": "top-k-successful"},
@@ -339,8 +341,9 @@ def table(env: str, results: dict[str, dict], seeds: list[int], variants: list[s
         " the policy stays stuck from can be a few per cent of the start distribution."
         + (
             "  Every variant overrides mcc-model as it was before the scale gene"
-            " (`presets.MCC_MODEL_V1`); `auto-loss` is mcc-model since 2026-12-20 (`succ` from"
-            " 2026-12-19, `scale-rho012` from 2026-12-18, `scale` earlier that day)."
+            " (`presets.MCC_MODEL_V1`); `success-guard` is mcc-model since late 2026-12-22"
+            " (`s30` from earlier that day, `auto-loss` from 2026-12-20, `succ` from 2026-12-19,"
+            " `scale-rho012` from 2026-12-18, `scale` earlier that day)."
             if env == "mcc"
             else ""
         ),
