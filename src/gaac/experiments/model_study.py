@@ -106,6 +106,9 @@ def model_job(
         bump[idx] += scale * (2 * torch.rand(len(idx), generator=gen) - 1)
         flats.append(bump)
     predicted = sc.validate(torch.stack(flats)).numpy()
+    # the start's and the deployed policy's returns alone on the same held-out starts (no
+    # probes, no radius penalty: model.return_guard's measure), for guards judged afterwards
+    alone = sc.validate_returns(torch.stack(flats[:2])).numpy()
     real = []
     for flat in flats:
         policy = with_weights(start, flat)
@@ -116,5 +119,6 @@ def model_job(
         "real": real,
         "spearman": spearman(predicted, np.asarray(real)),
         "final_error": float(predicted[1] - out["evaluation"]["deterministic"]["mean"]),
+        "returns_alone": alone.tolist(),
     }
     return out
