@@ -14,8 +14,11 @@ guard refuses, the guarded
 run *is* the no-GA job (the start is deployed, stage 3 warm-started on its own labels leaves
 it as it is), so its evaluation is the no-GA job's on the same episodes: nothing is rerun.
 Runs of several variants that are the same to the bit (same seed, same policies) count once.
-Without ``--seeds`` every stored seed of each variant.  Needs the run folders (kept locally,
-not committed).  MountainCar runs only.  Writes benchmarks/results/<the tree's name>/<--name>.md and
+A third verdict, the return guard only where the start reaches the goal in the model (its
+return alone at least 0), is read off the same returns.  Without ``--seeds`` every stored seed
+of each variant.  Where the run folders (kept locally, not committed) are gone, the verdicts
+come from what the model job recorded (``probe.returns_alone``, since 2026-12-22; older jobs
+recorded none and are left out).  MountainCar runs only.  Writes benchmarks/results/<the tree's name>/<--name>.md and
 .json.
 """
 
@@ -32,7 +35,13 @@ from gaac.artifacts import read_json, sha256, write_json, write_text
 from gaac.envs import check_env_id
 from gaac.experiments.bench import base_parser, parse_args
 from gaac.experiments.grid import parse_seeds
-from gaac.policy_search import goal_episodes, return_guard, scorer, success_guard
+from gaac.policy_search import (
+    SUCCESS_RETURN,
+    goal_episodes,
+    return_guard,
+    scorer,
+    success_guard,
+)
 from gaac.rollouts import flat_weights
 from gaac.runfolder import RunFolder
 
@@ -52,12 +61,74 @@ def _det(r: dict[str, Any]) -> tuple[float, int]:
     return float(e["mean"]), int(e["failures"] or 0)
 
 
+def _verdicts(
+    kept: bool, returns: list[float], successes: int, need: int, recorded: dict | None
+) -> dict[str, bool]:
+    """Which guards refuse the search's policy: the return guard (its return alone below the
+    start's), the same only where the start's reaches the goal in the model (at least
+    ``SUCCESS_RETURN``), and the success guard (``recorded``: its verdict in the run itself,
+    where the run had it on)."""
+    r_start, r_final = returns
+    fires = kept and not (np.isfinite(r_final) and (r_final >= r_start or not np.isfinite(r_start)))
+    if recorded is not None:
+        success = kept and not recorded["deployed"]
+    else:
+        success = (
+            kept
+            and successes >= need > 0
+            and not (np.isfinite(r_final) and r_final >= SUCCESS_RETURN)
+        )
+    return {
+        "fires": bool(fires),
+        "start_fires": bool(fires and r_start >= SUCCESS_RETURN),
+        "success_fires": bool(success),
+    }
+
+
+def _row(v, seed, key, run: dict, base: dict, score, returns, successes, kept, need, recorded):
+    ga, ga_failed = _det(run)
+    no_ga, no_ga_failed = _det(base)
+    verdicts = _verdicts(kept, returns, successes, need, recorded)
+    row = {"variant": v, "seed": seed, "key": key, "no_ga": no_ga, "no_ga_failed": no_ga_failed}
+    row.update(ga=ga, ga_failed=ga_failed, score=score, return_=returns, kept=kept)
+    row["return"] = row.pop("return_")
+    row["d1_successes"] = successes
+    for name, out in (("fires", "guarded"), ("start_fires", "start_guarded"),
+                      ("success_fires", "success_guarded")):  # fmt: skip
+        row[name] = verdicts[name]
+        row[out], row[out + "_failed"] = (
+            (no_ga, no_ga_failed) if verdicts[name] else (ga, ga_failed)
+        )
+    return row
+
+
+def judge_recorded(tree: Path, v: str, seed: int, need: int) -> dict[str, Any] | None:
+    """The verdicts from what the run's job recorded (``probe.returns_alone``: the start's
+    and the deployed policy's returns alone on the search's held-out starts), for runs whose
+    folders are gone (None where the job recorded none).  Where the run had the success guard
+    on and it refused, the deployed policy is the start's, so no other guard can refuse it."""
+    run_dir, base_dir = (tree / "mcc" / k / f"seed{seed}" for k in (v, base_key(v)))
+    if not all((d / "result.json").is_file() for d in (run_dir, base_dir)):
+        return None
+    run, base = read_json(run_dir / "result.json"), read_json(base_dir / "result.json")
+    returns = run.get("probe", {}).get("returns_alone")
+    if returns is None:
+        return None
+    metrics = run["model"]
+    kept = any(it["kept"] for it in metrics["iterations"])
+    recorded = metrics.get("success_guard")
+    successes = int(run["successful_best_episodes"])
+    score = [float(x) for x in run["probe"]["predicted"][:2]]
+    key = f"{seed}/{_det(run)}/{_det(base)}/recorded"
+    return _row(v, seed, key, run, base, score, returns, successes, kept, need, recorded)
+
+
 def judge(tree: Path, v: str, seed: int, need: int) -> dict[str, Any] | None:
-    """The guard's verdict on variant ``v``'s run of ``seed`` (None where a job or its run
-    folder is missing)."""
+    """The guard's verdict on variant ``v``'s run of ``seed`` (from :func:`judge_recorded`
+    where its run folders are gone; None where a job is missing or recorded too little)."""
     run_dir, base_dir = (tree / "mcc" / k / f"seed{seed}" for k in (v, base_key(v)))
     if not all((d / "result.json").is_file() and (d / "run").is_dir() for d in (run_dir, base_dir)):
-        return None  # a job not run, or its run folder not kept
+        return judge_recorded(tree, v, seed, need)  # a job not run, or its run folder not kept
     folder = RunFolder.open(run_dir / "run", readonly=True)
     base = RunFolder.open(base_dir / "run", readonly=True)
     cfg = folder.config
@@ -80,36 +151,21 @@ def judge(tree: Path, v: str, seed: int, need: int) -> dict[str, Any] | None:
             f"from one scoring {metrics['start_validation']:.4f}: not the search's start"
         )
     kept = any(it["kept"] for it in metrics["iterations"])
-    fires = kept and not verdict["deployed"]
-    floor_fires = kept and floor is not None and not floor["deployed"]
-    ga, ga_failed = _det(read_json(run_dir / "result.json"))
-    no_ga, no_ga_failed = _det(read_json(base_dir / "result.json"))
-    guarded, guarded_failed = (no_ga, no_ga_failed) if fires else (ga, ga_failed)
-    floored, floored_failed = (no_ga, no_ga_failed) if floor_fires else (ga, ga_failed)
-    key = (
-        seed,
-        sha256(run_dir / "run/search_policy.safetensors"),
-        sha256(base_dir / "run/policy.safetensors"),
+    key = "/".join(
+        map(
+            str,
+            (
+                seed,
+                sha256(run_dir / "run/search_policy.safetensors"),
+                sha256(base_dir / "run/policy.safetensors"),
+            ),
+        )
     )
-    return {
-        "variant": v,
-        "seed": seed,
-        "key": "/".join(map(str, key)),
-        "no_ga": no_ga,
-        "no_ga_failed": no_ga_failed,
-        "ga": ga,
-        "ga_failed": ga_failed,
-        "score": [float(score[0]), float(score[1])],
-        "return": [verdict["start"], verdict["final"]],
-        "kept": kept,
-        "fires": fires,
-        "guarded": guarded,
-        "guarded_failed": guarded_failed,
-        "d1_successes": successes,
-        "success_fires": floor_fires,
-        "success_guarded": floored,
-        "success_guarded_failed": floored_failed,
-    }
+    returns = [verdict["start"], verdict["final"]]
+    score_ = [float(score[0]), float(score[1])]
+    run, base = read_json(run_dir / "result.json"), read_json(base_dir / "result.json")
+    recorded = None if floor is None else floor
+    return _row(v, seed, key, run, base, score_, returns, successes, kept, need, recorded)
 
 
 def _summary(rows: list[dict[str, Any]], fires: str, out: str, what: str) -> str:
@@ -134,14 +190,16 @@ def table(rows: list[dict[str, Any]], cmd: str, need: int) -> str:
         "",
         "score = what the search accepts by (pessimistic model return on its held-out starts, "
         "balance probes, less the radius penalty); return = the pessimistic return alone "
-        "there (the return guard's measure: it fires where the GA's is the lower). The success "
+        "there (the return guard's measure: it fires where the GA's is the lower; 'where the start "
+        "succeeds' only where the start's is at least 0). The success "
         f"guard fires where D_1 holds at least {need} episodes that reached the goal and the "
         "GA's return alone is below 0. Where a guard fires the guarded run is the no-GA job. "
         "a = μ, 100 fresh episodes, the same for every arm.",
         "",
         "| variant | seed | no GA | GA | score start → GA | return start → GA | return guard "
-        "| guarded − GA | D_1 successes | success guard | guarded − GA |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| guarded − GA | where the start succeeds | guarded − GA | D_1 successes "
+        "| success guard | guarded − GA |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         f = lambda m, n: f"{m:.2f}" + (f" ({n} failed)" if n else "")  # noqa: E731
@@ -149,12 +207,20 @@ def table(rows: list[dict[str, Any]], cmd: str, need: int) -> str:
             f"| {r['variant']} | {r['seed']} | {f(r['no_ga'], r['no_ga_failed'])} | "
             f"{f(r['ga'], r['ga_failed'])} | {r['score'][0]:.2f} → {r['score'][1]:.2f} | "
             f"{r['return'][0]:.2f} → {r['return'][1]:.2f} | {'**yes**' if r['fires'] else ''} | "
-            f"{r['guarded'] - r['ga']:+.2f} | {r['d1_successes']} | "
+            f"{r['guarded'] - r['ga']:+.2f} | {'**yes**' if r['start_fires'] else ''} | "
+            f"{r['start_guarded'] - r['ga']:+.2f} | {r['d1_successes']} | "
             f"{'**yes**' if r['success_fires'] else ''} | {r['success_guarded'] - r['ga']:+.2f} |"
         )
     lines += [
         "",
         _summary(rows, "fires", "guarded", "Return guard"),
+        "",
+        _summary(
+            rows,
+            "start_fires",
+            "start_guarded",
+            "Return guard where the start succeeds (its return alone at least 0)",
+        ),
         "",
         _summary(rows, "success_fires", "success_guarded", f"Success guard ({need} successes)"),
     ]

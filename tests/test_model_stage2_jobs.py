@@ -150,3 +150,45 @@ def test_the_guard_script_reads_a_refused_run_as_its_no_ga_job(tmp_path, monkeyp
     assert forced["success_guarded"] == (no_ga if forced["kept"] else ga)
     text = guard.table([row], "cmd", 5)
     assert "Return guard: fires on" in text and "Success guard (5 successes)" in text
+
+
+def test_the_guard_script_judges_a_run_from_what_its_job_recorded(tmp_path):
+    """Without run folders, benchmarks/model_guard.py reads the returns alone a model job
+    recorded (probe.returns_alone); the return guard where the start succeeds fires only where
+    the start's return alone is at least 0 (a start that fails in the model measures only
+    energy), and a success guard the run itself applied is read from its metrics."""
+    guard = _script("model_guard.py")
+
+    def store(v, seed, mean, failed=0, **extra):
+        d = tmp_path / "mcc" / v / f"seed{seed}"
+        d.mkdir(parents=True)
+        res = {"evaluation": {"deterministic": {"mean": mean, "failures": failed}}, **extra}
+        (d / "result.json").write_text(json.dumps(res))
+
+    def model(kept=True, **more):
+        return {"iterations": [{"kept": kept}], **more}
+
+    cases = {  # seed: (returns alone start -> deployed, kept, the run's own success verdict)
+        1: ([96.62, 96.35], True, None),  # the start succeeds and the GA's return is lower
+        2: ([-2.65, -10.63], True, None),  # the start fails in the model: only energy
+        3: ([95.0, 96.0], True, None),  # the GA's return is higher
+        4: ([96.62, 96.35], False, None),  # nothing kept: the start is deployed anyway
+        5: ([-55.8, -55.8], True, {"successes": 5, "final": -3.7, "deployed": False}),
+    }
+    for seed, (alone, kept, recorded) in cases.items():
+        metrics = model(kept, **({"success_guard": recorded} if recorded else {}))
+        probe = {"predicted": [90.0, 91.0], "returns_alone": alone}
+        store("success-guard", seed, 97.0, model=metrics, probe=probe, successful_best_episodes=5)
+        store("base-s30", seed, 98.0, 1)
+    rows = {s: guard.judge(tmp_path, "success-guard", s, 5) for s in cases}
+    assert [rows[s]["fires"] for s in cases] == [True, True, False, False, False]
+    assert [rows[s]["start_fires"] for s in cases] == [True, False, False, False, False]
+    # 2: D_1's 5 successes and a deployed policy the model rates below 0; 5: the run's own
+    assert [rows[s]["success_fires"] for s in cases] == [False, True, False, False, True]
+    assert (rows[1]["start_guarded"], rows[1]["start_guarded_failed"]) == (98.0, 1)
+    assert (rows[2]["start_guarded"], rows[2]["start_guarded_failed"]) == (97.0, 0)
+    store("success-guard", 6, 97.0, model=model(), successful_best_episodes=5)  # no record
+    store("base-s30", 6, 98.0)
+    assert guard.judge(tmp_path, "success-guard", 6, 5) is None
+    text = guard.table(list(rows.values()), "cmd", 5)
+    assert "Return guard where the start succeeds (its return alone at least 0): fires on 1" in text
