@@ -36,8 +36,9 @@ from gaac.envs import check_env_id
 from gaac.experiments.bench import base_parser, parse_args
 from gaac.experiments.grid import parse_seeds
 from gaac.policy_search import (
-    SUCCESS_RETURN,
     goal_episodes,
+    keeps_return,
+    reaches_goal,
     return_guard,
     scorer,
     success_guard,
@@ -62,37 +63,34 @@ def _det(r: dict[str, Any]) -> tuple[float, int]:
 
 
 def _verdicts(
-    kept: bool, returns: list[float], successes: int, need: int, recorded: dict | None
+    kept: bool, returns: list[float], successes: int, need: int, success: dict | None
 ) -> dict[str, bool]:
     """Which guards refuse the search's policy: the return guard (its return alone below the
-    start's), the same only where the start's reaches the goal in the model (at least
-    ``SUCCESS_RETURN``), and the success guard (``recorded``: its verdict in the run itself,
-    where the run had it on)."""
+    start's), the same only where the start's reaches the goal in the model, and the success
+    guard (``success``: its verdict where one was reached, in the run itself or from its
+    folder; else judged here off the deployed policy's return alone)."""
     r_start, r_final = returns
-    fires = kept and not (np.isfinite(r_final) and (r_final >= r_start or not np.isfinite(r_start)))
-    if recorded is not None:
-        success = kept and not recorded["deployed"]
+    fires = kept and not keeps_return(r_start, r_final)
+    if success is not None:
+        refused = kept and not success["deployed"]
     else:
-        success = (
-            kept
-            and successes >= need > 0
-            and not (np.isfinite(r_final) and r_final >= SUCCESS_RETURN)
-        )
+        refused = kept and successes >= need > 0 and not reaches_goal(r_final)
     return {
         "fires": bool(fires),
-        "start_fires": bool(fires and r_start >= SUCCESS_RETURN),
-        "success_fires": bool(success),
+        "start_fires": bool(fires and reaches_goal(r_start)),
+        "success_fires": bool(refused),
     }
 
 
-def _row(v, seed, key, run: dict, base: dict, score, returns, successes, kept, need, recorded):
+def _row(v, seed, key, run: dict, base: dict, score, returns, successes, kept, need, success):
     ga, ga_failed = _det(run)
     no_ga, no_ga_failed = _det(base)
-    verdicts = _verdicts(kept, returns, successes, need, recorded)
-    row = {"variant": v, "seed": seed, "key": key, "no_ga": no_ga, "no_ga_failed": no_ga_failed}
-    row.update(ga=ga, ga_failed=ga_failed, score=score, return_=returns, kept=kept)
-    row["return"] = row.pop("return_")
-    row["d1_successes"] = successes
+    verdicts = _verdicts(kept, returns, successes, need, success)
+    row = {
+        "variant": v, "seed": seed, "key": key, "no_ga": no_ga, "no_ga_failed": no_ga_failed,
+        "ga": ga, "ga_failed": ga_failed, "score": score, "return": returns, "kept": kept,
+        "d1_successes": successes,
+    }  # fmt: skip
     for name, out in (("fires", "guarded"), ("start_fires", "start_guarded"),
                       ("success_fires", "success_guarded")):  # fmt: skip
         row[name] = verdicts[name]
@@ -116,11 +114,11 @@ def judge_recorded(tree: Path, v: str, seed: int, need: int) -> dict[str, Any] |
         return None
     metrics = run["model"]
     kept = any(it["kept"] for it in metrics["iterations"])
-    recorded = metrics.get("success_guard")
     successes = int(run["successful_best_episodes"])
     score = [float(x) for x in run["probe"]["predicted"][:2]]
     key = f"{seed}/{_det(run)}/{_det(base)}/recorded"
-    return _row(v, seed, key, run, base, score, returns, successes, kept, need, recorded)
+    success = metrics.get("success_guard")  # the run's own verdict, where it had the guard on
+    return _row(v, seed, key, run, base, score, returns, successes, kept, need, success)
 
 
 def judge(tree: Path, v: str, seed: int, need: int) -> dict[str, Any] | None:
@@ -151,21 +149,12 @@ def judge(tree: Path, v: str, seed: int, need: int) -> dict[str, Any] | None:
             f"from one scoring {metrics['start_validation']:.4f}: not the search's start"
         )
     kept = any(it["kept"] for it in metrics["iterations"])
-    key = "/".join(
-        map(
-            str,
-            (
-                seed,
-                sha256(run_dir / "run/search_policy.safetensors"),
-                sha256(base_dir / "run/policy.safetensors"),
-            ),
-        )
-    )
+    policies = (run_dir / "run/search_policy.safetensors", base_dir / "run/policy.safetensors")
+    key = "/".join([str(seed), *map(sha256, policies)])
     returns = [verdict["start"], verdict["final"]]
-    score_ = [float(score[0]), float(score[1])]
     run, base = read_json(run_dir / "result.json"), read_json(base_dir / "result.json")
-    recorded = None if floor is None else floor
-    return _row(v, seed, key, run, base, score_, returns, successes, kept, need, recorded)
+    score = [float(score[0]), float(score[1])]
+    return _row(v, seed, key, run, base, score, returns, successes, kept, need, floor)
 
 
 def _summary(rows: list[dict[str, Any]], fires: str, out: str, what: str) -> str:

@@ -68,8 +68,14 @@ def return_guard(sc: Scorer, start: torch.Tensor, final: torch.Tensor) -> dict:
     (its return at least the start's; a non-finite one never does)."""
     r = sc.validate_returns(torch.stack([start, final]))
     r_start, r_final = float(r[0]), float(r[1])
-    deployed = bool(np.isfinite(r_final) and (r_final >= r_start or not np.isfinite(r_start)))
-    return {"start": r_start, "final": r_final, "deployed": deployed}
+    return {"start": r_start, "final": r_final, "deployed": keeps_return(r_start, r_final)}
+
+
+def keeps_return(r_start: float, r_final: float) -> bool:
+    """:func:`return_guard`'s rule on the two returns alone: the search's policy keeps its
+    place where its return is at least the start's (a non-finite one never does; a
+    non-finite start never holds it back)."""
+    return bool(np.isfinite(r_final) and (r_final >= r_start or not np.isfinite(r_start)))
 
 
 SUCCESS_RETURN = 0.0
@@ -77,11 +83,16 @@ SUCCESS_RETURN = 0.0
 earns 100 less at most 99.9 of energy, one that does not earns at most 0."""
 
 
+def reaches_goal(r: float) -> bool:
+    """Whether a model return says the policy reaches the goal (at least
+    :data:`SUCCESS_RETURN`; a non-finite one never does): :func:`success_guard`'s rule."""
+    return bool(np.isfinite(r) and r >= SUCCESS_RETURN)
+
+
 def goal_episodes(d1: Transitions) -> int:
     """How many of D_1's episodes reached the goal (ended by termination: the success test of
     the envs that have one)."""
-    keys = d1.round.astype(np.int64) * (int(d1.episode.max(initial=0)) + 1) + d1.episode
-    return len(np.unique(keys[d1.terminated.astype(bool)]))
+    return len(np.unique(d1.episode_keys()[d1.terminated.astype(bool)]))
 
 
 def _has_success(spec) -> bool:
@@ -96,8 +107,7 @@ def success_guard(sc: Scorer, final: torch.Tensor, successes: int, need: int) ->
     if need <= 0 or successes < need:
         return None
     r = float(sc.validate_returns(final[None])[0])
-    deployed = bool(np.isfinite(r) and r >= SUCCESS_RETURN)
-    return {"successes": successes, "final": r, "deployed": deployed}
+    return {"successes": successes, "final": r, "deployed": reaches_goal(r)}
 
 
 @dataclass(frozen=True)
