@@ -43,7 +43,7 @@ from gaac.policy_search import (
     scorer,
     success_guard,
 )
-from gaac.rollouts import flat_weights
+from gaac.rollouts import flat_weights, with_amplitude
 from gaac.runfolder import RunFolder
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -135,6 +135,8 @@ def judge(tree: Path, v: str, seed: int, need: int) -> dict[str, Any] | None:
     stage2 = folder.load_stage2(cfg, spec)[1]
     model, final = stage2.dynamics.cpu(), stage2.policy.cpu()
     start = base.load_stage3(base.config, spec).policy.cpu()
+    if final.amplitude is not None and start.amplitude is None:
+        start = with_amplitude(start)  # as the search began (model.amplitude_gene)
     sc = scorer(start, model, d_o, spec.max_episode_steps, cfg.model, cfg.seed)
     flats = torch.stack([flat_weights(start), flat_weights(final)])
     successes = goal_episodes(d_o.select(folder.load_d1_mask())) if spec.has_success else 0

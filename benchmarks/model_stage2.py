@@ -124,6 +124,20 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "select": {"mode": "top-k-successful"},
         "collect": {"rounds": 30, "episodes_per_round": 1},
     },
+    # success-guard with model.amplitude_gene 0.5: the deployed mean clamped to an amplitude
+    # the GA also searches (a factor in [0.5, 1.5] a run, from the action half-range), beside
+    # the scale gene's slope (docs/experiments.md, "An amplitude for the mean")
+    "amplitude": {
+        "model": {
+            "scale_gene": 0.5,
+            "balance_rho": 1.012,
+            "loss": "auto",
+            "success_guard": 5,
+            "amplitude_gene": 0.5,
+        },
+        "select": {"mode": "top-k-successful"},
+        "collect": {"rounds": 30, "episodes_per_round": 1},
+    },
     "patient-resample": {"model": {"iterations": 8, "stop_after": 2, "resample": True}},
     # the same, with the radius floor of rho012 (a candidate whose closed loop escapes its
     # balance point slower than 1.012 a step in the model loses 1000 per unit short)

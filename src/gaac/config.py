@@ -600,6 +600,8 @@ class ModelConfig:
     """Half-width of the box B around the starting weights."""
     scale_gene: float = 0.0
     """Where > 0: the GA also changes one factor in [1 - s, 1 + s] on the output layer's mean part (its weights and bias; the factor of the policy's own mu where the mean is neither squashed nor skipped), folded into those weights when a run ends.  A policy whose actions saturate the action bound loses nothing in the model when one head weight shrinks, so the box around each weight cannot find the smaller amplitude that costs less; 0: off."""
+    amplitude_gene: float = 0.0
+    """Where > 0 (route 'policy', a mean neither squashed nor skipped): the deployed policy's mean is clamped to an amplitude around the action box's centre (:class:`gaac.nets.GaussianPolicy`'s ``amplitude``, starting at the box's half-range, where it clamps nothing the env would not clip), and the GA also changes one factor in [1 - s, 1 + s] on it, folded in when a run ends (never above the half-range).  With ``scale_gene`` the search can then make the mean steep where it changes sign and small where it saturates: on MountainCar the closed loop escapes its balance point fast and spends little energy, which one factor on the whole mean cannot have together (docs/experiments.md); 0: off."""
     margin: float = 0.0
     """A candidate is kept only if its validation return beats the current one's by more than this."""
     iterations: int = 2
@@ -655,10 +657,18 @@ class ModelConfig:
             _positive(self, name, allow_zero=True)
         for name in ("balance_offset", "balance_rho", "balance_weight"):
             _positive(self, name, allow_zero=True)
-        if not 0.0 <= self.scale_gene < 1.0:
+        for name in ("scale_gene", "amplitude_gene"):
+            value = getattr(self, name)
+            if not 0.0 <= value < 1.0:
+                raise ConfigError(
+                    f"ModelConfig.{name}={value!r} is invalid: it must be in [0, 1) "
+                    "(the factor's box is [1 - s, 1 + s])"
+                )
+        if self.amplitude_gene > 0 and self.route != "policy":
             raise ConfigError(
-                f"ModelConfig.scale_gene={self.scale_gene!r} is invalid: it must be in [0, 1) "
-                "(the factor's box is [1 - s, 1 + s])"
+                f"ModelConfig.amplitude_gene={self.amplitude_gene!r} needs model.route 'policy' "
+                f"(got {self.route!r}): only that route's GA searches the deployed policy's "
+                "amplitude"
             )
         if not 0.0 < self.balance_horizon <= 1.0:
             raise ConfigError(
@@ -735,6 +745,11 @@ class RunConfig:
                     f"{MAX_NAME} characters"
                 )
         check_device_name(self.device, "RunConfig.device")
+        if self.model.amplitude_gene > 0 and (self.distill.squash or self.distill.linear_skip):
+            raise ConfigError(
+                f"ModelConfig.amplitude_gene={self.model.amplitude_gene!r} bounds the plain "
+                "linear mean: it cannot be combined with distill.squash or distill.linear_skip"
+            )
 
 
 MAX_NAME = 200

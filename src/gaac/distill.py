@@ -34,10 +34,11 @@ def new_policy(
     generator: torch.Generator | None = None,
     squash: bool = False,
     skip: bool = False,
+    amplitude: bool = False,
 ) -> GaussianPolicy:
     """A fresh stage-3 policy for ``spec`` (``squash``: its mean inside the action box, which
     is bounded: :func:`gaac.envs.check_env_id` refuses any other; ``skip``: a linear map of the
-    state beside the network)."""
+    state beside the network; ``amplitude``: a bound on the mean, ``model.amplitude_gene``)."""
     return GaussianPolicy(
         spec.obs_dim,
         spec.act_dim,
@@ -49,6 +50,7 @@ def new_policy(
         generator,
         squash,
         skip,
+        amplitude,
     )
 
 
@@ -81,7 +83,8 @@ def distill(
     whose own labels W_2 are: its loss starts, and stays, at zero)."""
     dev = torch.device(device)
     gen = streams.POLICY_INIT.torch(seed)
-    policy = new_policy(spec, cfg.hidden, scaler, gen, cfg.squash, cfg.linear_skip).to(dev)
+    amp = init is not None and init.amplitude is not None  # the kept policy's bound stays
+    policy = new_policy(spec, cfg.hidden, scaler, gen, cfg.squash, cfg.linear_skip, amp).to(dev)
     states = torch.as_tensor(scaler(w2.obs), device=dev)
     target = torch.as_tensor(w2.theta, device=dev)
     if init is not None:

@@ -83,6 +83,10 @@ class GaussianPolicy(nn.Module):
     box, as a SAC or TD3 actor's is) instead of ``mu = z`` (the paper's linear mean).
     ``skip``: ``mu = z + x K`` with ``K`` [obs, A] a linear map of the scaled state ``x`` beside
     the network (parameter ``skip``; absent otherwise): the policy can be a linear one exactly.
+    ``amplitude``: ``mu = clamp(z, mid - amp, mid + amp)`` with ``amp`` [A] a buffer (the action
+    box's half-range unless set, so the policy acts as it would without it; absent otherwise):
+    a bound on the linear mean's size that leaves its slope where it does not bind
+    (``model.amplitude_gene`` sets it; the env clips only at the box).
     """
 
     def __init__(
@@ -97,6 +101,7 @@ class GaussianPolicy(nn.Module):
         generator: torch.Generator | None = None,
         squash: bool = False,
         skip: bool = False,
+        amplitude: bool = False,
     ) -> None:
         super().__init__()
         self.obs_dim, self.act_dim = obs_dim, act_dim
@@ -104,6 +109,11 @@ class GaussianPolicy(nn.Module):
         self.squash = bool(squash)
         if skip and squash:
             raise ConfigError("a linear skip is for the linear mean; it cannot be squashed")
+        if amplitude and (skip or squash):
+            raise ConfigError(
+                "an amplitude bounds the plain linear mean; it cannot be combined with a "
+                "squashed mean or a linear skip"
+            )
         self.skip = nn.Parameter(torch.zeros(obs_dim, act_dim)) if skip else None
         self.net = BatchedMLP(
             1, [obs_dim, *hidden, 2 * act_dim], [generator] if generator else None
@@ -112,16 +122,25 @@ class GaussianPolicy(nn.Module):
         self.register_buffer("scaler_std", scaler_std.float().clone())
         self.register_buffer("act_low", act_low.float().clone())
         self.register_buffer("act_high", act_high.float().clone())
+        half = (self.act_high - self.act_low) / 2
+        self.register_buffer("amplitude", half.clone() if amplitude else None)
 
-    def mean_out(self, z: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    def mean_out(
+        self, z: torch.Tensor, x: torch.Tensor, amplitude: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """The network's mean outputs ``z`` [..., A] at scaled states ``x`` [..., obs] -> mu
-        (``z`` itself unless ``squash`` or ``skip``)."""
+        (``z`` itself unless ``squash``, ``skip`` or ``amplitude``; ``amplitude`` [..., A]
+        overrides the policy's own, for candidates that differ in it)."""
         if self.skip is not None:
             return z + torch.matmul(x, self.skip)
-        if not self.squash:
+        amp = self.amplitude if amplitude is None else amplitude
+        if not self.squash and amp is None:
             return z
         half = (self.act_high - self.act_low) / 2
-        return self.act_low + half + half * torch.tanh(z)
+        if self.squash:
+            return self.act_low + half + half * torch.tanh(z)
+        mid = self.act_low + half
+        return torch.maximum(torch.minimum(z, mid + amp), mid - amp)
 
     def params_scaled(self, scaled_states: torch.Tensor) -> torch.Tensor:
         """[B, obs] already-scaled states -> [B, 2A] (mu | sigma)."""

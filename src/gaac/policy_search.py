@@ -40,12 +40,14 @@ from gaac.nets import GaussianPolicy
 from gaac.optimise import Stage2Result
 from gaac.progress import Reporter
 from gaac.rollouts import (
+    amplitude_index,
     batched_mu,
     flat_weights,
     gene_index,
     gene_weights,
     model_returns,
     pessimistic,
+    with_amplitude,
     with_weights,
 )
 
@@ -358,12 +360,18 @@ def search(
     """Improve ``policy`` (trained on W_1) by the GA in the model; relabel D_1 with the result.
     ``successes``: D_1's episodes that reached the goal (``model.success_guard``)."""
     dev = policy.act_low.device
+    if cfg.amplitude_gene > 0 and policy.amplitude is None:  # the mean's bound, at the box
+        policy = with_amplitude(policy)
     sc = scorer(policy, model, d_o, horizon, cfg, seed)
     idx = gene_index(policy, cfg.genes).to(dev)
     head, n = gene_index(policy, "head").to(dev), idx.numel()  # the scale gene's weights
+    amp = None
+    if cfg.amplitude_gene > 0:  # the amplitude gene's positions and ceiling
+        half = (policy.act_high - policy.act_low) / 2
+        amp = (amplitude_index(policy).to(dev), half)
 
     def candidates(cur: torch.Tensor, genes: torch.Tensor) -> torch.Tensor:
-        return gene_weights(cur, genes, idx, head if cfg.scale_gene > 0 else None)
+        return gene_weights(cur, genes, idx, head if cfg.scale_gene > 0 else None, amp)
 
     ga_gen = streams.SEARCH_GA.torch(seed)
     current = flat_weights(policy).to(dev)
@@ -381,11 +389,11 @@ def search(
 
         genes0 = current[idx][None]
         lo, hi = genes0[0] - cfg.radius, genes0[0] + cfg.radius
-        if cfg.scale_gene > 0:  # the factor on the mean head, from 1
-            one = torch.ones(1, 1, device=dev, dtype=genes0.dtype)
-            genes0 = torch.cat([genes0, one], 1)
-            lo = torch.cat([lo, one[0] - cfg.scale_gene])
-            hi = torch.cat([hi, one[0] + cfg.scale_gene])
+        one = torch.ones(1, 1, device=dev, dtype=genes0.dtype)
+        for s in (cfg.scale_gene, cfg.amplitude_gene):  # factors on the head, the amplitude
+            if s > 0:
+                genes0 = torch.cat([genes0, one], 1)
+                lo, hi = torch.cat([lo, one[0] - s]), torch.cat([hi, one[0] + s])
 
         def tick(u: int, _rows: int, offset=done) -> None:
             if on_generation is not None:
@@ -410,6 +418,8 @@ def search(
         )
         if cfg.scale_gene > 0:  # the factor the run's best candidate puts on the mean head
             iterations[-1]["scale"] = float(res.theta[0, n])
+        if amp is not None:  # the amplitude the run's best candidate has (per action)
+            iterations[-1]["amplitude"] = [float(a) for a in cand[amp[0]]]
         if cfg.balance_rho > 0:  # where the closed loop's balance point stands (both policies)
             rho, _ = sc.rho(torch.stack([current, cand]))
             iterations[-1].update(rho_current=float(rho[0]), rho_best=float(rho[1]))

@@ -23,8 +23,25 @@ from gaac.nets import GaussianPolicy
 
 
 def flat_weights(policy: GaussianPolicy) -> torch.Tensor:
-    """[D] every weight and bias of the policy network, in parameter order."""
-    return torch.cat([p.detach().reshape(-1) for p in policy.net.parameters()])
+    """[D] every weight and bias of the policy network, in parameter order, then the mean's
+    amplitude [A] where the policy has one (``model.amplitude_gene``)."""
+    parts = [p.detach().reshape(-1) for p in policy.net.parameters()]
+    if policy.amplitude is not None:
+        parts.append(policy.amplitude.detach().reshape(-1))
+    return torch.cat(parts)
+
+
+def amplitude_index(policy: GaussianPolicy) -> torch.Tensor | None:
+    """Positions in :func:`flat_weights` of the mean's amplitude (None where it has none)."""
+    if policy.amplitude is None:
+        return None
+    total = sum(p.numel() for p in policy.net.parameters())
+    return total + torch.arange(policy.act_dim)
+
+
+def _amplitudes(policy: GaussianPolicy, flat: torch.Tensor) -> torch.Tensor | None:
+    """[P, A] each candidate's amplitude (None where the policy has none)."""
+    return None if policy.amplitude is None else flat[:, -policy.act_dim :]
 
 
 def gene_index(policy: GaussianPolicy, genes: str) -> torch.Tensor:
@@ -43,16 +60,24 @@ def gene_index(policy: GaussianPolicy, genes: str) -> torch.Tensor:
 
 
 def gene_weights(
-    current: torch.Tensor, genes: torch.Tensor, idx: torch.Tensor, head: torch.Tensor | None
+    current: torch.Tensor,
+    genes: torch.Tensor,
+    idx: torch.Tensor,
+    head: torch.Tensor | None,
+    amp: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> torch.Tensor:
-    """The GA's genes [P, n] (n = ``len(idx)``; one more, the factor on the mean head, where
-    ``head`` gives that head's positions: ``model.scale_gene``) -> whole weight vectors [P, D],
-    ``current`` [D] elsewhere."""
+    """The GA's genes [P, n] (n = ``len(idx)``; then the factor on the mean head, where
+    ``head`` gives that head's positions: ``model.scale_gene``; then the factor on the mean's
+    amplitude, where ``amp`` gives its positions and its ceiling, the action half-range:
+    ``model.amplitude_gene``) -> whole weight vectors [P, D], ``current`` [D] elsewhere."""
     n = idx.numel()
     flat = current.expand(genes.shape[0], -1).clone()
     flat[:, idx] = genes[:, :n]
     if head is not None:
-        flat[:, head] *= genes[:, n:]
+        flat[:, head] *= genes[:, n : n + 1]
+    if amp is not None:
+        pos, ceiling = amp
+        flat[:, pos] = torch.minimum(flat[:, pos] * genes[:, -1:], ceiling)
     return flat
 
 
@@ -78,13 +103,15 @@ def batched_mu(policy: GaussianPolicy, flat: torch.Tensor, states: torch.Tensor)
         x = torch.baddbmm(parts[layers + i], x, parts[i])
         if i < layers - 1:
             x = F.elu(x)
-    return policy.mean_out(x[..., : policy.act_dim], scaled)
+    amp = _amplitudes(policy, flat)
+    return policy.mean_out(x[..., : policy.act_dim], scaled, None if amp is None else amp[:, None])
 
 
 def _shared_body(policy: GaussianPolicy, flat: torch.Tensor):
     """``(body, W, b)`` when the candidates [P, D] differ only in the output layer (the GA's
-    'head' genes): the shared hidden layers as ``[(W [in, out], b [1, out])]`` and each
-    candidate's mean head ``W`` [P, H, A], ``b`` [P, A]; None where any hidden weight differs."""
+    'head' genes) and the amplitude: the shared hidden layers as ``[(W [in, out], b [1, out])]``
+    and each candidate's mean head ``W`` [P, H, A], ``b`` [P, A]; None where any hidden weight
+    differs."""
     layers, A = len(policy.net.weights), policy.act_dim
     parts = _layer_parts(policy, flat)
     body_parts = parts[: layers - 1] + parts[layers : 2 * layers - 1]
@@ -122,7 +149,11 @@ def model_returns(
     ret = torch.zeros(E, P * K, device=s.device)
     Wc, bc = W.repeat_interleave(K, 0), b.repeat_interleave(K, 0)  # [P K, H, A], [P K, A]
     kc = torch.arange(P * K, device=s.device) % K  # each column's start state (and noise)
-    out = shared_rollout(model, policy, body, s, alive, ret, Wc, bc, kc, noise, act_scale)
+    amp = _amplitudes(policy, flat)
+    ac = None if amp is None else amp.repeat_interleave(K, 0)  # [P K, A]
+    out = shared_rollout(
+        model, policy, body, s, alive, ret, Wc, bc, kc, noise, act_scale, amplitude=ac
+    )
     return out.reshape(E, P, K).permute(1, 0, 2)
 
 
@@ -158,12 +189,14 @@ def shared_rollout(
     noise: torch.Tensor,
     act_scale: float,
     broken: torch.Tensor | None = None,
+    amplitude: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """[E, N] returns of N columns rolled on in the model for ``len(noise)`` steps: states
     ``s`` [E, N, S], survival ``alive``, return so far ``ret`` and rollouts already broken
     (:func:`guarded`; default none) [E, N]; column n acts with the
     shared hidden layers ``body`` and its own head ``Wc[n]`` [H, A], ``bc[n]`` [A], plus
-    ``noise[t, kc[n]]`` times ``act_scale`` x the action half-range.  A column whose every
+    ``noise[t, kc[n]]`` times ``act_scale`` x the action half-range; its mean clamped to
+    ``amplitude[n]`` [A] where given (the policy's own elsewhere).  A column whose every
     member's survival is exactly 0 leaves the batch (it can earn nothing more); the rollout
     stops once no survival is above 1e-4."""
     low, high = policy.act_low, policy.act_high
@@ -183,11 +216,14 @@ def shared_rollout(
             keep = ~ended
             cols, Wc, bc, kc = cols[keep], Wc[keep], bc[keep], kc[keep]
             s, alive, ret, broken = s[:, keep], alive[:, keep], ret[:, keep], broken[:, keep]
+            if amplitude is not None:
+                amplitude = amplitude[keep]
         scaled = (s - policy.scaler_mean) / policy.scaler_std
         x = scaled
         for w_l, b_l in body:
             x = F.elu(torch.matmul(x, w_l) + b_l)
-        mu = policy.mean_out(torch.einsum("enh,nha->ena", x, Wc) + bc, scaled)
+        amp = None if amplitude is None else amplitude[None]
+        mu = policy.mean_out(torch.einsum("enh,nha->ena", x, Wc) + bc, scaled, amp)
         a = mu + act_scale * half * noise[t][kc][None]
         a = torch.maximum(torch.minimum(a, high), low)
         broken, s, r, p = guarded(model.step(s, a), s, broken, floor)
@@ -250,4 +286,19 @@ def with_weights(policy: GaussianPolicy, flat: torch.Tensor) -> GaussianPolicy:
             n = p.numel()
             p.copy_(flat[offset : offset + n].reshape(p.shape).to(p.device))
             offset += n
+        if out.amplitude is not None:
+            out.amplitude.copy_(flat[offset : offset + out.act_dim].to(out.amplitude.device))
+    return out.eval()
+
+
+def with_amplitude(policy: GaussianPolicy) -> GaussianPolicy:
+    """A copy of ``policy`` (a plain linear mean) whose mean carries an amplitude, at the action
+    half-range: it acts as ``policy`` does wherever the env clips (``model.amplitude_gene``)."""
+    out = GaussianPolicy(
+        policy.obs_dim, policy.act_dim, policy.hidden, policy.scaler_mean, policy.scaler_std,
+        policy.act_low, policy.act_high, amplitude=True,
+    ).to(policy.act_low.device)  # fmt: skip
+    keys = out.load_state_dict(policy.state_dict(), strict=False)
+    if list(keys.missing_keys) != ["amplitude"] or keys.unexpected_keys:
+        raise ValueError(f"with_amplitude: not a plain linear-mean policy ({keys})")
     return out.eval()

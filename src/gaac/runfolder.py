@@ -578,9 +578,15 @@ def load_config(run_dir: Path) -> tuple[dict[str, Any], RunConfig]:
 
 def _policy_shell(cfg: RunConfig, spec: EnvSpec):
     """A stage-3 policy of ``cfg``'s shape for saved weights (and scaler buffers) to load into."""
-    d = cfg.distill
+    d, m = cfg.distill, cfg.model
+    amplitude = m.route == "policy" and m.amplitude_gene > 0
     return new_policy(
-        spec, d.hidden, StateScaler.identity(spec.obs_dim), squash=d.squash, skip=d.linear_skip
+        spec,
+        d.hidden,
+        StateScaler.identity(spec.obs_dim),
+        squash=d.squash,
+        skip=d.linear_skip,
+        amplitude=amplitude,
     )
 
 
