@@ -135,9 +135,11 @@ def _mcc_model(env_id: str) -> RunConfig:
     mean part by a factor in [0.5, 1.5] (model.scale_gene), and a candidate whose closed loop
     escapes its balance point slower than a spectral radius of 1.012 in the model penalised
     (model.balance_rho); the model refitted under a Huber loss where its squared-error fit
-    stopped at once (model.loss 'auto'); and the starting policy deployed where D_1 holds 5
+    stopped at once (model.loss 'auto'); the starting policy deployed where D_1 holds 5
     episodes that reached the goal and the model rates the search's policy as failing
-    (model.success_guard)."""
+    (model.success_guard); and the mean clamped to an amplitude the GA also searches, a factor
+    in [0.5, 1.5] a run from the action half-range (model.amplitude_gene): small actions where
+    the mean saturates, its slope kept where it changes sign."""
     base = _mcc_plus(env_id)
     # kappa 2 and action noise 0.15: chosen on tuning seeds 100-104 over kappa 1 / noise 0.05
     # (97.68 vs 97.13 a = mu, 1 vs 2 failed episodes; model-stage2-mcc-tuning.md); 4 GA runs
@@ -168,7 +170,12 @@ def _mcc_model(env_id: str) -> RunConfig:
     # model folders it fires on tuning seed 248 alone, where the search's policy failed every
     # episode and the starting one scored 94.99 (model-guard-success-stored.md), and on none of
     # fresh seeds 20-29 (model-guard-fresh-seeds20-29.md); 140 stored no-GA runs whose D_1 held 5
-    # successful episodes scored 84.36 at the least (mean 95.00)
+    # successful episodes scored 84.36 at the least (mean 95.00).  The amplitude gene
+    # (2026-12-22, AVX2, the rule written before its runs in docs/experiments.md): on tuning
+    # seeds 150-173, 98.26 against 97.57 (100 episodes a = mu), 0 failed episodes against 2,
+    # better on 18 of 24 (worst -0.40); over the start grid 98.25 against 97.62, the failing
+    # share summed 0.19 % against 0.37 % (model-stage2-mcc-amplitude-seeds150-173.md,
+    # start-grid-amplitude-seeds150-173.md)
     model = ModelConfig(
         route="policy",
         kappa=2.0,
@@ -180,6 +187,7 @@ def _mcc_model(env_id: str) -> RunConfig:
         balance_rho=1.012,
         loss="auto",
         success_guard=5,
+        amplitude_gene=0.5,
     )
     select = SelectConfig(mode="top-k-successful", top_k=5)
     collect = dataclasses.replace(base.collect, rounds=30, episodes_per_round=1)
@@ -189,14 +197,20 @@ def _mcc_model(env_id: str) -> RunConfig:
 
 
 MCC_MODEL_V1 = {
-    "model": {"scale_gene": 0.0, "balance_rho": 0.0, "loss": "mse", "success_guard": 0},
+    "model": {
+        "scale_gene": 0.0,
+        "balance_rho": 0.0,
+        "loss": "mse",
+        "success_guard": 0,
+        "amplitude_gene": 0.0,
+    },
     "select": {"mode": "top-k"},
     "collect": {"rounds": 10, "episodes_per_round": 3},
 }
 """Overrides of mcc-model that give it as it was before 2026-12-18 (no scale gene, no radius
 floor, top-5 selection, failed episodes and all, as until 2026-12-19, the squared-error
 model fit, as until 2026-12-20, stage 1 in 10 rounds of 3 episodes and no success guard, as
-until 2026-12-22):
+until 2026-12-22, and no amplitude gene, as until late 2026-12-22):
 the variants of benchmarks/model_stage2.py are measured from it, so they keep their meaning."""
 
 
@@ -385,8 +399,8 @@ DESCRIPTIONS = {
     "generic": "the paper's method with generic sizes (M=10, N=5) for tasks it does not cover",
     "mcc-plus": "improved GAAC: the 5 best episodes, return-to-go PFM, local tempered GA, a = mu",
     "mcc-model": "improved GAAC: stage 1 in 30 one-episode rounds, the 5 best episodes that "
-    "reached the goal, then the GA over whole policies judged in a learned dynamics model (the "
-    "start kept where the model says the GA's fails), a = mu",
+    "reached the goal, then the GA over whole policies and the mean's amplitude, judged in a "
+    "learned dynamics model (the start kept where the model says the GA's fails), a = mu",
     "swimmer-plus": "improved GAAC: actor lr 1e-4, the 10 best episodes, return-to-go PFM, "
     "local tempered GA",
     "swimmer-ars": "improved GAAC: ARS collects, the 10 best episodes relabelled by the policy "
