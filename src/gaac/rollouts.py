@@ -294,6 +294,8 @@ def with_weights(policy: GaussianPolicy, flat: torch.Tensor) -> GaussianPolicy:
 def with_amplitude(policy: GaussianPolicy) -> GaussianPolicy:
     """A copy of ``policy`` (a plain linear mean) whose mean carries an amplitude, at the action
     half-range: it acts as ``policy`` does wherever the env clips (``model.amplitude_gene``)."""
+    if policy.squash or policy.skip is not None:
+        raise ValueError("with_amplitude: not a plain linear-mean policy (squashed or skipped)")
     out = GaussianPolicy(
         policy.obs_dim, policy.act_dim, policy.hidden, policy.scaler_mean, policy.scaler_std,
         policy.act_low, policy.act_high, amplitude=True,
