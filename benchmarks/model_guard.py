@@ -41,9 +41,10 @@ from gaac.policy_search import (
     reaches_goal,
     return_guard,
     scorer,
+    search_start,
     success_guard,
 )
-from gaac.rollouts import flat_weights, with_amplitude
+from gaac.rollouts import flat_weights
 from gaac.runfolder import RunFolder
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -134,9 +135,7 @@ def judge(tree: Path, v: str, seed: int, need: int) -> dict[str, Any] | None:
     d_o = folder.load_stage1(spec, cfg).result.data
     stage2 = folder.load_stage2(cfg, spec)[1]
     model, final = stage2.dynamics.cpu(), stage2.policy.cpu()
-    start = base.load_stage3(base.config, spec).policy.cpu()
-    if final.amplitude is not None and start.amplitude is None:
-        start = with_amplitude(start)  # as the search began (model.amplitude_gene)
+    start = search_start(base.load_stage3(base.config, spec).policy.cpu(), cfg.model)
     sc = scorer(start, model, d_o, spec.max_episode_steps, cfg.model, cfg.seed)
     flats = torch.stack([flat_weights(start), flat_weights(final)])
     successes = goal_episodes(d_o.select(folder.load_d1_mask())) if spec.has_success else 0

@@ -6,8 +6,6 @@ candidate alone; the gene multiplies the amplitude and nothing else, never above
 half-range; a run with it saves, reloads, resumes and exports the policy it deploys."""
 
 import copy
-import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -18,7 +16,6 @@ import torch
 from gaac import apply_overrides, run
 from gaac.artifacts import sha256
 from gaac.config import ModelConfig
-from gaac.progress import KILL_ENV
 from gaac.rollouts import (
     _grouped_returns,
     amplitude_index,
@@ -33,7 +30,7 @@ from gaac.rollouts import (
 from gaac.runfolder import load_policy
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_model_stage2 import TINY_MODEL, tiny  # noqa: E402  (that module's tiny run)
+from test_model_stage2 import TINY_MODEL, killed_in_stage2_then_resumed, tiny  # noqa: E402
 
 AMP = {"amplitude_gene": 0.5, "scale_gene": 0.5, "iterations": 3}
 
@@ -150,17 +147,7 @@ def test_a_run_searches_the_amplitude_and_deploys_what_it_kept(amp_run):
 def test_a_run_killed_in_the_amplitude_search_resumes_to_the_same_files(amp_run, tmp_path):
     _, reference = amp_run
     out = tmp_path / "killed"
-    model = {**TINY_MODEL, **AMP}
-    code = (
-        "from gaac import apply_overrides, make_preset, run\n"
-        f"cfg = apply_overrides(make_preset('smoke'), {{'seed': 1, 'model': {model!r}}})\n"
-        f"run(cfg, out_dir={str(out)!r}, progress=False)\n"
-    )
-    env = {**os.environ, KILL_ENV: "stage2"}
-    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True)
-    assert proc.returncode == -9
-    assert not (out / "search_policy.safetensors").exists()
-    run(None, out_dir=out, progress=False, resume=True)
+    killed_in_stage2_then_resumed({**TINY_MODEL, **AMP}, out)
     for name in ("search_policy.safetensors", "policy.safetensors", "evaluation.json"):
         assert sha256(out / name) == sha256(reference / name), name
     assert (out / "model_metrics.json").read_text() == (

@@ -348,19 +348,26 @@ def test_a_search_refused_twice_in_a_row_stops_before_its_last_runs(tmp_path):
     assert m["final_validation"] == m["start_validation"]
 
 
-def test_kill_during_the_model_stage_then_resume_gives_the_same_files(model_run, tmp_path):
-    _, reference = model_run
-    out = tmp_path / "killed"
+def killed_in_stage2_then_resumed(model: dict, out: Path) -> None:
+    """A tiny run with ``model`` (seed 1) killed during stage 2 in a subprocess, then resumed
+    here in ``out``; stage 2's files were not written before the kill."""
     code = (
         "from gaac import apply_overrides, make_preset, run\n"
-        f"cfg = apply_overrides(make_preset('smoke'), {{'seed': 1, 'model': {TINY_MODEL!r}}})\n"
+        f"cfg = apply_overrides(make_preset('smoke'), {{'seed': 1, 'model': {model!r}}})\n"
         f"run(cfg, out_dir={str(out)!r}, progress=False)\n"
     )
     env = {**os.environ, KILL_ENV: "stage2"}
     proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True)
     assert proc.returncode == -9
     assert not (out / "stage2_w2.safetensors").exists()
+    assert not (out / "search_policy.safetensors").exists()
     run(None, out_dir=out, progress=False, resume=True)
+
+
+def test_kill_during_the_model_stage_then_resume_gives_the_same_files(model_run, tmp_path):
+    _, reference = model_run
+    out = tmp_path / "killed"
+    killed_in_stage2_then_resumed(TINY_MODEL, out)
     for name in ("search_policy.safetensors", "dynamics.safetensors", "policy.safetensors"):
         assert sha256(out / name) == sha256(reference / name), name
     assert (out / "model_metrics.json").read_text() == (

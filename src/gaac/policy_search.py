@@ -97,6 +97,14 @@ def goal_episodes(d1: Transitions) -> int:
     return len(np.unique(d1.episode_keys()[d1.terminated.astype(bool)]))
 
 
+def search_start(policy: GaussianPolicy, cfg: ModelConfig) -> GaussianPolicy:
+    """``policy`` (trained on W_1) as the search scores it: with its mean's amplitude, at the
+    action half-range, where ``cfg.amplitude_gene`` searches one (it acts the same in the env)."""
+    if cfg.amplitude_gene > 0 and policy.amplitude is None:
+        return with_amplitude(policy)
+    return policy
+
+
 def _has_success(spec) -> bool:
     return bool(spec.has_success)
 
@@ -360,8 +368,7 @@ def search(
     """Improve ``policy`` (trained on W_1) by the GA in the model; relabel D_1 with the result.
     ``successes``: D_1's episodes that reached the goal (``model.success_guard``)."""
     dev = policy.act_low.device
-    if cfg.amplitude_gene > 0 and policy.amplitude is None:  # the mean's bound, at the box
-        policy = with_amplitude(policy)
+    policy = search_start(policy, cfg)
     sc = scorer(policy, model, d_o, horizon, cfg, seed)
     idx = gene_index(policy, cfg.genes).to(dev)
     head, n = gene_index(policy, "head").to(dev), idx.numel()  # the scale gene's weights

@@ -21,8 +21,8 @@ import torch
 
 from gaac.evaluate import evaluate
 from gaac.experiments.jobs import gaac_config, run_or_resume, summary_with_returns
-from gaac.policy_search import scorer
-from gaac.rollouts import flat_weights, gene_index, with_amplitude, with_weights
+from gaac.policy_search import scorer, search_start
+from gaac.rollouts import flat_weights, gene_index, with_weights
 from gaac.runfolder import load_policy
 
 EVAL_MODES = {"modes": ["deterministic"], "primary": "deterministic"}
@@ -93,9 +93,8 @@ def model_job(
     cfg = gaac_config(preset, env_id, seed, over)
     res = run_or_resume(cfg, Path(job_dir) / "run", Path(stage1_from))
     out = summary_with_returns(res)
-    _, _, start = load_policy(Path(start_from or stage1_from))  # the search's start
-    if res.policy.amplitude is not None and start.amplitude is None:
-        start = with_amplitude(start)  # as the search began (model.amplitude_gene)
+    _, _, start = load_policy(Path(start_from or stage1_from))
+    start = search_start(start, cfg.model)  # as the search scored it
     sc = scorer(
         start, res.stage2.dynamics, res.stage1.data, res.spec.max_episode_steps, cfg.model, seed
     )
