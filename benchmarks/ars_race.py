@@ -1,11 +1,12 @@
 """Issue 17: swimmer-ars's collector under other races, its own policy only (tuning seeds), resumably.
 
-    OMP_NUM_THREADS=1 python benchmarks/ars_race.py --label NAME [--ars JSON] [--seeds 100-199]
-                                                    [--workers 2] [--baseline NAME]
+    OMP_NUM_THREADS=1 python benchmarks/ars_race.py --label NAME [--ars JSON] [--set JSON]
+                                                    [--seeds 100-199] [--workers 2]
+                                                    [--baseline NAME | stored-pooled]
 
 Per seed this runs swimmer-ars's stage-1 round exactly as a GAAC run does
 (:func:`gaac.sb3_collect._ars_round`: the race, the checks, pooling, with ``--ars``'s overrides
-of ``collect.ars``) and evaluates the collector's policy (what stage 3 is relabelled by) on 10
+of ``collect.ars`` and ``--set``'s of the whole preset) and evaluates the collector's policy (what stage 3 is relabelled by) on 10
 fresh deterministic episodes of the env's 1000 steps -- the 'pooled' column of
 ars_checkpoint.py, without its other rules' evaluations (a seed takes ~30 s, nearly all of it
 ARS's own training).  Each row keeps every learner's race check and the winner's final checks,
@@ -30,7 +31,7 @@ import numpy as np
 RESULTS = Path(__file__).parent / "results"
 
 
-def run_seed(seed: int, ars: dict) -> dict:
+def run_seed(seed: int, ars: dict, extra: dict | None = None) -> dict:
     import torch
 
     from gaac.config import apply_overrides
@@ -46,7 +47,7 @@ def run_seed(seed: int, ars: dict) -> dict:
         "evaluation": {"episodes": 10, "modes": ["deterministic"], "primary": "deterministic"},
         "collect": {"ars": ars},
     }
-    cfg = apply_overrides(make_preset("swimmer-ars"), over)
+    cfg = apply_overrides(apply_overrides(make_preset("swimmer-ars"), extra or {}), over)
     spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
     episodes, steps, actor, _ = _ars_round(spec, cfg.collect, seed, 0)
     score = evaluate_policy(actor, spec, cfg)["deterministic"].summary()["mean"]
@@ -61,12 +62,16 @@ def run_seed(seed: int, ars: dict) -> dict:
     }
 
 
-def write_table(rows: list[dict], base: dict[int, dict], command: str, table: Path, ars) -> None:
+def write_table(
+    rows: list[dict], base: dict[int, dict], command: str, table: Path, ars, extra
+) -> None:
     v = np.array([r["score"] for r in rows])
     lines = [
         "# ARS on Swimmer-v5: the collector's own policy under a race setting (tuning seeds only)\n",
         f"Produced by: `{command}`\n",
-        f"swimmer-ars's stage-1 round with collect.ars overrides {json.dumps(ars)}; its policy"
+        f"swimmer-ars's stage-1 round with collect.ars overrides {json.dumps(ars)}"
+        + (f" and overrides {json.dumps(extra)}" if extra else "")
+        + "; its policy"
         " (the race winner's best-checked centre, or a race check that beat it) evaluated on 10"
         " fresh episodes of 1000 steps.\n",
         "| seeds | mean | min | below 200 | env steps | per seed |",
@@ -107,19 +112,39 @@ def load(path: Path) -> dict[int, dict]:
     return {(r := json.loads(line))["seed"]: r for line in path.read_text().splitlines()}
 
 
+def baseline(label: str) -> dict[int, dict]:
+    """A label's rows; 'stored-pooled': swimmer-ars's policy as ars_checkpoint.py measured it
+    (its 'pooled' column, the same round and evaluation episodes), over every seed stored."""
+    if label != "stored-pooled":
+        return load(RESULTS / f"ars-race-{label}.jsonl")
+    files = [RESULTS / "ars-checkpoint-pooled.jsonl"]
+    files += sorted(RESULTS.glob("ars-checkpoint-pooled-seeds*.jsonl"))
+    rows = {s: r for f in files for s, r in load(f).items()}
+    return {s: {"seed": s, "score": r["scores"]["pooled"]} for s, r in rows.items()}
+
+
 def main() -> None:
     from gaac.experiments.grid import parse_seeds
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seeds", default="100-199")
     ap.add_argument("--label", required=True, help="results name (ars-race-LABEL)")
-    ap.add_argument("--ars", default="{}", help='JSON overrides of collect.ars, e.g. {"learners": 4}')
+    ap.add_argument(
+        "--ars", default="{}", help='JSON overrides of collect.ars, e.g. {"learners": 4}'
+    )
+    ap.add_argument(
+        "--set",
+        default="{}",
+        help='JSON overrides of the preset, e.g. {"collect": {"episodes_per_round": 480}}',
+    )
     ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--baseline", default=None, help="a label to pair against")
+    ap.add_argument(
+        "--baseline", default=None, help="a label to pair against ('stored-pooled': the preset)"
+    )
     ap.add_argument("--table-only", action="store_true")
     args = ap.parse_args()
-    ars = json.loads(args.ars)
-    if args.label == "preset" and ars:
+    ars, extra = json.loads(args.ars), json.loads(args.set)
+    if args.label == "preset" and (ars or extra):
         ap.error("label 'preset' is swimmer-ars itself: name another label for --ars")
     seeds = parse_seeds(args.seeds)
     if min(seeds) < 100:
@@ -128,7 +153,7 @@ def main() -> None:
     rows = load(log)
     todo = [] if args.table_only else [s for s in seeds if s not in rows]
     with ProcessPoolExecutor(max(1, args.workers)) as pool:
-        for job in as_completed([pool.submit(run_seed, s, ars) for s in todo]):
+        for job in as_completed([pool.submit(run_seed, s, ars, extra) for s in todo]):
             row = job.result()
             rows[row["seed"]] = row
             with log.open("a") as f:
@@ -138,9 +163,10 @@ def main() -> None:
     if done:
         cmd = f"OMP_NUM_THREADS=1 python benchmarks/ars_race.py --seeds {args.seeds} --label {args.label}"
         cmd += f" --ars '{args.ars}'" if ars else ""
+        cmd += f" --set '{args.set}'" if extra else ""
         cmd += f" --baseline {args.baseline}" if args.baseline else ""
-        base = load(RESULTS / f"ars-race-{args.baseline}.jsonl") if args.baseline else {}
-        write_table(done, base, cmd, log.with_suffix(".md"), ars)
+        base = baseline(args.baseline) if args.baseline else {}
+        write_table(done, base, cmd, log.with_suffix(".md"), ars, extra)
         print(log.with_suffix(".md").read_text())
 
 

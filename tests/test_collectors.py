@@ -556,3 +556,49 @@ def test_ars_learner_trials_that_do_not_fit_are_refused(smoke):
         _ars_cfg(smoke, 12, learners=3, trial_episodes=6)
     with pytest.raises(ConfigError, match=r"trial_episodes=None"):
         _ars_cfg(smoke, 12, learners=2)
+
+
+def test_ars_random_start_is_sb3s_initial_weights_times_init_scale(smoke):
+    """collect.ars.zero_init False, init_scale s: the centre starts at s x SB3's random
+    initial weights (ARS's own ``weights`` and the policy alike), and the first iteration's
+    two episodes are that centre +- nu d."""
+    import dataclasses as dc
+
+    from gaac import streams
+    from gaac.envs import check_env_id, fit_scaler
+    from gaac.sb3_collect import ars_model
+
+    spec = check_env_id("Swimmer-v5", 30)
+    ars = _ars_cfg(smoke, 2, zero_init=False).collect.ars
+    s = streams.SB3_MODEL.seed(5, round=0)  # the seed the collector gives round 0's learner
+    own, _ = ars_model(spec, ars, s)
+    small, _ = ars_model(spec, dc.replace(ars, init_scale=0.3), s)
+    w = own.policy.parameters_to_vector()
+    assert np.abs(w).min() > 0  # a random start, not zero
+    np.testing.assert_allclose(small.policy.parameters_to_vector(), 0.3 * w, rtol=1e-6)
+    np.testing.assert_allclose(small.weights.numpy(), 0.3 * w, rtol=1e-6)
+    cfg = _ars_cfg(smoke, 2, zero_init=False, init_scale=0.3)
+    d = collect_sb3(spec, cfg.collect, fit_scaler(spec, 50, 0)[0], seed=5).stage1.data
+    start = (_episode_matrix(d, 0)[0] + _episode_matrix(d, 1)[0]) / 2  # [obs, act] = W^T
+    np.testing.assert_allclose(start, 0.3 * w.reshape(2, -1).T, atol=1e-3)
+    with pytest.raises(ConfigError, match=r"init_scale=0.0 .*> 0"):
+        _ars_cfg(smoke, 2, zero_init=False, init_scale=0)
+
+
+def test_ars_random_init_learners_start_the_last_learners_of_a_race_from_random_weights(smoke):
+    """collect.ars.random_init_learners 2 of 3: learner 0 starts at zero (its first two
+    episodes are +- the same perturbation), learners 1 and 2 at their own random weights;
+    a value that leaves no zero-start learner, or one without a race, is refused."""
+    from gaac.envs import check_env_id, fit_scaler
+
+    spec = check_env_id("Swimmer-v5", 30)
+    cfg = _ars_cfg(smoke, 12, learners=3, trial_episodes=2, random_init_learners=2)
+    d = collect_sb3(spec, cfg.collect, fit_scaler(spec, 50, 0)[0], seed=2).stage1.data
+    starts = [(_episode_matrix(d, e)[0] + _episode_matrix(d, e + 1)[0]) / 2 for e in (0, 2, 4)]
+    norms = [np.linalg.norm(m) for m in starts]  # SB3's start: ~0.35 a weight, 16 weights
+    assert norms[0] < 1e-3 and min(norms[1:]) > 0.3
+    assert not np.allclose(starts[1], starts[2])  # each learner its own seed's weights
+    with pytest.raises(ConfigError, match=r"random_init_learners=3 .*learners=3"):
+        _ars_cfg(smoke, 12, learners=3, trial_episodes=2, random_init_learners=3)
+    with pytest.raises(ConfigError, match=r"random_init_learners=1 .*zero_init=False"):
+        _ars_cfg(smoke, 12, learners=3, trial_episodes=2, random_init_learners=1, zero_init=False)

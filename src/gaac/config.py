@@ -159,6 +159,12 @@ class ARSConfig:
     """Normalise observations with running statistics (VecNormalize, ARS-V2); no reward scaling."""
     zero_init: bool = True
     """Start the centre policy at all-zero weights."""
+    init_scale: float = 1.0
+    """Without zero_init: the factor on SB3's random initial weights (uniform in
+    +-1/sqrt(inputs) a weight, times this); 1 is SB3's own initialisation."""
+    random_init_learners: int = 0
+    """With zero_init and learners > 1: this many of the race's learners (the last ones)
+    start from SB3's random initial weights (times init_scale) instead of zero."""
     with_bias: bool = False
     """Linear policy with a bias (a = clip(M s + b))."""
     alive_bonus_offset: float = 0.0
@@ -207,12 +213,20 @@ class ARSConfig:
 
     def __post_init__(self) -> None:
         _literals(self)
-        for name in ("n_delta", "learning_rate", "delta_std", "n_eval_episodes"):
+        for name in ("n_delta", "learning_rate", "delta_std", "init_scale", "n_eval_episodes"):
             _positive(self, name)
         if self.rollout_steps is not None:
             _positive(self, "rollout_steps")
         _positive(self, "learners")
         _positive(self, "checks", allow_zero=True)
+        k = self.random_init_learners
+        if k and not (self.zero_init and 0 < k < self.learners):
+            raise ConfigError(
+                f"ARSConfig.random_init_learners={k!r} is invalid with learners="
+                f"{self.learners} and zero_init={self.zero_init}: it is the number of a race's "
+                "learners that start from random weights rather than zero, so it needs "
+                "zero_init and 0 <= it < learners (zero_init False starts every learner so)"
+            )
         if self.race_by == "check" and self.learners == 1:
             raise ConfigError(
                 "ARSConfig.race_by='check' is invalid with one learner: there is no race to "

@@ -407,6 +407,9 @@ def ars_model(spec: EnvSpec, cfg: ARSConfig, seed: int, sink: _ARSSink | None = 
         verbose=0,
         device="cpu",
     )
+    if not cfg.zero_init and cfg.init_scale != 1.0:  # ARS acts from model.weights
+        model.weights = model.weights * cfg.init_scale
+        model.policy.load_from_vector(model.weights.cpu())
     if sink is not None:
         sink.attach(model, vecnorm)
     return model, vecnorm
@@ -476,7 +479,10 @@ def ars_race(spec: EnvSpec, cfg: CollectConfig, seed: int, m: int):
         if j > 0:
             s = streams.ARS_LEARNER.seed(seed, round=m, learner=j)
         sink = _ARSSink(spec, ars, K)
-        model, vecnorm = ars_model(spec, ars, s, sink)
+        own = ars  # collect.ars.random_init_learners: the last ones start from random weights
+        if j >= L - ars.random_init_learners:
+            own = dataclasses.replace(ars, zero_init=False, random_init_learners=0)
+        model, vecnorm = ars_model(spec, own, s, sink)
         _ars_learn(model, sink, m)
         # ARS draws its directions from the global torch generator, which the next learner's
         # seeding resets: each learner's state is kept for a continuation
