@@ -145,7 +145,7 @@ def main() -> None:
     args = ap.parse_args()
     ars, extra = json.loads(args.ars), json.loads(args.set)
     if args.label == "preset" and (ars or extra):
-        ap.error("label 'preset' is swimmer-ars itself: name another label for --ars")
+        ap.error("label 'preset' is swimmer-ars itself: name another label for --ars or --set")
     seeds = parse_seeds(args.seeds)
     if min(seeds) < 100:
         sys.exit(f"--seeds {args.seeds!r}: tuning seeds only (100 and up)")
