@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: venv run test docs-check lint format bench bench-pipeline bench-speed clean
+.PHONY: venv run test docs-check lint format bench bench-tables clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -36,14 +36,15 @@ format: venv
 	$(VENV)/bin/ruff check --fix .
 	$(VENV)/bin/ruff format .
 
-## full-budget benchmarks (minutes to hours); results land in benchmarks/results/
-bench: bench-speed
+## one benchmark study (minutes to hours; cached in benchmarks/cache/, rows and page in
+## benchmarks/results/STUDY.json|md): make bench STUDY=speed [ARGS="--seeds 0-1 --workers 2"]
+STUDY ?= speed
+bench: venv
+	$(PY) benchmarks/run.py $(STUDY) $(ARGS)
 
-bench-pipeline: venv
-	$(PY) benchmarks/pipeline.py
-
-bench-speed: venv
-	$(PY) benchmarks/speed.py
+## every study's page rewritten from its stored rows (seconds; nothing runs)
+bench-tables: venv
+	for s in $(basename $(notdir $(wildcard benchmarks/results/*.json))); do $(PY) benchmarks/run.py $$s --tables-only > /dev/null || exit 1; done
 
 clean:
 	rm -rf runs .pytest_cache

@@ -1,11 +1,9 @@
 """Issue 21: the default for a task without a preset (``auto``), its budget rule, the step-budget
-SB3 collector with final-policy relabelling, the random-policy line, and the benchmark's
-normalised scores."""
+SB3 collector with final-policy relabelling, and the random-policy line (the benchmark's
+normalised scores: tests/test_benchmarks.py)."""
 
 import dataclasses
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,7 +18,6 @@ from gaac.cli import print_summary
 from gaac.envs import check_env_id
 from gaac.errors import ConfigError
 from gaac.evaluate import EvalResult, RandomActor, versus_random
-from gaac.experiments.any_env import normalised, stratified_ci
 from gaac.presets import AUTO_SCALER_STEPS
 from gaac.sb3_collect import collect_sb3
 
@@ -162,53 +159,6 @@ def test_the_random_reference_can_be_switched_off(tiny_auto, tmp_path):
     np.testing.assert_array_equal(
         off.evaluation["deterministic"].returns, res.evaluation["deterministic"].returns
     )
-
-
-def _result(mean, random=None):
-    r = {"evaluation": {"deterministic": {"mean": mean}}, "env_steps": 100}
-    if random is not None:
-        r["random_policy"] = {"mean": random}
-    return r
-
-
-def test_normalised_scores_random_zero_best_baseline_one():
-    results = {}
-    for s in (0, 1):
-        results[f"t/auto/seed{s}"] = _result(5.0 + s, random=0.0)
-        results[f"t/ppo/seed{s}"] = _result(2.0)
-        results[f"t/sac/seed{s}"] = _result(10.0)
-        results[f"u/auto/seed{s}"] = _result(-1.0, random=0.0)
-        results[f"u/ppo/seed{s}"] = _result(-2.0)  # no baseline above random
-        results[f"u/sac/seed{s}"] = _result(-3.0)
-    norm = normalised(["t", "u", "missing"], [0, 1], results, ["auto"])
-    t = norm["tasks"]["t"]
-    assert t["best_baseline"] == "sac" and t["scores"]["sac"] == [1.0, 1.0]
-    assert t["scores"]["auto"] == [0.5, 0.6] and t["scores"]["ppo"] == [0.2, 0.2]
-    assert np.isnan(norm["tasks"]["u"]["scores"]["auto"]).all()
-    assert "missing" not in norm["tasks"]
-    assert norm["overall"]["auto"]["runs"] == 2  # tasks without a baseline above random: out
-
-
-def test_stratified_interval_keeps_every_task():
-    lo, hi = stratified_ci([np.zeros(5), np.ones(5)])
-    assert lo == hi == 0.5  # each resample holds five 0s and five 1s: IQM 0.5 every time
-
-
-def test_benchmark_writes_its_table(tmp_path):
-    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
-    import any_env
-
-    results = {}
-    for s in (0,):
-        results[f"pendulum/auto/seed{s}"] = {
-            **_result(-300.0, random=-1200.0),
-            "collector_evaluation": {"deterministic": {"mean": -250.0}},
-        }
-        results[f"pendulum/ppo/seed{s}"] = _result(-1100.0)
-        results[f"pendulum/sac/seed{s}"] = _result(-200.0)
-    text, norm = any_env.table(["pendulum", "reacher"], [0], results, [], "cmd")
-    assert "1 of 2 tasks, filled so far" in text and "| Pendulum-v1 | 100 | -1200.0 |" in text
-    assert norm["tasks"]["pendulum"]["scores"]["auto"] == [pytest.approx(0.9)]
 
 
 def test_auto_uses_the_scaler_steps_the_rule_counts():

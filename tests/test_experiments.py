@@ -307,21 +307,6 @@ def test_seed_lists_round_trip():
     check()
 
 
-def test_a_cached_result_of_a_moved_job_function_is_reused(tmp_path):
-    """Results name the function that made them; one that moved (grid.MOVED) keeps them valid."""
-    from gaac.artifacts import write_json
-    from gaac.experiments.grid import MOVED, load_result
-
-    old, new = "benchmarks.improve:variant_job", "gaac.experiments.improve:variant_job"
-    assert MOVED[old] == new
-    kwargs = {"preset": "mcc-paper", "seed": 0, "overrides": {"__preset__": "mcc-plus"}}
-    write_json(tmp_path / "j" / "result.json", {"d_1": 7, "_job": {"fn": old, "kwargs": kwargs}})
-    assert load_result(tmp_path, Job("j", new, kwargs)) == {"d_1": 7}
-    assert load_result(tmp_path, Job("j", old, kwargs)) == {"d_1": 7}
-    assert load_result(tmp_path, Job("j", new, {**kwargs, "seed": 1})) is None  # other args
-    assert load_result(tmp_path, Job("j", "gaac.experiments.grid:echo_job", kwargs)) is None
-
-
 def test_a_cached_result_naming_a_folder_in_its_grid_is_reused_from_another_checkout(tmp_path):
     """A job naming another job's folder (a stage1_from) stays the same job when the results
     were made in another clone or worktree, or with the grid's root given relative to the
@@ -345,36 +330,12 @@ def test_a_cached_result_naming_a_folder_in_its_grid_is_reused_from_another_chec
     assert load_result(root, Job("j", fn, grid)) is None
 
 
-def test_every_moved_job_function_exists_under_its_current_name():
-    import importlib
-
-    from gaac.experiments.grid import MOVED
-
-    for old, new in MOVED.items():
-        module, name = new.split(":")
-        assert callable(getattr(importlib.import_module(module), name)), old
-        assert old not in MOVED.values()  # one hop: the table maps straight to today's name
-
-
 def test_grid_options_refuse_an_unknown_backend(tmp_path):
     from gaac.errors import ConfigError
     from gaac.experiments.grid import GridOptions
 
     with pytest.raises(ConfigError, match="'dask'; accepted: local, ray"):
         GridOptions(out=tmp_path, backend="dask")
-
-
-def test_benchmark_front_refuses_unknown_envs_and_bad_seeds(capsys):
-    from gaac.experiments.bench import base_parser, parse_args
-
-    ap = base_parser("x", envs="mcc,swimmer", seeds="0-4", workers=1)
-    args = parse_args(ap, ["--seeds", "0-2,7"])
-    assert (args.envs, args.seeds, args.workers) == ("mcc,swimmer", "0-2,7", 1)
-    for argv in (["--envs", "mcc,hopper"], ["--seeds", "0-x"]):
-        with pytest.raises(SystemExit):
-            parse_args(ap, argv)
-    err = capsys.readouterr().err
-    assert "unknown ['hopper']; accepted: mcc, swimmer" in err and "'0-x' is invalid" in err
 
 
 def test_a_job_whose_config_changed_never_takes_the_old_folders_result(tmp_path):

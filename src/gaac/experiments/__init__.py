@@ -3,20 +3,17 @@
 Imports run one way (CLI -> experiments -> pipeline -> core); nothing in the core imports this
 package.  Inside it, the studies import the shared modules, never each other:
 
-* :mod:`~gaac.experiments.grid` -- the grid runner, its cache (and the table of moved job
-  functions), :class:`~gaac.experiments.grid.GridOptions` and the one seed-list grammar;
+* :mod:`~gaac.experiments.grid` -- the grid runner, its cache, :class:`~gaac.experiments.grid.GridOptions` and the one seed-list grammar;
 * :mod:`~gaac.experiments.jobs` -- what every study's jobs share (config, resumable run,
   online summary, the ablation variants' names);
 * :mod:`~gaac.experiments.stats`, :mod:`~gaac.experiments.figures` -- statistics and plots;
 * studies: :mod:`~gaac.experiments.ablate` (ablations, eta sweep, episode mix),
   :mod:`~gaac.experiments.compare` (GAAC vs the SB3 baselines),
-  :mod:`~gaac.experiments.collector_study` (SB3 learners as GAAC's collectors),
-  :mod:`~gaac.experiments.improve` (the job of ``benchmarks/improve.py``),
-  :mod:`~gaac.experiments.model_study` (stage 2 in a learned model),
-  :mod:`~gaac.experiments.any_env` (the ``auto`` preset on tasks nobody tuned);
+  :mod:`~gaac.experiments.collector_study` (SB3 learners as GAAC's collectors);
 * :mod:`~gaac.experiments.baselines`, :mod:`~gaac.experiments.sb3_resume`,
   :mod:`~gaac.experiments.sb3_state` -- training the baselines, with exact checkpoints;
 * :mod:`~gaac.experiments.report` -- any folder of results as Markdown and HTML;
-  :mod:`~gaac.experiments.run_report` -- one run folder as a self-contained report.html;
-* :mod:`~gaac.experiments.bench` -- the shared front of the scripts under ``benchmarks/``.
+  :mod:`~gaac.experiments.run_report` -- one run folder as a self-contained report.html.
+
+The benchmark studies (``benchmarks/run.py``) are built on these grids; they are not shipped.
 """

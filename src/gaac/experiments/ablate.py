@@ -94,7 +94,7 @@ def ac_job(
     cfg = gaac_config(preset, env_id, seed)
     budget = cfg.collect.episodes
     spec = check_env_id(env_id, cfg.collect.max_episode_steps)
-    scaler, scaler_steps = fit_scaler(spec, cfg.collect.scaler_steps, seed, cfg.collect.scaler)
+    scaler, scaler_steps = fit_scaler(spec, cfg.collect.scaler_steps, seed)
     episodes = max(total_episodes, curve_episodes or 0)
     one = dataclasses.replace(cfg.collect, rounds=1, episodes_per_round=episodes)
     res = collect(spec, one, scaler, seed)

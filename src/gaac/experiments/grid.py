@@ -7,7 +7,7 @@ interrupted and started again skips every job whose result exists.  Jobs run in 
 processes (default: one per core, one torch thread each) or on a Ray cluster
 (``backend="ray"``, the optional extra ``gaac[ray]``).
 
-Also here, for every grid command and benchmark script: :class:`GridOptions` (where and how a
+Also here, for every grid command and benchmark study: :class:`GridOptions` (where and how a
 grid runs) and :func:`parse_seeds` (the one grammar of a seed list).
 """
 
@@ -34,24 +34,6 @@ from gaac.progress import Reporter
 RESULT = "result.json"
 Backend = Literal["local", "ray"]
 BACKENDS: tuple[str, ...] = typing.get_args(Backend)
-
-MOVED: dict[str, str] = {
-    "gaac.experiments.collectors:collector_job": "gaac.experiments.collector_study:collector_job",
-    "benchmarks.improve:variant_job": "gaac.experiments.improve:variant_job",
-}
-"""Job functions that moved: their former ``module:function`` name -> the current one.
-
-A result's identity names the function that made it, and results are hours of compute
-(``benchmarks/runs/**/result.json`` are committed), so a function that moves to another module
-must not make them stale: identities are compared under the current names (:func:`current_fn`),
-and old identities keep their old name on disk.  Add a line here whenever a job function moves;
-never remove one while results that name it may exist."""
-
-
-def current_fn(fn: str) -> str:
-    """The current name of the job function once called ``fn`` (``fn`` itself if it never moved)."""
-    return MOVED.get(fn, fn)
-
 
 SEED_GRAMMAR = (
     "comma-separated items, each a seed N or a range A-B (A <= B), every seed >= 0 and each "
@@ -127,13 +109,11 @@ def _placed(value: Any, root: Path) -> Any:
 
 
 def _same_identity(made_by: Any, job: Job, root: Path) -> bool:
-    """Whether a stored identity is ``job``'s, moved functions compared under their current
-    names (:data:`MOVED`) and paths inside the grid's root by their place in it."""
+    """Whether a stored identity is ``job``'s, paths inside the grid's root compared by their
+    place in it."""
     if not isinstance(made_by, dict) or not isinstance(made_by.get("fn"), str):
         return False
-    mine = _identity(job)
-    theirs = {**made_by, "fn": current_fn(made_by["fn"])}
-    return _placed(theirs, root) == _placed({**mine, "fn": current_fn(mine["fn"])}, root)
+    return _placed(made_by, root) == _placed(_identity(job), root)
 
 
 def load_result(root: Path, job: Job) -> dict[str, Any] | None:
@@ -157,7 +137,7 @@ def execute(job: Job, root: str) -> dict[str, Any]:
     """Run one job in this process and write its result (the worker-side entry point)."""
     job_dir = Path(root) / job.key
     job_dir.mkdir(parents=True, exist_ok=True)
-    module, name = current_fn(job.fn).split(":")
+    module, name = job.fn.split(":")
     fn = getattr(importlib.import_module(module), name)
     result = fn(job_dir=job_dir, **job.kwargs)
     write_json(job_dir / RESULT, {**result, "_job": _identity(job)})

@@ -2,8 +2,7 @@
 run, the summary of online episodes, and the names of the paper's ablation variants.
 
 Its own module so that the studies (:mod:`~gaac.experiments.ablate`,
-:mod:`~gaac.experiments.compare`, :mod:`~gaac.experiments.collector_study`,
-:mod:`~gaac.experiments.improve`) and the figures (:mod:`~gaac.experiments.figures`) import it
+:mod:`~gaac.experiments.compare`, :mod:`~gaac.experiments.collector_study`) and the figures (:mod:`~gaac.experiments.figures`) import it
 without importing each other: it imports nothing of :mod:`gaac.experiments`.
 """
 

@@ -1,0 +1,90 @@
+"""Run one benchmark study, or rewrite its page from its stored rows.
+
+    python benchmarks/run.py STUDY [--seeds 0-4] [--tables-only] [--workers N] [--backend ray]
+
+Jobs are cached under ``benchmarks/cache/STUDY/`` (git-ignored): a rerun skips finished jobs.
+The rows land in ``benchmarks/results/STUDY.json`` and the page in ``STUDY.md``.
+"""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Literal
+
+import tyro
+
+from gaac.experiments.grid import Backend, GridOptions
+from studies import STUDIES
+from tables import rewrite_page, write_study
+
+HERE = Path(__file__).resolve().parent
+StudyName = Literal[tuple(STUDIES)]  # type: ignore[valid-type]
+
+
+@dataclass(frozen=True)
+class Args:
+    """Run a benchmark study (resumable) and write its rows and table."""
+
+    study: Annotated[StudyName, tyro.conf.Positional]
+    """The study: headline, ablations, eta-sweep, episode-mix, collectors, any-env, model-accuracy, speed, improved, smoke."""
+    seeds: str | None = None
+    """Seeds, '0-4' or '0,2,5' (default: the study's)."""
+    tables_only: bool = False
+    """Rewrite STUDY.md from the stored STUDY.json; run nothing."""
+    workers: int | None = None
+    """Parallel worker processes (default: one per core)."""
+    backend: Backend = "local"
+    """Where jobs run: local worker processes or a Ray cluster."""
+    address: str | None = None
+    """Ray cluster address (with --backend ray); default: start a local Ray instance."""
+    cache: Path = HERE / "cache"
+    """Folder of the grid's job cache (one subfolder per study)."""
+    results: Path = HERE / "results"
+    """Folder of the study's JSON and page."""
+    quiet: bool = False
+    """No progress bars."""
+
+
+def start_ray(address: str | None, workers: int | None) -> None:
+    """Ray workers import this folder's job functions: put it on their path."""
+    import ray
+
+    env = {"env_vars": {"PYTHONPATH": str(HERE)}}
+    kwargs = {"address": address} if address else {"num_cpus": workers}
+    ray.init(**kwargs, runtime_env=env, include_dashboard=False, log_to_driver=False)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = tyro.cli(Args, args=argv, description=__doc__)
+    if args.tables_only:
+        print(rewrite_page(args.results, args.study))
+        return 0
+    from arms import run_study  # the pipeline: only where jobs may run
+
+    study = STUDIES[args.study]
+    grid = GridOptions(
+        args.cache / study.name, args.workers, args.backend, args.address, not args.quiet
+    )
+    if args.backend == "ray":
+        start_ray(args.address, args.workers)
+    rows = run_study(study, grid, args.seeds)
+    command = "python benchmarks/run.py " + shlex.join(argv if argv is not None else sys.argv[1:])
+    doc = {
+        "study": study.name,
+        "title": study.title,
+        "about": study.about,
+        "source": f"`{command}`",
+        "extra": list(study.extra),
+        "rows": rows,
+    }
+    js, md = write_study(args.results, doc)
+    print(md.read_text())
+    print(f"rows: {js}; page: {md}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,124 @@
+"""The benchmark runner (benchmarks/run.py): a tiny study end to end, every committed page
+rewritten byte for byte from its JSON, and the scripts' hygiene (no private imports, no
+sys.path, no argparse)."""
+
+import ast
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+BENCH = Path(__file__).parents[1] / "benchmarks"
+STUDY_JSONS = sorted((BENCH / "results").glob("*.json"))
+
+
+@pytest.fixture
+def bench(monkeypatch):
+    """benchmarks/ importable as the runner sees it (run as a script, its folder first)."""
+    monkeypatch.syspath_prepend(str(BENCH))
+    import run
+
+    return run
+
+
+@pytest.mark.parametrize("path", STUDY_JSONS, ids=[p.stem for p in STUDY_JSONS])
+def test_tables_only_rewrites_every_committed_page_byte_for_byte(path, tmp_path, bench):
+    shutil.copy(path, tmp_path / path.name)
+    assert bench.main([path.stem, "--tables-only", "--results", str(tmp_path)]) == 0
+    assert (tmp_path / f"{path.stem}.md").read_bytes() == path.with_suffix(".md").read_bytes()
+
+
+def test_every_committed_study_is_a_study_of_the_runner(bench):
+    from studies import STUDIES
+
+    assert {p.stem for p in STUDY_JSONS} <= set(STUDIES) and len(STUDIES) <= 10
+    for p in STUDY_JSONS:
+        doc = json.loads(p.read_text())
+        arms = {a.name for a in STUDIES[p.stem].arms}
+        assert doc["study"] == p.stem and doc["rows"]
+        if STUDIES[p.stem].kind == "arms":  # the stored rows are the study's arms
+            assert {r["arm"] for r in doc["rows"]} <= arms, p.stem
+
+
+def test_a_tiny_study_runs_end_to_end_and_resumes_from_its_cache(tmp_path, bench):
+    args = ["smoke", "--workers", "1", "--quiet", "--cache", str(tmp_path / "cache")]
+    assert bench.main([*args, "--results", str(tmp_path)]) == 0
+    doc = json.loads((tmp_path / "smoke.json").read_text())
+    rows = doc["rows"]
+    assert [(r["arm"], r["seed"]) for r in rows] == [
+        (a, s) for a in ("smoke", "smoke no GA", "ppo-default") for s in (0, 1)
+    ]
+    for r in rows:
+        assert r["env"] == "MountainCarContinuous-v0" and r["episodes"] == 2
+        assert np.isfinite(r["return"]) and 0 <= r["failed"] <= 2 and r["env_steps"] > 0
+    gaac = {r["seed"]: r["env_steps"] for r in rows if r["arm"] == "smoke"}
+    for r in (r for r in rows if r["arm"] == "ppo-default"):  # the baseline on GAAC's steps
+        assert abs(r["env_steps"] - gaac[r["seed"]]) <= 2048
+    page = (tmp_path / "smoke.md").read_text()
+    assert (
+        "| MountainCarContinuous-v0 | smoke no GA |" in page
+        and "python benchmarks/run.py smoke" in page
+    )
+    again = tmp_path / "again"  # a rerun takes every job from the cache: the same rows
+    assert bench.main([*args, "--results", str(again)]) == 0
+    assert json.loads((again / "smoke.json").read_text())["rows"] == rows
+
+
+def test_normalised_scores_random_zero_best_baseline_one(bench):
+    from rows import normalise
+
+    def row(arm, ret, random=None):
+        return {
+            "env": "t",
+            "arm": arm,
+            "return": ret,
+            **({"random": random} if random is not None else {}),
+        }
+
+    rows = [
+        row("auto", 5.0, 0.0),
+        row("auto", 6.0, 0.0),
+        row("ppo-default", 2.0),
+        row("sac-default", 10.0),
+    ]
+    out = normalise(rows)
+    assert [r["normalised"] for r in out] == [0.5, 0.6, 0.2, 1.0]
+    flat = normalise([row("auto", -1.0, 0.0), row("ppo-default", -2.0), row("sac-default", -3.0)])
+    assert all(r["normalised"] is None for r in flat)  # no baseline above random
+
+
+def test_stratified_interval_keeps_every_task(bench):
+    from rows import stratified_ci
+
+    assert stratified_ci([np.zeros(5), np.ones(5)]) == (0.5, 0.5)
+
+
+def _imports(tree):
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            yield node.module or "", [a.name for a in node.names]
+        elif isinstance(node, ast.Import):
+            yield from ((a.name, []) for a in node.names)
+
+
+def test_no_benchmark_script_imports_a_private_name_or_touches_sys_path():
+    files = sorted(BENCH.glob("*.py"))
+    assert 0 < len(files) <= 12
+    for f in files:
+        tree = ast.parse(f.read_text())
+        for module, names in _imports(tree):
+            if module == "__future__":
+                continue
+            assert module != "argparse", f"{f.name}: argparse (the runner uses tyro)"
+            assert not any(n.startswith("_") for n in [*module.split("."), *names]), (
+                f.name,
+                module,
+                names,
+            )
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and node.attr == "path":
+                assert not (isinstance(node.value, ast.Name) and node.value.id == "sys"), (
+                    f"{f.name}: sys.path"
+                )
