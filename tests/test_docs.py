@@ -29,8 +29,15 @@ What it reads (docs/README.md says the same for the pages' authors):
 * every ``gaac.module.name`` in backticks resolves, unless ``→`` follows it (a former name);
   every backticked ``benchmarks/``, ``tests/``, ``src/`` or ``docs/`` path exists;
 * every relative link resolves to a file of the repository, and its ``#anchor`` to a heading;
-* README.md has at most 150 lines; no file of the repository (tracked, or new and not
-  ignored) names the folder outside it that held the project's specification.
+* a paragraph (with the table that follows it) that names ``git show REV:PATH`` tells of
+  code that was removed: REV:PATH must exist in git, its backticked paths are looked up at REV,
+  and its ``--flags`` may be flags of REV (a field of REV's ``src/gaac/config.py``) instead of
+  today's; every benchmark script deleted since REV is named so on some page;
+* ``python benchmarks/run.py STUDY``: STUDY is one of the runner's studies; each study has its
+  page ``docs/studies/STUDY.md``, which links its ``benchmarks/results/STUDY.md``;
+* README.md has at most 100 lines, 900 words and no line over 120 characters; every other page
+  at most 300 lines, a study page at most 200; no file of the repository (tracked, or new and
+  not ignored) names the folder outside it that held the project's specification.
 """
 
 from __future__ import annotations
@@ -54,8 +61,15 @@ import pytest
 import tyro
 
 ROOT = Path(__file__).resolve().parents[1]
-PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-README_MAX_LINES = 150
+PAGES = [
+    ROOT / "README.md",
+    ROOT / "CHANGELOG.md",
+    *sorted((ROOT / "docs").glob("*.md")),
+    *sorted((ROOT / "docs" / "studies").glob("*.md")),
+]
+README_MAX_LINES, README_MAX_WORDS, README_MAX_WIDTH = 100, 900, 120
+PAGE_MAX_LINES, STUDY_PAGE_MAX_LINES = 300, 200
+RUNNER = "benchmarks/run.py"
 SHELL_TAGS = {"bash", "sh", "shell", "console"}
 FENCE = re.compile(r"^```([\w-]*)[^\n]*\n(.*?)^```[ \t]*$", re.S | re.M)
 FLAG = re.compile(r"(?<![\w-])--[A-Za-z][\w.-]*")
@@ -255,24 +269,31 @@ def _script_of(words: list[str]) -> str | None:
 def has_parser(script: str) -> bool:
     """Whether a script reads flags (``--help`` of one that does not would run it)."""
     path = ROOT / script
-    return path.is_file() and bool(re.search(r"argparse|base_parser", path.read_text()))
+    return path.is_file() and bool(re.search(r"argparse|base_parser|tyro", path.read_text()))
 
 
 @functools.cache
 def benchmark_helps() -> dict[str, str]:
     """``--help`` of every benchmark script a page uses with flags, from one helper process."""
-    scripts = sorted(
-        {
-            s
-            for c in COMMANDS
-            if (s := _script_of(argv_of(c))) and FLAG.search(c.text) and has_parser(s)
-        }
-    )
+    scripts = {
+        s
+        for c in COMMANDS
+        if (s := _script_of(argv_of(c))) and FLAG.search(c.text) and has_parser(s)
+    }
+    if (ROOT / RUNNER).is_file():
+        scripts.add(RUNNER)
+    return benchmark_helps_of(tuple(sorted(scripts)))
+
+
+@functools.cache
+def benchmark_helps_of(scripts: tuple[str, ...]) -> dict[str, str]:
+    """``--help`` of the given benchmark scripts, from one helper process."""
     helper = (
-        "import contextlib, io, json, runpy, sys\n"
+        "import contextlib, io, json, os, runpy, sys\n"
         "out = {}\n"
         "for path in sys.argv[1:]:\n"
         "    buf = io.StringIO()\n"
+        "    sys.path.insert(0, os.path.dirname(os.path.abspath(path)))\n"
         "    sys.argv = [path, '--help']\n"
         "    try:\n"
         "        with contextlib.redirect_stdout(buf):\n"
@@ -316,6 +337,20 @@ def check_python(cmd: Command, argv: list[str]) -> None:
         assert has_parser(script), f"{cmd}: {script} takes no flags (it has no argument parser)"
         known = set(FLAG.findall(benchmark_helps()[script]))
         assert flags <= known, f"{cmd}: not flags of {script}: {sorted(flags - known)}"
+    if script == RUNNER:
+        words = [w for w in argv[2:] if not w.startswith("-")]
+        assert words and (words[0] in runner_studies() or words[0].isupper()), (
+            f"{cmd}: {words[:1]} is not a study of {RUNNER} ({sorted(runner_studies())})"
+        )
+
+
+@functools.cache
+def runner_studies() -> set[str]:
+    """The studies of ``benchmarks/run.py``, read off the choices in its ``--help`` usage line."""
+    assert (ROOT / RUNNER).is_file(), f"{RUNNER} does not exist"
+    found = re.search(r"usage:.*?\{([\w,\s-]+)\}", benchmark_helps()[RUNNER], re.S)
+    assert found, f"{RUNNER} --help names no studies"
+    return {w for w in re.sub(r"\s", "", found.group(1)).split(",") if w}
 
 
 @functools.cache
@@ -370,6 +405,89 @@ def test_the_pages_hold_commands_of_every_kind():
     assert len(runs) >= 10
 
 
+# -------------------------------------------------------------- removed code, at a commit
+
+GIT_SHOW = re.compile(r"git show ([0-9a-f]{7,40}):([^`\s]*)")
+
+
+def historic_lines(page: Path) -> dict[int, str]:
+    """Line -> commit, for every paragraph (with the table that follows it) naming
+    ``git show REV:PATH``: what it says about paths and flags holds at REV."""
+    text = FENCE.sub(lambda m: "\n" * m.group(0).count("\n"), page.read_text(encoding="utf-8"))
+    blocks: list[list[tuple[int, str]]] = [[]]
+    for no, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
+            blocks.append([])
+        elif line.lstrip().startswith("|") and not blocks[-1] and len(blocks) > 1:
+            blocks.pop()  # a table belongs to the paragraph before it
+            blocks[-1].append((no, line))
+        else:
+            blocks[-1].append((no, line))
+    out: dict[int, str] = {}
+    for block in blocks:
+        revs = {m.group(1) for _, ln in block for m in GIT_SHOW.finditer(ln)}
+        if revs:
+            out.update({no: sorted(revs)[0] for no, _ in block})
+    return out
+
+
+def git(*args: str) -> subprocess.CompletedProcess:
+    res = subprocess.run(["git", *args], cwd=ROOT, capture_output=True, timeout=60)
+    if res.returncode != 0 and b"not a git repository" in res.stderr:
+        pytest.skip("not a git checkout")
+    return res
+
+
+@functools.cache
+def exists_at(rev: str, path: str) -> bool:
+    return git("cat-file", "-e", f"{rev}:{path.rstrip('/')}").returncode == 0
+
+
+@functools.cache
+def config_fields_at(rev: str) -> frozenset[str]:
+    """The field names of the config dataclasses at a commit (a flag's last part, underscored)."""
+    res = git("show", f"{rev}:src/gaac/config.py")
+    assert res.returncode == 0, f"no src/gaac/config.py at {rev}"
+    return frozenset(re.findall(r"^\s+(\w+): ", res.stdout.decode(), re.M))
+
+
+def existed_at(rev: str, flag: str, family: bool) -> bool:
+    last = flag.removeprefix("--").split(".")[-1].replace("-", "_").removeprefix("no_")
+    fields = config_fields_at(rev)
+    return any(f.startswith(last) for f in fields) if family else last in fields
+
+
+def test_git_show_spans_resolve():
+    """`git show REV:PATH` on a page names a file (or folder) that exists at REV."""
+    bad, seen = [], 0
+    for page in PAGES:
+        for line, span, _ in inline_code(page):
+            for m in GIT_SHOW.finditer(span):
+                path = m.group(2)
+                if not path or path.rstrip("/").split("/")[-1].isupper() or "…" in path:
+                    continue
+                seen += 1
+                if not exists_at(m.group(1), path):
+                    bad.append(f"{rel(page)}:{line}: `{span}`: no {path} at {m.group(1)}")
+    assert seen and not bad, "\n".join(bad)
+
+
+def test_every_deleted_benchmark_script_has_its_paragraph():
+    """Each benchmark script deleted since a commit the pages cite is named on some page as
+    `git show REV:benchmarks/X.py`, beside what it measured."""
+    named: dict[str, set[str]] = {}
+    for page in PAGES:
+        for _, span, _ in inline_code(page):
+            for m in GIT_SHOW.finditer(span):
+                named.setdefault(m.group(1), set()).add(m.group(2))
+    missing = []
+    for rev, paths in named.items():
+        res = git("ls-tree", "--name-only", rev, "benchmarks/")
+        old = [p for p in res.stdout.decode().split() if p.endswith(".py")]
+        missing += [f"{rev}:{p}" for p in old if not (ROOT / p).exists() and p not in paths]
+    assert named and not missing, f"deleted scripts no page names: {missing}"
+
+
 # ------------------------------------------------------------------------ python, names
 
 
@@ -398,6 +516,7 @@ def resolve(name: str) -> object:
 def test_named_modules_and_files_exist():
     bad = []
     for page in PAGES:
+        historic = historic_lines(page)
         for line, span, after in inline_code(page):
             where = f"{rel(page)}:{line}: `{span}`"
             if re.fullmatch(r"gaac(\.\w+)+", span) and not after.lstrip().startswith("→"):
@@ -406,7 +525,12 @@ def test_named_modules_and_files_exist():
                 except (ImportError, AttributeError) as exc:
                     bad.append(f"{where}: {exc}")
             if re.fullmatch(r"(benchmarks|tests|src|docs)/[\w./-]+", span):
-                if not (ROOT / span).exists():
+                if any(part.isupper() for part in re.split(r"[/.]", span)):
+                    continue  # benchmarks/results/STUDY.md: a placeholder
+                if line in historic:
+                    if not exists_at(historic[line], span):
+                        bad.append(f"{where}: no such file at {historic[line]}")
+                elif not (ROOT / span).exists():
                     bad.append(f"{where}: no such file")
     assert not bad, "\n".join(bad)
 
@@ -442,12 +566,42 @@ def test_every_relative_link_resolves():
     assert seen >= 5 and not bad, "\n".join(bad)
 
 
-def test_readme_is_a_short_page_with_the_any_env_section():
+def test_readme_is_a_short_page_for_a_new_user():
     text = (ROOT / "README.md").read_text(encoding="utf-8")
-    assert len(text.splitlines()) <= README_MAX_LINES
-    assert "## Any environment\n" in text and "<!-- any-env results -->" in text
+    lines = text.splitlines()
+    assert len(lines) <= README_MAX_LINES, f"README.md: {len(lines)} lines"
+    assert len(text.split()) <= README_MAX_WORDS, f"README.md: {len(text.split())} words"
+    wide = [i for i, ln in enumerate(lines, 1) if len(ln) > README_MAX_WIDTH]
+    assert not wide, f"README.md: lines over {README_MAX_WIDTH} characters: {wide}"
+    assert "## Use it on your own task\n" in text and "`make run`" in text and "`make test`" in text
     for name in ("method", "experiments", "options", "reproducibility"):
         assert f"(docs/{name}.md)" in text
+    assert "(CHANGELOG.md)" in text
+
+
+def test_every_page_stays_readable_in_one_sitting():
+    long = [
+        f"{rel(p)}: {n} lines"
+        for p in PAGES
+        if p.name != "README.md" or p.parent != ROOT
+        if (n := len(p.read_text(encoding="utf-8").splitlines()))
+        > (STUDY_PAGE_MAX_LINES if p.parent.name == "studies" else PAGE_MAX_LINES)
+    ]
+    assert not long, "\n".join(long)
+
+
+UNPAGED_STUDIES = {"smoke"}  # the runner's own end-to-end check on tiny budgets
+
+
+def test_every_study_has_its_page_and_each_page_its_study():
+    pages = {p.stem: p for p in (ROOT / "docs" / "studies").glob("*.md")}
+    assert set(pages) == runner_studies() - UNPAGED_STUDIES
+    index = (ROOT / "docs" / "experiments.md").read_text(encoding="utf-8")
+    for name, page in pages.items():
+        text = page.read_text(encoding="utf-8")
+        assert f"](studies/{name}.md)" in index, f"docs/experiments.md does not link {name}"
+        assert f"](../../benchmarks/results/{name}.md)" in text, f"{rel(page)}: no results link"
+        assert f"python benchmarks/run.py {name}" in text, f"{rel(page)}: no runner command"
 
 
 def repo_files() -> list[Path]:
@@ -504,12 +658,15 @@ def test_every_flag_named_in_inline_code_exists():
     known |= {f for text in benchmark_helps().values() for f in FLAG.findall(text)}
     bad = []
     for page in PAGES:
+        historic = historic_lines(page)
         for line, span, _ in inline_code(page):
             if not span.startswith("--") or span in ("--flag", "--flags"):
                 continue
             for flag in FLAG.findall(span):
                 family = span[span.index(flag) + len(flag) :].startswith("*")
                 ok = any(k.startswith(flag) for k in known) if family else flag in known
+                if not ok and line in historic:  # a removed option, named where its code was
+                    ok = existed_at(historic[line], flag, family)
                 if not ok:
                     bad.append(f"{rel(page)}:{line}: {flag}")
     assert not bad, "\n".join(bad)
