@@ -42,7 +42,7 @@ def test_a_task_without_a_preset_gets_auto_with_the_rule_budget():
     assert preset_for_env("Pendulum-v1") == "auto"
     cfg = make_preset("auto", "Pendulum-v1")
     spec = check_env_id("Pendulum-v1")
-    reserve = check_reserve(200, cfg.model.real_check, cfg.model.real_check_steps)
+    reserve = check_reserve(200, cfg.model.guards.real_check, cfg.model.guards.real_check_steps)
     assert reserve == 2 * 5 * 200  # two policies, five episodes, Pendulum's 200 steps
     assert cfg.collect.steps + cfg.collect.scaler_steps + reserve == budget_steps(3, 1, 200)
     assert cfg.collect.collector == "sac" and cfg.collect.theta == "final"
@@ -116,12 +116,13 @@ def tiny_auto(tmp_path_factory):
             "fitness": {"max_epochs": 2, "folds": 2},
             "evaluation": {"episodes": 4},
             "model": {  # the preset's stage 2 in a learned model, on a tiny budget
-                "max_epochs": 4,
-                "starts": 4,
-                "validation_starts": 4,
-                "ga": {"population": 6, "parents": 4, "generations": 2},
-                "real_check": 2,
-                "real_check_steps": 50,
+                "ensemble": {"max_epochs": 4},
+                "search": {
+                    "starts": 4,
+                    "validation_starts": 4,
+                    "ga": {"population": 6, "parents": 4, "generations": 2},
+                },
+                "guards": {"real_check": 2, "real_check_steps": 50},
             },
         },
     )
