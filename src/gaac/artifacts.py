@@ -21,7 +21,7 @@ import numpy as np
 
 from gaac.errors import ArtifactError
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 """Run-folder format; a folder written by a newer version is refused."""
 
 
@@ -257,7 +257,13 @@ def read_manifest(run_dir: Path) -> dict[str, Any]:
     if version > FORMAT_VERSION:
         raise ArtifactError(
             f"run folder {str(run_dir)!r} has format version {version!r}; this gaac reads "
-            f"versions up to {FORMAT_VERSION}: upgrade gaac"
+            f"version {FORMAT_VERSION}: upgrade gaac"
+        )
+    if version < FORMAT_VERSION:
+        raise ArtifactError(
+            f"run folder {str(run_dir)!r} has format version {version!r}, written by an older "
+            f"gaac (its config's fields have changed); this gaac reads version "
+            f"{FORMAT_VERSION}: run it again"
         )
     _check_schema(run_dir, manifest)
     return manifest

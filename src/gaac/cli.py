@@ -284,16 +284,19 @@ def print_summary(s: dict, console: Console) -> None:
     table.add_row(
         "successful best episodes", "n/a" if succ is None else f"{succ} of {s['best_episodes']}"
     )
-    table.add_row("|D_o| / |D_1| / |D'|", f"{s['d_o']} / {s['d_1']} / {s['d_prime']}")
-    table.add_row(
-        "PFM CV R2 (MSE), epochs",
-        f"{s['pfm_cv_r2']:.3f} ({s['pfm_cv_mse']:.3g}), {s['pfm_epochs']}",
-    )
-    table.add_row(
-        "GA improved share of D'",
-        f"{s['ga_improved_share']:.1%} ({s['ga_improved']}), "
-        f"{s['ga_generations_mean']:.1f} generations",
-    )
+    if s.get("stage2_route") == "model":
+        stage2_rows(table, s)
+    else:
+        table.add_row("|D_o| / |D_1| / |D'|", f"{s['d_o']} / {s['d_1']} / {s['d_prime']}")
+        table.add_row(
+            "PFM CV R2 (MSE), epochs",
+            f"{s['pfm_cv_r2']:.3f} ({s['pfm_cv_mse']:.3g}), {s['pfm_epochs']}",
+        )
+        table.add_row(
+            "GA improved share of D'",
+            f"{s['ga_improved_share']:.1%} ({s['ga_improved']}), "
+            f"{s['ga_generations_mean']:.1f} generations",
+        )
     check = s.get("stage2_steps")
     table.add_row(
         "env steps (scaler + stage 1" + (" + stage 2's real check)" if check else ")"),
@@ -320,6 +323,39 @@ def print_summary(s: dict, console: Console) -> None:
     )
     if s.get("versus_random"):
         console.print(random_line(s), soft_wrap=True, highlight=False)
+
+
+def stage2_rows(table: Table, s: dict) -> None:
+    """The model route's rows: the model's held-out errors, the search's start -> kept model
+    return, the GA runs kept, and what the guards and the real check said."""
+    m = s["model"]
+    table.add_row("|D_o| / |D_1|", f"{s['d_o']} / {s['d_1']}")
+    one, far = s["model_one_step_error"], s["model_horizon_error"]
+    table.add_row(
+        "model held-out RMSE (stds): one step; H steps",
+        f"state {one['state']:.3g}, reward {one['reward']:.3g}; "
+        + ", ".join(f"{h} {v:.3g}" for h, v in far.items())
+        + (" (refitted under Huber)" if m.get("refitted") else ""),
+    )
+    table.add_row(
+        "search: model return start -> kept",
+        f"{s['search_start_return']:.2f} -> {s['search_kept_return']:.2f} "
+        f"({s['search_runs_kept']} of {s['search_runs']} GA runs kept)",
+    )
+    guard = m.get("success_guard")
+    if guard is not None:
+        verdict = "kept" if guard["deployed"] else "the start deployed instead"
+        table.add_row(
+            "success guard", f"model return {guard['final']:.2f} of the search's policy: {verdict}"
+        )
+    check = m.get("real_check")
+    if check is not None:
+        verdict = "kept" if check["kept"] else "the start kept"
+        table.add_row(
+            "real check",
+            f"start {check['start']:.2f}, search {check['final']:.2f} over "
+            f"{check['episodes']} episodes: {verdict}",
+        )
 
 
 def random_line(s: dict) -> str:

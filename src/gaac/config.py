@@ -31,25 +31,20 @@ SB3Algo = Literal["sac", "td3", "ppo", "trpo"]
 """Learners from stable-baselines3 / sb3-contrib (collectors and baselines)."""
 Collector = Literal["ac", SB3Algo, "ars"]
 """Who collects D_o: the paper's one-step actor-critic, an SB3 learner, or sb3-contrib's ARS."""
-ARSPolicyKind = Literal["linear", "mlp"]
-ARSTheta = Literal["acting", "centre", "best"]
+ARSTheta = Literal["acting", "centre"]
 ARSRaceBy = Literal["episode", "check"]
 SB3Theta = Literal["acting", "final"]
 """theta of an SB3 collector's D_o: the acting policy's, or the round's final policy's."""
 HpSet = Literal["default", "zoo", "zoo-norm99"]
 """Hyper-parameters of an SB3 learner: the library's defaults or the RL Baselines3 Zoo's."""
 SelectMode = Literal["per-round", "successful", "top-k", "top-k-successful", "all"]
-FitnessTarget = Literal["td", "return", "success"]
+FitnessTarget = Literal["td", "return"]
 FitnessData = Literal["selected", "all"]
-GABox = Literal["global", "local", "support"]
-GAMutation = Literal["box", "literal"]
-GAObjective = Literal["fitness", "energy"]
-GAGenes = Literal["theta", "mu"]
+GABox = Literal["global", "local"]
 ActingMode = Literal["stochastic", "deterministic", "shrunk"]
-ModelRoute = Literal["off", "policy", "state"]
+ModelRoute = Literal["off", "policy"]
 SearchGenes = Literal["head", "all"]
 ModelLoss = Literal["mse", "huber", "auto"]
-StateBox = Literal["env", "data"]
 
 
 def _literals(obj: object) -> None:
@@ -141,12 +136,10 @@ class ARSConfig:
     """The ARS collector (sb3-contrib ``ARS``, Mania et al. 2018), used when collector='ars'.
 
     One iteration evaluates 2 * n_delta perturbed deterministic policies ``w +- delta_std * d``
-    (one episode each), then moves the centre ``w`` along the n_top best directions."""
+    (one episode each), then moves the centre ``w`` along the n_top best directions.  The
+    policy is sb3-contrib's linear one without a bias, ``a = clip(M s)`` on raw observations,
+    starting at zero weights (ARS-V1)."""
 
-    policy: ARSPolicyKind = "linear"
-    """'linear': a = clip(M s) (sb3-contrib LinearPolicy); 'mlp': ReLU MLP with tanh output."""
-    hidden: tuple[int, ...] = (16,)
-    """Hidden layer sizes of the 'mlp' policy."""
     n_delta: int = 1
     """Random directions per iteration (2 * n_delta episodes)."""
     n_top: int | None = None
@@ -155,22 +148,6 @@ class ARSConfig:
     """Step size alpha (divided by n_top * the std of the iteration's returns)."""
     delta_std: float = 0.3
     """nu: std of the parameter perturbation."""
-    normalize: bool = False
-    """Normalise observations with running statistics (VecNormalize, ARS-V2); no reward scaling."""
-    zero_init: bool = True
-    """Start the centre policy at all-zero weights."""
-    init_scale: float = 1.0
-    """Without zero_init: the factor on SB3's random initial weights (uniform in
-    +-1/sqrt(inputs) a weight, times this); 1 is SB3's own initialisation."""
-    random_init_learners: int = 0
-    """With zero_init and learners > 1: this many of the race's learners (the last ones)
-    start from SB3's random initial weights (times init_scale) instead of zero."""
-    with_bias: bool = False
-    """Linear policy with a bias (a = clip(M s + b))."""
-    alive_bonus_offset: float = 0.0
-    """Added to every reward in ARS's own return (cancels alive bonuses; recorded rewards are raw)."""
-    n_eval_episodes: int = 1
-    """Episodes per perturbed candidate."""
     rollout_steps: int | None = None
     """ARS's episodes end (truncated, as by a time limit) after this many steps; None: the env's time limit.  Evaluation and the scaler rollout keep the env's limit.  The same env steps in shorter episodes are more ARS iterations (with it, episodes_per_round counts these shorter episodes)."""
     learners: int = 1
@@ -180,7 +157,7 @@ class ARSConfig:
     a poor gait; every learner's episodes are the round's)."""
     trial_episodes: int | None = None
     """Episodes of each learner's trial (learners > 1): a whole number of iterations
-    (2 * n_delta * n_eval_episodes episodes each), learners * trial_episodes at most the round's episodes."""
+    (2 * n_delta episodes each), learners * trial_episodes at most the round's episodes."""
     race_by: ARSRaceBy = "episode"
     """How a race (learners > 1) is decided: 'episode', the learner whose trial holds the
     highest-return training episode; 'check', the learner whose centre at the end of its trial
@@ -205,28 +182,16 @@ class ARSConfig:
     """mu of the recorded theta: 'acting' the perturbed policy that acted (what chose a);
     'centre' relabelled with the final centre policy's action at s (what ARS learned; with
     several rounds, the centre of the round with stage 1's highest-return episode, the
-    collector's policy);
-    'best' relabelled with the policy that acted in stage 1's highest-return episode, over
-    every round (the best controller ARS tried, at every state stage 1 visited; with
-    normalize, its inputs are normalised with its round's final statistics, not those it
-    acted with)."""
+    collector's policy)."""
 
     def __post_init__(self) -> None:
         _literals(self)
-        for name in ("n_delta", "learning_rate", "delta_std", "init_scale", "n_eval_episodes"):
+        for name in ("n_delta", "learning_rate", "delta_std"):
             _positive(self, name)
         if self.rollout_steps is not None:
             _positive(self, "rollout_steps")
         _positive(self, "learners")
         _positive(self, "checks", allow_zero=True)
-        k = self.random_init_learners
-        if k and not (self.zero_init and 0 < k < self.learners):
-            raise ConfigError(
-                f"ARSConfig.random_init_learners={k!r} is invalid with learners="
-                f"{self.learners} and zero_init={self.zero_init}: it is the number of a race's "
-                "learners that start from random weights rather than zero, so it needs "
-                "zero_init and 0 <= it < learners (zero_init False starts every learner so)"
-            )
         if self.race_by == "check" and self.learners == 1:
             raise ConfigError(
                 "ARSConfig.race_by='check' is invalid with one learner: there is no race to "
@@ -239,7 +204,6 @@ class ARSConfig:
                 "checks with the winner's, so it needs race_by 'check' and checks >= 1"
             )
         self._check_trial()
-        _sizes(self, "hidden")
         if self.n_top is not None and not 1 <= self.n_top <= self.n_delta:
             raise ConfigError(
                 f"ARSConfig.n_top={self.n_top!r} is invalid: it must be in [1, n_delta={self.n_delta}]"
@@ -253,19 +217,19 @@ class ARSConfig:
                     "learner: set collect.ars.learners > 1 or leave it unset"
                 )
             return
-        per = 2 * self.n_delta * self.n_eval_episodes
+        per = 2 * self.n_delta
         K = self.trial_episodes
         if K is None or K <= 0 or K % per:
             raise ConfigError(
                 f"ARSConfig.trial_episodes={K!r} is invalid with learners={self.learners}: it "
-                f"must be a positive multiple of {per} (2 * n_delta * n_eval_episodes, one "
-                "iteration's episodes)"
+                f"must be a positive multiple of {per} (2 * n_delta, one iteration's episodes)"
             )
 
 
 @dataclass(frozen=True)
 class CollectConfig:
-    """Stage 1 (paper Sec. III-A): M rounds of N episodes of one-step actor-critic."""
+    """Stage 1 (paper Sec. III-A): M rounds of N episodes of one-step actor-critic (or
+    another collector)."""
 
     rounds: int = 10
     """M: independent rounds; actor, critic and optimisers are re-initialised every round."""
@@ -281,10 +245,9 @@ class CollectConfig:
     """Adam learning rate of the critic."""
     gamma: float = 0.99
     """Discount factor of the one-step TD target r + gamma V(s')."""
-    scaler: bool = True
-    """Standardise states with a scaler fitted on a random-action rollout."""
     scaler_steps: int = 1000
-    """Environment steps of the seeded random-action rollout that fits the scaler (counted)."""
+    """Environment steps of the seeded random-action rollout that fits the state scaler
+    (every network standardises its input with it; counted in the run's env steps)."""
     max_episode_steps: int | None = None
     """Episode time limit; None keeps the environment's own limit."""
     collector: Collector = "ac"
@@ -322,7 +285,7 @@ class CollectConfig:
         if not n_checks:
             return N
         cost = -(-int(limit) // self.episode_steps(limit, env_id))
-        per = 2 * ars.n_delta * ars.n_eval_episodes
+        per = 2 * ars.n_delta
         trial = ars.trial_episodes or 0
         winner = N - n_checks * cost - (ars.learners - 1) * trial
         need = max(per * (ars.checks - 1), trial, 1)
@@ -420,30 +383,20 @@ class FitnessConfig:
     batch_size: int = 256
     """Minibatch size of PFM training."""
     target: FitnessTarget = "td"
-    """What rho predicts: 'td' the one-step TD error delta (paper); 'return' the Monte-Carlo
-    return-to-go of the step's episode, discounted by target_gamma (credit over the episode);
-    'success' whether the step's episode reached the goal (0/1: a success model)."""
-    target_gamma: float = 1.0
-    """Discount of the 'return' target (1.0: the undiscounted remaining score)."""
+    """What rho predicts: 'td' the one-step TD error delta (paper); 'return' the undiscounted
+    Monte-Carlo return-to-go of the step's episode (credit over the episode)."""
     data: FitnessData = "selected"
     """PFM training data: 'selected' D_1 (paper) or 'all' of D_o (failures too, so the model
     sees where success stops)."""
     standardise_target: bool = False
     """Fit on z-scored targets (predictions are mapped back to target units)."""
-    pessimism: float = 0.0
-    """0: rho is the refit model (paper).  kappa > 0: rho = mean - kappa * std over the CV ensemble (k fold models + refit), a fitness that distrusts what the members disagree on."""
 
     def __post_init__(self) -> None:
         _bounded(self)
-        _positive(self, "pessimism", allow_zero=True)
         for name in ("lr", "max_epochs", "batch_size"):
             _positive(self, name)
         _sizes(self, "hidden")
         _literals(self)
-        if not 0.0 < self.target_gamma <= 1.0:
-            raise ConfigError(
-                f"FitnessConfig.target_gamma={self.target_gamma!r} is invalid: it must be in (0, 1]"
-            )
         if self.folds < 2:
             raise ConfigError(f"FitnessConfig.folds={self.folds!r} is invalid: it must be >= 2")
 
@@ -461,65 +414,53 @@ class GAConfig:
     generations: int = 20
     """Generation limit per sample."""
     mutation_rate: float = 0.01
-    """alpha_m: a gene mutates with probability alpha_m (1 - p_i - p_j)."""
+    """alpha_m: a gene mutates with probability alpha_m (1 - p_i - p_j), to a uniform draw in B."""
     stop_tol: float = 0.1
     """alpha_s: stop a sample when |sum delta(u+1) - sum delta(u)| <= alpha_s."""
     grid_step: float = 0.05
     """Target grid spacing epsilon of the grid half of the initial population."""
     gauss_std: float = 0.1
     """Standard deviation of the Gaussian half of the initial population."""
-    mutation: GAMutation = "box"
-    """Mutation draw: 'box' uniform inside B per element (SPEC); 'literal' uniform in [0, 1]."""
     enabled: bool = True
     """Run the GA; False gives the AC+BEO ablation (stage 3 trained on W_1)."""
     box: GABox = "global"
     """Neighbourhood B: 'global' [theta_min, theta_max] of W_1 (paper); 'local' theta +- local_radius
-    per sample, inside the global box; 'support' the range of theta at the support_k nearest states
-    of successful D_o episodes (D_1 where none succeeded), and the sample's own theta."""
-    support_k: int = 20
-    """Neighbours whose theta span the 'support' box."""
+    per sample, inside the global box."""
     local_radius: float = 0.25
     """Half-width of the 'local' box, in units of theta."""
     temperature: float | None = None
     """None: softmax over raw fitness (paper); T: softmax over per-sample z-scored fitness / T."""
-    objective: GAObjective = "fitness"
-    """'fitness': maximise rho (paper); 'energy': minimise the action energy of a = mu while rho
-    stays within `margin` of rho at the data's own theta (a cheaper controller that rho says
-    is as good)."""
-    margin: float = 0.05
-    """Allowed drop of rho below its value at the original theta (objective 'energy')."""
-    penalty: float = 100.0
-    """Weight of the constraint violation in the 'energy' objective."""
-    genes: GAGenes = "theta"
-    """Genes the GA may change: all of theta (paper) or only mu (sigma kept as collected)."""
 
     def __post_init__(self) -> None:
         _bounded(self)
         _literals(self)
-        _positive(self, "margin", allow_zero=True)
-        _positive(self, "penalty", allow_zero=True)
-        _positive(self, "support_k")
         _positive(self, "local_radius")
-        if self.temperature is not None:
-            _positive(self, "temperature")
         if not 0.0 < self.eta <= 1.0:
             raise ConfigError(f"GAConfig.eta={self.eta!r} is invalid: it must be in (0, 1]")
-        for name in ("population", "parents", "generations", "grid_step", "gauss_std"):
-            _positive(self, name)
-        _positive(self, "stop_tol", allow_zero=True)
-        if self.population % 2:
-            raise ConfigError(
-                f"GAConfig.population={self.population!r} is invalid: J must be even "
-                "(half grid, half Gaussian candidates)"
-            )
-        if self.parents < 2 or self.parents > self.population:
-            raise ConfigError(
-                f"GAConfig.parents={self.parents!r} is invalid: L must be in [2, J={self.population}]"
-            )
-        if not 0.0 <= self.mutation_rate <= 1.0:
-            raise ConfigError(
-                f"GAConfig.mutation_rate={self.mutation_rate!r} is invalid: it must be in [0, 1]"
-            )
+        _operators(self)
+
+
+def _operators(obj: Any) -> None:
+    """The checks every GA's operator settings share (GAConfig, SearchGAConfig)."""
+    cls = type(obj).__name__
+    if obj.temperature is not None:
+        _positive(obj, "temperature")
+    for name in ("population", "parents", "generations", "grid_step", "gauss_std"):
+        _positive(obj, name)
+    _positive(obj, "stop_tol", allow_zero=True)
+    if obj.population % 2:
+        raise ConfigError(
+            f"{cls}.population={obj.population!r} is invalid: J must be even "
+            "(half grid, half Gaussian candidates)"
+        )
+    if obj.parents < 2 or obj.parents > obj.population:
+        raise ConfigError(
+            f"{cls}.parents={obj.parents!r} is invalid: L must be in [2, J={obj.population}]"
+        )
+    if not 0.0 <= obj.mutation_rate <= 1.0:
+        raise ConfigError(
+            f"{cls}.mutation_rate={obj.mutation_rate!r} is invalid: it must be in [0, 1]"
+        )
 
 
 @dataclass(frozen=True)
@@ -534,40 +475,19 @@ class DistillConfig:
     """Training epochs over W_2."""
     batch_size: int = 256
     """Minibatch size."""
-    squash: bool = False
-    """mu = the box's centre + half its width * tanh(output) (inside the action box, like a SAC
-    actor's) instead of the paper's linear mean output; needs a bounded action box."""
-    linear_skip: bool = False
-    """mu = the network's mean + a linear map of the (scaled) state, the map and the mean
-    output's bias set by least squares on W_2's mu and the network's mean weights by zero
-    before training: stage 3 starts at, and can keep, the best linear fit (a linear collector's
-    policy exactly); not with squash."""
 
     def __post_init__(self) -> None:
         _bounded(self)
         for name in ("lr", "epochs", "batch_size"):
             _positive(self, name)
         _sizes(self, "hidden")
-        if self.squash and self.linear_skip:
-            raise ConfigError(
-                "DistillConfig.linear_skip=True with squash=True is invalid: the skip adds a "
-                "linear map to the linear mean; choose one of them"
-            )
 
 
 @dataclass(frozen=True)
-class ModelConfig:
-    """Stage 2 judged in a learned dynamics model (beyond the paper; off in the paper presets).
+class EnsembleConfig:
+    """The learned dynamics model of stage 2's model route: an ensemble of MLPs
+    ``(s, a) -> (s' - s, r, terminated)`` fitted on D_o (:mod:`gaac.dynamics`)."""
 
-    Route 'policy': an ensemble of MLPs ``(s, a) -> (s' - s, r, terminated)`` is fitted on all
-    of D_o; the GA (the paper's operators, settings in ``ga``) searches the weights of the
-    policy trained on W_1, each candidate judged by its pessimistic model return from start
-    states drawn like D_o's; a candidate is kept only if it also beats the current policy on
-    held-out start states.  The kept policy relabels D_1's states: that is W_2.
-    """
-
-    route: ModelRoute = "off"
-    """'off': the paper's per-state GA under the PFM; 'policy': the GA over whole policies in the model; 'state': the per-state GA judged in the model, its distilled policy kept only if the model's return improves (gaac.state_search)."""
     members: int = 5
     """Ensemble members, each trained on its own bootstrap resample of the training episodes."""
     hidden: tuple[int, ...] = (64, 64)
@@ -579,122 +499,139 @@ class ModelConfig:
     patience: int = 20
     """Stop a member after this many epochs without a better held-out loss."""
     loss: ModelLoss = "mse"
-    """The state-change and reward terms of the model's loss, in standardised units: 'mse' squared error (the held-out loss that stops training then leaves the reward out, as it did before 'huber' was added); 'huber' squared within ``huber_delta`` and linear beyond, in training and in the held-out loss (which also counts the held-out rows' reward): a few steps the smooth dynamics do not explain (MountainCar's car stopped dead at the left wall, 20 standard deviations of velocity change) then pull the fit no harder than a step ``huber_delta`` off, where under squared error they bend the fit around them, the held-out loss rises from the first epochs and training stops before it has learned the rest; 'auto' fits 'mse' and refits with 'huber' only where that fit stopped at once (most members kept an epoch before ``patience``: the held-out loss was lowest within its first epochs), so elsewhere the model is mse's to the bit."""
-    huber_delta: float = 1.0
-    """Where ``loss`` is 'huber': the error, in standard deviations of the target, beyond which it counts linearly."""
+    """The state-change and reward terms of the loss, in standardised units: 'mse' squared error (the held-out loss that stops training leaves the reward out); 'huber' squared within one standard deviation and linear beyond, in training and in the held-out loss (which then counts the reward), so a few steps the smooth dynamics do not explain (MountainCar's car stopped dead at the left wall) pull the fit no harder than a step one standard deviation off; 'auto' fits 'mse' and refits with 'huber' only where that fit stopped at once (most members kept an epoch before ``patience``), so elsewhere the model is mse's to the bit."""
     batch_size: int = 256
     """Minibatch size of model training."""
-    holdout: float = 0.2
-    """Share of D_o's episodes held out for early stopping and the reported errors."""
+
+    def __post_init__(self) -> None:
+        _bounded(self)
+        _literals(self)
+        for name in ("members", "lr", "max_epochs", "patience", "batch_size"):
+            _positive(self, name)
+        _sizes(self, "hidden")
+
+
+@dataclass(frozen=True)
+class SearchGAConfig:
+    """The paper's GA operators (:func:`gaac.ga.evolve`) as the model search runs them over
+    weight vectors: one sample, the policy's genes."""
+
+    population: int = 32
+    """J: candidate policies per generation (even: half grid, half Gaussian)."""
+    parents: int = 16
+    """L: parents per generation, L <= J."""
+    generations: int = 15
+    """Generations of one GA run."""
+    mutation_rate: float = 0.2
+    """alpha_m: a gene mutates with probability alpha_m (1 - p_i - p_j)."""
+    stop_tol: float = 0.0
+    """alpha_s: a run stops when its population's fitness sum changes by at most this."""
+    grid_step: float = 0.02
+    """Grid spacing of the grid half of the initial population."""
+    gauss_std: float = 0.05
+    """Standard deviation of the Gaussian half of the initial population."""
+    temperature: float | None = 1.0
+    """None: softmax over raw fitness; T: softmax over z-scored fitness / T."""
+
+    def __post_init__(self) -> None:
+        _bounded(self)
+        _operators(self)
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """The GA over whole policies in the learned model (:mod:`gaac.policy_search`).
+
+    Candidates are weights of the policy trained on W_1; a candidate's fitness is its
+    pessimistic model return from start states drawn like D_o's, under action noise; a GA
+    run's best is kept only if it also beats the current policy on held-out start states."""
+
     starts: int = 32
     """Start states of the rollouts that score a candidate."""
     validation_starts: int = 32
     """Other start states (other action noise) on which a candidate must beat the current policy."""
-    balance_probes: bool = False
-    """Also roll each candidate out, in each member alone and with no action noise, from just beside its own closed-loop balance points in D_o's first-state box (states the model's step under mu leaves in place, found by gradient descent: gaac.balance): a policy that escapes such a point too slowly fails from a narrow band of start states that random noisy starts miss."""
-    balance_offset: float = 1e-3
-    """Distance of those start states from the balance point, in box widths per dimension."""
-    balance_horizon: float = 1.0
-    """Share of the time limit those probe rollouts get: below 1, a policy must escape its balance point with time to spare (the model's escape can be faster than the env's), else the probe earns what it earned by then."""
-    balance_rho: float = 0.0
-    """Where > 0: the least spectral radius a candidate's closed loop must have at its balance point in the model (gaac.balance.closed_loop_rho: each member's Jacobian of ``s -> step(s, mu(s))`` at its own balance point, the members' mean, then its largest eigenvalue's modulus); a candidate short of it loses ``balance_weight`` of its score per unit short.  A policy that balances gravity at rest escapes that point only as fast as this radius exceeds 1, and the members' Jacobian is nearer the env's there than their escape time is (MountainCar: docs/experiments.md); 0: off."""
-    balance_weight: float = 1000.0
-    """Return a candidate's score loses per unit of spectral radius below ``balance_rho``."""
-    clean_starts: int = 0
-    """Start states rolled out with no action noise, added to both the training and the held-out ones (a stratified draw over D_o's first-state box, each set its own): the deployed a = mu is judged as it acts, where a noisy rollout can escape an equilibrium the noise-free policy stays in."""
     kappa: float = 1.0
     """Pessimism: fitness = mean - kappa * std of the model return over the members."""
-    tail: float = 1.0
-    """Share of the worst start states whose mean return scores a member (1.0: all; 0.25: a CVaR)."""
     action_noise: float = 0.05
     """Std of Gaussian noise on the policy's action in the rollouts, in units of the action half-range."""
     genes: SearchGenes = "head"
     """Weights the GA changes: 'head' the output layer's mean part, 'all' every weight."""
     radius: float = 0.2
     """Half-width of the box B around the starting weights."""
-    scale_gene: float = 0.0
-    """Where > 0: the GA also changes one factor in [1 - s, 1 + s] on the output layer's mean part (its weights and bias; the factor of the policy's own mu where the mean is neither squashed nor skipped), folded into those weights when a run ends.  A policy whose actions saturate the action bound loses nothing in the model when one head weight shrinks, so the box around each weight cannot find the smaller amplitude that costs less; 0: off."""
-    amplitude_gene: float = 0.0
-    """Where > 0 (route 'policy', a mean neither squashed nor skipped): the deployed policy's mean is clamped to an amplitude around the action box's centre (:class:`gaac.nets.GaussianPolicy`'s ``amplitude``, starting at the box's half-range, where it clamps nothing the env would not clip), and the GA also changes one factor in [1 - s, 1 + s] on it, folded in when a run ends (never above the half-range).  With ``scale_gene`` the search can then make the mean steep where it changes sign and small where it saturates: on MountainCar the closed loop escapes its balance point fast and spends little energy, which one factor on the whole mean cannot have together (docs/experiments.md); 0: off."""
-    margin: float = 0.0
-    """A candidate is kept only if its validation return beats the current one's by more than this."""
     iterations: int = 2
-    """GA runs, each starting from the policy the previous one kept (at most this many: see stop_after)."""
-    stop_after: int = 0
-    """Stop the GA runs after this many rejected runs in a row (0: always run all ``iterations``): a search still being kept goes on, one the held-out start states have refused that many times in a row stops before it is given more chances to fit the model's errors."""
-    resample: bool = False
-    """Each GA run after the first scores its candidates on training start states and action noise drawn afresh (a stream of its own per run; the held-out ones stay, so every acceptance is judged on the same starts): a run that follows a rejected one is not fitted to the same draws again, and the runs together see ``iterations`` times the starts.  False: every run trains on the same ones."""
-    final_starts: int = 0
-    """Where > 0: after the last GA run, the starting policy and every kept one are scored on this many fresh start states (and noise) of their own, and the best of them is deployed; 0: the last kept policy (the validation starts judged each acceptance, so they are not fresh at the end)."""
-    return_guard: bool = False
-    """After the search (and ``final_starts``' choice), deploy the starting policy where the search's policy has a lower pessimistic model return than it on the held-out start states, the return alone (no balance probes, no ``balance_rho`` penalty): the search accepts by a score that those terms shape, and a gain that is the radius penalty lifted, with the return itself lower, does not reach the env (MountainCar: docs/experiments.md).  False: the search's policy whatever its return."""
-    success_guard: int = 0
-    """Where > 0, on an env with a success test: if D_1 holds at least this many episodes that reached the goal and the model's pessimistic return alone for the search's policy on the held-out starts (:attr:`return_guard`'s measure) is below 0, the return under which no MountainCarContinuous episode reached the goal, the starting policy is deployed: the model then says its own result fails where the data say the start's episodes did not.  0: off."""
-    state_box: StateBox = "env"
-    """Where the model's predicted states are clipped: 'env' the env's observation box (often unbounded); 'data' also D_o's observed range widened by 10 % each side (a rollout cannot leave what the model was fitted on)."""
-    real_check: int = 0
-    """Real episodes (training seeds; their steps count in the run's env steps) on which the search's final policy must beat the starting one, else the starting policy is kept; 0: the model alone decides."""
-    real_check_steps: int = 200
-    """Length cap of the real check's episodes (the env's own limit where shorter): a policy that keeps a task alive does not spend a whole episode proving it."""
-    state_radius: float = 0.05
-    """Route 'state': half-width of each state's box around the current mu (halved after a rejected iteration)."""
-    state_samples: int = 256
-    """Route 'state': states per iteration whose mu the GA improves (from D_1's and the policy's model-visited states)."""
-    state_generations: int = 5
-    """Route 'state': GA generations per state (the other operators from ``ga``)."""
-    ga: GAConfig = field(
-        default_factory=lambda: GAConfig(
-            population=32, parents=16, generations=15, grid_step=0.02, gauss_std=0.05,
-            mutation_rate=0.2, stop_tol=0.0, temperature=1.0,
-        )
-    )  # fmt: skip
-    """The GA's operators over weight vectors (its eta, box and objective are not used)."""
+    """GA runs, each starting from the policy the previous one kept."""
+    scale_gene: float = 0.0
+    """Where > 0: the GA also changes one factor in [1 - s, 1 + s] on the output layer's mean part (its weights and bias), folded into those weights when a run ends: a policy whose actions saturate the bound loses nothing in the model when one head weight shrinks, so the box around each weight cannot find the smaller amplitude; 0: off."""
+    amplitude_gene: float = 0.0
+    """Where > 0: the deployed mean is clamped to an amplitude around the action box's centre (:class:`gaac.nets.GaussianPolicy`'s ``amplitude``, at first the half-range, where it clamps nothing the env would not clip), and the GA also changes one factor in [1 - s, 1 + s] on it, folded in when a run ends (never above the half-range): with ``scale_gene`` the mean can be steep where it changes sign and small where it saturates; 0: off."""
+    balance_probes: bool = False
+    """Also roll each candidate out, in each member alone and with no action noise, from just beside its own closed-loop balance points in D_o's first-state box (:mod:`gaac.balance`): a policy that escapes such a point too slowly fails from a narrow band of start states that random noisy starts miss."""
+    balance_offset: float = 1e-3
+    """Distance of those start states from the balance point, in box widths per dimension."""
+    balance_rho: float = 0.0
+    """Where > 0: the least spectral radius a candidate's closed loop must have at its balance point in the model (:func:`gaac.balance.closed_loop_rho`); a candidate short of it loses :data:`BALANCE_WEIGHT` of its score per unit short; 0: off."""
+    ga: SearchGAConfig = field(default_factory=SearchGAConfig)
+    """The GA's operators over weight vectors."""
 
     def __post_init__(self) -> None:
+        _bounded(self)
         _literals(self)
-        for name in ("members", "lr", "max_epochs", "patience", "batch_size", "starts"):
+        for name in ("starts", "validation_starts", "iterations", "radius"):
             _positive(self, name)
-        _positive(self, "huber_delta")
-        for name in ("validation_starts", "iterations", "radius", "state_radius"):
-            _positive(self, name)
-        for name in ("state_samples", "state_generations"):
-            _positive(self, name)
-        for name in (
-            "kappa",
-            "action_noise",
-            "margin",
-            "final_starts",
-            "clean_starts",
-            "stop_after",
-            "success_guard",
-        ):
-            _positive(self, name, allow_zero=True)
-        for name in ("balance_offset", "balance_rho", "balance_weight"):
+        for name in ("kappa", "action_noise", "balance_offset", "balance_rho"):
             _positive(self, name, allow_zero=True)
         for name in ("scale_gene", "amplitude_gene"):
             value = getattr(self, name)
             if not 0.0 <= value < 1.0:
                 raise ConfigError(
-                    f"ModelConfig.{name}={value!r} is invalid: it must be in [0, 1) "
+                    f"SearchConfig.{name}={value!r} is invalid: it must be in [0, 1) "
                     "(the factor's box is [1 - s, 1 + s])"
                 )
-        if self.amplitude_gene > 0 and self.route != "policy":
+
+
+BALANCE_WEIGHT = 1000.0
+"""Score a candidate loses per unit of spectral radius below ``search.balance_rho``."""
+
+
+@dataclass(frozen=True)
+class GuardsConfig:
+    """What may overrule the model search's policy: the data's successes, real episodes."""
+
+    success: int = 0
+    """Where > 0, on an env with a success test: if D_1 holds at least this many episodes that reached the goal and the model rates the search's policy as failing (its pessimistic return alone on the held-out starts below the task's goal return), the starting policy is deployed; 0: off."""
+    real_check: int = 0
+    """Real episodes (training seeds; their steps count in the run's env steps) on which the search's final policy must beat the starting one, else the starting policy is kept; 0: the model alone decides."""
+    real_check_steps: int = 200
+    """Length cap of the real check's episodes (the env's own limit where shorter)."""
+
+    def __post_init__(self) -> None:
+        _bounded(self)
+        _positive(self, "success", allow_zero=True)
+        _positive(self, "real_check", allow_zero=True)
+        _positive(self, "real_check_steps")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Stage 2 judged in a learned dynamics model (beyond the paper; off in the paper presets).
+
+    Route 'policy': the ensemble is fitted on all of D_o; the GA searches the weights of the
+    policy trained on W_1, each candidate judged by its pessimistic model return; the kept
+    policy relabels D_1's states: that is W_2 (:mod:`gaac.model_stage2`)."""
+
+    route: ModelRoute = "off"
+    """'off': the paper's per-state GA under the PFM; 'policy': the GA over whole policies in the learned model."""
+    ensemble: EnsembleConfig = field(default_factory=EnsembleConfig)
+    search: SearchConfig = field(default_factory=SearchConfig)
+    guards: GuardsConfig = field(default_factory=GuardsConfig)
+
+    def __post_init__(self) -> None:
+        _literals(self)
+        if self.search.amplitude_gene > 0 and self.route != "policy":
             raise ConfigError(
-                f"ModelConfig.amplitude_gene={self.amplitude_gene!r} needs model.route 'policy' "
-                f"(got {self.route!r}): only that route's GA searches the deployed policy's "
-                "amplitude"
-            )
-        if not 0.0 < self.balance_horizon <= 1.0:
-            raise ConfigError(
-                f"ModelConfig.balance_horizon={self.balance_horizon!r} is invalid: it must be in "
-                "(0, 1]"
-            )
-        _sizes(self, "hidden")
-        if not 0.0 < self.tail <= 1.0:
-            raise ConfigError(f"ModelConfig.tail={self.tail!r} is invalid: it must be in (0, 1]")
-        if not 0.0 < self.holdout < 1.0:
-            raise ConfigError(
-                f"ModelConfig.holdout={self.holdout!r} is invalid: it must be in (0, 1)"
+                f"SearchConfig.amplitude_gene={self.search.amplitude_gene!r} needs model.route "
+                f"'policy' (got {self.route!r}): only that route's GA searches the deployed "
+                "policy's amplitude"
             )
 
 
@@ -750,7 +687,6 @@ class RunConfig:
 
     def __post_init__(self) -> None:
         _bounded(self)
-        _bounded(self.model)  # ModelConfig's own check covers its rules, this the ranges
         for name in ("env_id", "preset", "device"):
             text = getattr(self, name)
             if not isinstance(text, str) or not 0 < len(text) <= MAX_NAME:
@@ -759,11 +695,6 @@ class RunConfig:
                     f"{MAX_NAME} characters"
                 )
         check_device_name(self.device, "RunConfig.device")
-        if self.model.amplitude_gene > 0 and (self.distill.squash or self.distill.linear_skip):
-            raise ConfigError(
-                f"ModelConfig.amplitude_gene={self.model.amplitude_gene!r} bounds the plain "
-                "linear mean: it cannot be combined with distill.squash or distill.linear_skip"
-            )
 
 
 MAX_NAME = 200

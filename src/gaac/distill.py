@@ -32,13 +32,10 @@ def new_policy(
     hidden: tuple[int, ...],
     scaler: StateScaler,
     generator: torch.Generator | None = None,
-    squash: bool = False,
-    skip: bool = False,
     amplitude: bool = False,
 ) -> GaussianPolicy:
-    """A fresh stage-3 policy for ``spec`` (``squash``: its mean inside the action box, which
-    is bounded: :func:`gaac.envs.check_env_id` refuses any other; ``skip``: a linear map of the
-    state beside the network; ``amplitude``: a bound on the mean, ``model.amplitude_gene``)."""
+    """A fresh stage-3 policy for ``spec`` (``amplitude``: a bound on the mean,
+    ``model.search.amplitude_gene``)."""
     return GaussianPolicy(
         spec.obs_dim,
         spec.act_dim,
@@ -48,23 +45,8 @@ def new_policy(
         torch.as_tensor(spec.act_low),
         torch.as_tensor(spec.act_high),
         generator,
-        squash,
-        skip,
         amplitude,
     )
-
-
-@torch.no_grad()
-def linear_start(policy: GaussianPolicy, states: torch.Tensor, mu: torch.Tensor) -> None:
-    """Set ``policy``'s skip and mean bias to the least-squares fit of ``mu`` [N, A] on the
-    scaled ``states`` [N, obs] and its mean-output weights to zero: its mu is then that fit."""
-    x = torch.cat([states, torch.ones(len(states), 1, device=states.device)], 1).double()
-    fit = torch.linalg.lstsq(x.cpu(), mu.double().cpu(), driver="gelsd").solution
-    fit = fit.to(states.device, torch.float32)
-    A = policy.act_dim
-    policy.skip.copy_(fit[:-1])
-    policy.net.weights[-1][..., :A] = 0.0
-    policy.net.biases[-1][..., :A] = fit[-1]
 
 
 def distill(
@@ -84,13 +66,11 @@ def distill(
     dev = torch.device(device)
     gen = streams.POLICY_INIT.torch(seed)
     amp = init is not None and init.amplitude is not None  # the kept policy's bound stays
-    policy = new_policy(spec, cfg.hidden, scaler, gen, cfg.squash, cfg.linear_skip, amp).to(dev)
+    policy = new_policy(spec, cfg.hidden, scaler, gen, amp).to(dev)
     states = torch.as_tensor(scaler(w2.obs), device=dev)
     target = torch.as_tensor(w2.theta, device=dev)
     if init is not None:
         policy.load_state_dict(init.state_dict())
-    elif cfg.linear_skip:
-        linear_start(policy, states, target[:, : spec.act_dim])
     opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
     n = len(states)
     order_gen = streams.POLICY_ORDER.torch(seed)

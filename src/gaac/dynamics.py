@@ -5,8 +5,8 @@ An ensemble of ``E`` MLPs (one :class:`BatchedMLP`) maps a standardised ``(s, a)
 standardised state change ``s' - s``, the reward of a step that does not end the episode, and
 the logit of ``terminated``.  Each member trains on its own bootstrap resample of the training
 episodes; whole episodes are held out for early stopping (each member keeps its best epoch).
-The state-change and reward errors are squared (``model.loss`` 'mse') or Huber ('huber': squared
-within ``model.huber_delta`` standard deviations, linear beyond), so a few steps the dynamics do
+The state-change and reward errors are squared (``model.ensemble.loss`` 'mse') or Huber ('huber': squared
+within :data:`HUBER_DELTA` standard deviations, linear beyond), so a few steps the dynamics do
 not explain (MountainCar's left wall zeroes the velocity: a 20-sigma jump) neither drag the fit
 nor, held out, decide the early stop; under 'huber' the held-out loss also counts the reward
 (under 'mse' it never did, and stays so for reproducibility).
@@ -26,10 +26,15 @@ from torch import nn
 from torch.nn import functional as F
 
 from gaac import streams
-from gaac.config import ModelConfig
+from gaac.config import EnsembleConfig
 from gaac.dataset import Transitions
 from gaac.errors import NumericalError
 from gaac.nets import BatchedMLP, member_generators
+
+HOLDOUT = 0.2
+"""Share of D_o's episodes held out for early stopping and the reported errors."""
+HUBER_DELTA = 1.0
+"""Loss 'huber': the error, in standard deviations of the target, beyond which it counts linearly."""
 
 
 class DynamicsModel(nn.Module):
@@ -107,7 +112,7 @@ def stopped_at_once(epochs: np.ndarray, patience: int) -> bool:
 
 def fit_dynamics(
     data: Transitions,
-    cfg: ModelConfig,
+    cfg: EnsembleConfig,
     seed: int,
     obs_box: tuple[np.ndarray, np.ndarray],
     act_box: tuple[np.ndarray, np.ndarray],
@@ -142,7 +147,7 @@ def _fit(data, cfg, seed, obs_box, act_box, device, on_epoch) -> DynamicsResult:
     d = (data.next_obs - data.obs).astype(np.float32)
     r = data.reward.astype(np.float32)
     term = data.terminated.astype(np.float32)
-    held = _split_episodes(data, cfg.holdout, seed)
+    held = _split_episodes(data, HOLDOUT, seed)
     train = ~held
     live = train & ~data.terminated  # the live reward is fitted where no episode ends
 
@@ -195,7 +200,7 @@ def _fit(data, cfg, seed, obs_box, act_box, device, on_epoch) -> DynamicsResult:
             return (pred - target) ** 2
         # 2 x Huber: the squared error within delta, 2 delta |e| - delta^2 beyond
         target = target.expand_as(pred)
-        return 2.0 * F.huber_loss(pred, target, reduction="none", delta=cfg.huber_delta)
+        return 2.0 * F.huber_loss(pred, target, reduction="none", delta=HUBER_DELTA)
 
     def losses(idx: torch.Tensor, w: torch.Tensor, live_w: torch.Tensor) -> torch.Tensor:
         out = outputs(idx)

@@ -31,9 +31,25 @@ class EnvSpec:
     obs_low: np.ndarray | None = None
     """The observation box (inf where unbounded)."""
     obs_high: np.ndarray | None = None
+    goal_return: float | None = None
+    """The return at or above which an episode reached the goal (None: the task has none)."""
 
 
-_SUCCESS_FAMILIES = {"MountainCarContinuous"}
+@dataclass(frozen=True)
+class TaskFacts:
+    """What gaac knows of a task beyond its spaces (:data:`TASKS`)."""
+
+    success_on_termination: bool = False
+    """'terminated' means the task was solved."""
+    goal_return: float | None = None
+    """Every episode that reaches the goal earns at least this, every other one less."""
+
+
+TASKS = {
+    # the goal pays 100, the energy spent at most 99.9 of it; an episode without it earns <= 0
+    "MountainCarContinuous": TaskFacts(success_on_termination=True, goal_return=0.0),
+}
+"""Environment family (id without version) -> its facts; any other task: TaskFacts()."""
 
 
 def _family(env_id: str) -> str:
@@ -79,6 +95,7 @@ def check_env_id(env_id: str, max_episode_steps: int | None = None) -> EnvSpec:
             raise ConfigError(
                 f"environment {env_id!r} has no time limit; set collect.max_episode_steps"
             )
+        facts = TASKS.get(_family(env_id), TaskFacts())
         return EnvSpec(
             env_id=env_id,
             obs_dim=int(obs.shape[0]),
@@ -86,9 +103,10 @@ def check_env_id(env_id: str, max_episode_steps: int | None = None) -> EnvSpec:
             act_low=act.low.astype(np.float32).reshape(-1),
             act_high=act.high.astype(np.float32).reshape(-1),
             max_episode_steps=int(limit),
-            has_success=_family(env_id) in _SUCCESS_FAMILIES,
+            has_success=facts.success_on_termination,
             obs_low=obs.low.astype(np.float32).reshape(-1),
             obs_high=obs.high.astype(np.float32).reshape(-1),
+            goal_return=facts.goal_return,
         )
     finally:
         env.close()
@@ -96,7 +114,7 @@ def check_env_id(env_id: str, max_episode_steps: int | None = None) -> EnvSpec:
 
 @dataclass(frozen=True)
 class StateScaler:
-    """Standardises states: (s - mean) / std. The identity when fitted with ``enabled=False``."""
+    """Standardises states: (s - mean) / std."""
 
     mean: np.ndarray
     std: np.ndarray
@@ -109,12 +127,8 @@ class StateScaler:
         return StateScaler(np.zeros(obs_dim, np.float32), np.ones(obs_dim, np.float32))
 
 
-def fit_scaler(
-    spec: EnvSpec, steps: int, seed: int, enabled: bool = True
-) -> tuple[StateScaler, int]:
+def fit_scaler(spec: EnvSpec, steps: int, seed: int) -> tuple[StateScaler, int]:
     """Fit the scaler on a seeded random-action rollout; return it and the env steps used."""
-    if not enabled:
-        return StateScaler.identity(spec.obs_dim), 0
     env = make_env(spec.env_id, spec.max_episode_steps)
     rng = streams.SCALER_ACTIONS.numpy(seed)
     states = []

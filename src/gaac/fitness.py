@@ -32,12 +32,7 @@ from gaac.nets import BatchedMLP, member_generators
 
 
 class FitnessModel(nn.Module):
-    """rho(s, theta): raw state [n, S] and policy parameters [n, 2A] -> predicted delta [n].
-
-    With ``members`` > 1 (option ``fitness.pessimism``) the model is the CV ensemble -- the k
-    fold models and the refit at the chosen epoch -- and predicts the pessimistic
-    ``mean - pessimism * std`` over its members: candidates the members disagree on score low.
-    """
+    """rho(s, theta): raw state [n, S] and policy parameters [n, 2A] -> predicted delta [n]."""
 
     def __init__(
         self,
@@ -45,14 +40,11 @@ class FitnessModel(nn.Module):
         theta_dim: int,
         hidden: tuple[int, ...],
         generator: torch.Generator | None = None,
-        members: int = 1,
-        pessimism: float = 0.0,
     ) -> None:
         super().__init__()
         self.obs_dim, self.theta_dim, self.hidden = obs_dim, theta_dim, tuple(hidden)
-        self.members, self.pessimism = members, float(pessimism)
         self.net = BatchedMLP(
-            members, [obs_dim + theta_dim, *hidden, 1], [generator] if generator else None
+            1, [obs_dim + theta_dim, *hidden, 1], [generator] if generator else None
         )
         self.register_buffer("x_mean", torch.zeros(obs_dim + theta_dim))
         self.register_buffer("x_std", torch.ones(obs_dim + theta_dim))
@@ -61,11 +53,7 @@ class FitnessModel(nn.Module):
 
     def forward(self, states: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
         x = (torch.cat([states, theta], dim=-1) - self.x_mean) / self.x_std
-        if self.members == 1:
-            return self.net(x[None])[0, :, 0] * self.y_std + self.y_mean
-        out = self.net(x[None].expand(self.members, -1, -1))[..., 0]  # [members, n]
-        pred = out.mean(0) - self.pessimism * out.std(0, correction=0)
-        return pred * self.y_std + self.y_mean
+        return self.net(x[None])[0, :, 0] * self.y_std + self.y_mean
 
 
 @dataclass(frozen=True)
@@ -170,7 +158,7 @@ def fit_fitness(
                 f"epoch {epoch + 1}); check the TD errors of D_1 (max |delta| = "
                 f"{float(np.abs(y).max()):.3g}) or lower --fitness.lr"
             )
-        keep = slice(0, members) if cfg.pessimism > 0 else slice(k, k + 1)
+        keep = slice(k, k + 1)  # the all-data refit
         snapshots.append({name: p[keep].detach().clone() for name, p in net.named_parameters()})
         if on_epoch is not None:
             on_epoch(epoch + 1)
@@ -193,10 +181,7 @@ def fit_fitness(
         fold_mse = fold_r2 = np.zeros(0)
         cv_mse = cv_r2 = float("nan")
 
-    kept = members if cfg.pessimism > 0 else 1
-    model = FitnessModel(
-        data.obs.shape[1], data.theta.shape[1], cfg.hidden, members=kept, pessimism=cfg.pessimism
-    )
+    model = FitnessModel(data.obs.shape[1], data.theta.shape[1], cfg.hidden)
     with torch.no_grad():
         for name, p in model.net.named_parameters():
             p.copy_(snapshots[best][name].cpu())
@@ -226,11 +211,7 @@ def fit_pfm(
     on_epoch: Callable[[int], None] | None = None,
 ) -> FitnessResult:
     """Stage 2's fitness model as ``cfg`` asks: trained on D_1 (paper) or all of D_o, to predict
-    the TD error (paper), the discounted return-to-go or the episode's success."""
+    the TD error (paper) or the undiscounted return-to-go."""
     data = d1 if cfg.data == "selected" else d_o
-    target = None
-    if cfg.target == "return":
-        target = data.returns_to_go(cfg.target_gamma)
-    elif cfg.target == "success":
-        target = data.episode_success().astype(np.float32)
+    target = data.returns_to_go(1.0) if cfg.target == "return" else None
     return fit_fitness(data, cfg, seed, device, on_epoch=on_epoch, target=target)

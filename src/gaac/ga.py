@@ -219,7 +219,7 @@ def breed(
     par_j = torch.gather(pop, 1, partners[..., None].expand(-1, -1, D))
     p_i, p_j = torch.gather(p, 1, parents), torch.gather(p, 1, partners)
     child = crossover(par_i, par_j, p_i, p_j, draws.u_cross)
-    genes = lo + (hi - lo) * draws.genes if cfg.mutation == "box" else draws.genes
+    genes = lo + (hi - lo) * draws.genes  # a mutated gene is uniform inside B
     return parents, mutate(child, p_i, p_j, cfg.mutation_rate, draws.u_mut, genes)
 
 

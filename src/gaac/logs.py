@@ -65,8 +65,13 @@ class RunLog:
         ]
         self.table("stage1_episodes", rows, "episode_index")
 
-    def stage2(self, fitness, stage2) -> None:
-        """The PFM's cross-validation curve and folds, and the GA's generations."""
+    def stage2(self, stage2) -> None:
+        """The paper's route: the PFM's cross-validation curve and folds, and the GA's
+        generations; the model route: the search's generations (every GA run's)."""
+        fitness = getattr(stage2, "fitness", None)
+        if fitness is None:
+            self.table("search_generations", stage2.metrics["ga_history"], "generation")
+            return
         curve = []
         for epoch in range(len(fitness.train_curve)):
             row: dict[str, Any] = {
@@ -85,7 +90,7 @@ class RunLog:
         ]
         folds.append({"fold": "pooled", "mse": fitness.cv_mse, "r2": fitness.cv_r2})
         self.table("pfm_folds", folds)
-        self.table("ga_generations", stage2.history, "generation")
+        self.table("ga_generations", stage2.ga.history, "generation")
 
     def stage3(self, stage3) -> None:
         """The stage-3 training loss per epoch."""

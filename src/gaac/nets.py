@@ -79,14 +79,11 @@ class GaussianPolicy(nn.Module):
 
     Used for the stage-3 optimal policy (paper Sec. III-C); ``act`` samples
     ``a ~ N(mu, sigma)`` (stochastic) or returns ``mu`` (deterministic), clipped to the box.
-    ``squash``: ``mu = mid + half * tanh(z)`` of the network's output ``z`` (inside the action
-    box, as a SAC or TD3 actor's is) instead of ``mu = z`` (the paper's linear mean).
-    ``skip``: ``mu = z + x K`` with ``K`` [obs, A] a linear map of the scaled state ``x`` beside
-    the network (parameter ``skip``; absent otherwise): the policy can be a linear one exactly.
+    The mean is linear (``mu = z``, the network's output; the paper's).
     ``amplitude``: ``mu = clamp(z, mid - amp, mid + amp)`` with ``amp`` [A] a buffer (the action
     box's half-range unless set, so the policy acts as it would without it; absent otherwise):
     a bound on the linear mean's size that leaves its slope where it does not bind
-    (``model.amplitude_gene`` sets it; the env clips only at the box).
+    (``model.search.amplitude_gene`` sets it; the env clips only at the box).
     """
 
     def __init__(
@@ -99,22 +96,11 @@ class GaussianPolicy(nn.Module):
         act_low: torch.Tensor,
         act_high: torch.Tensor,
         generator: torch.Generator | None = None,
-        squash: bool = False,
-        skip: bool = False,
         amplitude: bool = False,
     ) -> None:
         super().__init__()
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.hidden = tuple(hidden)
-        self.squash = bool(squash)
-        if skip and squash:
-            raise ConfigError("a linear skip is for the linear mean; it cannot be squashed")
-        if amplitude and (skip or squash):
-            raise ConfigError(
-                "an amplitude bounds the plain linear mean; it cannot be combined with a "
-                "squashed mean or a linear skip"
-            )
-        self.skip = nn.Parameter(torch.zeros(obs_dim, act_dim)) if skip else None
         self.net = BatchedMLP(
             1, [obs_dim, *hidden, 2 * act_dim], [generator] if generator else None
         )
@@ -125,20 +111,14 @@ class GaussianPolicy(nn.Module):
         half = (self.act_high - self.act_low) / 2
         self.register_buffer("amplitude", half.clone() if amplitude else None)
 
-    def mean_out(
-        self, z: torch.Tensor, x: torch.Tensor, amplitude: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        """The network's mean outputs ``z`` [..., A] at scaled states ``x`` [..., obs] -> mu
-        (``z`` itself unless ``squash``, ``skip`` or ``amplitude``; ``amplitude`` [..., A]
-        overrides the policy's own, for candidates that differ in it)."""
-        if self.skip is not None:
-            return z + torch.matmul(x, self.skip)
+    def mean_out(self, z: torch.Tensor, amplitude: torch.Tensor | None = None) -> torch.Tensor:
+        """The network's mean outputs ``z`` [..., A] -> mu: ``z`` itself, clamped to the
+        amplitude where the policy has one (``amplitude`` [..., A] overrides the policy's own,
+        for candidates that differ in it)."""
         amp = self.amplitude if amplitude is None else amplitude
-        if not self.squash and amp is None:
+        if amp is None:
             return z
         half = (self.act_high - self.act_low) / 2
-        if self.squash:
-            return self.act_low + half + half * torch.tanh(z)
         mid = self.act_low + half
         return torch.maximum(torch.minimum(z, mid + amp), mid - amp)
 
@@ -146,7 +126,7 @@ class GaussianPolicy(nn.Module):
         """[B, obs] already-scaled states -> [B, 2A] (mu | sigma)."""
         out = self.net(scaled_states[None])[0]
         mu, sigma = gaussian_head(out, self.act_dim)
-        return torch.cat([self.mean_out(mu, scaled_states), sigma], dim=-1)
+        return torch.cat([self.mean_out(mu), sigma], dim=-1)
 
     def forward(self, states: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Raw states [B, obs] -> (mu, sigma), each [B, A]."""

@@ -9,15 +9,16 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from gaac import streams
+from gaac import artifacts, streams
 from gaac.config import GAConfig
 from gaac.dataset import Transitions
-from gaac.fitness import FitnessModel
+from gaac.fitness import FitnessModel, FitnessResult
 from gaac.ga import GAResult, evolve
 
 
@@ -38,12 +39,90 @@ class Stage2Result:
     lo: np.ndarray
     hi: np.ndarray
     history: list[dict[str, float]]
-    policy: Any = None
-    """Route 'policy' (:mod:`gaac.policy_search`): the kept policy, where stage 3 starts."""
-    dynamics: Any = None
-    """Route 'policy': the fitted dynamics ensemble."""
-    model_metrics: dict[str, Any] | None = None
-    """Route 'policy': the model's errors and the search's returns, per GA run."""
+
+
+@dataclass(frozen=True)
+class PFMStage2:
+    """The paper's stage 2: the parameter-fitness model and the GA's result under it."""
+
+    fitness: FitnessResult
+    ga: Stage2Result
+    policy: None = None
+    """Stage 3 starts from fresh weights on this route."""
+
+    @property
+    def w2(self) -> Transitions:
+        return self.ga.w2
+
+    def summary(self, d1: Transitions) -> dict[str, Any]:
+        """The run summary's stage-2 fields: the PFM's cross-validation and what the GA changed."""
+        f, g = self.fitness, self.ga
+        selected = int(g.selected.sum())
+        return {
+            "stage2_route": "pfm",
+            "d_prime": selected,
+            "pfm_epochs": f.epochs,
+            "pfm_cv_mse": f.cv_mse,
+            "pfm_cv_r2": f.cv_r2,
+            "ga_improved": int(g.improved.sum()),
+            "ga_improved_share": float(g.improved.sum() / max(selected, 1)),
+            "ga_generations_mean": float(np.mean(g.generations)) if selected else 0.0,
+        }
+
+    def save(self, path: Path) -> tuple[str, ...]:
+        """Write the PFM, W_2 (with D', the improved rows, fitness and box) and the metrics
+        into the run folder ``path``; their names."""
+        f, g = self.fitness, self.ga
+        artifacts.save_module(path / PFM_FILES[0], f.model)
+        extra = {
+            "selected": g.selected.astype(np.uint8),
+            "improved": g.improved.astype(np.uint8),
+            "generations": g.generations.astype(np.int64),
+            "original_fitness": g.original_fitness,
+            "final_fitness": g.final_fitness,
+            "box_lo": g.lo,
+            "box_hi": g.hi,
+        }
+        g.w2.save(path / PFM_FILES[1], extra)
+        pfm = {k: getattr(f, k) for k in _PFM_FIELDS}
+        artifacts.write_json(path / PFM_FILES[2], {"pfm": pfm, "ga_history": g.history})
+        return PFM_FILES
+
+    @staticmethod
+    def load(path: Path, cfg, spec, device: str) -> PFMStage2:
+        model = FitnessModel(spec.obs_dim, 2 * spec.act_dim, cfg.fitness.hidden)
+        artifacts.load_module(path / PFM_FILES[0], model)
+        w2, extra = Transitions.load(path / PFM_FILES[1])
+        metrics = artifacts.read_json(path / PFM_FILES[2])
+        pfm = metrics["pfm"]
+        fitness = FitnessResult(
+            model=model.to(device).eval(),
+            epochs=int(pfm["epochs"]),
+            folds=int(pfm["folds"]),
+            fold_mse=np.asarray(pfm["fold_mse"], float),
+            fold_r2=np.asarray(pfm["fold_r2"], float),
+            cv_mse=float(pfm["cv_mse"]),
+            cv_r2=float(pfm["cv_r2"]),
+            val_curve=np.asarray(pfm["val_curve"], float),
+            train_curve=np.asarray(pfm["train_curve"], float),
+        )
+        ga = Stage2Result(
+            w2=w2,
+            selected=extra["selected"].astype(bool),
+            improved=extra["improved"].astype(bool),
+            generations=extra["generations"],
+            original_fitness=extra["original_fitness"],
+            final_fitness=extra["final_fitness"],
+            lo=extra["box_lo"],
+            hi=extra["box_hi"],
+            history=list(metrics["ga_history"]),
+        )
+        return PFMStage2(fitness, ga)
+
+
+PFM_FILES = ("pfm.safetensors", "stage2_w2.safetensors", "stage2_metrics.json")
+_PFM_FIELDS = ("epochs", "folds", "fold_mse", "fold_r2", "cv_mse", "cv_r2")
+_PFM_FIELDS += ("val_curve", "train_curve")
 
 
 def choose_subset(n: int, eta: float, seed: int) -> np.ndarray:
@@ -55,51 +134,6 @@ def choose_subset(n: int, eta: float, seed: int) -> np.ndarray:
     return mask
 
 
-def energy_objective(
-    model: FitnessModel,
-    act_dim: int,
-    margin: float,
-    penalty: float,
-    act_low: torch.Tensor,
-    act_high: torch.Tensor,
-):
-    """Fitness of objective 'energy': -mean(clip(mu)^2) - penalty * violation.
-
-    The GA passes states augmented with one column, rho at the sample's original theta, so the
-    constraint ``rho(s, theta) >= rho(s, theta_orig) - margin`` is known per candidate.
-    """
-
-    def fitness(states_aug: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
-        states, base = states_aug[:, :-1], states_aug[:, -1]
-        mu = torch.maximum(torch.minimum(theta[:, :act_dim], act_high), act_low)
-        energy = mu.pow(2).mean(-1)
-        violation = torch.relu(base - margin - model(states, theta))
-        return -energy - penalty * violation
-
-    return fitness
-
-
-def support_box(
-    states: np.ndarray, theta: np.ndarray, support: Transitions, k: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per-sample box spanned by theta at the ``k`` nearest support states (and theta itself).
-
-    Distances are Euclidean over states standardised by the support's own std: the box says
-    which parameters the data have used, successfully, near each state -- what the GA may
-    choose from without leaving the data's support.
-    """
-    s = torch.as_tensor(support.obs)
-    scale = s.std(0).clamp_min(1e-8)
-    d = torch.cdist(torch.as_tensor(states) / scale, s / scale)  # [P, n]
-    k = min(k, len(support))
-    near = torch.topk(d, k, dim=1, largest=False).indices  # [P, k]
-    th = torch.as_tensor(support.theta)[near]  # [P, k, D]
-    own = torch.as_tensor(theta)
-    lo = torch.minimum(th.min(1).values, own)
-    hi = torch.maximum(th.max(1).values, own)
-    return lo.numpy(), hi.numpy()
-
-
 def optimise_dataset(
     d1: Transitions,
     model: FitnessModel,
@@ -107,15 +141,8 @@ def optimise_dataset(
     seed: int,
     device: str = "cpu",
     on_generation: Callable[[int, int], None] | None = None,
-    act_bounds: tuple[np.ndarray, np.ndarray] | None = None,
-    d_o: Transitions | None = None,
 ) -> Stage2Result:
-    """W_1 -> W_2; with ``cfg.enabled`` False, W_2 = W_1 (the AC+BEO ablation).
-
-    ``act_bounds`` (the action box) is needed by the 'energy' objective; ``d_o`` by box
-    'support', whose rows are D_o's successful episodes (D_1 where none succeeded or no D_o
-    is given).
-    """
+    """W_1 -> W_2; with ``cfg.enabled`` False, W_2 = W_1 (the AC+BEO ablation)."""
     dev = torch.device(device)
     lo_np, hi_np = d1.theta.min(0), d1.theta.max(0)
     if not cfg.enabled:
@@ -129,28 +156,9 @@ def optimise_dataset(
     if cfg.box == "local":  # theta +- r, inside the global box
         lo = torch.maximum(theta - cfg.local_radius, lo)
         hi = torch.minimum(theta + cfg.local_radius, hi)
-    elif cfg.box == "support":
-        success = d_o.episode_success() if d_o is not None else None
-        support = d_o.select(success) if success is not None and success.any() else d1
-        lo, hi = support_box(d1.obs[selected], d1.theta[selected], support, cfg.support_k)
-        lo, hi = torch.as_tensor(lo, device=dev), torch.as_tensor(hi, device=dev)
-    act_dim = d1.act_dim
-    if cfg.genes == "mu":  # sigma pinned: a zero-width box for its genes
-        lo, hi = lo.expand_as(theta).clone(), hi.expand_as(theta).clone()
-        lo[:, act_dim:] = theta[:, act_dim:]
-        hi[:, act_dim:] = theta[:, act_dim:]
     gen = streams.GA_SEARCH.torch(seed)
     model = model.to(dev).eval()
-    fitness, ga_states = model, states
-    if cfg.objective == "energy":
-        if act_bounds is None:
-            raise ValueError("objective 'energy' needs the action bounds")
-        low, high = (torch.as_tensor(b, device=dev) for b in act_bounds)
-        fitness = energy_objective(model, act_dim, cfg.margin, cfg.penalty, low, high)
-        with torch.no_grad():
-            base = model(states, theta)
-        ga_states = torch.cat([states, base[:, None]], dim=1)
-    res: GAResult = evolve(ga_states, theta, fitness, lo, hi, cfg, gen, on_generation)
+    res: GAResult = evolve(states, theta, model, lo, hi, cfg, gen, on_generation)
     theta_bar = d1.theta.copy()
     theta_bar[selected] = res.theta.cpu().numpy()
     improved = np.zeros(len(d1), bool)

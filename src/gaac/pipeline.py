@@ -1,7 +1,8 @@
 """The three stages of GAAC in order (paper Fig. 2), with one typed result.
 
 ``run(config)`` = stage 1 (scaler rollout + batched AC over M rounds, D_o) -> BEO (D_1) ->
-stage 2 (PFM + GA, W_2) -> stage 3 (optimal policy) -> evaluation, each one step.  Where
+stage 2 (PFM + GA, or the GA over policies in a learned model: W_2) -> stage 3 (optimal
+policy) -> evaluation, each one step.  Where
 stage 1 comes from is resolved first (:mod:`gaac.sources`); the run folder saves each stage
 as it ends and, on resume, loads the stages it holds (:mod:`gaac.runfolder`; without
 ``out_dir`` a folder that keeps nothing).
@@ -13,7 +14,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from gaac.beo import BestEpisodes, select_episodes
@@ -25,16 +25,12 @@ from gaac.envs import EnvSpec, StateScaler
 from gaac.evaluate import EvalResult, evaluate_policy, evaluate_random, versus_random
 from gaac.fitness import FitnessResult, fit_pfm
 from gaac.logs import RunLog
+from gaac.model_stage2 import ModelStage2, optimise_in_model
 from gaac.nets import GaussianPolicy
-from gaac.optimise import Stage2Result, optimise_dataset
-from gaac.policy_search import optimise_in_model
+from gaac.optimise import PFMStage2, optimise_dataset
 from gaac.progress import Reporter
+from gaac.runfolder import Stage2
 from gaac.sources import open_run
-from gaac.state_search import optimise_states_in_model
-
-MODEL_ROUTES = {"policy": optimise_in_model, "state": optimise_states_in_model}
-"""model.route -> stage 2 in a learned model: the GA over whole policies; the per-state GA
-whose distilled policy is kept only where the model's return improves."""
 
 
 @dataclass(frozen=True)
@@ -47,8 +43,9 @@ class RunResult:
     scaler_steps: int
     stage1: Stage1Result
     beo: BestEpisodes
-    fitness: FitnessResult
-    stage2: Stage2Result
+    stage2: Stage2
+    """The paper's route (:class:`gaac.optimise.PFMStage2`) or the model route
+    (:class:`gaac.model_stage2.ModelStage2`)."""
     stage3: Stage3Result
     evaluation: dict[str, EvalResult]
     timings: dict[str, float]
@@ -63,21 +60,26 @@ class RunResult:
         return self.stage3.policy
 
     @property
+    def fitness(self) -> FitnessResult | None:
+        """The PFM (None on the model route, which does not fit one)."""
+        return self.stage2.fitness if isinstance(self.stage2, PFMStage2) else None
+
+    @property
     def env_steps(self) -> int:
         """Every environment step of training: the scaler rollout, stage 1 and the real
-        episodes that checked stage 2's policy (``model.real_check``)."""
+        episodes that checked stage 2's policy (``model.guards.real_check``)."""
         return self.scaler_steps + self.stage1.env_steps + self.stage2_steps
 
     @property
     def stage2_steps(self) -> int:
         """Real env steps of stage 2 (its real check; 0 without one)."""
-        check = (self.stage2.model_metrics or {}).get("real_check") or {}
-        return int(check.get("steps", 0))
+        if not isinstance(self.stage2, ModelStage2):
+            return 0
+        return int((self.stage2.metrics.get("real_check") or {}).get("steps", 0))
 
     def summary(self) -> dict[str, Any]:
         cfg = self.config
         d1 = int(self.beo.mask.sum())
-        selected = int(self.stage2.selected.sum())
         return {
             "env_id": cfg.env_id,
             "preset": cfg.preset,
@@ -93,13 +95,7 @@ class RunResult:
             "failed_rounds": self.stage1.failed_rounds,
             "d_o": len(self.stage1.data),
             "d_1": d1,
-            "d_prime": selected,
-            "pfm_epochs": self.fitness.epochs,
-            "pfm_cv_mse": self.fitness.cv_mse,
-            "pfm_cv_r2": self.fitness.cv_r2,
-            "ga_improved": int(self.stage2.improved.sum()),
-            "ga_improved_share": float(self.stage2.improved.sum() / max(selected, 1)),
-            "ga_generations_mean": float(np.mean(self.stage2.generations)) if selected else 0.0,
+            **self.stage2.summary(self.stage1.data.select(self.beo.mask)),
             "evaluation": {m: e.summary() for m, e in self.evaluation.items()},
             "collector": cfg.collect.collector,
             "collector_evaluation": self.collector_evaluation,
@@ -109,7 +105,6 @@ class RunResult:
             "stage1_steps": self.stage1.env_steps,
             **({"stage2_steps": self.stage2_steps} if self.stage2_steps else {}),
             "seconds": self.timings,
-            **({"model": self.stage2.model_metrics} if self.stage2.model_metrics else {}),
             **self._versus_random(),
             **({"budget_rule": explain(self.spec)} if cfg.collect.steps is not None else {}),
         }
@@ -161,26 +156,22 @@ def run(
     d1 = stage1.data.select(beo.mask)
     log.stage1(stage1)
 
-    def stage2() -> tuple[FitnessResult, Stage2Result]:
+    def stage2() -> Stage2:
+        if cfg.model.route != "off":  # stage 2 judged in a learned model: no PFM to fit
+            return optimise_in_model(stage1.data, d1, spec, s1.scaler, cfg, dev, reporter)
         with reporter.stage("stage 2: fitness model", cfg.fitness.max_epochs, "stage2") as bar:
             fitness = fit_pfm(stage1.data, d1, cfg.fitness, seed, dev, on_epoch=bar)
-        if cfg.model.route != "off":  # stage 2 judged in a learned model
-            route = MODEL_ROUTES[cfg.model.route]
-            return fitness, route(stage1.data, d1, spec, s1.scaler, cfg, dev, reporter)
         with reporter.stage("stage 2: GA", cfg.ga.generations) as bar:
-            bounds = (spec.act_low, spec.act_high)
-            w2 = optimise_dataset(
-                d1, fitness.model, cfg.ga, seed, dev, lambda u, _: bar(u), bounds, stage1.data
-            )
-        return fitness, w2
+            ga = optimise_dataset(d1, fitness.model, cfg.ga, seed, dev, lambda u, _: bar(u))
+        return PFMStage2(fitness, ga)
 
-    fitness, stage2_result = folder.step(
+    stage2_result = folder.step(
         "stage2",
         stage2,
-        lambda value: folder.save_stage2(beo, *value),
+        lambda value: folder.save_stage2(beo, value),
         lambda: folder.load_stage2(cfg, spec),
     )
-    log.stage2(fitness, stage2_result)
+    log.stage2(stage2_result)
 
     def stage3() -> Stage3Result:
         with reporter.stage("stage 3: policy", cfg.distill.epochs, "stage3") as bar:
@@ -206,8 +197,7 @@ def run(
     timings = dict(folder.timings)
     timings["total"] = sum(v for k, v in timings.items() if k != "total")
     result = RunResult(
-        cfg, spec, s1.scaler, s1.scaler_steps, stage1, beo, fitness, stage2_result,
-        stage3_result, evaluation, timings, folder.path, s1.collector_evaluation, random_eval,
+        cfg, spec, s1.scaler, s1.scaler_steps, stage1, beo, stage2_result, stage3_result, evaluation, timings, folder.path, s1.collector_evaluation, random_eval,
     )  # fmt: skip
     folder.save_evaluation(result)
     log.close()

@@ -12,33 +12,37 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 
 class Reporter:
-    """``with reporter.stage("name", total) as update: update(done)`` shows one bar a stage."""
+    """``with reporter.stage("name", total) as update: update(done)`` shows one bar a stage;
+    ``update(done, note)`` also shows ``note`` beside it (e.g. the best score so far)."""
 
     def __init__(self, enabled: bool = True, console: Console | None = None) -> None:
         self.enabled = enabled
         self.console = console or Console(stderr=True)
 
     @contextmanager
-    def stage(
-        self, name: str, total: int, key: str | None = None
-    ) -> Iterator[Callable[[int], None]]:
+    def stage(self, name: str, total: int, key: str | None = None) -> Iterator[Callable[..., None]]:
         """``key`` names the run stage the bar belongs to (for :data:`KILL_ENV`)."""
         if key is not None and os.environ.get(KILL_ENV) == key:
             yield _kill
             return
         if not self.enabled:
-            yield lambda done: None
+            yield lambda done, note=None: None
             return
         with Progress(
             TextColumn("[bold]{task.description:<22}"),
             BarColumn(),
             MofNCompleteColumn(),
             TimeElapsedColumn(),
+            TextColumn("{task.fields[note]}"),
             console=self.console,
             transient=False,
         ) as bar:
-            task = bar.add_task(name, total=total)
-            yield lambda done: bar.update(task, completed=done)
+            task = bar.add_task(name, total=total, note="")
+
+            def update(done: int, note: str | None = None) -> None:
+                bar.update(task, completed=done, **({} if note is None else {"note": note}))
+
+            yield update
             bar.update(task, completed=total)
 
 
@@ -47,5 +51,5 @@ KILL_ENV = "GAAC_KILL_DURING"
 progress tick of the named stage (stage1, stage2, stage3, evaluation)."""
 
 
-def _kill(done: int) -> None:
+def _kill(done: int, note: str | None = None) -> None:
     os.kill(os.getpid(), signal.SIGKILL)

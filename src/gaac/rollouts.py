@@ -1,5 +1,5 @@
 """Batched rollouts of whole policies in the learned dynamics model: the machinery that scores
-stage 2's candidates (:mod:`gaac.policy_search`, :mod:`gaac.state_search`).
+stage 2's candidates (:mod:`gaac.policy_search`).
 
 A candidate is a weight vector in the layout of :func:`flat_weights`; :func:`batched_mu` acts
 with P of them at once, and :func:`model_returns` rolls them out under each member of the
@@ -24,7 +24,7 @@ from gaac.nets import GaussianPolicy
 
 def flat_weights(policy: GaussianPolicy) -> torch.Tensor:
     """[D] every weight and bias of the policy network, in parameter order, then the mean's
-    amplitude [A] where the policy has one (``model.amplitude_gene``)."""
+    amplitude [A] where the policy has one (``model.search.amplitude_gene``)."""
     parts = [p.detach().reshape(-1) for p in policy.net.parameters()]
     if policy.amplitude is not None:
         parts.append(policy.amplitude.detach().reshape(-1))
@@ -67,9 +67,9 @@ def gene_weights(
     amp: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> torch.Tensor:
     """The GA's genes [P, n] (n = ``len(idx)``; then the factor on the mean head, where
-    ``head`` gives that head's positions: ``model.scale_gene``; then the factor on the mean's
+    ``head`` gives that head's positions: ``model.search.scale_gene``; then the factor on the mean's
     amplitude, where ``amp`` gives its positions and its ceiling, the action half-range:
-    ``model.amplitude_gene``) -> whole weight vectors [P, D], ``current`` [D] elsewhere."""
+    ``model.search.amplitude_gene``) -> whole weight vectors [P, D], ``current`` [D] elsewhere."""
     n = idx.numel()
     flat = current.expand(genes.shape[0], -1).clone()
     flat[:, idx] = genes[:, :n]
@@ -104,7 +104,7 @@ def batched_mu(policy: GaussianPolicy, flat: torch.Tensor, states: torch.Tensor)
         if i < layers - 1:
             x = F.elu(x)
     amp = _amplitudes(policy, flat)
-    return policy.mean_out(x[..., : policy.act_dim], scaled, None if amp is None else amp[:, None])
+    return policy.mean_out(x[..., : policy.act_dim], None if amp is None else amp[:, None])
 
 
 def _shared_body(policy: GaussianPolicy, flat: torch.Tensor):
@@ -223,7 +223,7 @@ def shared_rollout(
         for w_l, b_l in body:
             x = F.elu(torch.matmul(x, w_l) + b_l)
         amp = None if amplitude is None else amplitude[None]
-        mu = policy.mean_out(torch.einsum("enh,nha->ena", x, Wc) + bc, scaled, amp)
+        mu = policy.mean_out(torch.einsum("enh,nha->ena", x, Wc) + bc, amp)
         a = mu + act_scale * half * noise[t][kc][None]
         a = torch.maximum(torch.minimum(a, high), low)
         broken, s, r, p = guarded(model.step(s, a), s, broken, floor)
@@ -293,9 +293,7 @@ def with_weights(policy: GaussianPolicy, flat: torch.Tensor) -> GaussianPolicy:
 
 def with_amplitude(policy: GaussianPolicy) -> GaussianPolicy:
     """A copy of ``policy`` (a plain linear mean) whose mean carries an amplitude, at the action
-    half-range: it acts as ``policy`` does wherever the env clips (``model.amplitude_gene``)."""
-    if policy.squash or policy.skip is not None:
-        raise ValueError("with_amplitude: not a plain linear-mean policy (squashed or skipped)")
+    half-range: it acts as ``policy`` does wherever the env clips (``model.search.amplitude_gene``)."""
     out = GaussianPolicy(
         policy.obs_dim, policy.act_dim, policy.hidden, policy.scaler_mean, policy.scaler_std,
         policy.act_low, policy.act_high, amplitude=True,

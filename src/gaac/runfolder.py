@@ -11,9 +11,12 @@ Layout::
     stage1_episodes.safetensors  per-episode returns, lengths, successes, losses
     collector_evaluation.json    an SB3 collector's own last policy, evaluated (ppo/sac/td3 only)
     selection.safetensors  D_1 = the rows of D_o where d1_mask (BEO or another selection)
-    pfm.safetensors        parameter-fitness model
-    stage2_w2.safetensors  W_2 with the D' and improved masks, fitness before/after, box B
-    stage2_metrics.json    PFM cross-validation and GA history
+    stage2_w2.safetensors  W_2 (the paper's route: with the D' and improved masks, fitness
+                           before/after, box B)
+    pfm.safetensors, stage2_metrics.json   the paper's route: the parameter-fitness model,
+                           its cross-validation and the GA's history
+    search_policy.safetensors, dynamics.safetensors, model_metrics.json   the model route:
+                           the kept policy, the ensemble, its errors and the search's returns
     policy.safetensors     the optimal policy (scaler included); stage3_loss.safetensors
     evaluation.json        per acting mode: episodes, mean, std, min, max, failures
     evaluation_episodes.safetensors  per-episode returns, lengths, successes
@@ -24,7 +27,6 @@ Layout::
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import datetime as _dt
 import functools
 import os
@@ -41,12 +43,13 @@ from gaac.collect import Stage1, Stage1Result
 from gaac.config import RunConfig, from_dict, to_dict
 from gaac.dataset import Transitions
 from gaac.distill import Stage3Result, new_policy
-from gaac.dynamics import DynamicsModel
 from gaac.envs import EnvSpec, StateScaler, check_env_id
 from gaac.errors import ArtifactError, ConfigError, GaacError
 from gaac.evaluate import EvalResult
-from gaac.fitness import FitnessModel, FitnessResult
-from gaac.optimise import Stage2Result
+from gaac.model_stage2 import FILES as MODEL_FILES
+from gaac.model_stage2 import METRICS as MODEL_METRICS
+from gaac.model_stage2 import ModelStage2
+from gaac.optimise import PFM_FILES, PFMStage2
 
 T = TypeVar("T")
 
@@ -173,48 +176,14 @@ class RunFolder:
         self.manifest["failed_rounds"] = {str(k): v for k, v in stage1.failed_rounds.items()}
         self._done("stage1")
 
-    def save_stage2(self, beo, fitness: FitnessResult, stage2: Stage2Result) -> None:
+    def save_stage2(self, beo, stage2: Stage2) -> None:
+        """D_1's selection, then the stage-2 result's own files (either route)."""
         artifacts.save_arrays(
             self.path / "selection.safetensors",
             {"d1_mask": beo.mask.astype(np.uint8), "rounds": beo.rounds, "episodes": beo.episodes},
         )
-        artifacts.save_module(self.path / "pfm.safetensors", fitness.model)
-        stage2.w2.save(
-            self.path / "stage2_w2.safetensors",
-            {
-                "selected": stage2.selected.astype(np.uint8),
-                "improved": stage2.improved.astype(np.uint8),
-                "generations": stage2.generations.astype(np.int64),
-                "original_fitness": stage2.original_fitness,
-                "final_fitness": stage2.final_fitness,
-                "box_lo": stage2.lo,
-                "box_hi": stage2.hi,
-            },
-        )
-        artifacts.write_json(
-            self.path / "stage2_metrics.json",
-            {
-                "pfm": {
-                    "epochs": fitness.epochs,
-                    "folds": fitness.folds,
-                    "fold_mse": fitness.fold_mse,
-                    "fold_r2": fitness.fold_r2,
-                    "cv_mse": fitness.cv_mse,
-                    "cv_r2": fitness.cv_r2,
-                    "val_curve": fitness.val_curve,
-                    "train_curve": fitness.train_curve,
-                },
-                "ga_history": stage2.history,
-            },
-        )
-        for name in STAGE2_FILES:
+        for name in ("selection.safetensors", *stage2.save(self.path)):
             self._register(name)
-        if stage2.policy is not None:  # route 'policy': the kept policy and the model
-            artifacts.save_module(self.path / SEARCH_POLICY, stage2.policy)
-            artifacts.save_module(self.path / DYNAMICS, stage2.dynamics)
-            artifacts.write_json(self.path / MODEL_METRICS, stage2.model_metrics)
-            for name in (SEARCH_POLICY, DYNAMICS, MODEL_METRICS):
-                self._register(name)
         self._done("stage2")
 
     def save_stage3(self, stage3: Stage3Result) -> None:
@@ -338,58 +307,17 @@ class RunFolder:
         """[len(D_o)] the rows of D_1 that stage 2 optimised (saved with stage 2)."""
         return artifacts.load_arrays(self._file("selection.safetensors"))["d1_mask"].astype(bool)
 
-    @_malformed(lambda: STAGE2_FILES + (SEARCH_POLICY, DYNAMICS, MODEL_METRICS))
-    def load_stage2(self, cfg: RunConfig, spec: EnvSpec) -> tuple[FitnessResult, Stage2Result]:
-        path = self._file("pfm.safetensors")
-        members = int(artifacts.load_arrays(path)["net.weights.0"].shape[0])  # 1, or the ensemble
-        model = FitnessModel(
-            spec.obs_dim,
-            2 * spec.act_dim,
-            cfg.fitness.hidden,
-            members=members,
-            pessimism=cfg.fitness.pessimism,
-        )
-        artifacts.load_module(path, model)
-        w2, extra = Transitions.load(self._file("stage2_w2.safetensors"))
-        _finite_data(w2, self.path / "stage2_w2.safetensors")
-        metrics = artifacts.read_json(self._file("stage2_metrics.json"))
-        pfm = metrics["pfm"]
-        fitness = FitnessResult(
-            model=model.to(cfg.device).eval(),
-            epochs=int(pfm["epochs"]),
-            folds=int(pfm["folds"]),
-            fold_mse=np.asarray(pfm["fold_mse"], float),
-            fold_r2=np.asarray(pfm["fold_r2"], float),
-            cv_mse=float(pfm["cv_mse"]),
-            cv_r2=float(pfm["cv_r2"]),
-            val_curve=np.asarray(pfm["val_curve"], float),
-            train_curve=np.asarray(pfm["train_curve"], float),
-        )
-        stage2 = Stage2Result(
-            w2=w2,
-            selected=extra["selected"].astype(bool),
-            improved=extra["improved"].astype(bool),
-            generations=extra["generations"],
-            original_fitness=extra["original_fitness"],
-            final_fitness=extra["final_fitness"],
-            lo=extra["box_lo"],
-            hi=extra["box_hi"],
-            history=list(metrics["ga_history"]),
-        )
-        if self.has(SEARCH_POLICY):
-            policy = _policy_shell(cfg, spec)
-            artifacts.load_module(self._file(SEARCH_POLICY), policy)
-            m = cfg.model
-            model = DynamicsModel(spec.obs_dim, spec.act_dim, m.hidden, m.members)
-            # the observation box: +-inf where unbounded (MuJoCo), and so in files saved so
-            artifacts.load_module(self._file(DYNAMICS), model, ("obs_low", "obs_high"))
-            stage2 = dataclasses.replace(
-                stage2,
-                policy=policy.to(cfg.device).eval(),
-                dynamics=model.to(cfg.device).eval(),
-                model_metrics=artifacts.read_json(self._file(MODEL_METRICS)),
-            )
-        return fitness, stage2
+    @_malformed(lambda: ("selection.safetensors", *PFM_FILES, *MODEL_FILES, MODEL_METRICS))
+    def load_stage2(self, cfg: RunConfig, spec: EnvSpec) -> Stage2:
+        for name in stage2_files(cfg):
+            self._file(name)  # each one checked against the manifest before it is read
+        if cfg.model.route == "off":
+            stage2 = PFMStage2.load(self.path, cfg, spec, cfg.device)
+        else:
+            shell = _policy_shell(cfg, spec)
+            stage2 = ModelStage2.load(self.path, shell, spec, cfg, cfg.device)
+        _finite_data(stage2.w2, self.path / "stage2_w2.safetensors")
+        return stage2
 
     @_malformed(lambda: STAGE3_FILES)
     def load_stage3(self, cfg: RunConfig, spec: EnvSpec) -> Stage3Result:
@@ -444,7 +372,7 @@ class NoFolder(RunFolder):
     def save_stage1(self, s1: Stage1) -> None:
         self.timings.update(s1.timings)
 
-    def save_stage2(self, beo, fitness: FitnessResult, stage2: Stage2Result) -> None:
+    def save_stage2(self, beo, stage2: Stage2) -> None:
         pass
 
     def save_stage3(self, stage3: Stage3Result) -> None:
@@ -523,19 +451,16 @@ STAGE1_FILES = (
 )
 COLLECTOR_EVAL = "collector_evaluation.json"
 """Evaluation of an SB3 collector's own last policy (stage 1 by ppo/sac/td3)."""
-STAGE2_FILES = (
-    "selection.safetensors",
-    "pfm.safetensors",
-    "stage2_w2.safetensors",
-    "stage2_metrics.json",
-)
-SEARCH_POLICY, DYNAMICS, MODEL_METRICS = (
-    "search_policy.safetensors",
-    "dynamics.safetensors",
-    "model_metrics.json",
-)
-"""Stage 2 route 'policy': the kept policy (stage 3's start), the dynamics ensemble, its
-errors and the search's returns."""
+Stage2 = PFMStage2 | ModelStage2
+"""Stage 2's result: the paper's route (PFM and GA) or the model route."""
+
+
+def stage2_files(cfg: RunConfig) -> tuple[str, ...]:
+    """The files stage 2 writes on ``cfg``'s route."""
+    route = PFM_FILES if cfg.model.route == "off" else (*MODEL_FILES, MODEL_METRICS)
+    return ("selection.safetensors", *route)
+
+
 STAGE3_FILES = ("policy.safetensors", "stage3_loss.safetensors")
 EVAL_FILES = ("evaluation.json", "evaluation_episodes.safetensors", "summary.json")
 RANDOM = "random"
@@ -579,15 +504,8 @@ def load_config(run_dir: Path) -> tuple[dict[str, Any], RunConfig]:
 def _policy_shell(cfg: RunConfig, spec: EnvSpec):
     """A stage-3 policy of ``cfg``'s shape for saved weights (and scaler buffers) to load into."""
     d, m = cfg.distill, cfg.model
-    amplitude = m.route == "policy" and m.amplitude_gene > 0
-    return new_policy(
-        spec,
-        d.hidden,
-        StateScaler.identity(spec.obs_dim),
-        squash=d.squash,
-        skip=d.linear_skip,
-        amplitude=amplitude,
-    )
+    amplitude = m.route == "policy" and m.search.amplitude_gene > 0
+    return new_policy(spec, d.hidden, StateScaler.identity(spec.obs_dim), amplitude=amplitude)
 
 
 def load_policy(run_dir: Path, device: str = "cpu"):

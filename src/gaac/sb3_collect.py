@@ -151,7 +151,7 @@ def collect_sb3(
             on_episode(done_eps)
     # the collector's policy: the round with stage 1's highest-return episode (M = 1: its only)
     best = int(np.argmax([max(r) for r in returns]))
-    if cfg.collector == "ars" and labels[best] is not None:  # 'centre' / 'best': that round's
+    if cfg.collector == "ars" and labels[best] is not None:  # 'centre': that round's
         rounds = [_relabelled(eps, labels[best]) for eps in rounds]
     for m, episodes in enumerate(rounds):
         data = _transitions(episodes, m)
@@ -256,19 +256,17 @@ class _ARSSink:
     """The episodes of one ARS round, and which perturbed candidate is acting.
 
     ARS (sb3-contrib, single process, one env) evaluates the candidates of an iteration one
-    after the other, ``n_eval_episodes`` episodes each, in the order of ``candidate_weights``
+    after the other, one episode each, in the order of ``candidate_weights``
     (``w + nu d_1 .. w + nu d_n, w - nu d_1 .. w - nu d_n``); so the acting candidate is
-    ``(episodes ended since the iteration began) // n_eval_episodes``.  Each recorded step
+    the number of episodes ended since the iteration began.  Each recorded step
     is checked against it: the env's action must equal ``clip(mu)``.
 
-    theta = [mu, sigma] at the policy input x (the state, normalised when ARS normalises):
+    theta = [mu, sigma] at the state x (ARS's linear policy, no bias, raw observations):
 
-    * ``mu = f(x; w_k)``, the acting candidate's action before clipping (the linear policy's
-      ``M_k x``; the MLP's tanh output mapped to the box): the deterministic policy that
+    * ``mu = f(x; w_k) = M_k x``, the acting candidate's action before clipping: the deterministic policy that
       chose ``a = clip(mu)``, so stage 3 imitates the controller whose return selection saw;
     * ``sigma_j = nu * ||grad_w f_j(x; w_k)||``, the std of action j over ARS's perturbations
-      ``w +- nu d``, ``d ~ N(0, I)`` (first order; exact for the linear policy, where it is
-      ``nu * ||x||``, ``nu * sqrt(||x||^2 + 1)`` with a bias): how far a sibling
+      ``w +- nu d``, ``d ~ N(0, I)`` (for the linear policy ``nu * ||x||``): how far a sibling
       perturbation would have acted at that state.  It is ARS's exploration at ``s``,
       as PPO's sigma is PPO's, and it gives the GA a per-state scale.
     """
@@ -296,7 +294,7 @@ class _ARSSink:
         )
 
     def _acting(self) -> None:
-        k = (len(self.episodes) - self.first) // self.cfg.n_eval_episodes
+        k = len(self.episodes) - self.first  # one episode a candidate
         if k != self.loaded:
             self.policy.load_from_vector(self.candidates[k].cpu())
             self.loaded = k
@@ -367,7 +365,6 @@ def ars_model(spec: EnvSpec, cfg: ARSConfig, seed: int, sink: _ARSSink | None = 
     """sb3-contrib's ARS on one env (recording through ``sink`` when given), and its VecNormalize."""
     from sb3_contrib import ARS
     from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import VecNormalize
 
     class _RecordingARS(ARS):
         def evaluate_candidates(self, candidate_weights, callback, async_eval):
@@ -385,31 +382,20 @@ def ars_model(spec: EnvSpec, cfg: ARSConfig, seed: int, sink: _ARSSink | None = 
         return _Recorder(env, sink) if sink is not None else env
 
     venv = make_vec_env(env_fn, n_envs=1, seed=seed)
-    vecnorm = None
-    if cfg.normalize:
-        venv = vecnorm = VecNormalize(venv, norm_obs=True, norm_reward=False)
-    if cfg.policy == "linear":
-        policy, kwargs = "LinearPolicy", {"with_bias": cfg.with_bias}
-    else:
-        policy, kwargs = "MlpPolicy", {"net_arch": list(cfg.hidden)}
+    vecnorm = None  # ARS-V1: raw observations (ARS-V2's normalisation lost on Swimmer)
     model = _RecordingARS(
-        policy,
+        "LinearPolicy",
         venv,
         n_delta=cfg.n_delta,
         n_top=cfg.n_top,
         learning_rate=cfg.learning_rate,
         delta_std=cfg.delta_std,
-        zero_policy=cfg.zero_init,
-        alive_bonus_offset=cfg.alive_bonus_offset,
-        n_eval_episodes=cfg.n_eval_episodes,
-        policy_kwargs=kwargs,
+        zero_policy=True,
+        policy_kwargs={"with_bias": False},
         seed=seed,
         verbose=0,
         device="cpu",
     )
-    if not cfg.zero_init and cfg.init_scale != 1.0:  # ARS acts from model.weights
-        model.weights = model.weights * cfg.init_scale
-        model.policy.load_from_vector(model.weights.cpu())
     if sink is not None:
         sink.attach(model, vecnorm)
     return model, vecnorm
@@ -451,13 +437,6 @@ def _ars_round(
             sink, model, vecnorm, _ = learners[j]
             model.policy.load_from_vector(sink.race_weights[0].detach().cpu().numpy())
     labels = {"acting": None, "centre": _mu_of(model.policy, sink)}
-    if ars.theta == "best":
-        own = [(sk.episodes + sk.race_checks, sk.weights + sk.race_weights, mdl, sk)
-               for sk, mdl, *_ in learners]  # fmt: skip
-        eps, weights, mdl, sk = max(own, key=lambda x: max(_returns(x[0])))
-        best = copy.deepcopy(mdl.policy)
-        best.load_from_vector(weights[int(np.argmax(_returns(eps)))].cpu())
-        labels["best"] = _mu_of(best, sk)
     return episodes, steps, SB3Actor(model, vecnorm), labels[ars.theta]
 
 
@@ -479,10 +458,7 @@ def ars_race(spec: EnvSpec, cfg: CollectConfig, seed: int, m: int):
         if j > 0:
             s = streams.ARS_LEARNER.seed(seed, round=m, learner=j)
         sink = _ARSSink(spec, ars, K)
-        own = ars  # collect.ars.random_init_learners: the last ones start from random weights
-        if j >= L - ars.random_init_learners:
-            own = dataclasses.replace(ars, zero_init=False, random_init_learners=0)
-        model, vecnorm = ars_model(spec, own, s, sink)
+        model, vecnorm = ars_model(spec, ars, s, sink)
         _ars_learn(model, sink, m)
         # ARS draws its directions from the global torch generator, which the next learner's
         # seeding resets: each learner's state is kept for a continuation
@@ -528,7 +504,7 @@ def ars_checks(
     ars = cfg.ars
     if not ars.checks:
         return [], 0
-    per = 2 * ars.n_delta * ars.n_eval_episodes
+    per = 2 * ars.n_delta
     n_it = len(sink.episodes) // per  # whole iterations: an unfinished one made no update
     W = torch.stack(sink.weights[: n_it * per]).reshape(n_it, per, -1).mean(1)
     final = torch.as_tensor(model.policy.parameters_to_vector())
@@ -578,7 +554,7 @@ def _ars_learn(model, sink: _ARSSink, m: int) -> None:
     need = sink.budget - len(sink.episodes)
     try:
         model.learn(
-            total_timesteps=need * T * sink.cfg.n_eval_episodes * 4 + 10,  # more than it needs
+            total_timesteps=need * T * 4 + 10,  # more than it needs
             reset_num_timesteps=False,
             progress_bar=False,
         )

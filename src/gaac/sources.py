@@ -50,15 +50,21 @@ class Source:
         raise NotImplementedError
 
 
+def collector_name(collector: str) -> str:
+    """What collects stage 1, as a progress bar or a figure names it."""
+    return "actor-critic" if collector == "ac" else collector.upper()
+
+
 class Collect(Source):
     """Collect stage 1 now: the seeded scaler rollout, then the configured collector."""
 
     def take(self, spec: EnvSpec, cfg: RunConfig, reporter: Reporter) -> Stage1:
         clock = time.perf_counter()
-        scaler, steps = fit_scaler(spec, cfg.collect.scaler_steps, cfg.seed, cfg.collect.scaler)
+        scaler, steps = fit_scaler(spec, cfg.collect.scaler_steps, cfg.seed)
         timings = {"scaler": time.perf_counter() - clock}
         clock = time.perf_counter()
-        with reporter.stage("stage 1: actor-critic", cfg.collect.episodes, "stage1") as update:
+        name = f"stage 1: {collector_name(cfg.collect.collector)}"
+        with reporter.stage(name, cfg.collect.episodes, "stage1") as update:
             run = run_collector(spec, cfg.collect, scaler, cfg.seed, cfg.device, update)
         timings["stage1"] = time.perf_counter() - clock
         if len(run.stage1.data) == 0:

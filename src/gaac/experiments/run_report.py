@@ -32,12 +32,14 @@ import numpy as np
 from gaac import artifacts, limits
 from gaac.errors import ArtifactError
 from gaac.experiments.figures import STYLES
+from gaac.sources import collector_name
 
 REPORT = "report.html"
 """The report's file name (in the run folder, or in ``out``)."""
 REPLAYED_EPISODES = 3
 """Evaluation episodes replayed for the environment's picture."""
-LOGS = ("stage1_episodes", "pfm_cv", "pfm_folds", "ga_generations", "stage3_loss")
+LOGS = ("stage1_episodes", "pfm_cv", "pfm_folds", "ga_generations", "search_generations")
+LOGS += ("stage3_loss",)
 """The learning-curve tables of :class:`gaac.logs.RunLog` (``logs/NAME.csv``)."""
 MOUNTAIN_CAR_GOAL = 0.45
 """MountainCar's goal position (the phase plane's dashed line)."""
@@ -81,19 +83,32 @@ def build_run_report(
     summary = artifacts.read_json(artifacts.verify(run_dir, "summary.json", manifest))
     if not isinstance(summary, dict):
         raise ArtifactError(f"{str(run_dir / 'summary.json')!r} is not a gaac run summary")
+    by = collector_name(str(summary.get("collector", "ac")))
     drawers: list[tuple[str, str, Callable[[], tuple[Any, str]]]] = [
-        ("stage1-returns", "Stage 1: episode returns by round", lambda: stage1_figure(run_dir)),
-        ("pfm-cv", "Stage 2: the PFM's cross-validation curve", lambda: pfm_figure(run_dir)),
-        ("ga", "Stage 2: the GA per generation", lambda: ga_figure(run_dir, summary)),
+        (
+            "stage1-returns",
+            f"Stage 1 ({by}): episode returns by round",
+            lambda: stage1_figure(run_dir),
+        ),
     ]
-    if summary.get("model"):
-        drawers.append(
+    if summary.get("stage2_route") == "model":  # no PFM on this route
+        drawers += [
+            (
+                "ga",
+                "Stage 2: the GA over policies in the learned model",
+                lambda: ga_figure(run_dir, summary),
+            ),
             (
                 "model-search",
-                "Stage 2: the search in the learned model",
+                "Stage 2: the search's start and kept returns in the learned model",
                 lambda: model_figure(summary),
-            )
-        )
+            ),
+        ]
+    else:
+        drawers += [
+            ("pfm-cv", "Stage 2: the PFM's cross-validation curve", lambda: pfm_figure(run_dir)),
+            ("ga", "Stage 2: the GA per generation", lambda: ga_figure(run_dir, summary)),
+        ]
     drawers += [
         ("stage3-loss", "Stage 3: the policy's training loss", lambda: stage3_figure(run_dir)),
         ("evaluation-returns", "Evaluation returns", lambda: evaluation_figure(run_dir)),
@@ -248,10 +263,11 @@ def pfm_figure(run_dir: Path) -> tuple[Any, str]:
 def ga_figure(run_dir: Path, summary: dict[str, Any]) -> tuple[Any, str]:
     """The GA's mean and best fitness per generation; the share of D' still evolving and
     the share improved at the end (left: the samples' GA; model route: one policy's)."""
-    log = read_log(run_dir, "ga_generations")
+    model_route = summary.get("stage2_route") == "model"
+    log = read_log(run_dir, "search_generations" if model_route else "ga_generations")
     mean, best = column(log, "mean_fitness"), column(log, "max_fitness")
     plt = _pyplot()
-    if "iteration" in log:  # route 'policy': one GA per search iteration, over a policy
+    if model_route:  # one GA per search iteration, over a policy
         it = column(log, "iteration")
         x = np.arange(1, len(mean) + 1)
         fig, ax = plt.subplots(figsize=(7, 3.8))
@@ -265,15 +281,6 @@ def ga_figure(run_dir: Path, summary: dict[str, Any]) -> tuple[Any, str]:
         ax.set_ylabel("model return (fitness)")
         ax.legend(fontsize=8)
         fig.tight_layout()
-        its = (summary.get("model") or {}).get("iterations") or [{}]
-        if "improved_states" in its[0]:  # route 'state': the GA per state, then distilled
-            ax.set_ylabel("model value of a state's action (fitness)")
-            return fig, (
-                "Stage 2 in a learned model, per state: per search iteration the GA evolves "
-                "each sampled state's action mean, its fitness the model's (pessimistic) value "
-                "of that action followed by the current policy; the distilled result is kept "
-                "only if its model return beats the current policy's."
-            )
         return fig, (
             "Stage 2 in a learned model: per search iteration the GA evolves the policy's "
             "genes, its fitness the model's (pessimistic) return of the candidate policies."
@@ -515,17 +522,10 @@ def key_numbers(summary: dict[str, Any]) -> list[tuple[str, str]]:
     ]
     if s.get("successful_best_episodes") is not None:
         rows.append(("selected episodes that succeeded", _cell(s, "successful_best_episodes")))
+    rows += [("|D_o| (rows)", _cell(s, "d_o")), ("|D_1| (rows)", _cell(s, "d_1"))]
+    rows += model_numbers(s) if s.get("stage2_route") == "model" else pfm_numbers(s)
     rows += [
-        ("|D_o| (rows)", _cell(s, "d_o")),
-        ("|D_1| (rows)", _cell(s, "d_1")),
-        ("|D'| (rows the GA optimised)", _cell(s, "d_prime")),
-        ("PFM cross-validated R2", _cell(s, "pfm_cv_r2")),
-        ("PFM cross-validated MSE", _cell(s, "pfm_cv_mse")),
-        ("PFM epochs", _cell(s, "pfm_epochs")),
-        ("GA: rows improved", _cell(s, "ga_improved")),
-        ("GA: share of D' improved", _cell(s, "ga_improved_share")),
-        ("GA: generations per row (mean)", _cell(s, "ga_generations_mean")),
-        ("env steps (scaler rollout + stage 1)", _cell(s, "env_steps")),
+        ("env steps in all", _cell(s, "env_steps")),
         ("env steps of the scaler rollout", _cell(s, "scaler_steps")),
         ("env steps of stage 1", _cell(s, "stage1_steps")),
     ]
@@ -546,17 +546,46 @@ def key_numbers(summary: dict[str, Any]) -> list[tuple[str, str]]:
         ]
     for stage in s.get("seconds", {}):
         rows.append((f"seconds: {stage}", _cell(s, "seconds", stage)))
-    for key, value in (s.get("model") or {}).items():  # route 'policy': the model's numbers
-        if isinstance(value, int | float):
-            rows.append((f"model: {key.replace('_', ' ')}", _cell(s, "model", key)))
-        elif isinstance(value, dict):
-            for sub, v in value.items():
-                if isinstance(v, int | float):
-                    rows.append(
-                        (f"model: {key.replace('_', ' ')} {sub}", _cell(s, "model", key, sub))
-                    )
     for r in s.get("failed_rounds") or {}:
         rows.append((f"failed round {r}", _cell(s, "failed_rounds", r)))
+    return rows
+
+
+def pfm_numbers(s: dict[str, Any]) -> list[tuple[str, str]]:
+    """The paper route's stage-2 numbers: the PFM's cross-validation, what the GA changed."""
+    return [
+        ("|D'| (rows the GA optimised)", _cell(s, "d_prime")),
+        ("PFM cross-validated R2", _cell(s, "pfm_cv_r2")),
+        ("PFM cross-validated MSE", _cell(s, "pfm_cv_mse")),
+        ("PFM epochs", _cell(s, "pfm_epochs")),
+        ("GA: rows improved", _cell(s, "ga_improved")),
+        ("GA: share of D' improved", _cell(s, "ga_improved_share")),
+        ("GA: generations per row (mean)", _cell(s, "ga_generations_mean")),
+    ]
+
+
+def model_numbers(s: dict[str, Any]) -> list[tuple[str, str]]:
+    """The model route's stage-2 numbers: the model's held-out errors, the search's start and
+    kept model returns, the GA runs kept, the guards and the real check."""
+    rows = [
+        ("model: one-step RMSE of the state (stds)", _cell(s, "model_one_step_error", "state")),
+        ("model: one-step RMSE of the reward (stds)", _cell(s, "model_one_step_error", "reward")),
+    ]
+    for h in s.get("model_horizon_error") or {}:
+        rows.append(
+            (f"model: open-loop RMSE after {h[1:]} steps", _cell(s, "model_horizon_error", h))
+        )
+    rows += [
+        ("search: start's model return (held-out starts)", _cell(s, "search_start_return")),
+        ("search: kept policy's model return", _cell(s, "search_kept_return")),
+        ("search: GA runs kept", _cell(s, "search_runs_kept")),
+        ("search: GA runs", _cell(s, "search_runs")),
+    ]
+    m = s.get("model") or {}
+    for guard in ("success_guard", "real_check"):
+        for key, value in (m.get(guard) or {}).items():
+            if isinstance(value, bool | int | float):
+                rows.append((f"{guard.replace('_', ' ')}: {key}", _cell(s, "model", guard, key)))
     return rows
 
 

@@ -1,0 +1,162 @@
+"""Stage 2 judged in a learned model (route 'policy'): W_1 -> policy -> model -> GA -> W_2.
+
+The starting policy is stage 3 trained on W_1 (what the run deploys without the GA), so the
+route's gain is paired by construction.  The dynamics ensemble (:mod:`gaac.dynamics`) is
+fitted on D_o, the GA searches the policy's weights in it (:mod:`gaac.policy_search`), the
+guards may send the search back to its start (the model's own verdict on the task's goal, a
+few real episodes), and the kept policy relabels D_1's states: that is W_2.  The paper's
+fitness model is not fitted on this route: nothing here reads it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gaac import artifacts, streams
+from gaac.dataset import Transitions
+from gaac.distill import distill
+from gaac.dynamics import DynamicsModel, DynamicsResult, fit_dynamics
+from gaac.envs import EnvSpec
+from gaac.evaluate import returns_on_seeds
+from gaac.nets import GaussianPolicy
+from gaac.policy_search import SearchResult, goal_episodes, labelled, obs_box, search
+from gaac.progress import Reporter
+
+FILES = ("stage2_w2.safetensors", "search_policy.safetensors", "dynamics.safetensors")
+METRICS = "model_metrics.json"
+"""The route's files in a run folder: W_2, the kept policy (stage 3's start), the ensemble,
+and the model's errors with the search's returns."""
+
+
+@dataclass(frozen=True)
+class ModelStage2:
+    """What the model route produced: W_2, the kept policy, the ensemble and its metrics."""
+
+    w2: Transitions
+    """D_1 relabelled with the kept policy's theta (every row)."""
+    policy: GaussianPolicy
+    """The kept policy (the starting one where no candidate was kept), where stage 3 starts."""
+    dynamics: DynamicsModel
+    metrics: dict[str, Any]
+    """The model's held-out errors and epochs, the search's returns per GA run, the guards."""
+
+    def summary(self, d1: Transitions) -> dict[str, Any]:
+        """The run summary's stage-2 fields: the model's errors, start -> kept model return,
+        the GA runs kept, the guards and the real check."""
+        m = self.metrics
+        return {
+            "stage2_route": "model",
+            "model": m,
+            "model_one_step_error": {
+                "state": float(np.mean(m["one_step_error"]["state"])),
+                "reward": float(m["one_step_error"]["reward"][0]),
+            },
+            "model_horizon_error": m["horizon_error"],
+            "search_start_return": m["start_validation"],
+            "search_kept_return": m["final_validation"],
+            "search_runs_kept": sum(bool(r["kept"]) for r in m["iterations"]),
+            "search_runs": len(m["iterations"]),
+            "relabelled_rows": int((self.w2.theta != d1.theta).any(1).sum()),
+        }
+
+    def save(self, path: Path) -> tuple[str, ...]:
+        """Write the route's files into the run folder ``path``; their names."""
+        self.w2.save(path / FILES[0])
+        artifacts.save_module(path / FILES[1], self.policy)
+        artifacts.save_module(path / FILES[2], self.dynamics)
+        artifacts.write_json(path / METRICS, self.metrics)
+        return (*FILES, METRICS)
+
+    @staticmethod
+    def load(path: Path, policy: GaussianPolicy, spec: EnvSpec, cfg, device: str) -> ModelStage2:
+        """The route's result from run folder ``path`` (``policy``: an empty shell of the
+        run's policy shape for the kept weights)."""
+        w2, _ = Transitions.load(path / FILES[0])
+        artifacts.load_module(path / FILES[1], policy)
+        e = cfg.model.ensemble
+        model = DynamicsModel(spec.obs_dim, spec.act_dim, e.hidden, e.members)
+        # the observation box: +-inf where unbounded (MuJoCo), and so in files saved so
+        artifacts.load_module(path / FILES[2], model, ("obs_low", "obs_high"))
+        metrics = artifacts.read_json(path / METRICS)
+        return ModelStage2(w2, policy.to(device).eval(), model.to(device).eval(), metrics)
+
+
+def real_check(start, final, spec, cfg, device: str = "cpu") -> dict:
+    """The starting and the final policy on the same ``cfg.model.guards.real_check`` real
+    episodes (training seeds of their own stream, at most ``real_check_steps`` long), acting as
+    the run is evaluated (a = mu where the primary mode is 'deterministic'); the final one is
+    kept only if its mean return is higher.  Every step taken is reported (the run counts them)."""
+    guards, seed = cfg.model.guards, cfg.seed
+    n = guards.real_check
+    seeds = [streams.REAL_CHECK.seed(seed, episode=i) for i in range(n)]
+    cap = min(spec.max_episode_steps, guards.real_check_steps)
+    spec = dataclasses.replace(spec, max_episode_steps=cap)
+    det = cfg.evaluation.primary == "deterministic"
+    out = {}
+    steps = 0
+    for name, policy in (("start", start), ("final", final)):
+        gen = streams.REAL_CHECK_ACTIONS.torch(seed)
+        ret, length = returns_on_seeds(policy, spec, seeds, det, gen, device)
+        out[name] = float(np.mean(ret))
+        out[f"{name}_returns"] = [float(r) for r in ret]
+        steps += int(length.sum())
+    return {**out, "episodes": n, "steps": steps, "kept": out["final"] > out["start"]}
+
+
+def fit_search_model(d_o: Transitions, spec, cfg, seed: int, device, reporter) -> DynamicsResult:
+    """The dynamics ensemble of the model route, fitted on D_o (its progress bar on ``reporter``)."""
+    e = cfg.model.ensemble
+    with reporter.stage("stage 2: dynamics model", e.max_epochs, "stage2") as bar:
+        box = obs_box(spec)
+        return fit_dynamics(d_o, e, seed, box, (spec.act_low, spec.act_high), device, bar)
+
+
+def optimise_in_model(
+    d_o: Transitions, d1: Transitions, spec, scaler, cfg, device: str = "cpu", reporter=None
+) -> ModelStage2:
+    """Stage 2, route 'policy': W_1 -> policy -> model -> GA over policies -> W_2."""
+    reporter = reporter or Reporter(False)
+    mcfg, seed = cfg.model, cfg.seed
+    start = distill(d1, spec, scaler, cfg.distill, seed, device).policy
+    dyn = fit_search_model(d_o, spec, cfg, seed, device, reporter)
+    gens = mcfg.search.iterations * mcfg.search.ga.generations
+    scaled_d1 = scaler(d1.obs)
+    with reporter.stage("stage 2: GA over policies", gens) as bar:
+        wins = goal_episodes(d1) if spec.has_success else 0
+        horizon = spec.max_episode_steps
+        res = search(
+            start, dyn.model, d_o, d1, scaled_d1, horizon, mcfg, seed, bar, wins, spec.goal_return
+        )
+    return finish_search(start, res, dyn, d1, scaled_d1, spec, cfg, device)
+
+
+def finish_search(start, res: SearchResult, dyn, d1, scaled_d1, spec, cfg, device) -> ModelStage2:
+    """The search -> :class:`ModelStage2`: the real check (where asked and the model changed
+    the policy; a refused policy gives way to the starting one), the model's metrics, W_2 = D_1
+    relabelled by the kept policy."""
+    check = None
+    if cfg.model.guards.real_check > 0 and any(res.kept):  # the model changed it: ask the env
+        check = real_check(start, res.policy, spec, cfg, device)
+        if not check["kept"]:
+            res = dataclasses.replace(res, policy=start, w2=labelled(start, d1, scaled_d1))
+    metrics = {
+        "one_step_error": dyn.one_step_error,
+        "horizon_error": dyn.horizon_error,
+        "epochs": dyn.epochs.tolist(),
+        "loss": dyn.loss,
+        **({"refitted": True} if dyn.refitted else {}),
+        "holdout_episodes": dyn.holdout_episodes,
+        "bonus": float(dyn.model.bonus[0]),
+        "start_validation": res.start_validation,
+        "final_validation": res.final_validation,
+        "iterations": res.iterations,
+        "ga_history": res.history,
+        **({"success_guard": res.success} if res.success is not None else {}),
+        **({"real_check": check} if check is not None else {}),
+    }
+    return ModelStage2(res.w2, res.policy, dyn.model, metrics)
