@@ -1,4 +1,4 @@
-"""``gaac export`` and ``gaac play``: a run's artifacts outside GAAC (issue 8).
+"""``gaac export`` and ``gaac play``: a run's artifacts outside GAAC.
 
 gaac export RUN_DIR [--onnx policy.onnx] [--minari] [--minari-prefix P] [--minari-root DIR]
 gaac play RUN_DIR [--episodes N] [--video out.mp4] [--stochastic] [--seed S]

@@ -12,15 +12,17 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from gaac import streams
+from gaac import artifacts, streams
 from gaac.config import CollectConfig
 from gaac.dataset import Transitions
 from gaac.envs import EnvSpec, StateScaler, make_env
+from gaac.errors import ArtifactError
 from gaac.nets import BatchedMLP, gaussian_head, member_generators
 
 
@@ -119,6 +121,80 @@ class Stage1:
     """Seconds of the scaler rollout and of stage 1."""
     origin: str | None = None
     """None when collected in this run; else where it was taken from (a run folder, minari:ID)."""
+
+    def save(self, path: Path) -> tuple[tuple[str, ...], dict[str, Any]]:
+        """Write stage 1's files into the run folder ``path``: their names, and the fields
+        the run's manifest records (env steps, where stage 1 came from, failed rounds)."""
+        r = self.result
+        artifacts.save_arrays(path / FILES[0], {"mean": self.scaler.mean, "std": self.scaler.std})
+        r.data.save(path / FILES[1])
+        artifacts.save_arrays(path / FILES[2], r.actor_state)
+        artifacts.save_arrays(path / FILES[3], r.critic_state)
+        artifacts.save_arrays(path / FILES[4], r.episode_arrays())
+        files = FILES
+        if self.collector_evaluation is not None:
+            artifacts.write_json(path / COLLECTOR_EVAL, self.collector_evaluation)
+            files += (COLLECTOR_EVAL,)
+        fields = {
+            **({"stage1_from": self.origin} if self.origin is not None else {}),
+            "env_steps": self.scaler_steps + r.env_steps,
+            "scaler_steps": self.scaler_steps,
+            "stage1_steps": r.env_steps,
+            "failed_rounds": {str(k): v for k, v in r.failed_rounds.items()},
+        }
+        return files, fields
+
+    @staticmethod
+    def load(
+        spec: EnvSpec, manifest: dict[str, Any], file: Callable[[str], Path], timings
+    ) -> Stage1:
+        """Stage 1 from a run folder: ``file(name)`` gives each file's checked path."""
+        sc = artifacts.load_arrays(file(FILES[0]))
+        scaler = StateScaler(
+            _array(sc, "mean", (spec.obs_dim,)), _array(sc, "std", (spec.obs_dim,))
+        )
+        where = str(file(FILES[0]))
+        artifacts.check_finite({"mean": scaler.mean, "std": scaler.std}, where)
+        if not (scaler.std > 0).all():
+            raise ArtifactError(f"{where!r}: 'std' must be positive")
+        data, _ = Transitions.load(file(FILES[1]))
+        data.check_finite(str(file(FILES[1])))
+        if data.obs.shape[1] != spec.obs_dim or data.action.shape[1] != spec.act_dim:
+            raise ArtifactError(
+                f"{str(file(FILES[1]).parent)!r}: the saved dataset does not fit environment "
+                f"{spec.env_id!r}"
+            )
+        failed = {int(k): str(v) for k, v in manifest.get("failed_rounds", {}).items()}
+        result = Stage1Result.from_arrays(
+            data,
+            artifacts.load_arrays(file(FILES[4])),
+            int(manifest["stage1_steps"]),
+            failed,
+            artifacts.load_arrays(file(FILES[2])),
+            artifacts.load_arrays(file(FILES[3])),
+        )
+        own = None
+        if COLLECTOR_EVAL in manifest["artifacts"]:
+            own = artifacts.read_json(file(COLLECTOR_EVAL))
+        steps = int(manifest["scaler_steps"])
+        return Stage1(scaler, steps, result, own, timings, manifest.get("stage1_from"))
+
+
+FILES = (
+    "scaler.safetensors",
+    "stage1_dataset.safetensors",
+    "stage1_actor.safetensors",
+    "stage1_critic.safetensors",
+    "stage1_episodes.safetensors",
+)
+COLLECTOR_EVAL = "collector_evaluation.json"
+"""Evaluation of an SB3 collector's own last policy (stage 1 by ppo/sac/td3)."""
+
+
+def _array(arrays: dict[str, np.ndarray], name: str, shape: tuple[int, ...]) -> np.ndarray:
+    if name not in arrays or tuple(arrays[name].shape) != shape:
+        raise ArtifactError(f"array {name!r} is missing or not of shape {shape}")
+    return arrays[name].astype(np.float32)
 
 
 @dataclass(frozen=True)

@@ -127,6 +127,13 @@ class Transitions:
         arrays = {k: v.astype(np.uint8) if v.dtype == bool else v for k, v in self.arrays().items()}
         save_arrays(path, {**arrays, **(extra or {})})
 
+    def check_finite(self, where: str) -> None:
+        """Refuse a dataset whose learnt-from float fields hold NaN or infinity."""
+        from gaac.artifacts import check_finite
+
+        fields = ("obs", "next_obs", "action", "theta", "reward", "delta")
+        check_finite({f: getattr(self, f) for f in fields}, f"dataset {where!r}")
+
     @staticmethod
     def load(path: Path) -> tuple[Transitions, dict[str, np.ndarray]]:
         """Load a dataset and any extra arrays saved beside it; checks names and dtypes."""

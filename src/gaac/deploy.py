@@ -1,4 +1,4 @@
-"""Deploy and watch a trained policy (issue 8): ONNX export and headless video.
+"""Deploy and watch a trained policy: ONNX export and headless video.
 
 ``export_onnx`` writes the stage-3 optimal policy (paper Sec. III-C) with its state scaler
 folded in: the ONNX graph maps *raw* environment states ``[B, S]`` to ``mu [B, A]`` and

@@ -8,11 +8,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
 
-from gaac import streams
+from gaac import artifacts, streams
 from gaac.config import DistillConfig
 from gaac.dataset import Transitions
 from gaac.envs import EnvSpec, StateScaler
@@ -25,6 +26,23 @@ class Stage3Result:
     policy: GaussianPolicy
     loss: np.ndarray
     """[epochs] mean training MSE of each epoch."""
+
+    def save(self, path: Path) -> tuple[str, ...]:
+        """Write the policy (scaler included) and its loss curve into the run folder ``path``."""
+        artifacts.save_module(path / FILES[0], self.policy)
+        artifacts.save_arrays(path / FILES[1], {"loss": self.loss})
+        return FILES
+
+    @staticmethod
+    def load(file: Callable[[str], Path], shell: GaussianPolicy, device: str) -> Stage3Result:
+        """Stage 3 from a run folder (``file(name)``: each file's checked path; ``shell``: an
+        empty policy of the run's shape)."""
+        artifacts.load_module(file(FILES[0]), shell)
+        loss = artifacts.load_arrays(file(FILES[1]))["loss"]
+        return Stage3Result(shell.to(device).eval(), loss)
+
+
+FILES = ("policy.safetensors", "stage3_loss.safetensors")
 
 
 def new_policy(

@@ -1,4 +1,4 @@
-"""GAAC datasets in the ecosystem's format: Minari export and import (issue 8).
+"""GAAC datasets in the ecosystem's format: Minari export and import.
 
 ``export_run`` writes a run's ``D_o`` (stage 1), ``D_1`` (the selected episodes) and ``W_2``
 (``D_1`` with the GA-improved policy parameters, paper Sec. III-B) as three Minari datasets,

@@ -297,7 +297,7 @@ def describe(name: str) -> str:
 
 def preset_for_env(env_id: str) -> str:
     """The paper preset of an environment where there is one, else 'auto' (the default that
-    learns on a task nobody tuned: issue 21)."""
+    learns on a task nobody tuned)."""
     family = env_id.split("/")[-1].split("-v")[0]
     return PAPER_PRESET_FOR_ENV.get(family, "auto")
 

@@ -39,9 +39,10 @@ from typing import Any, TypeVar
 import numpy as np
 
 from gaac import artifacts
-from gaac.collect import Stage1, Stage1Result
+from gaac.collect import COLLECTOR_EVAL, Stage1
+from gaac.collect import FILES as STAGE1_FILES
 from gaac.config import RunConfig, from_dict, to_dict
-from gaac.dataset import Transitions
+from gaac.distill import FILES as STAGE3_FILES
 from gaac.distill import Stage3Result, new_policy
 from gaac.envs import EnvSpec, StateScaler, check_env_id
 from gaac.errors import ArtifactError, ConfigError, GaacError
@@ -155,25 +156,10 @@ class RunFolder:
 
     def save_stage1(self, s1: Stage1) -> None:
         self.timings.update(s1.timings)
-        stage1 = s1.result
-        artifacts.save_arrays(
-            self.path / "scaler.safetensors", {"mean": s1.scaler.mean, "std": s1.scaler.std}
-        )
-        stage1.data.save(self.path / "stage1_dataset.safetensors")
-        artifacts.save_arrays(self.path / "stage1_actor.safetensors", stage1.actor_state)
-        artifacts.save_arrays(self.path / "stage1_critic.safetensors", stage1.critic_state)
-        artifacts.save_arrays(self.path / "stage1_episodes.safetensors", stage1.episode_arrays())
-        for name in STAGE1_FILES:
+        files, fields = s1.save(self.path)
+        for name in files:
             self._register(name)
-        if s1.collector_evaluation is not None:
-            artifacts.write_json(self.path / COLLECTOR_EVAL, s1.collector_evaluation)
-            self._register(COLLECTOR_EVAL)
-        if s1.origin is not None:
-            self.manifest["stage1_from"] = s1.origin
-        self.manifest["env_steps"] = s1.scaler_steps + stage1.env_steps
-        self.manifest["scaler_steps"] = s1.scaler_steps
-        self.manifest["stage1_steps"] = stage1.env_steps
-        self.manifest["failed_rounds"] = {str(k): v for k, v in stage1.failed_rounds.items()}
+        self.manifest.update(fields)
         self._done("stage1")
 
     def save_stage2(self, beo, stage2: Stage2) -> None:
@@ -187,9 +173,7 @@ class RunFolder:
         self._done("stage2")
 
     def save_stage3(self, stage3: Stage3Result) -> None:
-        artifacts.save_module(self.path / "policy.safetensors", stage3.policy)
-        artifacts.save_arrays(self.path / "stage3_loss.safetensors", {"loss": stage3.loss})
-        for name in STAGE3_FILES:
+        for name in stage3.save(self.path):
             self._register(name)
         self._done("stage3")
 
@@ -257,50 +241,12 @@ class RunFolder:
     def has(self, name: str) -> bool:
         return name in self.manifest["artifacts"]
 
-    @_malformed(lambda: (COLLECTOR_EVAL,))
-    def load_collector_evaluation(self) -> dict[str, Any] | None:
-        """The evaluation of an SB3 collector's own policy, where stage 1 had one."""
-        if not self.has(COLLECTOR_EVAL):
-            return None
-        return artifacts.read_json(self._file(COLLECTOR_EVAL))
-
     def _file(self, name: str) -> Path:
         return artifacts.verify(self.path, name, self.manifest)
 
-    @_malformed(lambda: STAGE1_FILES + ("manifest.json",))
+    @_malformed(lambda: (*STAGE1_FILES, COLLECTOR_EVAL, "manifest.json"))
     def load_stage1(self, spec: EnvSpec, cfg: RunConfig) -> Stage1:
-        sc = artifacts.load_arrays(self._file("scaler.safetensors"))
-        scaler = StateScaler(
-            _array(sc, "mean", (spec.obs_dim,)), _array(sc, "std", (spec.obs_dim,))
-        )
-        where = str(self.path / "scaler.safetensors")
-        artifacts.check_finite({"mean": scaler.mean, "std": scaler.std}, where)
-        if not (scaler.std > 0).all():
-            raise ArtifactError(f"{where!r}: 'std' must be positive")
-        data, _ = Transitions.load(self._file("stage1_dataset.safetensors"))
-        _finite_data(data, self.path / "stage1_dataset.safetensors")
-        if data.obs.shape[1] != spec.obs_dim or data.action.shape[1] != spec.act_dim:
-            raise ArtifactError(
-                f"{str(self.path)!r}: the saved dataset does not fit environment {spec.env_id!r}"
-            )
-        ep = artifacts.load_arrays(self._file("stage1_episodes.safetensors"))
-        failed = {int(k): str(v) for k, v in self.manifest.get("failed_rounds", {}).items()}
-        stage1 = Stage1Result.from_arrays(
-            data,
-            ep,
-            int(self.manifest["stage1_steps"]),
-            failed,
-            artifacts.load_arrays(self._file("stage1_actor.safetensors")),
-            artifacts.load_arrays(self._file("stage1_critic.safetensors")),
-        )
-        return Stage1(
-            scaler,
-            int(self.manifest["scaler_steps"]),
-            stage1,
-            self.load_collector_evaluation(),
-            _stage1_timings(self.manifest),
-            self.manifest.get("stage1_from"),
-        )
+        return Stage1.load(spec, self.manifest, self._file, _stage1_timings(self.manifest))
 
     @_malformed(lambda: ("selection.safetensors",))
     def load_d1_mask(self) -> np.ndarray:
@@ -316,15 +262,12 @@ class RunFolder:
         else:
             shell = _policy_shell(cfg, spec)
             stage2 = ModelStage2.load(self.path, shell, spec, cfg, cfg.device)
-        _finite_data(stage2.w2, self.path / "stage2_w2.safetensors")
+        stage2.w2.check_finite(str(self.path / "stage2_w2.safetensors"))
         return stage2
 
     @_malformed(lambda: STAGE3_FILES)
     def load_stage3(self, cfg: RunConfig, spec: EnvSpec) -> Stage3Result:
-        policy = _policy_shell(cfg, spec)
-        artifacts.load_module(self._file("policy.safetensors"), policy)
-        loss = artifacts.load_arrays(self._file("stage3_loss.safetensors"))["loss"]
-        return Stage3Result(policy.to(cfg.device).eval(), loss)
+        return Stage3Result.load(self._file, _policy_shell(cfg, spec), cfg.device)
 
     @_malformed(lambda: ("evaluation_episodes.safetensors",))
     def load_evaluation(self, spec: EnvSpec) -> dict[str, EvalResult]:
@@ -442,15 +385,6 @@ def _stage1_timings(manifest: dict[str, Any]) -> dict[str, float]:
     return {k: v for k, v in manifest["timings"].items() if k in ("scaler", "stage1")}
 
 
-STAGE1_FILES = (
-    "scaler.safetensors",
-    "stage1_dataset.safetensors",
-    "stage1_actor.safetensors",
-    "stage1_critic.safetensors",
-    "stage1_episodes.safetensors",
-)
-COLLECTOR_EVAL = "collector_evaluation.json"
-"""Evaluation of an SB3 collector's own last policy (stage 1 by ppo/sac/td3)."""
 Stage2 = PFMStage2 | ModelStage2
 """Stage 2's result: the paper's route (PFM and GA) or the model route."""
 
@@ -461,24 +395,9 @@ def stage2_files(cfg: RunConfig) -> tuple[str, ...]:
     return ("selection.safetensors", *route)
 
 
-STAGE3_FILES = ("policy.safetensors", "stage3_loss.safetensors")
 EVAL_FILES = ("evaluation.json", "evaluation_episodes.safetensors", "summary.json")
 RANDOM = "random"
 """Key prefix of the random policy's episodes in evaluation_episodes.safetensors."""
-
-
-DATA_FIELDS = ("obs", "next_obs", "action", "theta", "reward", "delta")
-"""The float fields of a dataset that must be finite to be learnt from."""
-
-
-def _finite_data(data: Transitions, path: Path) -> None:
-    artifacts.check_finite({f: getattr(data, f) for f in DATA_FIELDS}, f"dataset {str(path)!r}")
-
-
-def _array(arrays: dict[str, np.ndarray], name: str, shape: tuple[int, ...]) -> np.ndarray:
-    if name not in arrays or tuple(arrays[name].shape) != shape:
-        raise ArtifactError(f"array {name!r} is missing or not of shape {shape}")
-    return arrays[name].astype(np.float32)
 
 
 # ---------------------------------------------------------------- reading

@@ -1,4 +1,4 @@
-"""SB3 learners as GAAC's stage 1: pluggable collectors (issue 8; the paper's Sec. V names SAC/TD3).
+"""SB3 learners as GAAC's stage 1: pluggable collectors (the paper's Sec. V names SAC/TD3).
 
 A collector takes rounds of episodes in and gives a :class:`Stage1Result` out: the dataset
 ``s, theta = [mu, sigma], delta, a, r, s', done`` of every step, and the per-episode record.

@@ -1,4 +1,4 @@
-"""Does GAAC's dataset optimisation improve on the algorithm that collected the data? (issue 8)
+"""Does GAAC's dataset optimisation improve on the algorithm that collected the data?
 
 For a collector X (an SB3 learner such as PPO or SAC, :mod:`gaac.sb3_collect`) at GAAC's episode budget ``E``,
 one grid job per (env, X, hyper-parameter set, seed) measures, on the same fresh seeded
