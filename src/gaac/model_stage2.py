@@ -11,7 +11,8 @@ fitness model is not fitted on this route: nothing here reads it.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +45,8 @@ class ModelStage2:
     dynamics: DynamicsModel
     metrics: dict[str, Any]
     """The model's held-out errors and epochs, the search's returns per GA run, the guards."""
+    timings: dict[str, float] = field(default_factory=dict)
+    """Seconds of each part (the starting policy, the model fit, the search, the real check)."""
 
     def summary(self, d1: Transitions) -> dict[str, Any]:
         """The run summary's stage-2 fields: the model's errors, start -> kept model return,
@@ -122,8 +125,11 @@ def optimise_in_model(
     """Stage 2, route 'policy': W_1 -> policy -> model -> GA over policies -> W_2."""
     reporter = reporter or Reporter(False)
     mcfg, seed = cfg.model, cfg.seed
+    clock = Clock()
     start = distill(d1, spec, scaler, cfg.distill, seed, device).policy
+    clock.lap("start policy")
     dyn = fit_search_model(d_o, spec, cfg, seed, device, reporter)
+    clock.lap("model fit")
     gens = mcfg.search.iterations * mcfg.search.ga.generations
     scaled_d1 = scaler(d1.obs)
     with reporter.stage("stage 2: GA over policies", gens) as bar:
@@ -132,7 +138,22 @@ def optimise_in_model(
         res = search(
             start, dyn.model, d_o, d1, scaled_d1, horizon, mcfg, seed, bar, wins, spec.goal_return
         )
-    return finish_search(start, res, dyn, d1, scaled_d1, spec, cfg, device)
+    clock.lap("search")
+    out = finish_search(start, res, dyn, d1, scaled_d1, spec, cfg, device)
+    clock.lap("real check")
+    return dataclasses.replace(out, timings=clock.laps)
+
+
+class Clock:
+    """Seconds of the consecutive parts of a stage, keyed ``stage2/PART``."""
+
+    def __init__(self) -> None:
+        self.laps: dict[str, float] = {}
+        self.last = time.perf_counter()
+
+    def lap(self, part: str) -> None:
+        now = time.perf_counter()
+        self.laps[f"stage2/{part}"], self.last = now - self.last, now
 
 
 def finish_search(start, res: SearchResult, dyn, d1, scaled_d1, spec, cfg, device) -> ModelStage2:

@@ -8,7 +8,7 @@ on every sample of D' at once, and keeps theta-bar only where rho(s, theta-bar) 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +49,8 @@ class PFMStage2:
     ga: Stage2Result
     policy: None = None
     """Stage 3 starts from fresh weights on this route."""
+    timings: dict[str, float] = field(default_factory=dict)
+    """Seconds of the PFM fit and of the GA (``stage2/pfm``, ``stage2/ga``)."""
 
     @property
     def w2(self) -> Transitions:

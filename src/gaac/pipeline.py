@@ -10,6 +10,7 @@ as it ends and, on resume, loads the stages it holds (:mod:`gaac.runfolder`; wit
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -159,11 +160,14 @@ def run(
     def stage2() -> Stage2:
         if cfg.model.route != "off":  # stage 2 judged in a learned model: no PFM to fit
             return optimise_in_model(stage1.data, d1, spec, s1.scaler, cfg, dev, reporter)
+        clock = time.perf_counter()
         with reporter.stage("stage 2: fitness model", cfg.fitness.max_epochs, "stage2") as bar:
             fitness = fit_pfm(stage1.data, d1, cfg.fitness, seed, dev, on_epoch=bar)
+        pfm_seconds, clock = time.perf_counter() - clock, time.perf_counter()
         with reporter.stage("stage 2: GA", cfg.ga.generations) as bar:
             ga = optimise_dataset(d1, fitness.model, cfg.ga, seed, dev, lambda u, _: bar(u))
-        return PFMStage2(fitness, ga)
+        parts = {"stage2/pfm": pfm_seconds, "stage2/ga": time.perf_counter() - clock}
+        return PFMStage2(fitness, ga, timings=parts)
 
     stage2_result = folder.step(
         "stage2",
@@ -195,7 +199,7 @@ def run(
         lambda: (folder.load_evaluation(spec), folder.load_random(spec)),
     )
     timings = dict(folder.timings)
-    timings["total"] = sum(v for k, v in timings.items() if k != "total")
+    timings["total"] = sum(v for k, v in timings.items() if k != "total" and "/" not in k)
     result = RunResult(
         cfg, spec, s1.scaler, s1.scaler_steps, stage1, beo, stage2_result, stage3_result, evaluation, timings, folder.path, s1.collector_evaluation, random_eval,
     )  # fmt: skip

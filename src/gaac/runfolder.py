@@ -170,6 +170,7 @@ class RunFolder:
         )
         for name in ("selection.safetensors", *stage2.save(self.path)):
             self._register(name)
+        self.timings.update(getattr(stage2, "timings", {}))  # its parts' seconds
         self._done("stage2")
 
     def save_stage3(self, stage3: Stage3Result) -> None:
@@ -316,7 +317,7 @@ class NoFolder(RunFolder):
         self.timings.update(s1.timings)
 
     def save_stage2(self, beo, stage2: Stage2) -> None:
-        pass
+        self.timings.update(getattr(stage2, "timings", {}))
 
     def save_stage3(self, stage3: Stage3Result) -> None:
         pass
