@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 import torch
 
-from gaac import apply_overrides, run
+from gaac import run
 from gaac.artifacts import sha256
-from gaac.config import ModelConfig
+from gaac.config import ModelConfig, SearchConfig
 from gaac.rollouts import (
     _grouped_returns,
     amplitude_index,
@@ -30,7 +30,11 @@ from gaac.rollouts import (
 from gaac.runfolder import load_policy
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_model_stage2 import TINY_MODEL, killed_in_stage2_then_resumed, tiny  # noqa: E402
+from test_model_stage2 import (  # noqa: E402
+    killed_in_stage2_then_resumed,
+    model_overrides,
+    tiny,
+)
 
 AMP = {"amplitude_gene": 0.5, "scale_gene": 0.5, "iterations": 3}
 
@@ -147,7 +151,7 @@ def test_a_run_searches_the_amplitude_and_deploys_what_it_kept(amp_run):
 def test_a_run_killed_in_the_amplitude_search_resumes_to_the_same_files(amp_run, tmp_path):
     _, reference = amp_run
     out = tmp_path / "killed"
-    killed_in_stage2_then_resumed({**TINY_MODEL, **AMP}, out)
+    killed_in_stage2_then_resumed(model_overrides(**AMP), out)
     for name in ("search_policy.safetensors", "policy.safetensors", "evaluation.json"):
         assert sha256(out / name) == sha256(reference / name), name
     assert (out / "model_metrics.json").read_text() == (
@@ -171,23 +175,8 @@ def test_the_onnx_export_of_a_bounded_policy_matches_it(amp_run, tmp_path):
 
 
 def test_the_amplitude_gene_refuses_what_it_cannot_bound():
-    with pytest.raises(ValueError, match=r"ModelConfig.amplitude_gene=1.0 is invalid.*\[0, 1\)"):
-        ModelConfig(route="policy", amplitude_gene=1.0)
+    with pytest.raises(ValueError, match=r"SearchConfig.amplitude_gene=1.0 is invalid.*\[0, 1\)"):
+        SearchConfig(amplitude_gene=1.0)
     with pytest.raises(ValueError, match=r"amplitude_gene=0.5 needs model.route 'policy'.*'off'"):
-        ModelConfig(amplitude_gene=0.5)
-    with pytest.raises(ValueError, match="cannot be combined with distill.squash"):
-        apply_overrides(tiny(**AMP), {"distill": {"squash": True}})
-
-
-def test_the_model_study_probes_an_amplitude_run_around_its_start(tmp_path):
-    """benchmarks/model_stage2.py's model job: its start (a base job's policy, no amplitude)
-    is probed as the search began, bounded at the half-range, beside the deployed one."""
-    from gaac.experiments.model_study import base_job, model_job
-
-    env = "MountainCarContinuous-v0"
-    base_job(tmp_path / "base", "smoke", env, 1, 2)
-    over = {"model": {**TINY_MODEL, **AMP}}
-    out = model_job(tmp_path / "model", "smoke", env, 1, 2, str(tmp_path / "base/run"), over, 2, 2)
-    probe = out["probe"]
-    assert len(probe["predicted"]) == len(probe["real"]) == 4
-    assert len(probe["returns_alone"]) == 2 and np.isfinite(probe["returns_alone"]).all()
+        ModelConfig(search=SearchConfig(amplitude_gene=0.5))
+    ModelConfig(route="policy", search=SearchConfig(amplitude_gene=0.5))  # where it applies

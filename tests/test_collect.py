@@ -9,7 +9,7 @@ import pytest
 from gaac import streams
 from gaac.beo import best_episode_only
 from gaac.collect import collect
-from gaac.envs import check_env_id, fit_scaler
+from gaac.envs import StateScaler, check_env_id, fit_scaler
 from gaac.presets import make_preset
 
 
@@ -117,7 +117,7 @@ def test_numeric_fault_stops_only_that_round_and_keeps_the_others():
         r for r in range(6) if streams.EPISODE_RESET.seed(seed, round=r, episode=0) % 2 == 0
     }
     assert 0 < len(poisoned) < 6, "pick a seed with both kinds of round"
-    res = collect(spec, cfg, fit_scaler(spec, 50, 0, enabled=False)[0], seed)
+    res = collect(spec, cfg, StateScaler.identity(spec.obs_dim), seed)
     assert set(res.failed_rounds) == poisoned
     assert "non-finite value" in next(iter(res.failed_rounds.values()))
     assert set(np.unique(res.data.round)) == set(range(6)) - poisoned

@@ -213,18 +213,16 @@ def test_ars_theta_is_the_acting_perturbed_linear_policy(smoke):
     np.testing.assert_allclose(d.theta[:, 3], sigma, rtol=1e-5)
 
 
-def test_ars_mlp_normalised_and_centre_relabel(smoke):
+def test_ars_centre_relabel(smoke):
     import torch
 
     from gaac.envs import check_env_id, fit_scaler
 
     spec = check_env_id("Swimmer-v5", 25)
     scaler = fit_scaler(spec, 50, 0)[0]
-    cfg = _ars_cfg(smoke, 6, steps=25, policy="mlp", hidden=[4], normalize=True, n_delta=2)
+    cfg = _ars_cfg(smoke, 6, steps=25, n_delta=2)  # ARS's linear policy (the only one)
     out = collect_sb3(spec, cfg.collect, scaler, seed=2)  # clip(mu) == action is checked inside
     _check_contract(out.stage1, cfg, spec)
-    mu = out.stage1.data.theta[:, :2]
-    assert (np.abs(mu) <= 1).all()  # tanh output mapped to the box
     centre = dataclasses.replace(
         cfg.collect, ars=dataclasses.replace(cfg.collect.ars, theta="centre")
     )
@@ -232,7 +230,7 @@ def test_ars_mlp_normalised_and_centre_relabel(smoke):
     d2 = out2.stage1.data
     np.testing.assert_array_equal(d2.action, out.stage1.data.action)  # same learner, same data
     own = out2.final_actor.act(torch.as_tensor(d2.obs), deterministic=True).numpy()
-    np.testing.assert_allclose(d2.theta[:, :2], own, atol=1e-5)  # mu = final centre policy
+    np.testing.assert_allclose(np.clip(d2.theta[:, :2], -1, 1), own, atol=1e-5)  # final centre
 
 
 def test_ars_collector_runs_the_pipeline_and_counts_env_steps(smoke, tmp_path):
@@ -251,16 +249,8 @@ def test_swimmer_ars_preset_is_a_race_of_three_ars_learners_within_the_budget():
     """One round of 240 episodes of 250 steps (the paper's 60 x 1000 env steps): three learners
     race for 40 episodes each, each learner's centre then checked over 1000 steps (the best
     check wins), the winner goes on for 88, then 5 full-length checks (each check in place of 4
-    training episodes); the old presets stay reachable."""
-    from gaac.config import apply_overrides
+    training episodes)."""
     from gaac.envs import check_env_id
-    from gaac.presets import (
-        SWIMMER_ARS_V2,
-        SWIMMER_ARS_V3,
-        SWIMMER_ARS_V4,
-        SWIMMER_ARS_V5,
-        SWIMMER_ARS_V6,
-    )
 
     cfg = make_preset("swimmer-ars")
     assert cfg.env_id == "Swimmer-v5" and cfg.collect.collector == "ars"
@@ -271,42 +261,7 @@ def test_swimmer_ars_preset_is_a_race_of_three_ars_learners_within_the_budget():
     assert cfg.collect.ars.theta == "centre" and cfg.evaluation.primary == "deterministic"
     spec = check_env_id("Swimmer-v5")
     assert c.ars.checks == 5 and c.ars.race_by == "check" and c.ars.pool_checks
-    assert not apply_overrides(cfg, SWIMMER_ARS_V6).collect.ars.pool_checks
     assert c.ars_training_episodes(1000, spec.env_id) == 240 - (5 + 3) * 4
-    v4 = apply_overrides(cfg, SWIMMER_ARS_V4).collect.ars
-    assert (v4.checks, v4.race_by) == (0, "episode")
-    v5 = apply_overrides(cfg, SWIMMER_ARS_V5).collect.ars
-    assert (v5.checks, v5.race_by) == (5, "episode")
-    v3 = apply_overrides(cfg, SWIMMER_ARS_V3).collect
-    assert (v3.rounds, v3.episodes_per_round, v3.ars.learners, v3.ars.n_delta) == (2, 120, 1, 1)
-    assert v3.ars.checks == 0
-    v2 = apply_overrides(cfg, SWIMMER_ARS_V2).collect
-    assert (v2.rounds, v2.episodes_per_round, v2.ars.rollout_steps, v2.ars.theta) == (
-        1,
-        60,
-        None,
-        "best",
-    )
-
-
-def test_ars_best_theta_is_the_best_episodes_policy_at_every_state(smoke):
-    """collect.ars.theta 'best': mu at every state of D_o = the linear policy that acted in the
-    highest-return episode (its own episode keeps its acting mu); actions and sigma unchanged."""
-    from gaac.envs import check_env_id, fit_scaler
-
-    spec = check_env_id("Swimmer-v5", 30)
-    scaler = fit_scaler(spec, 50, 0)[0]
-    acting = collect_sb3(spec, _ars_cfg(smoke, 7).collect, scaler, seed=4).stage1
-    best_cfg = _ars_cfg(smoke, 7, theta="best")
-    best = collect_sb3(spec, best_cfg.collect, scaler, seed=4).stage1
-    d, b = acting.data, best.data
-    np.testing.assert_array_equal(b.action, d.action)  # same learner, same episodes
-    np.testing.assert_array_equal(b.theta[:, 2:], d.theta[:, 2:])
-    e = int(np.argmax(acting.returns[0]))
-    m, rows = _episode_matrix(d, e)
-    np.testing.assert_allclose(b.theta[rows, :2], d.theta[rows, :2], atol=1e-6)
-    np.testing.assert_allclose(b.theta[:, :2], d.obs @ m, atol=1e-4)  # everywhere
-    assert not np.allclose(b.theta[~rows, :2], d.theta[~rows, :2])  # others relabelled
 
 
 def test_ars_rollout_steps_cut_its_episodes_and_count_exactly(smoke, tmp_path):
@@ -367,22 +322,22 @@ def test_ars_checks_end_the_round_with_full_length_episodes_of_the_last_centres(
     assert not np.allclose(r, r[0])  # the centres differ: a real choice
 
 
-def test_ars_checks_with_a_normalised_mlp_policy_deploy_the_best_check(smoke):
-    """The checks with ARS's MLP policy and observation normalisation (frozen statistics): the
-    env steps stay N x rollout, and the round's policy acts as the best check's centre did."""
+def test_ars_checks_deploy_the_best_check(smoke):
+    """The checks: the env steps stay N x rollout, and the round's policy acts as the best
+    check's centre did."""
     import torch
 
     from gaac.envs import check_env_id, fit_scaler
 
     spec = check_env_id("Swimmer-v5", 20)
-    ars = {"rollout_steps": 10, "checks": 2, "policy": "mlp", "normalize": True}
+    ars = {"rollout_steps": 10, "checks": 2}
     cfg = _ars_cfg(smoke, 8, steps=20, **ars)
     out = collect_sb3(spec, cfg.collect, fit_scaler(spec, 50, 0)[0], seed=3)
     res, d = out.stage1, out.stage1.data
     assert res.env_steps == len(d) == 8 * 10 == 4 * 10 + 2 * 20
     best = d.episode == 4 + int(np.argmax(res.returns[0][4:6]))
     own = out.final_actor.act(torch.as_tensor(d.obs[best]), deterministic=True).numpy()
-    np.testing.assert_allclose(own, d.action[best], atol=1e-5)
+    np.testing.assert_allclose(own, np.clip(d.action[best], -1, 1), atol=1e-5)
 
 
 def test_ars_race_by_check_lets_each_learners_centre_act_over_the_full_limit(smoke):
@@ -478,10 +433,10 @@ def test_ars_rollout_steps_longer_than_the_episode_limit_are_refused(smoke):
         _ars_cfg(smoke, 4, rollout_steps=0)
 
 
-def test_ars_best_theta_over_rounds_is_stage1s_best_episode_and_actor(smoke):
-    """Two ARS learners (rounds) with theta 'best': every state of both rounds is labelled by
-    the policy of the highest-return episode of either round, and the collector's policy is
-    that round's final centre (not the last round's)."""
+def test_ars_centre_over_rounds_is_the_best_rounds_final_centre(smoke):
+    """Two ARS learners (rounds) with theta 'centre': every state of both rounds is labelled
+    by the collector's policy, the final centre of the round with stage 1's highest-return
+    episode (not the last round's)."""
     import torch
 
     from gaac.envs import check_env_id, fit_scaler
@@ -492,16 +447,9 @@ def test_ars_best_theta_over_rounds_is_stage1s_best_episode_and_actor(smoke):
     from gaac.config import apply_overrides
 
     acting = collect_sb3(spec, apply_overrides(_ars_cfg(smoke, 6), over).collect, scaler, 4)
-    best = collect_sb3(
-        spec, apply_overrides(_ars_cfg(smoke, 6, theta="best"), over).collect, scaler, 4
-    )
-    d, b = acting.stage1.data, best.stage1.data
-    np.testing.assert_array_equal(b.action, d.action)
+    d = acting.stage1.data
     r = acting.stage1.returns  # [2, 6]
-    m_best, e_best = np.unravel_index(int(np.argmax(r)), r.shape)
-    rows = (d.round == m_best) & (d.episode == e_best)
-    mat, *_ = np.linalg.lstsq(d.obs[rows].astype(np.float64), d.theta[rows, :2], rcond=None)
-    np.testing.assert_allclose(b.theta[:, :2], d.obs @ mat, atol=1e-4)  # both rounds
+    m_best, _ = np.unravel_index(int(np.argmax(r)), r.shape)
     assert set(np.unique(d.round)) == {0, 1}
     assert m_best == 0  # seed 4: the first round's, so the last round's policy differs
     # theta 'centre' with rounds: the collector's policy (the best round's final centre) at
@@ -514,8 +462,7 @@ def test_ars_best_theta_over_rounds_is_stage1s_best_episode_and_actor(smoke):
     np.testing.assert_allclose(c.theta[c.round == 0], one.theta, atol=1e-6)
     own = centre.final_actor.act(torch.as_tensor(c.obs), deterministic=True).numpy()
     np.testing.assert_allclose(own, np.clip(c.theta[:, :2], -1, 1), atol=1e-5)
-    own_b = best.final_actor.act(torch.as_tensor(c.obs), deterministic=True).numpy()
-    np.testing.assert_allclose(own_b, own, atol=1e-6)  # the same collector policy either way
+    np.testing.assert_array_equal(c.action, d.action)  # the label changes, never the data
 
 
 def test_ars_learners_race_then_the_winner_goes_on_uninterrupted(smoke):
@@ -556,49 +503,3 @@ def test_ars_learner_trials_that_do_not_fit_are_refused(smoke):
         _ars_cfg(smoke, 12, learners=3, trial_episodes=6)
     with pytest.raises(ConfigError, match=r"trial_episodes=None"):
         _ars_cfg(smoke, 12, learners=2)
-
-
-def test_ars_random_start_is_sb3s_initial_weights_times_init_scale(smoke):
-    """collect.ars.zero_init False, init_scale s: the centre starts at s x SB3's random
-    initial weights (ARS's own ``weights`` and the policy alike), and the first iteration's
-    two episodes are that centre +- nu d."""
-    import dataclasses as dc
-
-    from gaac import streams
-    from gaac.envs import check_env_id, fit_scaler
-    from gaac.sb3_collect import ars_model
-
-    spec = check_env_id("Swimmer-v5", 30)
-    ars = _ars_cfg(smoke, 2, zero_init=False).collect.ars
-    s = streams.SB3_MODEL.seed(5, round=0)  # the seed the collector gives round 0's learner
-    own, _ = ars_model(spec, ars, s)
-    small, _ = ars_model(spec, dc.replace(ars, init_scale=0.3), s)
-    w = own.policy.parameters_to_vector()
-    assert np.abs(w).min() > 0  # a random start, not zero
-    np.testing.assert_allclose(small.policy.parameters_to_vector(), 0.3 * w, rtol=1e-6)
-    np.testing.assert_allclose(small.weights.numpy(), 0.3 * w, rtol=1e-6)
-    cfg = _ars_cfg(smoke, 2, zero_init=False, init_scale=0.3)
-    d = collect_sb3(spec, cfg.collect, fit_scaler(spec, 50, 0)[0], seed=5).stage1.data
-    start = (_episode_matrix(d, 0)[0] + _episode_matrix(d, 1)[0]) / 2  # [obs, act] = W^T
-    np.testing.assert_allclose(start, 0.3 * w.reshape(2, -1).T, atol=1e-3)
-    with pytest.raises(ConfigError, match=r"init_scale=0.0 .*> 0"):
-        _ars_cfg(smoke, 2, zero_init=False, init_scale=0)
-
-
-def test_ars_random_init_learners_start_the_last_learners_of_a_race_from_random_weights(smoke):
-    """collect.ars.random_init_learners 2 of 3: learner 0 starts at zero (its first two
-    episodes are +- the same perturbation), learners 1 and 2 at their own random weights;
-    a value that leaves no zero-start learner, or one without a race, is refused."""
-    from gaac.envs import check_env_id, fit_scaler
-
-    spec = check_env_id("Swimmer-v5", 30)
-    cfg = _ars_cfg(smoke, 12, learners=3, trial_episodes=2, random_init_learners=2)
-    d = collect_sb3(spec, cfg.collect, fit_scaler(spec, 50, 0)[0], seed=2).stage1.data
-    starts = [(_episode_matrix(d, e)[0] + _episode_matrix(d, e + 1)[0]) / 2 for e in (0, 2, 4)]
-    norms = [np.linalg.norm(m) for m in starts]  # SB3's start: ~0.35 a weight, 16 weights
-    assert norms[0] < 1e-3 and min(norms[1:]) > 0.3
-    assert not np.allclose(starts[1], starts[2])  # each learner its own seed's weights
-    with pytest.raises(ConfigError, match=r"random_init_learners=3 .*learners=3"):
-        _ars_cfg(smoke, 12, learners=3, trial_episodes=2, random_init_learners=3)
-    with pytest.raises(ConfigError, match=r"random_init_learners=1 .*zero_init=False"):
-        _ars_cfg(smoke, 12, learners=3, trial_episodes=2, random_init_learners=1, zero_init=False)

@@ -77,8 +77,8 @@ def test_run_config_refuses_bad_seed_and_device():
         RunConfig(seed=-1)
     with pytest.raises(ConfigError, match="device='tpu'"):
         RunConfig(device="tpu")
-    with pytest.raises(ConfigError, match="mutation='x'"):
-        GAConfig(mutation="x")
+    with pytest.raises(ConfigError, match="GAConfig.box='x'"):
+        GAConfig(box="x")
 
 
 @pytest.mark.parametrize("name", ["mcc-paper", "swimmer-paper"])
@@ -90,14 +90,8 @@ def test_faithful_presets_keep_every_improvement_off(name):
         "selected",
         False,
     )
-    assert (
-        cfg.ga.enabled,
-        cfg.ga.box,
-        cfg.ga.temperature,
-        cfg.ga.objective,
-        cfg.ga.genes,
-        cfg.ga.mutation,
-    ) == (True, "global", None, "fitness", "theta", "box")
+    assert (cfg.ga.enabled, cfg.ga.box, cfg.ga.temperature) == (True, "global", None)
+    assert cfg.model.route == "off"
     assert cfg.evaluation.primary == "stochastic"
 
 
@@ -140,3 +134,43 @@ def test_a_preset_without_env_runs_on_its_own_environment():
     assert cfg.env_id == "Swimmer-v5"
     cfg, _ = resolve_run_config([])
     assert (cfg.env_id, cfg.preset) == ("MountainCarContinuous-v0", "mcc-paper")
+
+
+def test_the_model_route_is_set_by_its_nested_groups():
+    """model.ensemble / model.search (its GA under model.search.ga) / model.guards, as overrides
+    and as flags alike; the options of the variants that lost are refused by name."""
+    over = {
+        "model": {
+            "route": "policy",
+            "ensemble": {"members": 3},
+            "search": {"kappa": 2, "ga": {"generations": 2}},
+            "guards": {"success": 5},
+        }
+    }
+    cfg = apply_overrides(make_preset("mcc-paper"), over)
+    m = cfg.model
+    assert (m.route, m.ensemble.members, m.search.kappa, m.search.ga.generations) == (
+        "policy", 3, 2.0, 2,
+    )  # fmt: skip
+    assert m.guards.success == 5 and from_dict(to_dict(cfg)) == cfg
+    flags = [
+        "--model.route", "policy", "--model.ensemble.members", "3", "--model.search.kappa", "2",
+        "--model.search.ga.generations", "2", "--model.guards.success", "5",
+    ]  # fmt: skip
+    assert resolve_run_config(flags)[0].model == m
+    for removed in (
+        {"model": {"kappa": 2}},
+        {"model": {"route": "state"}},
+        {"fitness": {"pessimism": 1.0}},
+        {"fitness": {"target": "success"}},
+        {"fitness": {"target_gamma": 0.9}},
+        {"ga": {"objective": "energy"}},
+        {"ga": {"genes": "all"}},
+        {"ga": {"mutation": "gauss"}},
+        {"ga": {"box": "support"}},
+        {"distill": {"squash": True}},
+        {"collect": {"scaler": False}},
+        {"collect": {"ars": {"policy": "mlp"}}},
+    ):
+        with pytest.raises(ConfigError):
+            apply_overrides(make_preset("mcc-paper"), removed)

@@ -61,7 +61,7 @@ def test_minari_round_trip_keeps_every_array(smoke_run, tmp_path):
     folder = RunFolder.open(smoke_run, readonly=True)
     cfg, spec = folder.config, load_policy(smoke_run)[1]
     s1 = folder.load_stage1(spec, cfg)
-    _, stage2 = folder.load_stage2(cfg, spec)
+    stage2 = folder.load_stage2(cfg, spec)
     scaler, d_o = s1.scaler, s1.result.data
     originals = {"d_o": d_o, "d_1": d_o.select(folder.load_d1_mask()), "w_2": stage2.w2}
     for kind, dataset_id in ids.items():
@@ -84,9 +84,9 @@ def test_stages_2_3_from_a_minari_dataset_reproduce_the_run(smoke_run, tmp_path)
     assert code == 0
     folder = RunFolder.open(smoke_run, readonly=True)
     cfg, spec = folder.config, load_policy(smoke_run)[1]
-    _, original = folder.load_stage2(cfg, spec)
+    original = folder.load_stage2(cfg, spec)
     again = RunFolder.open(out, readonly=True)
-    _, replayed = again.load_stage2(cfg, spec)
+    replayed = again.load_stage2(cfg, spec)
     np.testing.assert_array_equal(replayed.w2.theta, original.w2.theta)  # same seed, same W_2
     assert again.manifest["stage1_from"] == f"minari:{ids['d_o']}"
     assert again.manifest["env_steps"] == 0  # no environment step was taken for D_o

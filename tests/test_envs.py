@@ -21,16 +21,19 @@ def test_discrete_action_env_is_refused():
 def test_box_env_spec():
     spec = check_env_id("Pendulum-v1")
     assert (spec.obs_dim, spec.act_dim, spec.max_episode_steps) == (3, 1, 200)
-    assert not spec.has_success
-    assert check_env_id("MountainCarContinuous-v0").has_success
+    assert not spec.has_success and spec.goal_return is None
+    mcc = check_env_id("MountainCarContinuous-v0")
+    assert mcc.has_success and mcc.goal_return == 0.0
+    assert check_env_id("Swimmer-v5").goal_return is None
 
 
 def test_scaler_standardises_the_random_rollout(mcc_spec):
     scaler, steps = fit_scaler(mcc_spec, 500, 0)
     assert steps == 500
     assert np.all(scaler.std > 0)
-    ident, zero = fit_scaler(mcc_spec, 500, 0, enabled=False)
-    assert zero == 0 and np.all(ident.std == 1)
+    again, _ = fit_scaler(mcc_spec, 500, 0)  # seeded: the same rollout, the same scaler
+    np.testing.assert_array_equal(again.mean, scaler.mean)
+    np.testing.assert_array_equal(again.std, scaler.std)
 
 
 def test_eval_seeds_never_meet_training_seeds():

@@ -1,7 +1,5 @@
 """Stage 2a: the PFM's folds are grouped by episode, and it learns a known function."""
 
-import dataclasses
-
 import numpy as np
 import torch
 
@@ -75,35 +73,21 @@ def test_diverging_pfm_stops_with_a_clear_message():
         fit_fitness(d, FitnessConfig(hidden=(4,), folds=2, max_epochs=2), 0)
 
 
-def test_pessimistic_fitness_is_the_ensemble_mean_minus_kappa_std():
-    d = synthetic()
-    cfg = FitnessConfig(hidden=(16,), folds=3, max_epochs=8, batch_size=64)
-    plain = fit_fitness(d, cfg, 2).model
-    res = fit_fitness(d, dataclasses.replace(cfg, pessimism=1.5), 2)
-    m = res.model
-    assert m.members == 4  # the 3 fold models and the refit
-    s, th = torch.as_tensor(d.obs), torch.as_tensor(d.theta)
-    with torch.no_grad():
-        x = (torch.cat([s, th], -1) - m.x_mean) / m.x_std
-        each = m.net(x[None].expand(4, -1, -1))[..., 0] * m.y_std + m.y_mean
-        np.testing.assert_allclose(
-            m(s, th).numpy(), (each.mean(0) - 1.5 * each.std(0, correction=0)).numpy(), rtol=1e-5
-        )
-        # the refit member is the plain model: same seed, same training
-        np.testing.assert_allclose(each[-1].numpy(), plain(s, th).numpy(), rtol=1e-5, atol=1e-6)
-        assert (m(s, th) <= each.mean(0) + 1e-6).all()
-
-
-def test_pessimistic_pfm_is_saved_and_loaded_with_the_run(tmp_path):
+def test_the_pfm_is_saved_and_loaded_with_the_run(tmp_path):
     from gaac import make_preset, run
-    from gaac.config import apply_overrides
+    from gaac.optimise import PFMStage2
     from gaac.runfolder import RunFolder
 
-    cfg = apply_overrides(make_preset("smoke"), {"fitness": {"pessimism": 1.0}})
-    result = run(cfg, out_dir=tmp_path / "r", progress=False)
+    result = run(make_preset("smoke"), out_dir=tmp_path / "r", progress=False)
     folder = RunFolder.open(tmp_path / "r", readonly=True)
-    fitness, _ = folder.load_stage2(folder.config, result.spec)
-    assert fitness.model.members == result.fitness.model.members == 3  # 2 folds + refit
+    stage2 = folder.load_stage2(folder.config, result.spec)
+    assert isinstance(stage2, PFMStage2) and result.fitness is result.stage2.fitness
+    fitness = stage2.fitness
+    for name in ("epochs", "folds", "cv_mse", "cv_r2"):
+        assert getattr(fitness, name) == getattr(result.fitness, name), name
+    np.testing.assert_array_equal(fitness.fold_mse, result.fitness.fold_mse)
+    np.testing.assert_array_equal(stage2.ga.improved, result.stage2.ga.improved)
+    np.testing.assert_array_equal(stage2.w2.theta, result.stage2.w2.theta)
     s, th = torch.as_tensor(result.stage1.data.obs), torch.as_tensor(result.stage1.data.theta)
     with torch.no_grad():
         np.testing.assert_array_equal(

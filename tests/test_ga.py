@@ -116,9 +116,9 @@ def _box(seed, P, D):
 
 
 @settings(max_examples=25, deadline=None)
-@given(SEEDS, st.sampled_from(["box", "literal"]))
-def test_population_and_children_stay_inside_the_box(seed, mutation):
-    cfg = GAConfig(population=10, parents=4, mutation_rate=1.0, mutation=mutation)
+@given(SEEDS)
+def test_population_and_children_stay_inside_the_box(seed):
+    cfg = GAConfig(population=10, parents=4, mutation_rate=1.0)  # mutation: uniform in B
     theta, lo, hi = _box(seed, 6, 3)
     pop = initial_population(theta, lo, hi, cfg, gen(seed))
     assert ((pop >= lo) & (pop <= hi)).all()
@@ -130,8 +130,7 @@ def test_population_and_children_stay_inside_the_box(seed, mutation):
         torch.rand(6, 4, 3, generator=g),
     )
     _, child = breed(pop, torch.randn(6, 10, generator=g), draws, lo, hi, cfg)
-    if mutation == "box":
-        assert ((child >= lo) & (child <= hi)).all()
+    assert ((child >= lo) & (child <= hi)).all()
 
 
 def test_breed_batched_equals_per_row():

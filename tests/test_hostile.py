@@ -58,7 +58,16 @@ RLIMIT_CASES = {
         "would need about",
     ),  # noqa: E501
     "wide dynamics model": (
-        ["run", "--preset", "smoke", "--model.route", "policy", "--model.hidden", "60000", "60000"],
+        [
+            "run",
+            "--preset",
+            "smoke",
+            "--model.route",
+            "policy",
+            "--model.ensemble.hidden",
+            "60000",
+            "60000",
+        ],
         "would need about",
     ),  # noqa: E501
     "PFM ensemble of wide layers": (
@@ -370,12 +379,11 @@ BAD_VALUES = [
     ),  # noqa: E501
     (["--ga.grid-step", "inf"], "grid_step=inf is invalid: it must be a finite number"),
     (["--ga.local-radius", "inf"], "local_radius=inf is invalid: it must be a finite number"),
-    (["--ga.penalty", "inf"], "penalty=inf is invalid: it must be a finite number"),
     (["--ga.eta", "nan"], "eta=nan is invalid"),
     (["--ga.mutation-rate", "nan"], "mutation_rate=nan is invalid"),
     (["--ga.temperature", "inf"], "temperature=inf is invalid"),
     (["--ga.gauss-std", "inf"], "gauss_std=inf is invalid"),
-    (["--ga.margin", "nan"], "margin=nan is invalid"),
+    (["--model.search.ga.stop-tol", "nan"], "SearchGAConfig.stop_tol=nan is invalid"),
     (["--ga.stop-tol", "inf"], "stop_tol=inf is invalid"),
     (["--ga.generations", "1000000000"], "generations=1000000000"),
     (
@@ -385,14 +393,17 @@ BAD_VALUES = [
     (["--evaluation.shrink", "inf"], "shrink=inf is invalid: it must be a finite number"),
     (["--fitness.hidden", "1000000000"], "hidden=(1000000000,)"),
     (["--fitness.lr", "inf"], "FitnessConfig.lr=inf"),
-    (["--fitness.pessimism", "inf"], "pessimism=inf"),
     (["--fitness.max-epochs", "10000000000"], "max_epochs=10000000000"),
     (["--fitness.batch-size", "0"], "batch_size=0"),
     (["--distill.epochs", "100000000"], "DistillConfig.epochs=100000000"),
     (["--distill.hidden", *["8"] * 100], "DistillConfig.hidden has 100 layers; the limit is 64"),
-    (["--model.radius", "inf"], "ModelConfig.radius=inf is invalid: it must be a finite number"),
-    (["--model.kappa", "nan"], "ModelConfig.kappa=nan"),
-    (["--model.members", "100000000"], "ModelConfig.members=100000000"),
+    (
+        ["--model.search.radius", "inf"],
+        "SearchConfig.radius=inf is invalid: it must be a finite number",
+    ),
+    (["--model.search.kappa", "nan"], "SearchConfig.kappa=nan"),
+    (["--model.ensemble.members", "100000000"], "EnsembleConfig.members=100000000"),
+    (["--model.guards.real-check", "-1"], "GuardsConfig.real_check=-1"),
     (["--select.top-k", "10000000"], "top_k=10000000"),
     (["--device", "cudaX"], "device='cudaX' is invalid"),
     (["--env", "E" * 1000], "a name of 1 to 200 characters"),
@@ -846,6 +857,11 @@ ARTIFACT_CASES = {
         ["eval"],
         "bad format_version '1'",
     ),  # noqa: E501
+    "manifest of format 1": (
+        lambda c: _json(c, "manifest.json", lambda d: d.update(format_version=1)),
+        ["eval"],
+        "has format version 1, written by an older gaac",
+    ),  # noqa: E501
     "manifest nested 100000 deep": (
         lambda c: (c / "manifest.json").write_text("[" * 100000 + "]" * 100000),
         ["eval"],
@@ -894,13 +910,21 @@ ARTIFACT_CASES = {
         ["eval"],
         "hidden=(1000000000,)",
     ),  # noqa: E501
-    "config penalty Infinity": (
+    "config grid step Infinity": (
         lambda c: (
-            _json(c, "config.json", lambda d: d["ga"].update(penalty=float("inf"))),
+            _json(c, "config.json", lambda d: d["ga"].update(grid_step=float("inf"))),
             rehash(c),
         ),
         ["resume"],
-        "penalty=inf is invalid",
+        "grid_step=inf is invalid",
+    ),  # noqa: E501
+    "config of a removed option": (
+        lambda c: (
+            _json(c, "config.json", lambda d: d["ga"].update(penalty=1.0)),
+            rehash(c),
+        ),
+        ["resume"],
+        "unknown config key 'ga.penalty'",
     ),  # noqa: E501
     "config episodes 1e9": (
         lambda c: (

@@ -17,15 +17,20 @@ from hypothesis import strategies as st
 from gaac import apply_overrides, make_preset, run
 from gaac.artifacts import sha256
 from gaac.balance import balance_points, closed_loop_rho, probe_starts
-from gaac.config import ModelConfig
+from gaac.config import (
+    BALANCE_WEIGHT,
+    EnsembleConfig,
+    GuardsConfig,
+    ModelConfig,
+    SearchConfig,
+    SearchGAConfig,
+)
 from gaac.dynamics import DynamicsModel
 from gaac.policy_search import (
     accept,
     goal_episodes,
-    resampled,
-    return_guard,
+    reaches_goal,
     scorer,
-    stopped,
     stratified_starts,
     success_guard,
 )
@@ -40,18 +45,37 @@ from gaac.rollouts import (
     pessimistic,
 )
 
-TINY_MODEL = {
-    "route": "policy",
-    "max_epochs": 4,
+TINY_SEARCH = {
     "starts": 4,
     "validation_starts": 4,
     "iterations": 2,
     "ga": {"population": 6, "parents": 4, "generations": 2},
 }
+TINY_MODEL = {"route": "policy", "ensemble": {"max_epochs": 4}, "search": TINY_SEARCH}
 
 
-def tiny(seed=1, **model):
-    return apply_overrides(make_preset("smoke"), {"seed": seed, "model": {**TINY_MODEL, **model}})
+def model_overrides(guards=None, **search):
+    """TINY_MODEL with ``search`` fields (model.search.*) and ``guards`` (model.guards.*)."""
+    out = {**TINY_MODEL, "search": {**TINY_SEARCH, **search}}
+    return {**out, "guards": guards} if guards else out
+
+
+def tiny(seed=1, guards=None, **search):
+    over = model_overrides(guards, **search)
+    return apply_overrides(make_preset("smoke"), {"seed": seed, "model": over})
+
+
+def tiny_search(**fields):
+    """The search config of TINY_MODEL (the default GA operators) with ``fields``."""
+    base = {k: v for k, v in TINY_SEARCH.items() if k != "ga"}
+    return SearchConfig(**{**base, "ga": SearchGAConfig(), **fields})
+
+
+def keeps_nothing(monkeypatch):
+    """Every GA run's best is refused (what a search that keeps nothing deploys: its start)."""
+    import gaac.policy_search as ps
+
+    monkeypatch.setattr(ps, "accept", lambda *_: False)
 
 
 @pytest.fixture(scope="module")
@@ -183,14 +207,13 @@ def test_ensemble_member_equals_a_one_member_model():
 @settings(max_examples=200, deadline=None)
 @given(
     st.floats(-1e6, 1e6, allow_nan=False),
-    st.floats(-1e6, 1e6) | st.just(float("nan")),
-    st.floats(0, 10),
+    st.floats(-1e6, 1e6) | st.just(float("nan")) | st.just(float("inf")),
 )
-def test_a_policy_worse_in_the_model_is_never_kept(current, candidate, margin):
-    kept = accept(current, candidate, margin)
+def test_a_policy_worse_in_the_model_is_never_kept(current, candidate):
+    kept = accept(current, candidate)
     if np.isnan(candidate) or candidate <= current:
         assert not kept
-    assert kept == (candidate > current + margin)
+    assert kept == (bool(np.isfinite(candidate)) and candidate > current)
 
 
 def test_the_search_never_ends_below_where_it_started(model_run):
@@ -207,19 +230,17 @@ def test_stage3_is_the_kept_policy_and_w2_its_labels(model_run):
     for a, b in zip(kept.parameters(), res.policy.parameters(), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
     assert float(np.max(res.stage3.loss)) == 0.0
-    assert res.stage2.selected.all()  # every D_1 state relabelled
+    d1 = res.stage1.data.select(res.beo.mask)
+    assert len(res.stage2.w2) == len(d1)  # every D_1 state relabelled
+    with torch.no_grad():
+        x = torch.as_tensor(res.scaler(d1.obs))
+        np.testing.assert_array_equal(res.stage2.w2.theta, kept.params_scaled(x).numpy())
 
 
 def test_pessimism_scores_disagreement_low():
     returns = torch.tensor([[1.0, 1.0, 1.0], [3.0, 0.0, 0.0]])[..., None]  # [P, E, K=1]
     assert pessimistic(returns, 0.0).tolist() == [1.0, 1.0]
     assert pessimistic(returns, 1.0)[1] < pessimistic(returns, 1.0)[0]
-
-
-def test_the_tail_scores_a_policy_by_its_worst_starts():
-    returns = torch.tensor([[[90.0, 90.0, 90.0, 90.0]], [[99.0, 99.0, 99.0, 70.0]]])
-    assert pessimistic(returns, 0.0)[1] > pessimistic(returns, 0.0)[0]  # the mean hides it
-    assert pessimistic(returns, 0.0, tail=0.25).tolist() == [90.0, 70.0]
 
 
 def test_stratified_starts_put_one_state_in_every_stratum(model_run):
@@ -239,113 +260,34 @@ def test_stratified_starts_put_one_state_in_every_stratum(model_run):
         assert sorted(cells[:, j].astype(int)) == list(range(k))
 
 
-def test_clean_starts_act_as_deployed_and_leave_the_noisy_draws_alone(model_run):
-    """model.clean_starts: k start states per set are appended with zero action noise (their
-    returns are the a = mu rollouts'), training's and validation's differ, and the noisy starts
-    and noise are those of the scorer without them."""
-    res, _ = model_run
-    policy, model, d_o = res.policy, res.stage2.dynamics, res.stage1.data
-    T = 40
-    cfg = ModelConfig(**{**TINY_MODEL, "ga": ModelConfig().ga, "action_noise": 0.3})
-    plain = scorer(policy, model, d_o, T, cfg, seed=3)
-    clean = scorer(policy, model, d_o, T, ModelConfig(**{**cfg.__dict__, "clean_starts": 3}), 3)
-    K = plain.train_starts.shape[0]
-    assert clean.train_starts.shape[0] == K + 3 and clean.val_starts.shape[0] == K + 3
-    torch.testing.assert_close(clean.train_starts[:K], plain.train_starts)
-    torch.testing.assert_close(clean.train_noise[:, :K], plain.train_noise)
-    assert (clean.train_noise[:, K:] == 0).all() and (clean.val_noise[:, K:] == 0).all()
-    assert not torch.allclose(clean.train_starts[K:], clean.val_starts[K:])
-    flat = flat_weights(policy)[None]
-    noisy = model_returns(
-        model, policy, flat, clean.train_starts[K:], clean.train_noise[:, K:], 0.3
-    )
-    exact = model_returns(model, policy, flat, clean.train_starts[K:], torch.zeros(T, 3, 1), 0.0)
-    torch.testing.assert_close(noisy, exact)
-
-
-def test_resample_draws_each_later_runs_training_starts_afresh_and_keeps_the_held_out(model_run):
-    """model.resample: run 0 trains on the scorer's own starts; each later run on its own
-    reproducible draw (inside D_o's first-state box, clean starts noise-free as before),
-    with the held-out starts and noise untouched."""
-    res, _ = model_run
-    policy, model, d_o = res.policy, res.stage2.dynamics, res.stage1.data
-    cfg = ModelConfig(**{**TINY_MODEL, "ga": ModelConfig().ga, "clean_starts": 2})
-    sc = scorer(policy, model, d_o, 40, cfg, seed=3)
-    assert resampled(sc, d_o, 3, 0) is sc
-    one, two = resampled(sc, d_o, 3, 1), resampled(sc, d_o, 3, 2)
-    for new in (one, two):
-        assert new.train_starts.shape == sc.train_starts.shape
-        assert new.train_noise.shape == sc.train_noise.shape
-        assert not torch.allclose(new.train_starts, sc.train_starts)
-        assert not torch.allclose(new.train_noise[:, :4], sc.train_noise[:, :4])
-        assert (new.train_noise[:, 4:] == 0).all()  # the clean starts stay noise-free
-        assert new.val_starts is sc.val_starts and new.val_noise is sc.val_noise
-        first = d_o.obs[d_o.step == 0]
-        assert (new.train_starts.numpy() >= first.min(0)).all()
-        assert (new.train_starts.numpy() <= first.max(0)).all()
-    assert not torch.allclose(one.train_starts, two.train_starts)
-    again = resampled(sc, d_o, 3, 1)
-    torch.testing.assert_close(again.train_starts, one.train_starts)
-    torch.testing.assert_close(again.train_noise, one.train_noise)
-
-
-def test_a_resampled_search_trains_its_first_run_as_before_and_its_second_on_new_starts(tmp_path):
-    """The first GA run of a search with model.resample is the plain search's own (same
-    training score of the starting policy, same outcome); the second run scores the policy it
-    starts from on other starts, so its training score differs from the plain run's."""
-    plain = run(tiny(iterations=2, margin=1e9), out_dir=tmp_path / "p", progress=False)
-    fresh = run(
-        tiny(iterations=2, margin=1e9, resample=True), out_dir=tmp_path / "f", progress=False
-    )
-    a, b = plain.summary()["model"]["iterations"], fresh.summary()["model"]["iterations"]
-    assert a[0] == b[0]
-    # both refused run 1 (the margin), so run 2 starts from the same policy in both
-    assert a[1]["validation_current"] == b[1]["validation_current"]
-    assert a[1]["train_current"] != b[1]["train_current"]
-
-
 def test_model_config_refuses_bad_values():
     with pytest.raises(
-        ValueError, match="ModelConfig.route=.pfm. is invalid; accepted: off, policy, state"
+        ValueError, match="ModelConfig.route=.pfm. is invalid; accepted: off, policy"
     ):
         ModelConfig(route="pfm")
-    with pytest.raises(ValueError, match="holdout"):
-        ModelConfig(holdout=1.0)
-    with pytest.raises(ValueError, match="ModelConfig.clean_starts=-1"):
-        ModelConfig(clean_starts=-1)
-    with pytest.raises(ValueError, match=r"ModelConfig.balance_horizon=0.0 is invalid.*\(0, 1\]"):
-        ModelConfig(balance_horizon=0.0)
-    with pytest.raises(ValueError, match="ModelConfig.stop_after=-1"):
-        ModelConfig(stop_after=-1)
-    with pytest.raises(ValueError, match=r"ModelConfig.balance_rho=-1.02 is invalid: .*>= 0"):
-        ModelConfig(balance_rho=-1.02)
-    with pytest.raises(ValueError, match=r"ModelConfig.scale_gene=1.0 is invalid.*\[0, 1\)"):
-        ModelConfig(scale_gene=1.0)
-    with pytest.raises(ValueError, match="ModelConfig.balance_weight=-1"):
-        ModelConfig(balance_weight=-1.0)
+    with pytest.raises(ValueError, match="ModelConfig.route=.state. is invalid"):
+        ModelConfig(route="state")  # the state route is gone
+    with pytest.raises(ValueError, match=r"SearchConfig.balance_rho=-1.02 is invalid: .*>= 0"):
+        SearchConfig(balance_rho=-1.02)
+    with pytest.raises(ValueError, match=r"SearchConfig.scale_gene=1.0 is invalid.*\[0, 1\)"):
+        SearchConfig(scale_gene=1.0)
     with pytest.raises(
-        ValueError, match="ModelConfig.loss=.l1. is invalid; accepted: mse, huber, auto"
+        ValueError, match="EnsembleConfig.loss=.l1. is invalid; accepted: mse, huber, auto"
     ):
-        ModelConfig(loss="l1")
-    with pytest.raises(ValueError, match="ModelConfig.huber_delta=0"):
-        ModelConfig(huber_delta=0.0)
-
-
-def test_stop_after_ends_the_runs_only_after_that_many_rejections_in_a_row():
-    assert not stopped([False, False, False], 0)  # 0: every run goes ahead
-    assert not stopped([False], 2)
-    assert not stopped([True, False, True, False], 2)
-    assert stopped([True, True, False, False], 2)
-    assert stopped([True, False], 1)
-
-
-def test_a_search_refused_twice_in_a_row_stops_before_its_last_runs(tmp_path):
-    """model.stop_after 2 over 5 runs with a margin no candidate clears: two runs happen, and
-    the run deploys the starting policy, as a run of two would."""
-    res = run(tiny(margin=1e9, iterations=5, stop_after=2), out_dir=tmp_path / "r", progress=False)
-    m = res.summary()["model"]
-    assert [it["kept"] for it in m["iterations"]] == [False, False]
-    assert m["final_validation"] == m["start_validation"]
+        EnsembleConfig(loss="l1")
+    with pytest.raises(ValueError, match="EnsembleConfig.members=0 is invalid"):
+        EnsembleConfig(members=0)
+    with pytest.raises(ValueError, match="SearchConfig.genes=.some. is invalid"):
+        SearchConfig(genes="some")
+    with pytest.raises(ValueError, match="SearchGAConfig.population=5 is invalid"):
+        SearchGAConfig(population=5)
+    with pytest.raises(ValueError, match="GuardsConfig.success=-1 is invalid"):
+        GuardsConfig(success=-1)
+    with pytest.raises(ValueError, match="GuardsConfig.real_check_steps=0 is invalid"):
+        GuardsConfig(real_check_steps=0)
+    for removed in ("holdout", "huber_delta", "balance_weight", "margin", "tail", "kappa"):
+        with pytest.raises(TypeError):
+            ModelConfig(**{removed: 1.0})  # now a constant, gone, or under model.search
 
 
 def killed_in_stage2_then_resumed(model: dict, out: Path) -> None:
@@ -376,27 +318,29 @@ def test_kill_during_the_model_stage_then_resume_gives_the_same_files(model_run,
 
 
 def test_real_check_keeps_the_search_only_where_the_real_env_agrees(tmp_path, monkeypatch):
+    import gaac.model_stage2 as ms
     import gaac.policy_search as ps
+    from gaac.distill import distill
 
-    res = run(tiny(real_check=2), out_dir=tmp_path / "kept", progress=False)
-    check = res.stage2.model_metrics.get("real_check")
+    res = run(tiny(guards={"real_check": 2}), out_dir=tmp_path / "kept", progress=False)
+    check = res.stage2.metrics.get("real_check")
     if check is not None:  # the search changed the policy: two real episodes of each judged it
         assert check["episodes"] == 2 and len(check["start_returns"]) == 2
         assert check["kept"] == (check["final"] > check["start"])
         assert res.env_steps == res.scaler_steps + res.stage1.env_steps + check["steps"]
         assert res.summary()["stage2_steps"] == check["steps"] > 0
     # a check the final policy loses: the starting policy (trained on W_1) is kept
-    real = ps.real_check
+    real = ms.real_check
 
     def losing(start, final, spec, cfg, device="cpu"):
         out = real(start, final, spec, cfg, device)
         return {**out, "final": out["start"] - 1.0, "kept": False}
 
-    monkeypatch.setattr(ps, "real_check", losing)
+    monkeypatch.setattr(ms, "real_check", losing)
     monkeypatch.setattr(ps, "accept", lambda *_: True)  # the model keeps every GA's best
-    lost = run(tiny(real_check=2), out_dir=tmp_path / "lost", progress=False)
-    assert lost.stage2.model_metrics["real_check"]["kept"] is False
-    start = ps.distill(
+    lost = run(tiny(guards={"real_check": 2}), out_dir=tmp_path / "lost", progress=False)
+    assert lost.stage2.metrics["real_check"]["kept"] is False
+    start = distill(
         lost.stage1.data.select(lost.beo.mask),
         lost.spec,
         lost.scaler,
@@ -443,45 +387,6 @@ def test_a_diverging_model_rollout_earns_the_floor_never_a_nan():
     assert torch.isfinite(ret).all()
     overflow = 127  # 2**128 overflows float32: reward 1 until then, then 1 - 3 * 0.5 = -0.5
     assert ret.max() < overflow and ret.min() > overflow - 0.5 * (T - overflow) - 10
-
-
-def test_state_box_data_keeps_model_rollouts_near_what_d_o_saw(tmp_path):
-    """model.state_box 'data': on an unbounded observation box the model's states are clipped
-    to D_o's observed range widened by 10 %; 'env' leaves the env's box as it is."""
-    from gaac.policy_search import state_box
-
-    cfg = apply_overrides(tiny(), {"env_id": "InvertedPendulum-v5"})
-    res = run(apply_overrides(cfg, {"model": {"state_box": "data"}}), out_dir=tmp_path / "d",
-              progress=False)  # fmt: skip
-    d_o, spec = res.stage1.data, res.spec
-    lo, hi = state_box(d_o, spec, "data")
-    seen = np.concatenate([d_o.obs, d_o.next_obs])
-    span = seen.max(0) - seen.min(0)
-    np.testing.assert_allclose(lo, seen.min(0) - 0.1 * span, rtol=1e-6)
-    np.testing.assert_allclose(hi, seen.max(0) + 0.1 * span, rtol=1e-6)
-    np.testing.assert_array_equal(res.stage2.dynamics.obs_low.numpy(), lo)
-    env_lo, env_hi = state_box(d_o, spec, "env")
-    assert np.isinf(env_lo).all() and np.isinf(env_hi).all()
-    again = run(out_dir=tmp_path / "d", resume=True, progress=False)
-    np.testing.assert_array_equal(again.stage2.dynamics.obs_high.numpy(), hi)
-
-
-def test_final_starts_deploy_the_best_kept_iterate_on_fresh_starts(tmp_path):
-    """model.final_starts: the starting policy and each kept one are scored on fresh start
-    states; the deployed policy is the best of them there (its validation return the one it
-    was kept with), and a run that kept nothing deploys the start without a choice."""
-    res = run(tiny(final_starts=6, iterations=3), out_dir=tmp_path / "run", progress=False)
-    m = res.summary()["model"]
-    vals = [m["start_validation"]] + [it["validation_best"] for it in m["iterations"] if it["kept"]]
-    if len(vals) == 1:
-        assert "final_choice" not in m
-    else:
-        choice = m["final_choice"]
-        assert len(choice["returns"]) == len(vals)
-        assert choice["chosen"] == int(np.argmax(choice["returns"]))
-        assert m["final_validation"] == pytest.approx(vals[choice["chosen"]])
-    nothing = run(tiny(final_starts=6, margin=1e9), out_dir=tmp_path / "none", progress=False)
-    assert "final_choice" not in nothing.summary()["model"]
 
 
 class _Drift(DynamicsModel):
@@ -537,8 +442,8 @@ def test_balance_probes_join_each_members_returns(model_run):
     res, _ = model_run
     policy, model, d_o = res.policy, res.stage2.dynamics, res.stage1.data
     T = 30
-    cfg = ModelConfig(**{**TINY_MODEL, "ga": ModelConfig().ga, "kappa": 0.5})
-    on = ModelConfig(**{**cfg.__dict__, "balance_probes": True})
+    cfg = tiny_search(kappa=0.5)
+    on = tiny_search(kappa=0.5, balance_probes=True)
     plain, probed = scorer(policy, model, d_o, T, cfg, 2), scorer(policy, model, d_o, T, on, 2)
     flat = flat_weights(policy)[None].expand(3, -1).clone()
     flat[1:] += 0.05 * torch.randn_like(flat[1:])
@@ -548,20 +453,6 @@ def test_balance_probes_join_each_members_returns(model_run):
     both = pessimistic(torch.cat([ordinary, probes], -1), 0.5)
     torch.testing.assert_close(probed.train(flat), both)
     torch.testing.assert_close(plain.train(flat), pessimistic(ordinary, 0.5))
-    short = scorer(policy, model, d_o, T, ModelConfig(**{**on.__dict__, "balance_horizon": 0.5}), 2)
-    lo, hi = short.box
-    points, found = balance_points(
-        model,
-        lambda states: batched_mu(policy, flat, states),
-        3,
-        lo,
-        hi,
-        short.balance_inits,
-        (policy.act_low, policy.act_high),
-    )
-    starts = probe_starts(points, found, short.balance_inits[:2], lo, hi, on.balance_offset)
-    half = model_returns(model, policy, flat, starts, torch.zeros(15, 2, 1), 0.0)
-    torch.testing.assert_close(short.probe_returns(flat, T), half)  # 15 of the 30 steps
 
 
 class _Linear:
@@ -619,22 +510,21 @@ class _Valley(DynamicsModel):
 
 
 def test_balance_rho_takes_weight_per_unit_short_off_the_score(model_run):
-    """model.balance_rho: each candidate's score is the one without it, less balance_weight
-    times how far its radius (at the same balance points) falls short; none is lost above."""
+    """model.search.balance_rho: each candidate's score is the one without it, less
+    config.BALANCE_WEIGHT times how far its radius (at the same balance points) falls short; none is lost above."""
     res, _ = model_run
     policy, d_o = res.policy, res.stage1.data
     model = _Valley(2, 1, (4,), members=2)
     T = 30
-    cfg = ModelConfig(**{**TINY_MODEL, "ga": ModelConfig().ga, "balance_probes": True})
     flat = flat_weights(policy)[None].expand(3, -1).clone()
     flat[1:] += 0.05 * torch.randn_like(flat[1:])
-    plain = scorer(policy, model, d_o, T, cfg, 2)
+    plain = scorer(policy, model, d_o, T, tiny_search(balance_probes=True), 2)
     rho, found = plain.rho(flat)
     assert found.all()
     high = float(rho.max()) + 0.5
-    strict = ModelConfig(**{**cfg.__dict__, "balance_rho": high, "balance_weight": 10.0})
-    lax = ModelConfig(**{**cfg.__dict__, "balance_rho": float(rho.min()) - 0.5})
-    want = plain.train(flat) - 10.0 * (high - rho)
+    strict = tiny_search(balance_probes=True, balance_rho=high)
+    lax = tiny_search(balance_probes=True, balance_rho=float(rho.min()) - 0.5)
+    want = plain.train(flat) - BALANCE_WEIGHT * (high - rho)
     torch.testing.assert_close(scorer(policy, model, d_o, T, strict, 2).train(flat), want)
     torch.testing.assert_close(scorer(policy, model, d_o, T, lax, 2).train(flat), plain.train(flat))
 
@@ -645,62 +535,6 @@ def test_a_run_with_balance_rho_reports_each_runs_radius(tmp_path):
     its = res.summary()["model"]["iterations"]
     assert len(its) == 2
     assert all(np.isfinite(it["rho_current"]) and np.isfinite(it["rho_best"]) for it in its)
-
-
-class _Pushing:
-    """A MountainCar policy ``mu = -10 (x + 0.52) + k v`` (it balances gravity at rest once,
-    near the valley bottom, and swings the car about it as the learned policies do), acting
-    as a run folder's policy does."""
-
-    def __init__(self, k: float):
-        self.k = k
-
-    def act(self, obs, deterministic):
-        x, v = obs[:, 0].double(), obs[:, 1].double()
-        return (-10 * (x + 0.52) + self.k * v)[:, None].float()
-
-
-@pytest.mark.parametrize("k", [8.0, 30.0])
-def test_the_start_grids_radius_is_how_fast_the_envs_own_step_escapes(k):
-    """benchmarks/mcc_start_grid.py's radius at a balance point: a start just beside it,
-    stepped by MountainCar's own equations under the policy, swings away as rho^t."""
-    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
-    import mcc_start_grid as grid
-
-    policy = _Pushing(k)
-    (x_star, rho), *rest = grid.balance_radii(policy)
-    assert not rest and -0.55 < x_star < -0.5
-    x, v = np.array([x_star + 1e-7]), np.zeros(1)
-    dist = []
-    for _ in range(300):  # in float64: the float32 env state cannot hold an offset of 1e-7
-        a = policy.act(torch.as_tensor(np.stack([x, v], 1)), True).numpy()[:, 0].astype(np.float64)
-        v = v + 0.0015 * np.clip(a, -1, 1) - 0.0025 * np.cos(3 * x)
-        x = x + v
-        dist.append(abs(x[0] - x_star))
-    d = np.array(dist)
-    peaks = [t for t in range(50, 299) if d[t - 1] < d[t] > d[t + 1]]  # the swing's turns
-    rate = np.exp(np.polyfit(peaks, np.log(d[peaks]), 1)[0])
-    assert len(peaks) >= 5 and rate == pytest.approx(rho, abs=5e-4)
-    assert rho > 1.0
-
-
-def test_a_selecting_base_job_keeps_the_stage_1_it_is_given(tmp_path):
-    """Protects benchmarks/model_stage2.py's pairing of a variant that selects D_1 its own way:
-    its no-GA job runs on the base job's stage-1 data (not a new collection), with its own
-    selection, and the GA stays off."""
-    from gaac.experiments.model_study import base_job
-
-    first = base_job(tmp_path / "base", "smoke", "MountainCarContinuous-v0", 0, 2)
-    sel = {"select": {"mode": "top-k", "top_k": 1}}
-    own = base_job(
-        tmp_path / "own", "smoke", "MountainCarContinuous-v0", 0, 2, sel, str(tmp_path / "base/run")
-    )
-    a, b = (tmp_path / d / "run" for d in ("base", "own"))
-    assert sha256(b / "stage1_dataset.safetensors") == sha256(a / "stage1_dataset.safetensors")
-    manifest = json.loads((b / "manifest.json").read_text())
-    assert Path(manifest["stage1_from"]) == a  # taken from the base job, not collected again
-    assert own["best_episodes"] == 1 and first["best_episodes"] > 1
-    assert own["ga_improved"] == 0  # the GA is off
 
 
 def _linear_system(outliers: int, seed: int = 0):
@@ -744,7 +578,7 @@ def test_a_huber_fit_is_pulled_less_by_a_few_steps_the_dynamics_do_not_explain()
     truth = probe[:, :1] + 0.1 * probe[:, 1:]
 
     def error(data, loss):
-        cfg = ModelConfig(route="policy", max_epochs=40, patience=40, loss=loss, members=2)
+        cfg = EnsembleConfig(max_epochs=40, patience=40, loss=loss, members=2)
         model = fit_dynamics(data, cfg, 0, box, act_box).model
         with torch.no_grad():
             s, _, _ = model.step(probe[:, :1].expand(2, -1, -1), probe[:, 1:].expand(2, -1, -1))
@@ -770,7 +604,7 @@ def test_loss_auto_is_mse_to_the_bit_unless_that_fit_stopped_at_once():
     data = _linear_system(20)
 
     def fit(loss, patience):
-        cfg = ModelConfig(route="policy", max_epochs=30, patience=patience, loss=loss, members=2)
+        cfg = EnsembleConfig(max_epochs=30, patience=patience, loss=loss, members=2)
         return fit_dynamics(data, cfg, 0, box, act_box)
 
     def same(a, b):
@@ -786,59 +620,19 @@ def test_loss_auto_is_mse_to_the_bit_unless_that_fit_stopped_at_once():
 
 
 def test_the_guards_return_leaves_out_the_probes_and_the_radius_penalty(model_run):
-    """model.return_guard judges by the return alone on the held-out starts: a scorer with
+    """model.guards.success judges by the return alone on the held-out starts: a scorer with
     probes and a radius floor gives the same as a plain one, whose return is its score."""
     res, _ = model_run
     policy, d_o = res.policy, res.stage1.data
     model = _Valley(2, 1, (4,), members=2)
-    cfg = ModelConfig(**{**TINY_MODEL, "ga": ModelConfig().ga})
+    cfg = tiny_search()
     flat = flat_weights(policy)[None].expand(3, -1).clone()
     flat[1:] += 0.05 * torch.randn_like(flat[1:])
     plain = scorer(policy, model, d_o, 30, cfg, 2)
-    shaped_cfg = ModelConfig(**{**cfg.__dict__, "balance_probes": True, "balance_rho": 9.0})
+    shaped_cfg = tiny_search(balance_probes=True, balance_rho=9.0)
     shaped = scorer(policy, model, d_o, 30, shaped_cfg, 2)
     assert not torch.allclose(shaped.validate(flat), plain.validate(flat))
     torch.testing.assert_close(shaped.validate_returns(flat), plain.validate(flat))
-
-
-class _Returns:
-    def __init__(self, start, final):
-        self.values = torch.tensor([start, final])
-
-    def validate_returns(self, flat):
-        assert flat.shape[0] == 2
-        return self.values
-
-
-@pytest.mark.parametrize(
-    "start, final, deployed",
-    [(1.0, 2.0, True), (2.0, 2.0, True), (2.0, 1.0, False), (1.0, float("nan"), False)],
-)
-def test_the_guard_deploys_the_search_only_where_its_return_is_not_lower(start, final, deployed):
-    verdict = return_guard(_Returns(start, final), torch.zeros(3), torch.ones(3))
-    assert verdict["deployed"] is deployed
-
-
-def test_a_guarded_run_deploys_the_start_where_the_guard_refuses(tmp_path, monkeypatch):
-    """Where the guard refuses, the run's policy is the starting one (that of a search that
-    kept nothing) and W_2 its labels; where it agrees, the unguarded run's; it is recorded."""
-    import gaac.policy_search as ps
-
-    ours = tiny(return_guard=True)
-    unguarded = run(tiny(), out_dir=tmp_path / "plain", progress=False)
-    assert any(unguarded.summary()["model"]["iterations"][i]["kept"] for i in range(2))
-    start = run(tiny(margin=1e9), out_dir=tmp_path / "none", progress=False)
-    for values, like in (((1.0, 0.0), start), ((0.0, 1.0), unguarded)):
-        monkeypatch.setattr(
-            ps.Scorer, "validate_returns", lambda self, f, v=values: torch.tensor(v)
-        )
-        res = run(ours, out_dir=tmp_path / f"g{values[0]}", progress=False)
-        theirs = like.policy.state_dict()
-        for name, value in res.policy.state_dict().items():
-            torch.testing.assert_close(value, theirs[name], rtol=0, atol=0)
-        np.testing.assert_array_equal(res.stage2.w2.theta, like.stage2.w2.theta)
-        guard = res.summary()["model"]["return_guard"]
-        assert guard == {"start": values[0], "final": values[1], "deployed": values[1] >= values[0]}
 
 
 class _Final:
@@ -851,22 +645,28 @@ class _Final:
 
 
 @pytest.mark.parametrize(
-    "successes, need, final, verdict",
+    "successes, need, final, goal, verdict",
     [
-        (5, 5, -3.7, False),  # the model says the search's policy fails: the start stays
-        (5, 5, 0.0, True),
-        (5, 5, 96.0, True),
-        (6, 5, float("nan"), False),
-        (4, 5, -3.7, None),  # too few successful D_1 episodes: the guard does not apply
-        (5, 0, -3.7, None),  # off
+        (5, 5, -3.7, 0.0, False),  # the model says the search's policy fails: the start stays
+        (5, 5, 0.0, 0.0, True),
+        (5, 5, 96.0, 0.0, True),
+        (5, 5, 96.0, 100.0, False),  # the task's own goal return decides
+        (6, 5, float("nan"), 0.0, False),
+        (6, 5, float("inf"), 0.0, False),
+        (4, 5, -3.7, 0.0, None),  # too few successful D_1 episodes: the guard does not apply
+        (5, 0, -3.7, 0.0, None),  # off
+        (5, 5, -3.7, None, None),  # a task without a goal return
     ],
 )
-def test_the_success_guard_refuses_a_policy_the_model_says_fails(successes, need, final, verdict):
-    out = success_guard(_Final(final), torch.zeros(3), successes, need)
+def test_the_success_guard_refuses_a_policy_the_model_says_fails(
+    successes, need, final, goal, verdict
+):
+    out = success_guard(_Final(final), torch.zeros(3), successes, need, goal)
     if verdict is None:
         assert out is None
     else:
         assert out["deployed"] is verdict and out["successes"] == successes
+        assert out["deployed"] == reaches_goal(final, goal)
 
 
 def test_goal_episodes_counts_d1_episodes_ended_by_termination(model_run):
@@ -879,18 +679,22 @@ def test_goal_episodes_counts_d1_episodes_ended_by_termination(model_run):
 
 
 def test_a_run_whose_model_says_its_search_fails_deploys_the_start(tmp_path, monkeypatch):
-    """model.success_guard in a whole run: with D_1's successes enough and the model's return
-    of the search's policy below 0, the run's policy is the starting one (that of a search
-    that kept nothing); with too few successes the guard is silent and the search's stays."""
+    """model.guards.success in a whole run: with D_1's successes enough and the model's return
+    of the search's policy below MountainCar's goal return 0, the run's policy is the starting
+    one (that of a search that kept nothing); with too few successes the guard is silent and
+    the search's stays."""
+    import gaac.model_stage2 as ms
     import gaac.policy_search as ps
 
     unguarded = run(tiny(), out_dir=tmp_path / "plain", progress=False)
-    start = run(tiny(margin=1e9), out_dir=tmp_path / "none", progress=False)
+    assert any(it["kept"] for it in unguarded.summary()["model"]["iterations"])
+    with monkeypatch.context() as m:
+        keeps_nothing(m)
+        start = run(tiny(), out_dir=tmp_path / "none", progress=False)
     monkeypatch.setattr(ps.Scorer, "validate_returns", lambda self, f: torch.full((1,), -5.0))
-    monkeypatch.setattr(ps, "goal_episodes", lambda d1: 3)
-    monkeypatch.setattr(ps, "_has_success", lambda spec: True)
+    monkeypatch.setattr(ms, "goal_episodes", lambda d1: 3)
     for need, like in ((3, start), (4, unguarded)):
-        res = run(tiny(success_guard=need), out_dir=tmp_path / f"g{need}", progress=False)
+        res = run(tiny(guards={"success": need}), out_dir=tmp_path / f"g{need}", progress=False)
         theirs = like.policy.state_dict()
         for name, value in res.policy.state_dict().items():
             torch.testing.assert_close(value, theirs[name], rtol=0, atol=0)
@@ -898,3 +702,33 @@ def test_a_run_whose_model_says_its_search_fails_deploys_the_start(tmp_path, mon
         assert (guard is not None) == (need == 3)
         if guard is not None:
             assert guard == {"successes": 3, "final": -5.0, "deployed": False}
+
+
+def test_a_model_run_writes_its_own_stage_2_files_and_no_pfm(model_run):
+    """The model route is a stage of its own: its folder holds W_2, the kept policy, the
+    ensemble and the metrics (with the GA's history), never the paper's PFM files; its
+    summary says so, and the files load back to the same stage 2."""
+    from gaac.model_stage2 import FILES, METRICS, ModelStage2
+    from gaac.optimise import PFM_FILES
+
+    res, out = model_run
+    for name in (*FILES, METRICS, "logs/search_generations.csv"):
+        assert (out / name).is_file(), name
+    assert "stage2_w2.safetensors" in FILES  # W_2: the one file both routes write
+    for name in (*set(PFM_FILES) - set(FILES), "logs/pfm_cv.csv"):
+        assert not (out / name).exists(), name
+    assert isinstance(res.stage2, ModelStage2) and res.fitness is None
+    summary = res.summary()
+    assert summary["stage2_route"] == "model"
+    assert not any(k.startswith(("pfm_", "ga_")) or k == "d_prime" for k in summary)
+    for key in ("model_one_step_error", "model_horizon_error", "search_start_return",
+                "search_kept_return", "search_runs_kept", "search_runs", "relabelled_rows"):  # fmt: skip
+        assert key in summary, key
+    assert summary["search_runs"] == len(summary["model"]["iterations"]) == 2
+    assert len(summary["model"]["ga_history"]) == 2 * 2  # runs x generations
+    shell = copy.deepcopy(res.stage2.policy)
+    loaded = ModelStage2.load(out, shell, res.spec, res.config, "cpu")
+    np.testing.assert_array_equal(loaded.w2.theta, res.stage2.w2.theta)
+    assert loaded.metrics == json.loads((out / METRICS).read_text())
+    for a, b in zip(loaded.policy.parameters(), res.stage2.policy.parameters(), strict=True):
+        assert torch.equal(a, b)

@@ -10,6 +10,11 @@ CPU model) and compared on the machine they were taken on; the first pin (``case
 its capability wherever no machine of that capability has its own; others skip, saying why.
 A machine pinned later was pinned from the code of its day (AVX2 on an AMD EPYC: 2026-12-22,
 when no AVX2 machine had a pin): it guards the changes after that day there, not those before.
+
+config.json is compared field by field with the pinned config (``configs``, one per case and
+the same on every machine), not by its digest: a refactor may reshape the config (issue 18's
+nested ``model`` groups) without changing a number a run computes, and a field that changes
+is named rather than hidden in a digest.
 """
 
 from __future__ import annotations
@@ -35,8 +40,9 @@ CASES = {
     },
     "ppo-collector": {"collect": {"collector": "ppo", "rounds": 1, "episodes_per_round": 3}},
 }
-# run-specific metadata (dates, timings, paths) is not an artifact of the computation
-VOLATILE = {"manifest.json", "summary.json"}
+# run-specific metadata (dates, timings, paths) is not an artifact of the computation;
+# config.json is compared by its fields (``configs``)
+VOLATILE = {"manifest.json", "summary.json", "config.json"}
 
 
 def digests(run_dir: Path) -> dict[str, str]:
@@ -48,15 +54,50 @@ def digests(run_dir: Path) -> dict[str, str]:
     }
     summary = json.loads((run_dir / "summary.json").read_text())
     summary.pop("seconds")  # wall-clock: the one volatile field of the summary
+    summary.pop("stage2_route")  # a label of which stage 2 ran, added after the pins: no number
     text = json.dumps(summary, sort_keys=True).encode()
     out["summary.json without seconds"] = hashlib.sha256(text).hexdigest()
     return out
 
 
-def smoke_run(case: str, out: Path) -> dict[str, str]:
+def smoke_run(case: str, out: Path) -> tuple[dict[str, str], dict]:
+    """The run's digests and its config.json."""
     cfg = apply_overrides(make_preset("smoke"), {**CASES[case], "seed": 3})
     run(cfg, out_dir=out, progress=False)
-    return digests(out)
+    return digests(out), json.loads((out / "config.json").read_text())
+
+
+def fields(config: dict, where: str = "") -> dict[str, object]:
+    """A nested config as ``{"model.search.kappa": 1.0, ...}`` (lists as lists)."""
+    out: dict[str, object] = {}
+    for key, value in config.items():
+        path = f"{where}.{key}" if where else key
+        if isinstance(value, dict):
+            out.update(fields(value, path))
+        else:
+            out[path] = value
+    return out
+
+
+def config_differences(got: dict, pinned: dict) -> list[str]:
+    """Each field whose value differs, or that one config holds and the other not."""
+    a, b = fields(got), fields(pinned)
+    return [
+        f"{k}: {a.get(k, '<absent>')!r} != pinned {b.get(k, '<absent>')!r}"
+        for k in sorted(set(a) | set(b))
+        if k not in a or k not in b or a[k] != b[k]
+    ]
+
+
+def test_fields_name_each_difference():
+    pinned = {"seed": 3, "model": {"route": "off", "search": {"kappa": 1.0}}}
+    assert config_differences(pinned, pinned) == []
+    moved = {"seed": 3, "model": {"route": "off", "kappa": 1.0}}
+    assert config_differences(moved, pinned) == [
+        "model.kappa: 1.0 != pinned '<absent>'",
+        "model.search.kappa: '<absent>' != pinned 1.0",
+    ]
+    assert config_differences({**pinned, "seed": 4}, pinned) == ["seed: 4 != pinned 3"]
 
 
 def capability() -> str:
@@ -91,7 +132,9 @@ def test_smoke_run_artifacts_are_unchanged(case, tmp_path):
     if cases is None:
         where = [pinned["capability"], *pinned.get("machines", {})]
         pytest.skip(f"digests pinned on {where!r}, this machine is {machine()!r}")
-    assert smoke_run(case, tmp_path / case) == cases[case]
+    got, config = smoke_run(case, tmp_path / case)
+    assert got == cases[case]
+    assert config_differences(config, pinned["configs"][case]) == []
 
 
 if __name__ == "__main__":  # python tests/test_pinned_artifacts.py: pin this machine, on purpose
@@ -99,7 +142,9 @@ if __name__ == "__main__":  # python tests/test_pinned_artifacts.py: pin this ma
 
     pinned = json.loads(PINNED.read_text()) if PINNED.is_file() else {}
     with tempfile.TemporaryDirectory() as tmp:
-        cases = {c: smoke_run(c, Path(tmp) / c) for c in CASES}
+        runs = {c: smoke_run(c, Path(tmp) / c) for c in CASES}
+    cases = {c: d for c, (d, _) in runs.items()}
+    pinned["configs"] = {c: config for c, (_, config) in runs.items()}
     if "cases" not in pinned:
         pinned.update(capability=capability(), cases=cases)
     else:

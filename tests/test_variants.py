@@ -130,8 +130,16 @@ def test_bad_option_values_are_refused():
         SelectConfig(mode="best")
     with pytest.raises(ConfigError, match="temperature=0"):
         GAConfig(temperature=0)
-    with pytest.raises(ConfigError, match="target_gamma=0"):
-        apply_overrides(make_preset("smoke"), {"fitness": {"target_gamma": 0}})
+    with pytest.raises(ConfigError, match="GAConfig.local_radius=0.0"):
+        GAConfig(local_radius=0.0)
+    with pytest.raises(
+        ConfigError, match="fitness.target='success' is invalid: accepted 'td', 'return'"
+    ):
+        apply_overrides(make_preset("smoke"), {"fitness": {"target": "success"}})
+    with pytest.raises(
+        ConfigError, match="ga.box='support' is invalid: accepted 'global', 'local'"
+    ):
+        apply_overrides(make_preset("smoke"), {"ga": {"box": "support"}})
 
 
 def test_variant_reuses_stage1_and_no_ga_keeps_w1(tmp_path):
@@ -166,57 +174,3 @@ def test_variant_reuses_stage1_and_no_ga_keeps_w1(tmp_path):
     ) as e:
         run(other, out_dir=tmp_path / "w", progress=False, stage1_from=base)
     assert "critic_hidden" not in str(e.value)  # only the fields that differ are named
-
-
-def test_energy_objective_makes_mu_cheaper_within_the_model_margin():
-    from gaac.fitness import FitnessModel
-    from gaac.optimise import optimise_dataset
-
-    d = episodes_dataset()
-    rng = np.random.default_rng(0)
-    theta = np.stack([rng.uniform(-1, 1, len(d)), rng.uniform(0.2, 0.8, len(d))], 1)
-    d = d.with_theta(theta.astype(np.float32))
-    model = FitnessModel(2, 2, (4,))
-    with torch.no_grad():  # a model that likes |mu| >= 0.3: the GA must not go below it
-        model.forward = lambda s, t: -torch.relu(0.3 - t[:, 0].abs())
-    cfg = GAConfig(
-        objective="energy",
-        genes="mu",
-        box="local",
-        local_radius=0.5,
-        margin=0.0,
-        eta=1.0,
-        temperature=1.0,
-    )
-    res = optimise_dataset(d, model, cfg, 0, act_bounds=(np.array([-1.0]), np.array([1.0])))
-    new, old = res.w2.theta, d.theta
-    np.testing.assert_array_equal(new[:, 1], old[:, 1])  # sigma pinned
-    assert (np.abs(new[:, 0]) <= np.abs(old[:, 0]) + 1e-6).all()  # never more energy
-    violation = np.maximum(0.3 - np.abs(new[:, 0]), 0) - np.maximum(0.3 - np.abs(old[:, 0]), 0)
-    assert (violation <= 1.0 / cfg.penalty + 1e-6).all()
-    assert res.improved.any()
-
-
-def test_support_box_spans_the_neighbours_theta_and_the_samples_own():
-    from gaac.optimise import support_box
-
-    # support: states on a line; theta = [mu, sigma] with mu = 0.1 * position
-    n = 50
-    obs = np.stack([np.linspace(0, 4.9, n), np.zeros(n)], 1).astype(np.float32)
-    theta = np.stack([0.1 * obs[:, 0], np.full(n, 0.5)], 1).astype(np.float32)
-    base = episodes_dataset()
-    support = dataclasses.replace(
-        base.select(np.zeros(len(base), bool)),
-        **{f: np.zeros((n, *getattr(base, f).shape[1:]), getattr(base, f).dtype)
-           for f in ("delta", "action", "reward", "terminated", "truncated", "round", "episode", "step")},
-        obs=obs, next_obs=obs, theta=theta,
-    )  # fmt: skip
-    states = np.array([[2.0, 0.0], [0.0, 0.0]], np.float32)
-    own = np.array([[0.9, 0.5], [0.0, 0.1]], np.float32)
-    lo, hi = support_box(states, own, support, k=5)
-    # the 5 nearest states to 2.0 are 1.8 ... 2.2: mu in [0.18, 0.22]; own mu 0.9 widens hi
-    np.testing.assert_allclose(lo[0], [0.18, 0.5], atol=1e-6)
-    np.testing.assert_allclose(hi[0], [0.9, 0.5], atol=1e-6)
-    # near 0.0: states 0.0 ... 0.4; own sigma 0.1 widens lo
-    np.testing.assert_allclose(lo[1], [0.0, 0.1], atol=1e-6)
-    np.testing.assert_allclose(hi[1], [0.04, 0.5], atol=1e-6)

@@ -180,13 +180,13 @@ def export_run(
         raise ArtifactError(f"run folder {str(run_dir)!r} has no finished stage 2 (W_2) yet")
     spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
     s1 = folder.load_stage1(spec, cfg)
-    _, stage2 = folder.load_stage2(cfg, spec)
+    stage2 = folder.load_stage2(cfg, spec)
     scaler, d_o = s1.scaler, s1.result.data
     d1 = d_o.select(folder.load_d1_mask())
     sets = {
         "d_o": (d_o, np.zeros(len(d_o), bool)),
         "d_1": (d1, np.zeros(len(d1), bool)),
-        "w_2": (stage2.w2, np.asarray(stage2.improved, bool)),
+        "w_2": (stage2.w2, stage2.improved_rows(d1)),
     }
     if prefix is None:
         prefix = default_prefix(cfg.env_id, run_dir)

@@ -48,6 +48,10 @@ class ModelStage2:
     timings: dict[str, float] = field(default_factory=dict)
     """Seconds of each part (the starting policy, the model fit, the search, the real check)."""
 
+    def improved_rows(self, d1: Transitions) -> np.ndarray:
+        """[len(D_1)] True where the kept policy's theta differs from D_1's."""
+        return (self.w2.theta != d1.theta).any(1)
+
     def summary(self, d1: Transitions) -> dict[str, Any]:
         """The run summary's stage-2 fields: the model's errors, start -> kept model return,
         the GA runs kept, the guards and the real check."""
@@ -64,7 +68,7 @@ class ModelStage2:
             "search_kept_return": m["final_validation"],
             "search_runs_kept": sum(bool(r["kept"]) for r in m["iterations"]),
             "search_runs": len(m["iterations"]),
-            "relabelled_rows": int((self.w2.theta != d1.theta).any(1).sum()),
+            "relabelled_rows": int(self.improved_rows(d1).sum()),
         }
 
     def save(self, path: Path) -> tuple[str, ...]:
@@ -145,7 +149,7 @@ def optimise_in_model(
 
 
 class Clock:
-    """Seconds of the consecutive parts of a stage, keyed ``stage2/PART``."""
+    """Seconds of the consecutive parts of a stage, keyed ``stage2.PART``."""
 
     def __init__(self) -> None:
         self.laps: dict[str, float] = {}
@@ -153,7 +157,7 @@ class Clock:
 
     def lap(self, part: str) -> None:
         now = time.perf_counter()
-        self.laps[f"stage2/{part}"], self.last = now - self.last, now
+        self.laps[f"stage2.{part}"], self.last = now - self.last, now
 
 
 def finish_search(start, res: SearchResult, dyn, d1, scaled_d1, spec, cfg, device) -> ModelStage2:

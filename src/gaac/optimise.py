@@ -50,11 +50,15 @@ class PFMStage2:
     policy: None = None
     """Stage 3 starts from fresh weights on this route."""
     timings: dict[str, float] = field(default_factory=dict)
-    """Seconds of the PFM fit and of the GA (``stage2/pfm``, ``stage2/ga``)."""
+    """Seconds of the PFM fit and of the GA (``stage2.pfm``, ``stage2.ga``)."""
 
     @property
     def w2(self) -> Transitions:
         return self.ga.w2
+
+    def improved_rows(self, d1: Transitions) -> np.ndarray:
+        """[len(D_1)] True where the GA's theta-bar replaced theta."""
+        return np.asarray(self.ga.improved, bool)
 
     def summary(self, d1: Transitions) -> dict[str, Any]:
         """The run summary's stage-2 fields: the PFM's cross-validation and what the GA changed."""

@@ -166,7 +166,7 @@ def run(
         pfm_seconds, clock = time.perf_counter() - clock, time.perf_counter()
         with reporter.stage("stage 2: GA", cfg.ga.generations) as bar:
             ga = optimise_dataset(d1, fitness.model, cfg.ga, seed, dev, lambda u, _: bar(u))
-        parts = {"stage2/pfm": pfm_seconds, "stage2/ga": time.perf_counter() - clock}
+        parts = {"stage2.pfm": pfm_seconds, "stage2.ga": time.perf_counter() - clock}
         return PFMStage2(fitness, ga, timings=parts)
 
     stage2_result = folder.step(
@@ -199,7 +199,7 @@ def run(
         lambda: (folder.load_evaluation(spec), folder.load_random(spec)),
     )
     timings = dict(folder.timings)
-    timings["total"] = sum(v for k, v in timings.items() if k != "total" and "/" not in k)
+    timings["total"] = sum(v for k, v in timings.items() if k != "total" and "." not in k)
     result = RunResult(
         cfg, spec, s1.scaler, s1.scaler_steps, stage1, beo, stage2_result, stage3_result, evaluation, timings, folder.path, s1.collector_evaluation, random_eval,
     )  # fmt: skip

@@ -266,13 +266,9 @@ def _grouped_returns(
     return ret.reshape(E, P, K).permute(1, 0, 2)
 
 
-def pessimistic(returns: torch.Tensor, kappa: float, tail: float = 1.0) -> torch.Tensor:
-    """[P, E, K] -> [P]: per member the mean return of the worst ``tail`` share of the start
-    states (1.0: all of them; smaller: a CVaR that a policy failing from a few starts cannot
-    hide), then mean - kappa * std over the members."""
-    k = max(1, int(np.ceil(tail * returns.shape[-1])))
-    if k < returns.shape[-1]:
-        returns = torch.topk(returns, k, dim=-1, largest=False).values
+def pessimistic(returns: torch.Tensor, kappa: float) -> torch.Tensor:
+    """[P, E, K] -> [P]: per member the mean return over the start states, then
+    mean - kappa * std over the members."""
     per_member = returns.mean(-1)
     return per_member.mean(-1) - kappa * per_member.std(-1, correction=0)
 
