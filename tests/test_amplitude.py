@@ -14,9 +14,10 @@ import pytest
 import torch
 
 from gaac import run
-from gaac.artifacts import sha256
 from gaac.config import ModelConfig, SearchConfig
-from gaac.rollouts import (
+from gaac.io.artifacts import sha256
+from gaac.io.runfolder import load_policy
+from gaac.stage2.model.rollouts import (
     _grouped_returns,
     amplitude_index,
     batched_mu,
@@ -27,7 +28,6 @@ from gaac.rollouts import (
     with_amplitude,
     with_weights,
 )
-from gaac.runfolder import load_policy
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_model_stage2 import (  # noqa: E402
@@ -161,7 +161,7 @@ def test_a_run_killed_in_the_amplitude_search_resumes_to_the_same_files(amp_run,
 
 def test_the_onnx_export_of_a_bounded_policy_matches_it(amp_run, tmp_path):
     pytest.importorskip("onnxruntime")
-    from gaac.deploy import export_onnx, onnx_policy
+    from gaac.io.deploy import export_onnx, onnx_policy
 
     _, out = amp_run
     path = export_onnx(out, tmp_path / "policy.onnx")

@@ -19,7 +19,7 @@ from gaac.envs import check_env_id
 from gaac.errors import ConfigError
 from gaac.evaluate import EvalResult, RandomActor, versus_random
 from gaac.presets import AUTO_SCALER_STEPS
-from gaac.sb3_collect import collect_sb3
+from gaac.stage1.sb3_collect import collect_sb3
 
 
 def test_budget_rule_values_floor_and_cap():
@@ -56,10 +56,10 @@ def test_auto_refuses_what_it_cannot_handle_with_the_reason():
         make_preset("auto", "CartPole-v1")
 
 
-def test_step_budget_and_theta_flags_need_an_sb3_collector(smoke):
+def test_step_budget_and_theta_flags_need_a_learner_that_collects(smoke):
     with pytest.raises(ConfigError, match="collect.steps|CollectConfig.steps=500 needs an SB3"):
         dataclasses.replace(smoke.collect, steps=500)
-    with pytest.raises(ConfigError, match="CollectConfig.theta='final' needs an SB3"):
+    with pytest.raises(ConfigError, match="CollectConfig.theta='final' needs a learner"):
         dataclasses.replace(smoke.collect, theta="final")
     with pytest.raises(ConfigError, match="'latest'.*accepted: acting, final"):
         dataclasses.replace(smoke.collect, collector="sac", theta="latest")

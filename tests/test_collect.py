@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from gaac import streams
-from gaac.beo import best_episode_only
-from gaac.collect import collect
 from gaac.envs import StateScaler, check_env_id, fit_scaler
 from gaac.presets import make_preset
+from gaac.stage1.beo import best_episode_only
+from gaac.stage1.collect import collect
 
 
 @pytest.fixture(scope="module")

@@ -7,13 +7,13 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from gaac.collect import Stage1Result
 from gaac.dataset import Transitions
 from gaac.envs import StateScaler
 from gaac.errors import ConfigError
 from gaac.pipeline import run
 from gaac.presets import make_preset
-from gaac.sb3_collect import TD3_NOISE, ars_race, collect_sb3, pooled_pick, td0_deltas
+from gaac.stage1.collect import Stage1Result
+from gaac.stage1.sb3_collect import TD3_NOISE, ars_race, collect_sb3, pooled_pick, td0_deltas
 
 
 def _cfg(smoke, collector, hp="default"):
@@ -151,8 +151,8 @@ def test_recording_does_not_change_what_the_learner_sees():
     import torch
 
     from gaac.envs import check_env_id
-    from gaac.sb3 import build
-    from gaac.sb3_collect import _Recorder, _Sink
+    from gaac.stage1.sb3 import build
+    from gaac.stage1.sb3_collect import _Recorder, _Sink
 
     spec = check_env_id("Swimmer-v5", 16)
     weights = []
@@ -170,10 +170,10 @@ def test_recording_does_not_change_what_the_learner_sees():
 # ----------------------------------------------------------------- issue 17: ARS collector
 
 
-def _ars_cfg(smoke, episodes, steps=30, env="Swimmer-v5", **ars):
+def _ars_cfg(smoke, episodes, steps=30, env="Swimmer-v5", theta="acting", **ars):
     from gaac.config import apply_overrides
 
-    over = {"collector": "ars", "rounds": 1, "episodes_per_round": episodes}
+    over = {"collector": "ars", "rounds": 1, "episodes_per_round": episodes, "theta": theta}
     over |= {"max_episode_steps": steps, "ars": ars}
     return apply_overrides(smoke, {"env_id": env, "collect": over})
 
@@ -223,9 +223,7 @@ def test_ars_centre_relabel(smoke):
     cfg = _ars_cfg(smoke, 6, steps=25, n_delta=2)  # ARS's linear policy (the only one)
     out = collect_sb3(spec, cfg.collect, scaler, seed=2)  # clip(mu) == action is checked inside
     _check_contract(out.stage1, cfg, spec)
-    centre = dataclasses.replace(
-        cfg.collect, ars=dataclasses.replace(cfg.collect.ars, theta="centre")
-    )
+    centre = dataclasses.replace(cfg.collect, theta="final")
     out2 = collect_sb3(spec, centre, scaler, seed=2)
     d2 = out2.stage1.data
     np.testing.assert_array_equal(d2.action, out.stage1.data.action)  # same learner, same data
@@ -258,7 +256,7 @@ def test_swimmer_ars_preset_is_a_race_of_three_ars_learners_within_the_budget():
     assert (c.rounds, c.episodes_per_round, c.ars.rollout_steps) == (1, 240, 250)
     assert c.rounds * c.episodes_per_round * c.ars.rollout_steps == 60 * 1000
     assert (c.ars.learners, c.ars.trial_episodes, c.ars.n_delta, c.ars.n_top) == (3, 40, 2, 1)
-    assert cfg.collect.ars.theta == "centre" and cfg.evaluation.primary == "deterministic"
+    assert cfg.collect.theta == "final" and cfg.evaluation.primary == "deterministic"
     spec = check_env_id("Swimmer-v5")
     assert c.ars.checks == 5 and c.ars.race_by == "check" and c.ars.pool_checks
     assert c.ars_training_episodes(1000, spec.env_id) == 240 - (5 + 3) * 4
@@ -380,9 +378,11 @@ def test_ars_pool_checks_deploys_the_centre_with_the_best_of_every_check(smoke):
     spec = check_env_id("Swimmer-v5", 20)
     scaler = fit_scaler(spec, 50, 0)[0]
     ars = {"rollout_steps": 10, "learners": 3, "trial_episodes": 2, "race_by": "check"}
-    ars |= {"checks": 2, "theta": "centre"}
-    plain = collect_sb3(spec, _ars_cfg(smoke, 20, steps=20, **ars).collect, scaler, seed=2)
-    cfg = _ars_cfg(smoke, 20, steps=20, pool_checks=True, **ars)
+    ars |= {"checks": 2}
+    plain = collect_sb3(
+        spec, _ars_cfg(smoke, 20, steps=20, theta="final", **ars).collect, scaler, seed=2
+    )
+    cfg = _ars_cfg(smoke, 20, steps=20, theta="final", pool_checks=True, **ars)
     out = collect_sb3(spec, cfg.collect, scaler, seed=2)
     d, r = out.stage1.data, out.stage1.returns[0]
     np.testing.assert_array_equal(d.action, plain.stage1.data.action)
@@ -434,7 +434,7 @@ def test_ars_rollout_steps_longer_than_the_episode_limit_are_refused(smoke):
 
 
 def test_ars_centre_over_rounds_is_the_best_rounds_final_centre(smoke):
-    """Two ARS learners (rounds) with theta 'centre': every state of both rounds is labelled
+    """Two ARS learners (rounds) with theta 'final': every state of both rounds is labelled
     by the collector's policy, the final centre of the round with stage 1's highest-return
     episode (not the last round's)."""
     import torch
@@ -452,12 +452,12 @@ def test_ars_centre_over_rounds_is_the_best_rounds_final_centre(smoke):
     m_best, _ = np.unravel_index(int(np.argmax(r)), r.shape)
     assert set(np.unique(d.round)) == {0, 1}
     assert m_best == 0  # seed 4: the first round's, so the last round's policy differs
-    # theta 'centre' with rounds: the collector's policy (the best round's final centre) at
+    # theta 'final' with rounds: the collector's policy (the best round's final centre) at
     # every state of both rounds -- round 0's centre, as a one-round run of the seed has it
     centre = collect_sb3(
-        spec, apply_overrides(_ars_cfg(smoke, 6, theta="centre"), over).collect, scaler, 4
+        spec, apply_overrides(_ars_cfg(smoke, 6, theta="final"), over).collect, scaler, 4
     )
-    one = collect_sb3(spec, _ars_cfg(smoke, 6, theta="centre").collect, scaler, 4).stage1.data
+    one = collect_sb3(spec, _ars_cfg(smoke, 6, theta="final").collect, scaler, 4).stage1.data
     c = centre.stage1.data
     np.testing.assert_allclose(c.theta[c.round == 0], one.theta, atol=1e-6)
     own = centre.final_actor.act(torch.as_tensor(c.obs), deterministic=True).numpy()
@@ -478,9 +478,9 @@ def test_ars_learners_race_then_the_winner_goes_on_uninterrupted(smoke):
     spec = check_env_id("Swimmer-v5", 30)
     scaler = fit_scaler(spec, 50, 0)[0]
     race = collect_sb3(
-        spec, _ars_cfg(smoke, 12, learners=3, trial_episodes=2, theta="centre").collect, scaler, 2
+        spec, _ars_cfg(smoke, 12, learners=3, trial_episodes=2, theta="final").collect, scaler, 2
     )
-    one = collect_sb3(spec, _ars_cfg(smoke, 8, theta="centre").collect, scaler, 2).stage1
+    one = collect_sb3(spec, _ars_cfg(smoke, 8, theta="final").collect, scaler, 2).stage1
     res, d, o = race.stage1, race.stage1.data, one.data
     assert res.env_steps == len(d) == 12 * 30
     r = res.returns[0]

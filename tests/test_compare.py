@@ -7,8 +7,8 @@ import pytest
 
 from gaac.cli import main
 from gaac.errors import ConfigError
-from gaac.sb3 import ALGOS as SB3_ALGOS
-from gaac.zoo import zoo_hyperparams
+from gaac.stage1.sb3 import ALGOS as SB3_ALGOS
+from gaac.stage1.zoo import zoo_hyperparams
 
 ALGOS = ["gaac", *SB3_ALGOS]
 
@@ -237,7 +237,7 @@ def test_zoo_norm99_changes_only_vecnormalize_gamma():
     """The third hyper-parameter set: the zoo's values, VecNormalize's own gamma 0.99."""
     from gaac.envs import check_env_id
     from gaac.experiments.compare import same_as_zoo
-    from gaac.sb3 import build
+    from gaac.stage1.sb3 import build
 
     spec = check_env_id("Swimmer-v5", 100)
     zoo, vn = build(spec, "trpo", "zoo", 0, 2048)

@@ -9,12 +9,12 @@ import pytest
 import torch
 
 from gaac.cli import main
-from gaac.deploy import RenderError, export_onnx, onnx_policy, play
 from gaac.errors import ArtifactError, ConfigError
-from gaac.minari_io import export_run, load_transitions
+from gaac.io.deploy import RenderError, export_onnx, onnx_policy, play
+from gaac.io.minari import export_run, load_transitions
+from gaac.io.runfolder import RunFolder, load_policy
 from gaac.pipeline import run
 from gaac.presets import make_preset
-from gaac.runfolder import RunFolder, load_policy
 
 
 @pytest.fixture(scope="module")
@@ -148,7 +148,7 @@ def test_play_swimmer_through_mujoco_headless(tmp_path):
 def test_play_without_a_gl_backend_names_the_system_package(tmp_path):
     # a fresh process: MuJoCo reads MUJOCO_GL when first imported
     code = (
-        "from gaac.deploy import _render_env, RenderError\n"
+        "from gaac.io.deploy import _render_env, RenderError\n"
         "try:\n    _render_env('Swimmer-v5', 5)\n    print('RENDERED')\n"
         "except RenderError as e:\n    print('ERR', e)\n"
     )

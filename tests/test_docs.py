@@ -176,8 +176,8 @@ def argv_of(cmd: Command) -> list[str]:
 
 def _arg_classes() -> dict[str, type]:
     from gaac.cli import EvalArgs
-    from gaac.cli_grid import AblateArgs, BenchmarkArgs, ReportArgs, SweepArgs
-    from gaac.cli_tools import ExportArgs, PlayArgs
+    from gaac.cli.grid import AblateArgs, BenchmarkArgs, ReportArgs, SweepArgs
+    from gaac.cli.tools import ExportArgs, PlayArgs
 
     return {
         "eval": EvalArgs,

@@ -311,8 +311,8 @@ def test_a_cached_result_naming_a_folder_in_its_grid_is_reused_from_another_chec
     """A job naming another job's folder (a stage1_from) stays the same job when the results
     were made in another clone or worktree, or with the grid's root given relative to the
     working directory; a folder elsewhere in the grid, or another grid, does not."""
-    from gaac.artifacts import write_json
     from gaac.experiments.grid import load_result
+    from gaac.io.artifacts import write_json
 
     root = tmp_path / "runs" / "model-stage2"
     fn = "gaac.experiments.grid:echo_job"

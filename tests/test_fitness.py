@@ -5,7 +5,7 @@ import torch
 
 from gaac.config import FitnessConfig
 from gaac.dataset import Transitions
-from gaac.fitness import episode_folds, fit_fitness
+from gaac.stage2.fitness import episode_folds, fit_fitness
 
 
 def synthetic(n_episodes=8, steps=60, seed=0):
@@ -75,8 +75,8 @@ def test_diverging_pfm_stops_with_a_clear_message():
 
 def test_the_pfm_is_saved_and_loaded_with_the_run(tmp_path):
     from gaac import make_preset, run
-    from gaac.optimise import PFMStage2
-    from gaac.runfolder import RunFolder
+    from gaac.io.runfolder import RunFolder
+    from gaac.stage2.optimise import PFMStage2
 
     result = run(make_preset("smoke"), out_dir=tmp_path / "r", progress=False)
     folder = RunFolder.open(tmp_path / "r", readonly=True)

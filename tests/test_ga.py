@@ -5,7 +5,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gaac.config import GAConfig
-from gaac.ga import (
+from gaac.stage2.ga import (
     Draws,
     breed,
     clean_fitness,

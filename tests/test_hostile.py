@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gaac.artifacts import read_json, save_arrays, sha256
 from gaac.cli import main
+from gaac.io.artifacts import read_json, save_arrays, sha256
 
 REPO = Path(__file__).resolve().parents[1]
 PEAK_RSS = 3 * 2**30
@@ -592,8 +592,8 @@ def test_out_on_an_existing_run_overwrites_nothing(run_dir, capsys):
 
 
 def test_out_on_an_existing_empty_folder_is_accepted():
+    from gaac.io.runfolder import RunFolder
     from gaac.presets import make_preset
-    from gaac.runfolder import RunFolder
 
     Path("empty").mkdir()
     RunFolder.create(Path("empty"), make_preset("smoke"))
@@ -751,7 +751,7 @@ def test_bad_minari_source_is_refused(dataset, root, needle, capsys):
 
 
 def _weights(copy: Path, name: str, change) -> None:
-    from gaac.artifacts import load_arrays
+    from gaac.io.artifacts import load_arrays
 
     arrays = load_arrays(copy / name)
     change(arrays)

@@ -15,8 +15,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gaac import apply_overrides, make_preset, run
-from gaac.artifacts import sha256
-from gaac.balance import balance_points, closed_loop_rho, probe_starts
 from gaac.config import (
     BALANCE_WEIGHT,
     EnsembleConfig,
@@ -25,17 +23,11 @@ from gaac.config import (
     SearchConfig,
     SearchGAConfig,
 )
-from gaac.dynamics import DynamicsModel
-from gaac.policy_search import (
-    accept,
-    goal_episodes,
-    reaches_goal,
-    scorer,
-    stratified_starts,
-    success_guard,
-)
+from gaac.io.artifacts import sha256
 from gaac.progress import KILL_ENV
-from gaac.rollouts import (
+from gaac.stage2.model.balance import balance_points, closed_loop_rho, probe_starts
+from gaac.stage2.model.dynamics import DynamicsModel
+from gaac.stage2.model.rollouts import (
     _grouped_returns,
     batched_mu,
     flat_weights,
@@ -43,6 +35,14 @@ from gaac.rollouts import (
     gene_weights,
     model_returns,
     pessimistic,
+)
+from gaac.stage2.model.search import (
+    accept,
+    goal_episodes,
+    reaches_goal,
+    scorer,
+    stratified_starts,
+    success_guard,
 )
 
 TINY_SEARCH = {
@@ -73,7 +73,7 @@ def tiny_search(**fields):
 
 def keeps_nothing(monkeypatch):
     """Every GA run's best is refused (what a search that keeps nothing deploys: its start)."""
-    import gaac.policy_search as ps
+    import gaac.stage2.model.search as ps
 
     monkeypatch.setattr(ps, "accept", lambda *_: False)
 
@@ -318,9 +318,9 @@ def test_kill_during_the_model_stage_then_resume_gives_the_same_files(model_run,
 
 
 def test_real_check_keeps_the_search_only_where_the_real_env_agrees(tmp_path, monkeypatch):
-    import gaac.model_stage2 as ms
-    import gaac.policy_search as ps
-    from gaac.distill import distill
+    import gaac.stage2.model.route as ms
+    import gaac.stage2.model.search as ps
+    from gaac.stage3.distill import distill
 
     res = run(tiny(guards={"real_check": 2}), out_dir=tmp_path / "kept", progress=False)
     check = res.stage2.metrics.get("real_check")
@@ -367,8 +367,8 @@ def test_a_model_run_on_an_unbounded_observation_box_resumes(tmp_path):
 
 
 def test_a_diverging_model_rollout_earns_the_floor_never_a_nan():
-    from gaac.distill import new_policy
-    from gaac.dynamics import DynamicsModel
+    from gaac.stage2.model.dynamics import DynamicsModel
+    from gaac.stage3.distill import new_policy
 
     class Exploding(DynamicsModel):
         def step(self, s, a):  # states double each step: they overflow float32 within ~130
@@ -569,7 +569,7 @@ def test_a_huber_fit_is_pulled_less_by_a_few_steps_the_dynamics_do_not_explain()
     dozen steps, and the squared-error fit bent around them): on data where 2 % of the steps
     jump far off a linear system, the Huber-fitted ensemble predicts the clean steps closer
     than the squared-error one, and both fit the clean system alike."""
-    from gaac.dynamics import fit_dynamics
+    from gaac.stage2.model.dynamics import fit_dynamics
 
     box = (np.array([-np.inf], np.float32), np.array([np.inf], np.float32))
     act_box = (np.array([-1.0], np.float32), np.array([1.0], np.float32))
@@ -594,7 +594,7 @@ def test_loss_auto_is_mse_to_the_bit_unless_that_fit_stopped_at_once():
     epoch before the patience: fresh seed 15's members kept epochs 8-9 of a patience of 20):
     where the mse fit trained on, 'auto' returns that very model; where every member's kept
     epoch is below the patience (patience 50 over a 30-epoch cap), it returns the Huber fit."""
-    from gaac.dynamics import fit_dynamics, stopped_at_once
+    from gaac.stage2.model.dynamics import fit_dynamics, stopped_at_once
 
     assert stopped_at_once(np.array([9, 9, 8, 8, 8]), 20)
     assert not stopped_at_once(np.array([54, 34, 34, 35, 30]), 20)  # tuning seed 118
@@ -683,8 +683,8 @@ def test_a_run_whose_model_says_its_search_fails_deploys_the_start(tmp_path, mon
     of the search's policy below MountainCar's goal return 0, the run's policy is the starting
     one (that of a search that kept nothing); with too few successes the guard is silent and
     the search's stays."""
-    import gaac.model_stage2 as ms
-    import gaac.policy_search as ps
+    import gaac.stage2.model.route as ms
+    import gaac.stage2.model.search as ps
 
     unguarded = run(tiny(), out_dir=tmp_path / "plain", progress=False)
     assert any(it["kept"] for it in unguarded.summary()["model"]["iterations"])
@@ -708,8 +708,8 @@ def test_a_model_run_writes_its_own_stage_2_files_and_no_pfm(model_run):
     """The model route is a stage of its own: its folder holds W_2, the kept policy, the
     ensemble and the metrics (with the GA's history), never the paper's PFM files; its
     summary says so, and the files load back to the same stage 2."""
-    from gaac.model_stage2 import FILES, METRICS, ModelStage2
-    from gaac.optimise import PFM_FILES
+    from gaac.stage2.model.route import FILES, METRICS, ModelStage2
+    from gaac.stage2.optimise import PFM_FILES
 
     res, out = model_run
     for name in (*FILES, METRICS, "logs/search_generations.csv"):

@@ -27,7 +27,7 @@ import pytest
 import torch
 
 from gaac import apply_overrides, make_preset, run
-from gaac.artifacts import sha256
+from gaac.io.artifacts import sha256
 
 PINNED = Path(__file__).with_name("pinned_artifacts.json")
 CASES = {

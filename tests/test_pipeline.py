@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from gaac import make_preset, run
-from gaac.artifacts import load_arrays, read_json, sha256
 from gaac.cli import main
 from gaac.dataset import Transitions
+from gaac.io.artifacts import load_arrays, read_json, sha256
 
 EXPECTED_FILES = [
     "config.json",

@@ -7,8 +7,8 @@ import sys
 
 import pytest
 
-from gaac.artifacts import read_json, sha256
 from gaac.cli import main
+from gaac.io.artifacts import read_json, sha256
 from gaac.progress import KILL_ENV
 
 # artifacts whose bytes depend only on the seed (manifest and summary hold timings)

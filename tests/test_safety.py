@@ -9,11 +9,11 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gaac.artifacts import load_arrays, load_module, read_json, read_manifest, save_arrays
 from gaac.cli import main
 from gaac.config import from_dict, load_yaml
 from gaac.dataset import Transitions
 from gaac.errors import ArtifactError, ConfigError, GaacError
+from gaac.io.artifacts import load_arrays, load_module, read_json, read_manifest, save_arrays
 from gaac.nets import BatchedMLP
 
 FUZZ = settings(

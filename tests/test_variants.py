@@ -7,12 +7,12 @@ import pytest
 import torch
 
 from gaac import apply_overrides, make_preset, run
-from gaac.artifacts import sha256
-from gaac.beo import select_episodes
 from gaac.config import GAConfig, SelectConfig
 from gaac.dataset import Transitions
 from gaac.errors import ConfigError
-from gaac.ga import evolve, selection_probs, tempered
+from gaac.io.artifacts import sha256
+from gaac.stage1.beo import select_episodes
+from gaac.stage2.ga import evolve, selection_probs, tempered
 
 
 def episodes_dataset():

@@ -31,10 +31,9 @@ SB3Algo = Literal["sac", "td3", "ppo", "trpo"]
 """Learners from stable-baselines3 / sb3-contrib (collectors and baselines)."""
 Collector = Literal["ac", SB3Algo, "ars"]
 """Who collects D_o: the paper's one-step actor-critic, an SB3 learner, or sb3-contrib's ARS."""
-ARSTheta = Literal["acting", "centre"]
 ARSRaceBy = Literal["episode", "check"]
-SB3Theta = Literal["acting", "final"]
-"""theta of an SB3 collector's D_o: the acting policy's, or the round's final policy's."""
+Theta = Literal["acting", "final"]
+"""theta of a learner's D_o: the acting policy's, or the collector's final policy's."""
 HpSet = Literal["default", "zoo", "zoo-norm99"]
 """Hyper-parameters of an SB3 learner: the library's defaults or the RL Baselines3 Zoo's."""
 SelectMode = Literal["per-round", "successful", "top-k", "top-k-successful", "all"]
@@ -178,11 +177,6 @@ class ARSConfig:
     checks -- every learner's race check (race_by 'check') as well as the winner's last
     ``checks`` -- rather than of the winner's alone: a winner that stalls after the race gives
     way to a centre that checked better, at no extra env step."""
-    theta: ARSTheta = "acting"
-    """mu of the recorded theta: 'acting' the perturbed policy that acted (what chose a);
-    'centre' relabelled with the final centre policy's action at s (what ARS learned; with
-    several rounds, the centre of the round with stage 1's highest-return episode, the
-    collector's policy)."""
 
     def __post_init__(self) -> None:
         _literals(self)
@@ -251,15 +245,15 @@ class CollectConfig:
     max_episode_steps: int | None = None
     """Episode time limit; None keeps the environment's own limit."""
     collector: Collector = "ac"
-    """Who collects D_o: 'ac' (the paper's one-step actor-critic), stable-baselines3 'ppo', 'sac', 'td3' / sb3-contrib 'trpo', or sb3-contrib 'ars' (gaac.sb3_collect)."""
+    """Who collects D_o: 'ac' (the paper's one-step actor-critic), stable-baselines3 'ppo', 'sac', 'td3' / sb3-contrib 'trpo', or sb3-contrib 'ars' (gaac.stage1.sb3_collect)."""
     collector_hp: HpSet = "default"
     """Hyper-parameters of an SB3 collector: 'default' (the library's), 'zoo' (RL Baselines3 Zoo, MountainCar and Swimmer) or 'zoo-norm99' (the zoo's, with VecNormalize's reward statistics at its default gamma 0.99)."""
     ars: ARSConfig = field(default_factory=ARSConfig)
     """Settings of the 'ars' collector (collector_hp does not apply to it)."""
     steps: int | None = None
     """Env steps of each round instead of N episodes (SB3 collectors): the episodes that end within them are the round's; None: N episodes a round."""
-    theta: SB3Theta = "acting"
-    """theta of an SB3 collector's D_o: 'acting' (the policy that chose each action) or 'final' (mu, sigma of the round's final policy at every state)."""
+    theta: Theta = "acting"
+    """theta of a learner's D_o (an SB3 collector or 'ars'): 'acting' (the policy that chose each action) or 'final' (relabelled at every state by the collector's policy: an SB3 round's final policy, mu and sigma; ARS's final centre, the best-checked one where it checks, its mu with the acting sigma; with several rounds, the round with stage 1's highest-return episode)."""
 
     def episode_steps(self, limit: int, env_id: str) -> int:
         """The most steps a stage-1 episode takes in an env whose episodes last ``limit``:
@@ -321,10 +315,11 @@ class CollectConfig:
                     f"CollectConfig.steps={self.steps!r} needs an SB3 collector "
                     f"({', '.join(typing.get_args(SB3Algo))}); collector is {self.collector!r}"
                 )
-        if self.theta != "acting" and not sb3:
+        if self.theta != "acting" and self.collector == "ac":
             raise ConfigError(
-                f"CollectConfig.theta={self.theta!r} needs an SB3 collector "
-                f"({', '.join(typing.get_args(SB3Algo))}); the 'ars' collector has collect.ars.theta"
+                f"CollectConfig.theta={self.theta!r} needs a learner that collects (an SB3 "
+                f"collector {', '.join(typing.get_args(SB3Algo))} or 'ars'); the paper's 'ac' "
+                "records the acting policy's theta"
             )
         ars = self.ars
         if (
@@ -486,7 +481,7 @@ class DistillConfig:
 @dataclass(frozen=True)
 class EnsembleConfig:
     """The learned dynamics model of stage 2's model route: an ensemble of MLPs
-    ``(s, a) -> (s' - s, r, terminated)`` fitted on D_o (:mod:`gaac.dynamics`)."""
+    ``(s, a) -> (s' - s, r, terminated)`` fitted on D_o (:mod:`gaac.stage2.model.dynamics`)."""
 
     members: int = 5
     """Ensemble members, each trained on its own bootstrap resample of the training episodes."""
@@ -513,7 +508,7 @@ class EnsembleConfig:
 
 @dataclass(frozen=True)
 class SearchGAConfig:
-    """The paper's GA operators (:func:`gaac.ga.evolve`) as the model search runs them over
+    """The paper's GA operators (:func:`gaac.stage2.ga.evolve`) as the model search runs them over
     weight vectors: one sample, the policy's genes."""
 
     population: int = 32
@@ -540,7 +535,7 @@ class SearchGAConfig:
 
 @dataclass(frozen=True)
 class SearchConfig:
-    """The GA over whole policies in the learned model (:mod:`gaac.policy_search`).
+    """The GA over whole policies in the learned model (:mod:`gaac.stage2.model.search`).
 
     Candidates are weights of the policy trained on W_1; a candidate's fitness is its
     pessimistic model return from start states drawn like D_o's, under action noise; a GA
@@ -565,11 +560,11 @@ class SearchConfig:
     amplitude_gene: float = 0.0
     """Where > 0: the deployed mean is clamped to an amplitude around the action box's centre (:class:`gaac.nets.GaussianPolicy`'s ``amplitude``, at first the half-range, where it clamps nothing the env would not clip), and the GA also changes one factor in [1 - s, 1 + s] on it, folded in when a run ends (never above the half-range): with ``scale_gene`` the mean can be steep where it changes sign and small where it saturates; 0: off."""
     balance_probes: bool = False
-    """Also roll each candidate out, in each member alone and with no action noise, from just beside its own closed-loop balance points in D_o's first-state box (:mod:`gaac.balance`): a policy that escapes such a point too slowly fails from a narrow band of start states that random noisy starts miss."""
+    """Also roll each candidate out, in each member alone and with no action noise, from just beside its own closed-loop balance points in D_o's first-state box (:mod:`gaac.stage2.model.balance`): a policy that escapes such a point too slowly fails from a narrow band of start states that random noisy starts miss."""
     balance_offset: float = 1e-3
     """Distance of those start states from the balance point, in box widths per dimension."""
     balance_rho: float = 0.0
-    """Where > 0: the least spectral radius a candidate's closed loop must have at its balance point in the model (:func:`gaac.balance.closed_loop_rho`); a candidate short of it loses :data:`BALANCE_WEIGHT` of its score per unit short; 0: off."""
+    """Where > 0: the least spectral radius a candidate's closed loop must have at its balance point in the model (:func:`gaac.stage2.model.balance.closed_loop_rho`); a candidate short of it loses :data:`BALANCE_WEIGHT` of its score per unit short; 0: off."""
     ga: SearchGAConfig = field(default_factory=SearchGAConfig)
     """The GA's operators over weight vectors."""
 
@@ -617,7 +612,7 @@ class ModelConfig:
 
     Route 'policy': the ensemble is fitted on all of D_o; the GA searches the weights of the
     policy trained on W_1, each candidate judged by its pessimistic model return; the kept
-    policy relabels D_1's states: that is W_2 (:mod:`gaac.model_stage2`)."""
+    policy relabels D_1's states: that is W_2 (:mod:`gaac.stage2.model.route`)."""
 
     route: ModelRoute = "off"
     """'off': the paper's per-state GA under the PFM; 'policy': the GA over whole policies in the learned model."""

@@ -122,14 +122,14 @@ class Transitions:
         }
 
     def save(self, path: Path, extra: dict[str, np.ndarray] | None = None) -> None:
-        from gaac.artifacts import save_arrays
+        from gaac.io.artifacts import save_arrays
 
         arrays = {k: v.astype(np.uint8) if v.dtype == bool else v for k, v in self.arrays().items()}
         save_arrays(path, {**arrays, **(extra or {})})
 
     def check_finite(self, where: str) -> None:
         """Refuse a dataset whose learnt-from float fields hold NaN or infinity."""
-        from gaac.artifacts import check_finite
+        from gaac.io.artifacts import check_finite
 
         fields = ("obs", "next_obs", "action", "theta", "reward", "delta")
         check_finite({f: getattr(self, f) for f in fields}, f"dataset {where!r}")
@@ -137,7 +137,7 @@ class Transitions:
     @staticmethod
     def load(path: Path) -> tuple[Transitions, dict[str, np.ndarray]]:
         """Load a dataset and any extra arrays saved beside it; checks names and dtypes."""
-        from gaac.artifacts import load_arrays
+        from gaac.io.artifacts import load_arrays
 
         data = load_arrays(path)
         missing = [n for n in (*_FLOAT, *_BOOL, *_INT) if n not in data]

@@ -3,8 +3,8 @@
 ``run(config)`` = stage 1 (scaler rollout + batched AC over M rounds, D_o) -> BEO (D_1) ->
 stage 2 (PFM + GA, or the GA over policies in a learned model: W_2) -> stage 3 (optimal
 policy) -> evaluation, each one step.  Where
-stage 1 comes from is resolved first (:mod:`gaac.sources`); the run folder saves each stage
-as it ends and, on resume, loads the stages it holds (:mod:`gaac.runfolder`; without
+stage 1 comes from is resolved first (:mod:`gaac.io.sources`); the run folder saves each stage
+as it ends and, on resume, loads the stages it holds (:mod:`gaac.io.runfolder`; without
 ``out_dir`` a folder that keeps nothing).
 """
 
@@ -17,21 +17,21 @@ from typing import Any
 
 import torch
 
-from gaac.beo import BestEpisodes, select_episodes
 from gaac.budget import explain
-from gaac.collect import Stage1Result
 from gaac.config import RunConfig
-from gaac.distill import Stage3Result, distill
 from gaac.envs import EnvSpec, StateScaler
 from gaac.evaluate import EvalResult, evaluate_policy, evaluate_random, versus_random
-from gaac.fitness import FitnessResult, fit_pfm
-from gaac.logs import RunLog
-from gaac.model_stage2 import ModelStage2, optimise_in_model
+from gaac.io.logs import RunLog
+from gaac.io.runfolder import Stage2
+from gaac.io.sources import open_run
 from gaac.nets import GaussianPolicy
-from gaac.optimise import PFMStage2, optimise_dataset
 from gaac.progress import Reporter
-from gaac.runfolder import Stage2
-from gaac.sources import open_run
+from gaac.stage1.beo import BestEpisodes, select_episodes
+from gaac.stage1.collect import Stage1Result
+from gaac.stage2.fitness import FitnessResult, fit_pfm
+from gaac.stage2.model.route import ModelStage2, optimise_in_model
+from gaac.stage2.optimise import PFMStage2, optimise_dataset
+from gaac.stage3.distill import Stage3Result, distill
 
 
 @dataclass(frozen=True)
@@ -45,8 +45,8 @@ class RunResult:
     stage1: Stage1Result
     beo: BestEpisodes
     stage2: Stage2
-    """The paper's route (:class:`gaac.optimise.PFMStage2`) or the model route
-    (:class:`gaac.model_stage2.ModelStage2`)."""
+    """The paper's route (:class:`gaac.stage2.optimise.PFMStage2`) or the model route
+    (:class:`gaac.stage2.model.route.ModelStage2`)."""
     stage3: Stage3Result
     evaluation: dict[str, EvalResult]
     timings: dict[str, float]

@@ -162,7 +162,6 @@ SWIMMER_ARS = ARSConfig(
     delta_std=0.3,
     n_delta=2,
     n_top=1,
-    theta="centre",
     rollout_steps=SWIMMER_ARS_ROLLOUT,
     learners=3,
     trial_episodes=40,
@@ -187,6 +186,7 @@ def _swimmer_ars(env_id: str) -> RunConfig:
         rounds=1,
         episodes_per_round=base.collect.episodes * 1000 // SWIMMER_ARS_ROLLOUT,
         ars=SWIMMER_ARS,
+        theta="final",
     )
     evaluation = dataclasses.replace(base.evaluation, primary="deterministic")
     distill = DistillConfig(hidden=(64, 64), epochs=300)

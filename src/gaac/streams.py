@@ -107,7 +107,7 @@ GA_SEARCH = _register("ga_search", (2, 11), "every draw of the GA (population, p
 POLICY_INIT = _register("policy_init", (3, 0), "init of the optimal policy network")
 POLICY_ORDER = _register("policy_order", (3, 1), "minibatch order of stage-3 training")
 
-# stage 2 in a learned model (beyond the paper: gaac.dynamics, gaac.rollouts, gaac.policy_search)
+# stage 2 in a learned model (beyond the paper: gaac.stage2.model.dynamics, gaac.stage2.model.rollouts, gaac.stage2.model.search)
 MODEL_SPLIT = _register("model_split", (5, 0), "D_o's episodes held out from the model")
 MODEL_INIT = _register("model_init", (5, 1, "member"), "init of one dynamics-ensemble member")
 MODEL_BOOT = _register("model_boot", (5, 2), "the members' bootstrap resamples of episodes")

@@ -22,12 +22,12 @@ from typing import Any
 
 import numpy as np
 
-from gaac.collect import collect
 from gaac.envs import check_env_id, fit_scaler
 from gaac.evaluate import evaluate
 from gaac.experiments.grid import GridOptions, Job
 from gaac.experiments.jobs import VARIANTS, gaac_config, online_summary, run_or_resume
 from gaac.experiments.stats import bootstrap_ci, iqm
+from gaac.stage1.collect import collect
 
 RECORD = 5
 """Evaluation episodes whose trajectories are kept for the figures."""

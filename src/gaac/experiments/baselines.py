@@ -1,8 +1,8 @@
 """Baselines from stable-baselines3 (SAC, TD3, PPO) and sb3-contrib (TRPO; and ARS), paper Table II.
 
-Never re-implemented: the SB3 adapter (:mod:`gaac.sb3`) builds the library's own classes
+Never re-implemented: the SB3 adapter (:mod:`gaac.stage1.sb3`) builds the library's own classes
 with either the library defaults (the paper's setting) or the RL Baselines3 Zoo's tuned values
-(:mod:`gaac.zoo`); here we train them (resumably, :mod:`gaac.experiments.sb3_resume`), and the
+(:mod:`gaac.stage1.zoo`); here we train them (resumably, :mod:`gaac.experiments.sb3_resume`), and the
 grid evaluates the frozen policy with the same seeded episodes as GAAC
 (:func:`gaac.evaluate.evaluate`).
 
@@ -25,7 +25,7 @@ import torch
 
 from gaac.envs import EnvSpec
 from gaac.experiments import sb3_resume
-from gaac.sb3 import EpisodeLog, StopTraining, build
+from gaac.stage1.sb3 import EpisodeLog, StopTraining, build
 
 CHECKPOINT_EVERY = 5000
 """Env steps between SAC/TD3 checkpoints (about 1.5 minutes of SAC's defaults here)."""

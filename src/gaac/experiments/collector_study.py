@@ -1,6 +1,6 @@
 """Does GAAC's dataset optimisation improve on the algorithm that collected the data?
 
-For a collector X (an SB3 learner such as PPO or SAC, :mod:`gaac.sb3_collect`) at GAAC's episode budget ``E``,
+For a collector X (an SB3 learner such as PPO or SAC, :mod:`gaac.stage1.sb3_collect`) at GAAC's episode budget ``E``,
 one grid job per (env, X, hyper-parameter set, seed) measures, on the same fresh seeded
 evaluation episodes:
 
@@ -29,7 +29,7 @@ from gaac.experiments.grid import Job
 from gaac.experiments.jobs import gaac_config, run_or_resume
 from gaac.experiments.stats import prob_improvement
 from gaac.presets import make_preset
-from gaac.sb3 import ALGOS
+from gaac.stage1.sb3 import ALGOS
 
 COLLECTOR_ALGOS: tuple[str, ...] = ALGOS
 """The collectors this study compares GAAC with: every SB3 learner ('ac' is GAAC's own)."""

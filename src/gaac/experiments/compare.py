@@ -32,8 +32,8 @@ from gaac.experiments.grid import RESULT, GridOptions, Job
 from gaac.experiments.jobs import gaac_config, has_stage1, online_summary, run_or_resume
 from gaac.experiments.stats import bootstrap_ci, iqm, prob_improvement
 from gaac.presets import make_preset
-from gaac.sb3 import BASELINE_ALGOS, HP_SETS, SB3Actor
-from gaac.zoo import zoo_hyperparams
+from gaac.stage1.sb3 import BASELINE_ALGOS, HP_SETS, SB3Actor
+from gaac.stage1.zoo import zoo_hyperparams
 
 Protocol = Literal["budget", "paper"]
 PROTOCOLS: tuple[str, ...] = typing.get_args(Protocol)

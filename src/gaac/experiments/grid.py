@@ -27,8 +27,8 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Literal
 
-from gaac.artifacts import read_json, write_json
 from gaac.errors import ArtifactError, ConfigError, GaacError
+from gaac.io.artifacts import read_json, write_json
 from gaac.progress import Reporter
 
 RESULT = "result.json"

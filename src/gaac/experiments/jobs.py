@@ -14,13 +14,13 @@ from typing import Any, Literal
 
 import numpy as np
 
-from gaac.artifacts import read_manifest
 from gaac.config import RunConfig, apply_overrides
 from gaac.errors import ArtifactError, ConfigError
+from gaac.io.artifacts import read_manifest
+from gaac.io.runfolder import load_config
+from gaac.io.sources import config_differences
 from gaac.pipeline import RunResult, run
 from gaac.presets import make_preset
-from gaac.runfolder import load_config
-from gaac.sources import config_differences
 
 Variant = Literal["AC", "AC+GA", "AC+BEO", "GAAC"]
 """The paper's ablation variants (Sec. V), in the order its tables and figures list them."""

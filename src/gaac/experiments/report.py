@@ -11,11 +11,11 @@ import html
 from pathlib import Path
 from typing import Any
 
-from gaac.artifacts import read_json, write_text
 from gaac.errors import ArtifactError
 from gaac.experiments.ablate import ablation_table, episode_mix_table, sweep_table
 from gaac.experiments.compare import comparison_table, learning_curves_figure
 from gaac.experiments.figures import all_figures
+from gaac.io.artifacts import read_json, write_text
 
 
 def load_results(folder: Path) -> dict[str, dict[str, Any]]:

@@ -29,10 +29,11 @@ from typing import Any
 
 import numpy as np
 
-from gaac import artifacts, limits
+from gaac import limits
 from gaac.errors import ArtifactError
 from gaac.experiments.figures import STYLES
-from gaac.sources import collector_name
+from gaac.io import artifacts
+from gaac.io.sources import collector_name
 
 REPORT = "report.html"
 """The report's file name (in the run folder, or in ``out``)."""
@@ -40,7 +41,7 @@ REPLAYED_EPISODES = 3
 """Evaluation episodes replayed for the environment's picture."""
 LOGS = ("stage1_episodes", "pfm_cv", "pfm_folds", "ga_generations", "search_generations")
 LOGS += ("stage3_loss",)
-"""The learning-curve tables of :class:`gaac.logs.RunLog` (``logs/NAME.csv``)."""
+"""The learning-curve tables of :class:`gaac.io.logs.RunLog` (``logs/NAME.csv``)."""
 MOUNTAIN_CAR_GOAL = 0.45
 """MountainCar's goal position (the phase plane's dashed line)."""
 
@@ -71,7 +72,7 @@ def build_run_report(
     """Write ``report.html`` of the finished run in ``run_dir`` into ``out`` (default
     ``run_dir``) and return its path; ``note`` is a paragraph under the title, ``replay``
     the evaluation episodes replayed for the environment's picture."""
-    from gaac.runfolder import load_config
+    from gaac.io.runfolder import load_config
 
     run_dir = Path(run_dir)
     manifest, cfg = load_config(run_dir)
@@ -355,7 +356,7 @@ def stage3_figure(run_dir: Path) -> tuple[Any, str]:
 
 def _spec(run_dir: Path):
     from gaac.envs import check_env_id
-    from gaac.runfolder import load_config
+    from gaac.io.runfolder import load_config
 
     _, cfg = load_config(run_dir)
     return cfg, check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
@@ -364,7 +365,7 @@ def _spec(run_dir: Path):
 def evaluation_figure(run_dir: Path) -> tuple[Any, str]:
     """A histogram of the evaluation returns, one panel per acting mode; the random
     policy's on the same episodes drawn over each where the run has them."""
-    from gaac.runfolder import RunFolder
+    from gaac.io.runfolder import RunFolder
 
     cfg, spec = _spec(run_dir)
     folder = RunFolder.open(run_dir, readonly=True)
@@ -414,7 +415,7 @@ def env_figure(run_dir: Path, replay: int = REPLAYED_EPISODES) -> tuple[Any, str
     evaluation seeds in its preset's acting mode: MountainCar's phase plane, or the x-y
     path of a MuJoCo body that reports its position."""
     from gaac.evaluate import SigmaScaled, evaluate
-    from gaac.runfolder import load_policy
+    from gaac.io.runfolder import load_policy
 
     cfg, spec, policy = load_policy(run_dir)
     mode = cfg.evaluation.primary

@@ -18,8 +18,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from gaac.artifacts import atomic_write
 from gaac.errors import ArtifactError
+from gaac.io.artifacts import atomic_write
 
 _PLAIN = (bool, int, float, str, type(None))
 

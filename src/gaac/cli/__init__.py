@@ -7,8 +7,8 @@
     gaac benchmark [--env ID] [--algos gaac,sac,...] [--seeds 0-4] [--protocol budget,paper] ...
     gaac ablate [--env ID] [--preset P] [--seeds 0-4] [--out DIR]
     gaac sweep-eta [--env ID] [--etas 0.05,...,1.0] [--repeats 5] [--out DIR]
-    gaac report DIR                                          (these four: gaac.cli_grid)
-    gaac export RUN_DIR [--onnx policy.onnx] [--minari]      (gaac.cli_tools)
+    gaac report DIR                                          (these four: gaac.cli.grid)
+    gaac export RUN_DIR [--onnx policy.onnx] [--minari]      (gaac.cli.tools)
     gaac play RUN_DIR [--episodes N] [--video out.mp4]
 
 Precedence of settings: preset < YAML file (--config) < command-line flags.
@@ -30,8 +30,8 @@ from rich.console import Console
 from rich.markup import escape as rich_escape
 from rich.table import Table
 
-from gaac.cli_grid import cmd_ablate, cmd_benchmark, cmd_report, cmd_sweep
-from gaac.cli_tools import cmd_export, cmd_play
+from gaac.cli.grid import cmd_ablate, cmd_benchmark, cmd_report, cmd_sweep
+from gaac.cli.tools import cmd_export, cmd_play
 from gaac.config import (
     DEFAULT_ENV,
     EvalConfig,
@@ -95,7 +95,7 @@ def resolve_run_config(argv: Sequence[str]) -> tuple[RunConfig, RunArgs]:
     pre.add_argument("--minari-root", default=None)
     known, _ = pre.parse_known_args(list(argv))
     if known.from_minari and not any(a == "--env" or a.startswith("--env=") for a in argv):
-        from gaac.minari_io import dataset_env_id
+        from gaac.io.minari import dataset_env_id
 
         root = Path(known.minari_root) if known.minari_root else None
         known.env = dataset_env_id(known.from_minari, root)
@@ -131,7 +131,7 @@ def cmd_resume(argv: Sequence[str], console: Console) -> int:
     out = Path(known.resume or "")
     if not known.resume:
         raise ConfigError("--resume needs the run folder to continue: --resume RUN_DIR")
-    from gaac.runfolder import RunFolder
+    from gaac.io.runfolder import RunFolder
 
     RunFolder.open(out, readonly=True)  # checked before anything is written
     console.print(f"[bold]gaac run --resume[/] {rich_escape(str(out))}")
@@ -234,10 +234,10 @@ def cmd_eval(argv: Sequence[str], console: Console) -> int:
     import dataclasses
 
     from gaac.evaluate import evaluate_policy
+    from gaac.io.runfolder import load_policy
     from gaac.limits import check_evaluation
     from gaac.nets import check_device
     from gaac.progress import Reporter
-    from gaac.runfolder import load_policy
 
     args = tyro.cli(EvalArgs, args=list(argv), prog="gaac eval", description=EvalArgs.__doc__)
     check_device_name(args.device)
@@ -470,7 +470,3 @@ def _fail(console: Console, debug: bool, message: str) -> None:
 
         traceback.print_exc()
     console.print(f"[red]error:[/] {rich_escape(message)}", soft_wrap=True, highlight=False)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

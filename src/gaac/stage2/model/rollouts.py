@@ -1,5 +1,5 @@
 """Batched rollouts of whole policies in the learned dynamics model: the machinery that scores
-stage 2's candidates (:mod:`gaac.policy_search`).
+stage 2's candidates (:mod:`gaac.stage2.model.search`).
 
 A candidate is a weight vector in the layout of :func:`flat_weights`; :func:`batched_mu` acts
 with P of them at once, and :func:`model_returns` rolls them out under each member of the
@@ -18,8 +18,8 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from gaac.dynamics import DynamicsModel
 from gaac.nets import GaussianPolicy
+from gaac.stage2.model.dynamics import DynamicsModel
 
 
 def flat_weights(policy: GaussianPolicy) -> torch.Tensor:

@@ -13,11 +13,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gaac import artifacts, streams
+from gaac import streams
 from gaac.config import DistillConfig
 from gaac.dataset import Transitions
 from gaac.envs import EnvSpec, StateScaler
 from gaac.errors import NumericalError
+from gaac.io import artifacts
 from gaac.nets import GaussianPolicy
 
 

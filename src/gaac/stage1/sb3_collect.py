@@ -4,7 +4,7 @@ A collector takes rounds of episodes in and gives a :class:`Stage1Result` out: t
 ``s, theta = [mu, sigma], delta, a, r, s', done`` of every step, and the per-episode record.
 BEO, the PFM, the GA and stage 3 then run unchanged on its data.
 
-* ``ac`` -- our one-step actor-critic (:func:`gaac.collect.collect`, the paper's stage 1).
+* ``ac`` -- our one-step actor-critic (:func:`gaac.stage1.collect.collect`, the paper's stage 1).
 * ``ppo``, ``sac``, ``td3`` -- stable-baselines3's own learners, and sb3-contrib's ``trpo``
   (never re-implemented), one
   fresh model per round (networks reset every round, as in SPEC "Stage 1"), trained until
@@ -39,13 +39,13 @@ import numpy as np
 import torch
 
 from gaac import streams
-from gaac.collect import CollectorRun, Stage1Result
 from gaac.config import ARSConfig, CollectConfig
 from gaac.dataset import Transitions
 from gaac.envs import EnvSpec, StateScaler, make_env
 from gaac.errors import ConfigError
 from gaac.nets import SIGMA_MIN, BatchedMLP, member_generators
-from gaac.sb3 import EpisodeLog, SB3Actor, build
+from gaac.stage1.collect import CollectorRun, Stage1Result
+from gaac.stage1.sb3 import EpisodeLog, SB3Actor, build
 
 TD3_NOISE = 0.1
 """Default TD3 exploration noise std, as a fraction of the half range (SB3's examples)."""
@@ -151,7 +151,7 @@ def collect_sb3(
             on_episode(done_eps)
     # the collector's policy: the round with stage 1's highest-return episode (M = 1: its only)
     best = int(np.argmax([max(r) for r in returns]))
-    if cfg.collector == "ars" and labels[best] is not None:  # 'centre': that round's
+    if cfg.collector == "ars" and labels[best] is not None:  # theta 'final': that round's
         rounds = [_relabelled(eps, labels[best]) for eps in rounds]
     for m, episodes in enumerate(rounds):
         data = _transitions(episodes, m)
@@ -406,7 +406,7 @@ def _ars_round(
 ) -> tuple[list[list[tuple]], int, SB3Actor, Callable[[list[tuple]], np.ndarray] | None]:
     """Round ``m`` of ARS: exactly N episodes (an unfinished last iteration makes no update),
     of at most ``collect.ars.rollout_steps`` steps; its episodes, env steps, final policy and
-    the labeller ``collect.ars.theta`` names (episode rows -> theta; None for 'acting').
+    the labeller ``collect.theta`` names (episode rows -> theta; None for 'acting').
 
     With ``collect.ars.learners`` L > 1 the round starts L independent learners, each for
     ``trial_episodes`` K episodes; the one whose trial holds the highest-return episode goes
@@ -436,8 +436,8 @@ def _ars_round(
         if j is not None:
             sink, model, vecnorm, _ = learners[j]
             model.policy.load_from_vector(sink.race_weights[0].detach().cpu().numpy())
-    labels = {"acting": None, "centre": _mu_of(model.policy, sink)}
-    return episodes, steps, SB3Actor(model, vecnorm), labels[ars.theta]
+    labels = {"acting": None, "final": _mu_of(model.policy, sink)}
+    return episodes, steps, SB3Actor(model, vecnorm), labels[cfg.theta]
 
 
 def ars_race(spec: EnvSpec, cfg: CollectConfig, seed: int, m: int):

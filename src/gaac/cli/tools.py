@@ -60,12 +60,12 @@ def cmd_export(argv: Sequence[str], console: Console) -> int:
     if args.onnx is None and not args.minari:
         raise ConfigError("gaac export needs --onnx FILE and/or --minari (nothing to export)")
     if args.onnx is not None:
-        from gaac.deploy import export_onnx
+        from gaac.io.deploy import export_onnx
 
         path = export_onnx(args.run_dir, args.onnx, force=args.force)
         console.print(f"ONNX policy (raw state -> mu, sigma): {path}")
     if args.minari:
-        from gaac.minari_io import export_run
+        from gaac.io.minari import export_run
 
         ids = export_run(args.run_dir, args.minari_prefix, args.minari_root)
         for kind, dataset_id in ids.items():
@@ -74,7 +74,7 @@ def cmd_export(argv: Sequence[str], console: Console) -> int:
 
 
 def cmd_play(argv: Sequence[str], console: Console) -> int:
-    from gaac.deploy import play
+    from gaac.io.deploy import play
 
     args = tyro.cli(PlayArgs, args=list(argv), prog="gaac play", description=PlayArgs.__doc__)
     result = play(

@@ -18,11 +18,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from gaac import artifacts, streams
+from gaac import streams
 from gaac.config import CollectConfig
 from gaac.dataset import Transitions
 from gaac.envs import EnvSpec, StateScaler, make_env
 from gaac.errors import ArtifactError
+from gaac.io import artifacts
 from gaac.nets import BatchedMLP, gaussian_head, member_generators
 
 

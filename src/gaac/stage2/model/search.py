@@ -5,7 +5,7 @@ mean part), starting from the policy trained on W_1.  A candidate's fitness is i
 pessimistic model return: each of the E members of the dynamics ensemble rolls the candidate
 out from the same K start states under the same action noise (common random numbers, so the
 fitness is deterministic, as the GA assumes), and ``mean - kappa * std`` over the members'
-mean returns is the score.  The paper's operators (:func:`gaac.ga.evolve`: softmax selection,
+mean returns is the score.  The paper's operators (:func:`gaac.stage2.ga.evolve`: softmax selection,
 derangement pairing, crossover, mutation inside the box B = w0 +- radius, best-ever, accept
 only if better) run on the weight vectors, vectorised over the population.
 
@@ -25,13 +25,13 @@ import numpy as np
 import torch
 
 from gaac import streams
-from gaac.balance import balance_points, closed_loop_rho, probe_starts
 from gaac.config import BALANCE_WEIGHT, ModelConfig, SearchConfig
 from gaac.dataset import Transitions
-from gaac.dynamics import DynamicsModel
-from gaac.ga import evolve
 from gaac.nets import GaussianPolicy
-from gaac.rollouts import (
+from gaac.stage2.ga import evolve
+from gaac.stage2.model.balance import balance_points, closed_loop_rho, probe_starts
+from gaac.stage2.model.dynamics import DynamicsModel
+from gaac.stage2.model.rollouts import (
     amplitude_index,
     batched_mu,
     flat_weights,
@@ -193,7 +193,7 @@ class Scorer:
 
     def balance(self, flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Each member's balance point of each candidate in D_o's first-state box
-        (gaac.balance.balance_points): ``(points [E, P, S], found [E, P])``."""
+        (gaac.stage2.model.balance.balance_points): ``(points [E, P, S], found [E, P])``."""
         lo, hi = self.box
         pol = self.policy
         act_box = (pol.act_low, pol.act_high)
@@ -203,7 +203,7 @@ class Scorer:
 
     def probe_returns(self, flat: torch.Tensor, horizon: int, points=None, found=None):
         """[P, E, 2] each member's noise-free return of each candidate from just beside that
-        candidate's balance point in that member (gaac.balance), over the ``horizon``; ordinary start states where it has none in the box.  The balance
+        candidate's balance point in that member (gaac.stage2.model.balance), over the ``horizon``; ordinary start states where it has none in the box.  The balance
         points are ``points``/``found`` where given, else found here."""
         if points is None:
             points, found = self.balance(flat)
@@ -217,7 +217,7 @@ class Scorer:
 
     def rho(self, flat: torch.Tensor, points=None, found=None) -> tuple[torch.Tensor, torch.Tensor]:
         """``(rho [P], any_found [P])``: the spectral radius of each candidate's closed loop at
-        its balance point in the model (gaac.balance.closed_loop_rho; 1 where no member has
+        its balance point in the model (gaac.stage2.model.balance.closed_loop_rho; 1 where no member has
         one in the box), at ``points``/``found`` where given, else found here."""
         if points is None:
             points, found = self.balance(flat)

@@ -30,10 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from gaac.artifacts import check_finite, read_json
 from gaac.dataset import Transitions
 from gaac.envs import StateScaler
 from gaac.errors import ArtifactError, ConfigError
+from gaac.io.artifacts import check_finite, read_json
 
 KINDS = ("d_o", "d_1", "w_2")
 _ID_PART = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_-]*")
@@ -166,7 +166,7 @@ def export_run(
     (nothing is overwritten).  ``root`` overrides ``MINARI_DATASETS_PATH``.
     """
     from gaac.envs import check_env_id
-    from gaac.runfolder import RunFolder
+    from gaac.io.runfolder import RunFolder
 
     minari = _minari()
     if prefix is not None:  # before anything is read or written
@@ -358,7 +358,7 @@ def as_stage1(imported: MinariImport):
     0 where a round has fewer episodes.  No environment steps are taken here
     (``env_steps = 0``).  Without a saved scaler, one is fitted on the dataset's states.
     """
-    from gaac.collect import Stage1Result
+    from gaac.stage1.collect import Stage1Result
 
     data = imported.data
     stage1 = Stage1Result.from_data(data)

@@ -1,7 +1,7 @@
 """Stage 2 as a whole (paper Sec. III-B): W_1 -> W_2 with the PFM-guided GA.
 
 Picks D' (a seeded uniform eta fraction of D_1), builds the neighbourhood
-B = [theta_min, theta_max] (element-wise over all theta of W_1), runs :func:`gaac.ga.evolve`
+B = [theta_min, theta_max] (element-wise over all theta of W_1), runs :func:`gaac.stage2.ga.evolve`
 on every sample of D' at once, and keeps theta-bar only where rho(s, theta-bar) > rho(s, theta).
 """
 
@@ -15,11 +15,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from gaac import artifacts, streams
+from gaac import streams
 from gaac.config import GAConfig
 from gaac.dataset import Transitions
-from gaac.fitness import FitnessModel, FitnessResult
-from gaac.ga import GAResult, evolve
+from gaac.io import artifacts
+from gaac.stage2.fitness import FitnessModel, FitnessResult
+from gaac.stage2.ga import GAResult, evolve
 
 
 @dataclass(frozen=True)

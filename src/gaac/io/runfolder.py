@@ -38,19 +38,19 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from gaac import artifacts
-from gaac.collect import COLLECTOR_EVAL, Stage1
-from gaac.collect import FILES as STAGE1_FILES
 from gaac.config import RunConfig, from_dict, to_dict
-from gaac.distill import FILES as STAGE3_FILES
-from gaac.distill import Stage3Result, new_policy
 from gaac.envs import EnvSpec, StateScaler, check_env_id
 from gaac.errors import ArtifactError, ConfigError, GaacError
 from gaac.evaluate import EvalResult
-from gaac.model_stage2 import FILES as MODEL_FILES
-from gaac.model_stage2 import METRICS as MODEL_METRICS
-from gaac.model_stage2 import ModelStage2
-from gaac.optimise import PFM_FILES, PFMStage2
+from gaac.io import artifacts
+from gaac.stage1.collect import COLLECTOR_EVAL, Stage1
+from gaac.stage1.collect import FILES as STAGE1_FILES
+from gaac.stage2.model.route import FILES as MODEL_FILES
+from gaac.stage2.model.route import METRICS as MODEL_METRICS
+from gaac.stage2.model.route import ModelStage2
+from gaac.stage2.optimise import PFM_FILES, PFMStage2
+from gaac.stage3.distill import FILES as STAGE3_FILES
+from gaac.stage3.distill import Stage3Result, new_policy
 
 T = TypeVar("T")
 

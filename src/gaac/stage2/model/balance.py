@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 import torch
 
-from gaac.dynamics import DynamicsModel
+from gaac.stage2.model.dynamics import DynamicsModel
 
 STEPS = 100
 """Adam steps of the balance-point search."""

@@ -81,8 +81,8 @@ def export_onnx(run_dir: Path, path: Path, opset: int = 17, force: bool = False)
     The batch axis is dynamic.  An existing file is refused unless ``force``; the file is
     written under a temporary name and renamed into place.  Returns ``path``.
     """
-    from gaac.artifacts import atomic_write
-    from gaac.runfolder import load_policy
+    from gaac.io.artifacts import atomic_write
+    from gaac.io.runfolder import load_policy
 
     _need("onnx", "deploy")
     path = output_file(path, "--onnx", (".onnx",), force)
@@ -188,8 +188,8 @@ def play(
     ``force`` False an existing ``video`` is refused (``gaac play`` passes False unless
     ``--force``).
     """
+    from gaac.io.runfolder import load_policy
     from gaac.limits import MAX_COUNT, MAX_ENV_STEPS, MAX_SEED
-    from gaac.runfolder import load_policy
 
     if not 1 <= episodes <= MAX_COUNT:
         raise ConfigError(

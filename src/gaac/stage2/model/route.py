@@ -1,8 +1,8 @@
 """Stage 2 judged in a learned model (route 'policy'): W_1 -> policy -> model -> GA -> W_2.
 
 The starting policy is stage 3 trained on W_1 (what the run deploys without the GA), so the
-route's gain is paired by construction.  The dynamics ensemble (:mod:`gaac.dynamics`) is
-fitted on D_o, the GA searches the policy's weights in it (:mod:`gaac.policy_search`), the
+route's gain is paired by construction.  The dynamics ensemble (:mod:`gaac.stage2.model.dynamics`) is
+fitted on D_o, the GA searches the policy's weights in it (:mod:`gaac.stage2.model.search`), the
 guards may send the search back to its start (the model's own verdict on the task's goal, a
 few real episodes), and the kept policy relabels D_1's states: that is W_2.  The paper's
 fitness model is not fitted on this route: nothing here reads it.
@@ -18,15 +18,16 @@ from typing import Any
 
 import numpy as np
 
-from gaac import artifacts, streams
+from gaac import streams
 from gaac.dataset import Transitions
-from gaac.distill import distill
-from gaac.dynamics import DynamicsModel, DynamicsResult, fit_dynamics
 from gaac.envs import EnvSpec
 from gaac.evaluate import returns_on_seeds
+from gaac.io import artifacts
 from gaac.nets import GaussianPolicy
-from gaac.policy_search import SearchResult, goal_episodes, labelled, obs_box, search
 from gaac.progress import Reporter
+from gaac.stage2.model.dynamics import DynamicsModel, DynamicsResult, fit_dynamics
+from gaac.stage2.model.search import SearchResult, goal_episodes, labelled, obs_box, search
+from gaac.stage3.distill import distill
 
 FILES = ("stage2_w2.safetensors", "search_policy.safetensors", "dynamics.safetensors")
 METRICS = "model_metrics.json"

@@ -15,7 +15,6 @@ from typing import Annotated
 import tyro
 from rich.console import Console
 
-from gaac.artifacts import write_json, write_text
 from gaac.config import DEFAULT_ENV, GAConfig
 from gaac.envs import check_env_id
 from gaac.errors import ArtifactError, ConfigError
@@ -25,6 +24,7 @@ from gaac.experiments.compare import comparison_table, learning_curves_figure, r
 from gaac.experiments.grid import Backend, GridOptions, parse_seeds
 from gaac.experiments.report import build_report
 from gaac.experiments.run_report import build_run_report, is_run_folder
+from gaac.io.artifacts import write_json, write_text
 from gaac.limits import MAX_COUNT, MAX_SEED
 from gaac.presets import make_preset, preset_for_env
 

@@ -7,7 +7,7 @@ entries MountainCarContinuous-v0 and Swimmer-v4 with the yml's ``mujoco-defaults
 merged in.  The zoo tunes Swimmer-v4; we use those values on Swimmer-v5.  ``policy_kwargs``
 strings of the yml are written here as dicts; 'lin_X' learning rates would be linear schedules.
 Keys the zoo sets that are not constructor arguments (n_timesteps, normalize, n_envs, policy,
-noise_type, noise_std) are interpreted by :func:`gaac.sb3.build`.
+noise_type, noise_std) are interpreted by :func:`gaac.stage1.sb3.build`.
 """
 
 from __future__ import annotations

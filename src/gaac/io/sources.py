@@ -17,16 +17,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from gaac.collect import CollectorRun, Stage1, collect
 from gaac.config import RunConfig
 from gaac.envs import EnvSpec, StateScaler, check_env_id, fit_scaler
 from gaac.errors import ConfigError, NumericalError
 from gaac.evaluate import evaluate_collector
+from gaac.io.runfolder import NoFolder, RunFolder
 from gaac.limits import check_run
 from gaac.nets import check_device
 from gaac.progress import Reporter
-from gaac.runfolder import NoFolder, RunFolder
-from gaac.sb3_collect import collect_sb3
+from gaac.stage1.collect import CollectorRun, Stage1, collect
+from gaac.stage1.sb3_collect import collect_sb3
 
 
 def run_collector(
@@ -88,13 +88,13 @@ class FromFolder(Source):
 
 @dataclass
 class FromMinari(Source):
-    """D_o from a Minari dataset whose infos carry theta and delta (:mod:`gaac.minari_io`)."""
+    """D_o from a Minari dataset whose infos carry theta and delta (:mod:`gaac.io.minari`)."""
 
     dataset_id: str
     imported: Any
 
     def take(self, spec: EnvSpec, cfg: RunConfig, reporter: Reporter) -> Stage1:
-        from gaac.minari_io import as_stage1
+        from gaac.io.minari import as_stage1
 
         scaler, result = as_stage1(self.imported)
         return Stage1(scaler, 0, result, None, {"stage1": 0.0}, f"minari:{self.dataset_id}")
@@ -151,7 +151,7 @@ def open_run(
 
 
 def _minari_import(dataset_id: str, root: Path | None, config: RunConfig, spec: EnvSpec):
-    from gaac.minari_io import load_transitions
+    from gaac.io.minari import load_transitions
 
     imported = load_transitions(dataset_id, root)
     if imported.env_id != config.env_id:

@@ -8,8 +8,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from gaac.artifacts import write_text
 from gaac.errors import ConfigError
+from gaac.io.artifacts import write_text
 
 
 class RunLog:

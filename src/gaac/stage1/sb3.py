@@ -2,14 +2,14 @@
 
 Never re-implemented: :func:`build` makes the library's own classes (stable-baselines3's SAC,
 TD3, PPO and sb3-contrib's TRPO and, as a baseline, ARS) with the library defaults (the paper's
-setting), the RL Baselines3 Zoo's tuned values (:mod:`gaac.zoo`), or the zoo's values with
+setting), the RL Baselines3 Zoo's tuned values (:mod:`gaac.stage1.zoo`), or the zoo's values with
 VecNormalize's reward statistics at its own default gamma 0.99 (``zoo-norm99``: the zoo passes
 the algorithm's gamma 0.9999, which on Swimmer at 60k steps is the weaker setting);
 :class:`SB3Actor` puts a trained model behind :class:`gaac.evaluate.Actor`, so it is
 evaluated on the same seeded episodes as GAAC; :class:`EpisodeLog` records (and can stop
 after) the training episodes.
 
-Users: :mod:`gaac.sb3_collect` (SB3 learners as GAAC's stage 1) and
+Users: :mod:`gaac.stage1.sb3_collect` (SB3 learners as GAAC's stage 1) and
 :mod:`gaac.experiments.baselines` (the paper's Table II baselines, with their checkpoints).
 This module is part of the core: it never imports :mod:`gaac.experiments`.
 """
@@ -27,13 +27,13 @@ import torch
 from gaac.config import HpSet, SB3Algo
 from gaac.envs import EnvSpec, make_env
 from gaac.errors import ConfigError
-from gaac.zoo import zoo_hyperparams
+from gaac.stage1.zoo import zoo_hyperparams
 
 ALGOS: tuple[str, ...] = typing.get_args(SB3Algo)
 """The SB3 learners, in the config's order (sac, td3, ppo, trpo)."""
 BASELINE_ALGOS: tuple[str, ...] = (*ALGOS, "ars")
 """The baselines: the SB3 learners and sb3-contrib's ARS (a stage-1 collector of its own,
-gaac.sb3_collect, configured by collect.ars)."""
+gaac.stage1.sb3_collect, configured by collect.ars)."""
 HP_SETS: tuple[str, ...] = typing.get_args(HpSet)
 ON_POLICY: tuple[str, ...] = ("ppo", "trpo")
 """The learners that collect in rollouts of ``n_steps * n_envs`` (the others step by step)."""

@@ -1,0 +1,1 @@
+"""Stage 3 (paper Sec. III-C): the optimal policy trained on W_2."""
