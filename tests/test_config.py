@@ -5,7 +5,7 @@ import pytest
 from gaac.cli import resolve_run_config
 from gaac.config import GAConfig, RunConfig, apply_overrides, from_dict, load_yaml, to_dict
 from gaac.errors import ConfigError
-from gaac.presets import make_preset, preset_for_env
+from gaac.presets import make_preset, paper_preset_for_env, preset_for_env
 
 
 def test_paper_presets_match_table_iii():
@@ -21,9 +21,13 @@ def test_paper_presets_match_table_iii():
 
 
 def test_env_picks_its_paper_preset_else_auto():
-    assert preset_for_env("Swimmer-v5") == "swimmer-paper"
-    assert preset_for_env("MountainCarContinuous-v0") == "mcc-paper"
+    # gaac run's default: the best measured GAAC; the paper's grids' default: the paper preset
+    assert preset_for_env("Swimmer-v5") == "swimmer-ars"
+    assert preset_for_env("MountainCarContinuous-v0") == "mcc-model"
     assert preset_for_env("Pendulum-v1") == "auto"
+    assert paper_preset_for_env("Swimmer-v5") == "swimmer-paper"
+    assert paper_preset_for_env("MountainCarContinuous-v0") == "mcc-paper"
+    assert paper_preset_for_env("Pendulum-v1") == "auto"
 
 
 @pytest.mark.parametrize(
@@ -61,7 +65,7 @@ def test_yaml_overrides_then_flags_take_precedence(tmp_path):
     path.write_text("ga: {eta: 0.15, population: 26}\ncollect:\n  rounds: 4\n")
     cfg, _ = resolve_run_config(["--config", str(path), "--ga.population", "30", "--seed", "3"])
     assert (cfg.ga.eta, cfg.ga.population, cfg.collect.rounds, cfg.seed) == (0.15, 30, 4, 3)
-    assert cfg.preset == "mcc-paper"
+    assert cfg.preset == "mcc-model"  # no --preset: the best measured GAAC for the default env
 
 
 def test_yaml_loader_refuses_python_objects(tmp_path):
@@ -133,7 +137,9 @@ def test_a_preset_without_env_runs_on_its_own_environment():
     cfg, _ = resolve_run_config(["--preset", "mcc-paper", "--env", "Swimmer-v5"])
     assert cfg.env_id == "Swimmer-v5"
     cfg, _ = resolve_run_config([])
-    assert (cfg.env_id, cfg.preset) == ("MountainCarContinuous-v0", "mcc-paper")
+    assert (cfg.env_id, cfg.preset) == ("MountainCarContinuous-v0", "mcc-model")
+    assert resolve_run_config(["--env", "Swimmer-v5"])[0].preset == "swimmer-ars"
+    assert resolve_run_config(["--env", "Pendulum-v1"])[0].preset == "auto"
 
 
 def test_the_model_route_is_set_by_its_nested_groups():
@@ -154,6 +160,7 @@ def test_the_model_route_is_set_by_its_nested_groups():
     )  # fmt: skip
     assert m.guards.success == 5 and from_dict(to_dict(cfg)) == cfg
     flags = [
+        "--preset", "mcc-paper",
         "--model.route", "policy", "--model.ensemble.members", "3", "--model.search.kappa", "2",
         "--model.search.ga.generations", "2", "--model.guards.success", "5",
     ]  # fmt: skip

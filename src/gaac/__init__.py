@@ -19,7 +19,7 @@ from gaac.config import (  # noqa: E402
     apply_overrides,
 )
 from gaac.errors import ArtifactError, ConfigError, GaacError, NumericalError  # noqa: E402
-from gaac.presets import make_preset, preset_for_env  # noqa: E402
+from gaac.presets import make_preset, paper_preset_for_env, preset_for_env  # noqa: E402
 
 
 def run(config=None, out_dir=None, **kwargs):
@@ -42,6 +42,7 @@ __all__ = [
     "RunConfig",
     "apply_overrides",
     "make_preset",
+    "paper_preset_for_env",
     "preset_for_env",
     "run",
 ]

@@ -671,7 +671,7 @@ class RunConfig:
     device: str = "cpu"
     """Torch device for the networks and the GA: cpu, cuda, cuda:N, mps."""
     preset: str = "mcc-paper"
-    """The preset this config starts from (recorded in the run folder); default: the env's paper preset, else generic."""
+    """The preset this config starts from (recorded in the run folder); gaac run's default: the best measured GAAC for the env (mcc-model, swimmer-ars), else auto."""
     collect: CollectConfig = field(default_factory=CollectConfig)
     select: SelectConfig = field(default_factory=SelectConfig)
     fitness: FitnessConfig = field(default_factory=FitnessConfig)

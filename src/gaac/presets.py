@@ -266,7 +266,12 @@ PAPER_PRESET_FOR_ENV = {
     "MountainCarContinuous": "mcc-paper",
     "Swimmer": "swimmer-paper",
 }
-"""Environment family (id without version) -> its paper preset."""
+"""Environment family (id without version) -> its paper preset (the grids' default)."""
+BEST_PRESET_FOR_ENV = {
+    "MountainCarContinuous": "mcc-model",
+    "Swimmer": "swimmer-ars",
+}
+"""Environment family -> the best measured GAAC for it (``gaac run``'s default there)."""
 
 
 DESCRIPTIONS = {
@@ -295,11 +300,33 @@ def describe(name: str) -> str:
     return f"{name}: {DESCRIPTIONS.get(name, 'a preset without a description')}"
 
 
+def _family(env_id: str) -> str:
+    return env_id.split("/")[-1].split("-v")[0]
+
+
 def preset_for_env(env_id: str) -> str:
-    """The paper preset of an environment where there is one, else 'auto' (the default that
-    learns on a task nobody tuned)."""
-    family = env_id.split("/")[-1].split("-v")[0]
-    return PAPER_PRESET_FOR_ENV.get(family, "auto")
+    """``gaac run``'s preset for an environment: the best measured GAAC for it where there is
+    one, else 'auto' (the default that learns on a task nobody tuned)."""
+    return BEST_PRESET_FOR_ENV.get(_family(env_id), "auto")
+
+
+def paper_preset_for_env(env_id: str) -> str:
+    """The paper preset of an environment where there is one, else 'auto' (the default of the
+    paper's grids: ablations, eta sweep, the baseline comparison)."""
+    return PAPER_PRESET_FOR_ENV.get(_family(env_id), "auto")
+
+
+def why_preset(name: str, env_id: str, named: bool) -> str:
+    """One line saying which preset a run uses and why."""
+    if named:
+        return f"preset {name}: named by --preset"
+    if name == "auto":
+        return f"preset auto: the default for a task without a measured preset ({env_id})"
+    paper = PAPER_PRESET_FOR_ENV[_family(env_id)]
+    return (
+        f"preset {name}: the best measured GAAC for {env_id}, the default there "
+        f"(the paper's exact method: --preset {paper})"
+    )
 
 
 def make_preset(name: str, env_id: str | None = None) -> RunConfig:

@@ -42,7 +42,7 @@ from gaac.config import (
     to_dict,
 )
 from gaac.errors import ConfigError, GaacError
-from gaac.presets import PRESETS, describe, make_preset, preset_for_env
+from gaac.presets import PRESETS, describe, make_preset, preset_for_env, why_preset
 
 COMMANDS = ("run", "eval", "benchmark", "ablate", "sweep-eta", "report", "export", "play")
 
@@ -173,8 +173,10 @@ def cmd_run(argv: Sequence[str], console: Console) -> int:
     if any(a == "--resume" or a.startswith("--resume=") for a in argv) and "--help" not in argv:
         return cmd_resume(argv, console)
     cfg, args = resolve_run_config(argv)  # sizes, device and env: checked by run() itself
+    named = any(a == "--preset" or a.startswith("--preset=") for a in argv)
+    why = why_preset(cfg.preset, cfg.env_id, named)
     if args.dry_run:
-        return dry_run(cfg, console)
+        return dry_run(cfg, console, why)
     out = args.out
     if out is None:
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -184,6 +186,7 @@ def cmd_run(argv: Sequence[str], console: Console) -> int:
         f"[bold]gaac run[/] {rich_escape(cfg.env_id)} preset={rich_escape(cfg.preset)} "
         f"seed={cfg.seed} -> {rich_escape(str(out))}"
     )
+    console.print(why, markup=False, highlight=False, soft_wrap=True)
     result = run(
         cfg,
         out_dir=out,
@@ -192,7 +195,7 @@ def cmd_run(argv: Sequence[str], console: Console) -> int:
         from_minari=args.from_minari,
         minari_root=args.minari_root,
     )
-    print_summary(result.summary(), console)
+    print_summary(result.summary(), console, why)
     console.print(f"run folder: {out}")
     write_report(out, console)
     return 0
@@ -215,7 +218,7 @@ def planned_steps(cfg: RunConfig, spec) -> str:
     )
 
 
-def dry_run(cfg: RunConfig, console: Console) -> int:
+def dry_run(cfg: RunConfig, console: Console, why: str = "") -> int:
     """``gaac run --dry-run``: the config a run would use and its env steps; nothing runs."""
     import yaml
 
@@ -227,6 +230,8 @@ def dry_run(cfg: RunConfig, console: Console) -> int:
     text = yaml.safe_dump(to_dict(cfg), sort_keys=False, default_flow_style=None)
     console.print(text, end="", markup=False, highlight=False, soft_wrap=True)
     console.print(f"# {planned_steps(cfg, spec)}", markup=False, highlight=False, soft_wrap=True)
+    if why:
+        console.print(f"# {why}", markup=False, highlight=False, soft_wrap=True)
     return 0
 
 
@@ -274,7 +279,7 @@ def print_evaluation(evaluation: dict, console: Console) -> None:
     console.print(table)
 
 
-def print_summary(s: dict, console: Console) -> None:
+def print_summary(s: dict, console: Console, why: str = "") -> None:
     table = Table(
         title=f"GAAC on {s['env_id']} ({s['preset']}, seed {s['seed']})", show_header=False
     )
@@ -311,6 +316,8 @@ def print_summary(s: dict, console: Console) -> None:
         table.add_row("failed rounds", "; ".join(s["failed_rounds"].values()))
     console.print(table)
     console.print(f"preset {describe(s['preset'])}", soft_wrap=True, highlight=False)
+    if why:
+        console.print(why, markup=False, soft_wrap=True, highlight=False)
     print_evaluation(s["evaluation"], console)
     if s.get("collector_evaluation"):
         console.print(f"the {s['collector']} collector's own last policy:")

@@ -26,7 +26,7 @@ from gaac.experiments.report import build_report
 from gaac.experiments.run_report import build_run_report, is_run_folder
 from gaac.io.artifacts import write_json, write_text
 from gaac.limits import MAX_COUNT, MAX_SEED
-from gaac.presets import make_preset, preset_for_env
+from gaac.presets import make_preset, paper_preset_for_env
 
 
 @dataclass(frozen=True)
@@ -36,7 +36,7 @@ class GridArgs:
     env: str = DEFAULT_ENV
     """Gymnasium environment id."""
     preset: str | None = None
-    """GAAC preset (faithful or improved); default: the env's paper preset, else generic."""
+    """GAAC preset (faithful or improved); default: the env's paper preset, else auto."""
     seeds: str = "0-4"
     """Seeds: a range '0-4' or a list '0,2,5'."""
     out: Path = Path("runs/experiments")
@@ -133,7 +133,7 @@ def _seeds(text: str, flag: str = "--seeds") -> list[int]:
 
 
 def _grid_common(args: GridArgs) -> str:
-    preset = args.preset or preset_for_env(args.env)
+    preset = args.preset or paper_preset_for_env(args.env)
     make_preset(preset, args.env)
     check_env_id(args.env)
     _seeds(args.seeds)
