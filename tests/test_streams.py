@@ -38,14 +38,7 @@ def test_the_streams_of_a_run():
         "random_policy": (6, 0),
         "real_check": (5, 7, "episode"),
         "real_check_actions": (5, 8),
-        "state_ga": (5, 9),
-        "state_samples": (5, 10),
-        "search_final_starts": (5, 11),
-        "search_final_noise": (5, 12),
-        "search_clean": (5, 13),
         "search_balance": (5, 14),
-        "search_resample_starts": (5, 15, "iteration"),
-        "search_resample_noise": (5, 16, "iteration"),
     }
 
 

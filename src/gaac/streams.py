@@ -107,7 +107,7 @@ GA_SEARCH = _register("ga_search", (2, 11), "every draw of the GA (population, p
 POLICY_INIT = _register("policy_init", (3, 0), "init of the optimal policy network")
 POLICY_ORDER = _register("policy_order", (3, 1), "minibatch order of stage-3 training")
 
-# stage 2 in a learned model (beyond the paper: gaac.stage2.model.dynamics, gaac.stage2.model.rollouts, gaac.stage2.model.search)
+# stage 2 in a learned model (beyond the paper: gaac.stage2.model)
 MODEL_SPLIT = _register("model_split", (5, 0), "D_o's episodes held out from the model")
 MODEL_INIT = _register("model_init", (5, 1, "member"), "init of one dynamics-ensemble member")
 MODEL_BOOT = _register("model_boot", (5, 2), "the members' bootstrap resamples of episodes")
@@ -119,30 +119,11 @@ REAL_CHECK = _register(
     "real_check", (5, 7, "episode"), "reset of a real episode checking the search's policy"
 )
 REAL_CHECK_ACTIONS = _register("real_check_actions", (5, 8), "action noise of those episodes")
-STATE_GA = _register(
-    "state_ga", (5, 9), "every draw of the per-state GA in the model (route 'state')"
-)
-STATE_SAMPLES = _register("state_samples", (5, 10), "the states the per-state GA improves")
-SEARCH_FINAL_STARTS = _register(
-    "search_final_starts", (5, 11), "start states choosing among the search's kept policies"
-)
-SEARCH_FINAL_NOISE = _register("search_final_noise", (5, 12), "action noise of those rollouts")
-SEARCH_CLEAN = _register(
-    "search_clean", (5, 13), "stratified start states of the noise-free model rollouts"
-)
 SEARCH_BALANCE = _register(
     "search_balance", (5, 14), "where the search for a policy's balance points starts"
 )
-SEARCH_RESAMPLE_STARTS = _register(
-    "search_resample_starts",
-    (5, 15, "iteration"),
-    "training start states of a GA run after the first (model.resample)",
-)
-SEARCH_RESAMPLE_NOISE = _register(
-    "search_resample_noise",
-    (5, 16, "iteration"),
-    "training action noise of a GA run after the first (model.resample)",
-)
+# keys (5, 9) to (5, 13), (5, 15) and (5, 16) belonged to variants that lost (9b4735e):
+# retired: a variant restored from there draws as it did, and no new stream takes them
 
 # evaluation (SPEC "Evaluation")
 EVAL_ACTIONS = _register("eval_actions", (4, "deterministic"), "action noise of evaluation")
