@@ -59,7 +59,13 @@ def ablation_row(r: dict[str, Any]) -> Row | None:
     if r.get("kind") != "ablate":
         return None
     ev = r["evaluation"]
-    row = base_row(r["seed"], r["env_id"], r["variant"], ev, _mode(ev, "online"))
+    row = base_row(
+        r["seed"],
+        r["env_id"],
+        r["variant"],
+        ev,
+        _mode(ev, "online" if "online" in ev else "stochastic"),
+    )  # the paper's acting
     det = ev.get("deterministic")
     return {**row, "env_steps": r.get("env_steps"), "deterministic": det and det["mean"]}
 
