@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed-stamp
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet -e ".[dev,tensorboard,ray,deploy,datasets,video]"
+	$(PY) -m pip install --quiet -e ".[dev,tensorboard,ray,deploy,datasets,video,tasks]"
 	@touch $(STAMP)
 
 venv: $(STAMP)

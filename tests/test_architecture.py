@@ -1,8 +1,8 @@
 """The house's imports run one way, layer by layer (the package is laid out by stage):
 
     cli -> experiments -> pipeline -> run folders (io.runfolder, io.sources, io.minari,
-    io.deploy) -> stage 2 in a learned model -> stages 1, 2, 3 -> shared types (dataset, envs,
-    nets, evaluate, presets) -> files (io.artifacts, io.logs) -> config and its helpers
+    io.deploy, trained) -> stage 2 in a learned model -> stages 1, 2, 3 -> shared types (dataset, envs,
+    nets, evaluate, presets, observations) -> files (io.artifacts, io.logs) -> config and its helpers
 
 Every import of every module counts, at any depth (a lazy import inside a function is still a
 dependency), read from the source with ``ast``.  A module imports only its own layer or
@@ -47,13 +47,20 @@ LAYERS = (
     ("gaac._version", "gaac.errors", "gaac.limits", "gaac.streams", "gaac.progress"),
     ("gaac.config", "gaac.budget"),
     ("gaac.io", "gaac.io.artifacts", "gaac.io.logs"),
-    ("gaac.dataset", "gaac.envs", "gaac.nets", "gaac.evaluate", "gaac.presets"),
+    (
+        "gaac.dataset",
+        "gaac.observations",
+        "gaac.envs",
+        "gaac.nets",
+        "gaac.evaluate",
+        "gaac.presets",
+    ),
     ("gaac.stage1", "gaac.stage2", "gaac.stage3"),
     ("gaac.stage2.model",),
-    ("gaac.io.runfolder", "gaac.io.sources", "gaac.io.minari", "gaac.io.deploy"),
+    ("gaac.io.runfolder", "gaac.io.sources", "gaac.io.minari", "gaac.io.deploy", "gaac.trained"),
     ("gaac.pipeline",),
     ("gaac.experiments",),
-    ("gaac.cli",),
+    ("gaac.cli", "gaac.command"),
 )
 """Bottom to top; an entry is a module or a package (its modules, unless a later entry is a
 longer match).  ``gaac`` itself, the facade, is exempt: it imports ``run`` lazily."""

@@ -149,7 +149,8 @@ def test_play_without_a_gl_backend_names_the_system_package(tmp_path):
     # a fresh process: MuJoCo reads MUJOCO_GL when first imported
     code = (
         "from gaac.io.deploy import _render_env, RenderError\n"
-        "try:\n    _render_env('Swimmer-v5', 5)\n    print('RENDERED')\n"
+        "from gaac.envs import check_env_id\n"
+        "try:\n    _render_env(check_env_id('Swimmer-v5', 5))\n    print('RENDERED')\n"
         "except RenderError as e:\n    print('ERR', e)\n"
     )
     env = {**os.environ, "MUJOCO_GL": "osmesa", "PYOPENGL_PLATFORM": "osmesa"}

@@ -579,6 +579,34 @@ def test_readme_is_a_short_page_for_a_new_user():
     assert "(CHANGELOG.md)" in text
 
 
+def test_the_readme_own_task_trains_with_one_command_and_acts_in_two_lines(tmp_path, monkeypatch):
+    """README "Use it on your own task": its first command trains the example's Dict-observation
+    env (here on the smoke preset's budget), and its Python block loads the policy and acts on
+    a raw observation of that env."""
+    import gymnasium as gym
+
+    from gaac.cli import main
+    from gaac.envs import resolve
+
+    page = ROOT / "README.md"
+    text = page.read_text(encoding="utf-8")
+    head = text.index("## Use it on your own task\n")
+    first, last = text.count("\n", 0, head), text.count("\n", 0, text.index("\n## ", head))
+    blocks = [(t, b) for t, start, b in fenced_blocks(page) if first < start < last]
+    shell = next(b for t, b in blocks if t == "bash").splitlines()[0]
+    python = next(b for t, b in blocks if t == "python")
+    argv = shlex.split(shell)
+    out_at = argv.index("--out") + 1
+    folder, argv[out_at] = argv[out_at], str(tmp_path / "own")
+    monkeypatch.chdir(ROOT)
+    assert main([*argv[1:], "--preset", "smoke", "--quiet"]) == 0
+    env = gym.make(resolve(argv[argv.index("--env") + 1]))
+    obs, _ = env.reset(seed=0)
+    space = {"obs": obs}
+    exec(python.replace(repr(folder).replace("'", '"'), repr(str(tmp_path / "own"))), space)
+    assert isinstance(obs, dict) and env.action_space.contains(space["action"])
+
+
 def test_every_page_stays_readable_in_one_sitting():
     long = [
         f"{rel(p)}: {n} lines"

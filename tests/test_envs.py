@@ -64,5 +64,5 @@ def test_image_observation_env_is_refused():
     import gymnasium as gym
 
     gym.register("GaacTest/Image-v0", entry_point=_ImageEnv, max_episode_steps=10)
-    with pytest.raises(ConfigError, match="image observations are not supported"):
+    with pytest.raises(ConfigError, match="has image observations"):
         check_env_id("GaacTest/Image-v0")

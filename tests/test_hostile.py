@@ -354,31 +354,31 @@ def test_subprocess_cases_start(background):
 BAD_VALUES = [
     (
         ["--seed", "9223372036854775808"],
-        "seed=9223372036854775808 is invalid: it must be at most 9223372036854775807",
+        "seed=9223372036854775808 is invalid: it must be in [0, 9223372036854775807]",
     ),  # noqa: E501
     (["--seed", "-1"], "seed=-1 is invalid"),
-    (["--collect.rounds", "100000000"], "rounds=100000000 is invalid: it must be at most 1000000"),  # noqa: E501
+    (["--collect.rounds", "100000000"], "rounds=100000000 is invalid: it must be in [1, 1000000]"),  # noqa: E501
     (["--collect.rounds", "0"], "rounds=0 is invalid"),
     (["--collect.episodes-per-round", "10000000"], "episodes_per_round=10000000"),
     (
         ["--collect.actor-hidden", "1000000000"],
-        "actor_hidden=(1000000000,) is invalid: a hidden layer is at most 65536",
+        "actor_hidden=(1000000000,) is invalid: every layer size must be in [1, 65536]",
     ),  # noqa: E501
     (["--collect.critic-hidden", "0"], "critic_hidden=(0,)"),
     (
         ["--collect.max-episode-steps", "1000000000000000"],
-        "max_episode_steps=1000000000000000 is invalid: it must be at most 10000000",
+        "max_episode_steps=1000000000000000 is invalid: it must be in [1, 10000000]",
     ),  # noqa: E501
     (["--collect.scaler-steps", "100000000000"], "scaler_steps=100000000000"),
-    (["--collect.gamma", "nan"], "gamma=nan is invalid: it must be a finite number"),
-    (["--collect.actor-lr", "inf"], "actor_lr=inf is invalid: it must be a finite number"),
+    (["--collect.gamma", "nan"], "gamma=nan is invalid: it must be in"),
+    (["--collect.actor-lr", "inf"], "actor_lr=inf is invalid: it must be in"),
     (["--collect.critic-lr", "-1"], "critic_lr=-1.0 is invalid"),
     (
         ["--ga.population", "2000000000"],
-        "population=2000000000 is invalid: it must be at most 1000000",
+        "population=2000000000 is invalid: it must be in [1, 1000000]",
     ),  # noqa: E501
-    (["--ga.grid-step", "inf"], "grid_step=inf is invalid: it must be a finite number"),
-    (["--ga.local-radius", "inf"], "local_radius=inf is invalid: it must be a finite number"),
+    (["--ga.grid-step", "inf"], "grid_step=inf is invalid: it must be in"),
+    (["--ga.local-radius", "inf"], "local_radius=inf is invalid: it must be in"),
     (["--ga.eta", "nan"], "eta=nan is invalid"),
     (["--ga.mutation-rate", "nan"], "mutation_rate=nan is invalid"),
     (["--ga.temperature", "inf"], "temperature=inf is invalid"),
@@ -388,18 +388,18 @@ BAD_VALUES = [
     (["--ga.generations", "1000000000"], "generations=1000000000"),
     (
         ["--evaluation.episodes", "1000000000"],
-        "episodes=1000000000 is invalid: it must be at most 1000000",
+        "episodes=1000000000 is invalid: it must be in [1, 1000000]",
     ),  # noqa: E501
-    (["--evaluation.shrink", "inf"], "shrink=inf is invalid: it must be a finite number"),
+    (["--evaluation.shrink", "inf"], "shrink=inf is invalid: it must be in"),
     (["--fitness.hidden", "1000000000"], "hidden=(1000000000,)"),
     (["--fitness.lr", "inf"], "FitnessConfig.lr=inf"),
     (["--fitness.max-epochs", "10000000000"], "max_epochs=10000000000"),
     (["--fitness.batch-size", "0"], "batch_size=0"),
     (["--distill.epochs", "100000000"], "DistillConfig.epochs=100000000"),
-    (["--distill.hidden", *["8"] * 100], "DistillConfig.hidden has 100 layers; the limit is 64"),
+    (["--distill.hidden", *["8"] * 100], "is invalid: expected 1 to 64 layer sizes"),
     (
         ["--model.search.radius", "inf"],
-        "SearchConfig.radius=inf is invalid: it must be a finite number",
+        "SearchConfig.radius=inf is invalid: it must be in",
     ),
     (["--model.search.kappa", "nan"], "SearchConfig.kappa=nan"),
     (["--model.ensemble.members", "100000000"], "EnsembleConfig.members=100000000"),
@@ -451,7 +451,7 @@ def test_eval_on_a_missing_gpu_is_refused_like_run(run_dir, capsys):
         (["eval", "{run}", "--episodes", "0"], "EvalConfig.episodes=0"),
         (
             ["eval", "{run}", "--episodes", "1000000000"],
-            "EvalConfig.episodes=1000000000 is invalid: it must be at most 1000000",
+            "EvalConfig.episodes=1000000000 is invalid: it must be in [1, 1000000]",
         ),  # noqa: E501
         (["eval", "{run}", "--device", "gpu0"], "--device='gpu0' is invalid"),
         (["play", "{run}", "--seed", "-1"], "--seed -1 is invalid"),

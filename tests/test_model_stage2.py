@@ -267,7 +267,9 @@ def test_model_config_refuses_bad_values():
         ModelConfig(route="pfm")
     with pytest.raises(ValueError, match="ModelConfig.route=.state. is invalid"):
         ModelConfig(route="state")  # the state route is gone
-    with pytest.raises(ValueError, match=r"SearchConfig.balance_rho=-1.02 is invalid: .*>= 0"):
+    with pytest.raises(
+        ValueError, match=r"SearchConfig.balance_rho=-1.02 is invalid: it must be in \[0, "
+    ):
         SearchConfig(balance_rho=-1.02)
     with pytest.raises(ValueError, match=r"SearchConfig.scale_gene=1.0 is invalid.*\[0, 1\)"):
         SearchConfig(scale_gene=1.0)

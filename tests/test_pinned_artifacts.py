@@ -42,19 +42,42 @@ CASES = {
 }
 # run-specific metadata (dates, timings, paths) is not an artifact of the computation;
 # config.json is compared by its fields (``configs``)
-VOLATILE = {"manifest.json", "summary.json", "config.json"}
+VOLATILE = {"manifest.json", "summary.json", "config.json", ".gaac.lock"}
+"""The lock file is empty: it holds no number of the run."""
+UNDEFINED = ("pfm_cv_mse", "pfm_cv_r2")
+"""Summary metrics that can be undefined (a PFM cross-validated on too few episodes)."""
+
+
+def _nan(obj):
+    if isinstance(obj, dict):
+        return {k: _nan(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_nan(v) for v in obj]
+    return float("nan") if obj is None else obj
+
+
+def _digest(path: Path) -> str:
+    """A file's SHA-256; a metrics JSON file's as the pins were taken, before JSON was strict:
+    an undefined metric is written null now, where it was a bare NaN then (the same value)."""
+    if path.suffix != ".json":
+        return sha256(path)
+    text = json.dumps(_nan(json.loads(path.read_text())), indent=2) + "\n"
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def digests(run_dir: Path) -> dict[str, str]:
     files = sorted(p for p in run_dir.rglob("*") if p.is_file())
     out = {
-        str(p.relative_to(run_dir)): sha256(p)
+        str(p.relative_to(run_dir)): _digest(p)
         for p in files
         if p.name not in VOLATILE and "tensorboard" not in p.parts
     }
     summary = json.loads((run_dir / "summary.json").read_text())
     summary.pop("seconds")  # wall-clock: the one volatile field of the summary
     summary.pop("stage2_route")  # a label of which stage 2 ran, added after the pins: no number
+    for key in UNDEFINED:
+        if key in summary and summary[key] is None:
+            summary[key] = float("nan")
     text = json.dumps(summary, sort_keys=True).encode()
     out["summary.json without seconds"] = hashlib.sha256(text).hexdigest()
     return out

@@ -8,7 +8,8 @@ docstrings are the command line's ``--help``.  Every value is checked where it e
 from __future__ import annotations
 
 import dataclasses
-import math
+import functools
+import json
 import re
 import reprlib
 import types
@@ -68,7 +69,14 @@ def _literals(obj: object) -> None:
             )
 
 
-_REPR = reprlib.Repr()
+class _Repr(reprlib.Repr):
+    def repr_int(self, x: int, level: int) -> str:
+        if x.bit_length() > 128:  # Python refuses to write a 5,000-digit integer as text
+            return f"{'-' if x < 0 else ''}<an integer of {int(x.bit_length() * 0.30103)} digits>"
+        return super().repr_int(x, level)
+
+
+_REPR = _Repr()
 _REPR.maxstring, _REPR.maxother, _REPR.maxlong = 80, 80, 40
 _REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = 8
 _REPR.maxlevel = 3
@@ -79,55 +87,97 @@ def _show(value: Any) -> str:
     return _REPR.repr(value)
 
 
-def _bounded(obj: object) -> None:
-    """Every float field finite; every integer field within what the machine can hold
-    (:func:`gaac.limits.int_bound`); every tuple of sizes within MAX_LAYERS x MAX_WIDTH."""
+@dataclass(frozen=True)
+class Range:
+    """The accepted values of a numeric config field, declared once on the field's type
+    (``Annotated[int, Range(1, MAX_COUNT)]``): ``[low, high]``, an end open where said.  One
+    check (:func:`_ranges`) reads it wherever a config is made: flags, YAML, a resumed
+    ``config.json``, Minari metadata, the Python API."""
+
+    low: float
+    high: float
+    open_low: bool = False
+    open_high: bool = False
+
+    def holds(self, value: float) -> bool:
+        """Whether ``value`` is in the range (NaN never is)."""
+        low = value > self.low if self.open_low else value >= self.low
+        high = value < self.high if self.open_high else value <= self.high
+        return bool(low and high)
+
+    def __str__(self) -> str:
+        def num(x: float) -> str:
+            return str(x) if isinstance(x, int) else f"{x:g}"
+
+        left, right = "(" if self.open_low else "[", ")" if self.open_high else "]"
+        return f"{left}{num(self.low)}, {num(self.high)}{right}"
+
+
+Count = Annotated[int, Range(1, limits.MAX_COUNT)]
+"""Episodes, rounds, epochs, population, members, batch size, ..."""
+Count0 = Annotated[int, Range(0, limits.MAX_COUNT)]
+"""A count where 0 means off."""
+Steps = Annotated[int, Range(1, limits.MAX_STEPS)]
+"""An episode length or a rollout, in environment steps."""
+EnvSteps = Annotated[int, Range(1, limits.MAX_ENV_STEPS)]
+"""A stage's environment steps."""
+Seed = Annotated[int, Range(0, limits.MAX_SEED)]
+Folds = Annotated[int, Range(2, 100)]
+Rate = Annotated[float, Range(0, 10, open_low=True)]
+"""A learning rate or step size."""
+Positive = Annotated[float, Range(0, 1e6, open_low=True)]
+NonNegative = Annotated[float, Range(0, 1e6)]
+Unit = Annotated[float, Range(0, 1)]
+OpenUnit = Annotated[float, Range(0, 1, open_low=True)]
+Factor = Annotated[float, Range(0, 1, open_high=True)]
+"""s of a factor's box [1 - s, 1 + s]; 0: off."""
+Sizes = Annotated[tuple[int, ...], Range(1, limits.MAX_WIDTH)]
+"""Hidden layer sizes: 1 to MAX_LAYERS layers, each width in the range."""
+
+
+@functools.cache
+def field_ranges(cls: type) -> dict[str, tuple[type, Range, bool]]:
+    """``name -> (int, float or tuple; its Range; whether None is accepted)`` of every numeric
+    field of the config class ``cls`` (a numeric field without a Range is a bug: the schema
+    test walks them all)."""
+    out = {}
+    for name, hint in typing.get_type_hints(cls, include_extras=True).items():
+        optional = typing.get_origin(hint) in (typing.Union, types.UnionType)
+        if optional:
+            hint = next(a for a in typing.get_args(hint) if a is not type(None))
+        if typing.get_origin(hint) is Annotated:
+            base, *meta = typing.get_args(hint)
+            rng = next((m for m in meta if isinstance(m, Range)), None)
+            if rng is not None:
+                kind = tuple if typing.get_origin(base) is tuple else base
+                out[name] = (kind, rng, optional)
+    return out
+
+
+def _ranges(obj: object) -> None:
+    """Refuse a numeric field of ``obj`` outside its declared :class:`Range`, naming it."""
     cls = type(obj).__name__
-    for f in dataclasses.fields(obj):
-        name, value = f.name, getattr(obj, f.name)
-        if value is None or isinstance(value, bool):
+    for name, (kind, rng, optional) in field_ranges(type(obj)).items():
+        value = getattr(obj, name)
+        where = f"{cls}.{name}={_show(value)} is invalid"
+        if value is None and optional:
             continue
-        if isinstance(value, float) and not math.isfinite(value):
-            raise ConfigError(f"{cls}.{name}={value!r} is invalid: it must be a finite number")
-        if isinstance(value, int):
-            low, high = limits.int_bound(name)
-            if value > high:
+        if kind is tuple:
+            ok = isinstance(value, tuple) and 1 <= len(value) <= limits.MAX_LAYERS
+            if not ok or any(isinstance(v, bool) or not isinstance(v, int) for v in value):
                 raise ConfigError(
-                    f"{cls}.{name}={_show(value)} is invalid: it must be at most {high}"
+                    f"{where}: expected 1 to {limits.MAX_LAYERS} layer sizes, each an integer "
+                    f"in {rng}"
                 )
-            if value < low:
-                raise ConfigError(
-                    f"{cls}.{name}={_show(value)} is invalid: it must be at least {low}"
-                )
-        if isinstance(value, tuple) and all(isinstance(v, int) for v in value):
-            if len(value) > limits.MAX_LAYERS:
-                raise ConfigError(
-                    f"{cls}.{name} has {len(value)} layers; the limit is {limits.MAX_LAYERS}"
-                )
-            if any(v > limits.MAX_WIDTH for v in value):
-                raise ConfigError(
-                    f"{cls}.{name}={_show(value)} is invalid: a hidden layer is at most "
-                    f"{limits.MAX_WIDTH} wide"
-                )
-
-
-def _positive(obj: object, name: str, *, allow_zero: bool = False) -> None:
-    value = getattr(obj, name)
-    ok = value >= 0 if allow_zero else value > 0
-    if not ok:
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ConfigError(
-            f"{type(obj).__name__}.{name}={_show(value)} is invalid: it must be {bound}"
-        )
-
-
-def _sizes(obj: object, name: str) -> None:
-    value = getattr(obj, name)
-    if len(value) == 0 or any(int(v) <= 0 for v in value):
-        raise ConfigError(
-            f"{type(obj).__name__}.{name}={_show(value)} is invalid: hidden sizes must be a "
-            "non-empty list of positive integers"
-        )
+            if not all(rng.holds(v) for v in value):
+                raise ConfigError(f"{where}: every layer size must be in {rng}")
+            continue
+        number = (int,) if kind is int else (int, float)
+        if isinstance(value, bool) or not isinstance(value, number):
+            expected = "an integer" if kind is int else "a number"
+            raise ConfigError(f"{where}: expected {expected} in {rng}")
+        if not rng.holds(value):
+            raise ConfigError(f"{where}: it must be in {rng}")
 
 
 @dataclass(frozen=True)
@@ -139,22 +189,22 @@ class ARSConfig:
     policy is sb3-contrib's linear one without a bias, ``a = clip(M s)`` on raw observations,
     starting at zero weights (ARS-V1)."""
 
-    n_delta: int = 1
+    n_delta: Count = 1
     """Random directions per iteration (2 * n_delta episodes)."""
-    n_top: int | None = None
+    n_top: Count | None = None
     """Best directions used in the update (None: all n_delta)."""
-    learning_rate: float = 0.1
+    learning_rate: Rate = 0.1
     """Step size alpha (divided by n_top * the std of the iteration's returns)."""
-    delta_std: float = 0.3
+    delta_std: Positive = 0.3
     """nu: std of the parameter perturbation."""
-    rollout_steps: int | None = None
+    rollout_steps: Steps | None = None
     """ARS's episodes end (truncated, as by a time limit) after this many steps; None: the env's time limit.  Evaluation and the scaler rollout keep the env's limit.  The same env steps in shorter episodes are more ARS iterations (with it, episodes_per_round counts these shorter episodes)."""
-    learners: int = 1
+    learners: Count = 1
     """Independent ARS learners a round starts.  With more than one, each trains for
     trial_episodes episodes, then the one whose trial holds the highest-return episode goes on
     alone for the round's remaining episodes (a cheap restart against the runs that stall in
     a poor gait; every learner's episodes are the round's)."""
-    trial_episodes: int | None = None
+    trial_episodes: Count | None = None
     """Episodes of each learner's trial (learners > 1): a whole number of iterations
     (2 * n_delta episodes each), learners * trial_episodes at most the round's episodes."""
     race_by: ARSRaceBy = "episode"
@@ -163,7 +213,7 @@ class ARSConfig:
     scores highest over one deterministic episode of the env's own time limit (each check in
     place of ceil(limit / rollout_steps) of the winner's training episodes; the checks are
     episodes of D_o)."""
-    checks: int = 0
+    checks: Count0 = 0
     """Full-length check episodes that end the round: the winner's last ``checks`` centres
     (its final one, then those of its last iterations) each act for one deterministic
     episode of the env's own time limit, and the round's policy is the centre whose episode
@@ -179,13 +229,8 @@ class ARSConfig:
     way to a centre that checked better, at no extra env step."""
 
     def __post_init__(self) -> None:
+        _ranges(self)
         _literals(self)
-        for name in ("n_delta", "learning_rate", "delta_std"):
-            _positive(self, name)
-        if self.rollout_steps is not None:
-            _positive(self, "rollout_steps")
-        _positive(self, "learners")
-        _positive(self, "checks", allow_zero=True)
         if self.race_by == "check" and self.learners == 1:
             raise ConfigError(
                 "ARSConfig.race_by='check' is invalid with one learner: there is no race to "
@@ -225,24 +270,24 @@ class CollectConfig:
     """Stage 1 (paper Sec. III-A): M rounds of N episodes of one-step actor-critic (or
     another collector)."""
 
-    rounds: int = 10
+    rounds: Count = 10
     """M: independent rounds; actor, critic and optimisers are re-initialised every round."""
-    episodes_per_round: int = 3
+    episodes_per_round: Count = 3
     """N: episodes per round; the best of them is kept (BEO)."""
-    actor_hidden: tuple[int, ...] = (40, 40)
+    actor_hidden: Sizes = (40, 40)
     """Hidden layer sizes of the actor (ELU, Xavier-normal init)."""
-    actor_lr: float = 1e-5
+    actor_lr: Rate = 1e-5
     """Adam learning rate of the actor."""
-    critic_hidden: tuple[int, ...] = (400, 400)
+    critic_hidden: Sizes = (400, 400)
     """Hidden layer sizes of the critic V(s)."""
-    critic_lr: float = 5.6e-4
+    critic_lr: Rate = 5.6e-4
     """Adam learning rate of the critic."""
-    gamma: float = 0.99
+    gamma: Unit = 0.99
     """Discount factor of the one-step TD target r + gamma V(s')."""
-    scaler_steps: int = 1000
+    scaler_steps: Steps = 1000
     """Environment steps of the seeded random-action rollout that fits the state scaler
     (every network standardises its input with it; counted in the run's env steps)."""
-    max_episode_steps: int | None = None
+    max_episode_steps: Steps | None = None
     """Episode time limit; None keeps the environment's own limit."""
     collector: Collector = "ac"
     """Who collects D_o: 'ac' (the paper's one-step actor-critic), stable-baselines3 'ppo', 'sac', 'td3' / sb3-contrib 'trpo', or sb3-contrib 'ars' (gaac.stage1.sb3_collect)."""
@@ -250,7 +295,7 @@ class CollectConfig:
     """Hyper-parameters of an SB3 collector: 'default' (the library's), 'zoo' (RL Baselines3 Zoo, MountainCar and Swimmer) or 'zoo-norm99' (the zoo's, with VecNormalize's reward statistics at its default gamma 0.99)."""
     ars: ARSConfig = field(default_factory=ARSConfig)
     """Settings of the 'ars' collector (collector_hp does not apply to it)."""
-    steps: int | None = None
+    steps: EnvSteps | None = None
     """Env steps of each round instead of N episodes (SB3 collectors): the episodes that end within them are the round's; None: N episodes a round."""
     theta: Theta = "acting"
     """theta of a learner's D_o (an SB3 collector or 'ars'): 'acting' (the policy that chose each action) or 'final' (relabelled at every state by the collector's policy: an SB3 round's final policy, mu and sigma; ARS's final centre, the best-checked one where it checks, its mu with the acting sigma; with several rounds, the round with stage 1's highest-return episode)."""
@@ -295,21 +340,10 @@ class CollectConfig:
         return N - n_checks * cost
 
     def __post_init__(self) -> None:
-        _bounded(self)
+        _ranges(self)
         _literals(self)
-        for name in ("rounds", "episodes_per_round", "actor_lr", "critic_lr", "scaler_steps"):
-            _positive(self, name)
-        _sizes(self, "actor_hidden")
-        _sizes(self, "critic_hidden")
-        if not 0.0 <= self.gamma <= 1.0:
-            raise ConfigError(
-                f"CollectConfig.gamma={self.gamma!r} is invalid: it must be in [0, 1]"
-            )
-        if self.max_episode_steps is not None:
-            _positive(self, "max_episode_steps")
         sb3 = self.collector in typing.get_args(SB3Algo)
         if self.steps is not None:
-            _positive(self, "steps")
             if not sb3:
                 raise ConfigError(
                     f"CollectConfig.steps={self.steps!r} needs an SB3 collector "
@@ -354,28 +388,27 @@ class SelectConfig:
     highest-return episodes that reached the goal (fewer where fewer did; 'top-k' where none
     did), so a failed episode never joins D_1 beside a successful one; 'all': no selection
     (AC+GA ablation)."""
-    top_k: int = 10
+    top_k: Count = 10
     """k of modes 'top-k' and 'top-k-successful'."""
 
     def __post_init__(self) -> None:
-        _bounded(self)
+        _ranges(self)
         _literals(self)
-        _positive(self, "top_k")
 
 
 @dataclass(frozen=True)
 class FitnessConfig:
     """Stage 2 parameter-fitness model rho(s, theta) -> delta (paper Sec. III-B)."""
 
-    hidden: tuple[int, ...] = (40, 40)
+    hidden: Sizes = (40, 40)
     """Hidden layer sizes of the PFM (ELU, Glorot-normal init)."""
-    lr: float = 1e-3
+    lr: Rate = 1e-3
     """Adam learning rate of the PFM."""
-    folds: int = 5
+    folds: Folds = 5
     """k of the episode-grouped k-fold cross-validation that picks the number of epochs."""
-    max_epochs: int = 60
+    max_epochs: Count = 60
     """Largest number of epochs the cross-validation considers."""
-    batch_size: int = 256
+    batch_size: Count = 256
     """Minibatch size of PFM training."""
     target: FitnessTarget = "td"
     """What rho predicts: 'td' the one-step TD error delta (paper); 'return' the undiscounted
@@ -387,62 +420,49 @@ class FitnessConfig:
     """Fit on z-scored targets (predictions are mapped back to target units)."""
 
     def __post_init__(self) -> None:
-        _bounded(self)
-        for name in ("lr", "max_epochs", "batch_size"):
-            _positive(self, name)
-        _sizes(self, "hidden")
+        _ranges(self)
         _literals(self)
-        if self.folds < 2:
-            raise ConfigError(f"FitnessConfig.folds={self.folds!r} is invalid: it must be >= 2")
 
 
 @dataclass(frozen=True)
 class GAConfig:
     """Stage 2 genetic algorithm over policy parameters (paper Sec. IV)."""
 
-    eta: float = 0.25
+    eta: OpenUnit = 0.25
     """Fraction of D_1 whose policy parameters the GA optimises, in (0, 1]."""
-    population: int = 50
+    population: Count = 50
     """J: candidates per sample (even: half from the grid, half Gaussian)."""
-    parents: int = 25
+    parents: Count = 25
     """L: parents per generation (the L fittest), L <= J."""
-    generations: int = 20
+    generations: Count = 20
     """Generation limit per sample."""
-    mutation_rate: float = 0.01
+    mutation_rate: Unit = 0.01
     """alpha_m: a gene mutates with probability alpha_m (1 - p_i - p_j), to a uniform draw in B."""
-    stop_tol: float = 0.1
+    stop_tol: NonNegative = 0.1
     """alpha_s: stop a sample when |sum delta(u+1) - sum delta(u)| <= alpha_s."""
-    grid_step: float = 0.05
+    grid_step: Positive = 0.05
     """Target grid spacing epsilon of the grid half of the initial population."""
-    gauss_std: float = 0.1
+    gauss_std: Positive = 0.1
     """Standard deviation of the Gaussian half of the initial population."""
     enabled: bool = True
     """Run the GA; False gives the AC+BEO ablation (stage 3 trained on W_1)."""
     box: GABox = "global"
     """Neighbourhood B: 'global' [theta_min, theta_max] of W_1 (paper); 'local' theta +- local_radius
     per sample, inside the global box."""
-    local_radius: float = 0.25
+    local_radius: Positive = 0.25
     """Half-width of the 'local' box, in units of theta."""
-    temperature: float | None = None
+    temperature: Positive | None = None
     """None: softmax over raw fitness (paper); T: softmax over per-sample z-scored fitness / T."""
 
     def __post_init__(self) -> None:
-        _bounded(self)
+        _ranges(self)
         _literals(self)
-        _positive(self, "local_radius")
-        if not 0.0 < self.eta <= 1.0:
-            raise ConfigError(f"GAConfig.eta={self.eta!r} is invalid: it must be in (0, 1]")
         _operators(self)
 
 
 def _operators(obj: Any) -> None:
     """The checks every GA's operator settings share (GAConfig, SearchGAConfig)."""
     cls = type(obj).__name__
-    if obj.temperature is not None:
-        _positive(obj, "temperature")
-    for name in ("population", "parents", "generations", "grid_step", "gauss_std"):
-        _positive(obj, name)
-    _positive(obj, "stop_tol", allow_zero=True)
     if obj.population % 2:
         raise ConfigError(
             f"{cls}.population={obj.population!r} is invalid: J must be even "
@@ -452,30 +472,23 @@ def _operators(obj: Any) -> None:
         raise ConfigError(
             f"{cls}.parents={obj.parents!r} is invalid: L must be in [2, J={obj.population}]"
         )
-    if not 0.0 <= obj.mutation_rate <= 1.0:
-        raise ConfigError(
-            f"{cls}.mutation_rate={obj.mutation_rate!r} is invalid: it must be in [0, 1]"
-        )
 
 
 @dataclass(frozen=True)
 class DistillConfig:
     """Stage 3 optimal policy network trained by MSE on W_2 (paper Sec. III-C)."""
 
-    hidden: tuple[int, ...] = (40, 40)
+    hidden: Sizes = (40, 40)
     """Hidden layer sizes of the optimal policy network."""
-    lr: float = 1e-3
+    lr: Rate = 1e-3
     """Adam learning rate."""
-    epochs: int = 100
+    epochs: Count = 100
     """Training epochs over W_2."""
-    batch_size: int = 256
+    batch_size: Count = 256
     """Minibatch size."""
 
     def __post_init__(self) -> None:
-        _bounded(self)
-        for name in ("lr", "epochs", "batch_size"):
-            _positive(self, name)
-        _sizes(self, "hidden")
+        _ranges(self)
 
 
 @dataclass(frozen=True)
@@ -483,27 +496,24 @@ class EnsembleConfig:
     """The learned dynamics model of stage 2's model route: an ensemble of MLPs
     ``(s, a) -> (s' - s, r, terminated)`` fitted on D_o (:mod:`gaac.stage2.model.dynamics`)."""
 
-    members: int = 5
+    members: Count = 5
     """Ensemble members, each trained on its own bootstrap resample of the training episodes."""
-    hidden: tuple[int, ...] = (64, 64)
+    hidden: Sizes = (64, 64)
     """Hidden layer sizes of each member (ELU)."""
-    lr: float = 1e-3
+    lr: Rate = 1e-3
     """Adam learning rate of the model."""
-    max_epochs: int = 300
+    max_epochs: Count = 300
     """Epoch limit of model training (early stopping on held-out episodes decides)."""
-    patience: int = 20
+    patience: Count = 20
     """Stop a member after this many epochs without a better held-out loss."""
     loss: ModelLoss = "mse"
     """The state-change and reward terms of the loss, in standardised units: 'mse' squared error (the held-out loss that stops training leaves the reward out); 'huber' squared within one standard deviation and linear beyond, in training and in the held-out loss (which then counts the reward), so a few steps the smooth dynamics do not explain (MountainCar's car stopped dead at the left wall) pull the fit no harder than a step one standard deviation off; 'auto' fits 'mse' and refits with 'huber' only where that fit stopped at once (most members kept an epoch before ``patience``), so elsewhere the model is mse's to the bit."""
-    batch_size: int = 256
+    batch_size: Count = 256
     """Minibatch size of model training."""
 
     def __post_init__(self) -> None:
-        _bounded(self)
+        _ranges(self)
         _literals(self)
-        for name in ("members", "lr", "max_epochs", "patience", "batch_size"):
-            _positive(self, name)
-        _sizes(self, "hidden")
 
 
 @dataclass(frozen=True)
@@ -511,25 +521,25 @@ class SearchGAConfig:
     """The paper's GA operators (:func:`gaac.stage2.ga.evolve`) as the model search runs them over
     weight vectors: one sample, the policy's genes."""
 
-    population: int = 32
+    population: Count = 32
     """J: candidate policies per generation (even: half grid, half Gaussian)."""
-    parents: int = 16
+    parents: Count = 16
     """L: parents per generation, L <= J."""
-    generations: int = 15
+    generations: Count = 15
     """Generations of one GA run."""
-    mutation_rate: float = 0.2
+    mutation_rate: Unit = 0.2
     """alpha_m: a gene mutates with probability alpha_m (1 - p_i - p_j)."""
-    stop_tol: float = 0.0
+    stop_tol: NonNegative = 0.0
     """alpha_s: a run stops when its population's fitness sum changes by at most this."""
-    grid_step: float = 0.02
+    grid_step: Positive = 0.02
     """Grid spacing of the grid half of the initial population."""
-    gauss_std: float = 0.05
+    gauss_std: Positive = 0.05
     """Standard deviation of the Gaussian half of the initial population."""
-    temperature: float | None = 1.0
+    temperature: Positive | None = 1.0
     """None: softmax over raw fitness; T: softmax over z-scored fitness / T."""
 
     def __post_init__(self) -> None:
-        _bounded(self)
+        _ranges(self)
         _operators(self)
 
 
@@ -541,47 +551,36 @@ class SearchConfig:
     pessimistic model return from start states drawn like D_o's, under action noise; a GA
     run's best is kept only if it also beats the current policy on held-out start states."""
 
-    starts: int = 32
+    starts: Count = 32
     """Start states of the rollouts that score a candidate."""
-    validation_starts: int = 32
+    validation_starts: Count = 32
     """Other start states (other action noise) on which a candidate must beat the current policy."""
-    kappa: float = 1.0
+    kappa: NonNegative = 1.0
     """Pessimism: fitness = mean - kappa * std of the model return over the members."""
-    action_noise: float = 0.05
+    action_noise: NonNegative = 0.05
     """Std of Gaussian noise on the policy's action in the rollouts, in units of the action half-range."""
     genes: SearchGenes = "head"
     """Weights the GA changes: 'head' the output layer's mean part, 'all' every weight."""
-    radius: float = 0.2
+    radius: Positive = 0.2
     """Half-width of the box B around the starting weights."""
-    iterations: int = 2
+    iterations: Count = 2
     """GA runs, each starting from the policy the previous one kept."""
-    scale_gene: float = 0.0
+    scale_gene: Factor = 0.0
     """Where > 0: the GA also changes one factor in [1 - s, 1 + s] on the output layer's mean part (its weights and bias), folded into those weights when a run ends: a policy whose actions saturate the bound loses nothing in the model when one head weight shrinks, so the box around each weight cannot find the smaller amplitude; 0: off."""
-    amplitude_gene: float = 0.0
+    amplitude_gene: Factor = 0.0
     """Where > 0: the deployed mean is clamped to an amplitude around the action box's centre (:class:`gaac.nets.GaussianPolicy`'s ``amplitude``, at first the half-range, where it clamps nothing the env would not clip), and the GA also changes one factor in [1 - s, 1 + s] on it, folded in when a run ends (never above the half-range): with ``scale_gene`` the mean can be steep where it changes sign and small where it saturates; 0: off."""
     balance_probes: bool = False
     """Also roll each candidate out, in each member alone and with no action noise, from just beside its own closed-loop balance points in D_o's first-state box (:mod:`gaac.stage2.model.balance`): a policy that escapes such a point too slowly fails from a narrow band of start states that random noisy starts miss."""
-    balance_offset: float = 1e-3
+    balance_offset: Unit = 1e-3
     """Distance of those start states from the balance point, in box widths per dimension."""
-    balance_rho: float = 0.0
+    balance_rho: NonNegative = 0.0
     """Where > 0: the least spectral radius a candidate's closed loop must have at its balance point in the model (:func:`gaac.stage2.model.balance.closed_loop_rho`); a candidate short of it loses :data:`BALANCE_WEIGHT` of its score per unit short; 0: off."""
     ga: SearchGAConfig = field(default_factory=SearchGAConfig)
     """The GA's operators over weight vectors."""
 
     def __post_init__(self) -> None:
-        _bounded(self)
+        _ranges(self)
         _literals(self)
-        for name in ("starts", "validation_starts", "iterations", "radius"):
-            _positive(self, name)
-        for name in ("kappa", "action_noise", "balance_offset", "balance_rho"):
-            _positive(self, name, allow_zero=True)
-        for name in ("scale_gene", "amplitude_gene"):
-            value = getattr(self, name)
-            if not 0.0 <= value < 1.0:
-                raise ConfigError(
-                    f"SearchConfig.{name}={value!r} is invalid: it must be in [0, 1) "
-                    "(the factor's box is [1 - s, 1 + s])"
-                )
 
 
 BALANCE_WEIGHT = 1000.0
@@ -592,18 +591,15 @@ BALANCE_WEIGHT = 1000.0
 class GuardsConfig:
     """What may overrule the model search's policy: the data's successes, real episodes."""
 
-    success: int = 0
+    success: Count0 = 0
     """Where > 0, on an env with a success test: if D_1 holds at least this many episodes that reached the goal and the model rates the search's policy as failing (its pessimistic return alone on the held-out starts below the task's goal return), the starting policy is deployed; 0: off."""
-    real_check: int = 0
+    real_check: Count0 = 0
     """Real episodes (training seeds; their steps count in the run's env steps) on which the search's final policy must beat the starting one, else the starting policy is kept; 0: the model alone decides."""
-    real_check_steps: int = 200
+    real_check_steps: Steps = 200
     """Length cap of the real check's episodes (the env's own limit where shorter)."""
 
     def __post_init__(self) -> None:
-        _bounded(self)
-        _positive(self, "success", allow_zero=True)
-        _positive(self, "real_check", allow_zero=True)
-        _positive(self, "real_check_steps")
+        _ranges(self)
 
 
 @dataclass(frozen=True)
@@ -634,14 +630,14 @@ class ModelConfig:
 class EvalConfig:
     """Evaluation of the frozen policy on fresh seeded episodes (paper Sec. V)."""
 
-    episodes: int = 100
+    episodes: Count = 100
     """Fresh evaluation episodes per acting mode (seeds never used in training)."""
     modes: tuple[ActingMode, ...] = (
         "stochastic",
         "deterministic",
     )
     """Acting modes: 'stochastic' a ~ N(mu, sigma); 'deterministic' a = mu; 'shrunk' a ~ N(mu, shrink * sigma)."""
-    shrink: float = 0.25
+    shrink: Positive = 0.25
     """Factor on sigma of the 'shrunk' acting mode."""
     primary: ActingMode = "stochastic"
     """The acting mode this preset reports as its result (the paper's: stochastic)."""
@@ -649,9 +645,7 @@ class EvalConfig:
     """Also evaluate a uniform random policy on the same episodes: the summary's line saying whether the policy beats it."""
 
     def __post_init__(self) -> None:
-        _bounded(self)
-        _positive(self, "episodes")
-        _positive(self, "shrink")
+        _ranges(self)
         _literals(self)
         if self.primary not in self.modes:
             raise ConfigError(
@@ -665,8 +659,10 @@ class RunConfig:
     """A whole GAAC run: the environment, the seed and every stage's settings."""
 
     env_id: Annotated[str, tyro.conf.arg(name="env")] = DEFAULT_ENV
-    """Gymnasium environment id with a continuous Box action space."""
-    seed: int = 0
+    """Gymnasium environment with a continuous Box action space: a registered id, or 'module.path:EnvId-vN' (the module is imported first; it registers the id), or 'module.path:factory' (a function or class that returns the env)."""
+    env_kwargs: str = "{}"
+    """Keyword arguments of gym.make, as a JSON object, e.g. '{"ctrl_cost_weight": 0.1}' (saved in the run folder; eval, play, export and --resume use them again)."""
+    seed: Seed = 0
     """The one seed every stage's random generator is derived from."""
     device: str = "cpu"
     """Torch device for the networks and the GA: cpu, cuda, cuda:N, mps."""
@@ -681,7 +677,7 @@ class RunConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self) -> None:
-        _bounded(self)
+        _ranges(self)
         for name in ("env_id", "preset", "device"):
             text = getattr(self, name)
             if not isinstance(text, str) or not 0 < len(text) <= MAX_NAME:
@@ -690,11 +686,58 @@ class RunConfig:
                     f"{MAX_NAME} characters"
                 )
         check_device_name(self.device, "RunConfig.device")
+        object.__setattr__(self, "env_kwargs", canonical_env_kwargs(self.env_kwargs))
+
+    def env_kwargs_dict(self) -> dict[str, Any]:
+        """The keyword arguments of ``gym.make`` for this run's environment."""
+        return json.loads(self.env_kwargs)
 
 
 MAX_NAME = 200
 """Longest environment id, preset or device name."""
 _DEVICE = re.compile(r"cpu|mps|cuda(:[0-9]{1,3})?")
+
+
+MAX_ENV_KWARGS = 10_000
+"""Longest --env-kwargs JSON text, in characters."""
+RESERVED_ENV_KWARGS = {
+    "max_episode_steps": "set collect.max_episode_steps",
+    "render_mode": "gaac sets it (play draws frames)",
+    "disable_env_checker": "gaac sets it",
+}
+
+
+def canonical_env_kwargs(text: Any, where: str = "RunConfig.env_kwargs") -> str:
+    """``text`` checked as a JSON object of gym.make keyword arguments, written canonically
+    (sorted keys): a dict is accepted too (a YAML mapping, or the Python API)."""
+    if isinstance(text, dict):
+        try:
+            text = json.dumps(text, allow_nan=False)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"{where}={_show(text)} is invalid: not JSON data ({exc})") from exc
+    if not isinstance(text, str) or len(text) > MAX_ENV_KWARGS:
+        raise ConfigError(
+            f"{where}={_show(text)} is invalid: expected a JSON object of at most "
+            f"{MAX_ENV_KWARGS} characters, e.g. '{{\"ctrl_cost_weight\": 0.1}}'"
+        )
+
+    def refuse(constant: str) -> None:
+        raise ValueError(f"{constant} is not a JSON number")
+
+    try:
+        data = json.loads(text, parse_constant=refuse)
+    except (ValueError, RecursionError) as exc:
+        raise ConfigError(
+            f"{where}={_show(text)} is not a JSON object: {str(exc)[:120]} (write it as "
+            "'{\"name\": value}', with double quotes)"
+        ) from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}={_show(text)} is invalid: expected a JSON object {{...}}")
+    for key in data:
+        if key in RESERVED_ENV_KWARGS or not key.isidentifier():
+            why = RESERVED_ENV_KWARGS.get(key, "not a Python keyword-argument name")
+            raise ConfigError(f"{where}: key {_show(key)} is not accepted: {why}")
+    return json.dumps(data, sort_keys=True)
 
 
 def check_device_name(device: str, where: str = "--device") -> None:
@@ -765,7 +808,9 @@ def apply_overrides(cfg: Any, overrides: dict[str, Any], where: str = "") -> Any
         if key not in names:
             raise ConfigError(f"unknown config key {path!r}; accepted: {', '.join(sorted(names))}")
         current = getattr(cfg, key)
-        if dataclasses.is_dataclass(current):
+        if key == "env_kwargs" and isinstance(value, dict):
+            changes[key] = canonical_env_kwargs(value, path)
+        elif dataclasses.is_dataclass(current):
             changes[key] = apply_overrides(current, value, path)
         else:
             changes[key] = _coerce(value, hints[key], path)

@@ -15,3 +15,11 @@ class ArtifactError(GaacError, ValueError):
 
 class NumericalError(GaacError, ArithmeticError):
     """NaN or inf met during training."""
+
+
+class EnvironmentFault(GaacError, RuntimeError):
+    """The environment's own code raised, or it returned a non-finite reward."""
+
+
+class NoSpaceError(ArtifactError):
+    """A file could not be written: the disk is full, or a quota or file-size limit is hit."""

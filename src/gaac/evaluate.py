@@ -19,7 +19,7 @@ import torch
 
 from gaac import streams
 from gaac.config import RunConfig
-from gaac.envs import EnvSpec, make_env
+from gaac.envs import EnvSpec
 from gaac.nets import check_device
 from gaac.progress import Reporter
 
@@ -142,9 +142,7 @@ def _run_batch(
     record: bool,
 ):
     k = len(seeds)
-    venv = gym.vector.SyncVectorEnv(
-        [lambda: make_env(spec.env_id, spec.max_episode_steps) for _ in range(k)]
-    )
+    venv = gym.vector.SyncVectorEnv([spec.make for _ in range(k)])
     obs, _ = venv.reset(seed=seeds)
     ret = np.zeros(k)
     length = np.zeros(k, np.int64)

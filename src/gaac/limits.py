@@ -57,18 +57,6 @@ MAX_HEADER_BYTES = 100 * 2**20
 MEMORY_SHARE = 0.75
 """Share of :func:`memory_bound` a run's estimate may use."""
 
-_STEP_FIELDS = {"scaler_steps", "max_episode_steps", "steps"}
-
-
-def int_bound(name: str) -> tuple[int, int]:
-    """``(low, high)`` of the integer config field ``name``: the range a machine can hold
-    (a field's own rule, e.g. ``> 0``, is checked beside it)."""
-    if name == "seed":
-        return 0, MAX_SEED
-    if name in _STEP_FIELDS:
-        return -MAX_STEPS, MAX_STEPS
-    return -MAX_COUNT, MAX_COUNT
-
 
 def read_bounded(path: Path, limit: int, what: str, error: type[GaacError] = ConfigError) -> bytes:
     """The bytes of the regular file ``path``, refused (``error`` naming the file and the

@@ -18,13 +18,14 @@ from typing import Any
 import torch
 
 from gaac.budget import explain
-from gaac.config import RunConfig
-from gaac.envs import EnvSpec, StateScaler
+from gaac.config import DEFAULT_ENV, RunConfig, apply_overrides, canonical_env_kwargs
+from gaac.envs import EnvSpec, StateScaler, register
 from gaac.evaluate import EvalResult, evaluate_policy, evaluate_random, versus_random
 from gaac.io.logs import RunLog
 from gaac.io.runfolder import Stage2
 from gaac.io.sources import open_run
 from gaac.nets import GaussianPolicy
+from gaac.presets import make_preset, preset_for_env
 from gaac.progress import Reporter
 from gaac.stage1.beo import BestEpisodes, select_episodes
 from gaac.stage1.collect import Stage1Result
@@ -32,6 +33,7 @@ from gaac.stage2.fitness import FitnessResult, fit_pfm
 from gaac.stage2.model.route import ModelStage2, optimise_in_model
 from gaac.stage2.optimise import PFMStage2, optimise_dataset
 from gaac.stage3.distill import Stage3Result, distill
+from gaac.trained import TrainedPolicy
 
 
 @dataclass(frozen=True)
@@ -141,6 +143,13 @@ def run(
     run's.
     """
     opened = open_run(config, out_dir, resume, stage1_from, from_minari, minari_root)
+    try:
+        return _stages(opened, progress, tensorboard)
+    finally:
+        opened.folder.release()  # the folder's lock: another process may resume it now
+
+
+def _stages(opened: Any, progress: bool, tensorboard: bool) -> RunResult:
     cfg, spec, folder, source = opened.config, opened.spec, opened.folder, opened.source
     seed, dev, reporter = cfg.seed, cfg.device, Reporter(progress)
     log = RunLog(folder.path, tensorboard)
@@ -206,3 +215,34 @@ def run(
     folder.save_evaluation(result)
     log.close()
     return result
+
+
+def fit(
+    env: Any = DEFAULT_ENV,
+    out_dir: str | Path | None = None,
+    *,
+    preset: str | None = None,
+    seed: int = 0,
+    env_kwargs: dict[str, Any] | None = None,
+    overrides: dict[str, Any] | None = None,
+    progress: bool = True,
+) -> TrainedPolicy:
+    """Train GAAC on ``env`` and return its policy (``.result``: the whole :class:`RunResult`).
+
+    ``env`` is a registered id, 'module.path:EnvId-vN', 'module.path:factory', a function
+    returning a ``gymnasium.Env`` or an instance (see :func:`gaac.envs.register`: an
+    importable factory is recorded by name, anything else only for this process).  The preset
+    defaults to the best measured GAAC for the task (:func:`gaac.presets.preset_for_env`);
+    ``overrides`` are nested config values, e.g. ``{"ga": {"eta": 0.15}}``.
+    """
+    env_id, overrides = register(env), dict(overrides or {})
+    collect = overrides.get("collect")
+    steps = collect.get("max_episode_steps") if isinstance(collect, dict) else None
+    kwargs = canonical_env_kwargs(env_kwargs or {}, "env_kwargs")
+    name = preset or preset_for_env(env_id)
+    cfg = make_preset(name, env_id, max_episode_steps=steps, env_kwargs=kwargs)
+    cfg = apply_overrides(cfg, {"seed": seed, "env_kwargs": kwargs, **overrides})
+    result = run(cfg, Path(out_dir) if out_dir is not None else None, progress=progress)
+    trained = TrainedPolicy(cfg, result.spec, result.policy, result.out_dir)
+    trained.result = result
+    return trained

@@ -214,13 +214,13 @@ def auto_stage1_steps(spec: Any, budget: int | None = None) -> int:
     return budget - AUTO_SCALER_STEPS - reserve
 
 
-def _auto(env_id: str) -> RunConfig:
+def _auto(env_id: str, max_episode_steps: int | None = None, env_kwargs: str = "{}") -> RunConfig:
     """The default for a task without a preset: stage 1 by stable-baselines3's SAC (library
     defaults) over the budget rule's steps (gaac.budget) less the scaler rollout and the real
     check's reserve, D_o's theta relabelled with its final policy, every episode kept; stage 2
     the GA over the policy's output layer in a learned model, kept only if it beats the start
     on 5 real episodes of at most 200 steps; stage 3 a 256x256 network, a = mu."""
-    spec = check_env_id(env_id)
+    spec = check_env_id(env_id, max_episode_steps, env_kwargs)
     model = ModelConfig(
         route="policy",
         search=SearchConfig(kappa=2.0, action_noise=0.15),
@@ -228,8 +228,10 @@ def _auto(env_id: str) -> RunConfig:
     )
     return RunConfig(
         env_id=env_id,
+        env_kwargs=env_kwargs,
         preset="auto",
         collect=CollectConfig(
+            max_episode_steps=max_episode_steps,
             rounds=1,
             episodes_per_round=1,
             collector="sac",
@@ -301,7 +303,7 @@ def describe(name: str) -> str:
 
 
 def _family(env_id: str) -> str:
-    return env_id.split("/")[-1].split("-v")[0]
+    return env_id.split(":")[-1].split("/")[-1].split("-v")[0]
 
 
 def preset_for_env(env_id: str) -> str:
@@ -329,12 +331,22 @@ def why_preset(name: str, env_id: str, named: bool) -> str:
     )
 
 
-def make_preset(name: str, env_id: str | None = None) -> RunConfig:
-    """Build preset ``name``; ``env_id`` None means the preset's own environment."""
+def make_preset(
+    name: str,
+    env_id: str | None = None,
+    *,
+    max_episode_steps: int | None = None,
+    env_kwargs: str = "{}",
+) -> RunConfig:
+    """Build preset ``name``; ``env_id`` None means the preset's own environment.  ``auto``
+    sizes its budget from the env: its time limit (``max_episode_steps``, for an env that has
+    none) and its ``env_kwargs`` are then the preset's too."""
     if name not in PRESETS:
         close = difflib.get_close_matches(name, PRESETS, n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise ConfigError(f"unknown preset {name!r}{hint}; accepted: {', '.join(sorted(PRESETS))}")
     if env_id is None:
         env_id = "Swimmer-v5" if name.startswith("swimmer") else DEFAULT_ENV
+    if name == "auto":
+        return _auto(env_id, max_episode_steps, env_kwargs)
     return PRESETS[name](env_id)

@@ -37,6 +37,7 @@ from gaac.config import (
     EvalConfig,
     RunConfig,
     apply_overrides,
+    canonical_env_kwargs,
     check_device_name,
     load_yaml,
     to_dict,
@@ -93,14 +94,22 @@ def resolve_run_config(argv: Sequence[str]) -> tuple[RunConfig, RunArgs]:
     pre.add_argument("--config", default=None)
     pre.add_argument("--from-minari", default=None)
     pre.add_argument("--minari-root", default=None)
+    pre.add_argument("--collect.max-episode-steps", "--collect.max_episode_steps", default=None)
+    pre.add_argument("--env-kwargs", "--env_kwargs", default="{}")
     known, _ = pre.parse_known_args(list(argv))
+    steps = getattr(known, "collect.max_episode_steps")
     if known.from_minari and not any(a == "--env" or a.startswith("--env=") for a in argv):
         from gaac.io.minari import dataset_env_id
 
         root = Path(known.minari_root) if known.minari_root else None
         known.env = dataset_env_id(known.from_minari, root)
     preset = known.preset or preset_for_env(known.env or DEFAULT_ENV)
-    base = make_preset(preset, known.env)
+    base = make_preset(
+        preset,
+        known.env,
+        max_episode_steps=_steps_flag(steps),
+        env_kwargs=canonical_env_kwargs(known.env_kwargs, "--env-kwargs"),
+    )
     if known.config:
         base = apply_overrides(base, load_yaml(Path(known.config)))
     args = tyro.cli(
@@ -111,6 +120,14 @@ def resolve_run_config(argv: Sequence[str]) -> tuple[RunConfig, RunArgs]:
         description=f"{RunArgs.__doc__} Presets: {', '.join(PRESETS)}.",
     )
     return args.run, args
+
+
+def _steps_flag(text: str | None) -> int | None:
+    """``--collect.max-episode-steps`` read early (``auto`` sizes its budget with it); a value
+    that is no small positive integer is left to the config's own check, which names it."""
+    if text is None or not text.isdigit() or len(text) > 12 or int(text) == 0:
+        return None
+    return int(text)
 
 
 RESUME_FLAGS = {"--quiet", "--tensorboard", "--no-quiet", "--no-tensorboard"}
@@ -222,10 +239,10 @@ def dry_run(cfg: RunConfig, console: Console, why: str = "") -> int:
     """``gaac run --dry-run``: the config a run would use and its env steps; nothing runs."""
     import yaml
 
-    from gaac.envs import check_env_id
+    from gaac.envs import env_spec
     from gaac.limits import check_run
 
-    spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
+    spec = env_spec(cfg)
     check_run(cfg, spec)
     text = yaml.safe_dump(to_dict(cfg), sort_keys=False, default_flow_style=None)
     console.print(text, end="", markup=False, highlight=False, soft_wrap=True)
@@ -434,13 +451,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         _fail(console, debug, "interrupted (a run folder resumes with 'gaac run --resume DIR')")
         return 130
     except BaseException as exc:  # noqa: BLE001 - the one place every error is reported
-        message, code = explain(exc)
+        try:
+            message, code = explain(exc)
+        except BaseException:  # noqa: BLE001 - an exception whose str() itself fails
+            message, code = f"internal error {type(exc).__name__} (a bug in gaac)", 1
         _fail(console, debug, message)
         return code
 
 
 def explain(exc: BaseException) -> tuple[str, int]:
     """One line for the user, and the exit code, of any error a command raised."""
+    from gaac.io.artifacts import out_of_space
+
     if isinstance(exc, GaacError):
         return str(exc), 2
     if isinstance(exc, MemoryError):
@@ -448,6 +470,9 @@ def explain(exc: BaseException) -> tuple[str, int]:
             "out of memory: the run's sizes do not fit this machine; lower the sizes "
             "(rounds, episodes, hidden widths, population) or use a larger machine"
         ), 2
+    if out_of_space(exc):
+        name = getattr(exc, "filename", None)
+        return f"no space left writing {str(name or 'a file')!r}: {exc}; free disk space", 2
     if isinstance(exc, OSError):
         where = " -> ".join(repr(str(f)) for f in (exc.filename, exc.filename2) if f)
         what = exc.strerror or str(exc) or type(exc).__name__
@@ -471,9 +496,30 @@ def _short(value: object) -> str:
     return text if len(text) <= 100 else text[:97] + "..."
 
 
-def _fail(console: Console, debug: bool, message: str) -> None:
-    if debug:
-        import traceback
+MAX_ERROR = 400
+"""Longest error line, in characters (a message quoting a huge value is cut)."""
 
-        traceback.print_exc()
-    console.print(f"[red]error:[/] {rich_escape(message)}", soft_wrap=True, highlight=False)
+
+def printable(text: str, limit: int = MAX_ERROR) -> str:
+    """``text`` safe to echo: control characters (terminal escapes, newlines) written as
+    ``\\xNN``, at most ``limit`` characters."""
+    text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(text)[: 4 * limit])
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _fail(console: Console, debug: bool, message: str) -> None:
+    """Print the one error line; this never raises (a closed or full stdout, a terminal that
+    cannot show the characters: the line goes to stderr as ASCII, else nowhere)."""
+    try:
+        if debug:
+            import traceback
+
+            traceback.print_exc()
+        line = printable(message)
+        console.print(f"[red]error:[/] {rich_escape(line)}", soft_wrap=True, highlight=False)
+    except BaseException:  # noqa: BLE001 - the reporter of errors must not fail itself
+        try:
+            sys.stderr.write(f"error: {printable(message)}\n".encode("ascii", "replace").decode())
+            sys.stderr.flush()
+        except BaseException:  # noqa: BLE001, S110
+            pass

@@ -6,6 +6,7 @@ whose cached results make every grid resumable, and prints the tables it writes.
 
 from __future__ import annotations
 
+import json
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -24,7 +25,7 @@ from gaac.experiments.compare import comparison_table, learning_curves_figure, r
 from gaac.experiments.grid import Backend, GridOptions, parse_seeds
 from gaac.experiments.report import build_report
 from gaac.experiments.run_report import build_run_report, is_run_folder
-from gaac.io.artifacts import write_json, write_text
+from gaac.io.artifacts import FORCE_OUTPUTS, finite_json, write_output_text
 from gaac.limits import MAX_COUNT, MAX_SEED
 from gaac.presets import make_preset, paper_preset_for_env
 
@@ -51,6 +52,8 @@ class GridArgs:
     """Ray cluster address (with --backend ray); default: start a local Ray instance."""
     quiet: bool = False
     """No progress bars."""
+    force: bool = False
+    """Replace output files in --out (tables, reports, figures) that gaac did not write there."""
 
 
 @dataclass(frozen=True)
@@ -103,6 +106,8 @@ class ReportArgs:
     """Folder to write the report into (default: the folder itself)."""
     note: str = ""
     """A paragraph under the report's title (e.g. the command that produced the results)."""
+    force: bool = False
+    """Replace output files (report, figures) that gaac did not write there."""
 
 
 MAX_GRID_SEEDS = 10_000
@@ -170,6 +175,7 @@ def _grid(args: GridArgs) -> GridOptions:
 
 def cmd_ablate(argv: Sequence[str], console: Console) -> int:
     args = tyro.cli(AblateArgs, args=list(argv), prog="gaac ablate", description=AblateArgs.__doc__)
+    FORCE_OUTPUTS.set(args.force)
     preset = _grid_common(args)
     budget = make_preset(preset, args.env).collect.episodes
     if args.total_episodes <= budget:
@@ -198,6 +204,7 @@ def cmd_sweep(argv: Sequence[str], console: Console) -> int:
     args = tyro.cli(
         SweepArgs, args=list(argv), prog="gaac sweep-eta", description=SweepArgs.__doc__
     )
+    FORCE_OUTPUTS.set(args.force)
     preset = _grid_common(args)
     try:
         etas = [float(e) for e in args.etas.split(",") if e.strip()]
@@ -230,6 +237,7 @@ def _print_report(paths: tuple[Path, Path], console: Console) -> int:
 
 def cmd_report(argv: Sequence[str], console: Console) -> int:
     args = tyro.cli(ReportArgs, args=list(argv), prog="gaac report", description=ReportArgs.__doc__)
+    FORCE_OUTPUTS.set(args.force)
     if is_run_folder(args.folder):
         page = build_run_report(args.folder, args.out, args.note)
         console.print(f"report: {page}", soft_wrap=True, highlight=False)
@@ -248,9 +256,13 @@ def cmd_benchmark(argv: Sequence[str], console: Console) -> int:
     args = tyro.cli(
         BenchmarkArgs, args=list(argv), prog="gaac benchmark", description=BenchmarkArgs.__doc__
     )
+    FORCE_OUTPUTS.set(args.force)
     preset = _grid_common(args)
     split = lambda text: [x.strip() for x in text.split(",") if x.strip()]  # noqa: E731
     grid = _grid(args)
+    collector_list = split(args.collectors)
+    if collector_list:  # every job checked before any runs: a bad name is refused first
+        collector_jobs(args.env, preset, collector_list, split(args.hp), _seeds(args.seeds), 1)
     _grid_folder(args.out)
     results = run_benchmark(
         grid,
@@ -274,11 +286,11 @@ def cmd_benchmark(argv: Sequence[str], console: Console) -> int:
             args.eval_episodes,
         )
         done = grid.run(jobs)
-        write_text(args.out / "collectors.md", collector_table(done, command) + "\n")
+        write_output_text(args.out / "collectors.md", collector_table(done, command) + "\n")
         console.print(f"collectors: {args.out / 'collectors.md'}")
     table = comparison_table(results, command)
-    write_text(args.out / "table.md", table + "\n")
-    write_json(args.out / "results.json", results)
+    write_output_text(args.out / "table.md", table + "\n")
+    write_output_text(args.out / "results.json", json.dumps(finite_json(results), indent=2) + "\n")
     figures = learning_curves_figure(results, args.out / "learning-curves")
     console.print(table, soft_wrap=True, markup=False)
     console.print(f"tables: {args.out / 'table.md'}; figures: {', '.join(map(str, figures))}")

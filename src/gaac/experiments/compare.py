@@ -23,7 +23,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from gaac.envs import check_env_id
+from gaac.envs import check_env_id, env_spec
 from gaac.errors import ConfigError
 from gaac.evaluate import evaluate
 from gaac.experiments.baselines import train
@@ -86,7 +86,7 @@ def gaac_job(
     }
     training = res.stage1.returns.ravel()  # round-major: the order they were run in
     if group > 1:  # ARS's short training episodes: their return per env time limit of steps
-        T = check_env_id(cfg.env_id, cfg.collect.max_episode_steps).max_episode_steps
+        T = env_spec(cfg).max_episode_steps
         training = _per_time_limit(training, res.stage1.lengths.ravel(), T)
     training = list(map(float, training))
     if protocol == "paper":

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from gaac.experiments.jobs import VARIANTS
+from gaac.io.artifacts import write_output
 
 # (line style, marker): 12 distinct pairs, so up to 12 series stay apart in black and white
 STYLES = [
@@ -35,9 +36,13 @@ def _save(fig, base: Path) -> list[Path]:
     paths = []
     for ext in ("png", "svg"):
         path = Path(f"{base}.{ext}")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with matplotlib.rc_context({"svg.hashsalt": "gaac"}):
-            fig.savefig(path, dpi=120, metadata={"Date": None} if ext == "svg" else None)
+        meta = {"Date": None} if ext == "svg" else None
+
+        def draw(tmp: Path, ext: str = ext, meta: dict | None = meta) -> None:
+            with matplotlib.rc_context({"svg.hashsalt": "gaac"}):
+                fig.savefig(tmp, format=ext, dpi=120, metadata=meta)
+
+        write_output(path, draw)
         paths.append(path)
     _plt().close(fig)
     return paths

@@ -15,7 +15,7 @@ from gaac.errors import ArtifactError
 from gaac.experiments.ablate import ablation_table, episode_mix_table, sweep_table
 from gaac.experiments.compare import comparison_table, learning_curves_figure
 from gaac.experiments.figures import all_figures
-from gaac.io.artifacts import read_json, write_text
+from gaac.io.artifacts import read_json, write_output_text
 
 
 def load_results(folder: Path) -> dict[str, dict[str, Any]]:
@@ -63,8 +63,8 @@ def build_report(folder: Path, out: Path | None = None, note: str = "") -> tuple
     md = "\n".join(sections)
     md += "\n## Figures\n\n" + "\n".join(f"![{p.stem}]({p.relative_to(out)})" for p in pngs) + "\n"
     md_path, html_path = out / "report.md", out / "report.html"
-    write_text(md_path, md)
-    write_text(html_path, _html(sections, pngs))
+    write_output_text(md_path, md)
+    write_output_text(html_path, _html(sections, pngs))
     return md_path, html_path
 
 

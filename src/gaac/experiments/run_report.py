@@ -121,7 +121,7 @@ def build_run_report(
     ]
     figures = [draw(key, title, make) for key, title, make in drawers]
     path = Path(out or run_dir) / REPORT
-    artifacts.write_text(path, render(run_dir, manifest, summary, figures, note))
+    artifacts.write_output_text(path, render(run_dir, manifest, summary, figures, note))
     return path
 
 
@@ -355,11 +355,11 @@ def stage3_figure(run_dir: Path) -> tuple[Any, str]:
 
 
 def _spec(run_dir: Path):
-    from gaac.envs import check_env_id
+    from gaac.envs import env_spec
     from gaac.io.runfolder import load_config
 
     _, cfg = load_config(run_dir)
-    return cfg, check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
+    return cfg, env_spec(cfg)
 
 
 def evaluation_figure(run_dir: Path) -> tuple[Any, str]:

@@ -8,8 +8,11 @@ each artifact so a corrupted one is detected, named, and never silently used.
 
 from __future__ import annotations
 
+import contextvars
+import errno
 import hashlib
 import json
+import math
 import os
 import subprocess
 import tempfile
@@ -19,24 +22,104 @@ from typing import Any
 
 import numpy as np
 
-from gaac.errors import ArtifactError
+from gaac.errors import ArtifactError, NoSpaceError
 
 FORMAT_VERSION = 2
 """Run-folder format; a folder written by a newer version is refused."""
+
+
+TMP_MARK = "gaac-"
+"""Marks the temporary files gaac writes (``.NAME.gaac-XXXX.tmp``): the only ones it deletes."""
+LOCK = ".gaac.lock"
+"""The lock file of a run folder: held by the one process that writes into it."""
+
+
+def lock_folder(path: Path) -> int:
+    """Hold ``path``'s lock (``LOCK``, an exclusive ``flock`` kept until the process ends or
+    :func:`os.close` of the returned descriptor); refused where another process holds it."""
+    import fcntl
+
+    fd = os.open(Path(path) / LOCK, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise ArtifactError(
+            f"run folder {str(path)!r} is in use by another gaac process; wait for it to end, "
+            "or choose another --out (nothing was written)"
+        ) from None
+    return fd
 
 
 def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
     """Call ``write(tmp)`` then rename ``tmp`` over ``path`` (same folder, so the rename is atomic)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{TMP_MARK}", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
         write(Path(tmp))
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         Path(tmp).unlink(missing_ok=True)
+        if out_of_space(exc):
+            raise NoSpaceError(
+                f"no space left writing {str(path)!r} ({str(exc)[:120]}): free disk space, or "
+                "raise the quota or file-size limit; what was written before is kept"
+            ) from exc
         raise
+
+
+NO_SPACE = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+_NO_SPACE_TEXT = ("No space left", "File too large", "Disk quota", "os error 28", "os error 27")
+
+
+def out_of_space(exc: BaseException) -> bool:
+    """Whether ``exc`` says the disk, a quota or the file-size limit is full (an OSError, or
+    a library's own error carrying one's text: safetensors, torch)."""
+    if isinstance(exc, OSError) and exc.errno in NO_SPACE:
+        return True
+    return not isinstance(exc, KeyboardInterrupt) and any(t in str(exc) for t in _NO_SPACE_TEXT)
+
+
+LEDGER = ".gaac-written.json"
+"""In a command's --out folder: the SHA-256 of each output file gaac wrote there."""
+FORCE_OUTPUTS: contextvars.ContextVar[bool] = contextvars.ContextVar("force", default=False)
+"""Set by a command's --force: replace output files gaac did not write."""
+
+
+def write_output(path: Path, write: Callable[[Path], None]) -> None:
+    """Write a command's output file (a table, a report, a figure) with ``write(tmp)``: never
+    through a link, never over a file gaac did not write there (its ledger, ``LEDGER``, holds
+    the digest of what gaac wrote) unless ``--force``; then the ledger records it."""
+    path = Path(path)
+    folder = path.parent
+    for where in (folder, path):
+        if where.is_symlink():
+            raise ArtifactError(
+                f"{str(where)!r} is a symbolic link (to {os.readlink(where)!r}); gaac writes its "
+                "outputs only into plain folders (nothing was written)"
+            )
+    folder.mkdir(parents=True, exist_ok=True)
+    ledger_path = folder / LEDGER
+    try:
+        ledger = read_json(ledger_path) if ledger_path.is_file() else {}
+    except ArtifactError:
+        ledger = {}
+    ledger = ledger if isinstance(ledger, dict) else {}
+    if (path.exists() or path.is_symlink()) and not FORCE_OUTPUTS.get():
+        if not path.is_file() or ledger.get(path.name) != sha256(path):
+            raise ArtifactError(
+                f"{str(path)!r} exists and is not a file gaac wrote there (or it was edited "
+                "since); pass --force to replace it, or choose another --out"
+            )
+    atomic_write(path, write)
+    ledger[path.name] = sha256(path)
+    atomic_write(ledger_path, lambda tmp: tmp.write_text(json.dumps(ledger, indent=1) + "\n"))
+
+
+def write_output_text(path: Path, text: str) -> None:
+    write_output(path, lambda tmp: tmp.write_text(text))
 
 
 def write_text(path: Path, text: str) -> None:
@@ -44,7 +127,25 @@ def write_text(path: Path, text: str) -> None:
 
 
 def write_json(path: Path, obj: Any) -> None:
-    write_text(path, json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n")
+    """``obj`` as strict JSON: a non-finite number (an undefined metric) is written ``null``,
+    never the bare ``NaN`` no other JSON reader takes."""
+    text = json.dumps(finite_json(obj), indent=2, default=_json_default, allow_nan=False)
+    write_text(path, text + "\n")
+
+
+def finite_json(obj: Any) -> Any:
+    """``obj`` with every NaN or infinity (float or numpy scalar) replaced by None."""
+    if isinstance(obj, dict):
+        return {k: finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [finite_json(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return finite_json(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
 
 
 def _json_default(obj: Any) -> Any:

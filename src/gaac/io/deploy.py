@@ -2,7 +2,9 @@
 
 ``export_onnx`` writes the stage-3 optimal policy (paper Sec. III-C) with its state scaler
 folded in: the ONNX graph maps *raw* environment states ``[B, S]`` to ``mu [B, A]`` and
-``sigma [B, A]``, exactly as :meth:`GaussianPolicy.forward`.  Acting is left to the caller
+``sigma [B, A]``, exactly as :meth:`GaussianPolicy.forward`.  Where the env's observations
+are structured (a Dict, a goal), ``S`` is their flat form (:mod:`gaac.observations`; the
+model's metadata names it under ``observation``).  Acting is left to the caller
 (``a = mu`` or ``a ~ N(mu, sigma)``, clipped to the action box), as it is in PyTorch.
 
 ``play`` renders episodes of a saved policy to a video file with no screen: MountainCar
@@ -21,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gaac.envs import make_env
+from gaac.envs import EnvSpec
 from gaac.errors import ArtifactError, ConfigError, GaacError
 
 ONNX_INPUT, ONNX_OUTPUTS = "state", ("mu", "sigma")
@@ -106,6 +108,8 @@ def export_onnx(run_dir: Path, path: Path, opset: int = 17, force: bool = False)
         onnx.checker.check_model(model)
         meta = {
             "env_id": spec.env_id,
+            "env_kwargs": spec.env_kwargs,
+            "observation": spec.observation,
             "act_low": ",".join(f"{v:.9g}" for v in spec.act_low),
             "act_high": ",".join(f"{v:.9g}" for v in spec.act_high),
             "producer": "gaac export",
@@ -144,15 +148,16 @@ class PlayResult:
     video: Path | None
 
 
-def _render_env(env_id: str, max_episode_steps: int | None):
+def _render_env(spec: EnvSpec):
     """A ``render_mode='rgb_array'`` env, with a clear error where it cannot draw."""
     import gymnasium as gym
 
+    env_id = spec.env_id
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     try:
-        env = make_env(env_id, max_episode_steps, render_mode="rgb_array")
+        env = spec.make(render_mode="rgb_array")
         env.reset(seed=0)
         frame = env.render()
     except gym.error.DependencyNotInstalled as exc:
@@ -215,14 +220,14 @@ def play(
         imageio = _need("imageio", "video")
         if video.suffix.lower() == ".mp4":
             _need("imageio_ffmpeg", "video")
-        env = _render_env(cfg.env_id, cfg.collect.max_episode_steps)
+        env = _render_env(spec)
         fps = fps or int(env.metadata.get("render_fps", 30))
         mp4 = video.suffix.lower() == ".mp4"
         extra = {"macro_block_size": 2} if mp4 else {}  # H.264 needs even sizes, no more
         tmp = video.parent / f".{video.name}.{os.getpid()}.tmp{video.suffix}"
         writer = imageio.get_writer(str(tmp), fps=fps, **extra)
     else:
-        env = make_env(cfg.env_id, cfg.collect.max_episode_steps)
+        env = spec.make()
         writer = None
     gen = torch.Generator().manual_seed(seed)
     returns, lengths, frames = [], [], 0

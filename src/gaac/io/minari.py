@@ -165,7 +165,7 @@ def export_run(
     Ids are ``PREFIX-do-v0``, ``PREFIX-d1-v0``, ``PREFIX-w2-v0``; an existing id is an error
     (nothing is overwritten).  ``root`` overrides ``MINARI_DATASETS_PATH``.
     """
-    from gaac.envs import check_env_id
+    from gaac.envs import env_spec
     from gaac.io.runfolder import RunFolder
 
     minari = _minari()
@@ -178,7 +178,7 @@ def export_run(
     cfg = folder.config
     if "stage2" not in folder.stages_done:
         raise ArtifactError(f"run folder {str(run_dir)!r} has no finished stage 2 (W_2) yet")
-    spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
+    spec = env_spec(cfg)
     s1 = folder.load_stage1(spec, cfg)
     stage2 = folder.load_stage2(cfg, spec)
     scaler, d_o = s1.scaler, s1.result.data

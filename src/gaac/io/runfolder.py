@@ -39,7 +39,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from gaac.config import RunConfig, from_dict, to_dict
-from gaac.envs import EnvSpec, StateScaler, check_env_id
+from gaac.envs import EnvSpec, StateScaler, env_spec, made_in_process
 from gaac.errors import ArtifactError, ConfigError, GaacError
 from gaac.evaluate import EvalResult
 from gaac.io import artifacts
@@ -85,6 +85,8 @@ class RunFolder:
         self.path = Path(path)
         self.manifest = manifest
         self.config = config
+        self.lock: int | None = None
+        """The descriptor holding the folder's lock file (None: opened to read only)."""
         self.timings: dict[str, float] = dict(manifest["timings"])
         """Seconds per stage so far (a resumed run keeps those of its earlier sittings)."""
 
@@ -102,12 +104,23 @@ class RunFolder:
         return value
 
     @staticmethod
-    def create(path: Path, config: RunConfig) -> RunFolder:
+    def create(path: Path, config: RunConfig, spec: EnvSpec | None = None) -> RunFolder:
         """A new run folder at ``path``: a path that does not exist yet, or an existing empty
         folder (never the current folder, a link, or a folder holding anything); an existing
-        run is never overwritten.  What this call created is removed again if it fails."""
+        run is never overwritten.  What this call created is removed again if it fails.
+        ``spec`` records how observations are made flat and, for an env made from a Python
+        object, that only this process can make it again."""
         path = Path(path)
+        spec = spec or env_spec(config)
         made = _new_folder(path)
+        lock = artifacts.lock_folder(path)
+        others = sorted(p.name for p in path.iterdir() if p.name != artifacts.LOCK)
+        if others:  # another process wrote here between the check and the lock: leave it be
+            os.close(lock)
+            raise ArtifactError(
+                f"--out {str(path)!r} was written by another process while this run started "
+                f"({', '.join(others[:3])}); choose another --out (nothing was written)"
+            )
         try:
             manifest = {
                 "format_version": artifacts.FORMAT_VERSION,
@@ -122,14 +135,20 @@ class RunFolder:
                 "timings": {},
                 "env_steps": 0,
                 "artifacts": {},
+                "observation": spec.observation,
+                "obs_dim": spec.obs_dim,
             }
+            if made_in_process(config.env_id):
+                manifest["made_in_process"] = made_in_process(config.env_id)
             artifacts.write_json(path / "config.json", to_dict(config))
             folder = RunFolder(path, manifest, config)
+            folder.lock = lock
             folder._register("config.json")
             folder._flush()
         except BaseException as exc:
-            for name in ("manifest.json", "config.json"):
+            for name in ("manifest.json", "config.json", artifacts.LOCK):
                 (path / name).unlink(missing_ok=True)
+            os.close(lock)
             for folder_made in reversed(made):
                 with contextlib.suppress(OSError):
                     folder_made.rmdir()
@@ -142,6 +161,16 @@ class RunFolder:
         return folder
 
     # ---------------------------------------------------------------- writing
+
+    def release(self) -> None:
+        """Let go of the folder's lock (a run that ended, or failed)."""
+        if self.lock is not None:
+            os.close(self.lock)
+            self.lock = None
+
+    def __del__(self) -> None:
+        with contextlib.suppress(Exception):
+            self.release()
 
     def _register(self, name: str) -> None:
         self.manifest["artifacts"][name] = artifacts.sha256(self.path / name)
@@ -215,7 +244,8 @@ class RunFolder:
                 sub_path = artifacts.inside(path, sub)
                 if sub_path.exists() and not sub_path.is_dir():
                     raise ArtifactError(f"{str(sub_path)!r} must be a folder of the run")
-            for tmp in Path(path).glob(".*.tmp"):  # left by a write that was killed
+            folder.lock = artifacts.lock_folder(path)
+            for tmp in Path(path).glob(f".*.{artifacts.TMP_MARK}*.tmp"):  # a killed write's
                 if tmp.is_file() or tmp.is_symlink():
                     tmp.unlink()
             manifest["resumed"] = int(manifest.get("resumed", 0)) + 1
@@ -304,7 +334,7 @@ class NoFolder(RunFolder):
     """A run without a folder: nothing is saved, nothing is there to load."""
 
     def __init__(self, config: RunConfig) -> None:
-        self.path, self.config, self.timings = None, config, {}
+        self.path, self.config, self.timings, self.lock = None, config, {}, None
         self.manifest = {"stages_done": [], "timings": {}, "artifacts": {}}
 
     def _register(self, name: str) -> None:
@@ -421,6 +451,17 @@ def load_config(run_dir: Path) -> tuple[dict[str, Any], RunConfig]:
     return manifest, cfg
 
 
+def check_observation(run_dir: Path, manifest: dict[str, Any], spec: EnvSpec) -> None:
+    """The env makes observations flat as it did when the run was trained, to as many features."""
+    kind, dim = manifest.get("observation", "box"), manifest.get("obs_dim", spec.obs_dim)
+    if (kind, dim) != (spec.observation, spec.obs_dim):
+        raise ArtifactError(
+            f"run folder {str(run_dir)!r} was trained on {str(kind)[:20]!r} observations of "
+            f"{str(dim)[:20]} features; {spec.env_id!r} now gives {spec.observation!r} ones of "
+            f"{spec.obs_dim} (the environment or its env_kwargs changed)"
+        )
+
+
 def _policy_shell(cfg: RunConfig, spec: EnvSpec):
     """A stage-3 policy of ``cfg``'s shape for saved weights (and scaler buffers) to load into."""
     d, m = cfg.distill, cfg.model
@@ -435,7 +476,8 @@ def load_policy(run_dir: Path, device: str = "cpu"):
         raise ArtifactError(
             f"run folder {str(run_dir)!r} has no trained policy yet (stage 3 not done)"
         )
-    spec = check_env_id(cfg.env_id, cfg.collect.max_episode_steps)
+    spec = env_spec(cfg)
+    check_observation(run_dir, manifest, spec)
     policy = _policy_shell(cfg, spec)
     artifacts.load_module(artifacts.verify(run_dir, "policy.safetensors", manifest), policy)
     return cfg, spec, policy.to(device).eval()

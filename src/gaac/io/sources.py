@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from gaac.config import RunConfig
-from gaac.envs import EnvSpec, StateScaler, check_env_id, fit_scaler
+from gaac.envs import EnvSpec, StateScaler, env_spec, fit_scaler
 from gaac.errors import ConfigError, NumericalError
 from gaac.evaluate import evaluate_collector
 from gaac.io.runfolder import NoFolder, RunFolder
@@ -125,12 +125,12 @@ def open_run(
                 "resume needs the run folder and no new config: run(out_dir=DIR, resume=True)"
             )
         folder = RunFolder.open(out_dir)
-        spec = check_env_id(folder.config.env_id, folder.config.collect.max_episode_steps)
+        spec = env_spec(folder.config)
         check_run(folder.config, spec)
         return OpenRun(folder.config, spec, folder, Collect())
     if config is None:
         raise ConfigError("run() needs a config (e.g. gaac.make_preset('mcc-paper'))")
-    spec = check_env_id(config.env_id, config.collect.max_episode_steps)
+    spec = env_spec(config)
     check_device(config.device)
     if from_minari is None:  # an import is checked with its size below
         check_run(config, spec)
@@ -144,7 +144,7 @@ def open_run(
     if from_minari is not None:
         source = FromMinari(from_minari, _minari_import(from_minari, minari_root, config, spec))
         check_run(config, spec, d_o_rows=len(source.imported.data))
-    folder = RunFolder.create(out_dir, config) if out_dir is not None else NoFolder(config)
+    folder = RunFolder.create(out_dir, config, spec) if out_dir is not None else NoFolder(config)
     if isinstance(source, FromFolder) and isinstance(folder, RunFolder):
         folder.adopt_stage1(source.folder)  # copied, so the new folder stands alone
     return OpenRun(config, spec, folder, source)

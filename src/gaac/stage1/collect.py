@@ -250,7 +250,7 @@ def collect(
     std = torch.as_tensor(scaler.std, device=dev)
     low, high = spec.act_low, spec.act_high
 
-    envs = [make_env(spec.env_id, T) for _ in ids]
+    envs = [make_env(spec.env_id, T, spec.kwargs()) for _ in ids]
     obs = np.stack(
         [
             env.reset(seed=streams.EPISODE_RESET.seed(seed, round=r, episode=0))[0]

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from gaac.config import HpSet, SB3Algo
-from gaac.envs import EnvSpec, make_env
+from gaac.envs import EnvSpec
 from gaac.errors import ConfigError
 from gaac.stage1.zoo import zoo_hyperparams
 
@@ -144,7 +144,7 @@ def build(
             params["batch_size"] = min(int(params.get("batch_size", 64)), n_steps * n_envs)
 
     def env_fn() -> gym.Env:
-        env = make_env(spec.env_id, spec.max_episode_steps)
+        env = spec.make()
         return wrap(env) if wrap is not None else env
 
     venv = make_vec_env(env_fn, n_envs=n_envs, seed=seed)

@@ -41,7 +41,7 @@ import torch
 from gaac import streams
 from gaac.config import ARSConfig, CollectConfig
 from gaac.dataset import Transitions
-from gaac.envs import EnvSpec, StateScaler, make_env
+from gaac.envs import EnvSpec, StateScaler
 from gaac.errors import ConfigError
 from gaac.nets import SIGMA_MIN, BatchedMLP, member_generators
 from gaac.stage1.collect import CollectorRun, Stage1Result
@@ -378,7 +378,7 @@ def ars_model(spec: EnvSpec, cfg: ARSConfig, seed: int, sink: _ARSSink | None = 
             super()._do_one_update(callback, async_eval)
 
     def env_fn() -> gym.Env:
-        env = make_env(spec.env_id, spec.max_episode_steps)
+        env = spec.make()
         return _Recorder(env, sink) if sink is not None else env
 
     venv = make_vec_env(env_fn, n_envs=1, seed=seed)
@@ -451,7 +451,7 @@ def ars_race(spec: EnvSpec, cfg: CollectConfig, seed: int, m: int):
     full, spec = spec, dataclasses.replace(spec, max_episode_steps=T)
     K = train if L == 1 else ars.trial_episodes  # L K <= N: CollectConfig checks it
     by_check = ars.race_by == "check"  # CollectConfig refuses it with one learner
-    env = make_env(full.env_id, full.max_episode_steps) if by_check else None
+    env = full.make() if by_check else None
     learners = []
     for j in range(L):  # learner 0 is the one-learner round's own (same seed)
         s = streams.SB3_MODEL.seed(seed, round=m)
@@ -509,7 +509,7 @@ def ars_checks(
     W = torch.stack(sink.weights[: n_it * per]).reshape(n_it, per, -1).mean(1)
     final = torch.as_tensor(model.policy.parameters_to_vector())
     centres = [final] + [W[n_it - 1 - k] for k in range(ars.checks - 1)]
-    env = make_env(spec.env_id, spec.max_episode_steps)
+    env = spec.make()
     policy, episodes = copy.deepcopy(model.policy), []
     for k, w in enumerate(centres):
         policy.load_from_vector(w.detach().cpu().numpy())

@@ -1,0 +1,115 @@
+"""Ranges from the schema: every numeric config field declares its range once, on its type
+(``gaac.config.Range``), and one check refuses a value outside it, naming the field -- by
+every way a config is made: the Python API's constructors and ``apply_overrides`` (the path
+of YAML files, a resumed ``config.json`` and Minari metadata).  A new numeric field without
+a range fails here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+
+import pytest
+
+from gaac.config import RunConfig, apply_overrides, field_ranges
+from gaac.errors import ConfigError
+
+HOSTILE = [math.nan, math.inf, -math.inf, 0, -1, 10**15, 10**5000]
+IDS = ["nan", "inf", "-inf", "0", "-1", "1e15", "5000-digits"]
+
+
+def config_classes(cls=RunConfig, path=()):
+    """(dotted path, class) of RunConfig and every config class nested in it."""
+    yield path, cls
+    for f in dataclasses.fields(cls):
+        default = getattr(cls(), f.name)
+        if dataclasses.is_dataclass(default):
+            yield from config_classes(type(default), (*path, f.name))
+
+
+def numeric(hint) -> bool:
+    args = typing.get_args(hint)
+    if typing.get_origin(hint) in (typing.Union, __import__("types").UnionType):
+        return any(numeric(a) for a in args if a is not type(None))
+    if typing.get_origin(hint) is typing.Annotated:
+        return numeric(args[0])
+    if typing.get_origin(hint) is tuple:
+        return args[0] is int
+    return hint in (int, float)
+
+
+FIELDS = [
+    (path, cls, name)
+    for path, cls in config_classes()
+    for name, hint in typing.get_type_hints(cls, include_extras=True).items()
+    if numeric(hint)
+]
+
+
+def test_every_numeric_field_declares_its_range():
+    missing = [f"{cls.__name__}.{name}" for _, cls, name in FIELDS if name not in field_ranges(cls)]
+    assert not missing, f"numeric config fields without a Range: {missing}"
+    assert len(FIELDS) >= 60
+
+
+def nested(path, name, value):
+    out = {name: value}
+    for key in reversed(path):
+        out = {key: out}
+    return out
+
+
+def in_range(cls, name, value) -> bool:
+    kind, rng, _ = field_ranges(cls)[name]
+    if isinstance(value, float) and not math.isfinite(value):
+        return False
+    if kind is not float and not isinstance(value, int):
+        return False
+    return rng.holds(value)
+
+
+CASES = [(p, c, n, v) for p, c, n in FIELDS for v in HOSTILE]
+CASE_IDS = [f"{c.__name__}.{n}={i}" for p, c, n in FIELDS for i in IDS]
+
+
+def _expect(make, cls, name, value, where):
+    kind = field_ranges(cls)[name][0]
+    given = [value] if kind is tuple else value
+    try:
+        made = make(given)
+    except ConfigError as exc:
+        text = str(exc)
+        assert f"{name}=" in text or f"{name}:" in text, (
+            f"{where}: refusal names another field: {text}"
+        )
+        assert len(text) < 400 and "\n" not in text, f"{where}: not one short line: {text}"
+        return
+    assert in_range(cls, name, value), f"{where}={value!r} was accepted, outside its range"
+    assert made is not None
+
+
+@pytest.mark.parametrize(("path", "cls", "name", "value"), CASES, ids=CASE_IDS)
+def test_overrides_refuse_every_value_outside_the_range_naming_the_field(path, cls, name, value):
+    _expect(
+        lambda v: apply_overrides(RunConfig(), nested(path, name, v)),
+        cls,
+        name,
+        value,
+        ".".join((*path, name)),
+    )
+
+
+@pytest.mark.parametrize(("path", "cls", "name", "value"), CASES, ids=CASE_IDS)
+def test_constructors_refuse_every_value_outside_the_range_naming_the_field(path, cls, name, value):
+    _expect(lambda v: cls(**{name: v}), cls, name, value, f"{cls.__name__}.{name}")
+
+
+def test_a_value_inside_the_range_is_accepted():
+    cfg = apply_overrides(RunConfig(), {"collect": {"ars": {"learning_rate": 10.0, "checks": 0}}})
+    assert cfg.collect.ars.learning_rate == 10.0
+    with pytest.raises(
+        ConfigError, match=r"ARSConfig.learning_rate=10.5 is invalid: it must be in \(0, 10\]"
+    ):
+        apply_overrides(RunConfig(), {"collect": {"ars": {"learning_rate": 10.5}}})
