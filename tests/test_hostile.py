@@ -492,7 +492,7 @@ def test_bad_value_of_another_command_is_refused_by_name(argv, needle, run_dir, 
     [
         (TypeError("boom"), 1, "internal error TypeError: boom (a bug in gaac; rerun with --debug"),
         (PermissionError(13, "Permission denied", "/x/y"), 2, "'/x/y': Permission denied"),
-        (OSError(28, "No space left on device", "/x/z"), 2, "'/x/z': No space left on device"),
+        (OSError(28, "No space left on device", "/x/z"), 2, "no space left writing '/x/z'"),
         (MemoryError(), 2, "out of memory"),
         (KeyboardInterrupt(), 130, "interrupted"),
         (RecursionError(), 2, "nested too deeply"),

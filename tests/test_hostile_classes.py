@@ -337,3 +337,39 @@ def test_gaac_report_refuses_to_replace_a_users_report_and_force_replaces_it(tmp
     assert "pass --force" in said(capsys) and (out / "report.md").read_text() == "mine\n"
     assert main(["report", str(results), "--out", str(out), "--force"]) == 0
     assert (out / "report.md").read_text() != "mine\n"
+
+
+# ------------------------------------------------------------ one way to read a dataset
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("kind", ["fifo", "huge", "link"])
+def test_a_minari_metadata_that_is_no_small_regular_file_is_refused_unread(tmp_path, capsys, kind):
+    import os
+
+    pytest.importorskip("minari")
+    meta = tmp_path / "root" / "gaac" / "evil-v0" / "data" / "metadata.json"
+    meta.parent.mkdir(parents=True)
+    if kind == "fifo":
+        os.mkfifo(meta)  # a read would block forever
+    elif kind == "huge":
+        with open(meta, "wb") as f:
+            f.truncate(3 * 2**30)  # 3 GB, sparse
+    else:
+        meta.symlink_to("/etc/passwd")
+    argv = ["run", "--from-minari", "gaac/evil-v0", "--minari-root", str(tmp_path / "root")]
+    assert main([*argv, "--dry-run"]) == 2
+    text = said(capsys)
+    assert "not a regular file" in text or "larger than the limit" in text
+
+
+@pytest.mark.timeout(60)
+def test_a_huge_sibling_dataset_is_never_read(tmp_path, capsys):
+    pytest.importorskip("minari")
+    sibling = tmp_path / "root" / "other" / "big-v0" / "data" / "metadata.json"
+    sibling.parent.mkdir(parents=True)
+    with open(sibling, "wb") as f:
+        f.truncate(3 * 2**30)
+    argv = ["run", "--from-minari", "gaac/missing-v0", "--minari-root", str(tmp_path / "root")]
+    assert main([*argv, "--dry-run"]) == 2
+    assert "no local Minari dataset 'gaac/missing-v0'" in said(capsys)

@@ -113,3 +113,75 @@ def test_a_value_inside_the_range_is_accepted():
         ConfigError, match=r"ARSConfig.learning_rate=10.5 is invalid: it must be in \(0, 10\]"
     ):
         apply_overrides(RunConfig(), {"collect": {"ars": {"learning_rate": 10.5}}})
+
+
+# ----------------------------------------------- the estimate covers every field that sizes work
+
+BOUNDED = {
+    "SelectConfig.top_k": "selects among the episodes already collected",
+    "FitnessConfig.batch_size": "a minibatch is at most the rows there are",
+    "DistillConfig.batch_size": "a minibatch is at most the rows there are",
+    "EnsembleConfig.batch_size": "a minibatch is at most the rows there are",
+    "EnsembleConfig.patience": "early stopping within max_epochs, which is counted",
+    "GAConfig.parents": "at most the population, which is counted",
+    "SearchGAConfig.parents": "at most the population, which is counted",
+    "GuardsConfig.success": "a count compared, nothing made",
+    "ARSConfig.rollout_steps": "shorter ARS episodes within the round's env steps",
+    "ARSConfig.trial_episodes": "part of the round's episodes",
+    "ARSConfig.checks": "in place of the round's training episodes",
+    "ARSConfig.n_top": "at most n_delta, which is counted",
+    "RunConfig.seed": "a seed sizes nothing",
+}
+"""Integer fields that size no allocation or loop of their own, and why."""
+
+
+def _base(path):
+    from gaac.presets import make_preset
+
+    if path[:2] == ("collect", "ars"):
+        return make_preset("swimmer-ars")
+    if path[:1] == ("model",):  # episodes longer than the real check's cap
+        return make_preset("auto", "InvertedPendulum-v5")
+    return make_preset("mcc-paper")
+
+
+def footprint(cfg):
+    from gaac.envs import env_spec
+    from gaac.limits import estimate_bytes, estimate_work, planned_env_steps
+
+    spec = env_spec(cfg)
+    parts = {
+        "bytes": estimate_bytes(cfg, spec),
+        "rows": {k: v[0] for k, v in estimate_work(cfg, spec).items()},
+        "env steps": planned_env_steps(cfg, spec),
+    }
+    return {f"{kind} of {k}": v for kind, d in parts.items() for k, v in d.items()}
+
+
+SIZING = [(p, c, n) for p, c, n in FIELDS if field_ranges(c)[n][0] in (int, tuple)]
+
+
+@pytest.mark.parametrize(
+    ("path", "cls", "name"), SIZING, ids=[f"{c.__name__}.{n}" for _, c, n in SIZING]
+)
+def test_the_estimates_count_every_field_that_sizes_an_allocation_or_a_loop(path, cls, name):
+    """Doubling the field grows the memory, work or env-step estimate that check_run bounds
+    (unless BOUNDED says why it sizes nothing of its own)."""
+    where = f"{cls.__name__}.{name}"
+    if where in BOUNDED:
+        return
+    base = _base(path)
+    if path == ("collect",) and name == "steps":
+        from gaac.presets import make_preset
+
+        base = make_preset("auto", "Pendulum-v1")
+    here = base
+    for key in path:
+        here = getattr(here, key)
+    value = getattr(here, name)
+    if value is None or value == 0:
+        base = apply_overrides(base, nested(path, name, 2))
+        value = 2
+    bigger = tuple(2 * v for v in value) if isinstance(value, tuple) else 2 * value
+    before, after = footprint(base), footprint(apply_overrides(base, nested(path, name, bigger)))
+    assert any(after[k] > before[k] for k in before), f"{where}: no estimate counts it"

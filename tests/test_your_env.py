@@ -260,3 +260,13 @@ def test_dm_control_and_a_gymnasium_robotics_goal_task_run_end_to_end(tmp_path, 
     obs, _ = raw.reset(seed=0)
     action, _ = policy.predict(obs)
     assert raw.action_space.contains(action.astype(raw.action_space.dtype))
+
+
+def test_resume_makes_the_env_with_the_saved_kwargs(reach_run, tmp_path):
+    import shutil
+
+    copy = tmp_path / "resumed"
+    shutil.copytree(reach_run, copy)
+    result = gaac.run(None, out_dir=copy, resume=True, progress=False)
+    assert result.spec.kwargs() == {"force": 2.0} and result.spec.observation == "goal"
+    assert result.config.env_id == REACH

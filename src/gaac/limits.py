@@ -151,10 +151,80 @@ def estimate_bytes(cfg: Any, spec: Any, d_o_rows: int | None = None) -> dict[str
         dyn = e.members * 16 * _mlp_params([S + A, *e.hidden, S + 2])
         rollouts = se.ga.population * e.members * max(se.starts, se.validation_starts)
         parts["stage 2"] = dyn + rollouts * 4 * (S + A + max(e.hidden)) * 3
+    if getattr(c, "collector", None) == "ars":  # every learner's 2 n_delta perturbed policies
+        parts["stage 1"] = parts.get("stage 1", 0) + c.ars.learners * 2 * c.ars.n_delta * S * A * 8
     policy = 16 * _mlp_params([S, *cfg.distill.hidden, 2 * A])
     parts["stage 3"] = rows * step + policy
     parts["evaluation"] = cfg.evaluation.episodes * len(cfg.evaluation.modes) * 24
     return {k: int(v) for k, v in parts.items()}
+
+
+MAX_WORK = 10**14
+"""Most rows one part of a run may push through its networks (about a day of compute)."""
+
+
+def estimate_work(cfg: Any, spec: Any, d_o_rows: int | None = None) -> dict[str, tuple[int, str]]:
+    """An upper estimate of the rows each training loop pushes through a network, with the
+    settings that size it: every epoch, generation, iteration and start counted at its limit
+    (early stops only make it less)."""
+    T = int(spec.max_episode_steps)
+    c, f, g, d, m = cfg.collect, cfg.fitness, cfg.ga, cfg.distill, cfg.model
+    planned = c.rounds * (c.steps if c.steps is not None else c.episodes_per_round * T)
+    rows = int(d_o_rows) if d_o_rows is not None else planned
+    d_prime = math.ceil(g.eta * rows) if g.enabled else 0
+    work = {
+        "the PFM": ((f.folds + 1) * f.max_epochs * rows, "fitness.folds x max_epochs x |D_o|"),
+        "the GA": (
+            d_prime * g.population * g.generations,
+            "ga.eta x |D_o| x ga.population x ga.generations",
+        ),
+        "stage 3": (d.epochs * rows, "distill.epochs x |D_o|"),
+    }
+    if m.route != "off":
+        e, se = m.ensemble, m.search
+        starts = se.starts + se.validation_starts
+        work["the dynamics model"] = (
+            e.members * e.max_epochs * rows,
+            "model.ensemble.members x max_epochs x |D_o|",
+        )
+        work["the model search"] = (
+            se.iterations * se.ga.generations * se.ga.population * e.members * starts * T,
+            "model.search.iterations x ga.generations x ga.population x ensemble.members x "
+            "(starts + validation_starts) x episode steps",
+        )
+    return work
+
+
+def planned_env_steps(cfg: Any, spec: Any) -> dict[str, int]:
+    """The environment steps each part of a run plans at most: the scaler rollout, stage 1,
+    the model route's real check, the evaluation (every mode, and the random policy's)."""
+    c, e, guards = cfg.collect, cfg.evaluation, cfg.model.guards
+    T = int(spec.max_episode_steps)
+    stage1 = c.rounds * (c.steps if c.steps is not None else c.episodes_per_round * T)
+    real = guards.real_check * min(T, guards.real_check_steps) if cfg.model.route != "off" else 0
+    modes = len(e.modes) + int(e.random)
+    return {
+        "scaler": c.scaler_steps,
+        "stage 1": stage1,
+        "real check": real,
+        "evaluation": e.episodes * modes * T,
+    }
+
+
+def check_work(cfg: Any, spec: Any, d_o_rows: int | None = None) -> None:
+    """Refuse a run one of whose loops plans more than MAX_WORK rows, naming its settings."""
+    for part, (rows, sizes) in estimate_work(cfg, spec, d_o_rows).items():
+        if rows > MAX_WORK:
+            raise ConfigError(
+                f"{part} plans about {rows:.2g} rows through its networks ({sizes}); the limit "
+                f"is {MAX_WORK:.0e}: lower one of them"
+            )
+    real = planned_env_steps(cfg, spec)["real check"]
+    if real > MAX_ENV_STEPS:
+        raise ConfigError(
+            f"the real check plans {real:.3g} environment steps (model.guards.real_check x "
+            f"real_check_steps); the limit is {MAX_ENV_STEPS:.0e}"
+        )
 
 
 def check_run(cfg: Any, spec: Any, d_o_rows: int | None = None) -> None:
@@ -183,6 +253,7 @@ def check_run(cfg: Any, spec: Any, d_o_rows: int | None = None) -> None:
                 f"the limit is {MAX_ENV_STEPS:.0e}: lower collect.rounds or episodes_per_round"
             )
     check_evaluation(cfg, spec)
+    check_work(cfg, spec, d_o_rows)
     check_memory(estimate_bytes(cfg, spec, d_o_rows))
 
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import stat
 import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -65,6 +66,30 @@ def _root(root: Path | None):
             os.environ.pop("MINARI_DATASETS_PATH", None)
         else:
             os.environ["MINARI_DATASETS_PATH"] = old
+
+
+def local_dataset(base: Path, dataset_id: str) -> bool:
+    """Whether the datasets root ``base`` holds ``dataset_id``: its ``data/metadata.json`` is
+    checked -- a regular file of at most ``MAX_MANIFEST_BYTES``, no FIFO, device or link --
+    before Minari reads it; no other dataset's files are read (Minari's own listing opens
+    every sibling's metadata, however large or blocking)."""
+    from gaac.limits import MAX_MANIFEST_BYTES, fmt_bytes
+
+    meta = Path(base) / dataset_id / "data" / "metadata.json"
+    try:
+        info = os.lstat(meta)
+    except FileNotFoundError:
+        return False
+    except OSError as exc:
+        raise ArtifactError(f"cannot read {str(meta)!r}: {exc.strerror or exc}") from exc
+    if not stat.S_ISREG(info.st_mode):
+        raise ArtifactError(f"Minari metadata {str(meta)!r} is not a regular file; gaac reads none")
+    if info.st_size > MAX_MANIFEST_BYTES:
+        raise ArtifactError(
+            f"Minari metadata {str(meta)!r} is {fmt_bytes(info.st_size)}, larger than the limit "
+            f"of {fmt_bytes(MAX_MANIFEST_BYTES)}"
+        )
+    return True
 
 
 def check_dataset_id(dataset_id: str, flag: str = "--from-minari", version: bool = True) -> str:
@@ -201,8 +226,7 @@ def export_run(
     base = _datasets_root(root)
     made: list[Path] = []
     with _root(base), _removed_on_failure(made):
-        have = set(minari.list_local_datasets())
-        taken = [i for i in ids.values() if i in have or (base / i).exists()]
+        taken = [i for i in ids.values() if (base / i).exists() or (base / i).is_symlink()]
         if taken:
             raise ArtifactError(
                 f"Minari dataset(s) {taken} already exist; choose another --minari-prefix "
@@ -268,12 +292,12 @@ def load_transitions(dataset_id: str, root: Path | None = None) -> MinariImport:
     """
     minari = _minari()
     check_dataset_id(dataset_id)
-    with _root(_datasets_root(root)):
-        if dataset_id not in minari.list_local_datasets():
-            local = sorted(minari.list_local_datasets())
-            shown = ", ".join(local[:20]) + (", ..." if len(local) > 20 else "")
+    base = _datasets_root(root)
+    with _root(base):
+        if not local_dataset(base, dataset_id):
             raise ArtifactError(
-                f"no local Minari dataset {dataset_id!r}; local ones: {shown or 'none'}"
+                f"no local Minari dataset {dataset_id!r} under {str(base)!r} (it holds "
+                f"{dataset_id}/data/metadata.json where it is there)"
             )
         ds = minari.load_dataset(dataset_id)
         meta = ds.storage.metadata
@@ -373,9 +397,10 @@ def dataset_env_id(dataset_id: str, root: Path | None = None) -> str:
     """The environment id a local Minari dataset names (without reading its episodes)."""
     minari = _minari()
     check_dataset_id(dataset_id)
-    with _root(_datasets_root(root)):
-        if dataset_id not in minari.list_local_datasets():
-            raise ArtifactError(f"no local Minari dataset {dataset_id!r}")
+    base = _datasets_root(root)
+    with _root(base):
+        if not local_dataset(base, dataset_id):
+            raise ArtifactError(f"no local Minari dataset {dataset_id!r} under {str(base)!r}")
         spec = minari.load_dataset(dataset_id).spec.env_spec
     if spec is None:
         raise ArtifactError(f"Minari dataset {dataset_id!r} names no environment")
