@@ -373,3 +373,18 @@ def test_a_huge_sibling_dataset_is_never_read(tmp_path, capsys):
     argv = ["run", "--from-minari", "gaac/missing-v0", "--minari-root", str(tmp_path / "root")]
     assert main([*argv, "--dry-run"]) == 2
     assert "no local Minari dataset 'gaac/missing-v0'" in said(capsys)
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize(
+    "metadata", ['{"dataset_id": 3}', "[]", '{"total_steps": "many"}', "{not json"]
+)
+def test_malformed_minari_metadata_is_an_artifact_error_not_a_bug(tmp_path, capsys, metadata):
+    pytest.importorskip("minari")
+    meta = tmp_path / "root" / "gaac" / "bad-v0" / "data" / "metadata.json"
+    meta.parent.mkdir(parents=True)
+    meta.write_text(metadata)
+    argv = ["run", "--from-minari", "gaac/bad-v0", "--minari-root", str(tmp_path / "root")]
+    assert main([*argv, "--dry-run"]) == 2
+    text = said(capsys)
+    assert "a bug in gaac" not in text and "gaac/bad-v0" in text

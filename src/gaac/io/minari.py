@@ -20,6 +20,7 @@ the dataset metadata (``gaac_scaler_mean``, ``gaac_scaler_std``, ``gaac_config``
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import re
@@ -33,7 +34,7 @@ import numpy as np
 
 from gaac.dataset import Transitions
 from gaac.envs import StateScaler
-from gaac.errors import ArtifactError, ConfigError
+from gaac.errors import ArtifactError, ConfigError, GaacError
 from gaac.io.artifacts import check_finite, read_json
 
 KINDS = ("d_o", "d_1", "w_2")
@@ -285,6 +286,34 @@ class MinariImport:
     kind: str | None
 
 
+def _malformed_dataset(read):
+    """A dataset whose files parse but hold something else than Minari (or gaac) writes is an
+    :class:`ArtifactError` naming it -- never an internal error."""
+
+    @functools.wraps(read)
+    def checked(dataset_id: str, *args, **kwargs):
+        try:
+            return read(dataset_id, *args, **kwargs)
+        except GaacError:
+            raise
+        except (
+            KeyError,
+            TypeError,
+            ValueError,
+            AttributeError,
+            IndexError,
+            OSError,
+            AssertionError,
+        ) as exc:  # Minari checks its files with assert
+            raise ArtifactError(
+                f"Minari dataset {str(dataset_id)[:200]!r} cannot be read: {type(exc).__name__}: "
+                f"{str(exc)[:200]} (its files were edited or written by another program)"
+            ) from exc
+
+    return checked
+
+
+@_malformed_dataset
 def load_transitions(dataset_id: str, root: Path | None = None) -> MinariImport:
     """Read a Minari dataset whose infos carry ``theta`` and ``delta`` into :class:`Transitions`.
 
@@ -393,6 +422,7 @@ def as_stage1(imported: MinariImport):
     return scaler, stage1
 
 
+@_malformed_dataset
 def dataset_env_id(dataset_id: str, root: Path | None = None) -> str:
     """The environment id a local Minari dataset names (without reading its episodes)."""
     minari = _minari()
