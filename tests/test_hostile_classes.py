@@ -388,3 +388,19 @@ def test_malformed_minari_metadata_is_an_artifact_error_not_a_bug(tmp_path, caps
     assert main([*argv, "--dry-run"]) == 2
     text = said(capsys)
     assert "a bug in gaac" not in text and "gaac/bad-v0" in text
+
+
+@pytest.mark.parametrize(
+    "stray",
+    [
+        {"kind": "ablate", "env_id": "Pendulum-v1"},
+        {"kind": "sweep", "env_id": "Pendulum-v1", "eta": "x"},
+        {"env_id": "Pendulum-v1", "protocol": "budget"},
+    ],
+)
+def test_a_stray_result_json_under_report_is_named_not_a_bug(tmp_path, capsys, stray):
+    job = tmp_path / "results" / "stray" / "result.json"
+    job.parent.mkdir(parents=True)
+    job.write_text(json.dumps(stray))
+    code = main(["report", str(tmp_path / "results"), "--out", str(tmp_path / "out")])
+    assert code in (0, 2) and "a bug in gaac" not in said(capsys)

@@ -36,6 +36,21 @@ def load_results(folder: Path) -> dict[str, dict[str, Any]]:
 
 
 def build_report(folder: Path, out: Path | None = None, note: str = "") -> tuple[Path, Path]:
+    """See :func:`_build`; a result.json that parses but lacks what a table reads is an
+    :class:`ArtifactError` naming the folder, never an internal error."""
+    try:
+        return _build(folder, out, note)
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+        if isinstance(exc, ArtifactError):
+            raise
+        raise ArtifactError(
+            f"a result.json under {str(folder)!r} does not hold what gaac's grids write "
+            f"({type(exc).__name__}: {str(exc)[:120]}); remove it, or report the grid's own "
+            "--out folder"
+        ) from exc
+
+
+def _build(folder: Path, out: Path | None = None, note: str = "") -> tuple[Path, Path]:
     """``report.md`` and a self-contained ``report.html`` of every result under ``folder``
     (written to ``out``, default ``folder``); ``note`` is a paragraph under the title, e.g.
     the command that produced the results."""
