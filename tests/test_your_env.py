@@ -270,3 +270,18 @@ def test_resume_makes_the_env_with_the_saved_kwargs(reach_run, tmp_path):
     result = gaac.run(None, out_dir=copy, resume=True, progress=False)
     assert result.spec.kwargs() == {"force": 2.0} and result.spec.observation == "goal"
     assert result.config.env_id == REACH
+
+
+def test_a_registered_id_runs_and_its_policy_acts_in_your_loop(tmp_path):
+    out = tmp_path / "pendulum"
+    assert _run(out, "--env", "Pendulum-v1") == 0
+    assert main(["eval", str(out), "--quiet", "--episodes", "2"]) == 0
+    policy = gaac.load(out)
+    env = gym.make("Pendulum-v1")
+    obs, _ = env.reset(seed=0)
+    total = 0.0
+    for _ in range(5):  # the two lines of the README, in a loop of your own
+        action, _ = policy.predict(obs, deterministic=True)
+        obs, reward, *_ = env.step(action)
+        total += reward
+    assert np.isfinite(total) and policy.predict(np.stack([obs, obs]))[0].shape == (2, 1)
