@@ -132,9 +132,9 @@ STUDIES: dict[str, Study] = {
             "episodes without the GA, (c) with the GA; the same fresh episodes for all three. "
             "Return: (c).",
             BOTH,
-            (
-                gaac("mcc-plus", "mcc-plus", (MCC,)),
-                gaac("swimmer-plus", "swimmer-plus", (SWIMMER,)),
+            (  # the collectors with the zoo's hyper-parameters, as the stored rows were run
+                Arm("mcc-plus", preset="mcc-plus", hp="zoo", envs=(MCC,)),
+                Arm("swimmer-plus", preset="swimmer-plus", hp="zoo", envs=(SWIMMER,)),
             ),
             kind="collectors",
             extra=("own", "no_ga"),
