@@ -17,7 +17,7 @@ from pathlib import Path
 import gaac
 
 SRC = Path(gaac.__file__).parent
-CLI = {"gaac.cli", "gaac.cli.grid", "gaac.cli.tools", "gaac.cli.__main__"}
+CLI = {"gaac.cli", "gaac.cli.grid", "gaac.cli.tools", "gaac.cli.__main__", "gaac.command"}
 
 
 def module_name(path: Path) -> str:
