@@ -285,3 +285,37 @@ def test_a_registered_id_runs_and_its_policy_acts_in_your_loop(tmp_path):
         obs, reward, *_ = env.step(action)
         total += reward
     assert np.isfinite(total) and policy.predict(np.stack([obs, obs]))[0].shape == (2, 1)
+
+
+def _routes():
+    from examples.reach import Reach
+
+    return {
+        "registered id": lambda: "Pendulum-v1",
+        "module:id": lambda: SENSORS,
+        "importable factory": lambda: Reach,
+        "lambda": lambda: lambda **kw: gym.wrappers.TimeLimit(Reach(**kw), 20),
+        "instance": lambda: gym.wrappers.TimeLimit(Reach(sensors=True), 20),
+    }
+
+
+@pytest.mark.parametrize(
+    "route", ["registered id", "module:id", "importable factory", "lambda", "instance"]
+)
+def test_every_route_goes_through_eval_play_export_and_predict(tmp_path, route):
+    from gaac.io.deploy import export_onnx, onnx_policy, play
+
+    env = _routes()[route]()
+    out = tmp_path / "run"
+    overrides = {"collect": {"max_episode_steps": 20}} if route == "importable factory" else {}
+    policy = gaac.fit(env, out, preset="smoke", overrides=overrides, progress=False)
+    assert policy.evaluate(2)["episodes"] == 2
+    assert play(out, episodes=1).lengths[0] > 0  # play's loop, without drawing
+    onnx = onnx_policy(export_onnx(out, tmp_path / "p.onnx"))
+    made = policy.spec.make()
+    flat, _ = made.reset(seed=0)
+    mu, _ = onnx(np.asarray(flat, np.float32)[None])
+    low, high = policy.spec.act_low, policy.spec.act_high
+    np.testing.assert_allclose(
+        gaac.load(out).predict(flat)[0], np.clip(mu[0], low, high), atol=1e-5
+    )
