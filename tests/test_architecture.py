@@ -45,7 +45,7 @@ GRAPH = {name: imports(name) for name in MODULES}
 
 LAYERS = (
     ("gaac._version", "gaac.errors", "gaac.limits", "gaac.streams", "gaac.progress"),
-    ("gaac.config", "gaac.budget"),
+    ("gaac.schema", "gaac.config", "gaac.budget"),
     ("gaac.io", "gaac.io.artifacts", "gaac.io.logs"),
     (
         "gaac.dataset",

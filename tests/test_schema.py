@@ -1,5 +1,5 @@
 """Ranges from the schema: every numeric config field declares its range once, on its type
-(``gaac.config.Range``), and one check refuses a value outside it, naming the field -- by
+(``gaac.schema.Range``), and one check refuses a value outside it, naming the field -- by
 every way a config is made: the Python API's constructors and ``apply_overrides`` (the path
 of YAML files, a resumed ``config.json`` and Minari metadata).  A new numeric field without
 a range fails here.
@@ -13,8 +13,9 @@ import typing
 
 import pytest
 
-from gaac.config import RunConfig, apply_overrides, field_ranges
+from gaac.config import RunConfig, apply_overrides
 from gaac.errors import ConfigError
+from gaac.schema import field_ranges
 
 HOSTILE = [math.nan, math.inf, -math.inf, 0, -1, 10**15, 10**5000]
 IDS = ["nan", "inf", "-inf", "0", "-1", "1e15", "5000-digits"]

@@ -8,10 +8,8 @@ docstrings are the command line's ``--help``.  Every value is checked where it e
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import re
-import reprlib
 import types
 import typing
 from dataclasses import dataclass, field
@@ -22,6 +20,25 @@ import tyro
 
 from gaac import limits
 from gaac.errors import ConfigError
+from gaac.schema import (
+    Count,
+    Count0,
+    EnvSteps,
+    Factor,
+    Folds,
+    NonNegative,
+    OpenUnit,
+    Positive,
+    Rate,
+    Seed,
+    Sizes,
+    Steps,
+    Unit,
+    check_literals,
+    check_ranges,
+    field_ranges,  # noqa: F401 (re-exported: the schema walk of the tests)
+    show,
+)
 
 DEFAULT_ENV = "MountainCarContinuous-v0"
 """The environment of a run that names none (the paper's first task)."""
@@ -45,139 +62,6 @@ ActingMode = Literal["stochastic", "deterministic", "shrunk"]
 ModelRoute = Literal["off", "policy"]
 SearchGenes = Literal["head", "all"]
 ModelLoss = Literal["mse", "huber", "auto"]
-
-
-def _literals(obj: object) -> None:
-    """Refuse a value outside its field's Literal (or a tuple of them), naming the accepted ones."""
-    for name, hint in typing.get_type_hints(type(obj)).items():
-        value = getattr(obj, name)
-        if (
-            typing.get_origin(hint) is tuple
-            and typing.get_origin(typing.get_args(hint)[0]) is Literal
-        ):
-            accepted, values = typing.get_args(typing.get_args(hint)[0]), value
-            if not value:
-                values = (None,)
-        elif typing.get_origin(hint) is Literal:
-            accepted, values = typing.get_args(hint), (value,)
-        else:
-            continue
-        if any(v not in accepted for v in values):
-            raise ConfigError(
-                f"{type(obj).__name__}.{name}={_show(value)} is invalid; accepted: "
-                f"{', '.join(accepted)}"
-            )
-
-
-class _Repr(reprlib.Repr):
-    def repr_int(self, x: int, level: int) -> str:
-        if x.bit_length() > 128:  # Python refuses to write a 5,000-digit integer as text
-            return f"{'-' if x < 0 else ''}<an integer of {int(x.bit_length() * 0.30103)} digits>"
-        return super().repr_int(x, level)
-
-
-_REPR = _Repr()
-_REPR.maxstring, _REPR.maxother, _REPR.maxlong = 80, 80, 40
-_REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = 8
-_REPR.maxlevel = 3
-
-
-def _show(value: Any) -> str:
-    """``repr(value)``, cut short: a message names a value, never prints a whole file of it."""
-    return _REPR.repr(value)
-
-
-@dataclass(frozen=True)
-class Range:
-    """The accepted values of a numeric config field, declared once on the field's type
-    (``Annotated[int, Range(1, MAX_COUNT)]``): ``[low, high]``, an end open where said.  One
-    check (:func:`_ranges`) reads it wherever a config is made: flags, YAML, a resumed
-    ``config.json``, Minari metadata, the Python API."""
-
-    low: float
-    high: float
-    open_low: bool = False
-    open_high: bool = False
-
-    def holds(self, value: float) -> bool:
-        """Whether ``value`` is in the range (NaN never is)."""
-        low = value > self.low if self.open_low else value >= self.low
-        high = value < self.high if self.open_high else value <= self.high
-        return bool(low and high)
-
-    def __str__(self) -> str:
-        def num(x: float) -> str:
-            return str(x) if isinstance(x, int) else f"{x:g}"
-
-        left, right = "(" if self.open_low else "[", ")" if self.open_high else "]"
-        return f"{left}{num(self.low)}, {num(self.high)}{right}"
-
-
-Count = Annotated[int, Range(1, limits.MAX_COUNT)]
-"""Episodes, rounds, epochs, population, members, batch size, ..."""
-Count0 = Annotated[int, Range(0, limits.MAX_COUNT)]
-"""A count where 0 means off."""
-Steps = Annotated[int, Range(1, limits.MAX_STEPS)]
-"""An episode length or a rollout, in environment steps."""
-EnvSteps = Annotated[int, Range(1, limits.MAX_ENV_STEPS)]
-"""A stage's environment steps."""
-Seed = Annotated[int, Range(0, limits.MAX_SEED)]
-Folds = Annotated[int, Range(2, 100)]
-Rate = Annotated[float, Range(0, 10, open_low=True)]
-"""A learning rate or step size."""
-Positive = Annotated[float, Range(0, 1e6, open_low=True)]
-NonNegative = Annotated[float, Range(0, 1e6)]
-Unit = Annotated[float, Range(0, 1)]
-OpenUnit = Annotated[float, Range(0, 1, open_low=True)]
-Factor = Annotated[float, Range(0, 1, open_high=True)]
-"""s of a factor's box [1 - s, 1 + s]; 0: off."""
-Sizes = Annotated[tuple[int, ...], Range(1, limits.MAX_WIDTH)]
-"""Hidden layer sizes: 1 to MAX_LAYERS layers, each width in the range."""
-
-
-@functools.cache
-def field_ranges(cls: type) -> dict[str, tuple[type, Range, bool]]:
-    """``name -> (int, float or tuple; its Range; whether None is accepted)`` of every numeric
-    field of the config class ``cls`` (a numeric field without a Range is a bug: the schema
-    test walks them all)."""
-    out = {}
-    for name, hint in typing.get_type_hints(cls, include_extras=True).items():
-        optional = typing.get_origin(hint) in (typing.Union, types.UnionType)
-        if optional:
-            hint = next(a for a in typing.get_args(hint) if a is not type(None))
-        if typing.get_origin(hint) is Annotated:
-            base, *meta = typing.get_args(hint)
-            rng = next((m for m in meta if isinstance(m, Range)), None)
-            if rng is not None:
-                kind = tuple if typing.get_origin(base) is tuple else base
-                out[name] = (kind, rng, optional)
-    return out
-
-
-def _ranges(obj: object) -> None:
-    """Refuse a numeric field of ``obj`` outside its declared :class:`Range`, naming it."""
-    cls = type(obj).__name__
-    for name, (kind, rng, optional) in field_ranges(type(obj)).items():
-        value = getattr(obj, name)
-        where = f"{cls}.{name}={_show(value)} is invalid"
-        if value is None and optional:
-            continue
-        if kind is tuple:
-            ok = isinstance(value, tuple) and 1 <= len(value) <= limits.MAX_LAYERS
-            if not ok or any(isinstance(v, bool) or not isinstance(v, int) for v in value):
-                raise ConfigError(
-                    f"{where}: expected 1 to {limits.MAX_LAYERS} layer sizes, each an integer "
-                    f"in {rng}"
-                )
-            if not all(rng.holds(v) for v in value):
-                raise ConfigError(f"{where}: every layer size must be in {rng}")
-            continue
-        number = (int,) if kind is int else (int, float)
-        if isinstance(value, bool) or not isinstance(value, number):
-            expected = "an integer" if kind is int else "a number"
-            raise ConfigError(f"{where}: expected {expected} in {rng}")
-        if not rng.holds(value):
-            raise ConfigError(f"{where}: it must be in {rng}")
 
 
 @dataclass(frozen=True)
@@ -229,8 +113,8 @@ class ARSConfig:
     way to a centre that checked better, at no extra env step."""
 
     def __post_init__(self) -> None:
-        _ranges(self)
-        _literals(self)
+        check_ranges(self)
+        check_literals(self)
         if self.race_by == "check" and self.learners == 1:
             raise ConfigError(
                 "ARSConfig.race_by='check' is invalid with one learner: there is no race to "
@@ -340,8 +224,8 @@ class CollectConfig:
         return N - n_checks * cost
 
     def __post_init__(self) -> None:
-        _ranges(self)
-        _literals(self)
+        check_ranges(self)
+        check_literals(self)
         sb3 = self.collector in typing.get_args(SB3Algo)
         if self.steps is not None:
             if not sb3:
@@ -392,8 +276,8 @@ class SelectConfig:
     """k of modes 'top-k' and 'top-k-successful'."""
 
     def __post_init__(self) -> None:
-        _ranges(self)
-        _literals(self)
+        check_ranges(self)
+        check_literals(self)
 
 
 @dataclass(frozen=True)
@@ -420,8 +304,8 @@ class FitnessConfig:
     """Fit on z-scored targets (predictions are mapped back to target units)."""
 
     def __post_init__(self) -> None:
-        _ranges(self)
-        _literals(self)
+        check_ranges(self)
+        check_literals(self)
 
 
 @dataclass(frozen=True)
@@ -455,8 +339,8 @@ class GAConfig:
     """None: softmax over raw fitness (paper); T: softmax over per-sample z-scored fitness / T."""
 
     def __post_init__(self) -> None:
-        _ranges(self)
-        _literals(self)
+        check_ranges(self)
+        check_literals(self)
         _operators(self)
 
 
@@ -488,7 +372,7 @@ class DistillConfig:
     """Minibatch size."""
 
     def __post_init__(self) -> None:
-        _ranges(self)
+        check_ranges(self)
 
 
 @dataclass(frozen=True)
@@ -512,8 +396,8 @@ class EnsembleConfig:
     """Minibatch size of model training."""
 
     def __post_init__(self) -> None:
-        _ranges(self)
-        _literals(self)
+        check_ranges(self)
+        check_literals(self)
 
 
 @dataclass(frozen=True)
@@ -539,7 +423,7 @@ class SearchGAConfig:
     """None: softmax over raw fitness; T: softmax over z-scored fitness / T."""
 
     def __post_init__(self) -> None:
-        _ranges(self)
+        check_ranges(self)
         _operators(self)
 
 
@@ -579,8 +463,8 @@ class SearchConfig:
     """The GA's operators over weight vectors."""
 
     def __post_init__(self) -> None:
-        _ranges(self)
-        _literals(self)
+        check_ranges(self)
+        check_literals(self)
 
 
 BALANCE_WEIGHT = 1000.0
@@ -599,7 +483,7 @@ class GuardsConfig:
     """Length cap of the real check's episodes (the env's own limit where shorter)."""
 
     def __post_init__(self) -> None:
-        _ranges(self)
+        check_ranges(self)
 
 
 @dataclass(frozen=True)
@@ -617,7 +501,7 @@ class ModelConfig:
     guards: GuardsConfig = field(default_factory=GuardsConfig)
 
     def __post_init__(self) -> None:
-        _literals(self)
+        check_literals(self)
         if self.search.amplitude_gene > 0 and self.route != "policy":
             raise ConfigError(
                 f"SearchConfig.amplitude_gene={self.search.amplitude_gene!r} needs model.route "
@@ -645,8 +529,8 @@ class EvalConfig:
     """Also evaluate a uniform random policy on the same episodes: the summary's line saying whether the policy beats it."""
 
     def __post_init__(self) -> None:
-        _ranges(self)
-        _literals(self)
+        check_ranges(self)
+        check_literals(self)
         if self.primary not in self.modes:
             raise ConfigError(
                 f"EvalConfig.primary={self.primary!r} is invalid: it must be one of the modes "
@@ -677,12 +561,12 @@ class RunConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self) -> None:
-        _ranges(self)
+        check_ranges(self)
         for name in ("env_id", "preset", "device"):
             text = getattr(self, name)
             if not isinstance(text, str) or not 0 < len(text) <= MAX_NAME:
                 raise ConfigError(
-                    f"RunConfig.{name}={_show(text)} is invalid: it must be a name of 1 to "
+                    f"RunConfig.{name}={show(text)} is invalid: it must be a name of 1 to "
                     f"{MAX_NAME} characters"
                 )
         check_device_name(self.device, "RunConfig.device")
@@ -714,10 +598,10 @@ def canonical_env_kwargs(text: Any, where: str = "RunConfig.env_kwargs") -> str:
         try:
             text = json.dumps(text, allow_nan=False)
         except (TypeError, ValueError) as exc:
-            raise ConfigError(f"{where}={_show(text)} is invalid: not JSON data ({exc})") from exc
+            raise ConfigError(f"{where}={show(text)} is invalid: not JSON data ({exc})") from exc
     if not isinstance(text, str) or len(text) > MAX_ENV_KWARGS:
         raise ConfigError(
-            f"{where}={_show(text)} is invalid: expected a JSON object of at most "
+            f"{where}={show(text)} is invalid: expected a JSON object of at most "
             f"{MAX_ENV_KWARGS} characters, e.g. '{{\"ctrl_cost_weight\": 0.1}}'"
         )
 
@@ -728,15 +612,15 @@ def canonical_env_kwargs(text: Any, where: str = "RunConfig.env_kwargs") -> str:
         data = json.loads(text, parse_constant=refuse)
     except (ValueError, RecursionError) as exc:
         raise ConfigError(
-            f"{where}={_show(text)} is not a JSON object: {str(exc)[:120]} (write it as "
+            f"{where}={show(text)} is not a JSON object: {str(exc)[:120]} (write it as "
             "'{\"name\": value}', with double quotes)"
         ) from exc
     if not isinstance(data, dict):
-        raise ConfigError(f"{where}={_show(text)} is invalid: expected a JSON object {{...}}")
+        raise ConfigError(f"{where}={show(text)} is invalid: expected a JSON object {{...}}")
     for key in data:
         if key in RESERVED_ENV_KWARGS or not key.isidentifier():
             why = RESERVED_ENV_KWARGS.get(key, "not a Python keyword-argument name")
-            raise ConfigError(f"{where}: key {_show(key)} is not accepted: {why}")
+            raise ConfigError(f"{where}: key {show(key)} is not accepted: {why}")
     return json.dumps(data, sort_keys=True)
 
 
@@ -744,7 +628,7 @@ def check_device_name(device: str, where: str = "--device") -> None:
     """Refuse a device string torch would not parse: cpu, cuda, cuda:N, mps."""
     if not isinstance(device, str) or _DEVICE.fullmatch(device) is None:
         raise ConfigError(
-            f"{where}={_show(device)} is invalid: accepted 'cpu', 'cuda', 'cuda:N', 'mps'"
+            f"{where}={show(device)} is invalid: accepted 'cpu', 'cuda', 'cuda:N', 'mps'"
         )
 
 
@@ -763,31 +647,31 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
     if origin is Literal:
         if value not in args:
             raise ConfigError(
-                f"{where}={_show(value)} is invalid: accepted {', '.join(map(repr, args))}"
+                f"{where}={show(value)} is invalid: accepted {', '.join(map(repr, args))}"
             )
         return value
     if origin is tuple:
         if not isinstance(value, list | tuple):
-            raise ConfigError(f"{where}={_show(value)} is invalid: expected a list")
+            raise ConfigError(f"{where}={show(value)} is invalid: expected a list")
         return tuple(_coerce(v, args[0], where) for v in value)
     if annotation is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}={_show(value)} is invalid: expected true or false")
+            raise ConfigError(f"{where}={show(value)} is invalid: expected true or false")
         return value
     if annotation is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}={_show(value)} is invalid: expected an integer")
+            raise ConfigError(f"{where}={show(value)} is invalid: expected an integer")
         return value
     if annotation is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where}={_show(value)} is invalid: expected a number")
+            raise ConfigError(f"{where}={show(value)} is invalid: expected a number")
         try:
             return float(value)
         except OverflowError as exc:  # an integer beyond any float
-            raise ConfigError(f"{where}={_show(value)} is invalid: too large a number") from exc
+            raise ConfigError(f"{where}={show(value)} is invalid: too large a number") from exc
     if annotation is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}={_show(value)} is invalid: expected a string")
+            raise ConfigError(f"{where}={show(value)} is invalid: expected a string")
         return value
     raise ConfigError(f"{where}: unsupported field type {annotation!r}")
 
@@ -798,12 +682,12 @@ def apply_overrides(cfg: Any, overrides: dict[str, Any], where: str = "") -> Any
     Unknown keys and wrongly typed values raise :class:`ConfigError` naming the key.
     """
     if not isinstance(overrides, dict):
-        raise ConfigError(f"{where or 'config'}: expected a mapping, got {_show(overrides)}")
+        raise ConfigError(f"{where or 'config'}: expected a mapping, got {show(overrides)}")
     hints = typing.get_type_hints(type(cfg))
     names = {f.name for f in dataclasses.fields(cfg)}
     changes: dict[str, Any] = {}
     for key, value in overrides.items():
-        name = key if isinstance(key, str) and len(key) <= 80 else _show(key)
+        name = key if isinstance(key, str) and len(key) <= 80 else show(key)
         path = f"{where}.{name}" if where else name
         if key not in names:
             raise ConfigError(f"unknown config key {path!r}; accepted: {', '.join(sorted(names))}")
