@@ -17,7 +17,14 @@ from pathlib import Path
 import gaac
 
 SRC = Path(gaac.__file__).parent
-CLI = {"gaac.cli", "gaac.cli.grid", "gaac.cli.tools", "gaac.cli.__main__", "gaac.command"}
+CLI = {
+    "gaac.cli",
+    "gaac.cli.grid",
+    "gaac.cli.tools",
+    "gaac.cli.parse",
+    "gaac.cli.__main__",
+    "gaac.command",
+}
 
 
 def module_name(path: Path) -> str:

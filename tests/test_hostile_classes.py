@@ -404,3 +404,22 @@ def test_a_stray_result_json_under_report_is_named_not_a_bug(tmp_path, capsys, s
     job.write_text(json.dumps(stray))
     code = main(["report", str(tmp_path / "results"), "--out", str(tmp_path / "out")])
     assert code in (0, 2) and "a bug in gaac" not in said(capsys)
+
+
+@pytest.mark.parametrize(
+    ("argv", "flag"),
+    [
+        (["run", "--seed", "9" * 5000, "--dry-run"], "--seed"),
+        (["run", "--collect.rounds", "1.5", "--dry-run"], "--collect.rounds"),
+        (["run", "--ga.eta", "lots", "--dry-run"], "--ga.eta"),
+        (["run", "--no-such-flag", "--dry-run"], "--no-such-flag"),
+        (["eval", "somewhere", "--episodes", "many"], "--episodes"),
+        (["report"], "folder"),
+    ],
+)
+def test_a_flag_tyro_cannot_read_is_one_line_naming_it(capsys, argv, flag):
+    assert main(argv) == 2
+    out = capsys.readouterr()
+    lines = [ln for ln in (out.out + out.err).splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:"), lines[:5]
+    assert flag.lower() in lines[0].lower() and len(lines[0]) <= MAX_ERROR + 10

@@ -31,6 +31,7 @@ from rich.markup import escape as rich_escape
 from rich.table import Table
 
 from gaac.cli.grid import cmd_ablate, cmd_benchmark, cmd_report, cmd_sweep
+from gaac.cli.parse import parse
 from gaac.cli.tools import cmd_export, cmd_play
 from gaac.config import (
     DEFAULT_ENV,
@@ -112,10 +113,10 @@ def resolve_run_config(argv: Sequence[str]) -> tuple[RunConfig, RunArgs]:
     )
     if known.config:
         base = apply_overrides(base, load_yaml(Path(known.config)))
-    args = tyro.cli(
+    args = parse(
         RunArgs,
+        argv,
         default=RunArgs(base, Path(known.config) if known.config else None),
-        args=list(argv),
         prog="gaac run",
         description=f"{RunArgs.__doc__} Presets: {', '.join(PRESETS)}.",
     )
@@ -261,7 +262,7 @@ def cmd_eval(argv: Sequence[str], console: Console) -> int:
     from gaac.nets import check_device
     from gaac.progress import Reporter
 
-    args = tyro.cli(EvalArgs, args=list(argv), prog="gaac eval", description=EvalArgs.__doc__)
+    args = parse(EvalArgs, argv, prog="gaac eval", description=EvalArgs.__doc__)
     check_device_name(args.device)
     check_device(args.device)  # as 'gaac run' does: no GPU, a clean refusal
     if args.episodes is not None:

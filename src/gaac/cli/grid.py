@@ -16,6 +16,7 @@ from typing import Annotated
 import tyro
 from rich.console import Console
 
+from gaac.cli.parse import parse
 from gaac.config import DEFAULT_ENV, GAConfig
 from gaac.envs import check_env_id
 from gaac.errors import ArtifactError, ConfigError
@@ -174,7 +175,7 @@ def _grid(args: GridArgs) -> GridOptions:
 
 
 def cmd_ablate(argv: Sequence[str], console: Console) -> int:
-    args = tyro.cli(AblateArgs, args=list(argv), prog="gaac ablate", description=AblateArgs.__doc__)
+    args = parse(AblateArgs, argv, prog="gaac ablate", description=AblateArgs.__doc__)
     FORCE_OUTPUTS.set(args.force)
     preset = _grid_common(args)
     budget = make_preset(preset, args.env).collect.episodes
@@ -201,9 +202,7 @@ def cmd_ablate(argv: Sequence[str], console: Console) -> int:
 
 
 def cmd_sweep(argv: Sequence[str], console: Console) -> int:
-    args = tyro.cli(
-        SweepArgs, args=list(argv), prog="gaac sweep-eta", description=SweepArgs.__doc__
-    )
+    args = parse(SweepArgs, argv, prog="gaac sweep-eta", description=SweepArgs.__doc__)
     FORCE_OUTPUTS.set(args.force)
     preset = _grid_common(args)
     try:
@@ -236,7 +235,7 @@ def _print_report(paths: tuple[Path, Path], console: Console) -> int:
 
 
 def cmd_report(argv: Sequence[str], console: Console) -> int:
-    args = tyro.cli(ReportArgs, args=list(argv), prog="gaac report", description=ReportArgs.__doc__)
+    args = parse(ReportArgs, argv, prog="gaac report", description=ReportArgs.__doc__)
     FORCE_OUTPUTS.set(args.force)
     if is_run_folder(args.folder):
         page = build_run_report(args.folder, args.out, args.note)
@@ -253,9 +252,7 @@ def cmd_report(argv: Sequence[str], console: Console) -> int:
 
 
 def cmd_benchmark(argv: Sequence[str], console: Console) -> int:
-    args = tyro.cli(
-        BenchmarkArgs, args=list(argv), prog="gaac benchmark", description=BenchmarkArgs.__doc__
-    )
+    args = parse(BenchmarkArgs, argv, prog="gaac benchmark", description=BenchmarkArgs.__doc__)
     FORCE_OUTPUTS.set(args.force)
     preset = _grid_common(args)
     split = lambda text: [x.strip() for x in text.split(",") if x.strip()]  # noqa: E731

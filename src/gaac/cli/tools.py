@@ -14,6 +14,7 @@ from typing import Annotated
 import tyro
 from rich.console import Console
 
+from gaac.cli.parse import parse
 from gaac.errors import ConfigError
 
 
@@ -56,7 +57,7 @@ class PlayArgs:
 
 
 def cmd_export(argv: Sequence[str], console: Console) -> int:
-    args = tyro.cli(ExportArgs, args=list(argv), prog="gaac export", description=ExportArgs.__doc__)
+    args = parse(ExportArgs, argv, prog="gaac export", description=ExportArgs.__doc__)
     if args.onnx is None and not args.minari:
         raise ConfigError("gaac export needs --onnx FILE and/or --minari (nothing to export)")
     if args.onnx is not None:
@@ -76,7 +77,7 @@ def cmd_export(argv: Sequence[str], console: Console) -> int:
 def cmd_play(argv: Sequence[str], console: Console) -> int:
     from gaac.io.deploy import play
 
-    args = tyro.cli(PlayArgs, args=list(argv), prog="gaac play", description=PlayArgs.__doc__)
+    args = parse(PlayArgs, argv, prog="gaac play", description=PlayArgs.__doc__)
     result = play(
         args.run_dir,
         episodes=args.episodes,
