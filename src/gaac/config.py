@@ -572,10 +572,6 @@ class RunConfig:
         check_device_name(self.device, "RunConfig.device")
         object.__setattr__(self, "env_kwargs", canonical_env_kwargs(self.env_kwargs))
 
-    def env_kwargs_dict(self) -> dict[str, Any]:
-        """The keyword arguments of ``gym.make`` for this run's environment."""
-        return json.loads(self.env_kwargs)
-
 
 MAX_NAME = 200
 """Longest environment id, preset or device name."""

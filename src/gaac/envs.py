@@ -11,6 +11,7 @@ import copy
 import difflib
 import importlib
 import json
+import math
 import os
 import re
 import sys
@@ -115,9 +116,7 @@ def resolve(env_id: str) -> str:
         ) from None
     if name in gym.registry:
         return name
-    target = module
-    for part in name.split("."):
-        target = getattr(target, part, None)
+    target = _attribute(module, name)
     if not callable(target):
         raise ConfigError(
             f"environment {env_id!r}: module {module_name!r} registers no environment {name!r} and "
@@ -189,7 +188,7 @@ def register(env: Any) -> str:
         module, qual = getattr(env, "__module__", None), getattr(env, "__qualname__", "")
         if module and module != "__main__" and "<" not in qual:
             with contextlib.suppress(ConfigError):
-                if resolve(f"{module}:{qual}") and _imported(module, qual) is env:
+                if resolve(f"{module}:{qual}") and _attribute(_import(module), qual) is env:
                     return f"{module}:{qual}"
         factory, name, made_from = env, qual or "factory", f"the factory {qual or env!r}"
     else:
@@ -204,8 +203,9 @@ def register(env: Any) -> str:
     return env_id
 
 
-def _imported(module: str, qual: str) -> Any:
-    target: Any = importlib.import_module(module)
+def _attribute(module: Any, qual: str) -> Any:
+    """``module.a.b`` for ``qual`` 'a.b' (None where a part is missing)."""
+    target = module
     for part in qual.split("."):
         target = getattr(target, part, None)
     return target
@@ -274,7 +274,7 @@ class Checked(gym.Wrapper):
         except Exception as exc:
             raise self._fault(f"raised {_short(exc)} at step {self.t} of an episode") from exc
         try:
-            finite = bool(np.isfinite(reward))
+            finite = math.isfinite(reward)  # per step: the cheap scalar test
         except TypeError:
             finite = False
         if not finite:
@@ -306,11 +306,11 @@ def check_env_id(
 ) -> EnvSpec:
     """Validate ``env_id`` before any work: it must exist, with Box actions and an observation
     space that is a flat Box or has a flat form (:mod:`gaac.observations`)."""
-    resolve(env_id)
+    registered = resolve(env_id)
     kwargs = json.loads(env_kwargs)
     shown = f" with env_kwargs {env_kwargs}" if kwargs else ""
     try:
-        raw = gym.make(resolve(env_id), disable_env_checker=True, **kwargs)
+        raw = gym.make(registered, disable_env_checker=True, **kwargs)
     except ConfigError:
         raise
     except Exception as exc:  # a missing dependency, a wrong keyword argument, the env's bug

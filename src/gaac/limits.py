@@ -58,20 +58,30 @@ MEMORY_SHARE = 0.75
 """Share of :func:`memory_bound` a run's estimate may use."""
 
 
+def check_file(
+    path: Path, limit: int, what: str, error: type[GaacError] = ConfigError, *, link: bool = True
+) -> None:
+    """Refuse ``path`` unless it is a regular file of at most ``limit`` bytes (no FIFO or
+    device, which a read could block on; with ``link`` False, no symbolic link either),
+    checked without opening it.  A missing file raises FileNotFoundError."""
+    path = Path(path)
+    info = os.stat(path) if link else os.lstat(path)
+    if not stat.S_ISREG(info.st_mode):
+        raise error(f"{what} {str(path)!r} is not a regular file; gaac reads none")
+    if info.st_size > limit:
+        raise error(
+            f"{what} {str(path)!r} is {fmt_bytes(info.st_size)}, larger than the limit of "
+            f"{fmt_bytes(limit)}"
+        )
+
+
 def read_bounded(path: Path, limit: int, what: str, error: type[GaacError] = ConfigError) -> bytes:
     """The bytes of the regular file ``path``, refused (``error`` naming the file and the
-    size) where it is larger than ``limit``: checked before it is read, and never more than
-    ``limit + 1`` bytes read (a file that grows while read is refused too)."""
+    size) where it is larger than ``limit``: checked before it is read (:func:`check_file`),
+    and never more than ``limit + 1`` bytes read (a file that grows while read is refused)."""
     path = Path(path)
     try:
-        info = os.stat(path)
-        if not stat.S_ISREG(info.st_mode):
-            raise error(f"{what} {str(path)!r} is not a regular file")
-        if info.st_size > limit:
-            raise error(
-                f"{what} {str(path)!r} is {fmt_bytes(info.st_size)}, larger than the limit of "
-                f"{fmt_bytes(limit)}"
-            )
+        check_file(path, limit, what, error)
         with open(path, "rb") as f:
             data = f.read(limit + 1)
     except FileNotFoundError as exc:

@@ -24,7 +24,6 @@ import functools
 import json
 import os
 import re
-import stat
 import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -74,22 +73,15 @@ def local_dataset(base: Path, dataset_id: str) -> bool:
     checked -- a regular file of at most ``MAX_MANIFEST_BYTES``, no FIFO, device or link --
     before Minari reads it; no other dataset's files are read (Minari's own listing opens
     every sibling's metadata, however large or blocking)."""
-    from gaac.limits import MAX_MANIFEST_BYTES, fmt_bytes
+    from gaac.limits import MAX_MANIFEST_BYTES, check_file
 
     meta = Path(base) / dataset_id / "data" / "metadata.json"
     try:
-        info = os.lstat(meta)
+        check_file(meta, MAX_MANIFEST_BYTES, "Minari metadata", ArtifactError, link=False)
     except FileNotFoundError:
         return False
     except OSError as exc:
         raise ArtifactError(f"cannot read {str(meta)!r}: {exc.strerror or exc}") from exc
-    if not stat.S_ISREG(info.st_mode):
-        raise ArtifactError(f"Minari metadata {str(meta)!r} is not a regular file; gaac reads none")
-    if info.st_size > MAX_MANIFEST_BYTES:
-        raise ArtifactError(
-            f"Minari metadata {str(meta)!r} is {fmt_bytes(info.st_size)}, larger than the limit "
-            f"of {fmt_bytes(MAX_MANIFEST_BYTES)}"
-        )
     return True
 
 
