@@ -10,6 +10,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from floors import floors as measure_floors
+from gaac.config import to_dict
 from gaac.experiments.ablate import run_ablation, run_sweep
 from gaac.experiments.collector_study import collector_jobs
 from gaac.experiments.grid import GridOptions, Job, parse_seeds
@@ -20,15 +22,25 @@ from studies import Arm, Study
 
 
 def gaac_arm_job(
-    job_dir: Path, preset: str, env_id: str, seed: int, eval_episodes: int, overrides: dict
+    job_dir: Path,
+    preset: str,
+    env_id: str,
+    seed: int,
+    eval_episodes: int,
+    overrides: dict,
+    floors: bool = False,
 ) -> dict[str, Any]:
-    """Grid job: one GAAC run of a preset with overrides; its summary."""
+    """Grid job: one GAAC run of a preset with overrides; its summary (with the run's speed
+    floors measured after it, where ``floors``: :mod:`floors`)."""
     over = {
         **overrides,
         "evaluation": {**overrides.get("evaluation", {}), "episodes": eval_episodes},
     }
-    res = run_or_resume(gaac_config(preset, env_id, seed, over), Path(job_dir) / "run")
-    return res.summary()
+    config = gaac_config(preset, env_id, seed, over)
+    summary = run_or_resume(config, Path(job_dir) / "run").summary()
+    if floors:
+        summary["floors"] = measure_floors(summary, to_dict(config))
+    return summary
 
 
 def slug(name: str) -> str:
@@ -50,6 +62,7 @@ def gaac_jobs(study: Study, env: str, seeds: list[int]) -> list[Job]:
                 "seed": s,
                 "eval_episodes": study.eval_episodes,
                 "overrides": a.overrides,
+                **({"floors": True} if study.floors else {}),
             },
         )
         for a in arms_of(study, env)

@@ -45,6 +45,11 @@ def to_row(r: dict[str, Any], arm: str, env: str, seed: int, **extra: Any) -> Ro
     for k in ("stage1", "stage2", "stage3", "evaluation"):
         if k in secs:
             row[f"{k}_s"] = float(secs[k])
+    for k, name in (("stage2.model fit", "model_fit_s"), ("stage2.search", "search_s")):
+        if k in secs:
+            row[name] = float(secs[k])
+    for k, v in (r.get("floors") or {}).items():
+        row[k] = v
     if "random_policy" in r:
         row["random"] = float(r["random_policy"]["mean"])
     model = r.get("model") or {}

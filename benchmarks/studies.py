@@ -55,6 +55,8 @@ class Study:
     """The eta sweep's GA fractions (kind 'eta-sweep')."""
     collectors: tuple[str, ...] = ("ppo", "trpo", "sac")
     """SB3 collectors of stage 1 (kind 'collectors'), with the arms' hp."""
+    floors: bool = False
+    """Measure each GAAC run's speed floors after it (benchmarks/floors.py)."""
 
 
 def gaac(name: str, preset: str, envs: tuple[str, ...] = (), **overrides: Any) -> Arm:
@@ -190,7 +192,18 @@ STUDIES: dict[str, Study] = {
                 sb3("ppo", "zoo", (SWIMMER,)),
             ),
             "0",
-            extra=("stage1_s", "stage2_s", "stage3_s", "evaluation_s", "steps_per_s"),
+            extra=(
+                "stage1_s",
+                "stage2_s",
+                "model_fit_s",
+                "search_s",
+                "rollout_floor_s",
+                "stage3_s",
+                "evaluation_s",
+                "evaluation_floor_s",
+                "steps_per_s",
+            ),  # fmt: skip
+            floors=True,
         ),
         Study(
             "improved",

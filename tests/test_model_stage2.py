@@ -28,6 +28,9 @@ from gaac.progress import KILL_ENV
 from gaac.stage2.model.balance import balance_points, closed_loop_rho, probe_starts
 from gaac.stage2.model.dynamics import DynamicsModel
 from gaac.stage2.model.rollouts import (
+    SURVIVAL_FLOOR,
+    Draws,
+    Tally,
     _grouped_returns,
     batched_mu,
     flat_weights,
@@ -35,6 +38,7 @@ from gaac.stage2.model.rollouts import (
     gene_weights,
     model_returns,
     pessimistic,
+    returns_of,
 )
 from gaac.stage2.model.search import (
     accept,
@@ -188,6 +192,73 @@ def test_head_only_candidates_leave_the_batch_when_ended_and_score_the_same(mode
     grouped = _grouped_returns(model, policy, flats, starts, noise, 0.3)
     assert ((fast > 50).sum() > 0) and ((fast < 50).sum() > 0)  # some ended, some did not
     torch.testing.assert_close(fast, grouped, rtol=1e-5, atol=1e-4)
+
+
+class _Fading(DynamicsModel):
+    """x drifts by 0.01 a step whatever the action; past x = 0.5 each step ends the episode with
+    probability 1/2, so survival halves there and never reaches exactly 0; every step pays 1."""
+
+    def step(self, s, a):
+        nxt = s + torch.tensor([0.01, 0.0])
+        p = 0.5 * (nxt[..., 0] > 0.5).float()
+        return nxt, torch.ones_like(p), p
+
+
+def _fading_return(x0: float, T: int) -> float:
+    """_Fading's return from x0 over T steps, rolled out to the end."""
+    alive, ret, x = 1.0, 0.0, x0
+    for _ in range(T):
+        x += 0.01
+        ret += alive
+        alive *= 0.5 if x > 0.5 else 1.0
+    return ret
+
+
+def test_a_rollout_ends_once_every_members_survival_is_below_the_floor(model_run):
+    """A column whose survival only fades (never exactly 0) stops once every member's is below
+    SURVIVAL_FLOOR: it loses at most twice the floor of its return (halving survival), and
+    the member steps saved are counted."""
+    res, _ = model_run
+    policy = res.policy
+    model = _Fading(2, 1, (4,), members=3)
+    gen = torch.Generator().manual_seed(1)
+    base = flat_weights(policy)
+    idx = gene_index(policy, "head")
+    flats = base.expand(4, -1).clone()
+    flats[:, idx] += 2.0 * torch.randn(4, len(idx), generator=gen)
+    x0 = [0.005, 0.305, 0.455, 0.605, -2.0]  # the last never passes 0.5: it runs to the horizon
+    starts = torch.tensor([[x, 0.0] for x in x0])
+    T = 120
+    noise = torch.randn(T, 5, 1, generator=gen)
+    tally = Tally()
+    fast = returns_of(model, policy, flats, [Draws(starts, noise, 0.3)], tally)[0]
+    grouped = _grouped_returns(model, policy, flats, starts, noise, 0.3)
+    torch.testing.assert_close(fast, grouped, rtol=1e-5, atol=1e-4)
+    full = torch.tensor([_fading_return(x, T) for x in x0])
+    assert bool((fast <= full + 1e-4).all())
+    assert float((full - fast).max()) <= 2 * SURVIVAL_FLOOR + 1e-4
+    assert float(fast[..., -1].min()) == T  # the column that never fades runs to the end
+    assert 0 < tally.steps < 3 * 4 * 5 * T  # the faded ones stopped before the horizon
+    assert tally.candidates == 4
+
+
+def test_draws_rolled_out_in_one_batch_equal_each_alone(model_run):
+    """The search scores its ordinary starts and its noise-free probes in one batch: each
+    draws' returns are those of its own batch (to float rounding)."""
+    res, _ = model_run
+    model, policy = res.stage2.dynamics, res.policy
+    gen = torch.Generator().manual_seed(2)
+    base = flat_weights(policy)
+    idx = gene_index(policy, "head")
+    flats = base.expand(3, -1).clone()
+    flats[1:, idx] += 0.1 * torch.randn(2, len(idx), generator=gen)
+    a = Draws(torch.randn(4, 2, generator=gen) * 0.1, torch.randn(25, 4, 1, generator=gen), 0.1)
+    probes = torch.randn(model.members, 3, 2, 2, generator=gen) * 0.1
+    b = Draws(probes, torch.zeros(25, 2, 1), 0.0)
+    together = returns_of(model, policy, flats, [a, b])
+    for d, got in zip((a, b), together, strict=True):
+        alone = returns_of(model, policy, flats, [d])[0]
+        torch.testing.assert_close(got, alone, rtol=1e-5, atol=1e-5)
 
 
 def test_ensemble_member_equals_a_one_member_model():

@@ -302,9 +302,14 @@ def check_memory(parts: dict[str, int], what: str = "this run") -> None:
         )
 
 
+def array_bound() -> int:
+    """The most bytes of arrays one load may hold: a share of :func:`memory_bound`."""
+    return int(memory_bound() * MEMORY_SHARE)
+
+
 def check_array_bytes(nbytes: int, where: str) -> None:
     """Refuse to load ``nbytes`` of arrays where they would not fit the memory bound."""
-    bound = int(memory_bound() * MEMORY_SHARE)
+    bound = array_bound()
     if nbytes > bound:
         raise ArtifactError(
             f"{where} would need {fmt_bytes(nbytes)} of memory to load, more than the bound "

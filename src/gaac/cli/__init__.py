@@ -367,6 +367,14 @@ def stage2_rows(table: Table, s: dict) -> None:
         f"{s['search_start_return']:.2f} -> {s['search_kept_return']:.2f} "
         f"({s['search_runs_kept']} of {s['search_runs']} GA runs kept)",
     )
+    work, seconds = m.get("search_work"), s.get("seconds", {}).get("stage2.search")
+    if work:  # what the search's seconds bought
+        rate = f", {work['rollout_steps'] / seconds / 1e6:.2f} M/s" if seconds else ""
+        table.add_row(
+            "search work: generations, candidates, model member steps",
+            f"{work['generations']}, {work['candidates']:,}, "
+            f"{work['rollout_steps'] / 1e6:.1f} M{rate}",
+        )
     guard = m.get("success_guard")
     if guard is not None:
         verdict = "kept" if guard["deployed"] else "the start deployed instead"

@@ -182,31 +182,24 @@ def save_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
 def load_arrays(path: Path) -> dict[str, np.ndarray]:
     """Load a safetensors file; any failure is an :class:`ArtifactError` naming the file.
 
-    Its header is checked before the data is read: at most ``limits.MAX_HEADER_BYTES``, inside
-    the file, and the file no larger than the memory bound."""
-    from safetensors.numpy import load_file
+    It is read as every file gaac reads (``limits.read_bounded``: a regular file within the
+    memory bound), and its header is checked before it is parsed: at most
+    ``limits.MAX_HEADER_BYTES``, and inside the file."""
+    from safetensors.numpy import load
 
     from gaac import limits
 
     path = Path(path)
-    if not path.is_file():
-        raise ArtifactError(f"missing file {str(path)!r}")
-    try:
-        size = path.stat().st_size
-        with open(path, "rb") as f:
-            head = f.read(8)
-    except OSError as exc:
-        raise ArtifactError(f"cannot read {str(path)!r}: {exc.strerror or exc}") from exc
-    if len(head) == 8:
-        n = int.from_bytes(head, "little")
-        if n > limits.MAX_HEADER_BYTES or n + 8 > size:
+    raw = limits.read_bounded(path, limits.array_bound(), "file", ArtifactError)
+    if len(raw) >= 8:
+        n = int.from_bytes(raw[:8], "little")
+        if n > limits.MAX_HEADER_BYTES or n + 8 > len(raw):
             raise ArtifactError(
                 f"file {str(path)!r} is not a valid safetensors file: its header claims {n} "
-                f"bytes (file {size} bytes, limit {limits.MAX_HEADER_BYTES})"
+                f"bytes (file {len(raw)} bytes, limit {limits.MAX_HEADER_BYTES})"
             )
-    limits.check_array_bytes(size, f"file {str(path)!r}")
     try:
-        return dict(load_file(str(path)))
+        return dict(load(raw))
     except Exception as exc:  # safetensors raises several types for bad bytes
         raise ArtifactError(
             f"file {str(path)!r} is not a valid safetensors file: {str(exc)[:200]}"

@@ -2,17 +2,20 @@
 stage 2's candidates (:mod:`gaac.stage2.model.search`).
 
 A candidate is a weight vector in the layout of :func:`flat_weights`; :func:`batched_mu` acts
-with P of them at once, and :func:`model_returns` rolls them out under each member of the
-ensemble from K start states under the same action noise (common random numbers), [P, E, K].
-Where the candidates share their hidden layers (the GA's 'head' genes) one shared body acts for
-all and the columns that have ended leave the batch (:func:`shared_rollout`); otherwise each
-candidate runs its own network (:func:`_grouped_returns`).  :func:`pessimistic` turns the
+with P of them at once, and :func:`returns_of` rolls them out under each member of the
+ensemble from each :class:`Draws`' K start states under the same action noise (common random
+numbers), [P, E, K].  Where the candidates share their hidden layers (the GA's 'head' genes) one
+shared body acts for all, every draw in one batch, and the columns that have ended leave it
+(:func:`shared_rollout`); otherwise each candidate runs its own network
+(:func:`_grouped_returns`).  :func:`pessimistic` turns the
 returns into the GA's fitness, ``mean - kappa * std`` over the members.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -121,6 +124,26 @@ def _shared_body(policy: GaussianPolicy, flat: torch.Tensor):
     return body, parts[layers - 1][..., :A], parts[2 * layers - 1][:, 0, :A]
 
 
+@dataclass
+class Tally:
+    """The work of model rollouts: candidates scored, and member steps (one ensemble member
+    stepping one (candidate, start) column once)."""
+
+    candidates: int = 0
+    steps: int = 0
+
+
+@dataclass(frozen=True)
+class Draws:
+    """One set of rollouts that score candidates: start states ``starts`` [K, S] (or
+    [E, P, K, S]: each member and candidate its own) and standard-normal action noise ``noise``
+    [T, K, A] (times ``act_scale`` x the action half-range); T is the horizon."""
+
+    starts: torch.Tensor
+    noise: torch.Tensor
+    act_scale: float
+
+
 @torch.no_grad()
 def model_returns(
     model: DynamicsModel,
@@ -130,31 +153,61 @@ def model_returns(
     noise: torch.Tensor,
     act_scale: float,
 ) -> torch.Tensor:
-    """[P, E, K] model return of each candidate under each member from each start state.
+    """[P, E, K] model return of each candidate under each member from each start state, for
+    one :class:`Draws` (:func:`returns_of`)."""
+    return returns_of(model, policy, flat, [Draws(starts, noise, act_scale)])[0]
 
-    ``starts`` [K, S] (or [E, P, K, S]: each member and candidate its own); ``noise``
-    [T, K, A] standard normal (times ``act_scale`` x the action
-    half-range); T is the horizon.  Rollouts stop early once every trajectory has ended.
-    Where the candidates share their hidden layers (the 'head' genes), a (candidate, start)
-    whose every member's survival is exactly 0 leaves the batch: it can earn nothing more, so
-    the returns are those of the full batch, at the cost of the rollouts still running.
-    """
+
+@torch.no_grad()
+def returns_of(
+    model: DynamicsModel,
+    policy: GaussianPolicy,
+    flat: torch.Tensor,
+    draws: list[Draws],
+    tally: Tally | None = None,
+) -> list[torch.Tensor]:
+    """Per :class:`Draws` (all of one horizon), [P, E, K] the model return of each candidate
+    under each member from each of its start states.  A rollout has :func:`ended` once every
+    member's survival is below :data:`SURVIVAL_FLOOR`.  Where the candidates share their hidden
+    layers (the 'head' genes), every draw rolls out in one batch that the ended columns leave
+    (:func:`shared_rollout`); otherwise each candidate runs its own network.  ``tally`` adds
+    up their work."""
+    if tally is not None:
+        tally.candidates += flat.shape[0]
     shared = _shared_body(policy, flat)
     if shared is None:
-        return _grouped_returns(model, policy, flat, starts, noise, act_scale)
+        return [
+            _grouped_returns(model, policy, flat, *dataclasses.astuple(d), tally) for d in draws
+        ]
     body, W, b = shared
-    P, (K, S), E = flat.shape[0], starts.shape[-2:], model.members
-    s = starts.expand(E, P, K, S).reshape(E, P * K, S)
-    alive = torch.ones(E, P * K, device=s.device)
-    ret = torch.zeros(E, P * K, device=s.device)
-    Wc, bc = W.repeat_interleave(K, 0), b.repeat_interleave(K, 0)  # [P K, H, A], [P K, A]
-    kc = torch.arange(P * K, device=s.device) % K  # each column's start state (and noise)
+    P, E, dev = flat.shape[0], model.members, flat.device
+    half = (policy.act_high - policy.act_low) / 2
     amp = _amplitudes(policy, flat)
-    ac = None if amp is None else amp.repeat_interleave(K, 0)  # [P K, A]
+    states, heads, biases, kc, scale, amps, sizes = [], [], [], [], [], [], []
+    offset = 0
+    for d in draws:
+        K, S = d.starts.shape[-2:]
+        states.append(d.starts.expand(E, P, K, S).reshape(E, P * K, S))
+        heads.append(W.repeat_interleave(K, 0))  # [P K, H, A]
+        biases.append(b.repeat_interleave(K, 0))  # [P K, A]
+        kc.append(offset + torch.arange(P * K, device=dev) % K)  # its start state (and noise)
+        scale.append((d.act_scale * half).expand(P * K, -1))
+        if amp is not None:
+            amps.append(amp.repeat_interleave(K, 0))  # [P K, A]
+        sizes.append(K)
+        offset += K
+    horizons = {d.noise.shape[0] for d in draws}
+    if len(horizons) != 1:
+        raise ValueError(f"returns_of: draws of horizons {sorted(horizons)}, not one")
+    noise = torch.cat([d.noise for d in draws], 1)
+    kick = torch.cat(scale)[None] * noise[:, torch.cat(kc)]  # [T, N, A]
+    amps = torch.cat(amps) if amp is not None else None
     out = shared_rollout(
-        model, policy, body, s, alive, ret, Wc, bc, kc, noise, act_scale, amplitude=ac
-    )
-    return out.reshape(E, P, K).permute(1, 0, 2)
+        model, policy, body, torch.cat(states, 1), torch.cat(heads), torch.cat(biases), kick, amps,
+        tally,
+    )  # fmt: skip
+    parts = out.split([P * K for K in sizes], 1)
+    return [q.reshape(E, P, K).permute(1, 0, 2) for q, K in zip(parts, sizes, strict=True)]
 
 
 def broken_floor(model: DynamicsModel) -> torch.Tensor:
@@ -175,60 +228,64 @@ def guarded(step, s, broken, floor):
     return broken, s, r, p
 
 
+SURVIVAL_FLOOR = 1e-4
+"""A rollout whose every member's survival is below this has ended: the rest of its return,
+at most this share of the goal bonus and the horizon's rewards, is not rolled out."""
+
+
+def ended(alive: torch.Tensor) -> torch.Tensor:
+    """Survival [E, N] with the columns whose every member is below :data:`SURVIVAL_FLOOR` set to 0."""
+    return torch.where(alive.max(0).values < SURVIVAL_FLOOR, 0.0, alive)
+
+
 @torch.no_grad()
 def shared_rollout(
     model: DynamicsModel,
     policy: GaussianPolicy,
     body: list[tuple[torch.Tensor, torch.Tensor]],
     s: torch.Tensor,
-    alive: torch.Tensor,
-    ret: torch.Tensor,
     Wc: torch.Tensor,
     bc: torch.Tensor,
-    kc: torch.Tensor,
-    noise: torch.Tensor,
-    act_scale: float,
-    broken: torch.Tensor | None = None,
+    kick: torch.Tensor,
     amplitude: torch.Tensor | None = None,
+    tally: Tally | None = None,
 ) -> torch.Tensor:
-    """[E, N] returns of N columns rolled on in the model for ``len(noise)`` steps: states
-    ``s`` [E, N, S], survival ``alive``, return so far ``ret`` and rollouts already broken
-    (:func:`guarded`; default none) [E, N]; column n acts with the
-    shared hidden layers ``body`` and its own head ``Wc[n]`` [H, A], ``bc[n]`` [A], plus
-    ``noise[t, kc[n]]`` times ``act_scale`` x the action half-range; its mean clamped to
-    ``amplitude[n]`` [A] where given (the policy's own elsewhere).  A column whose every
-    member's survival is exactly 0 leaves the batch (it can earn nothing more); the rollout
-    stops once no survival is above 1e-4."""
+    """[E, N] returns of N columns rolled out in the model from states ``s`` [E, N, S] for
+    ``len(kick)`` steps: column n acts with the shared hidden layers ``body``, its own head
+    ``Wc[n]`` [H, A], ``bc[n]`` [A] and action noise ``kick[t, n]`` [A]; its mean clamped to
+    ``amplitude[n]`` [A] where given (the policy's own elsewhere).  A column that has
+    :func:`ended` leaves the batch (once an eighth of them has), and the rollout stops when
+    every column has.  ``tally`` counts the member steps."""
     low, high = policy.act_low, policy.act_high
-    half = (high - low) / 2
-    E, N = s.shape[:2]
-    cols = torch.arange(N, device=s.device)
-    out = torch.zeros(E, N, device=s.device)
-    if broken is None:
-        broken = torch.zeros(E, N, dtype=torch.bool, device=s.device)
+    E, N, dev = *s.shape[:2], s.device
+    cols = torch.arange(N, device=dev)
+    out = torch.zeros(E, N, device=dev)
+    alive, ret = torch.ones(E, N, device=dev), torch.zeros(E, N, device=dev)
+    broken = torch.zeros(E, N, dtype=torch.bool, device=dev)
+    amplitude = None if amplitude is None else amplitude[None]
     floor = broken_floor(model)
-    for t in range(noise.shape[0]):
-        if float(alive.max()) < 1e-4:
+    for t in range(kick.shape[0]):
+        gone = (alive == 0).all(0)
+        n_gone = int(gone.sum())
+        if n_gone == len(cols):
             break
-        ended = (alive == 0).all(0)
-        if int(ended.sum()) * 8 >= len(cols):  # compact when an eighth has ended
-            out[:, cols[ended]] = ret[:, ended]
-            keep = ~ended
-            cols, Wc, bc, kc = cols[keep], Wc[keep], bc[keep], kc[keep]
+        if n_gone * 8 >= len(cols):  # compact: an eighth has ended
+            out[:, cols[gone]] = ret[:, gone]
+            keep = ~gone
+            cols, Wc, bc, kick = cols[keep], Wc[keep], bc[keep], kick[:, keep]
             s, alive, ret, broken = s[:, keep], alive[:, keep], ret[:, keep], broken[:, keep]
             if amplitude is not None:
-                amplitude = amplitude[keep]
-        scaled = (s - policy.scaler_mean) / policy.scaler_std
-        x = scaled
+                amplitude = amplitude[:, keep]
+        if tally is not None:
+            tally.steps += E * len(cols)
+        x = (s - policy.scaler_mean) / policy.scaler_std
         for w_l, b_l in body:
             x = F.elu(torch.matmul(x, w_l) + b_l)
-        amp = None if amplitude is None else amplitude[None]
-        mu = policy.mean_out(torch.einsum("enh,nha->ena", x, Wc) + bc, amp)
-        a = mu + act_scale * half * noise[t][kc][None]
-        a = torch.maximum(torch.minimum(a, high), low)
+        mu = policy.mean_out(torch.einsum("enh,nha->ena", x, Wc) + bc, amplitude)
+        a = torch.maximum(torch.minimum(mu + kick[t][None], high), low)
         broken, s, r, p = guarded(model.step(s, a), s, broken, floor)
         ret = ret + alive * r
-        alive = alive * (1.0 - p)
+        alive = ended(alive * (1.0 - p))
     out[:, cols] = ret
     return out
 
@@ -241,6 +298,7 @@ def _grouped_returns(
     starts: torch.Tensor,
     noise: torch.Tensor,
     act_scale: float,
+    tally: Tally | None = None,
 ) -> torch.Tensor:
     """:func:`model_returns` for candidates that differ anywhere: each one's own network over
     its whole block of rollouts (no compaction)."""
@@ -254,14 +312,16 @@ def _grouped_returns(
     broken = torch.zeros(E, P * K, dtype=torch.bool, device=s.device)
     floor = broken_floor(model)
     for t in range(T):
+        if tally is not None:
+            tally.steps += E * P * K
         by_policy = s.reshape(E, P, K, S).permute(1, 0, 2, 3).reshape(P, E * K, S)
         mu = batched_mu(policy, flat, by_policy).reshape(P, E, K, A).permute(1, 0, 2, 3)
         a = mu + act_scale * half * noise[t][None, None]
         a = torch.maximum(torch.minimum(a, high), low).reshape(E, P * K, A)
         broken, s, r, p = guarded(model.step(s, a), s, broken, floor)
         ret = ret + alive * r
-        alive = alive * (1.0 - p)
-        if float(alive.max()) < 1e-4:
+        alive = ended(alive * (1.0 - p))
+        if float(alive.max()) == 0:
             break
     return ret.reshape(E, P, K).permute(1, 0, 2)
 

@@ -182,6 +182,7 @@ def finish_search(start, res: SearchResult, dyn, d1, scaled_d1, spec, cfg, devic
         "final_validation": res.final_validation,
         "iterations": res.iterations,
         "ga_history": res.history,
+        "search_work": res.work,
         **({"success_guard": res.success} if res.success is not None else {}),
         **({"real_check": check} if check is not None else {}),
     }

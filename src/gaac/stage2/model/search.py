@@ -19,7 +19,7 @@ enough and the model rates the search's policy as failing (:func:`success_guard`
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -32,13 +32,15 @@ from gaac.stage2.ga import evolve
 from gaac.stage2.model.balance import balance_points, closed_loop_rho, probe_starts
 from gaac.stage2.model.dynamics import DynamicsModel
 from gaac.stage2.model.rollouts import (
+    Draws,
+    Tally,
     amplitude_index,
     batched_mu,
     flat_weights,
     gene_index,
     gene_weights,
-    model_returns,
     pessimistic,
+    returns_of,
     with_amplitude,
     with_weights,
 )
@@ -102,6 +104,8 @@ class SearchResult:
     """``model.guards.success``: D_1's successful episodes, the search's policy's return alone
     and whether it was deployed (None where the guard is off, does not apply or the search
     kept nothing)."""
+    work: dict[str, int] = field(default_factory=dict)
+    """What the search did: GA generations, candidates scored, and the rollouts' member steps."""
 
 
 def obs_box(spec) -> tuple[np.ndarray, np.ndarray]:
@@ -172,16 +176,19 @@ class Scorer:
     """D_o's first-state box, where ``cfg.balance_probes`` looks for balance points."""
     balance_inits: torch.Tensor
     """[M, S] where the balance-point search starts (stratified over the box)."""
+    tally: Tally = field(default_factory=Tally)
+    """The work of every rollout scored so far."""
 
     def _score(self, flat: torch.Tensor, starts: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         c = self.cfg
-        returns = model_returns(self.model, self.policy, flat, starts, noise, c.action_noise)
+        draws = [Draws(starts, noise, c.action_noise)]
         if not (c.balance_probes or c.balance_rho > 0):
+            returns = returns_of(self.model, self.policy, flat, draws, self.tally)[0]
             return pessimistic(returns, c.kappa)
         points, found = self.balance(flat)
-        if c.balance_probes:
-            probes = self.probe_returns(flat, noise.shape[0], points, found)
-            returns = torch.cat([returns, probes], -1)
+        if c.balance_probes:  # the probes roll out in the same batch
+            draws.append(self.probe_draws(flat, noise.shape[0], points, found))
+        returns = torch.cat(returns_of(self.model, self.policy, flat, draws, self.tally), -1)
         score = pessimistic(returns, c.kappa)
         if c.balance_rho > 0:
             score = score - BALANCE_WEIGHT * self.rho_shortfall(flat, points, found)
@@ -201,19 +208,24 @@ class Scorer:
             self.model, self._mu(flat), flat.shape[0], lo, hi, self.balance_inits, act_box
         )
 
-    def probe_returns(self, flat: torch.Tensor, horizon: int, points=None, found=None):
-        """[P, E, 2] each member's noise-free return of each candidate from just beside that
-        candidate's balance point in that member (gaac.stage2.model.balance), over the ``horizon``; ordinary start states where it has none in the box.  The balance
-        points are ``points``/``found`` where given, else found here."""
+    def probe_draws(self, flat: torch.Tensor, horizon: int, points=None, found=None) -> Draws:
+        """The noise-free rollouts of each candidate in each member from just beside that
+        candidate's balance point in that member (gaac.stage2.model.balance), over the
+        ``horizon``; ordinary start states where it has none in the box.  The balance points
+        are ``points``/``found`` where given, else found here."""
         if points is None:
             points, found = self.balance(flat)
         lo, hi = self.box
-        pol = self.policy
         starts = probe_starts(
             points, found, self.balance_inits[:2], lo, hi, self.cfg.balance_offset
         )
-        zeros = torch.zeros(horizon, 2, pol.act_dim, device=flat.device)
-        return model_returns(self.model, pol, flat, starts, zeros, 0.0)
+        zeros = torch.zeros(horizon, 2, self.policy.act_dim, device=flat.device)
+        return Draws(starts, zeros, 0.0)
+
+    def probe_returns(self, flat: torch.Tensor, horizon: int, points=None, found=None):
+        """[P, E, 2] each member's return of each candidate on :meth:`probe_draws`."""
+        draws = self.probe_draws(flat, horizon, points, found)
+        return returns_of(self.model, self.policy, flat, [draws], self.tally)[0]
 
     def rho(self, flat: torch.Tensor, points=None, found=None) -> tuple[torch.Tensor, torch.Tensor]:
         """``(rho [P], any_found [P])``: the spectral radius of each candidate's closed loop at
@@ -242,10 +254,8 @@ class Scorer:
         """[P] the pessimistic model return on the held-out starts alone: no balance probes,
         no radius penalty (``model.guards.success``)."""
         c = self.cfg
-        returns = model_returns(
-            self.model, self.policy, flat, self.val_starts, self.val_noise, c.action_noise
-        )
-        return pessimistic(returns, c.kappa)
+        draws = [Draws(self.val_starts, self.val_noise, c.action_noise)]
+        return pessimistic(returns_of(self.model, self.policy, flat, draws, self.tally)[0], c.kappa)
 
 
 def scorer(
@@ -360,7 +370,9 @@ def search(
             current, cur_val = first
     final = with_weights(policy, current.cpu())
     w2 = labelled(final, d1, scaled_d1)
-    return SearchResult(final, w2, start_val, cur_val, kept, history, iterations, success)
+    work = {"generations": len(history), "candidates": sc.tally.candidates}
+    work["rollout_steps"] = sc.tally.steps
+    return SearchResult(final, w2, start_val, cur_val, kept, history, iterations, success, work)
 
 
 def labelled(policy: GaussianPolicy, d1: Transitions, scaled_d1: np.ndarray) -> Transitions:
