@@ -177,16 +177,17 @@ STUDIES: dict[str, Study] = {
         Study(
             "speed",
             "Speed: wall-clock per stage, and the baselines' steps per second",
-            "One run per preset (seed 0, alone on the machine), seconds per stage; the baselines "
-            "train on the env steps of the first GAAC arm of their env.",
+            "One run per preset (seed 0, alone on the machine), seconds per stage and part; the "
+            "baselines train on the env steps of the improved preset of their env. Floors: the "
+            "model search's rollouts at this machine's matmul rate, the evaluation's env steps "
+            "at the raw simulation's rate (benchmarks/floors.py).",
             BOTH,
             (
-                gaac("mcc-paper", "mcc-paper", (MCC,)),
                 gaac("mcc-model", "mcc-model", (MCC,)),
-                gaac("swimmer-paper", "swimmer-paper", (SWIMMER,)),
+                gaac("mcc-paper", "mcc-paper", (MCC,)),
                 gaac("swimmer-ars", "swimmer-ars", (SWIMMER,)),
+                gaac("swimmer-paper", "swimmer-paper", (SWIMMER,)),
                 sb3("sac", "default", (MCC,)),
-                sb3("td3", "default", (MCC,)),
                 sb3("ppo", "default", (MCC,)),
                 sb3("trpo", "zoo", (MCC,)),
                 sb3("ppo", "zoo", (SWIMMER,)),
