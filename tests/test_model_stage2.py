@@ -805,3 +805,24 @@ def test_a_model_run_writes_its_own_stage_2_files_and_no_pfm(model_run):
     assert loaded.metrics == json.loads((out / METRICS).read_text())
     for a, b in zip(loaded.policy.parameters(), res.stage2.policy.parameters(), strict=True):
         assert torch.equal(a, b)
+
+
+def test_the_summary_says_what_the_search_did(model_run):
+    """The run's summary counts the search's work (its generations, the candidates scored, the
+    rollouts' member steps) and its table prints them: what the search's seconds bought."""
+    from rich.console import Console
+
+    from gaac.cli import print_summary
+
+    res, _ = model_run
+    s = res.summary()
+    work = s["model"]["search_work"]
+    ga = TINY_SEARCH["ga"]
+    assert work["generations"] == TINY_SEARCH["iterations"] * ga["generations"]
+    assert work["candidates"] >= work["generations"] * (ga["population"] - ga["parents"])
+    assert 0 < work["rollout_steps"] <= work["candidates"] * 2 * 4 * 5 * 999
+    console = Console(width=200, record=True)
+    print_summary(s, console)
+    text = console.export_text()
+    assert "search work: generations, candidates, model member steps" in text
+    assert f"{work['generations']}, {work['candidates']:,}," in text
