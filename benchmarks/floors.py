@@ -17,6 +17,8 @@ from typing import Any
 import gymnasium as gym
 import torch
 
+from gaac.envs import make_env
+
 WIDTH = 512
 """Columns per member in the timed matmuls: the model search's 16 offspring x 32 starts."""
 
@@ -55,8 +57,7 @@ def rollout_floor(summary: dict[str, Any], config: dict[str, Any], env: gym.Env)
     E = config["model"]["ensemble"]["members"]
     obs, act = (gym.spaces.flatdim(s) for s in (env.observation_space, env.action_space))
     shapes = layer_shapes(config, obs, act)
-    per_member = work["rollout_steps"] / E  # each timed call steps E members at once
-    return float(sum(per_member * E * i * o / _rate(E, i, o) for i, o in shapes))
+    return float(sum(work["rollout_steps"] * i * o / _rate(E, i, o) for i, o in shapes))
 
 
 def evaluation_steps(summary: dict[str, Any]) -> int:
@@ -85,7 +86,7 @@ def simulation_floor(env: gym.Env, steps: int, sample: int = 4000) -> float:
 def floors(summary: dict[str, Any], config: dict[str, Any]) -> dict[str, float | None]:
     """A run's floors (:func:`rollout_floor`, :func:`simulation_floor` of its evaluation) and
     the matmul rate of the model's hidden layer here."""
-    env = gym.make(summary["env_id"], **json.loads(config.get("env_kwargs") or "{}"))
+    env = make_env(summary["env_id"], env_kwargs=json.loads(config.get("env_kwargs") or "{}"))
     try:
         steps = evaluation_steps(summary)
         hidden = config["model"]["ensemble"]["hidden"][0]

@@ -233,9 +233,11 @@ SURVIVAL_FLOOR = 1e-4
 at most this share of the goal bonus and the horizon's rewards, is not rolled out."""
 
 
-def ended(alive: torch.Tensor) -> torch.Tensor:
-    """Survival [E, N] with the columns whose every member is below :data:`SURVIVAL_FLOOR` set to 0."""
-    return torch.where(alive.max(0).values < SURVIVAL_FLOOR, 0.0, alive)
+def ended(alive: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(alive, gone)``: survival [E, N] with the columns whose every member is below
+    :data:`SURVIVAL_FLOOR` set to 0, and those columns [N] (the ones already at 0 too)."""
+    gone = alive.max(0).values < SURVIVAL_FLOOR
+    return torch.where(gone, 0.0, alive), gone
 
 
 @torch.no_grad()
@@ -263,16 +265,16 @@ def shared_rollout(
     alive, ret = torch.ones(E, N, device=dev), torch.zeros(E, N, device=dev)
     broken = torch.zeros(E, N, dtype=torch.bool, device=dev)
     amplitude = None if amplitude is None else amplitude[None]
+    gone = torch.zeros(N, dtype=torch.bool, device=dev)
     floor = broken_floor(model)
     for t in range(kick.shape[0]):
-        gone = (alive == 0).all(0)
         n_gone = int(gone.sum())
         if n_gone == len(cols):
             break
         if n_gone * 8 >= len(cols):  # compact: an eighth has ended
             out[:, cols[gone]] = ret[:, gone]
             keep = ~gone
-            cols, Wc, bc, kick = cols[keep], Wc[keep], bc[keep], kick[:, keep]
+            cols, Wc, bc, kick, gone = cols[keep], Wc[keep], bc[keep], kick[:, keep], gone[keep]
             s, alive, ret, broken = s[:, keep], alive[:, keep], ret[:, keep], broken[:, keep]
             if amplitude is not None:
                 amplitude = amplitude[:, keep]
@@ -285,7 +287,7 @@ def shared_rollout(
         a = torch.maximum(torch.minimum(mu + kick[t][None], high), low)
         broken, s, r, p = guarded(model.step(s, a), s, broken, floor)
         ret = ret + alive * r
-        alive = ended(alive * (1.0 - p))
+        alive, gone = ended(alive * (1.0 - p))
     out[:, cols] = ret
     return out
 
@@ -320,8 +322,8 @@ def _grouped_returns(
         a = torch.maximum(torch.minimum(a, high), low).reshape(E, P * K, A)
         broken, s, r, p = guarded(model.step(s, a), s, broken, floor)
         ret = ret + alive * r
-        alive = ended(alive * (1.0 - p))
-        if float(alive.max()) == 0:
+        alive, gone = ended(alive * (1.0 - p))
+        if bool(gone.all()):
             break
     return ret.reshape(E, P, K).permute(1, 0, 2)
 
