@@ -51,18 +51,21 @@ def arms_of(study: Study, env: str) -> list[Arm]:
     return [a for a in study.arms if not a.envs or env in a.envs]
 
 
-def gaac_jobs(study: Study, env: str, seeds: list[int]) -> list[Job]:
+def gaac_jobs(study: Study, env: str, seeds: list[int], protocol: str = "budget") -> list[Job]:
+    """The GAAC arms' jobs; a paper-protocol job takes stage 1 from its budget job's run."""
+    paper = {"protocol": "paper", "total_episodes": study.curve_episodes}
     return [
         Job(
-            f"{env}/budget/{slug(a.name)}/seed{s}",
-            "arms:gaac_arm_job",
+            f"{env}/{protocol}/{slug(a.name)}/seed{s}",
+            "arms:gaac_arm_job" if protocol == "budget" else "gaac.experiments.compare:gaac_job",
             {
                 "preset": a.preset,
                 "env_id": env,
                 "seed": s,
                 "eval_episodes": study.eval_episodes,
                 "overrides": a.overrides,
-                **({"floors": True} if study.floors else {}),
+                **({"floors": True} if study.floors and protocol == "budget" else {}),
+                **(paper if protocol == "paper" else {}),
             },
         )
         for a in arms_of(study, env)
@@ -71,33 +74,56 @@ def gaac_jobs(study: Study, env: str, seeds: list[int]) -> list[Job]:
     ]
 
 
-def baseline_jobs(study: Study, env: str, seeds: list[int], done: dict[str, dict]) -> list[Job]:
-    """SB3 arms on the env steps of the env's first GAAC arm, seed by seed."""
+def baseline_jobs(
+    study: Study, env: str, seeds: list[int], done: dict[str, dict], protocol: str = "budget"
+) -> list[Job]:
+    """SB3 arms on the env steps (budget) or after the episodes (paper) of the env's first
+    GAAC arm, seed by seed."""
     ref = next(a for a in arms_of(study, env) if a.preset)
     limit = make_preset(ref.preset, env).collect.max_episode_steps
     jobs = []
     for a in (a for a in arms_of(study, env) if a.algo):
         for s in seeds:
             r = done[f"{env}/budget/{slug(ref.name)}/seed{s}"]
+            # the paper protocol's budget in episodes of the env's time limit (ARS's are shorter)
+            episodes = done[f"{env}/{protocol}/{slug(ref.name)}/seed{s}"].get(
+                "budget_episodes", r["episodes"]
+            )
             kwargs = {
                 "env_id": env,
                 "algo": a.algo,
                 "hp": a.hp,
                 "seed": s,
-                "protocol": "budget",
+                "protocol": protocol,
                 "budget_steps": int(r["env_steps"]),
-                "budget_episodes": int(r["episodes"]),
+                "budget_episodes": int(episodes),
                 "eval_episodes": study.eval_episodes,
                 "max_episode_steps": limit,
+                **({"total_episodes": study.curve_episodes} if protocol == "paper" else {}),
             }
             jobs.append(
                 Job(
-                    f"{env}/budget/{slug(a.name)}/seed{s}",
+                    f"{env}/{protocol}/{slug(a.name)}/seed{s}",
                     "gaac.experiments.compare:baseline_job",
                     kwargs,
                 )
             )
     return jobs
+
+
+def arm_rows(study: Study, grid: GridOptions, env: str, seeds: list[int]) -> list[Row]:
+    """An 'arms' study's rows on one env: every protocol's GAAC jobs, then its baselines."""
+    done = grid.run(gaac_jobs(study, env, seeds))  # the baselines and paper jobs read these
+    for protocol in study.protocols:
+        if protocol != "budget":
+            done.update(grid.run(gaac_jobs(study, env, seeds, protocol)))
+        done.update(grid.run(baseline_jobs(study, env, seeds, done, protocol)))
+    return [
+        to_row(done[f"{env}/{p}/{slug(a.name)}/seed{s}"], a.name, env, s)
+        for p in study.protocols
+        for a in arms_of(study, env)
+        for s in seeds
+    ]
 
 
 def run_study(study: Study, grid: GridOptions, seeds_text: str | None = None) -> list[Row]:
@@ -107,13 +133,7 @@ def run_study(study: Study, grid: GridOptions, seeds_text: str | None = None) ->
     for env in study.envs:
         arms = arms_of(study, env)
         if study.kind == "arms":
-            done = grid.run(gaac_jobs(study, env, seeds))
-            done.update(grid.run(baseline_jobs(study, env, seeds, done)))
-            rows += [
-                to_row(done[f"{env}/budget/{slug(a.name)}/seed{s}"], a.name, env, s)
-                for a in arms
-                for s in seeds
-            ]
+            rows += arm_rows(study, grid, env, seeds)
         elif study.kind in ("ablations", "episode-mix"):
             done = run_ablation(
                 grid, env, arms[0].preset, seeds=seeds, eval_episodes=study.eval_episodes

@@ -57,6 +57,12 @@ class Study:
     """SB3 collectors of stage 1 (kind 'collectors'), with the arms' hp."""
     floors: bool = False
     """Measure each GAAC run's speed floors after it (benchmarks/floors.py)."""
+    protocols: tuple[str, ...] = ("budget",)
+    """Kind 'arms': 'budget' (train on GAAC's env steps, freeze, fresh episodes) and/or 'paper'
+    (a learning curve of ``curve_episodes``; its episodes after GAAC's budget are the evaluation,
+    mode 'online', while the baselines keep learning)."""
+    curve_episodes: int = 100
+    """Episodes of the paper protocol's learning curve."""
 
 
 def gaac(name: str, preset: str, envs: tuple[str, ...] = (), **overrides: Any) -> Arm:
@@ -87,11 +93,15 @@ STUDIES: dict[str, Study] = {
                 gaac("swimmer-ars", "swimmer-ars", (SWIMMER,)),
                 gaac("mcc-paper", "mcc-paper", (MCC,)),
                 gaac("swimmer-paper", "swimmer-paper", (SWIMMER,)),
+                gaac("mcc-plus", "mcc-plus", (MCC,)),
+                gaac("swimmer-plus", "swimmer-plus", (SWIMMER,)),
                 *BASELINES,
-                sb3("trpo", "zoo-norm99", (SWIMMER,)),
+                sb3("ppo", "zoo-norm99"),
+                sb3("trpo", "zoo-norm99"),
             ),
             "0-9",
             extra=("group",),
+            protocols=("budget", "paper"),
         ),
         Study(
             "ablations",
@@ -236,6 +246,8 @@ STUDIES: dict[str, Study] = {
             (gaac("smoke", "smoke"), gaac("smoke no GA", "smoke", **NO_GA), sb3("ppo", "default")),
             "0-1",
             eval_episodes=2,
+            protocols=("budget", "paper"),
+            curve_episodes=6,
         ),
     )
 }

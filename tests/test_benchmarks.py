@@ -47,15 +47,19 @@ def test_a_tiny_study_runs_end_to_end_and_resumes_from_its_cache(tmp_path, bench
     assert bench.main([*args, "--results", str(tmp_path)]) == 0
     doc = json.loads((tmp_path / "smoke.json").read_text())
     rows = doc["rows"]
-    assert [(r["arm"], r["seed"]) for r in rows] == [
-        (a, s) for a in ("smoke", "smoke no GA", "ppo-default") for s in (0, 1)
+    arms = ("smoke", "smoke no GA", "ppo-default")
+    assert [(r["mode"] == "online", r["arm"], r["seed"]) for r in rows] == [
+        (paper, a, s) for paper in (False, True) for a in arms for s in (0, 1)
     ]
-    for r in rows:
+    for r in rows:  # the paper protocol's 6-episode curve: the 2 after GAAC's 4 are evaluated
         assert r["env"] == "MountainCarContinuous-v0" and r["episodes"] == 2
         assert np.isfinite(r["return"]) and 0 <= r["failed"] <= 2 and r["env_steps"] > 0
-    gaac = {r["seed"]: r["env_steps"] for r in rows if r["arm"] == "smoke"}
-    for r in (r for r in rows if r["arm"] == "ppo-default"):  # the baseline on GAAC's steps
+    budget = [r for r in rows if r["mode"] != "online"]
+    gaac = {r["seed"]: r["env_steps"] for r in budget if r["arm"] == "smoke"}
+    for r in (r for r in budget if r["arm"] == "ppo-default"):  # the baseline on GAAC's steps
         assert abs(r["env_steps"] - gaac[r["seed"]]) <= 2048
+    for r in (r for r in rows if r["mode"] == "online" and r["arm"] != "ppo-default"):
+        assert r["env_steps"] == gaac[r["seed"]]  # stage 1 adopted from the budget run
     page = (tmp_path / "smoke.md").read_text()
     assert (
         "| MountainCarContinuous-v0 | smoke no GA |" in page
@@ -122,3 +126,32 @@ def test_no_benchmark_script_imports_a_private_name_or_touches_sys_path():
                 assert not (isinstance(node.value, ast.Name) and node.value.id == "sys"), (
                     f"{f.name}: sys.path"
                 )
+
+
+def test_the_headline_pages_wide_table_is_its_stored_rows():
+    """Every budget and paper-protocol cell of docs/studies/headline.md is the mean ± std of
+    its per-seed rows in headline.json (the page cannot drift from the rows)."""
+    rows = json.loads((BENCH / "results" / "headline.json").read_text())["rows"]
+    page = (BENCH.parent / "docs" / "studies" / "headline.md").read_text().splitlines()
+    start = next(i for i, line in enumerate(page) if line.startswith("| algorithm |"))
+    table = [line.strip("|").split("|") for line in page[start + 2 :] if line.startswith("|")]
+    gaac_arms = {"paper": ("mcc-paper", "swimmer-paper"), "ars": (None, "swimmer-ars")}
+    gaac_arms["plus"] = ("mcc-plus", "swimmer-plus")
+    checked = 0
+    for algo, hp, *cells in ([c.strip(" `").replace("−", "-") for c in row] for row in table):
+        arms = gaac_arms[hp] if algo == "gaac" else (f"{algo}-{hp}",) * 2
+        envs = ("MountainCarContinuous-v0", "Swimmer-v5")
+        for env, arm, budget, paper in zip(envs, arms, cells[0::3], cells[1::3], strict=True):
+            for cell, mode in ((budget, "deterministic"), (paper, "online")):
+                x = [
+                    r["return"]
+                    for r in rows
+                    if (r["env"], r["arm"], r["mode"]) == (env, arm, mode)
+                    and r["group"] in ("seeds 0-4", "paper protocol, seeds 0-4")
+                ]
+                if cell == "—":
+                    assert not x, (algo, hp, env, mode)
+                    continue
+                assert cell == f"{np.mean(x):.2f} ± {np.std(x):.2f}", (algo, hp, env, mode)
+                checked += 1
+    assert checked >= 50
