@@ -423,3 +423,65 @@ def test_a_flag_tyro_cannot_read_is_one_line_naming_it(capsys, argv, flag):
     lines = [ln for ln in (out.out + out.err).splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error:"), lines[:5]
     assert flag.lower() in lines[0].lower() and len(lines[0]) <= MAX_ERROR + 10
+
+
+# ------------------------------------------------------------ one way to read any file
+
+READERS = {"open", "read_text", "read_bytes", "safe_open", "load_file", "fromfile"}
+"""Calls that read a file's bytes."""
+OWN_READS = {
+    ("limits.py", "open"): "read_bounded itself, after check_file",
+    ("io/artifacts.py", "open"): "sha256's chunks after check_file; the lock file (os.open)",
+    ("io/deploy.py", "load"): "onnx reads back the temporary file gaac just wrote",
+}
+"""The reads allowed outside ``limits.read_bounded``, each with its reason."""
+
+
+def _raw_reads(path: Path) -> list[str]:
+    """The file-reading calls in one module (a method of gaac's own, like RunFolder.open, not)."""
+    import ast
+
+    out = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if not isinstance(node, ast.Call):
+            continue
+        f = node.func
+        if isinstance(f, ast.Name):
+            name, owner = f.id, ""
+        elif isinstance(f, ast.Attribute):
+            name, owner = f.attr, f.value.id if isinstance(f.value, ast.Name) else ""
+        else:
+            continue
+        if owner == "RunFolder":
+            continue
+        if name in READERS or (name == "load" and owner in {"np", "torch", "onnx", "pickle"}):
+            out.append(name)
+    return out
+
+
+def test_every_file_gaac_reads_goes_through_read_bounded():
+    """No module opens, reads or parses a file itself: a new read that skips the size cap and
+    the regular-file check (a FIFO would block, a link leave the folder) fails here."""
+    src = REPO / "src" / "gaac"
+    found = {(str(p.relative_to(src)), name) for p in src.rglob("*.py") for name in _raw_reads(p)}
+    assert found - set(OWN_READS) == set()
+    assert set(OWN_READS) <= found  # no stale exemption
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("kind", ["fifo", "garbage", "no state"])
+def test_a_checkpoint_that_is_no_valid_file_is_refused_naming_it(tmp_path, kind):
+    import os
+
+    from gaac.errors import ArtifactError
+    from gaac.experiments import sb3_state
+
+    path = tmp_path / "checkpoint.safetensors"
+    if kind == "fifo":
+        os.mkfifo(path)  # a read would block forever
+    elif kind == "garbage":
+        path.write_bytes(b"\xff" * 64)
+    else:
+        artifacts.save_arrays(path, {"x": np.zeros(2, np.float32)})
+    with pytest.raises(ArtifactError, match="checkpoint"):
+        sb3_state.load(path)

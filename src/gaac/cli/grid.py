@@ -27,7 +27,7 @@ from gaac.experiments.grid import Backend, GridOptions, parse_seeds
 from gaac.experiments.report import build_report
 from gaac.experiments.run_report import build_run_report, is_run_folder
 from gaac.io.artifacts import FORCE_OUTPUTS, finite_json, write_output_text
-from gaac.limits import MAX_COUNT, MAX_SEED
+from gaac.limits import MAX_COUNT, MAX_SEED, array_bound, read_bounded
 from gaac.presets import make_preset, paper_preset_for_env
 
 
@@ -229,7 +229,8 @@ def cmd_sweep(argv: Sequence[str], console: Console) -> int:
 
 def _print_report(paths: tuple[Path, Path], console: Console) -> int:
     md, page = paths
-    console.print(md.read_text(), markup=False, soft_wrap=True)
+    text = read_bounded(md, array_bound(), "report", ArtifactError).decode(errors="replace")
+    console.print(text, markup=False, soft_wrap=True)
     console.print(f"report: {md} and {page}")
     return 0
 

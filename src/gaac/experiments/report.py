@@ -16,6 +16,7 @@ from gaac.experiments.ablate import ablation_table, episode_mix_table, sweep_tab
 from gaac.experiments.compare import comparison_table, learning_curves_figure
 from gaac.experiments.figures import all_figures
 from gaac.io.artifacts import read_json, write_output_text
+from gaac.limits import array_bound, read_bounded
 
 
 def load_results(folder: Path) -> dict[str, dict[str, Any]]:
@@ -88,7 +89,7 @@ def _html(sections: list[str], pngs: list[Path]) -> str:
     for section in sections:
         body.append(_markdown_to_html(section))
     for p in pngs:
-        data = base64.b64encode(p.read_bytes()).decode()
+        data = base64.b64encode(read_bounded(p, array_bound(), "figure", ArtifactError)).decode()
         body.append(
             f'<figure><img alt="{html.escape(p.stem)}" src="data:image/png;base64,{data}">'
             f"<figcaption>{html.escape(p.stem)}</figcaption></figure>"

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from gaac.errors import ArtifactError
-from gaac.io.artifacts import atomic_write
+from gaac.io.artifacts import atomic_write, read_arrays
 
 _PLAIN = (bool, int, float, str, type(None))
 
@@ -312,12 +312,8 @@ def save(path: Path, st: State) -> None:
 
 
 def load(path: Path) -> State:
-    from safetensors import safe_open
-
+    arrays, meta = read_arrays(path, "checkpoint")  # read as every file gaac reads
     try:
-        with safe_open(str(path), framework="np") as f:
-            arrays = {k: f.get_tensor(k) for k in f.keys()}
-            meta = json.loads((f.metadata() or {})["state"])
-    except Exception as exc:  # safetensors raises several types for bad bytes
+        return State(arrays, json.loads(meta["state"]))
+    except (KeyError, ValueError) as exc:
         raise ArtifactError(f"checkpoint {str(path)!r} cannot be read: {exc}") from exc
-    return State(arrays, meta)

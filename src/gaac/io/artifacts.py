@@ -180,7 +180,13 @@ def save_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
 
 
 def load_arrays(path: Path) -> dict[str, np.ndarray]:
-    """Load a safetensors file; any failure is an :class:`ArtifactError` naming the file.
+    """Load a safetensors file's arrays (:func:`read_arrays`)."""
+    return read_arrays(path)[0]
+
+
+def read_arrays(path: Path, what: str = "file") -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """A safetensors file's arrays and its metadata; any failure is an :class:`ArtifactError`
+    naming the file.
 
     It is read as every file gaac reads (``limits.read_bounded``: a regular file within the
     memory bound), and its header is checked before it is parsed: at most
@@ -190,19 +196,21 @@ def load_arrays(path: Path) -> dict[str, np.ndarray]:
     from gaac import limits
 
     path = Path(path)
-    raw = limits.read_bounded(path, limits.array_bound(), "file", ArtifactError)
-    if len(raw) >= 8:
-        n = int.from_bytes(raw[:8], "little")
-        if n > limits.MAX_HEADER_BYTES or n + 8 > len(raw):
-            raise ArtifactError(
-                f"file {str(path)!r} is not a valid safetensors file: its header claims {n} "
-                f"bytes (file {len(raw)} bytes, limit {limits.MAX_HEADER_BYTES})"
-            )
+    raw = limits.read_bounded(path, limits.array_bound(), what, ArtifactError)
+    n = int.from_bytes(raw[:8], "little") if len(raw) >= 8 else 0
+    if n > limits.MAX_HEADER_BYTES or n + 8 > len(raw):
+        raise ArtifactError(
+            f"{what} {str(path)!r} is not a valid safetensors file: its header claims {n} "
+            f"bytes (file {len(raw)} bytes, limit {limits.MAX_HEADER_BYTES})"
+        )
     try:
-        return dict(load(raw))
+        meta = json.loads(raw[8 : 8 + n]).get("__metadata__") or {}
+        if not isinstance(meta, dict):
+            raise ValueError("its metadata is not a JSON object")
+        return dict(load(raw)), meta
     except Exception as exc:  # safetensors raises several types for bad bytes
         raise ArtifactError(
-            f"file {str(path)!r} is not a valid safetensors file: {str(exc)[:200]}"
+            f"{what} {str(path)!r} is not a valid safetensors file: {str(exc)[:200]}"
         ) from exc
 
 
@@ -250,6 +258,10 @@ def load_module(path: Path, module: Any, infinite_ok: tuple[str, ...] = ()) -> A
 
 
 def sha256(path: Path) -> str:
+    """The file's digest, read in chunks (a regular file within the memory bound only)."""
+    from gaac import limits
+
+    limits.check_file(path, limits.array_bound(), "file", ArtifactError)
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
