@@ -51,7 +51,7 @@ GRAPH = {name: imports(name) for name in MODULES}
 
 
 LAYERS = (
-    ("gaac._version", "gaac.errors", "gaac.limits", "gaac.streams", "gaac.progress"),
+    ("gaac._version", "gaac.errors", "gaac.limits", "gaac.streams", "gaac.cores", "gaac.progress"),
     ("gaac.schema", "gaac.config", "gaac.budget"),
     ("gaac.io", "gaac.io.artifacts", "gaac.io.logs"),
     (

@@ -10,6 +10,8 @@ from contextlib import contextmanager
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from gaac import cores
+
 
 class Reporter:
     """``with reporter.stage("name", total) as update: update(done)`` shows one bar a stage;
@@ -26,7 +28,7 @@ class Reporter:
             yield _kill
             return
         if not self.enabled:
-            yield lambda done, note=None: None
+            yield lambda done, note=None: cores.tick()
             return
         with Progress(
             TextColumn("[bold]{task.description:<22}"),
@@ -41,6 +43,7 @@ class Reporter:
 
             def update(done: int, note: str | None = None) -> None:
                 bar.update(task, completed=done, **({} if note is None else {"note": note}))
+                cores.tick()  # a progress tick is where the thread count may follow the load
 
             yield update
             bar.update(task, completed=total)

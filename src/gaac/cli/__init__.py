@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import os
 import re
 import sys
 from collections.abc import Sequence
@@ -134,6 +135,14 @@ def _steps_flag(text: str | None) -> int | None:
 RESUME_FLAGS = {"--quiet", "--tensorboard", "--no-quiet", "--no-tensorboard"}
 
 
+def shared_cores():
+    """The run's share of the cores (:mod:`gaac.cores`); a thread count the user set with
+    OMP_NUM_THREADS stays as it is (the run still counts for the others)."""
+    from gaac import cores
+
+    return cores.Share(adapt="OMP_NUM_THREADS" not in os.environ)
+
+
 def cmd_resume(argv: Sequence[str], console: Console) -> int:
     from gaac.pipeline import run
 
@@ -153,13 +162,14 @@ def cmd_resume(argv: Sequence[str], console: Console) -> int:
 
     RunFolder.open(out, readonly=True)  # checked before anything is written
     console.print(f"[bold]gaac run --resume[/] {rich_escape(str(out))}")
-    result = run(
-        None,
-        out_dir=out,
-        progress="--quiet" not in rest,
-        tensorboard="--tensorboard" in rest,
-        resume=True,
-    )
+    with shared_cores():
+        result = run(
+            None,
+            out_dir=out,
+            progress="--quiet" not in rest,
+            tensorboard="--tensorboard" in rest,
+            resume=True,
+        )
     print_summary(result.summary(), console)
     console.print(f"run folder: {out}")
     write_report(out, console)
@@ -205,14 +215,15 @@ def cmd_run(argv: Sequence[str], console: Console) -> int:
         f"seed={cfg.seed} -> {rich_escape(str(out))}"
     )
     console.print(why, markup=False, highlight=False, soft_wrap=True)
-    result = run(
-        cfg,
-        out_dir=out,
-        progress=not args.quiet,
-        tensorboard=args.tensorboard,
-        from_minari=args.from_minari,
-        minari_root=args.minari_root,
-    )
+    with shared_cores():
+        result = run(
+            cfg,
+            out_dir=out,
+            progress=not args.quiet,
+            tensorboard=args.tensorboard,
+            from_minari=args.from_minari,
+            minari_root=args.minari_root,
+        )
     print_summary(result.summary(), console, why)
     console.print(f"run folder: {out}")
     write_report(out, console)

@@ -27,6 +27,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Literal
 
+from gaac import cores
 from gaac.errors import ArtifactError, ConfigError, GaacError
 from gaac.io.artifacts import read_json, write_json
 from gaac.progress import Reporter
@@ -165,6 +166,10 @@ def _init_worker() -> None:
     import torch
 
     torch.set_num_threads(1)  # one core per worker: the pool provides the parallelism
+    _WORKER_SHARE.append(cores.Share(adapt=False).__enter__())  # counted while it lives
+
+
+_WORKER_SHARE: list[cores.Share] = []
 
 
 @contextlib.contextmanager
@@ -181,7 +186,8 @@ def threads(n: int):
     before = torch.get_num_threads()
     torch.set_num_threads(n)
     try:
-        yield
+        with cores.Share(adapt=False):  # a run beside this job counts it
+            yield
     finally:
         torch.set_num_threads(before)
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from gaac import cores
 from gaac.config import RunConfig
 from gaac.envs import EnvSpec, StateScaler, env_spec, fit_scaler
 from gaac.errors import ConfigError, NumericalError
@@ -40,7 +41,8 @@ def run_collector(
     """Stage 1 with the configured collector (``cfg.collector``)."""
     if cfg.collector == "ac":
         return CollectorRun(collect(spec, cfg, scaler, seed, device, on_episode=on_episode), None)
-    return collect_sb3(spec, cfg, scaler, seed, on_episode)
+    with cores.pinned():  # an SB3 learner's bits depend on its thread count
+        return collect_sb3(spec, cfg, scaler, seed, on_episode)
 
 
 class Source:
@@ -72,7 +74,8 @@ class Collect(Source):
             raise NumericalError(f"stage 1 produced no usable round: {reasons}")
         own = None
         if run.final_actor is not None:  # the collector's own policy, for comparison
-            own = evaluate_collector(run.final_actor, spec, cfg, reporter)
+            with cores.pinned():
+                own = evaluate_collector(run.final_actor, spec, cfg, reporter)
         return Stage1(scaler, steps, run.stage1, own, timings)
 
 
