@@ -1,8 +1,9 @@
 """Evaluation of a frozen policy (paper Sec. V, SPEC "Evaluation"): many fresh episodes at once.
 
-Episodes run side by side in a Gymnasium ``SyncVectorEnv``; each is seeded with
-:func:`gaac.streams.eval_seed`, disjoint from every training seed.  The policy acts on the whole
-batch of states in one forward pass per step.
+Episodes run side by side, each in its own env seeded with :func:`gaac.streams.eval_seed`
+(disjoint from every training seed); only the running ones take a step.  The policy acts on the
+whole batch of states in one forward pass per step (the same actions, noise included, as a
+vector env's batch).
 """
 
 from __future__ import annotations
@@ -13,7 +14,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-import gymnasium as gym
 import numpy as np
 import torch
 
@@ -142,38 +142,45 @@ def _run_batch(
     record: bool,
 ):
     k = len(seeds)
-    venv = gym.vector.SyncVectorEnv([spec.make for _ in range(k)])
-    obs, _ = venv.reset(seed=seeds)
-    ret = np.zeros(k)
-    length = np.zeros(k, np.int64)
-    success = np.zeros(k, bool)
-    running = np.ones(k, bool)
+    envs = [spec.make() for _ in range(k)]
+    obs = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)])
+    ret, length, success = [0.0] * k, [0] * k, [False] * k  # plain floats: a cheap step
+    live = list(range(k))  # the episodes still running
     states: list[np.ndarray] = []
     xy: list[np.ndarray] = []
-    info: dict = {}
-    while running.any():
+    here, seen = np.zeros((k, 2), np.float32), False  # each episode's last (x, y), if given
+    while live:
         if record:
             states.append(obs.astype(np.float32))
-        with torch.no_grad():
+        with torch.no_grad():  # the whole batch acts (the action noise drawn for all k rows)
             a = policy.act(
                 torch.as_tensor(obs, dtype=torch.float32, device=dev), deterministic, gen
             )
-        obs, r, term, trunc, info = venv.step(
-            a.cpu().numpy().reshape(k, *venv.single_action_space.shape)
-        )
-        ret += np.where(running, r, 0.0)
-        length += running
-        success |= running & term
-        if record and "x_position" in info and "y_position" in info:
-            xy.append(np.stack([info["x_position"], info["y_position"]], -1).astype(np.float32))
-        running &= ~(term | trunc)  # the vector env auto-resets finished ones; they are ignored
-    venv.close()
+        a = a.cpu().numpy().reshape(k, *envs[0].action_space.shape)
+        still = []
+        for i in live:  # only the episodes still running take a step
+            o, r, term, trunc, info = envs[i].step(a[i])
+            obs[i] = o
+            ret[i] += float(r)
+            length[i] += 1
+            if term or trunc:
+                success[i] = bool(term)
+            else:
+                still.append(i)
+            if record and "x_position" in info and "y_position" in info:
+                here[i], seen = (info["x_position"], info["y_position"]), True
+        live = still
+        if record:
+            xy.append(here.copy())
+    for env in envs:
+        env.close()
+    ret, length, success = np.array(ret), np.array(length, np.int64), np.array(success)
     trajs: list = []
     pos: list = [None] * k
     if record:
         stack = np.stack(states)  # [T, k, S]
         trajs = [stack[: length[i], i] for i in range(k)]
-        if xy:
+        if seen:
             xys = np.stack(xy)  # [T, k, 2] after each step
             pos = [xys[: length[i], i] for i in range(k)]
     return ret, length, success, trajs, pos
