@@ -155,3 +155,22 @@ def test_the_headline_pages_wide_table_is_its_stored_rows():
                 assert cell == f"{np.mean(x):.2f} ± {np.std(x):.2f}", (algo, hp, env, mode)
                 checked += 1
     assert checked >= 50
+
+
+def test_the_repository_stays_a_product_not_a_notebook():
+    """Issue 43's targets: at most 400 tracked files and 5 MB, 60 result files, 12 files of
+    benchmark code (results leave git; the runner's cache is ignored)."""
+    import subprocess
+
+    root = BENCH.parent
+    try:
+        out = subprocess.run(
+            ["git", "ls-files", "-z"], cwd=root, capture_output=True, check=True
+        ).stdout
+    except (OSError, subprocess.CalledProcessError):
+        pytest.skip("not a git checkout")
+    files = [root / f for f in out.decode().split("\0") if f]
+    assert len(files) <= 400
+    assert sum(f.stat().st_size for f in files if f.is_file()) <= 5 * 2**20
+    assert sum("benchmarks/results/" in str(f) for f in files) <= 60
+    assert sum(f.parent == BENCH and f.suffix == ".py" for f in files) <= 12

@@ -181,3 +181,21 @@ def test_the_model_route_is_set_by_its_nested_groups():
     ):
         with pytest.raises(ConfigError):
             apply_overrides(make_preset("mcc-paper"), removed)
+
+
+def test_the_config_stays_a_size_a_reader_can_hold():
+    """At most 90 options in all and 20 in one class (issue 43's targets): a new option must
+    earn its place against one that goes."""
+    import dataclasses
+    import typing
+
+    def leaves(cls) -> list[str]:
+        hints = typing.get_type_hints(cls)
+        assert len(dataclasses.fields(cls)) <= 20, cls.__name__
+        out = []
+        for f in dataclasses.fields(cls):
+            t = hints[f.name]
+            out += [f"{f.name}.{x}" for x in leaves(t)] if dataclasses.is_dataclass(t) else [f.name]
+        return out
+
+    assert len(leaves(RunConfig)) <= 90
