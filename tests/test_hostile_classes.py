@@ -364,6 +364,27 @@ def test_a_minari_metadata_that_is_no_small_regular_file_is_refused_unread(tmp_p
 
 
 @pytest.mark.timeout(60)
+@pytest.mark.parametrize("kind", ["fifo", "link", "linked folder"])
+def test_a_minari_data_file_that_is_no_regular_file_is_refused_unread(tmp_path, capsys, kind):
+    import os
+
+    pytest.importorskip("minari")
+    data = tmp_path / "root" / "gaac" / "evil-v0" / "data"
+    data.mkdir(parents=True)
+    (data / "metadata.json").write_text("{}")
+    if kind == "fifo":
+        os.mkfifo(data / "main_data.hdf5")  # opening it would block forever
+    elif kind == "link":
+        (data / "main_data.hdf5").symlink_to("/etc/passwd")
+    else:
+        (data / "episode_0").symlink_to(tmp_path)
+    argv = ["run", "--from-minari", "gaac/evil-v0", "--minari-root", str(tmp_path / "root")]
+    assert main([*argv, "--dry-run"]) == 2
+    text = said(capsys)
+    assert "not a regular file" in text or "is a link" in text
+
+
+@pytest.mark.timeout(60)
 def test_a_huge_sibling_dataset_is_never_read(tmp_path, capsys):
     pytest.importorskip("minari")
     sibling = tmp_path / "root" / "other" / "big-v0" / "data" / "metadata.json"

@@ -78,11 +78,33 @@ def local_dataset(base: Path, dataset_id: str) -> bool:
     meta = Path(base) / dataset_id / "data" / "metadata.json"
     try:
         check_file(meta, MAX_MANIFEST_BYTES, "Minari metadata", ArtifactError, link=False)
+        _check_data_files(meta.parent)
     except FileNotFoundError:
         return False
     except OSError as exc:
         raise ArtifactError(f"cannot read {str(meta)!r}: {exc.strerror or exc}") from exc
     return True
+
+
+def _check_data_files(data: Path) -> None:
+    """Every file of a dataset's ``data`` folder is checked as every file gaac reads, before
+    Minari opens one: a regular file (no FIFO, device or link), all of them within the memory
+    bound."""
+    from gaac.limits import array_bound, check_file
+
+    bound, total = array_bound(), 0
+    for folder, dirs, files in os.walk(data):  # never into a linked folder
+        for name in dirs:
+            if os.path.islink(os.path.join(folder, name)):
+                raise ArtifactError(
+                    f"Minari data {os.path.join(folder, name)!r} is a link; gaac reads none"
+                )
+        for name in files:
+            path = Path(folder) / name
+            check_file(path, bound, "Minari data", ArtifactError, link=False)
+            total += path.lstat().st_size
+    if total > bound:
+        raise ArtifactError(f"Minari data {str(data)!r} is larger than the memory bound")
 
 
 def check_dataset_id(dataset_id: str, flag: str = "--from-minari", version: bool = True) -> str:
