@@ -450,10 +450,14 @@ def test_a_flag_tyro_cannot_read_is_one_line_naming_it(capsys, argv, flag):
 
 READERS = {"open", "read_text", "read_bytes", "safe_open", "load_file", "fromfile"}
 """Calls that read a file's bytes."""
+WRITERS = {"write_text", "write_bytes"}
+"""Path methods that write a file in place (gaac writes through ``artifacts.atomic_write``)."""
 OWN_READS = {
     ("limits.py", "open"): "read_bounded itself, after check_file",
     ("io/artifacts.py", "open"): "sha256's chunks after check_file; the lock file (os.open)",
     ("io/deploy.py", "load"): "onnx reads back the temporary file gaac just wrote",
+    ("io/artifacts.py", "write_text"): "atomic_write's temporary file, then os.replace",
+    ("cores.py", "open"): "the cores' lock files: opened to be locked, never read",
 }
 """The reads allowed outside ``limits.read_bounded``, each with its reason."""
 
@@ -477,12 +481,15 @@ def _raw_reads(path: Path) -> list[str]:
             continue
         if name in READERS or (name == "load" and owner in {"np", "torch", "onnx", "pickle"}):
             out.append(name)
+        if name in WRITERS and isinstance(f, ast.Attribute):  # Path.write_*, not the helper
+            out.append(name)
     return out
 
 
 def test_every_file_gaac_reads_goes_through_read_bounded():
     """No module opens, reads or parses a file itself: a new read that skips the size cap and
-    the regular-file check (a FIFO would block, a link leave the folder) fails here."""
+    the regular-file check (a FIFO would block, a link leave the folder), or a write that
+    skips the temporary name and the rename, fails here."""
     src = REPO / "src" / "gaac"
     found = {(str(p.relative_to(src)), name) for p in src.rglob("*.py") for name in _raw_reads(p)}
     assert found - set(OWN_READS) == set()

@@ -29,7 +29,7 @@ from typing import Any, Literal
 
 from gaac import cores
 from gaac.errors import ArtifactError, ConfigError, GaacError
-from gaac.io.artifacts import read_json, write_json
+from gaac.io.artifacts import read_json, write_json, write_text
 from gaac.progress import Reporter
 
 RESULT = "result.json"
@@ -152,8 +152,9 @@ def _safe_execute(job: Job, root: str) -> tuple[str, dict[str, Any] | None, str 
     except Exception as exc:  # reported per job; the grid goes on
         text = "".join(traceback.format_exception(exc))
         job_dir = Path(root) / job.key
-        job_dir.mkdir(parents=True, exist_ok=True)
-        (job_dir / "error.txt").write_text(text)
+        with contextlib.suppress(OSError, GaacError):  # the error is reported all the same
+            job_dir.mkdir(parents=True, exist_ok=True)
+            write_text(job_dir / "error.txt", text)
         return job.key, None, f"{type(exc).__name__}: {exc}"
 
 
