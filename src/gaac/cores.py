@@ -61,8 +61,10 @@ class Share:
         try:
             self.folder.mkdir(mode=0o700, parents=True, exist_ok=True)
             path = self.folder / str(os.getpid())
-            self.fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o600)
+            tmp = self.folder / f".{os.getpid()}.tmp"  # locked before it can be counted
+            self.fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o600)
             fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            os.replace(tmp, path)
         except OSError:  # no registry (read-only temp folder, a foreign lock): run unshared
             self._close()
             return self
