@@ -85,10 +85,9 @@ def baseline_jobs(
     for a in (a for a in arms_of(study, env) if a.algo):
         for s in seeds:
             r = done[f"{env}/budget/{slug(ref.name)}/seed{s}"]
-            # the paper protocol's budget in episodes of the env's time limit (ARS's are shorter)
-            episodes = done[f"{env}/{protocol}/{slug(ref.name)}/seed{s}"].get(
-                "budget_episodes", r["episodes"]
-            )
+            episodes = r["episodes"]
+            if protocol == "paper":  # its budget in episodes of the env's limit (ARS's: shorter)
+                episodes = done[f"{env}/paper/{slug(ref.name)}/seed{s}"]["budget_episodes"]
             kwargs = {
                 "env_id": env,
                 "algo": a.algo,

@@ -128,3 +128,14 @@ def test_gaacs_own_stages_give_the_same_bits_at_one_and_two_threads(case, tmp_pa
     finally:
         torch.set_num_threads(before)
     assert got[0] == got[1]
+
+
+def test_shares_nested_in_one_process_hold_one_registration(tmp_path, two_threads):
+    """A grid job's share inside another share of the same process: one file, kept until the
+    outer share ends (the inner one must not unregister the process)."""
+    with cores.Share(folder=tmp_path, cores=2) as outer:
+        with cores.Share(adapt=False, folder=tmp_path, cores=2):
+            assert [p.name for p in tmp_path.iterdir()] == [str(os.getpid())]
+        assert [p.name for p in tmp_path.iterdir()] == [str(os.getpid())]
+        assert outer.live() == 1
+    assert not any(tmp_path.iterdir())

@@ -42,6 +42,42 @@ def machine_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def _hold(folder: Path) -> None:
+    """Register this process in ``folder`` (once, however many shares enter): its lock file is
+    locked under a temporary name and renamed into place, so no count takes it for a dead one's."""
+    key = (os.getpid(), folder)
+    if key in _HELD:
+        _HELD[key][1] += 1
+        return
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    tmp = folder / f".{os.getpid()}.tmp"
+    fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        os.replace(tmp, folder / str(os.getpid()))
+    except OSError:
+        os.close(fd)
+        raise
+    _HELD[key] = [fd, 1]
+
+
+def _release(folder: Path) -> None:
+    """The last share of this process in ``folder`` removes its file and releases the lock."""
+    held = _HELD.get((os.getpid(), folder))
+    if held is None:
+        return
+    held[1] -= 1
+    if held[1] == 0:
+        del _HELD[(os.getpid(), folder)]
+        with contextlib.suppress(OSError):
+            (folder / str(os.getpid())).unlink()
+        os.close(held[0])
+
+
+_HELD: dict[tuple[int, Path], list[int]] = {}
+"""(pid, folder) -> [the lock file's descriptor, the shares using it]."""
+
+
 class Share:
     """``with Share(): ...`` registers this process; :meth:`tick` adapts torch's thread count
     to the live processes where ``adapt``, else (a fixed count) only counts for the others."""
@@ -51,7 +87,6 @@ class Share:
     ) -> None:
         self.adapt, self.folder = adapt, Path(folder) if folder is not None else registry()
         self.cores = cores or machine_cores()
-        self.fd: int | None = None
         self.base, self.last, self.paused = 1, -float("inf"), 0
 
     def __enter__(self) -> Share:
@@ -59,14 +94,8 @@ class Share:
 
         self.base = torch.get_num_threads()
         try:
-            self.folder.mkdir(mode=0o700, parents=True, exist_ok=True)
-            path = self.folder / str(os.getpid())
-            tmp = self.folder / f".{os.getpid()}.tmp"  # locked before it can be counted
-            self.fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o600)
-            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            os.replace(tmp, path)
+            _hold(self.folder)
         except OSError:  # no registry (read-only temp folder, a foreign lock): run unshared
-            self._close()
             return self
         _ACTIVE.append(self)
         self.tick(force=True)
@@ -77,16 +106,9 @@ class Share:
 
         if self in _ACTIVE:
             _ACTIVE.remove(self)
-            with contextlib.suppress(OSError):
-                (self.folder / str(os.getpid())).unlink()
-        self._close()
+            _release(self.folder)
         if self.adapt:
             torch.set_num_threads(self.base)
-
-    def _close(self) -> None:
-        if self.fd is not None:
-            os.close(self.fd)  # releases the lock
-            self.fd = None
 
     def live(self) -> int:
         """The registered processes that still hold their lock (this one included); the files
