@@ -24,6 +24,7 @@ from gaac.config import (
     SearchGAConfig,
 )
 from gaac.io.artifacts import sha256
+from gaac.nets import fast_elu
 from gaac.progress import KILL_ENV
 from gaac.stage2.model.balance import balance_points, closed_loop_rho, probe_starts
 from gaac.stage2.model.dynamics import DynamicsModel
@@ -40,14 +41,8 @@ from gaac.stage2.model.rollouts import (
     pessimistic,
     returns_of,
 )
-from gaac.stage2.model.search import (
-    accept,
-    goal_episodes,
-    reaches_goal,
-    scorer,
-    stratified_starts,
-    success_guard,
-)
+from gaac.stage2.model.scoring import Race, scorer, stratified_starts
+from gaac.stage2.model.search import accept, goal_episodes, reaches_goal, success_guard
 
 TINY_SEARCH = {
     "starts": 4,
@@ -275,6 +270,46 @@ def test_ensemble_member_equals_a_one_member_model():
     torch.testing.assert_close(p[2:3], p1)
 
 
+def test_fast_elu_is_torchs_elu_within_one_ulp_of_one_at_every_magnitude():
+    """The rollouts' ELU (exp(min(x, 0)) - 1 + max(x, 0)) against torch's own, from -1e4 to
+    1e4, zeros, subnormals and infinities included: equal where x >= 0, within 1.2e-7 below."""
+    x = torch.cat([
+        torch.linspace(-30, 30, 100_001), torch.logspace(-40, 4, 2_000), -torch.logspace(-40, 4, 2_000),
+        torch.tensor([0.0, -0.0, float("inf"), float("-inf")]),
+    ])  # fmt: skip
+    want = torch.nn.functional.elu(x)
+    got = fast_elu(x.clone())
+    assert torch.equal(got[x >= 0], want[x >= 0])
+    finite = torch.isfinite(x)
+    assert float((got - want)[finite].abs().max()) <= 1.2e-7
+    assert got[~finite].tolist() == [float("inf"), -1.0]
+
+
+def test_the_rollout_step_is_the_models_step_to_float_rounding():
+    """The rollouts step the ensemble by ``rollout_step`` (the standardisation folded into the
+    first and last layers, the fast ELU): what ``step`` predicts, to float rounding, also with
+    one hidden layer or none and with the observation box binding; a hand-written model keeps
+    its own step."""
+    torch.manual_seed(3)
+    for hidden in ((8, 8), (8,), ()):
+        model = DynamicsModel(3, 2, hidden, members=4)
+        for name in ("x_mean", "d_mean", "r_mean"):
+            getattr(model, name).normal_()
+        for name in ("x_std", "d_std", "r_std"):
+            getattr(model, name).uniform_(0.5, 2.0)
+        model.obs_low.fill_(-1.0)
+        model.obs_high.fill_(1.0)
+        model.bonus.fill_(5.0)
+        s, a = torch.randn(4, 7, 3), torch.randn(4, 7, 2)
+        with torch.no_grad():
+            want, got = model.step(s, a), model.rollout_step()(s, a)
+        assert bool((want[0].abs() == 1.0).any())  # the box binds somewhere
+        for x, y in zip(want, got, strict=True):
+            torch.testing.assert_close(y, x, rtol=1e-5, atol=1e-5)
+    goal = _Goal(2, 1, (4,), members=1)
+    assert goal.rollout_step() == goal.step
+
+
 @settings(max_examples=200, deadline=None)
 @given(
     st.floats(-1e6, 1e6, allow_nan=False),
@@ -350,6 +385,10 @@ def test_model_config_refuses_bad_values():
         EnsembleConfig(loss="l1")
     with pytest.raises(ValueError, match="EnsembleConfig.members=0 is invalid"):
         EnsembleConfig(members=0)
+    with pytest.raises(
+        ValueError, match="SearchConfig.race_starts=32 is invalid: it must be below"
+    ):
+        SearchConfig(race_starts=32)
     with pytest.raises(ValueError, match="SearchConfig.genes=.some. is invalid"):
         SearchConfig(genes="some")
     with pytest.raises(ValueError, match="SearchGAConfig.population=5 is invalid"):
@@ -826,3 +865,48 @@ def test_the_summary_says_what_the_search_did(model_run):
     text = console.export_text()
     assert "search work: generations, candidates, model member steps" in text
     assert f"{work['generations']}, {work['candidates']:,}," in text
+
+
+def test_a_race_rolls_out_in_full_only_the_candidates_near_the_best(model_run, monkeypatch):
+    """model.search.race_starts: the first scoring is in full and sets the best; after it, a
+    candidate within RACE_MARGIN of the best on the first starts gets its full score, one
+    further behind the estimate (its first score shifted by the best's gap), which sits below
+    the best by more than the margin and is counted as raced out."""
+    import gaac.stage2.model.scoring as ps
+
+    res, _ = model_run
+    policy, model, d_o = res.policy, res.stage2.dynamics, res.stage1.data
+    T, k = 30, 2
+    cfg = tiny_search(kappa=0.5, balance_probes=True, starts=6, race_starts=k)
+    sc = scorer(policy, model, d_o, T, cfg, 2)
+    gen = torch.Generator().manual_seed(4)
+    idx = gene_index(policy, "head")
+    flat = flat_weights(policy).expand(10, -1).clone()
+    flat[1:, idx] += torch.linspace(0.01, 2.0, 9)[:, None] * torch.randn(9, len(idx), generator=gen)
+    full, first = sc.train(flat), sc._score(flat, sc.train_starts[:k], sc.train_noise[:, :k])
+    spread = float(first.max() - first.min())
+    monkeypatch.setattr(ps, "RACE_MARGIN", spread / 4)
+    race = Race()
+    torch.testing.assert_close(sc.race(flat[:1], race), full[:1])
+    assert race.full == pytest.approx(float(full[0]), abs=1e-5)
+    best_full, best_first = race.full, race.first
+    got = sc.race(flat, race)
+    go = first >= best_first - spread / 4
+    assert bool(go.any()) and bool((~go).any())
+    torch.testing.assert_close(got[go], full[go], rtol=1e-5, atol=1e-4)
+    torch.testing.assert_close(
+        got[~go], first[~go] + (best_full - best_first), rtol=1e-5, atol=1e-4
+    )
+    assert bool((got[~go] < best_full - spread / 4 + 1e-4).all())
+    assert sc.tally.raced == int((~go).sum())
+    assert race.full == pytest.approx(max(best_full, float(full[go].max())), abs=1e-4)
+    off = scorer(policy, model, d_o, T, tiny_search(kappa=0.5, starts=6), 2)
+    torch.testing.assert_close(off.race(flat, Race()), off.train(flat))  # 0: no race
+
+
+def test_a_raced_search_counts_what_it_left_behind_and_never_ends_worse(tmp_path):
+    cfg = tiny(seed=3, starts=6, race_starts=2)
+    out = run(cfg, out_dir=tmp_path / "run", progress=False)
+    metrics = out.stage2.metrics
+    assert "raced_out" in metrics["search_work"]
+    assert metrics["final_validation"] >= metrics["start_validation"]

@@ -21,6 +21,14 @@ SIGMA_MIN = 1e-5
 """sigma = softplus(.) + SIGMA_MIN (SPEC "Stage 1")."""
 
 
+def fast_elu(x: torch.Tensor) -> torch.Tensor:
+    """ELU as ``exp(min(x, 0)) - 1 + max(x, 0)``, overwriting ``x`` (a fresh layer output): on
+    CPU about 1.5x faster than torch's ``elu`` (whose ``expm1`` dominates a model rollout's
+    step), equal to it within one float32 ulp of 1; for no-grad hot loops only."""
+    neg = x.clamp_max(0.0).exp_().sub_(1.0)
+    return neg.add_(x.clamp_min_(0.0))
+
+
 class BatchedMLP(nn.Module):
     """``members`` independent MLPs ``sizes[0] -> ... -> sizes[-1]`` with ELU hidden layers.
 

@@ -18,6 +18,7 @@ Predicted states are kept inside the observation box where the environment bound
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -29,7 +30,7 @@ from gaac import streams
 from gaac.config import EnsembleConfig
 from gaac.dataset import Transitions
 from gaac.errors import NumericalError
-from gaac.nets import BatchedMLP, member_generators
+from gaac.nets import BatchedMLP, fast_elu, member_generators
 
 HOLDOUT = 0.2
 """Share of D_o's episodes held out for early stopping and the reported errors."""
@@ -72,6 +73,39 @@ class DynamicsModel(nn.Module):
         p = torch.sigmoid(out[..., S + 1])
         r = out[..., S] * self.r_std[0] + self.r_mean[0] + p * self.bonus[0]
         return nxt, r, p
+
+    @torch.no_grad()
+    def rollout_step(self) -> Callable:
+        """:meth:`step` for the search's rollouts, a plain function of ``(s, a)``: the input's
+        standardisation folded into the first layer (split in its state and action parts) and
+        the outputs' into the last, :func:`gaac.nets.fast_elu` between, so that a step is 16
+        tensor operations where it was 27 (a rollout's thousand steps are bound by their count);
+        equal to :meth:`step` to float rounding.  A subclass with its own :meth:`step` (a
+        hand-written model) is stepped by that."""
+        if type(self).step is not DynamicsModel.step:
+            return self.step
+        S = self.obs_dim
+        ws = [w.detach().clone() for w in self.net.weights]
+        bs = [b.detach().clone() for b in self.net.biases]
+        shift = self.x_mean / self.x_std  # (x - m) / sd @ W + b = x @ (W / sd) + (b - m / sd @ W)
+        bs[0] = bs[0] - torch.einsum("i,eio->eo", shift, ws[0])[:, None]
+        ws[0] = ws[0] / self.x_std[:, None]
+        scale = torch.cat([self.d_std, self.r_std, torch.ones(1, device=self.d_std.device)])
+        offset = torch.cat([self.d_mean, self.r_mean, torch.zeros(1, device=self.d_std.device)])
+        ws[-1], bs[-1] = ws[-1] * scale, bs[-1] * scale + offset
+        w_s, w_a = ws[0][:, :S], ws[0][:, S:]
+        low, high, bonus = self.obs_low, self.obs_high, self.bonus[0]
+        hidden = list(zip(ws[1:], bs[1:], strict=True))
+
+        def step(s: torch.Tensor, a: torch.Tensor):
+            out = torch.baddbmm(torch.baddbmm(bs[0], s, w_s), a, w_a)
+            for w, b in hidden:
+                out = torch.baddbmm(b, fast_elu(out), w)
+            nxt = torch.maximum(torch.minimum(s + out[..., :S], high), low)
+            p = torch.sigmoid(out[..., S + 1])
+            return nxt, out[..., S] + p * bonus, p
+
+        return step
 
 
 @dataclass(frozen=True)

@@ -15,13 +15,14 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch.nn import functional as F
 
-from gaac.nets import GaussianPolicy
+from gaac.nets import GaussianPolicy, fast_elu
 from gaac.stage2.model.dynamics import DynamicsModel
 
 
@@ -96,8 +97,11 @@ def _layer_parts(policy: GaussianPolicy, flat: torch.Tensor) -> list[torch.Tenso
     return parts
 
 
-def batched_mu(policy: GaussianPolicy, flat: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
-    """mu of P policies at once: weights ``flat`` [P, D], raw states [P, B, S] -> [P, B, A]."""
+def batched_mu(
+    policy: GaussianPolicy, flat: torch.Tensor, states: torch.Tensor, act: Callable = F.elu
+) -> torch.Tensor:
+    """mu of P policies at once: weights ``flat`` [P, D], raw states [P, B, S] -> [P, B, A];
+    ``act`` the hidden activation (:func:`gaac.nets.fast_elu` in the rollouts)."""
     scaled = (states - policy.scaler_mean) / policy.scaler_std
     parts = _layer_parts(policy, flat)
     layers = len(policy.net.weights)
@@ -105,7 +109,7 @@ def batched_mu(policy: GaussianPolicy, flat: torch.Tensor, states: torch.Tensor)
     for i in range(layers):
         x = torch.baddbmm(parts[layers + i], x, parts[i])
         if i < layers - 1:
-            x = F.elu(x)
+            x = act(x)
     amp = _amplitudes(policy, flat)
     return policy.mean_out(x[..., : policy.act_dim], None if amp is None else amp[:, None])
 
@@ -131,6 +135,8 @@ class Tally:
 
     candidates: int = 0
     steps: int = 0
+    raced: int = 0
+    """Candidates left behind by a race (``model.search.race_starts``)."""
 
 
 @dataclass(frozen=True)
@@ -264,9 +270,10 @@ def shared_rollout(
     out = torch.zeros(E, N, device=dev)
     alive, ret = torch.ones(E, N, device=dev), torch.zeros(E, N, device=dev)
     broken = torch.zeros(E, N, dtype=torch.bool, device=dev)
-    amplitude = None if amplitude is None else amplitude[None]
+    bottom, top = _mean_bounds(policy, amplitude, N)
     gone = torch.zeros(N, dtype=torch.bool, device=dev)
-    floor = broken_floor(model)
+    floor, step, layers = broken_floor(model), model.rollout_step(), folded_body(policy, body)
+    any_broken = False
     for t in range(kick.shape[0]):
         n_gone = int(gone.sum())
         if n_gone == len(cols):
@@ -276,20 +283,54 @@ def shared_rollout(
             keep = ~gone
             cols, Wc, bc, kick, gone = cols[keep], Wc[keep], bc[keep], kick[:, keep], gone[keep]
             s, alive, ret, broken = s[:, keep], alive[:, keep], ret[:, keep], broken[:, keep]
-            if amplitude is not None:
-                amplitude = amplitude[:, keep]
+            if top is not None:
+                bottom, top = bottom[:, keep], top[:, keep]
         if tally is not None:
             tally.steps += E * len(cols)
-        x = (s - policy.scaler_mean) / policy.scaler_std
-        for w_l, b_l in body:
-            x = F.elu(torch.matmul(x, w_l) + b_l)
-        mu = policy.mean_out(torch.einsum("enh,nha->ena", x, Wc) + bc, amplitude)
-        a = torch.maximum(torch.minimum(mu + kick[t][None], high), low)
-        broken, s, r, p = guarded(model.step(s, a), s, broken, floor)
-        ret = ret + alive * r
-        alive, gone = ended(alive * (1.0 - p))
+        x = s
+        for w_l, b_l in layers:
+            x = fast_elu(torch.matmul(x, w_l) + b_l)
+        mu = torch.einsum("enh,nha->ena", x, Wc) + bc
+        if top is not None:
+            mu = torch.maximum(torch.minimum(mu, top), bottom)
+        a = torch.maximum(torch.minimum(mu + kick[t], high), low)
+        nxt, r, p = step(s, a)
+        if any_broken or not finite(nxt, r, p):
+            broken, s, r, p = guarded((nxt, r, p), s, broken, floor)
+            any_broken = True
+        else:
+            s = nxt
+        ret = torch.addcmul(ret, alive, r)
+        alive, gone = ended(torch.addcmul(alive, alive, p, value=-1.0))
     out[:, cols] = ret
     return out
+
+
+def folded_body(policy: GaussianPolicy, body: list[tuple[torch.Tensor, torch.Tensor]]):
+    """The shared hidden layers ``body`` with the policy's state scaler folded into the first:
+    ``((s - m) / sd) @ W + b = s @ (W / sd) + (b - (m / sd) @ W)``, one operation a step less
+    on raw states (equal to float rounding)."""
+    if not body:
+        return body
+    (w, b), m, sd = body[0], policy.scaler_mean, policy.scaler_std
+    return [(w / sd[:, None], b - (m / sd) @ w), *body[1:]]
+
+
+def _mean_bounds(policy: GaussianPolicy, amplitude: torch.Tensor | None, n: int):
+    """``(bottom, top)`` [1, n, A]: where each column's mean is clamped (its amplitude around
+    the action box's centre, else the policy's own); ``(None, None)`` where neither has one."""
+    amp = policy.amplitude if amplitude is None else amplitude
+    if amp is None:
+        return None, None
+    mid = policy.act_low + (policy.act_high - policy.act_low) / 2
+    amp = amp.expand(n, -1)[None]
+    return mid - amp, mid + amp
+
+
+def finite(nxt: torch.Tensor, r: torch.Tensor, p: torch.Tensor) -> bool:
+    """Whether a model step predicted only finite states, rewards and terminations (then
+    :func:`guarded` has nothing to do, and a step saves its operations)."""
+    return all(bool(torch.isfinite(v).all()) for v in (nxt, r, p))
 
 
 @torch.no_grad()
@@ -313,14 +354,15 @@ def _grouped_returns(
     ret = torch.zeros(E, P * K, device=s.device)
     broken = torch.zeros(E, P * K, dtype=torch.bool, device=s.device)
     floor = broken_floor(model)
+    step = model.rollout_step()
     for t in range(T):
         if tally is not None:
             tally.steps += E * P * K
         by_policy = s.reshape(E, P, K, S).permute(1, 0, 2, 3).reshape(P, E * K, S)
-        mu = batched_mu(policy, flat, by_policy).reshape(P, E, K, A).permute(1, 0, 2, 3)
+        mu = batched_mu(policy, flat, by_policy, fast_elu).reshape(P, E, K, A).permute(1, 0, 2, 3)
         a = mu + act_scale * half * noise[t][None, None]
         a = torch.maximum(torch.minimum(a, high), low).reshape(E, P * K, A)
-        broken, s, r, p = guarded(model.step(s, a), s, broken, floor)
+        broken, s, r, p = guarded(step(s, a), s, broken, floor)
         ret = ret + alive * r
         alive, gone = ended(alive * (1.0 - p))
         if bool(gone.all()):
