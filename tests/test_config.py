@@ -199,17 +199,3 @@ def test_the_config_stays_a_size_a_reader_can_hold():
         return out
 
     assert len(leaves(RunConfig)) <= 90
-
-
-def test_a_retired_option_loads_from_a_saved_config_only_with_the_value_it_always_had():
-    """model.search.ga.stop_tol is no longer an option: a run folder's config.json that holds
-    its one value (0.0) still loads; another value is refused, naming the key."""
-    saved = to_dict(RunConfig())
-    saved["model"]["search"]["ga"]["stop_tol"] = 0.0
-    assert from_dict(saved) == RunConfig()
-    assert "stop_tol" in saved["model"]["search"]["ga"]  # the caller's dict is left as it was
-    saved["model"]["search"]["ga"]["stop_tol"] = 0.5
-    with pytest.raises(ValueError, match="'model.search.ga.stop_tol'=0.5 is no longer an option"):
-        from_dict(saved)
-    with pytest.raises(ValueError, match="unknown config key 'model.search.ga.stop_tol'"):
-        apply_overrides(RunConfig(), {"model": {"search": {"ga": {"stop_tol": 0.0}}}})

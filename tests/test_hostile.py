@@ -383,6 +383,7 @@ BAD_VALUES = [
     (["--ga.mutation-rate", "nan"], "mutation_rate=nan is invalid"),
     (["--ga.temperature", "inf"], "temperature=inf is invalid"),
     (["--ga.gauss-std", "inf"], "gauss_std=inf is invalid"),
+    (["--model.search.ga.stop-tol", "nan"], "SearchGAConfig.stop_tol=nan is invalid"),
     (["--ga.stop-tol", "inf"], "stop_tol=inf is invalid"),
     (["--ga.generations", "1000000000"], "generations=1000000000"),
     (

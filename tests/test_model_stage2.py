@@ -41,7 +41,7 @@ from gaac.stage2.model.rollouts import (
     pessimistic,
     returns_of,
 )
-from gaac.stage2.model.scoring import Race, scorer, stratified_starts
+from gaac.stage2.model.scoring import scorer, stratified_starts
 from gaac.stage2.model.search import accept, goal_episodes, reaches_goal, success_guard
 
 TINY_SEARCH = {
@@ -385,10 +385,6 @@ def test_model_config_refuses_bad_values():
         EnsembleConfig(loss="l1")
     with pytest.raises(ValueError, match="EnsembleConfig.members=0 is invalid"):
         EnsembleConfig(members=0)
-    with pytest.raises(
-        ValueError, match="SearchConfig.race_starts=32 is invalid: it must be below"
-    ):
-        SearchConfig(race_starts=32)
     with pytest.raises(ValueError, match="SearchConfig.genes=.some. is invalid"):
         SearchConfig(genes="some")
     with pytest.raises(ValueError, match="SearchGAConfig.population=5 is invalid"):
@@ -865,48 +861,3 @@ def test_the_summary_says_what_the_search_did(model_run):
     text = console.export_text()
     assert "search work: generations, candidates, model member steps" in text
     assert f"{work['generations']}, {work['candidates']:,}," in text
-
-
-def test_a_race_rolls_out_in_full_only_the_candidates_near_the_best(model_run, monkeypatch):
-    """model.search.race_starts: the first scoring is in full and sets the best; after it, a
-    candidate within RACE_MARGIN of the best on the first starts gets its full score, one
-    further behind the estimate (its first score shifted by the best's gap), which sits below
-    the best by more than the margin and is counted as raced out."""
-    import gaac.stage2.model.scoring as ps
-
-    res, _ = model_run
-    policy, model, d_o = res.policy, res.stage2.dynamics, res.stage1.data
-    T, k = 30, 2
-    cfg = tiny_search(kappa=0.5, balance_probes=True, starts=6, race_starts=k)
-    sc = scorer(policy, model, d_o, T, cfg, 2)
-    gen = torch.Generator().manual_seed(4)
-    idx = gene_index(policy, "head")
-    flat = flat_weights(policy).expand(10, -1).clone()
-    flat[1:, idx] += torch.linspace(0.01, 2.0, 9)[:, None] * torch.randn(9, len(idx), generator=gen)
-    full, first = sc.train(flat), sc._score(flat, sc.train_starts[:k], sc.train_noise[:, :k])
-    spread = float(first.max() - first.min())
-    monkeypatch.setattr(ps, "RACE_MARGIN", spread / 4)
-    race = Race()
-    torch.testing.assert_close(sc.race(flat[:1], race), full[:1])
-    assert race.full == pytest.approx(float(full[0]), abs=1e-5)
-    best_full, best_first = race.full, race.first
-    got = sc.race(flat, race)
-    go = first >= best_first - spread / 4
-    assert bool(go.any()) and bool((~go).any())
-    torch.testing.assert_close(got[go], full[go], rtol=1e-5, atol=1e-4)
-    torch.testing.assert_close(
-        got[~go], first[~go] + (best_full - best_first), rtol=1e-5, atol=1e-4
-    )
-    assert bool((got[~go] < best_full - spread / 4 + 1e-4).all())
-    assert sc.tally.raced == int((~go).sum())
-    assert race.full == pytest.approx(max(best_full, float(full[go].max())), abs=1e-4)
-    off = scorer(policy, model, d_o, T, tiny_search(kappa=0.5, starts=6), 2)
-    torch.testing.assert_close(off.race(flat, Race()), off.train(flat))  # 0: no race
-
-
-def test_a_raced_search_counts_what_it_left_behind_and_never_ends_worse(tmp_path):
-    cfg = tiny(seed=3, starts=6, race_starts=2)
-    out = run(cfg, out_dir=tmp_path / "run", progress=False)
-    metrics = out.stage2.metrics
-    assert "raced_out" in metrics["search_work"]
-    assert metrics["final_validation"] >= metrics["start_validation"]

@@ -126,7 +126,6 @@ BOUNDED = {
     "EnsembleConfig.patience": "early stopping within max_epochs, which is counted",
     "GAConfig.parents": "at most the population, which is counted",
     "SearchGAConfig.parents": "at most the population, which is counted",
-    "SearchConfig.race_starts": "some of the starts, which are counted",
     "GuardsConfig.success": "a count compared, nothing made",
     "ARSConfig.rollout_steps": "shorter ARS episodes within the round's env steps",
     "ARSConfig.trial_episodes": "part of the round's episodes",

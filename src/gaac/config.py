@@ -7,7 +7,6 @@ docstrings are the command line's ``--help``.  Every value is checked where it e
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import json
 import re
@@ -414,6 +413,8 @@ class SearchGAConfig:
     """Generations of one GA run."""
     mutation_rate: Unit = 0.2
     """alpha_m: a gene mutates with probability alpha_m (1 - p_i - p_j)."""
+    stop_tol: NonNegative = 0.0
+    """alpha_s: a run stops when its population's fitness sum changes by at most this."""
     grid_step: Positive = 0.02
     """Grid spacing of the grid half of the initial population."""
     gauss_std: Positive = 0.05
@@ -424,12 +425,6 @@ class SearchGAConfig:
     def __post_init__(self) -> None:
         check_ranges(self)
         _operators(self)
-
-    @property
-    def stop_tol(self) -> float:
-        """alpha_s of :func:`gaac.stage2.ga.evolve`, fixed at 0: a run stops early only where its
-        population's fitness sum does not change at all (no option: no preset ever set one)."""
-        return 0.0
 
 
 @dataclass(frozen=True)
@@ -464,19 +459,12 @@ class SearchConfig:
     """Distance of those start states from the balance point, in box widths per dimension."""
     balance_rho: NonNegative = 0.0
     """Where > 0: the least spectral radius a candidate's closed loop must have at its balance point in the model (:func:`gaac.stage2.model.balance.closed_loop_rho`); a candidate short of it loses :data:`BALANCE_WEIGHT` of its score per unit short; 0: off."""
-    race_starts: Count0 = 0
-    """Where > 0: a GA run rolls each candidate out on this many of the ``starts`` first (and its balance probes); one whose score there falls more than ``gaac.stage2.model.scoring.RACE_MARGIN`` below the run's best candidate's on the same starts is not rolled out on the rest, and scores its first score shifted by the best's gap between its full and first scores; 0: every candidate on every start."""
     ga: SearchGAConfig = field(default_factory=SearchGAConfig)
     """The GA's operators over weight vectors."""
 
     def __post_init__(self) -> None:
         check_ranges(self)
         check_literals(self)
-        if self.race_starts >= self.starts:
-            raise ConfigError(
-                f"SearchConfig.race_starts={self.race_starts!r} is invalid: it must be below "
-                f"starts={self.starts!r} (the race's first starts are some of them), or 0 (off)"
-            )
 
 
 BALANCE_WEIGHT = 1000.0
@@ -717,36 +705,10 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
-RETIRED = {("model", "search", "ga", "stop_tol"): 0.0}
-"""Options gaac no longer has, each with the one value every run had: a saved config that holds
-that value still loads (what the run computed does not depend on it); another is refused."""
-
-
 def from_dict(data: dict[str, Any]) -> RunConfig:
-    """Rebuild a RunConfig from :func:`to_dict` output (validated like any override), the
-    :data:`RETIRED` options dropped."""
+    """Rebuild a RunConfig from :func:`to_dict` output (validated like any override)."""
     base = RunConfig()
-    return apply_overrides(base, _without_retired(data))
-
-
-def _without_retired(data: Any) -> Any:
-    for path, value in RETIRED.items():
-        node = data
-        for key in path[:-1]:
-            node = node.get(key) if isinstance(node, dict) else None
-        if not isinstance(node, dict) or path[-1] not in node:
-            continue
-        if node[path[-1]] != value:
-            raise ConfigError(
-                f"config key {'.'.join(path)!r}={show(node[path[-1]])} is no longer an option "
-                f"(every run had {value!r}); remove it"
-            )
-        data = copy.deepcopy(data)
-        node = data
-        for key in path[:-1]:
-            node = node[key]
-        del node[path[-1]]
-    return data
+    return apply_overrides(base, data)
 
 
 def load_yaml(path: Path) -> dict[str, Any]:

@@ -130,9 +130,8 @@ def _mcc_model(env_id: str) -> RunConfig:
     """mcc-plus's stage 1 in 30 rounds of 1 episode, its 5 best episodes that reached the goal,
     then stage 2 in a learned model (route 'policy'): four GA runs over the W_1-trained
     policy's output layer, its mean's scale and amplitude, judged by pessimistic model returns
-    with balance probes and a spectral-radius floor (candidates raced on 8 of the 32 starts),
-    each kept only where held-out starts agree; the start deployed where the model rates the
-    search's policy as failing."""
+    with balance probes and a spectral-radius floor, each kept only where held-out starts
+    agree; the start deployed where the model rates the search's policy as failing."""
     base = _mcc_plus(env_id)
     model = ModelConfig(
         route="policy",
@@ -146,7 +145,6 @@ def _mcc_model(env_id: str) -> RunConfig:
             scale_gene=0.5,
             balance_rho=1.012,
             amplitude_gene=0.5,
-            race_starts=8,
         ),
         guards=GuardsConfig(success=5),
     )

@@ -135,8 +135,6 @@ class Tally:
 
     candidates: int = 0
     steps: int = 0
-    raced: int = 0
-    """Candidates left behind by a race (``model.search.race_starts``)."""
 
 
 @dataclass(frozen=True)

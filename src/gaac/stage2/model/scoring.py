@@ -6,8 +6,7 @@ the fitness is deterministic, as the GA assumes): K start states drawn like D_o'
 their action noise, and as many held-out ones for validation.  A candidate's score is
 ``mean - kappa * std`` over the ensemble's members of its mean return from the starts, with
 the balance probes and the balance radius's penalty where the preset asks
-(:mod:`gaac.stage2.model.balance`).  With ``model.search.race_starts`` a GA run's candidates
-race: only those near the run's best on the first starts roll out on the rest (:meth:`Scorer.race`).
+(:mod:`gaac.stage2.model.balance`).
 """
 
 from __future__ import annotations
@@ -69,29 +68,6 @@ def rollout_draws(
     return starts, noise
 
 
-RACE_MARGIN = 1.0
-"""``model.search.race_starts``: how far below the best candidate's score on the first starts a
-candidate may fall there and still roll out on the rest (model return units)."""
-
-
-@dataclass
-class Race:
-    """The best fully scored candidate of a GA run: its score and its score on the first
-    ``race_starts`` starts (None before any)."""
-
-    full: float | None = None
-    first: float | None = None
-
-    def update(self, full: torch.Tensor, first: torch.Tensor) -> None:
-        """Take the best of ``full`` [n] (with its ``first`` [n]) where it beats the record."""
-        finite = torch.isfinite(full)
-        if not bool(finite.any()):
-            return
-        i = int(torch.where(finite, full, -torch.inf).argmax())
-        if self.full is None or float(full[i]) > self.full:
-            self.full, self.first = float(full[i]), float(first[i])
-
-
 @dataclass(frozen=True)
 class Scorer:
     """A search's start states and noise: ``train(flat)`` scores candidates [P, D] for the
@@ -113,52 +89,18 @@ class Scorer:
     """The work of every rollout scored so far."""
 
     def _score(self, flat: torch.Tensor, starts: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        returns, penalty = self._returns(flat, starts, noise)
-        return pessimistic(returns, self.cfg.kappa) - penalty
-
-    def _returns(
-        self, flat: torch.Tensor, starts: torch.Tensor, noise: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(returns [P, E, K (+ 2 probes)], penalty [P])``: each member's return of each
-        candidate from each start (then its balance probes, in the same batch), and the score
-        the balance radius takes off (0 where off)."""
         c = self.cfg
         draws = [Draws(starts, noise, c.action_noise)]
-        penalty = torch.zeros(flat.shape[0], device=flat.device)
-        if c.balance_probes or c.balance_rho > 0:
-            points, found = self.balance(flat)
-            if c.balance_probes:
-                draws.append(self.probe_draws(flat, noise.shape[0], points, found))
-            if c.balance_rho > 0:
-                penalty = BALANCE_WEIGHT * self.rho_shortfall(flat, points, found)
-        return torch.cat(returns_of(self.model, self.policy, flat, draws, self.tally), -1), penalty
-
-    def race(self, flat: torch.Tensor, best: Race) -> torch.Tensor:
-        """:meth:`train`'s scores [P], raced (``cfg.race_starts``): every candidate rolls out
-        on the first starts (and its probes); only those within :data:`RACE_MARGIN` of
-        ``best`` there roll out on the rest.  A candidate left behind scores its first score
-        shifted by the best's gap between its full and first scores (common random numbers:
-        an estimate of its full score, below the best's by more than the margin)."""
-        k, K, kappa = self.cfg.race_starts, self.train_starts.shape[0], self.cfg.kappa
-        if not 0 < k < K:
-            return self.train(flat)
-        if best.full is None:  # nothing to race against yet: score in full, keep the best
-            returns, penalty = self._returns(flat, self.train_starts, self.train_noise)
-            first = pessimistic(torch.cat([returns[..., :k], returns[..., K:]], -1), kappa)
-            best.update(pessimistic(returns, kappa) - penalty, first - penalty)
-            return pessimistic(returns, kappa) - penalty
-        head, penalty = self._returns(flat, self.train_starts[:k], self.train_noise[:, :k])
-        first = pessimistic(head, kappa) - penalty
-        score = first + (best.full - best.first)
-        go = first >= best.first - RACE_MARGIN
-        self.tally.raced += int((~go).sum())
-        if bool(go.any()):
-            draws = [Draws(self.train_starts[k:], self.train_noise[:, k:], self.cfg.action_noise)]
-            rest = returns_of(self.model, self.policy, flat[go], draws, self.tally)[0]
-            h = head[go]
-            full = torch.cat([h[..., :k], rest, h[..., k:]], -1)  # the columns' own order
-            score[go] = pessimistic(full, kappa) - penalty[go]
-            best.update(score[go], first[go])
+        if not (c.balance_probes or c.balance_rho > 0):
+            returns = returns_of(self.model, self.policy, flat, draws, self.tally)[0]
+            return pessimistic(returns, c.kappa)
+        points, found = self.balance(flat)
+        if c.balance_probes:  # the probes roll out in the same batch
+            draws.append(self.probe_draws(flat, noise.shape[0], points, found))
+        returns = torch.cat(returns_of(self.model, self.policy, flat, draws, self.tally), -1)
+        score = pessimistic(returns, c.kappa)
+        if c.balance_rho > 0:
+            score = score - BALANCE_WEIGHT * self.rho_shortfall(flat, points, found)
         return score
 
     def _mu(self, flat: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:

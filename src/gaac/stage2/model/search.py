@@ -38,7 +38,7 @@ from gaac.stage2.model.rollouts import (
     with_amplitude,
     with_weights,
 )
-from gaac.stage2.model.scoring import Race, Scorer, scorer
+from gaac.stage2.model.scoring import Scorer, scorer
 
 
 def accept(current: float, candidate: float) -> bool:
@@ -149,10 +149,9 @@ def search(
     first = (current, cur_val)  # the starting policy, where a guard may send the search back
     done, best = 0, [-float("inf")]  # the best training score any candidate has had
     for it in range(cfg.iterations):
-        race = Race()  # each GA run races against its own best
 
-        def fitness(_states, genes, cur=current, race=race) -> torch.Tensor:
-            scores = sc.race(candidates(cur, genes), race)
+        def fitness(_states: torch.Tensor, genes: torch.Tensor, cur=current) -> torch.Tensor:
+            scores = sc.train(candidates(cur, genes))
             finite = scores[torch.isfinite(scores)]
             if finite.numel():
                 best[0] = max(best[0], float(finite.max()))
@@ -206,8 +205,6 @@ def search(
     w2 = labelled(final, d1, scaled_d1)
     work = {"generations": len(history), "candidates": sc.tally.candidates}
     work["rollout_steps"] = sc.tally.steps
-    if cfg.race_starts > 0:
-        work["raced_out"] = sc.tally.raced
     return SearchResult(final, w2, start_val, cur_val, kept, history, iterations, success, work)
 
 
