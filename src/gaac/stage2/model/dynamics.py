@@ -78,10 +78,9 @@ class DynamicsModel(nn.Module):
     def rollout_step(self) -> Callable:
         """:meth:`step` for the search's rollouts, a plain function of ``(s, a)``: the input's
         standardisation folded into the first layer (split in its state and action parts) and
-        the outputs' into the last, :func:`gaac.nets.fast_elu` between, so that a step is 16
-        tensor operations where it was 27 (a rollout's thousand steps are bound by their count);
-        equal to :meth:`step` to float rounding.  A subclass with its own :meth:`step` (a
-        hand-written model) is stepped by that."""
+        the outputs' into the last (no concatenation, no rescaling a step), and
+        :func:`gaac.nets.fast_elu` between; equal to :meth:`step` to float rounding.  A subclass
+        with its own :meth:`step` (a hand-written model) is stepped by that."""
         if type(self).step is not DynamicsModel.step:
             return self.step
         S = self.obs_dim

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -327,8 +328,10 @@ def _mean_bounds(policy: GaussianPolicy, amplitude: torch.Tensor | None, n: int)
 
 def finite(nxt: torch.Tensor, r: torch.Tensor, p: torch.Tensor) -> bool:
     """Whether a model step predicted only finite states, rewards and terminations (then
-    :func:`guarded` has nothing to do, and a step saves its operations)."""
-    return all(bool(torch.isfinite(v).all()) for v in (nxt, r, p))
+    :func:`guarded` has nothing to do): one sum, which a NaN or an infinity anywhere makes
+    non-finite (a sum of finite values that overflows only sends the step through
+    :func:`guarded`, which checks each value).  Six dispatches; ``isfinite`` is three a tensor."""
+    return math.isfinite(float(nxt.sum() + r.sum() + p.sum()))
 
 
 @torch.no_grad()
