@@ -12,12 +12,23 @@ from typing import Any
 
 from floors import floors as measure_floors
 from gaac.config import to_dict
+from gaac.errors import ConfigError
 from gaac.experiments.ablate import run_ablation, run_sweep
 from gaac.experiments.collector_study import collector_jobs
-from gaac.experiments.grid import GridOptions, Job, parse_seeds
+from gaac.experiments.grid import GridOptions, Job, load_result, parse_seeds
 from gaac.experiments.jobs import gaac_config, run_or_resume
 from gaac.presets import make_preset
-from rows import Row, ablation_row, collector_row, derive, mix_row, sweep_row, to_row
+from rows import (
+    Row,
+    ablation_row,
+    collector_row,
+    derive,
+    merged,
+    mix_row,
+    published_rows,
+    sweep_row,
+    to_row,
+)
 from studies import Arm, Study
 
 
@@ -47,11 +58,31 @@ def slug(name: str) -> str:
     return name.replace(" ", "-")
 
 
-def arms_of(study: Study, env: str) -> list[Arm]:
-    return [a for a in study.arms if not a.envs or env in a.envs]
+def arms_of(study: Study, env: str, only: tuple[str, ...] | None = None) -> list[Arm]:
+    """The study's arms on ``env`` (those named in ``only``, where given)."""
+    return [
+        a for a in study.arms if (not a.envs or env in a.envs) and (only is None or a.name in only)
+    ]
 
 
-def gaac_jobs(study: Study, env: str, seeds: list[int], protocol: str = "budget") -> list[Job]:
+def seeds_of(arm: Arm, seeds: list[int]) -> list[int]:
+    """The study's seeds that ``arm`` runs (a costly baseline names fewer)."""
+    own = None if arm.seeds is None else set(parse_seeds(arm.seeds))
+    return [s for s in seeds if own is None or s in own]
+
+
+def runs(arm: Arm, protocol: str) -> bool:
+    """Whether ``arm`` runs under ``protocol`` (a costly baseline may skip the paper one)."""
+    return arm.protocols is None or protocol in arm.protocols
+
+
+def gaac_jobs(
+    study: Study,
+    env: str,
+    seeds: list[int],
+    protocol: str = "budget",
+    only: tuple[str, ...] | None = None,
+) -> list[Job]:
     """The GAAC arms' jobs; a paper-protocol job takes stage 1 from its budget job's run."""
     paper = {"protocol": "paper", "total_episodes": study.curve_episodes}
     return [
@@ -68,24 +99,34 @@ def gaac_jobs(study: Study, env: str, seeds: list[int], protocol: str = "budget"
                 **(paper if protocol == "paper" else {}),
             },
         )
-        for a in arms_of(study, env)
-        if a.preset
-        for s in seeds
+        for a in arms_of(study, env, only)
+        if a.preset and runs(a, protocol)
+        for s in seeds_of(a, seeds)
     ]
 
 
+def reference_arm(study: Study, env: str) -> Arm:
+    """The env's first GAAC arm: the baselines train on its env steps, seed by seed."""
+    return next(a for a in arms_of(study, env) if a.preset)
+
+
 def baseline_jobs(
-    study: Study, env: str, seeds: list[int], done: dict[str, dict], protocol: str = "budget"
+    study: Study,
+    env: str,
+    seeds: list[int],
+    done: dict[str, dict],
+    protocol: str = "budget",
+    only: tuple[str, ...] | None = None,
 ) -> list[Job]:
     """SB3 arms on the env steps (budget) or after the episodes (paper) of the env's first
-    GAAC arm, seed by seed."""
-    ref = next(a for a in arms_of(study, env) if a.preset)
+    GAAC arm, seed by seed (``done``: its results by job key)."""
+    ref = reference_arm(study, env)
     limit = make_preset(ref.preset, env).collect.max_episode_steps
     jobs = []
-    for a in (a for a in arms_of(study, env) if a.algo):
-        for s in seeds:
+    for a in (a for a in arms_of(study, env, only) if a.algo and runs(a, protocol)):
+        for s in seeds_of(a, seeds):
             r = done[f"{env}/budget/{slug(ref.name)}/seed{s}"]
-            episodes = r["episodes"]
+            episodes = r.get("episodes")  # None: a stored row's budget (budget protocol only)
             if protocol == "paper":  # its budget in episodes of the env's limit (ARS's: shorter)
                 episodes = done[f"{env}/paper/{slug(ref.name)}/seed{s}"]["budget_episodes"]
             kwargs = {
@@ -95,7 +136,7 @@ def baseline_jobs(
                 "seed": s,
                 "protocol": protocol,
                 "budget_steps": int(r["env_steps"]),
-                "budget_episodes": int(episodes),
+                "budget_episodes": None if episodes is None else int(episodes),
                 "eval_episodes": study.eval_episodes,
                 "max_episode_steps": limit,
                 **({"total_episodes": study.curve_episodes} if protocol == "paper" else {}),
@@ -110,29 +151,94 @@ def baseline_jobs(
     return jobs
 
 
-def arm_rows(study: Study, grid: GridOptions, env: str, seeds: list[int]) -> list[Row]:
-    """An 'arms' study's rows on one env: every protocol's GAAC jobs, then its baselines."""
-    done = grid.run(gaac_jobs(study, env, seeds))  # the baselines and paper jobs read these
+def reference_results(
+    study: Study,
+    grid: GridOptions,
+    env: str,
+    seeds: list[int],
+    stored: list[Row],
+    protocols: list[str],
+) -> dict[str, dict]:
+    """The reference arm's results under ``protocols`` where it is not run: its cached jobs'
+    results, else (the budget protocol) its stored row's env steps, a result kept from an
+    earlier study run."""
+    ref = reference_arm(study, env)
+    out = {}
+    for protocol in protocols:
+        for job in gaac_jobs(study, env, seeds, protocol, only=(ref.name,)):
+            seed = job.kwargs["seed"]
+            cached = load_result(grid.out, job)
+            row = next(
+                (
+                    r
+                    for r in stored
+                    if (r["env"], r["arm"], r["seed"]) == (env, ref.name, seed)
+                    and r.get("env_steps") is not None
+                    and protocol == "budget"
+                ),
+                None,
+            )
+            if cached is None and row is None:
+                raise ConfigError(
+                    f"--arms: no {protocol}-protocol result of arm {ref.name!r} on {env} seed "
+                    f"{seed} to take the baselines' budget from; add {ref.name!r} to --arms"
+                )
+            out[job.key] = cached if cached is not None else {"env_steps": row["env_steps"]}
+    return out
+
+
+def arm_rows(
+    study: Study,
+    grid: GridOptions,
+    env: str,
+    seeds: list[int],
+    only: tuple[str, ...] | None = None,
+    stored: list[Row] = (),
+) -> list[Row]:
+    """An 'arms' study's rows on one env: every protocol's GAAC jobs, then its baselines
+    (with ``only``: those arms' jobs alone; the baselines' budgets from the reference arm's
+    cached or ``stored`` results)."""
+    done = grid.run(gaac_jobs(study, env, seeds, only=only))  # baselines and paper jobs read these
+    needed = [
+        p for p in study.protocols if any(a.algo and runs(a, p) for a in arms_of(study, env, only))
+    ]
+    if only is not None and needed and reference_arm(study, env).name not in only:
+        done.update(reference_results(study, grid, env, seeds, list(stored), needed))
     for protocol in study.protocols:
         if protocol != "budget":
-            done.update(grid.run(gaac_jobs(study, env, seeds, protocol)))
-        done.update(grid.run(baseline_jobs(study, env, seeds, done, protocol)))
+            done.update(grid.run(gaac_jobs(study, env, seeds, protocol, only)))
+        done.update(grid.run(baseline_jobs(study, env, seeds, done, protocol, only)))
     return [
         to_row(done[f"{env}/{p}/{slug(a.name)}/seed{s}"], a.name, env, s)
         for p in study.protocols
-        for a in arms_of(study, env)
-        for s in seeds
+        for a in arms_of(study, env, only)
+        if runs(a, p)
+        for s in seeds_of(a, seeds)
     ]
 
 
-def run_study(study: Study, grid: GridOptions, seeds_text: str | None = None) -> list[Row]:
-    """Run (or resume) every job of ``study``; its rows, in the study's order."""
+def run_study(
+    study: Study,
+    grid: GridOptions,
+    seeds_text: str | None = None,
+    only: tuple[str, ...] | None = None,
+    stored: list[Row] = (),
+    envs: tuple[str, ...] | None = None,
+) -> list[Row]:
+    """Run (or resume) every job of ``study``; its rows, in the study's order.  With ``only``
+    (arms) or ``envs``, the jobs of those alone: the other rows are taken from ``stored``."""
     seeds = parse_seeds(seeds_text or study.seeds)
+    part = only is not None or envs is not None
+    if part and study.kind != "arms":
+        raise ConfigError(
+            f"--arms/--envs: study {study.name!r} is of kind {study.kind!r}; they select "
+            "within studies of kind 'arms'"
+        )
     rows: list[Row] = []
-    for env in study.envs:
+    for env in (e for e in study.envs if envs is None or e in envs):
         arms = arms_of(study, env)
         if study.kind == "arms":
-            rows += arm_rows(study, grid, env, seeds)
+            rows += arm_rows(study, grid, env, seeds, only, stored)
         elif study.kind in ("ablations", "episode-mix"):
             done = run_ablation(
                 grid, env, arms[0].preset, seeds=seeds, eval_episodes=study.eval_episodes
@@ -156,4 +262,7 @@ def run_study(study: Study, grid: GridOptions, seeds_text: str | None = None) ->
                 env, arms[0].preset, study.collectors, hps, seeds, study.eval_episodes
             )
             rows += [collector_row(r) for r in grid.run(jobs).values()]
-    return derive(study, [r for r in rows if r is not None])
+    rows = [r for r in rows if r is not None]
+    if part:
+        rows = merged(study, rows, list(stored), only, envs)
+    return derive(study, rows + published_rows(study, rows))

@@ -5,6 +5,8 @@ Also what the conversion of stored results uses, so it imports nothing of the pi
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -12,6 +14,8 @@ import numpy as np
 from studies import Study
 
 Row = dict[str, Any]
+REFERENCE = Path(__file__).resolve().parent / "reference"
+"""Published learning curves (per seed), with where each came from."""
 
 
 def _mode(ev: dict[str, Any], primary: str | None) -> str:
@@ -117,7 +121,7 @@ def derive(study: Study, rows: list[Row]) -> list[Row]:
     """The study's extra columns computed over rows (any-env's normalised score); only the
     study's columns are kept."""
     if "normalised" in study.extra:
-        rows = normalise(rows)
+        rows = normalise(rows, tuple(a.name for a in study.arms if a.algo))
     keep = {
         "seed",
         "env",
@@ -137,12 +141,14 @@ def normalise(
     rows: list[Row], baselines: tuple[str, ...] = ("sac-default", "ppo-default")
 ) -> list[Row]:
     """Each row's return as (x - random) / (best baseline - random), per env: random is the mean
-    random-policy return of the env's GAAC rows, best the better baseline's mean over seeds."""
+    random-policy return of the env's GAAC rows, best the best mean over seeds of the
+    ``baselines`` that have rows on the env."""
     out = []
     for env in dict.fromkeys(r["env"] for r in rows):
         mine = [r for r in rows if r["env"] == env]
         rand = np.mean([r["random"] for r in mine if r.get("random") is not None])
-        best = max(np.mean([r["return"] for r in mine if r["arm"] == b]) for b in baselines)
+        ran = [b for b in baselines if any(r["arm"] == b for r in mine)]
+        best = max(np.mean([r["return"] for r in mine if r["arm"] == b]) for b in ran)
         gap = best - rand
         out += [
             {
@@ -171,3 +177,85 @@ def stratified_ci(
     ]
     alpha = (1 - level) / 2
     return float(np.quantile(stats, alpha)), float(np.quantile(stats, 1 - alpha))
+
+
+def merged(
+    study: Study,
+    new: list[Row],
+    stored: list[Row],
+    only: tuple[str, ...] | None,
+    envs: tuple[str, ...] | None,
+) -> list[Row]:
+    """The rows of a run of some arms (``only``) on some envs (``envs``: ``new``) and the
+    ``stored`` rows of the others, in the study's order: env, protocol (the paper protocol's
+    rows are 'online'), arm (stored rows of arms the study no longer has: dropped)."""
+    arms = [a.name for a in study.arms]
+
+    def ran(r: Row) -> bool:
+        return (only is None or r["arm"] in only) and (envs is None or r["env"] in envs)
+
+    rows = [r for r in stored if not ran(r) and r["arm"] in arms and r["env"] in study.envs]
+    return sorted(
+        rows + new,
+        key=lambda r: (study.envs.index(r["env"]), r["mode"] == "online", arms.index(r["arm"])),
+    )
+
+
+def published_rows(study: Study, rows: list[Row]) -> list[Row]:
+    """The study's reference curves as rows: per env with a published twin (the same task,
+    Gym v4), each seed's return at the logged env step nearest the mean env steps of the rows
+    of the study's first GAAC arm there."""
+    if study.reference is None:
+        return []
+    ref = json.loads((REFERENCE / study.reference).read_text())
+    first = next(a.name for a in study.arms if a.preset)
+    out = []
+    for env in study.envs:
+        twin = ref["envs"].get(env.rsplit("-v", 1)[0] + "-v" + ref["version"])
+        steps = [r["env_steps"] for r in rows if r["env"] == env and r["arm"] == first]
+        if twin is None or not steps:
+            continue
+        at = int(np.argmin(np.abs(np.array(twin["steps"]) - np.mean(steps))))
+        out += [
+            {
+                "seed": int(seed),
+                "env": env,
+                "arm": ref["label"],
+                "mode": "published",
+                "return": float(curve[at]),
+                "failed": None,
+                "episodes": None,
+                "env_steps": int(twin["steps"][at]),
+                "seconds": None,
+            }
+            for seed, curve in twin["seeds"].items()
+        ]
+    return out
+
+
+def summary_notes(study: Study, rows: list[Row]) -> list[str]:
+    """The page's notes: for a normalised study, each arm's normalised IQM over tasks x seeds
+    with its stratified bootstrap interval, on the tasks every row of the arm covers."""
+    if "normalised" not in study.extra:
+        return []
+    from gaac.experiments.stats import iqm
+
+    notes = [
+        "Random: the mean random-policy return of the task's GAAC rows; normalised = (return - "
+        "random) / (the best baseline's mean - random), the baselines: "
+        + ", ".join(a.name for a in study.arms if a.algo)
+        + "."
+    ]
+    for arm in dict.fromkeys(r["arm"] for r in rows):
+        mine = [r for r in rows if r["arm"] == arm and r.get("normalised") is not None]
+        envs = list(dict.fromkeys(r["env"] for r in mine))
+        strata = [np.array([r["normalised"] for r in mine if r["env"] == e]) for e in envs]
+        if not strata:
+            continue
+        lo, hi = stratified_ci(strata)
+        value = iqm(np.concatenate(strata))
+        notes.append(
+            f"{arm}: normalised IQM {value:.2f} [{lo:.2f}, {hi:.2f}] over {len(mine)} runs "
+            f"on {len(envs)} tasks"
+        )
+    return notes

@@ -1,13 +1,16 @@
 """Run one benchmark study, or rewrite its page from its stored rows.
 
-    python benchmarks/run.py STUDY [--seeds 0-4] [--tables-only] [--workers N] [--backend ray]
+    python benchmarks/run.py STUDY [--seeds 0-4] [--arms A,B] [--envs E,F] [--tables-only]
 
 Jobs are cached under ``benchmarks/cache/STUDY/`` (git-ignored): a rerun skips finished jobs.
-The rows land in ``benchmarks/results/STUDY.json`` and the page in ``STUDY.md``.
+The rows land in ``benchmarks/results/STUDY.json`` and the page in ``STUDY.md``; with
+``--arms`` or ``--envs``, only those arms (envs) run and the other rows are kept from the
+stored JSON.
 """
 
 from __future__ import annotations
 
+import json
 import shlex
 import sys
 from dataclasses import dataclass
@@ -16,7 +19,9 @@ from typing import Annotated, Literal
 
 import tyro
 
+from gaac.errors import ConfigError, GaacError
 from gaac.experiments.grid import Backend, GridOptions
+from rows import summary_notes
 from studies import STUDIES
 from tables import rewrite_page, write_study
 
@@ -32,6 +37,10 @@ class Args:
     """The study: headline, ablations, eta-sweep, episode-mix, collectors, any-env, model-accuracy, speed, improved, smoke."""
     seeds: str | None = None
     """Seeds, '0-4' or '0,2,5' (default: the study's)."""
+    arms: str | None = None
+    """Run only these arms (comma-separated names, as in the table); the other arms' rows are kept from the stored STUDY.json, and a baseline trains on the env steps of its reference arm's cached job or stored row (default: every arm)."""
+    envs: str | None = None
+    """Run only on these envs (comma-separated ids); the other envs' rows are kept from the stored STUDY.json (default: every env of the study)."""
     tables_only: bool = False
     """Rewrite STUDY.md from the stored STUDY.json; run nothing."""
     workers: int | None = None
@@ -57,6 +66,18 @@ def start_ray(address: str | None, workers: int | None) -> None:
     ray.init(**kwargs, runtime_env=env, include_dashboard=False, log_to_driver=False)
 
 
+def chosen(text: str, known: list[str], flag: str, study) -> tuple[str, ...]:
+    """The names ``flag`` gives; an unknown one is refused, naming those of the study."""
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    bad = [n for n in names if n not in known]
+    if bad or not names:
+        why = f"unknown {', '.join(bad)}" if bad else "no name"
+        raise ConfigError(
+            f"{flag} {text!r} is invalid ({why}): study {study.name!r} has {', '.join(known)}"
+        )
+    return names
+
+
 def main(argv: list[str] | None = None) -> int:
     args = tyro.cli(Args, args=argv, description=__doc__)
     if args.tables_only:
@@ -65,20 +86,29 @@ def main(argv: list[str] | None = None) -> int:
     from arms import run_study  # the pipeline: only where jobs may run
 
     study = STUDIES[args.study]
+    only, envs, stored, sources = None, None, [], []
+    if args.arms is not None:
+        only = chosen(args.arms, [a.name for a in study.arms], "--arms", study)
+    if args.envs is not None:
+        envs = chosen(args.envs, list(study.envs), "--envs", study)
+    if only is not None or envs is not None:
+        old = json.loads((args.results / f"{study.name}.json").read_text())
+        stored, sources = old["rows"], [old["source"]]
     grid = GridOptions(
         args.cache / study.name, args.workers, args.backend, args.address, not args.quiet
     )
     if args.backend == "ray":
         start_ray(args.address, args.workers)
-    rows = run_study(study, grid, args.seeds)
+    rows = run_study(study, grid, args.seeds, only, stored, envs)
     command = "python benchmarks/run.py " + shlex.join(argv if argv is not None else sys.argv[1:])
     doc = {
         "study": study.name,
         "title": study.title,
         "about": study.about,
-        "source": f"`{command}`",
+        "source": "; ".join([*(s for s in sources if f"`{command}`" not in s), f"`{command}`"]),
         "extra": list(study.extra),
         "rows": rows,
+        **({"notes": notes} if (notes := summary_notes(study, rows)) else {}),
     }
     js, md = write_study(args.results, doc)
     print(md.read_text())
@@ -87,4 +117,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    try:
+        raise SystemExit(main())
+    except GaacError as exc:  # bad input: one line naming it; the grid's cache keeps every job
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None

@@ -26,11 +26,15 @@ class Arm:
     overrides: dict[str, Any] = field(default_factory=dict)
     """Config overrides on top of the preset (nested dicts, as ``--set``)."""
     algo: str | None = None
-    """SB3/sb3-contrib algorithm of a baseline: sac, td3, ppo, trpo, ars."""
+    """SB3/sb3-contrib algorithm of a baseline: sac, td3, ppo, trpo, crossq, tqc, ars."""
     hp: str = "default"
-    """Baseline hyper-parameter set: default, zoo, zoo-norm99."""
+    """Baseline hyper-parameter set: default, zoo, zoo-norm99, default-256."""
     envs: tuple[str, ...] = ()
     """Envs this arm runs on (default: all of the study's)."""
+    seeds: str | None = None
+    """Seeds this arm runs, within the study's (default: all of them): a costly baseline's."""
+    protocols: tuple[str, ...] | None = None
+    """Protocols this arm runs, within the study's (default: all of them)."""
 
     def __hash__(self) -> int:
         return hash(self.name)
@@ -63,14 +67,23 @@ class Study:
     mode 'online', while the baselines keep learning)."""
     curve_episodes: int = 100
     """Episodes of the paper protocol's learning curve."""
+    reference: str | None = None
+    """A file of published learning curves under benchmarks/reference/: its rows at the env
+    steps of the study's first GAAC arm, labelled, in the table but never a baseline."""
 
 
 def gaac(name: str, preset: str, envs: tuple[str, ...] = (), **overrides: Any) -> Arm:
     return Arm(name, preset=preset, overrides=overrides, envs=envs)
 
 
-def sb3(algo: str, hp: str, envs: tuple[str, ...] = ()) -> Arm:
-    return Arm(f"{algo}-{hp}", algo=algo, hp=hp, envs=envs)
+def sb3(
+    algo: str,
+    hp: str,
+    envs: tuple[str, ...] = (),
+    seeds: str | None = None,
+    protocols: tuple[str, ...] | None = None,
+) -> Arm:
+    return Arm(f"{algo}-{hp}", algo=algo, hp=hp, envs=envs, seeds=seeds, protocols=protocols)
 
 
 BASELINES = tuple(
@@ -98,6 +111,7 @@ STUDIES: dict[str, Study] = {
                 *BASELINES,
                 sb3("ppo", "zoo-norm99"),
                 sb3("trpo", "zoo-norm99"),
+                sb3("crossq", "default-256", seeds="0-2", protocols=("budget",)),
             ),
             "0-9",
             extra=("group",),
@@ -155,8 +169,10 @@ STUDIES: dict[str, Study] = {
             "any-env",
             "The auto preset on tasks nobody tuned",
             "auto (SAC collects for the budget rule's steps, stage 2 in a learned model kept where "
-            "real episodes agree), without stage 2's GA and without the real check, against SAC "
-            "and PPO at the same env steps. Normalised: random 0, the better baseline 1.",
+            "real episodes agree), without stage 2's GA and without the real check, against SAC, "
+            "PPO and CrossQ (seeds 0-2; library defaults, and with 256x256 critics) at the same "
+            "env steps. Normalised: random 0, the best baseline 1. The published CrossQ rows are "
+            "Gym v4 runs of other authors, for reference only.",
             (
                 "Pendulum-v1",
                 "InvertedPendulum-v5",
@@ -171,8 +187,11 @@ STUDIES: dict[str, Study] = {
                 gaac("nocheck", "auto", model={"guards": {"real_check": 0}}),
                 sb3("sac", "default"),
                 sb3("ppo", "default"),
+                sb3("crossq", "default-256", seeds="0-2"),
+                sb3("crossq", "default", ("Pendulum-v1", "InvertedPendulum-v5"), "0-2"),
             ),
             extra=("random", "normalised"),
+            reference="crossq-simbav2.json",
         ),
         Study(
             "model-accuracy",

@@ -3,6 +3,7 @@ rewritten byte for byte from its JSON, and the scripts' hygiene (no private impo
 sys.path, no argparse)."""
 
 import ast
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -38,6 +39,9 @@ def test_every_committed_study_is_a_study_of_the_runner(bench):
         doc = json.loads(p.read_text())
         arms = {a.name for a in STUDIES[p.stem].arms}
         assert doc["study"] == p.stem and doc["rows"]
+        if STUDIES[p.stem].reference:  # and its published reference rows, labelled
+            ref = json.loads((BENCH / "reference" / STUDIES[p.stem].reference).read_text())
+            arms.add(ref["label"])
         if STUDIES[p.stem].kind == "arms":  # the stored rows are the study's arms
             assert {r["arm"] for r in doc["rows"]} <= arms, p.stem
 
@@ -70,6 +74,43 @@ def test_a_tiny_study_runs_end_to_end_and_resumes_from_its_cache(tmp_path, bench
     assert json.loads((again / "smoke.json").read_text())["rows"] == rows
 
 
+def test_some_arms_rerun_keep_the_other_rows_and_take_the_budget_from_the_cache(tmp_path, bench):
+    """--arms: only the named arms' jobs run; the other rows are the stored ones, and a
+    baseline takes its budget from the reference arm's cached result (else its stored row)."""
+    cache = tmp_path / "cache"
+    args = ["smoke", "--workers", "1", "--quiet", "--seeds", "0", "--results", str(tmp_path)]
+    assert bench.main([*args, "--cache", str(cache)]) == 0
+    whole = json.loads((tmp_path / "smoke.json").read_text())["rows"]
+    ppo = cache / "smoke" / "MountainCarContinuous-v0" / "budget" / "ppo-default" / "seed0"
+    shutil.rmtree(ppo)  # the baseline is trained again, on the cached reference's steps
+    assert bench.main([*args, "--cache", str(cache), "--arms", "ppo-default"]) == 0
+    doc = json.loads((tmp_path / "smoke.json").read_text())
+    timeless = [
+        [{k: v for k, v in r.items() if k != "seconds"} for r in x] for x in (doc["rows"], whole)
+    ]
+    assert timeless[0] == timeless[1] and (ppo / "result.json").is_file()
+    assert doc["source"].endswith("--arms ppo-default`")
+    # a fresh cache has no paper-protocol run of the reference arm: refused, naming it
+    with pytest.raises(Exception, match="no paper-protocol result of arm 'smoke'"):
+        bench.main([*args, "--cache", str(tmp_path / "fresh"), "--arms", "ppo-default"])
+    with pytest.raises(Exception, match="--arms 'sac' is invalid .unknown sac.: study 'smoke'"):
+        bench.main([*args, "--arms", "sac"])
+
+
+def test_published_rows_are_each_seed_at_the_logged_step_nearest_the_budget(bench):
+    from rows import published_rows
+    from studies import Arm, Study
+
+    study = Study("t", "", "", ("Hopper-v5", "Pendulum-v1"), (Arm("auto", preset="auto"),))
+    rows = [{"env": "Hopper-v5", "arm": "auto", "env_steps": n} for n in (21_000, 22_314)]
+    assert published_rows(study, rows) == []  # no reference file named
+    ref = dataclasses.replace(study, reference="crossq-simbav2.json")
+    out = published_rows(ref, rows)  # Pendulum has no published twin: no rows
+    assert len(out) == 10 and {r["env_steps"] for r in out} == {22_000}
+    assert {r["arm"] for r in out} == {"crossq (published, Gym v4)"}
+    assert round(np.mean([r["return"] for r in out]), 1) == 1674.2  # the issue's quoted mean
+
+
 def test_normalised_scores_random_zero_best_baseline_one(bench):
     from rows import normalise
 
@@ -91,6 +132,11 @@ def test_normalised_scores_random_zero_best_baseline_one(bench):
     assert [r["normalised"] for r in out] == [0.5, 0.6, 0.2, 1.0]
     flat = normalise([row("auto", -1.0, 0.0), row("ppo-default", -2.0), row("sac-default", -3.0)])
     assert all(r["normalised"] is None for r in flat)  # no baseline above random
+    # the best of the baselines that ran on the task; one that did not is no reference
+    three = ("sac-default", "ppo-default", "crossq-default")
+    assert normalise(rows, three) == out
+    out = normalise([*rows, row("crossq-default", 20.0)], three)
+    assert [r["normalised"] for r in out] == [0.25, 0.3, 0.1, 0.5, 1.0]
 
 
 def test_stratified_interval_keeps_every_task(bench):

@@ -44,14 +44,22 @@ def _check_contract(res: Stage1Result, cfg, spec):
 
 
 @pytest.mark.parametrize(
-    "collector,hp", [("ppo", "default"), ("trpo", "zoo"), ("td3", "default"), ("sac", "zoo")]
+    "collector,hp",
+    [
+        ("ppo", "default"),
+        ("trpo", "zoo"),
+        ("td3", "default"),
+        ("sac", "zoo"),
+        ("crossq", "default-256"),
+        ("tqc", "default"),
+    ],
 )
 def test_sb3_collector_gives_the_stage1_dataset(smoke, mcc_spec, mcc_scaler, collector, hp):
     cfg = _cfg(smoke, collector, hp)
     out = collect_sb3(mcc_spec, cfg.collect, mcc_scaler, seed=3)
     _check_contract(out.stage1, cfg, mcc_spec)
     mu = out.stage1.data.theta[:, : mcc_spec.act_dim]
-    if collector in ("td3", "sac"):  # squashed / clipped actors: mu inside the box
+    if collector in ("td3", "sac", "crossq", "tqc"):  # squashed / clipped: mu inside the box
         assert (mu >= mcc_spec.act_low).all() and (mu <= mcc_spec.act_high).all()
     if collector == "td3":  # SB3's 100 uniform warm-up steps per round, then the noise
         d = out.stage1.data
@@ -503,3 +511,24 @@ def test_ars_learner_trials_that_do_not_fit_are_refused(smoke):
         _ars_cfg(smoke, 12, learners=3, trial_episodes=6)
     with pytest.raises(ConfigError, match=r"trial_episodes=None"):
         _ars_cfg(smoke, 12, learners=2)
+
+
+def test_a_learner_run_without_a_scaler_rollout_fits_it_on_its_own_states(smoke, tmp_path):
+    """Protects collect.scaler_steps 0: a learner collector's stage 1 gets the rollout's steps,
+    and the scaler every later network reads is the one of the states stage 1 visited; the
+    paper's AC, whose networks read it from the first step, is refused it."""
+    from gaac.envs import scaler_of
+    from gaac.io.artifacts import load_arrays
+
+    cfg = _cfg(smoke, "ppo")
+    cfg = dataclasses.replace(cfg, collect=dataclasses.replace(cfg.collect, scaler_steps=0))
+    res = run(cfg, tmp_path / "run", progress=False)
+    summary = res.summary()
+    assert summary["scaler_steps"] == 0 and summary["env_steps"] == summary["stage1_steps"]
+    d, _ = Transitions.load(tmp_path / "run" / "stage1_dataset.safetensors")
+    want = scaler_of(d.obs)
+    got = load_arrays(tmp_path / "run" / "scaler.safetensors")
+    np.testing.assert_array_equal(got["mean"], want.mean)
+    np.testing.assert_array_equal(got["std"], want.std)
+    with pytest.raises(ConfigError, match="scaler_steps=0 .* needs a learner collector"):
+        dataclasses.replace(smoke.collect, scaler_steps=0)

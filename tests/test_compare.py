@@ -10,7 +10,8 @@ from gaac.errors import ConfigError
 from gaac.stage1.sb3 import ALGOS as SB3_ALGOS
 from gaac.stage1.zoo import zoo_hyperparams
 
-ALGOS = ["gaac", *SB3_ALGOS]
+ZOO_LEARNERS = [a for a in SB3_ALGOS if a not in ("crossq", "tqc")]  # the zoo has no CrossQ/TQC
+ALGOS = ["gaac", *ZOO_LEARNERS]
 
 
 @pytest.fixture(scope="module")
@@ -112,6 +113,14 @@ def test_bad_benchmark_values_are_refused(capsys, tmp_path):
     assert main(["benchmark", "--algos", "gaac,dqn", "--out", str(tmp_path)]) == 2
     assert "unknown algorithms ['dqn']" in capsys.readouterr().out.replace("\n", "")
     assert main(["benchmark", "--seeds", "a-b", "--out", str(tmp_path)]) == 2
+    # a learner the zoo has no values for, or 256x256 critics for one without: before any run
+    assert main(["benchmark", "--algos", "gaac,crossq", "--out", str(tmp_path)]) == 2
+    assert "no zoo hyper-parameters for 'crossq'" in capsys.readouterr().out.replace("\n", "")
+    assert main(["benchmark", "--algos", "ppo", "--hp", "default-256", "--out", str(tmp_path)]) == 2
+    assert "'default-256' is for the off-policy learners" in capsys.readouterr().out.replace(
+        "\n", ""
+    )
+    assert not list(tmp_path.rglob("result.json"))
 
 
 def test_paper_protocol_job_adopts_the_budget_jobs_stage1(tmp_path):
@@ -247,7 +256,7 @@ def test_zoo_norm99_changes_only_vecnormalize_gamma():
     assert same_as_zoo("Swimmer-v5", "sac", "zoo-norm99")  # the zoo normalises nothing there
     assert not same_as_zoo("Swimmer-v5", "ppo", "zoo-norm99")
     assert not same_as_zoo("Swimmer-v5", "sac", "zoo")
-    with pytest.raises(ConfigError, match="accepted: default, zoo, zoo-norm99"):
+    with pytest.raises(ConfigError, match="accepted: default, zoo, zoo-norm99, default-256"):
         build(spec, "ppo", "tuned", 0, 100)
 
 

@@ -2,6 +2,7 @@
 model judges worse is never kept, and a run killed in the new stage resumes to the same files."""
 
 import copy
+import dataclasses
 import json
 import os
 import subprocess
@@ -861,3 +862,64 @@ def test_the_summary_says_what_the_search_did(model_run):
     text = console.export_text()
     assert "search work: generations, candidates, model member steps" in text
     assert f"{work['generations']}, {work['candidates']:,}," in text
+
+
+def _with_goal(data, spread: float):
+    """``data`` with a second state dimension that no step changes: each episode's own
+    constant (a goal's position), ``spread`` apart across episodes."""
+    goal = (np.arange(len(np.unique(data.round)))[data.round] * spread).astype(np.float32)
+    return dataclasses.replace(
+        data,
+        obs=np.concatenate([data.obs, goal[:, None]], 1),
+        next_obs=np.concatenate([data.next_obs, goal[:, None]], 1),
+    )
+
+
+def test_a_state_the_data_never_change_stays_put_in_the_model():
+    """Protects the model on tasks with a goal in the observation (Reacher's target, Pusher's
+    goal): its change was scaled by 1 instead of 0, so the network's near-zero output moved a
+    state whose spread is 1e-6 thousands of input stds a step, and the model's returns reached
+    -1e36.  Now it keeps its value exactly, in the model's step and in the search's rollouts."""
+    from gaac.stage2.model.dynamics import fit_dynamics
+
+    data = _with_goal(_linear_system(0), 1e-6)
+    box = (np.full(2, -np.inf, np.float32), np.full(2, np.inf, np.float32))
+    act_box = (np.array([-1.0], np.float32), np.array([1.0], np.float32))
+    cfg = EnsembleConfig(max_epochs=5, patience=5, members=2)
+    model = fit_dynamics(data, cfg, 0, box, act_box).model
+    assert model.d_std[1] == 0 and model.d_std[0] > 0
+    s = torch.tensor([[0.2, 3e-6], [-0.4, 7e-6]]).expand(2, -1, -1)
+    a = torch.ones(2, 2, 1)
+    for step in (model.step, model.rollout_step()):
+        x = s
+        with torch.no_grad():
+            for _ in range(100):
+                x, r, _ = step(x, a)
+        assert torch.equal(x[..., 1], s[..., 1]) and torch.isfinite(r).all()
+
+
+def test_the_search_keeps_predicted_states_inside_the_datas_support():
+    """Protects the search from a model that extrapolates without bound: where the observation
+    box leaves a side open, the rollouts keep states within D_o's range widened by half of it
+    (the model's own step, whose held-out errors are reported, does not)."""
+    from gaac.stage2.model.dynamics import SUPPORT_MARGIN, data_support, fit_dynamics
+
+    data = _linear_system(0)  # states in [-1, 1.1]: s' = s + 0.1 a
+    lo_d, hi_d = float(data.next_obs.min()), float(data.next_obs.max())
+    w = max(hi_d, float(data.obs.max())) - min(lo_d, float(data.obs.min()))
+    low, high = data_support(data, np.array([-np.inf]), np.array([np.inf]))
+    assert high[0] == pytest.approx(max(hi_d, float(data.obs.max())) + SUPPORT_MARGIN * w)
+    assert data_support(data, np.array([-2.0]), np.array([np.inf]))[0][0] == -np.inf  # bounded
+    box = (np.array([-np.inf], np.float32), np.array([np.inf], np.float32))
+    act_box = (np.array([-1.0], np.float32), np.array([1.0], np.float32))
+    model = fit_dynamics(
+        data, EnsembleConfig(max_epochs=5, patience=5, members=2), 0, box, act_box
+    ).model
+    s, a = torch.zeros(2, 1, 1), torch.ones(2, 1, 1)  # pushed up 0.1 a step, 100 steps
+    step = model.rollout_step()
+    x, y = s, s
+    with torch.no_grad():
+        for _ in range(100):
+            x, _, _ = step(x, a)
+            y, _, _ = model.step(y, a)
+    assert float(x.max()) <= float(model.support_high[0]) < float(y.min())

@@ -1,4 +1,4 @@
-"""Issue 4: a SAC/TD3 baseline run killed mid-way and resumed equals one uninterrupted run.
+"""Issue 4: an off-policy baseline run (SAC, TD3, CrossQ, TQC) killed mid-way and resumed equals one uninterrupted run.
 
 The paper protocol's SAC/TD3 runs are ~100k steps (half an hour each here) and the table is
 filled over several sittings; these tests protect the promise that a resumed run is not
@@ -55,6 +55,8 @@ def _same_run(a, b, steps=STEPS):
         ("MountainCarContinuous-v0", "sac", "zoo"),  # gSDE, train_freq 32, 32 gradient steps
         ("MountainCarContinuous-v0", "td3", "zoo"),  # Ornstein-Uhlenbeck noise, policy delay
         ("Swimmer-v5", "td3", "default"),  # MuJoCo physics state, killed mid-episode
+        ("MountainCarContinuous-v0", "crossq", "default-256"),  # batch renorm's statistics
+        ("MountainCarContinuous-v0", "tqc", "default"),  # quantile critics, dropped atoms
     ],
 )
 def test_killed_and_resumed_run_is_the_uninterrupted_run(tmp_path, monkeypatch, env_id, algo, hp):

@@ -33,6 +33,7 @@ from gaac.schema import (
     Seed,
     Sizes,
     Steps,
+    Steps0,
     Unit,
     check_literals,
     check_ranges,
@@ -45,15 +46,18 @@ DEFAULT_ENV = "MountainCarContinuous-v0"
 
 # Every accepted-values list is written once, as a Literal; checks, messages and the CLI's
 # choices read it with typing.get_args.
-SB3Algo = Literal["sac", "td3", "ppo", "trpo"]
+SB3Algo = Literal["sac", "td3", "ppo", "trpo", "crossq", "tqc"]
 """Learners from stable-baselines3 / sb3-contrib (collectors and baselines)."""
+OFF_POLICY = ("sac", "td3", "crossq", "tqc")
+"""The SB3 learners with critics of their own (the ones 'default-256' resizes)."""
 Collector = Literal["ac", SB3Algo, "ars"]
 """Who collects D_o: the paper's one-step actor-critic, an SB3 learner, or sb3-contrib's ARS."""
 ARSRaceBy = Literal["episode", "check"]
 Theta = Literal["acting", "final"]
 """theta of a learner's D_o: the acting policy's, or the collector's final policy's."""
-HpSet = Literal["default", "zoo", "zoo-norm99"]
-"""Hyper-parameters of an SB3 learner: the library's defaults or the RL Baselines3 Zoo's."""
+HpSet = Literal["default", "zoo", "zoo-norm99", "default-256"]
+"""Hyper-parameters of an SB3 learner: the library's defaults, the RL Baselines3 Zoo's, or the
+library's defaults with 256x256 critics (off-policy learners; CrossQ's own are 1024x1024)."""
 SelectMode = Literal["per-round", "successful", "top-k", "top-k-successful", "all"]
 FitnessTarget = Literal["td", "return"]
 FitnessData = Literal["selected", "all"]
@@ -168,15 +172,17 @@ class CollectConfig:
     """Adam learning rate of the critic."""
     gamma: Unit = 0.99
     """Discount factor of the one-step TD target r + gamma V(s')."""
-    scaler_steps: Steps = 1000
+    scaler_steps: Steps0 = 1000
     """Environment steps of the seeded random-action rollout that fits the state scaler
-    (every network standardises its input with it; counted in the run's env steps)."""
+    (every network standardises its input with it; counted in the run's env steps); 0: no
+    rollout, the scaler is fitted on stage 1's own states (a learner collector: its networks
+    do not read it; 'ac''s do, from its first step)."""
     max_episode_steps: Steps | None = None
     """Episode time limit; None keeps the environment's own limit."""
     collector: Collector = "ac"
-    """Who collects D_o: 'ac' (the paper's one-step actor-critic), stable-baselines3 'ppo', 'sac', 'td3' / sb3-contrib 'trpo', or sb3-contrib 'ars' (gaac.stage1.sb3_collect)."""
+    """Who collects D_o: 'ac' (the paper's one-step actor-critic), stable-baselines3 'ppo', 'sac', 'td3' / sb3-contrib 'trpo', 'crossq', 'tqc', or sb3-contrib 'ars' (gaac.stage1.sb3_collect)."""
     collector_hp: HpSet = "default"
-    """Hyper-parameters of an SB3 collector: 'default' (the library's), 'zoo' (RL Baselines3 Zoo, MountainCar and Swimmer) or 'zoo-norm99' (the zoo's, with VecNormalize's reward statistics at its default gamma 0.99)."""
+    """Hyper-parameters of an SB3 collector: 'default' (the library's), 'zoo' (RL Baselines3 Zoo, MountainCar and Swimmer) or 'zoo-norm99' (the zoo's, with VecNormalize's reward statistics at its default gamma 0.99) or 'default-256' (the library's, with 256x256 critics: CrossQ's default 1024x1024 critics train about 5x slower on a CPU)."""
     ars: ARSConfig = field(default_factory=ARSConfig)
     """Settings of the 'ars' collector (collector_hp does not apply to it)."""
     steps: EnvSteps | None = None
@@ -233,6 +239,17 @@ class CollectConfig:
                     f"CollectConfig.steps={self.steps!r} needs an SB3 collector "
                     f"({', '.join(typing.get_args(SB3Algo))}); collector is {self.collector!r}"
                 )
+        if self.scaler_steps == 0 and self.collector == "ac":
+            raise ConfigError(
+                "collect.scaler_steps=0 (the scaler fitted on stage 1's states) needs a learner "
+                "collector; the paper's 'ac' standardises its states from its first step: give "
+                "collect.scaler_steps >= 1"
+            )
+        if self.collector_hp == "default-256" and self.collector not in OFF_POLICY:
+            raise ConfigError(
+                f"collect.collector_hp='default-256' (256x256 critics) is for the off-policy "
+                f"collectors ({', '.join(OFF_POLICY)}); collector is {self.collector!r}"
+            )
         if self.theta != "acting" and self.collector == "ac":
             raise ConfigError(
                 f"CollectConfig.theta={self.theta!r} needs a learner that collects (an SB3 "

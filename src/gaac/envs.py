@@ -369,6 +369,11 @@ class StateScaler:
 
 def fit_scaler(spec: EnvSpec, steps: int, seed: int) -> tuple[StateScaler, int]:
     """Fit the scaler on a seeded random-action rollout; return it and the env steps used."""
+    if steps < 1:
+        raise ConfigError(
+            f"collect.scaler_steps={steps}: this stage needs a scaler rollout of at least one "
+            "step (0, the scaler of stage 1's states, is for a learner collector's runs)"
+        )
     env = spec.make()
     rng = streams.SCALER_ACTIONS.numpy(seed)
     states = []
@@ -381,7 +386,12 @@ def fit_scaler(spec: EnvSpec, steps: int, seed: int) -> tuple[StateScaler, int]:
         if terminated or truncated:
             obs, _ = env.reset(seed=int(rng.integers(2**31)))
     env.close()
+    return scaler_of(np.asarray(states)), steps
+
+
+def scaler_of(states: np.ndarray) -> StateScaler:
+    """The scaler of a set of states [N, S]: their mean and std (a constant feature's std 1)."""
     data = np.asarray(states, dtype=np.float64)
     std = data.std(axis=0)
     std = np.where(std < 1e-6, 1.0, std)  # a constant feature stays unscaled, never divided by 0
-    return StateScaler(data.mean(axis=0).astype(np.float32), std.astype(np.float32)), steps
+    return StateScaler(data.mean(axis=0).astype(np.float32), std.astype(np.float32))

@@ -87,6 +87,8 @@ Count0 = Annotated[int, Range(0, limits.MAX_COUNT)]
 """A count where 0 means off."""
 Steps = Annotated[int, Range(1, limits.MAX_STEPS)]
 """An episode length or a rollout, in environment steps."""
+Steps0 = Annotated[int, Range(0, limits.MAX_STEPS)]
+"""Environment steps where 0 means none."""
 EnvSteps = Annotated[int, Range(1, limits.MAX_ENV_STEPS)]
 """A stage's environment steps."""
 Seed = Annotated[int, Range(0, limits.MAX_SEED)]

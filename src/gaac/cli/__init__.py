@@ -236,8 +236,9 @@ def planned_steps(cfg: RunConfig, spec) -> str:
     T = c.episode_steps(spec.max_episode_steps, spec.env_id)
     if c.steps is not None:
         total = c.scaler_steps + c.rounds * c.steps
+        scaler = f"scaler rollout {c.scaler_steps}" if c.scaler_steps else "no scaler rollout"
         return (
-            f"{total} env steps (scaler rollout {c.scaler_steps} + stage 1 {c.rounds} x "
+            f"{total} env steps ({scaler} + stage 1 {c.rounds} x "
             f"{c.steps}; PPO/TRPO finish the rollout that crosses it)"
         )
     stage1 = c.rounds * c.episodes_per_round * T
@@ -370,7 +371,7 @@ def stage2_rows(table: Table, s: dict) -> None:
     table.add_row(
         "model held-out RMSE (stds): one step; H steps",
         f"state {one['state']:.3g}, reward {one['reward']:.3g}; "
-        + ", ".join(f"{h} {v:.3g}" for h, v in far.items())
+        + ", ".join(f"{h} {_error(v)}" for h, v in far.items())
         + (" (refitted under Huber)" if m.get("refitted") else ""),
     )
     table.add_row(
@@ -386,6 +387,12 @@ def stage2_rows(table: Table, s: dict) -> None:
             f"{work['generations']}, {work['candidates']:,}, "
             f"{work['rollout_steps'] / 1e6:.1f} M{rate}",
         )
+        if work.get("diverged"):  # the model's rollouts left what it knows
+            table.add_row(
+                "search: member rollouts that diverged",
+                f"{work['diverged']:.1%} (a prediction overflowed; they earn the floor "
+                "reward from then on)",
+            )
     guard = m.get("success_guard")
     if guard is not None:
         verdict = "kept" if guard["deployed"] else "the start deployed instead"
@@ -509,6 +516,14 @@ def explain(exc: BaseException) -> tuple[str, int]:
         f"internal error {type(exc).__name__}: {text[:300]} (a bug in gaac; rerun with "
         "--debug for the traceback and report it)"
     ), 1
+
+
+def _error(value: float | None) -> str:
+    """A held-out H-step error: 'n/a' where no episode is that long (NaN, or null in JSON),
+    'diverged' where the model's states overflowed."""
+    if value is None or value != value:
+        return "n/a"
+    return "diverged" if value == float("inf") else f"{value:.3g}"
 
 
 def _short(value: object) -> str:

@@ -59,14 +59,14 @@ class GridArgs:
 
 @dataclass(frozen=True)
 class BenchmarkArgs(GridArgs):
-    """GAAC against SB3 SAC, TD3, PPO and sb3-contrib TRPO (and ARS) at equal env budgets (paper Table II)."""
+    """GAAC against SB3 SAC, TD3, PPO and sb3-contrib TRPO (and CrossQ, TQC, ARS) at equal env budgets (paper Table II)."""
 
     algos: str = "gaac,sac,td3,ppo,trpo"
-    """Comma-separated algorithms: gaac, sac, td3, ppo, trpo, ars (sb3-contrib's ARS, a linear policy)."""
+    """Comma-separated algorithms: gaac, sac, td3, ppo, trpo, crossq, tqc, ars (sb3-contrib's ARS, a linear policy)."""
     protocol: str = "budget,paper"
     """Comma-separated protocols: 'budget' (train GAAC's steps, freeze, evaluate) and/or 'paper' (100-episode learning curve)."""
     hp: str = "default,zoo"
-    """Comma-separated baseline hyper-parameter sets: 'default' (library), 'zoo' (tuned) and/or 'zoo-norm99' (the zoo's, VecNormalize's reward statistics at its default gamma 0.99; run only where the zoo normalises)."""
+    """Comma-separated baseline hyper-parameter sets: 'default' (library), 'zoo' (tuned; MountainCar and Swimmer, not CrossQ or TQC), 'zoo-norm99' (the zoo's, VecNormalize's reward statistics at its default gamma 0.99; run only where the zoo normalises) and/or 'default-256' (an off-policy learner's defaults with 256x256 critics)."""
     eval_episodes: int = 100
     """Fresh evaluation episodes per acting mode (budget protocol)."""
     total_episodes: int = 100
@@ -74,7 +74,7 @@ class BenchmarkArgs(GridArgs):
     out: Path = Path("runs/benchmark")
     """Folder of the job results (cached: a rerun reuses finished jobs) and the tables."""
     collectors: str = ""
-    """Also SB3 algorithms as stage-1 collectors (ppo, trpo, sac, td3), per --hp: their own policy vs stage 3 on their data without / with the GA -> collectors.md."""
+    """Also SB3 algorithms as stage-1 collectors (ppo, trpo, sac, td3, crossq, tqc), per --hp: their own policy vs stage 3 on their data without / with the GA -> collectors.md."""
 
 
 @dataclass(frozen=True)

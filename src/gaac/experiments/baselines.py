@@ -1,4 +1,4 @@
-"""Baselines from stable-baselines3 (SAC, TD3, PPO) and sb3-contrib (TRPO; and ARS), paper Table II.
+"""Baselines from stable-baselines3 (SAC, TD3, PPO) and sb3-contrib (TRPO, CrossQ, TQC; and ARS), paper Table II.
 
 Never re-implemented: the SB3 adapter (:mod:`gaac.stage1.sb3`) builds the library's own classes
 with either the library defaults (the paper's setting) or the RL Baselines3 Zoo's tuned values
@@ -6,7 +6,7 @@ with either the library defaults (the paper's setting) or the RL Baselines3 Zoo'
 grid evaluates the frozen policy with the same seeded episodes as GAAC
 (:func:`gaac.evaluate.evaluate`).
 
-Budget accounting: SAC and TD3 with their defaults (train_freq 1) take exactly the budget's
+Budget accounting: the off-policy learners with their defaults (train_freq 1) take exactly the budget's
 env steps.  Settings that collect in chunks -- PPO/TRPO rollouts of ``n_steps * n_envs``, the
 zoo's SAC ``train_freq: 32`` -- finish the chunk that crosses the budget, so they may use up
 to one chunk more (never fewer; the choice that favours the baseline); the table reports the
@@ -28,7 +28,7 @@ from gaac.experiments import sb3_resume
 from gaac.stage1.sb3 import EpisodeLog, StopTraining, build
 
 CHECKPOINT_EVERY = 5000
-"""Env steps between SAC/TD3 checkpoints (about 1.5 minutes of SAC's defaults here)."""
+"""Env steps between off-policy checkpoints (about 1.5 minutes of SAC's defaults here)."""
 
 
 def train(
@@ -45,13 +45,13 @@ def train(
 ):
     """Train for ``steps`` env steps (or until ``stop_after_episodes`` episodes ended).
 
-    With ``checkpoint`` (a file path), SAC and TD3 save an exact checkpoint there every
+    With ``checkpoint`` (a file path), the off-policy learners save an exact checkpoint there every
     ``checkpoint_every`` env steps (default :data:`CHECKPOINT_EVERY`) and a later call with the
     same arguments continues from it, bit for bit (:mod:`gaac.experiments.sb3_resume`); the
     file is removed when training ends.  ``seconds`` then counts the training time of every
     sitting.
 
-    ``handoff`` (SAC/TD3, with ``checkpoint``): also save the state of the last rollout there,
+    ``handoff`` (off-policy learners, with ``checkpoint``): also save the state of the last rollout there,
     so that a longer run of the same algorithm, settings and seed can start from it
     (``warm_start``) instead of retaking these steps: the paper protocol's learning curve
     continues the budget protocol's run (same rollouts, same gradient steps -- the paper run

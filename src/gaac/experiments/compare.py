@@ -32,7 +32,7 @@ from gaac.experiments.grid import RESULT, GridOptions, Job
 from gaac.experiments.jobs import gaac_config, has_stage1, online_summary, run_or_resume
 from gaac.experiments.stats import bootstrap_ci, iqm, prob_improvement
 from gaac.presets import make_preset
-from gaac.stage1.sb3 import BASELINE_ALGOS, HP_SETS, SB3Actor
+from gaac.stage1.sb3 import BASELINE_ALGOS, HP_SETS, SB3Actor, check_hp
 from gaac.stage1.zoo import zoo_hyperparams
 
 Protocol = Literal["budget", "paper"]
@@ -140,12 +140,13 @@ def baseline_job(
     seed: int,
     protocol: str,
     budget_steps: int,
-    budget_episodes: int,
+    budget_episodes: int | None,
     eval_episodes: int,
     total_episodes: int = 100,
     max_episode_steps: int | None = None,
 ) -> dict[str, Any]:
-    """Grid job: one SB3 baseline under one protocol (GAAC's time limit, if its preset sets one)."""
+    """Grid job: one SB3 baseline under one protocol (GAAC's time limit, if its preset sets one);
+    ``budget_episodes`` (GAAC's episodes) is read by the paper protocol alone."""
     spec = check_env_id(env_id, max_episode_steps)
     out: dict[str, Any] = {
         "algo": algo,
@@ -155,7 +156,7 @@ def baseline_job(
         "protocol": protocol,
         "budget_episodes": budget_episodes,
     }
-    # SAC/TD3 runs take up to half an hour here: a killed job resumes where it was saved
+    # off-policy runs take up to hours here: a killed job resumes where it was saved
     job_dir = Path(job_dir)
     ck = {"checkpoint": job_dir / "checkpoint.safetensors"}
     if protocol == "budget":
@@ -192,7 +193,7 @@ def baseline_job(
 
 
 HANDOFF = "handoff.safetensors"
-"""A budget-protocol SAC/TD3 job's state at its end, where its paper-protocol run goes on."""
+"""A budget-protocol off-policy job's state at its end, where its paper-protocol run goes on."""
 
 
 def _sibling(job_dir: Path, protocol: str) -> Path:
@@ -200,7 +201,7 @@ def _sibling(job_dir: Path, protocol: str) -> Path:
     return job_dir.parents[1].parent / protocol / job_dir.parent.name / job_dir.name
 
 
-CHAINED = ("sac", "td3")
+CHAINED = ("sac", "td3", "crossq", "tqc")
 """The baselines whose paper-protocol run continues the budget run (gaac.experiments.sb3_resume)."""
 
 
@@ -235,6 +236,9 @@ def benchmark_jobs(
     for h in hps:
         if h not in HP_SETS:
             raise ConfigError(f"unknown hyper-parameter set {h!r}; accepted: {', '.join(HP_SETS)}")
+    for a in (a for a in algos if a != "gaac"):
+        for h in hps:
+            check_hp(env_id, a, h)  # before GAAC's runs, not after them
     gaac_jobs = [
         Job(
             f"{env_id}/{protocol}/gaac-{preset}/seed{s}",
@@ -256,7 +260,7 @@ def benchmark_jobs(
     limit = make_preset(preset, env_id).collect.max_episode_steps
 
     def baseline_jobs(results: dict[str, dict[str, Any]]) -> list[Job]:
-        """Seed by seed, the budget job first: a SAC/TD3 paper job continues its run."""
+        """Seed by seed, the budget job first: an off-policy paper job continues its run."""
         jobs = []
         for algo in (a for a in algos if a != "gaac"):
             for hp in (h for h in hps if not same_as_zoo(env_id, algo, h)):

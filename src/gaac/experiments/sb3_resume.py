@@ -1,11 +1,11 @@
-"""Resumable SB3 off-policy training (SAC, TD3): exact checkpoints in safetensors + JSON.
+"""Resumable SB3 off-policy training (SAC, TD3, CrossQ, TQC): exact checkpoints in safetensors + JSON.
 
 A SAC or TD3 run of the paper protocol is ~100k env steps, half an hour of one core here;
 a session that stops mid-run used to lose it.  :class:`Checkpointer` saves everything the
 next env step and gradient step depend on, every ``every`` env steps, and a later
 :func:`gaac.experiments.baselines.train` with the same checkpoint path continues from it
 **bit for bit**: the same weights, episodes and evaluation as one uninterrupted run
-(``tests/test_sb3_resume.py`` checks this for SAC and TD3, Gaussian, Ornstein-Uhlenbeck and
+(``tests/test_sb3_resume.py`` checks this for SAC, TD3, CrossQ and TQC, Gaussian, Ornstein-Uhlenbeck and
 gSDE exploration, MountainCar and MuJoCo Swimmer, mid-episode).
 
 What is saved, at the end of a rollout (``on_rollout_end``: transitions stored, the gradient
@@ -39,7 +39,7 @@ from gaac.experiments.sb3_state import State, capture, load, restore, save, vec_
 
 
 def supports(model: Any) -> bool:
-    """Off-policy models on DummyVecEnv (SAC, TD3): the ones whose runs take long here."""
+    """Off-policy models on DummyVecEnv (SAC, TD3, CrossQ, TQC): the ones whose runs take long here."""
     from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
     from stable_baselines3.common.vec_env import DummyVecEnv
 

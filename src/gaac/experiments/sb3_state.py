@@ -94,6 +94,8 @@ class State:
         if key not in self.arrays:
             raise ArtifactError(f"checkpoint lacks array {key!r}")
         arr = self.arrays[key]
+        if isinstance(like, np.ndarray) and like.ndim == 0 and arr.shape == (1,):
+            arr = arr.reshape(())  # a scalar (batch renorm's step count) reads back as [1]
         if isinstance(like, np.ndarray) and arr.shape != like.shape:  # dtypes may change
             raise ArtifactError(
                 f"checkpoint array {key!r} has shape {list(arr.shape)}, expected {list(like.shape)}"

@@ -33,12 +33,13 @@ from gaac.stage1.sb3_collect import collect_sb3
 def run_collector(
     spec: EnvSpec,
     cfg,
-    scaler: StateScaler,
+    scaler: StateScaler | None,
     seed: int,
     device: str = "cpu",
     on_episode: Callable[[int], None] | None = None,
 ) -> CollectorRun:
-    """Stage 1 with the configured collector (``cfg.collector``)."""
+    """Stage 1 with the configured collector (``cfg.collector``; ``scaler`` None: a learner's
+    run fits it on its own states)."""
     if cfg.collector == "ac":
         return CollectorRun(collect(spec, cfg, scaler, seed, device, on_episode=on_episode), None)
     with cores.pinned():  # an SB3 learner's bits depend on its thread count
@@ -62,13 +63,16 @@ class Collect(Source):
 
     def take(self, spec: EnvSpec, cfg: RunConfig, reporter: Reporter) -> Stage1:
         clock = time.perf_counter()
-        scaler, steps = fit_scaler(spec, cfg.collect.scaler_steps, cfg.seed)
+        scaler, steps = None, 0  # scaler_steps 0: the collector fits it on its own states
+        if cfg.collect.scaler_steps:
+            scaler, steps = fit_scaler(spec, cfg.collect.scaler_steps, cfg.seed)
         timings = {"scaler": time.perf_counter() - clock}
         clock = time.perf_counter()
         name = f"stage 1: {collector_name(cfg.collect.collector)}"
         with reporter.stage(name, cfg.collect.episodes, "stage1") as update:
             run = run_collector(spec, cfg.collect, scaler, cfg.seed, cfg.device, update)
         timings["stage1"] = time.perf_counter() - clock
+        scaler = scaler if scaler is not None else run.scaler
         if len(run.stage1.data) == 0:
             reasons = "; ".join(run.stage1.failed_rounds.values()) or "no data"
             raise NumericalError(f"stage 1 produced no usable round: {reasons}")

@@ -205,6 +205,8 @@ class CollectorRun:
     stage1: Stage1Result
     final_actor: Any | None
     """An :class:`gaac.evaluate.Actor` of the last round's trained model (None for 'ac')."""
+    scaler: StateScaler | None = None
+    """The scaler fitted on stage 1's own states, where the run gave none (``scaler_steps`` 0)."""
 
 
 def collect(

@@ -1,10 +1,11 @@
 """The stable-baselines3 adapter: what the stage-1 collectors and the baselines both use.
 
 Never re-implemented: :func:`build` makes the library's own classes (stable-baselines3's SAC,
-TD3, PPO and sb3-contrib's TRPO and, as a baseline, ARS) with the library defaults (the paper's
-setting), the RL Baselines3 Zoo's tuned values (:mod:`gaac.stage1.zoo`), or the zoo's values with
-VecNormalize's reward statistics at its own default gamma 0.99 (``zoo-norm99``: the zoo passes
-the algorithm's gamma 0.9999, which on Swimmer at 60k steps is the weaker setting);
+TD3, PPO and sb3-contrib's TRPO, CrossQ, TQC and, as a baseline, ARS) with the library defaults
+(the paper's setting), the RL Baselines3 Zoo's tuned values (:mod:`gaac.stage1.zoo`), the zoo's
+values with VecNormalize's reward statistics at its own default gamma 0.99 (``zoo-norm99``: the
+zoo passes the algorithm's gamma 0.9999, which on Swimmer at 60k steps is the weaker setting),
+or the defaults with 256x256 critics (``default-256``, off-policy learners only);
 :class:`SB3Actor` puts a trained model behind :class:`gaac.evaluate.Actor`, so it is
 evaluated on the same seeded episodes as GAAC; :class:`EpisodeLog` records (and can stop
 after) the training episodes.
@@ -30,13 +31,22 @@ from gaac.errors import ConfigError
 from gaac.stage1.zoo import zoo_hyperparams
 
 ALGOS: tuple[str, ...] = typing.get_args(SB3Algo)
-"""The SB3 learners, in the config's order (sac, td3, ppo, trpo)."""
+"""The SB3 learners, in the config's order (sac, td3, ppo, trpo, crossq, tqc)."""
 BASELINE_ALGOS: tuple[str, ...] = (*ALGOS, "ars")
 """The baselines: the SB3 learners and sb3-contrib's ARS (a stage-1 collector of its own,
 gaac.stage1.sb3_collect, configured by collect.ars)."""
 HP_SETS: tuple[str, ...] = typing.get_args(HpSet)
 ON_POLICY: tuple[str, ...] = ("ppo", "trpo")
 """The learners that collect in rollouts of ``n_steps * n_envs`` (the others step by step)."""
+SQUASHED: tuple[str, ...] = ("sac", "crossq", "tqc")
+"""The learners whose actor is a tanh-squashed Gaussian (SAC's, and its descendants')."""
+ACTOR_WIDTH: dict[str, list[int]] = {
+    "sac": [256, 256],
+    "td3": [400, 300],
+    "crossq": [256, 256],
+    "tqc": [256, 256],
+}
+"""The off-policy learners' default actor layers: ``default-256`` keeps them, critics 256x256."""
 
 
 def algo_class(name: str):
@@ -56,6 +66,14 @@ def algo_class(name: str):
         from sb3_contrib import TRPO
 
         return TRPO
+    if name == "crossq":
+        from sb3_contrib import CrossQ
+
+        return CrossQ
+    if name == "tqc":
+        from sb3_contrib import TQC
+
+        return TQC
     if name == "ars":
         return _baseline_ars()
     raise ConfigError(f"unknown baseline {name!r}; accepted: {', '.join(BASELINE_ALGOS)}")
@@ -89,6 +107,21 @@ def _schedule(value: Any) -> Any:
     return value
 
 
+def check_hp(env_id: str, algo: str, hp: str) -> None:
+    """Refuse a hyper-parameter set that ``algo`` cannot take on ``env_id`` (before any work):
+    an unknown one, the zoo's where its table has no entry, 'default-256' for a learner
+    without critics of its own."""
+    if hp not in HP_SETS:
+        raise ConfigError(f"unknown hyper-parameter set {hp!r}; accepted: {', '.join(HP_SETS)}")
+    if hp in ("zoo", "zoo-norm99"):
+        zoo_hyperparams(env_id, algo)  # raises, naming the table's environments
+    if hp == "default-256" and algo not in ACTOR_WIDTH:
+        raise ConfigError(
+            f"hyper-parameter set 'default-256' is for the off-policy learners "
+            f"({', '.join(ACTOR_WIDTH)}), not {algo!r}: use 'default'"
+        )
+
+
 def build(
     spec: EnvSpec,
     algo: str,
@@ -108,10 +141,11 @@ def build(
     from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
     from stable_baselines3.common.vec_env import VecNormalize
 
-    if hp not in HP_SETS:
-        raise ConfigError(f"unknown hyper-parameter set {hp!r}; accepted: {', '.join(HP_SETS)}")
+    check_hp(spec.env_id, algo, hp)
     zoo = hp in ("zoo", "zoo-norm99")
     params: dict[str, Any] = dict(zoo_hyperparams(spec.env_id, algo)) if zoo else {}
+    if hp == "default-256":
+        params["policy_kwargs"] = {"net_arch": {"pi": ACTOR_WIDTH[algo], "qf": [256, 256]}}
     n_envs = int(params.pop("n_envs", 1))
     if algo == "ars":
         # the zoo's n_envs only spreads ARS's candidates over worker processes (AsyncEval);

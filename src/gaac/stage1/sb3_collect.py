@@ -5,21 +5,21 @@ A collector takes rounds of episodes in and gives a :class:`Stage1Result` out: t
 BEO, the PFM, the GA and stage 3 then run unchanged on its data.
 
 * ``ac`` -- our one-step actor-critic (:func:`gaac.stage1.collect.collect`, the paper's stage 1).
-* ``ppo``, ``sac``, ``td3`` -- stable-baselines3's own learners, and sb3-contrib's ``trpo``
-  (never re-implemented), one
+* ``ppo``, ``sac``, ``td3`` -- stable-baselines3's own learners, and sb3-contrib's ``trpo``,
+  ``crossq`` and ``tqc`` (never re-implemented), one
   fresh model per round (networks reset every round, as in SPEC "Stage 1"), trained until
   the round's N episodes have ended.  Each step records the parameters of the policy that
   chose the action, in the environment's action units:
 
   - PPO and TRPO: their diagonal Gaussian, ``mu`` and ``sigma`` of ``N(mu, sigma)`` (actions clipped to
     the box by SB3, as our AC does);
-  - SAC: a tanh-squashed Gaussian ``a = g(tanh(u))``, ``u ~ N(m, s)``, with ``g`` the affine map
+  - SAC (and CrossQ, TQC: the same actor): a tanh-squashed Gaussian ``a = g(tanh(u))``, ``u ~ N(m, s)``, with ``g`` the affine map
     of [-1, 1] onto the box; we record its first-order (delta-method) Gaussian in action units,
     ``mu = g(tanh(m))`` and ``sigma = s (1 - tanh(m)^2) (high - low) / 2``;
   - TD3: ``mu = g(actor(s))`` and ``sigma`` = its Gaussian exploration noise (std 0.1 of the
     half range unless the hyper-parameters set one; SB3's default of no noise would make
     TD3 never explore);
-  - SAC/TD3 warm-up steps (``learning_starts``), where SB3 samples uniformly from the box, record
+  - the off-policy learners' warm-up steps (``learning_starts``), where SB3 samples uniformly from the box, record
     the uniform's moments ``mu = (low + high) / 2``, ``sigma = (high - low) / sqrt(12)``.
 
   ``delta`` is the TD error of a **state-value function fitted by TD(0) on that round's own
@@ -41,11 +41,11 @@ import torch
 from gaac import streams
 from gaac.config import ARSConfig, CollectConfig
 from gaac.dataset import Transitions
-from gaac.envs import EnvSpec, StateScaler
+from gaac.envs import EnvSpec, StateScaler, scaler_of
 from gaac.errors import ConfigError
 from gaac.nets import SIGMA_MIN, BatchedMLP, member_generators
 from gaac.stage1.collect import CollectorRun, Stage1Result
-from gaac.stage1.sb3 import EpisodeLog, SB3Actor, build
+from gaac.stage1.sb3 import ON_POLICY, SQUASHED, EpisodeLog, SB3Actor, build
 
 TD3_NOISE = 0.1
 """Default TD3 exploration noise std, as a fraction of the half range (SB3's examples)."""
@@ -95,9 +95,9 @@ class _Sink:
 
     @torch.no_grad()
     def theta(self, obs: np.ndarray) -> np.ndarray:
-        """[2A] the acting policy's [mu, sigma] at ``obs`` (SAC/TD3 warm-up: the uniform's)."""
+        """[2A] the acting policy's [mu, sigma] at ``obs`` (off-policy warm-up: the uniform's)."""
         m = self.model
-        if self.algo in ("sac", "td3") and m.num_timesteps < m.learning_starts:
+        if self.algo not in ON_POLICY and m.num_timesteps < m.learning_starts:
             sigma = (self.high - self.low) / math.sqrt(12.0)  # SB3 samples U(low, high)
             mid = (self.high + self.low) / 2
             return np.concatenate([mid, sigma]).astype(np.float32)
@@ -110,10 +110,10 @@ class _Sink:
         half, mid = (self.high - self.low) / 2, (self.high + self.low) / 2
         x = obs if self.vecnorm is None else self.vecnorm.normalize_obs(obs)
         t, _ = m.policy.obs_to_tensor(x)
-        if self.algo in ("ppo", "trpo"):
+        if self.algo in ON_POLICY:
             dist = m.policy.get_distribution(t).distribution
             mu, sigma = dist.mean.numpy(), dist.stddev.numpy()
-        elif self.algo == "sac":
+        elif self.algo in SQUASHED:
             mean, log_std, kw = m.actor.get_action_dist_params(t)
             dist = m.actor.action_dist.proba_distribution(mean, log_std, **kw).distribution
             u, s = dist.mean.numpy(), dist.stddev.numpy()
@@ -127,11 +127,12 @@ class _Sink:
 def collect_sb3(
     spec: EnvSpec,
     cfg: CollectConfig,
-    scaler: StateScaler,
+    scaler: StateScaler | None,
     seed: int,
     on_episode: Callable[[int], None] | None = None,
 ) -> CollectorRun:
-    """M rounds of an SB3 learner (``cfg.collector``), N episodes each, one fresh model a round."""
+    """M rounds of an SB3 learner (``cfg.collector``), N episodes each, one fresh model a round
+    (``scaler`` None: the one of the rounds' own states, returned with them)."""
     M, N = cfg.rounds, cfg.episodes_per_round
     parts, returns, lengths, succ, closs = [], [], [], [], []
     steps, done_eps = 0, 0
@@ -153,6 +154,11 @@ def collect_sb3(
     best = int(np.argmax([max(r) for r in returns]))
     if cfg.collector == "ars" and labels[best] is not None:  # theta 'final': that round's
         rounds = [_relabelled(eps, labels[best]) for eps in rounds]
+    fitted = None
+    if scaler is None:  # the learners never read it: fitted on the states they visited
+        fitted = scaler = scaler_of(
+            np.stack([row[0] for eps in rounds for ep in eps for row in ep])
+        )
     for m, episodes in enumerate(rounds):
         data = _transitions(episodes, m)
         delta, _ = td0_deltas(data, scaler, cfg.gamma, streams.TD0_VALUE.seed(seed, round=m))
@@ -175,7 +181,7 @@ def collect_sb3(
         "critic_loss": _padded(closs, width, np.nan, np.float64),
         "round_ids": np.arange(M, dtype=np.int64),
     }
-    return CollectorRun(Stage1Result.from_arrays(data, record, steps), actors[best])
+    return CollectorRun(Stage1Result.from_arrays(data, record, steps), actors[best], fitted)
 
 
 def _padded(rows: list[list], width: int, fill, dtype) -> np.ndarray:

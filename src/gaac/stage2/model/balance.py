@@ -57,7 +57,8 @@ def balance_points(
         a = mu(by_policy).reshape(P, E, M, -1).permute(1, 0, 2, 3)
         a = torch.maximum(torch.minimum(a, act_box[1]), act_box[0])
         nxt, _, _ = model.step(s.reshape(E, P * M, S), a.reshape(E, P * M, -1))
-        step = (nxt.reshape(E, P, M, S) - s) / model.d_std
+        scale = torch.where(model.d_std > 0, model.d_std, 1.0)  # a held state: 0
+        step = (nxt.reshape(E, P, M, S) - s) / scale
         return s, step.pow(2).mean(-1).add(1e-20).sqrt()  # [E, P, M]: RMS move, sigma units
 
     with torch.enable_grad():

@@ -3,8 +3,9 @@ which stage 2 judges whole policies; beyond the paper).
 
 An ensemble of ``E`` MLPs (one :class:`BatchedMLP`) maps a standardised ``(s, a)`` to the
 standardised state change ``s' - s``, the reward of a step that does not end the episode, and
-the logit of ``terminated``.  Each member trains on its own bootstrap resample of the training
-episodes; whole episodes are held out for early stopping (each member keeps its best epoch).
+the logit of ``terminated``; a state dimension the data never change keeps its value.  Each
+member trains on its own bootstrap resample of the training episodes; whole episodes are held
+out for early stopping (each member keeps its best epoch).
 The state-change and reward errors are squared (``model.ensemble.loss`` 'mse') or Huber ('huber': squared
 within :data:`HUBER_DELTA` standard deviations, linear beyond), so a few steps the dynamics do
 not explain (MountainCar's left wall zeroes the velocity: a 20-sigma jump) neither drag the fit
@@ -13,7 +14,9 @@ nor, held out, decide the early stop; under 'huber' the held-out loss also count
 A terminating step's reward is the live reward plus one learned constant, ``bonus`` (MountainCar:
 the goal's +100), so the model's return is ``sum_t alive_t (r_t + p_t bonus)`` with
 ``alive_{t+1} = alive_t (1 - p_t)``: a smooth, deterministic expectation over termination.
-Predicted states are kept inside the observation box where the environment bounds it.
+Predicted states are kept inside the observation box where the environment bounds it; where it
+does not, the search's rollouts keep them inside the data's support (D_o's range widened by
+:data:`SUPPORT_MARGIN` of it on each side), where the model's rewards stay bounded.
 """
 
 from __future__ import annotations
@@ -58,6 +61,14 @@ class DynamicsModel(nn.Module):
         self.register_buffer("bonus", torch.zeros(1))
         self.register_buffer("obs_low", torch.full((obs_dim,), -torch.inf))
         self.register_buffer("obs_high", torch.full((obs_dim,), torch.inf))
+        # set by the fit; not saved (only the search's rollouts read it)
+        self.register_buffer("support_low", torch.full((obs_dim,), -torch.inf), persistent=False)
+        self.register_buffer("support_high", torch.full((obs_dim,), torch.inf), persistent=False)
+
+    def support(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(low, high)`` [S]: where the search's rollouts keep predicted states, on the sides
+        the observation box leaves unbounded (+-inf elsewhere, and before the fit)."""
+        return self.support_low, self.support_high
 
     def raw(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """Standardised network output [E, B, S + 2]: (ds, r_live, termination logit)."""
@@ -79,8 +90,9 @@ class DynamicsModel(nn.Module):
         """:meth:`step` for the search's rollouts, a plain function of ``(s, a)``: the input's
         standardisation folded into the first layer (split in its state and action parts) and
         the outputs' into the last (no concatenation, no rescaling a step), and
-        :func:`gaac.nets.fast_elu` between; equal to :meth:`step` to float rounding.  A subclass
-        with its own :meth:`step` (a hand-written model) is stepped by that."""
+        :func:`gaac.nets.fast_elu` between; equal to :meth:`step` to float rounding, but for
+        the states also kept inside the data's support (:meth:`support`).  A subclass with its
+        own :meth:`step` (a hand-written model) is stepped by that."""
         if type(self).step is not DynamicsModel.step:
             return self.step
         S = self.obs_dim
@@ -93,7 +105,9 @@ class DynamicsModel(nn.Module):
         offset = torch.cat([self.d_mean, self.r_mean, torch.zeros(1, device=self.d_std.device)])
         ws[-1], bs[-1] = ws[-1] * scale, bs[-1] * scale + offset
         w_s, w_a = ws[0][:, :S], ws[0][:, S:]
-        low, high, bonus = self.obs_low, self.obs_high, self.bonus[0]
+        low = torch.maximum(self.obs_low, self.support_low)
+        high = torch.minimum(self.obs_high, self.support_high)
+        bonus = self.bonus[0]
         hidden = list(zip(ws[1:], bs[1:], strict=True))
 
         def step(s: torch.Tensor, a: torch.Tensor):
@@ -165,6 +179,27 @@ def fit_dynamics(
     return replace(_fit(data, huber, seed, obs_box, act_box, device, tick), refitted=True)
 
 
+SUPPORT_MARGIN = 0.5
+"""How far beyond D_o's range of each state dimension (a share of the range, on each side) the
+search's rollouts let a predicted state go, where the observation box leaves that side
+unbounded: past it the model extrapolates without bound (a diverging model's returns reached
+-1e36 on a 7-action task)."""
+
+
+def data_support(
+    data: Transitions, lo: np.ndarray, hi: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(low, high)`` [S]: D_o's range of states widened by :data:`SUPPORT_MARGIN` of it, on
+    the sides the box (``lo``, ``hi``) leaves unbounded and where the data vary (else +-inf)."""
+    seen = np.concatenate([data.obs, data.next_obs]).astype(np.float64)
+    low, high = seen.min(0), seen.max(0)
+    width = high - low
+    varies = np.isfinite(width) & (width > 0)
+    s_lo = np.where(varies & ~np.isfinite(lo), low - SUPPORT_MARGIN * width, -np.inf)
+    s_hi = np.where(varies & ~np.isfinite(hi), high + SUPPORT_MARGIN * width, np.inf)
+    return s_lo, s_hi
+
+
 def _fit(data, cfg, seed, obs_box, act_box, device, on_epoch) -> DynamicsResult:
     if len(np.unique(data.episode_keys())) < 2:
         raise NumericalError(
@@ -192,6 +227,7 @@ def _fit(data, cfg, seed, obs_box, act_box, device, on_epoch) -> DynamicsResult:
     model = DynamicsModel(S, A, tuple(cfg.hidden), E, gens)
     xm, xs = stats(x[train])
     dm, ds = stats(d[train])
+    frozen = d[train].std(0) < 1e-8
     rm, rs = stats(r[live] if live.any() else r[train])
     for name, value in (("x", (xm, xs)), ("d", (dm, ds)), ("r", (rm, rs))):
         getattr(model, f"{name}_mean").copy_(torch.as_tensor(np.atleast_1d(value[0])))
@@ -203,6 +239,9 @@ def _fit(data, cfg, seed, obs_box, act_box, device, on_epoch) -> DynamicsResult:
     model.obs_high.copy_(
         torch.as_tensor(np.where(np.isfinite(hi), hi, np.inf), dtype=torch.float32)
     )
+    s_lo, s_hi = data_support(data, lo, hi)
+    model.support_low.copy_(torch.as_tensor(s_lo, dtype=torch.float32))
+    model.support_high.copy_(torch.as_tensor(s_hi, dtype=torch.float32))
     model = model.to(dev)
 
     # bootstrap: member e weights each training row by how often its episode was drawn
@@ -280,6 +319,10 @@ def _fit(data, cfg, seed, obs_box, act_box, device, on_epoch) -> DynamicsResult:
     with torch.no_grad():
         for n, p in model.net.named_parameters():
             p.copy_(snapshot[n])
+        # a state the data never change (a goal's position) stays: its change is exactly the
+        # data's; a unit scale on the network's near-zero output made it drift, and a state
+        # whose spread is 1e-6 drifted 1e4 input stds within a step (returns of -1e36)
+        model.d_std.copy_(torch.where(torch.as_tensor(frozen, device=dev), 0.0, model.d_std))
         # the goal's (or a failure's) reward beyond the live reward, from the training rows
         ends = np.nonzero(train & data.terminated)[0]
         if len(ends):
@@ -328,6 +371,7 @@ def _errors(model, data, act, held, ds, rs, dev):
         x = torch.as_tensor(data.obs[first], device=dev).expand(E, -1, -1)
         for t in range(H):  # rows of an episode are consecutive, in time order
             x, _, _ = model.step(x, torch.as_tensor(act[first + t], device=dev).expand(E, -1, -1))
-        errs = (x.mean(0).cpu().numpy() - data.obs[first + H]) / state_std
-        horizon[f"H{H}"] = float(np.sqrt(np.mean(np.square(errs))))
+        errs = (x.mean(0).cpu().numpy().astype(np.float64) - data.obs[first + H]) / state_std
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverged model's error: inf
+            horizon[f"H{H}"] = float(np.sqrt(np.mean(np.square(errs))))
     return one, horizon

@@ -136,6 +136,10 @@ class Tally:
 
     candidates: int = 0
     steps: int = 0
+    rollouts: int = 0
+    """Member rollouts: one member rolling one column out from its start."""
+    diverged: int = 0
+    """Member rollouts whose prediction overflowed (:func:`guarded`)."""
 
 
 @dataclass(frozen=True)
@@ -279,6 +283,8 @@ def shared_rollout(
             break
         if n_gone * 8 >= len(cols):  # compact: an eighth has ended
             out[:, cols[gone]] = ret[:, gone]
+            if tally is not None and any_broken:
+                tally.diverged += int(broken[:, gone].sum())
             keep = ~gone
             cols, Wc, bc, kick, gone = cols[keep], Wc[keep], bc[keep], kick[:, keep], gone[keep]
             s, alive, ret, broken = s[:, keep], alive[:, keep], ret[:, keep], broken[:, keep]
@@ -302,6 +308,9 @@ def shared_rollout(
         ret = torch.addcmul(ret, alive, r)
         alive, gone = ended(torch.addcmul(alive, alive, p, value=-1.0))
     out[:, cols] = ret
+    if tally is not None:
+        tally.rollouts += E * N
+        tally.diverged += int(broken.sum()) if any_broken else 0
     return out
 
 
@@ -368,6 +377,9 @@ def _grouped_returns(
         alive, gone = ended(alive * (1.0 - p))
         if bool(gone.all()):
             break
+    if tally is not None:
+        tally.rollouts += E * P * K
+        tally.diverged += int(broken.sum())
     return ret.reshape(E, P, K).permute(1, 0, 2)
 
 

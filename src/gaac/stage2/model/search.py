@@ -205,6 +205,7 @@ def search(
     w2 = labelled(final, d1, scaled_d1)
     work = {"generations": len(history), "candidates": sc.tally.candidates}
     work["rollout_steps"] = sc.tally.steps
+    work["diverged"] = sc.tally.diverged / max(sc.tally.rollouts, 1)
     return SearchResult(final, w2, start_val, cur_val, kept, history, iterations, success, work)
 
 
