@@ -25,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from gaac.config import HpSet, SB3Algo
+from gaac.config import OFF_POLICY, HpSet, SB3Algo
 from gaac.envs import EnvSpec
 from gaac.errors import ConfigError
 from gaac.stage1.zoo import zoo_hyperparams
@@ -46,7 +46,8 @@ ACTOR_WIDTH: dict[str, list[int]] = {
     "crossq": [256, 256],
     "tqc": [256, 256],
 }
-"""The off-policy learners' default actor layers: ``default-256`` keeps them, critics 256x256."""
+"""The off-policy learners' (config.OFF_POLICY) default actor layers: ``default-256`` keeps
+them, critics 256x256."""
 
 
 def algo_class(name: str):
@@ -115,10 +116,10 @@ def check_hp(env_id: str, algo: str, hp: str) -> None:
         raise ConfigError(f"unknown hyper-parameter set {hp!r}; accepted: {', '.join(HP_SETS)}")
     if hp in ("zoo", "zoo-norm99"):
         zoo_hyperparams(env_id, algo)  # raises, naming the table's environments
-    if hp == "default-256" and algo not in ACTOR_WIDTH:
+    if hp == "default-256" and algo not in OFF_POLICY:
         raise ConfigError(
             f"hyper-parameter set 'default-256' is for the off-policy learners "
-            f"({', '.join(ACTOR_WIDTH)}), not {algo!r}: use 'default'"
+            f"({', '.join(OFF_POLICY)}), not {algo!r}: use 'default'"
         )
 
 

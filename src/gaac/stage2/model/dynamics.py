@@ -65,11 +65,6 @@ class DynamicsModel(nn.Module):
         self.register_buffer("support_low", torch.full((obs_dim,), -torch.inf), persistent=False)
         self.register_buffer("support_high", torch.full((obs_dim,), torch.inf), persistent=False)
 
-    def support(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(low, high)`` [S]: where the search's rollouts keep predicted states, on the sides
-        the observation box leaves unbounded (+-inf elsewhere, and before the fit)."""
-        return self.support_low, self.support_high
-
     def raw(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """Standardised network output [E, B, S + 2]: (ds, r_live, termination logit)."""
         return self.net((torch.cat([s, a], -1) - self.x_mean) / self.x_std)
