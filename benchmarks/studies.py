@@ -183,6 +183,7 @@ STUDIES: dict[str, Study] = {
             ),
             (
                 gaac("auto", "auto"),
+                gaac("auto-collector", "auto", model={"route": "collector"}),
                 gaac("nomodel", "auto", **NO_GA),
                 gaac("nocheck", "auto", model={"guards": {"real_check": 0}}),
                 sb3("sac", "default"),

@@ -46,7 +46,7 @@ def test_a_task_without_a_preset_gets_auto_with_the_rule_budget():
     assert reserve == 2 * 5 * 200  # two policies, five episodes, Pendulum's 200 steps
     assert cfg.collect.steps + cfg.collect.scaler_steps + reserve == budget_steps(3, 1, 200)
     assert cfg.collect.collector == "sac" and cfg.collect.theta == "final"
-    assert cfg.select.mode == "all" and cfg.model.route == "policy"
+    assert cfg.select.mode == "all" and cfg.model.route == "collector"
     assert cfg.evaluation.primary == "deterministic" and cfg.evaluation.random
     assert "S=3, A=1, T=200: 10000 env steps" in explain(spec)
 

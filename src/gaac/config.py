@@ -50,6 +50,17 @@ SB3Algo = Literal["sac", "td3", "ppo", "trpo", "crossq", "tqc"]
 """Learners from stable-baselines3 / sb3-contrib (collectors and baselines)."""
 OFF_POLICY = ("sac", "td3", "crossq", "tqc")
 """The SB3 learners with critics of their own (the ones 'default-256' resizes)."""
+ACTOR_WIDTH: dict[str, tuple[int, ...]] = {
+    "sac": (256, 256),
+    "td3": (400, 300),
+    "crossq": (256, 256),
+    "tqc": (256, 256),
+}
+"""The off-policy learners' default actor layers (the hyper-parameter sets 'default' and
+'default-256' keep them)."""
+SQUASHED = ("sac", "crossq", "tqc")
+"""The learners whose actor is a tanh-squashed Gaussian (SAC's, and its descendants'): model.route
+'collector' starts from it."""
 Collector = Literal["ac", SB3Algo, "ars"]
 """Who collects D_o: the paper's one-step actor-critic, an SB3 learner, or sb3-contrib's ARS."""
 ARSRaceBy = Literal["episode", "check"]
@@ -63,7 +74,7 @@ FitnessTarget = Literal["td", "return"]
 FitnessData = Literal["selected", "all"]
 GABox = Literal["global", "local"]
 ActingMode = Literal["stochastic", "deterministic", "shrunk"]
-ModelRoute = Literal["off", "policy"]
+ModelRoute = Literal["off", "policy", "collector"]
 SearchGenes = Literal["head", "all"]
 ModelLoss = Literal["mse", "huber", "auto"]
 
@@ -512,7 +523,7 @@ class ModelConfig:
     policy relabels D_1's states: that is W_2 (:mod:`gaac.stage2.model.route`)."""
 
     route: ModelRoute = "off"
-    """'off': the paper's per-state GA under the PFM; 'policy': the GA over whole policies in the learned model."""
+    """'off': the paper's per-state GA under the PFM; 'policy': the GA over whole policies in the learned model, from stage 3's fit of W_1; 'collector': the same GA from the collector's own last actor (sac, crossq, tqc), copied exactly, not fitted; the deployed policy then has its form (ReLU, tanh-squashed mean) and distill.hidden must be its size."""
     ensemble: EnsembleConfig = field(default_factory=EnsembleConfig)
     search: SearchConfig = field(default_factory=SearchConfig)
     guards: GuardsConfig = field(default_factory=GuardsConfig)
@@ -588,6 +599,25 @@ class RunConfig:
                 )
         check_device_name(self.device, "RunConfig.device")
         object.__setattr__(self, "env_kwargs", canonical_env_kwargs(self.env_kwargs))
+        if self.model.route == "collector":
+            _check_collector_start(self.collect, self.distill)
+
+
+def _check_collector_start(collect: CollectConfig, distill: DistillConfig) -> None:
+    """model.route 'collector' needs a squashed collector whose actor has distill.hidden's size
+    (known for the library's own hyper-parameters; a zoo set's is checked after stage 1)."""
+    if collect.collector not in SQUASHED:
+        raise ConfigError(
+            f"model.route='collector' starts from the collector's actor: collect.collector "
+            f"must be one of {', '.join(SQUASHED)} (got {collect.collector!r})"
+        )
+    width = ACTOR_WIDTH[collect.collector]
+    if not collect.collector_hp.startswith("zoo") and distill.hidden != width:
+        raise ConfigError(
+            f"model.route='collector': distill.hidden={distill.hidden!r} must be the "
+            f"{collect.collector} actor's layers {width!r} (--distill.hidden "
+            f"{' '.join(map(str, width))})"
+        )
 
 
 MAX_NAME = 200

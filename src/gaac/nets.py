@@ -19,6 +19,8 @@ from gaac.errors import ConfigError
 
 SIGMA_MIN = 1e-5
 """sigma = softplus(.) + SIGMA_MIN (SPEC "Stage 1")."""
+LOG_STD_RANGE = (-20.0, 2.0)
+"""A squashed policy's log-std clamp (stable-baselines3's SAC actor)."""
 
 
 def fast_elu(x: torch.Tensor) -> torch.Tensor:
@@ -30,7 +32,8 @@ def fast_elu(x: torch.Tensor) -> torch.Tensor:
 
 
 class BatchedMLP(nn.Module):
-    """``members`` independent MLPs ``sizes[0] -> ... -> sizes[-1]`` with ELU hidden layers.
+    """``members`` independent MLPs ``sizes[0] -> ... -> sizes[-1]`` with ELU hidden layers
+    (``relu``: ReLU, the hidden layers of stable-baselines3's actors).
 
     Input ``[M, B, in]`` -> output ``[M, B, out]``.  Weights are Xavier-normal, biases zero;
     member m is initialised from ``generators[m]`` so that a member's weights do not depend
@@ -42,9 +45,10 @@ class BatchedMLP(nn.Module):
         members: int,
         sizes: Sequence[int],
         generators: Sequence[torch.Generator] | None = None,
+        relu: bool = False,
     ) -> None:
         super().__init__()
-        self.members = members
+        self.members, self.act = members, F.relu if relu else F.elu
         self.sizes = tuple(int(s) for s in sizes)
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
@@ -62,7 +66,7 @@ class BatchedMLP(nn.Module):
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             x = torch.baddbmm(b, x, w)
             if i < last:
-                x = F.elu(x)
+                x = self.act(x)
         return x
 
     def member_state(self, m: int) -> dict[str, torch.Tensor]:
@@ -92,6 +96,9 @@ class GaussianPolicy(nn.Module):
     box's half-range unless set, so the policy acts as it would without it; absent otherwise):
     a bound on the linear mean's size that leaves its slope where it does not bind
     (``model.search.amplitude_gene`` sets it; the env clips only at the box).
+    ``squashed``: the form of a SAC actor (stable-baselines3's), so that one can be copied
+    exactly (model.route 'collector'): ReLU hidden layers, ``mu = mid + half tanh(z)`` and
+    ``sigma`` its action-space std to first order, ``half (1 - tanh(z)^2) exp(log_std)``.
     """
 
     def __init__(
@@ -105,12 +112,15 @@ class GaussianPolicy(nn.Module):
         act_high: torch.Tensor,
         generator: torch.Generator | None = None,
         amplitude: bool = False,
+        squashed: bool = False,
     ) -> None:
         super().__init__()
+        if amplitude and squashed:
+            raise ConfigError("a squashed policy's mean is bounded by its tanh: no amplitude")
         self.obs_dim, self.act_dim = obs_dim, act_dim
-        self.hidden = tuple(hidden)
+        self.hidden, self.squashed = tuple(hidden), squashed
         self.net = BatchedMLP(
-            1, [obs_dim, *hidden, 2 * act_dim], [generator] if generator else None
+            1, [obs_dim, *hidden, 2 * act_dim], [generator] if generator else None, squashed
         )
         self.register_buffer("scaler_mean", scaler_mean.float().clone())
         self.register_buffer("scaler_std", scaler_std.float().clone())
@@ -122,17 +132,31 @@ class GaussianPolicy(nn.Module):
     def mean_out(self, z: torch.Tensor, amplitude: torch.Tensor | None = None) -> torch.Tensor:
         """The network's mean outputs ``z`` [..., A] -> mu: ``z`` itself, clamped to the
         amplitude where the policy has one (``amplitude`` [..., A] overrides the policy's own,
-        for candidates that differ in it)."""
+        for candidates that differ in it); a squashed policy's ``mid + half tanh(z)``."""
         amp = self.amplitude if amplitude is None else amplitude
-        if amp is None:
+        if amp is None and not self.squashed:
             return z
         half = (self.act_high - self.act_low) / 2
         mid = self.act_low + half
+        if self.squashed:
+            return torch.addcmul(mid, half, torch.tanh(z))
         return torch.maximum(torch.minimum(z, mid + amp), mid - amp)
+
+    def activation(self, fast: bool = False):
+        """The hidden layers' activation (``fast``: :func:`fast_elu` for an ELU policy, for
+        no-grad hot loops)."""
+        if self.squashed:
+            return F.relu
+        return fast_elu if fast else F.elu
 
     def params_scaled(self, scaled_states: torch.Tensor) -> torch.Tensor:
         """[B, obs] already-scaled states -> [B, 2A] (mu | sigma)."""
         out = self.net(scaled_states[None])[0]
+        if self.squashed:
+            z, log_std = out[..., : self.act_dim], out[..., self.act_dim :]
+            t, half = torch.tanh(z), (self.act_high - self.act_low) / 2
+            sigma = log_std.clamp(*LOG_STD_RANGE).exp() * (1 - t * t) * half
+            return torch.cat([self.mean_out(z), sigma.clamp_min(SIGMA_MIN)], dim=-1)
         mu, sigma = gaussian_head(out, self.act_dim)
         return torch.cat([self.mean_out(mu), sigma], dim=-1)
 

@@ -168,7 +168,8 @@ def _stages(opened: Any, progress: bool, tensorboard: bool) -> RunResult:
 
     def stage2() -> Stage2:
         if cfg.model.route != "off":  # stage 2 judged in a learned model: no PFM to fit
-            return optimise_in_model(stage1.data, d1, spec, s1.scaler, cfg, dev, reporter)
+            actor = stage1.actor_state
+            return optimise_in_model(stage1.data, d1, spec, s1.scaler, cfg, dev, reporter, actor)
         clock = time.perf_counter()
         with reporter.stage("stage 2: fitness model", cfg.fitness.max_epochs, "stage2") as bar:
             fitness = fit_pfm(stage1.data, d1, cfg.fitness, seed, dev, on_epoch=bar)

@@ -218,11 +218,12 @@ def _auto(env_id: str, max_episode_steps: int | None = None, env_kwargs: str = "
     """The default for a task without a preset: stage 1 by stable-baselines3's SAC (library
     defaults) over the budget rule's steps (gaac.budget) less the scaler rollout and the real
     check's reserve, D_o's theta relabelled with its final policy, every episode kept; stage 2
-    the GA over the policy's output layer in a learned model, kept only if it beats the start
-    on 5 real episodes of at most 200 steps; stage 3 a 256x256 network, a = mu."""
+    the GA over the output layer of SAC's own last actor (copied: route 'collector') in a
+    learned model, kept only if it beats that actor on 5 real episodes of at most 200 steps;
+    stage 3 that policy (SAC's 256x256 form), a = mu."""
     spec = check_env_id(env_id, max_episode_steps, env_kwargs)
     model = ModelConfig(
-        route="policy",
+        route="collector",
         search=SearchConfig(kappa=2.0, action_noise=0.15),
         guards=GuardsConfig(real_check=AUTO_CHECK_EPISODES, real_check_steps=AUTO_CHECK_STEPS),
     )
@@ -290,8 +291,8 @@ DESCRIPTIONS = {
     "D_o relabelled by the best-checked centre, the 10 best episodes, a 64x64 stage 3, a = mu",
     "plus": "generic + the 10 best episodes, return-to-go PFM, local tempered GA",
     "auto": "improved GAAC for any task: SAC collects for the budget rule's steps, all of D_o "
-    "relabelled by its final policy, the GA over the policy in a learned model, kept where 5 "
-    "real episodes agree, a = mu",
+    "relabelled by its final policy, the GA over SAC's own actor in a learned model, kept "
+    "where 5 real episodes agree, a = mu",
     "smoke": "a tiny budget for tests, not for results",
 }
 """One line per preset: what it is (the run's summary prints it)."""

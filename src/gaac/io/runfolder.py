@@ -7,7 +7,8 @@ Layout::
                            stages done and a SHA-256 per artifact
     scaler.safetensors     state scaler (mean, std)
     stage1_dataset.safetensors   D_o
-    stage1_actor.safetensors / stage1_critic.safetensors   final weights of every round
+    stage1_actor.safetensors / stage1_critic.safetensors   final weights of every round (a
+                           sac/crossq/tqc collector: its actor, in the deployed policy's form)
     stage1_episodes.safetensors  per-episode returns, lengths, successes, losses
     collector_evaluation.json    an SB3 collector's own last policy, evaluated (ppo/sac/td3 only)
     selection.safetensors  D_1 = the rows of D_o where d1_mask (BEO or another selection)
@@ -466,7 +467,10 @@ def _policy_shell(cfg: RunConfig, spec: EnvSpec):
     """A stage-3 policy of ``cfg``'s shape for saved weights (and scaler buffers) to load into."""
     d, m = cfg.distill, cfg.model
     amplitude = m.route == "policy" and m.search.amplitude_gene > 0
-    return new_policy(spec, d.hidden, StateScaler.identity(spec.obs_dim), amplitude=amplitude)
+    identity = StateScaler.identity(spec.obs_dim)
+    return new_policy(
+        spec, d.hidden, identity, amplitude=amplitude, squashed=m.route == "collector"
+    )
 
 
 def load_policy(run_dir: Path, device: str = "cpu"):

@@ -50,7 +50,8 @@ class Stage1Result:
     failed_rounds: dict[int, str] = field(default_factory=dict)
     """Round -> reason, for rounds stopped by a numeric fault (their data are dropped)."""
     actor_state: dict[str, np.ndarray] = field(default_factory=dict)
-    """Final actor weights of every round, stacked on the first axis."""
+    """Final actor weights of every round, stacked on the first axis ('ac'); a sac, crossq or
+    tqc collector's last actor as a squashed :class:`gaac.nets.GaussianPolicy`'s state."""
     critic_state: dict[str, np.ndarray] = field(default_factory=dict)
     """Final critic weights of every round, stacked on the first axis."""
 

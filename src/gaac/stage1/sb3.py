@@ -25,9 +25,10 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from gaac.config import OFF_POLICY, HpSet, SB3Algo
-from gaac.envs import EnvSpec
+from gaac.config import ACTOR_WIDTH, OFF_POLICY, HpSet, SB3Algo
+from gaac.envs import EnvSpec, StateScaler
 from gaac.errors import ConfigError
+from gaac.nets import GaussianPolicy
 from gaac.stage1.zoo import zoo_hyperparams
 
 ALGOS: tuple[str, ...] = typing.get_args(SB3Algo)
@@ -38,16 +39,6 @@ gaac.stage1.sb3_collect, configured by collect.ars)."""
 HP_SETS: tuple[str, ...] = typing.get_args(HpSet)
 ON_POLICY: tuple[str, ...] = ("ppo", "trpo")
 """The learners that collect in rollouts of ``n_steps * n_envs`` (the others step by step)."""
-SQUASHED: tuple[str, ...] = ("sac", "crossq", "tqc")
-"""The learners whose actor is a tanh-squashed Gaussian (SAC's, and its descendants')."""
-ACTOR_WIDTH: dict[str, list[int]] = {
-    "sac": [256, 256],
-    "td3": [400, 300],
-    "crossq": [256, 256],
-    "tqc": [256, 256],
-}
-"""The off-policy learners' (config.OFF_POLICY) default actor layers: ``default-256`` keeps
-them, critics 256x256."""
 
 
 def algo_class(name: str):
@@ -146,7 +137,7 @@ def build(
     zoo = hp in ("zoo", "zoo-norm99")
     params: dict[str, Any] = dict(zoo_hyperparams(spec.env_id, algo)) if zoo else {}
     if hp == "default-256":
-        params["policy_kwargs"] = {"net_arch": {"pi": ACTOR_WIDTH[algo], "qf": [256, 256]}}
+        params["policy_kwargs"] = {"net_arch": {"pi": list(ACTOR_WIDTH[algo]), "qf": [256, 256]}}
     n_envs = int(params.pop("n_envs", 1))
     if algo == "ars":
         # the zoo's n_envs only spreads ARS's candidates over worker processes (AsyncEval);
@@ -204,6 +195,58 @@ class SB3Actor:
             obs = self.vecnorm.normalize_obs(obs)
         action, _ = self.model.predict(obs, deterministic=deterministic)
         return torch.as_tensor(np.asarray(action, np.float32))
+
+    def squashed_policy(self, spec: EnvSpec, scaler: StateScaler) -> GaussianPolicy | None:
+        """The model's actor as a squashed :class:`GaussianPolicy` on ``scaler``'s inputs,
+        equal to its deterministic action to float rounding (batch renormalisation's running
+        statistics and the scaler folded into the linear layers); None where it has no such
+        form (not a squashed learner, observations normalised by VecNormalize's clip)."""
+        actor = getattr(self.model, "actor", None)
+        if self.vecnorm is not None or not hasattr(actor, "latent_pi"):
+            return None
+        # the affine map (x -> a x + c) that feeds the next linear layer: first the scaler's inverse
+        a = torch.as_tensor(scaler.std, dtype=torch.float64)
+        c = torch.as_tensor(scaler.mean, dtype=torch.float64)
+        layers: list[tuple[torch.Tensor, torch.Tensor]] = []
+        expect_linear = True
+        for module in actor.latent_pi:
+            kind = type(module).__name__
+            if kind.startswith("BatchRenorm"):
+                k = 1 / (module.ra_var.double() + module.eps).sqrt()
+                g, h = (module.scale, module.bias) if module.affine else (1.0, 0.0)
+                k = k * torch.as_tensor(g).detach().double()
+                a = k * a
+                c = k * (c - module.ra_mean.double()) + torch.as_tensor(h).detach().double()
+            elif isinstance(module, torch.nn.Linear) and expect_linear:
+                layers.append(_folded(module.weight, module.bias, a, c))
+                b = layers[-1][1]
+                a, c, expect_linear = torch.ones_like(b), torch.zeros_like(b), False
+            elif isinstance(module, torch.nn.ReLU) and not expect_linear:
+                expect_linear = True
+            else:
+                return None
+        if not expect_linear or not layers or getattr(actor, "use_sde", False):
+            return None
+        heads = [_folded(h.weight, h.bias, a, c) for h in (actor.mu, actor.log_std)]
+        layers.append((torch.cat([h[0] for h in heads], 1), torch.cat([h[1] for h in heads])))
+        sizes = tuple(w.shape[1] for w, _ in layers[:-1])
+        policy = GaussianPolicy(
+            spec.obs_dim, spec.act_dim, sizes, torch.as_tensor(scaler.mean),
+            torch.as_tensor(scaler.std), torch.as_tensor(spec.act_low),
+            torch.as_tensor(spec.act_high), squashed=True,
+        )  # fmt: skip
+        with torch.no_grad():
+            for i, (w, b) in enumerate(layers):
+                policy.net.weights[i].copy_(w[None].float())
+                policy.net.biases[i].copy_(b[None, None].float())
+        return policy.eval()
+
+
+def _folded(weight: torch.Tensor, bias: torch.Tensor, a: torch.Tensor, c: torch.Tensor):
+    """A linear layer ``y = W x + b`` on inputs ``a x' + c``, as ``(W' [in, out], b' [out])`` of
+    ``y = x' W' + b'`` (float64)."""
+    w = weight.detach().double()
+    return (w * a[None]).T, w @ c + bias.detach().double()
 
 
 class EpisodeLog:

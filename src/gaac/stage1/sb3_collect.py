@@ -39,13 +39,13 @@ import numpy as np
 import torch
 
 from gaac import streams
-from gaac.config import ARSConfig, CollectConfig
+from gaac.config import SQUASHED, ARSConfig, CollectConfig
 from gaac.dataset import Transitions
 from gaac.envs import EnvSpec, StateScaler, scaler_of
 from gaac.errors import ConfigError
 from gaac.nets import SIGMA_MIN, BatchedMLP, member_generators
 from gaac.stage1.collect import CollectorRun, Stage1Result
-from gaac.stage1.sb3 import ON_POLICY, SQUASHED, EpisodeLog, SB3Actor, build
+from gaac.stage1.sb3 import ON_POLICY, EpisodeLog, SB3Actor, build
 
 TD3_NOISE = 0.1
 """Default TD3 exploration noise std, as a fraction of the half range (SB3's examples)."""
@@ -181,7 +181,12 @@ def collect_sb3(
         "critic_loss": _padded(closs, width, np.nan, np.float64),
         "round_ids": np.arange(M, dtype=np.int64),
     }
-    return CollectorRun(Stage1Result.from_arrays(data, record, steps), actors[best], fitted)
+    squashed = actors[best].squashed_policy(spec, scaler) if cfg.collector in SQUASHED else None
+    actor_state = None  # a squashed learner's actor, as the deployed policy's form (on scaler)
+    if squashed is not None:
+        actor_state = {k: v.numpy() for k, v in squashed.state_dict().items()}
+    stage1 = Stage1Result.from_arrays(data, record, steps, actor_state=actor_state)
+    return CollectorRun(stage1, actors[best], fitted)
 
 
 def _padded(rows: list[list], width: int, fill, dtype) -> np.ndarray:

@@ -52,9 +52,10 @@ def new_policy(
     scaler: StateScaler,
     generator: torch.Generator | None = None,
     amplitude: bool = False,
+    squashed: bool = False,
 ) -> GaussianPolicy:
     """A fresh stage-3 policy for ``spec`` (``amplitude``: a bound on the mean,
-    ``model.search.amplitude_gene``)."""
+    ``model.search.amplitude_gene``; ``squashed``: a SAC actor's form, model.route 'collector')."""
     return GaussianPolicy(
         spec.obs_dim,
         spec.act_dim,
@@ -65,6 +66,7 @@ def new_policy(
         torch.as_tensor(spec.act_high),
         generator,
         amplitude,
+        squashed,
     )
 
 
@@ -81,11 +83,14 @@ def distill(
     """Train the optimal policy on ``(s, theta-bar)`` of W_2 by MSE.
 
     ``init`` starts from that policy instead of fresh weights (the model route's kept policy,
-    whose own labels W_2 are: its loss starts, and stays, at zero)."""
+    whose own labels W_2 are: its loss starts, and stays, at zero).  An epoch whose loss is
+    exactly zero had zero gradients, which leave Adam's moments and the weights as they were:
+    the epochs after it would repeat it, and are not run."""
     dev = torch.device(device)
     gen = streams.POLICY_INIT.torch(seed)
     amp = init is not None and init.amplitude is not None  # the kept policy's bound stays
-    policy = new_policy(spec, cfg.hidden, scaler, gen, amp).to(dev)
+    squashed = init is not None and init.squashed
+    policy = new_policy(spec, cfg.hidden, scaler, gen, amp, squashed).to(dev)
     states = torch.as_tensor(scaler(w2.obs), device=dev)
     target = torch.as_tensor(w2.theta, device=dev)
     if init is not None:
@@ -111,5 +116,7 @@ def distill(
                 "check theta of W_2 or lower --distill.lr"
             )
         if on_epoch is not None:
-            on_epoch(epoch + 1)
+            on_epoch(cfg.epochs if total == 0.0 else epoch + 1)
+        if total == 0.0:  # every gradient was zero: nothing moves again
+            break
     return Stage3Result(policy.eval(), losses)

@@ -16,14 +16,12 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch.nn import functional as F
 
-from gaac.nets import GaussianPolicy, fast_elu
+from gaac.nets import GaussianPolicy
 from gaac.stage2.model.dynamics import DynamicsModel
 
 
@@ -99,10 +97,11 @@ def _layer_parts(policy: GaussianPolicy, flat: torch.Tensor) -> list[torch.Tenso
 
 
 def batched_mu(
-    policy: GaussianPolicy, flat: torch.Tensor, states: torch.Tensor, act: Callable = F.elu
+    policy: GaussianPolicy, flat: torch.Tensor, states: torch.Tensor, fast: bool = False
 ) -> torch.Tensor:
     """mu of P policies at once: weights ``flat`` [P, D], raw states [P, B, S] -> [P, B, A];
-    ``act`` the hidden activation (:func:`gaac.nets.fast_elu` in the rollouts)."""
+    ``fast`` the hidden activation's no-grad form (:meth:`GaussianPolicy.activation`)."""
+    act = policy.activation(fast)
     scaled = (states - policy.scaler_mean) / policy.scaler_std
     parts = _layer_parts(policy, flat)
     layers = len(policy.net.weights)
@@ -276,7 +275,7 @@ def shared_rollout(
     bottom, top = _mean_bounds(policy, amplitude, N)
     gone = torch.zeros(N, dtype=torch.bool, device=dev)
     floor, step, layers = broken_floor(model), model.rollout_step(), folded_body(policy, body)
-    any_broken = False
+    act, any_broken = policy.activation(fast=True), False
     for t in range(kick.shape[0]):
         n_gone = int(gone.sum())
         if n_gone == len(cols):
@@ -294,9 +293,11 @@ def shared_rollout(
             tally.steps += E * len(cols)
         x = s
         for w_l, b_l in layers:
-            x = fast_elu(torch.matmul(x, w_l) + b_l)
+            x = act(torch.matmul(x, w_l) + b_l)
         mu = torch.einsum("enh,nha->ena", x, Wc) + bc
-        if top is not None:
+        if policy.squashed:
+            mu = policy.mean_out(mu)
+        elif top is not None:
             mu = torch.maximum(torch.minimum(mu, top), bottom)
         a = torch.maximum(torch.minimum(mu + kick[t], high), low)
         nxt, r, p = step(s, a)
@@ -369,7 +370,7 @@ def _grouped_returns(
         if tally is not None:
             tally.steps += E * P * K
         by_policy = s.reshape(E, P, K, S).permute(1, 0, 2, 3).reshape(P, E * K, S)
-        mu = batched_mu(policy, flat, by_policy, fast_elu).reshape(P, E, K, A).permute(1, 0, 2, 3)
+        mu = batched_mu(policy, flat, by_policy, fast=True).reshape(P, E, K, A).permute(1, 0, 2, 3)
         a = mu + act_scale * half * noise[t][None, None]
         a = torch.maximum(torch.minimum(a, high), low).reshape(E, P * K, A)
         broken, s, r, p = guarded(step(s, a), s, broken, floor)

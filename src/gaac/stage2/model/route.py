@@ -1,7 +1,8 @@
 """Stage 2 judged in a learned model (route 'policy'): W_1 -> policy -> model -> GA -> W_2.
 
 The starting policy is stage 3 trained on W_1 (what the run deploys without the GA), so the
-route's gain is paired by construction.  The dynamics ensemble (:mod:`gaac.stage2.model.dynamics`) is
+route's gain is paired by construction; route 'collector' starts instead from the collector's
+own last actor, copied (a SAC-family learner's, saved with stage 1).  The dynamics ensemble (:mod:`gaac.stage2.model.dynamics`) is
 fitted on D_o, the GA searches the policy's weights in it (:mod:`gaac.stage2.model.search`), the
 guards may send the search back to its start (the model's own verdict on the task's goal, a
 few real episodes), and the kept policy relabels D_1's states: that is W_2.  The paper's
@@ -17,17 +18,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from gaac import streams
 from gaac.dataset import Transitions
-from gaac.envs import EnvSpec
+from gaac.envs import EnvSpec, StateScaler
+from gaac.errors import ConfigError
 from gaac.evaluate import returns_on_seeds
 from gaac.io import artifacts
 from gaac.nets import GaussianPolicy
 from gaac.progress import Reporter
 from gaac.stage2.model.dynamics import DynamicsModel, DynamicsResult, fit_dynamics
 from gaac.stage2.model.search import SearchResult, goal_episodes, labelled, obs_box, search
-from gaac.stage3.distill import distill
+from gaac.stage3.distill import distill, new_policy
 
 FILES = ("stage2_w2.safetensors", "search_policy.safetensors", "dynamics.safetensors")
 METRICS = "model_metrics.json"
@@ -125,13 +128,24 @@ def fit_search_model(d_o: Transitions, spec, cfg, seed: int, device, reporter) -
 
 
 def optimise_in_model(
-    d_o: Transitions, d1: Transitions, spec, scaler, cfg, device: str = "cpu", reporter=None
+    d_o: Transitions,
+    d1: Transitions,
+    spec,
+    scaler,
+    cfg,
+    device: str = "cpu",
+    reporter=None,
+    collector_actor: dict[str, np.ndarray] | None = None,
 ) -> ModelStage2:
-    """Stage 2, route 'policy': W_1 -> policy -> model -> GA over policies -> W_2."""
+    """Stage 2, route 'policy': W_1 -> policy -> model -> GA over policies -> W_2 (route
+    'collector': stage 1's ``collector_actor`` -> model -> GA -> W_2)."""
     reporter = reporter or Reporter(False)
     mcfg, seed = cfg.model, cfg.seed
     clock = Clock()
-    start = distill(d1, spec, scaler, cfg.distill, seed, device).policy
+    if mcfg.route == "collector":
+        start = collector_start(collector_actor or {}, spec, cfg).to(device)
+    else:
+        start = distill(d1, spec, scaler, cfg.distill, seed, device).policy
     clock.lap("start policy")
     dyn = fit_search_model(d_o, spec, cfg, seed, device, reporter)
     clock.lap("model fit")
@@ -147,6 +161,38 @@ def optimise_in_model(
     out = finish_search(start, res, dyn, d1, scaled_d1, spec, cfg, device)
     clock.lap("real check")
     return dataclasses.replace(out, timings=clock.laps)
+
+
+def collector_start(state: dict[str, np.ndarray], spec, cfg) -> GaussianPolicy:
+    """The collector's last actor saved with stage 1 (``state``: a squashed policy's, on the
+    run's scaler), refused in one line where stage 1 holds none or its size is not
+    distill.hidden's."""
+    if "net.weights.0" not in state or "act_low" not in state:
+        raise ConfigError(
+            "model.route='collector' needs stage 1's collector actor (a sac, crossq or tqc "
+            "collector's, saved with stage 1); this stage 1 has none: use --model.route policy"
+        )
+    artifacts.check_finite(state, "stage 1's collector actor (stage1_actor.safetensors)")
+    layers = _layers(state)
+    if layers != tuple(cfg.distill.hidden):
+        raise ConfigError(
+            f"model.route='collector': distill.hidden={cfg.distill.hidden!r} must be the "
+            f"collector actor's layers {layers!r} (--distill.hidden "
+            f"{' '.join(map(str, layers))}; stage 1 stays in the run folder: run(..., "
+            "stage1_from=FOLDER) reuses it)"
+        )
+    policy = new_policy(spec, cfg.distill.hidden, StateScaler.identity(spec.obs_dim), squashed=True)
+    policy.load_state_dict({k: torch.as_tensor(v) for k, v in state.items()})
+    return policy.eval()
+
+
+def _layers(state: dict[str, np.ndarray]) -> tuple[int, ...]:
+    """The hidden sizes of a saved policy state."""
+    out, i = [], 0
+    while f"net.weights.{i + 1}" in state:
+        out.append(int(state[f"net.weights.{i}"].shape[-1]))
+        i += 1
+    return tuple(out)
 
 
 class Clock:
