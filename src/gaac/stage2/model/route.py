@@ -2,11 +2,12 @@
 
 The starting policy is stage 3 trained on W_1 (what the run deploys without the GA), so the
 route's gain is paired by construction; route 'collector' starts instead from the collector's
-own last actor, copied (a SAC-family learner's, saved with stage 1).  The dynamics ensemble (:mod:`gaac.stage2.model.dynamics`) is
-fitted on D_o, the GA searches the policy's weights in it (:mod:`gaac.stage2.model.search`), the
-guards may send the search back to its start (the model's own verdict on the task's goal, a
-few real episodes), and the kept policy relabels D_1's states: that is W_2.  The paper's
-fitness model is not fitted on this route: nothing here reads it.
+own last actor, copied (a SAC-family learner's, saved with stage 1).  The dynamics ensemble
+(:mod:`gaac.stage2.model.dynamics`) is fitted on D_o, the GA searches the policy's weights in
+it (:mod:`gaac.stage2.model.search`), the guards may send the search back to its start (the
+model's own verdict on the task's goal, a few real episodes), and the kept policy relabels
+D_1's states: that is W_2.  The paper's fitness model is not fitted on this route: nothing
+here reads it.
 """
 
 from __future__ import annotations
