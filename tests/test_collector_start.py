@@ -180,3 +180,25 @@ def test_the_copied_actor_returns_what_the_learner_returns_on_real_episodes():
     ours, _ = returns_on_seeds(policy, spec, seeds, True, torch.Generator().manual_seed(0), "cpu")
     theirs, _ = returns_on_seeds(SB3Actor(model), spec, seeds, True, None, "cpu")
     np.testing.assert_allclose(ours, theirs, rtol=1e-4)
+
+
+def test_a_squashed_policys_compacted_rollouts_score_as_each_candidate_alone():
+    """The search's fast rollout path applies the squashed policy's ReLU and tanh mean: head-only
+    candidates give the returns of the per-candidate path."""
+    from gaac.stage2.model.rollouts import _grouped_returns, flat_weights, model_returns
+    from gaac.stage2.model.search import gene_index
+    from gaac.stage3.distill import new_policy
+    from test_model_stage2 import _Goal
+
+    spec = check_env_id("MountainCarContinuous-v0", 60)
+    gen = torch.Generator().manual_seed(0)
+    policy = new_policy(spec, (8, 8), StateScaler.identity(2), gen, squashed=True).eval()
+    base, idx = flat_weights(policy), gene_index(policy, "head")
+    flats = base.expand(6, -1).clone()
+    flats[:, idx] += 2.0 * torch.randn(6, len(idx), generator=gen)
+    starts = torch.rand(5, 2, generator=gen) - 0.5
+    noise = torch.randn(120, 5, 1, generator=gen)
+    model = _Goal(2, 1, (4,), members=3)
+    fast = model_returns(model, policy, flats, starts, noise, 0.3)
+    grouped = _grouped_returns(model, policy, flats, starts, noise, 0.3)
+    torch.testing.assert_close(fast, grouped, rtol=1e-5, atol=1e-4)

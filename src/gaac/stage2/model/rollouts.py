@@ -276,6 +276,8 @@ def shared_rollout(
     gone = torch.zeros(N, dtype=torch.bool, device=dev)
     floor, step, layers = broken_floor(model), model.rollout_step(), folded_body(policy, body)
     act, any_broken = policy.activation(fast=True), False
+    half = (high - low) / 2  # a squashed policy's mean: mid + half tanh(z), its bounds once
+    mid = low + half
     for t in range(kick.shape[0]):
         n_gone = int(gone.sum())
         if n_gone == len(cols):
@@ -296,7 +298,7 @@ def shared_rollout(
             x = act(torch.matmul(x, w_l) + b_l)
         mu = torch.einsum("enh,nha->ena", x, Wc) + bc
         if policy.squashed:
-            mu = policy.mean_out(mu)
+            mu = torch.addcmul(mid, half, torch.tanh(mu))
         elif top is not None:
             mu = torch.maximum(torch.minimum(mu, top), bottom)
         a = torch.maximum(torch.minimum(mu + kick[t], high), low)
