@@ -535,6 +535,30 @@ def test_balance_points_are_found_where_the_step_leaves_the_state_in_place():
     assert not none.any()
 
 
+class _Saturating(DynamicsModel):
+    """x is pulled towards 0.7 at a rate that saturates far from it (a plain Newton step from
+    there overshoots far out of the box); y drifts by a constant the box cannot undo."""
+
+    def step(self, s, a):
+        dx = -0.05 * torch.tanh(8.0 * (s[..., :1] - 0.7))
+        nxt = torch.cat([s[..., :1] + dx, s[..., 1:] + 0.01], -1)
+        return nxt, torch.zeros_like(s[..., 0]), torch.zeros_like(s[..., 0])
+
+
+def test_balance_points_find_the_least_move_where_no_state_is_held_still():
+    """Levenberg-Marquardt settles on the state the step moves least (x at 0.7: y's drift stays)
+    from starts where the pull has saturated, and reports it as found (its move, 0.01, is
+    below the tolerance)."""
+    model = _Saturating(2, 1, (4,), members=1)
+    lo, hi = torch.tensor([0.0, 0.5]), torch.tensor([1.0, 0.5])
+    inits = torch.tensor([[0.02, 0.5], [0.98, 0.5]])
+    box = (torch.tensor([-1.0]), torch.tensor([1.0]))
+    points, found = balance_points(model, lambda st: 0 * st[..., :1], 1, lo, hi, inits, box)
+    assert found.all()
+    torch.testing.assert_close(points[..., 0], torch.tensor([[0.7]]), atol=1e-4, rtol=0)
+    assert (points[..., 1] == 0.5).all()
+
+
 def test_probe_starts_sit_either_side_of_a_balance_point_or_fall_back():
     lo, hi = torch.tensor([0.0, 0.5]), torch.tensor([2.0, 0.5])
     points = torch.tensor([[[1.0, 0.5], [1.999, 0.5]]])  # [E=1, P=2, S]

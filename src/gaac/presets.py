@@ -126,12 +126,19 @@ def _swimmer_plus(env_id: str) -> RunConfig:
     )
 
 
+REPORTED = EvalConfig(modes=("deterministic",), primary="deterministic")
+"""The evaluation of the presets that report a = mu and nothing else (mcc-model, swimmer-ars):
+the other modes' episodes cost as much and change no reported number (--evaluation.modes adds
+them)."""
+
+
 def _mcc_model(env_id: str) -> RunConfig:
     """mcc-plus's stage 1 in 30 rounds of 1 episode, its 5 best episodes that reached the goal,
     then stage 2 in a learned model (route 'policy'): four GA runs over the W_1-trained
     policy's output layer, its mean's scale and amplitude, judged by pessimistic model returns
     with balance probes and a spectral-radius floor, each kept only where held-out starts
-    agree; the start deployed where the model rates the search's policy as failing."""
+    agree; the start deployed where the model rates the search's policy as failing; evaluated
+    with a = mu only."""
     base = _mcc_plus(env_id)
     model = ModelConfig(
         route="policy",
@@ -151,7 +158,7 @@ def _mcc_model(env_id: str) -> RunConfig:
     select = SelectConfig(mode="top-k-successful", top_k=5)
     collect = dataclasses.replace(base.collect, rounds=30, episodes_per_round=1)
     return dataclasses.replace(
-        base, preset="mcc-model", collect=collect, select=select, model=model
+        base, preset="mcc-model", collect=collect, select=select, model=model, evaluation=REPORTED
     )
 
 
@@ -176,8 +183,9 @@ def _swimmer_ars(env_id: str) -> RunConfig:
     """Stage 1 by sb3-contrib's ARS: one round of the paper's 60,000 env steps in 250-step
     episodes, three learners racing 40 episodes each, the winner's centres checked on
     full-length episodes; D_o's mu relabelled by the collector's policy (the best-checked
-    centre); then swimmer-plus's top-10 selection, return-to-go PFM and local tempered GA;
-    stage 3 a 64x64 network for 300 epochs; evaluated with a = mu."""
+    centre); then swimmer-plus's top-10 selection, return-to-go PFM (its epochs by 2-fold CV,
+    at most 20) and local tempered GA; stage 3 a 64x64 network for 300 epochs; evaluated with
+    a = mu only."""
     base = _swimmer_plus(env_id)
     # the paper's 60 episodes of 1000 steps (Swimmer's limit), in 250-step episodes
     collect = dataclasses.replace(
@@ -188,10 +196,16 @@ def _swimmer_ars(env_id: str) -> RunConfig:
         ars=SWIMMER_ARS,
         theta="final",
     )
-    evaluation = dataclasses.replace(base.evaluation, primary="deterministic")
     distill = DistillConfig(hidden=(64, 64), epochs=300)
+    # the PFM's epochs by 2-fold CV of at most 20: a sixth of the 5-fold, 60-epoch fit's work
+    fitness = dataclasses.replace(base.fitness, folds=2, max_epochs=20)
     return dataclasses.replace(
-        base, preset="swimmer-ars", collect=collect, evaluation=evaluation, distill=distill
+        base,
+        preset="swimmer-ars",
+        collect=collect,
+        fitness=fitness,
+        evaluation=REPORTED,
+        distill=distill,
     )
 
 

@@ -7,8 +7,8 @@ balances gravity; an energy-saving policy escapes it so slowly that a narrow ban
 states never reaches the goal within the time limit -- rare failures that noisy rollouts from
 random start states do not see (the noise kicks them out, and a band a thousandth of the box
 wide is missed).  Each member of the ensemble puts its balance point a little elsewhere, so
-each member is probed at its own: :func:`balance_points` finds them by gradient descent inside
-the start box, :func:`probe_starts` places start states just beside them.
+each member is probed at its own: :func:`balance_points` finds them inside the start box by
+Levenberg-Marquardt, :func:`probe_starts` places start states just beside them.
 """
 
 from __future__ import annotations
@@ -19,11 +19,16 @@ import torch
 
 from gaac.stage2.model.dynamics import DynamicsModel
 
-STEPS = 100
-"""Adam steps of the balance-point search."""
-LR = (0.5, 1e-4)
-"""Its step size (on the box's logit coordinates), decaying geometrically from the first to
-the second over the steps: a balance point must be found far closer than the probes' offset."""
+STEPS = 10
+"""Levenberg-Marquardt iterations of the balance-point search."""
+FD_STEP = 1e-3
+"""Its finite-difference step for the step's Jacobian, in box widths per dimension."""
+MAX_STEP = 0.1
+"""Its largest step, in box widths per dimension (where the pull saturates, a full step from
+the slope alone would leave the box)."""
+DAMPING = 1e-3
+"""Its first damping (Marquardt's: on the diagonal of J^T J), divided by 3 after an accepted
+step and multiplied by 4 after a refused one."""
 TOLERANCE = 0.05
 """A point counts as a balance point where the model's step moves it by less than this, in
 units of the model's state-change std (root mean square over the dimensions)."""
@@ -39,42 +44,61 @@ def balance_points(
     act_box: tuple[torch.Tensor, torch.Tensor],
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``(points [E, P, S], found [E, P])``: per member and candidate the state in the box
-    ``[lo, hi]`` that its step moves least, searched from each of ``inits`` [M, S]; ``found``
-    where that move is below :data:`TOLERANCE`.  ``mu(states [P, B, S]) -> [P, B, A]`` is the
-    candidates' mean action, clipped to ``act_box``.  Dimensions the box fixes (``lo == hi``)
-    stay fixed."""
+    ``[lo, hi]`` that its step moves least, searched from each of ``inits`` [M, S] by
+    Levenberg-Marquardt on the move (forward passes only: the Jacobian by finite differences,
+    all of them in one batch); ``found`` where that move is below :data:`TOLERANCE`.
+    ``mu(states [P, B, S]) -> [P, B, A]`` is the candidates' mean action, clipped to
+    ``act_box``.  Dimensions the box fixes (``lo == hi``) stay fixed."""
     E, (M, S) = model.members, inits.shape
     width = (hi - lo).clamp_min(0)
-    free = width > 0
-    u0 = ((inits - lo) / torch.where(free, width, torch.ones_like(width))).clamp(1e-3, 1 - 1e-3)
-    z = torch.logit(u0).expand(E, P, M, S).clone().requires_grad_(True)
-    opt = torch.optim.Adam([z], lr=LR[0])
-    decay = torch.optim.lr_scheduler.ExponentialLR(opt, (LR[1] / LR[0]) ** (1 / STEPS))
-
-    def moved(zz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        s = torch.where(free, lo + width * torch.sigmoid(zz), lo)  # [E, P, M, S]
-        by_policy = s.permute(1, 0, 2, 3).reshape(P, E * M, S)
-        a = mu(by_policy).reshape(P, E, M, -1).permute(1, 0, 2, 3)
-        a = torch.maximum(torch.minimum(a, act_box[1]), act_box[0])
-        nxt, _, _ = model.step(s.reshape(E, P * M, S), a.reshape(E, P * M, -1))
-        scale = torch.where(model.d_std > 0, model.d_std, 1.0)  # a held state: 0
-        step = (nxt.reshape(E, P, M, S) - s) / scale
-        return s, step.pow(2).mean(-1).add(1e-20).sqrt()  # [E, P, M]: RMS move, sigma units
-
-    with torch.enable_grad():
-        for _ in range(STEPS):
-            _, loss = moved(z)
-            (grad,) = torch.autograd.grad(loss.sum(), z)
-            z.grad = grad
-            opt.step()
-            decay.step()
+    free = torch.nonzero(width > 0).squeeze(1).tolist()
+    move = _move(model, mu, P, act_box)
+    s = torch.maximum(torch.minimum(inits, hi), lo).expand(E, P, M, S).clone()
+    damping = torch.full((E, P, M), DAMPING, device=s.device)
+    eye = torch.eye(len(free), device=s.device)
+    h, reach = FD_STEP * width[free], MAX_STEP * width[free]
+    nudges = [torch.eye(S, device=s.device)[j] * h[i] for i, j in enumerate(free)]
     with torch.no_grad():
-        s, loss = moved(z)
+        for _ in range(STEPS if free else 0):
+            nudged = [s + e for e in nudges]
+            out = move(torch.cat([s, *nudged], 2))  # [E, P, (1 + free) M, S]
+            F = out[:, :, :M]
+            J = torch.stack(
+                [(out[:, :, (i + 1) * M : (i + 2) * M] - F) / h[i] for i in range(len(free))], -1
+            )
+            JT = J.transpose(-1, -2)
+            A = JT @ J  # [E, P, M, free, free]
+            diag = torch.diagonal(A, dim1=-2, dim2=-1)[..., None] * eye
+            delta = torch.linalg.solve(
+                A + damping[..., None, None] * diag + 1e-12 * eye, -(JT @ F[..., None])[..., 0]
+            )
+            trial = s.clone()
+            trial[..., free] += torch.maximum(torch.minimum(delta, reach), -reach)
+            trial = torch.maximum(torch.minimum(trial, hi), lo)
+            better = move(trial).pow(2).mean(-1) < F.pow(2).mean(-1)
+            s = torch.where(better[..., None], trial, s)
+            damping = torch.where(better, damping / 3, damping * 4)
+        loss = move(s).pow(2).mean(-1).add(1e-20).sqrt()  # [E, P, M]: RMS move, sigma units
         best = loss.argmin(-1)  # [E, P]
-        idx = best[..., None, None].expand(E, P, 1, S)
-        points = torch.gather(s, 2, idx)[:, :, 0]
+        points = torch.gather(s, 2, best[..., None, None].expand(E, P, 1, S))[:, :, 0]
         found = torch.gather(loss, 2, best[..., None])[..., 0] < TOLERANCE
-    return points.detach(), found
+    return points, found
+
+
+def _move(model: DynamicsModel, mu, P: int, act_box):
+    """``states [E, P, B, S] -> [E, P, B, S]``: how far the model's step under the closed loop
+    moves each state, in units of the model's state-change std (0 where a state never moves)."""
+    E = model.members
+    scale = torch.where(model.d_std > 0, model.d_std, 1.0)
+
+    def move(s: torch.Tensor) -> torch.Tensor:
+        B, S = s.shape[2:]
+        a = mu(s.permute(1, 0, 2, 3).reshape(P, E * B, S)).reshape(P, E, B, -1).permute(1, 0, 2, 3)
+        a = torch.maximum(torch.minimum(a, act_box[1]), act_box[0])
+        nxt, _, _ = model.step(s.reshape(E, P * B, S), a.reshape(E, P * B, -1))
+        return (nxt.reshape(E, P, B, S) - s) / scale
+
+    return move
 
 
 def probe_starts(
