@@ -57,6 +57,11 @@ def to_row(r: dict[str, Any], arm: str, env: str, seed: int, **extra: Any) -> Ro
     if "random_policy" in r:
         row["random"] = float(r["random_policy"]["mean"])
     model = r.get("model") or {}
+    work, search_s = model.get("search_work"), secs.get("stage2.search")
+    if work and search_s:  # the search's work: its GA, its candidates, its rollouts' rate
+        row.update(generations=work["generations"], candidates=work["candidates"])
+        row["search_msteps_per_s"] = work["rollout_steps"] / search_s / 1e6  # millions
+        row["fit_epochs"] = int(max(model["epochs"]))  # the latest member's kept epoch
     if "horizon_error" in model:
         h = model["horizon_error"]
         row.update(h10=h.get("H10"), h50=h.get("H50"), h100=h.get("H100"))

@@ -64,7 +64,8 @@ def _cells(g: list[dict[str, Any]], numeric: list[str]) -> list[str]:
     ]
     for c in numeric:
         v = [r[c] for r in g if isinstance(r.get(c), (int, float))]
-        out.append(_num(float(np.mean(v))) if v else "—")
+        whole = all(isinstance(x, int) for x in v)  # counts print as counts
+        out.append(_num(float(np.mean(v)), 0 if whole else 2) if v else "—")
     return [*out, per]
 
 

@@ -220,3 +220,24 @@ def test_the_repository_stays_a_product_not_a_notebook():
     assert sum(f.stat().st_size for f in files if f.is_file()) <= 5 * 2**20
     assert sum("benchmarks/results/" in str(f) for f in files) <= 60
     assert sum(f.parent == BENCH and f.suffix == ".py" for f in files) <= 12
+
+
+def test_a_model_route_row_reports_the_searchs_work_beside_its_seconds():
+    """The speed table's split of stage 2: the ensemble's latest kept epoch, the GA's
+    generations and candidates, and the rollouts' member steps a second of search time (millions)."""
+    from rows import to_row
+
+    summary = {
+        "evaluation": {"deterministic": {"mean": 1.0, "episodes": 2}},
+        "env_steps": 10,
+        "seconds": {"stage2": 30.0, "stage2.model fit": 10.0, "stage2.search": 20.0},
+        "model": {
+            "epochs": [12, 40, 7],
+            "search_work": {"generations": 60, "candidates": 1098, "rollout_steps": 4_000_000},
+        },
+    }
+    row = to_row(summary, "mcc-model", "MountainCarContinuous-v0", 0)
+    assert (row["model_fit_s"], row["search_s"], row["fit_epochs"]) == (10.0, 20.0, 40)
+    assert (row["generations"], row["candidates"], row["search_msteps_per_s"]) == (60, 1098, 0.2)
+    no_model = to_row({**summary, "model": None}, "mcc-paper", "MountainCarContinuous-v0", 0)
+    assert "search_msteps_per_s" not in no_model and "fit_epochs" not in no_model
