@@ -83,9 +83,10 @@ def distill(
     """Train the optimal policy on ``(s, theta-bar)`` of W_2 by MSE.
 
     ``init`` starts from that policy instead of fresh weights (the model route's kept policy,
-    whose own labels W_2 are: its loss starts, and stays, at zero).  An epoch whose loss is
-    exactly zero had zero gradients, which leave Adam's moments and the weights as they were:
-    the epochs after it would repeat it, and are not run."""
+    whose own labels W_2 are: its loss starts, and stays, at zero).  A first epoch whose loss
+    is exactly zero had zero gradients on Adam's zero moments, which leave the weights as they
+    were: the epochs after it would repeat it, and are not run (after a moving epoch, Adam's
+    momentum would still move them)."""
     dev = torch.device(device)
     gen = streams.POLICY_INIT.torch(seed)
     amp = init is not None and init.amplitude is not None  # the kept policy's bound stays
@@ -115,8 +116,9 @@ def distill(
                 f"stage 3: policy training diverged (non-finite loss at epoch {epoch + 1}); "
                 "check theta of W_2 or lower --distill.lr"
             )
+        still = epoch == 0 and total == 0.0  # zero gradients, zero moments: nothing moves
         if on_epoch is not None:
-            on_epoch(cfg.epochs if total == 0.0 else epoch + 1)
-        if total == 0.0:  # every gradient was zero: nothing moves again
+            on_epoch(cfg.epochs if still else epoch + 1)
+        if still:
             break
     return Stage3Result(policy.eval(), losses)
