@@ -58,6 +58,7 @@ LAYERS = (
         "gaac.dataset",
         "gaac.observations",
         "gaac.envs",
+        "gaac.vector",
         "gaac.nets",
         "gaac.evaluate",
         "gaac.presets",

@@ -7,6 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from gaac.config import apply_overrides
 from gaac.dataset import Transitions
 from gaac.envs import StateScaler
 from gaac.errors import ConfigError
@@ -120,6 +121,26 @@ def test_pipeline_runs_unchanged_on_a_collectors_data(smoke, tmp_path):
     assert s["stage1_steps"] == len(result.stage1.data)
     resumed = run(out_dir=tmp_path / "ppo", resume=True, progress=False)
     assert resumed.collector_evaluation == s["collector_evaluation"]
+
+
+def test_td_errors_are_computed_only_for_a_stage_that_reads_them_and_then_the_same(smoke, tmp_path):
+    """A return-to-go PFM reads no delta: stage 1 leaves it NaN. A TD-error PFM on that stage 1
+    computes them then, the same as when collected, to the bit."""
+    td = _cfg(smoke, "ppo")
+    assert td.reads_td_errors and td.fitness.target == "td"
+    rtg = apply_overrides(td, {"fitness": {"target": "return"}})
+    assert (
+        not rtg.reads_td_errors
+        and not apply_overrides(td, {"model": {"route": "policy"}}).reads_td_errors
+    )
+    without = run(rtg, out_dir=tmp_path / "rtg", progress=False)
+    assert np.isnan(without.stage1.data.delta).all() and not without.stage1.data.has_td_errors
+    collected = run(td, out_dir=tmp_path / "td", progress=False)
+    assert np.isfinite(collected.stage1.data.delta).all()
+    later = run(td, out_dir=tmp_path / "later", stage1_from=tmp_path / "rtg", progress=False)
+    np.testing.assert_array_equal(later.stage1.data.delta, collected.stage1.data.delta)
+    for name in ("pfm.safetensors", "policy.safetensors"):
+        assert (tmp_path / "later" / name).read_bytes() == (tmp_path / "td" / name).read_bytes()
 
 
 def test_unknown_collector_is_refused_by_name():

@@ -75,6 +75,16 @@ def test_an_sb3_learner_trains_at_the_count_the_run_started_with(tmp_path, two_t
         assert torch.get_num_threads() == 1
 
 
+def test_the_cores_a_process_may_keep_busy_halve_beside_another(tmp_path, sibling, monkeypatch):
+    monkeypatch.setattr(cores, "machine_cores", lambda: 2)
+    assert cores.share() == 2  # not registered: all the machine's (gaac.vector's workers)
+    with cores.Share(adapt=False, folder=tmp_path, cores=2):
+        assert cores.share() == 1
+        sibling.kill()
+        sibling.wait()
+        assert cores.share() == 2
+
+
 def test_a_fixed_share_counts_for_others_but_keeps_its_own_count(tmp_path, two_threads, sibling):
     with cores.Share(adapt=False, folder=tmp_path, cores=2) as share:
         assert share.live() == 2 and torch.get_num_threads() == 2

@@ -588,6 +588,12 @@ class RunConfig:
     evaluation: EvalConfig = field(default_factory=EvalConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
 
+    @property
+    def reads_td_errors(self) -> bool:
+        """Whether a stage reads D_o's TD errors delta: only a PFM fitted on them (an SB3 or
+        ARS collector's stage 1 leaves them NaN where nothing reads them)."""
+        return self.model.route == "off" and self.fitness.target == "td"
+
     def __post_init__(self) -> None:
         check_ranges(self)
         for name in ("env_id", "preset", "device"):

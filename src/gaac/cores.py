@@ -174,6 +174,16 @@ def tick() -> None:
         _ACTIVE[-1].tick()
 
 
+def share() -> int:
+    """The cores this process may keep busy now: the machine's cores over the live registered
+    processes (all of them where this process is not registered)."""
+    if not _ACTIVE:
+        return machine_cores()
+    with contextlib.suppress(OSError):
+        return max(1, _ACTIVE[-1].cores // _ACTIVE[-1].live())
+    return 1
+
+
 @contextlib.contextmanager
 def pinned() -> Iterator[None]:
     """Inside: the thread count the run started with, whatever runs beside it (an SB3

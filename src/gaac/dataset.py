@@ -127,11 +127,18 @@ class Transitions:
         arrays = {k: v.astype(np.uint8) if v.dtype == bool else v for k, v in self.arrays().items()}
         save_arrays(path, {**arrays, **(extra or {})})
 
+    @property
+    def has_td_errors(self) -> bool:
+        """False where stage 1 left delta NaN throughout (nothing in its run read it)."""
+        return not (len(self.delta) and np.isnan(self.delta).all())
+
     def check_finite(self, where: str) -> None:
-        """Refuse a dataset whose learnt-from float fields hold NaN or infinity."""
+        """Refuse a dataset whose learnt-from float fields hold NaN or infinity (delta may be
+        NaN throughout: not computed)."""
         from gaac.io.artifacts import check_finite
 
-        fields = ("obs", "next_obs", "action", "theta", "reward", "delta")
+        fields = ("obs", "next_obs", "action", "theta", "reward")
+        fields += ("delta",) if self.has_td_errors else ()
         check_finite({f: getattr(self, f) for f in fields}, f"dataset {where!r}")
 
     @staticmethod

@@ -1,7 +1,8 @@
 """Evaluation of a frozen policy (paper Sec. V, SPEC "Evaluation"): many fresh episodes at once.
 
 Episodes run side by side, each in its own env seeded with :func:`gaac.streams.eval_seed`
-(disjoint from every training seed); only the running ones take a step.  The policy acts on the
+(disjoint from every training seed), on this process's share of the cores
+(:class:`gaac.vector.EnvBatch`); only the running ones take a step.  The policy acts on the
 whole batch of states in one forward pass per step (the same actions, noise included, as a
 vector env's batch).
 """
@@ -22,6 +23,7 @@ from gaac.config import RunConfig
 from gaac.envs import EnvSpec
 from gaac.nets import check_device
 from gaac.progress import Reporter
+from gaac.vector import EnvBatch
 
 
 class Actor(Protocol):
@@ -142,38 +144,36 @@ def _run_batch(
     record: bool,
 ):
     k = len(seeds)
-    envs = [spec.make() for _ in range(k)]
-    obs = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)])
     ret, length, success = [0.0] * k, [0] * k, [False] * k  # plain floats: a cheap step
     live = list(range(k))  # the episodes still running
     states: list[np.ndarray] = []
     xy: list[np.ndarray] = []
     here, seen = np.zeros((k, 2), np.float32), False  # each episode's last (x, y), if given
-    while live:
-        if record:
-            states.append(obs.astype(np.float32))
-        with torch.no_grad():  # the whole batch acts (the action noise drawn for all k rows)
-            a = policy.act(
-                torch.as_tensor(obs, dtype=torch.float32, device=dev), deterministic, gen
-            )
-        a = a.cpu().numpy().reshape(k, *envs[0].action_space.shape)
-        still = []
-        for i in live:  # only the episodes still running take a step
-            o, r, term, trunc, info = envs[i].step(a[i])
-            obs[i] = o
-            ret[i] += float(r)
-            length[i] += 1
-            if term or trunc:
-                success[i] = bool(term)
-            else:
-                still.append(i)
-            if record and "x_position" in info and "y_position" in info:
-                here[i], seen = (info["x_position"], info["y_position"]), True
-        live = still
-        if record:
-            xy.append(here.copy())
-    for env in envs:
-        env.close()
+    with EnvBatch(spec, seeds, record) as envs:
+        obs, shape = envs.obs, envs.action_shape
+        while live:
+            if record:
+                states.append(obs.astype(np.float32))
+            with torch.no_grad():  # the whole batch acts (the action noise drawn for all k rows)
+                a = policy.act(
+                    torch.as_tensor(obs, dtype=torch.float32, device=dev), deterministic, gen
+                )
+            a = a.cpu().numpy().reshape(k, *shape)
+            steps = envs.step(live, a[live])  # only the episodes still running take a step
+            obs[live] = steps.obs
+            still = []
+            for n, i in enumerate(live):
+                ret[i] += steps.reward[n]
+                length[i] += 1
+                if steps.term[n] or steps.trunc[n]:
+                    success[i] = steps.term[n]
+                else:
+                    still.append(i)
+                if record and steps.xy[n] is not None:
+                    here[i], seen = steps.xy[n], True
+            live = still
+            if record:
+                xy.append(here.copy())
     ret, length, success = np.array(ret), np.array(length, np.int64), np.array(success)
     trajs: list = []
     pos: list = [None] * k

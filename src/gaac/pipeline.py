@@ -10,6 +10,7 @@ as it ends and, on resume, loads the stages it holds (:mod:`gaac.io.runfolder`; 
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +30,7 @@ from gaac.presets import make_preset, preset_for_env
 from gaac.progress import Reporter
 from gaac.stage1.beo import BestEpisodes, select_episodes
 from gaac.stage1.collect import Stage1Result
+from gaac.stage1.sb3_collect import with_td_errors
 from gaac.stage2.fitness import FitnessResult, fit_pfm
 from gaac.stage2.model.route import ModelStage2, optimise_in_model
 from gaac.stage2.optimise import PFMStage2, optimise_dataset
@@ -162,6 +164,9 @@ def _stages(opened: Any, progress: bool, tensorboard: bool) -> RunResult:
         lambda: folder.load_stage1(spec, cfg),
     )
     stage1 = s1.result
+    if cfg.reads_td_errors and not stage1.data.has_td_errors:  # a stage 1 made without them
+        data = with_td_errors(stage1.data, s1.scaler, cfg.collect.gamma, seed)
+        stage1 = dataclasses.replace(stage1, data=data)
     beo = select_episodes(stage1.data, cfg.select)
     d1 = stage1.data.select(beo.mask)
     log.stage1(stage1)

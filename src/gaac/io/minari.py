@@ -384,7 +384,8 @@ def load_transitions(dataset_id: str, root: Path | None = None) -> MinariImport:
         raise ArtifactError(f"Minari dataset {dataset_id!r} holds no episodes")
     fields = Transitions.__dataclass_fields__
     data = Transitions(**{f: np.concatenate([getattr(p, f) for p in parts]) for f in fields})
-    floats = ("obs", "next_obs", "action", "theta", "reward", "delta")
+    floats = ("obs", "next_obs", "action", "theta", "reward")
+    floats += ("delta",) if data.has_td_errors else ()  # NaN throughout: not computed
     check_finite({f: getattr(data, f) for f in floats}, f"Minari dataset {dataset_id!r}")
     if data.theta.shape[1] != 2 * data.action.shape[1]:
         raise ArtifactError(

@@ -37,13 +37,14 @@ def run_collector(
     seed: int,
     device: str = "cpu",
     on_episode: Callable[[int], None] | None = None,
+    td_errors: bool = True,
 ) -> CollectorRun:
     """Stage 1 with the configured collector (``cfg.collector``; ``scaler`` None: a learner's
-    run fits it on its own states)."""
+    run fits it on its own states; ``td_errors`` False: an SB3 learner's D_o without them)."""
     if cfg.collector == "ac":
         return CollectorRun(collect(spec, cfg, scaler, seed, device, on_episode=on_episode), None)
     with cores.pinned():  # an SB3 learner's bits depend on its thread count
-        return collect_sb3(spec, cfg, scaler, seed, on_episode)
+        return collect_sb3(spec, cfg, scaler, seed, on_episode, td_errors)
 
 
 class Source:
@@ -70,7 +71,9 @@ class Collect(Source):
         clock = time.perf_counter()
         name = f"stage 1: {collector_name(cfg.collect.collector)}"
         with reporter.stage(name, cfg.collect.episodes, "stage1") as update:
-            run = run_collector(spec, cfg.collect, scaler, cfg.seed, cfg.device, update)
+            run = run_collector(
+                spec, cfg.collect, scaler, cfg.seed, cfg.device, update, cfg.reads_td_errors
+            )
         timings["stage1"] = time.perf_counter() - clock
         scaler = scaler if scaler is not None else run.scaler
         if len(run.stage1.data) == 0:

@@ -130,9 +130,11 @@ def collect_sb3(
     scaler: StateScaler | None,
     seed: int,
     on_episode: Callable[[int], None] | None = None,
+    td_errors: bool = True,
 ) -> CollectorRun:
     """M rounds of an SB3 learner (``cfg.collector``), N episodes each, one fresh model a round
-    (``scaler`` None: the one of the rounds' own states, returned with them)."""
+    (``scaler`` None: the one of the rounds' own states, returned with them); D_o's TD errors
+    by :func:`td0_deltas` where ``td_errors``, else NaN (:func:`with_td_errors` adds them)."""
     M, N = cfg.rounds, cfg.episodes_per_round
     parts, returns, lengths, succ, closs = [], [], [], [], []
     steps, done_eps = 0, 0
@@ -161,7 +163,9 @@ def collect_sb3(
         )
     for m, episodes in enumerate(rounds):
         data = _transitions(episodes, m)
-        delta, _ = td0_deltas(data, scaler, cfg.gamma, streams.TD0_VALUE.seed(seed, round=m))
+        delta = np.full(len(data), np.nan, np.float32)
+        if td_errors:
+            delta, _ = td0_deltas(data, scaler, cfg.gamma, streams.TD0_VALUE.seed(seed, round=m))
         parts.append(_with_delta(data, delta))
         lengths.append([len(ep) for ep in episodes])
         succ.append([bool(ep[-1][5]) for ep in episodes])
@@ -611,6 +615,17 @@ def _transitions(episodes: list[list[tuple]], round_id: int) -> Transitions:
 
 def _with_delta(data: Transitions, delta: np.ndarray) -> Transitions:
     return dataclasses.replace(data, delta=delta.astype(np.float32))
+
+
+def with_td_errors(data: Transitions, scaler: StateScaler, gamma: float, seed: int) -> Transitions:
+    """``data`` with each round's TD errors, as :func:`collect_sb3` computes them (the round's
+    rows, its own stream): for a stage 1 collected without them."""
+    delta = np.empty(len(data), np.float32)
+    for m in np.unique(data.round):
+        rows = data.round == m
+        value_seed = streams.TD0_VALUE.seed(seed, round=int(m))
+        delta[rows] = td0_deltas(data.select(rows), scaler, gamma, value_seed)[0]
+    return _with_delta(data, delta)
 
 
 def td0_deltas(
