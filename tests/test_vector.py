@@ -84,14 +84,15 @@ def test_the_reset_states_are_each_seeds_own():
 
 class _DiesOrFaults(gym.Env):
     """Steps quietly in the first process that made it; in any other (a worker) it raises at
-    step 2, or ends the process there where ``die``."""
+    step 2, or ends the process there where ``die``; where ``interrupt``, the first process's
+    own step 2 is a Ctrl-C."""
 
     observation_space = gym.spaces.Box(-1, 1, (2,), np.float32)
     action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
     home = os.getpid()
 
-    def __init__(self, die: bool = False):
-        self.die, self.t = die, 0
+    def __init__(self, die: bool = False, interrupt: bool = False):
+        self.die, self.interrupt, self.t = die, interrupt, 0
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
@@ -100,7 +101,9 @@ class _DiesOrFaults(gym.Env):
 
     def step(self, action):
         self.t += 1
-        if self.t == 2 and os.getpid() != self.home:
+        if self.t == 2 and self.interrupt and os.getpid() == self.home:
+            raise KeyboardInterrupt
+        if self.t == 2 and os.getpid() != self.home and not self.interrupt:
             if self.die:
                 os._exit(7)
             raise ValueError("joint 7 out of range")
@@ -109,6 +112,7 @@ class _DiesOrFaults(gym.Env):
 
 gym.register("GaacVector/Faults-v0", entry_point=_DiesOrFaults, max_episode_steps=5)
 gym.register("GaacVector/Dies-v0", entry_point=_DiesOrFaults, kwargs={"die": True})
+gym.register("GaacVector/CtrlC-v0", entry_point=_DiesOrFaults, kwargs={"interrupt": True})
 
 
 def test_a_fault_in_a_worker_is_raised_here_as_the_envs_own(monkeypatch):
@@ -124,6 +128,14 @@ def test_a_worker_that_dies_is_an_environment_fault_not_a_hang(monkeypatch):
     _split(monkeypatch, 2)
     with pytest.raises(EnvironmentFault, match=r"worker process ended \(exit code 7\)"):
         evaluate(_Wave(2, 1), spec, 4, seed=0, deterministic=True)
+    assert multiprocessing.active_children() == []
+
+
+def test_ctrl_c_here_ends_every_worker(monkeypatch):
+    spec = env_spec("GaacVector/CtrlC-v0", 5)
+    _split(monkeypatch, 3)
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(_Wave(2, 1), spec, 6, seed=0, deterministic=True)
     assert multiprocessing.active_children() == []
 
 
