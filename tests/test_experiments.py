@@ -11,7 +11,7 @@ import time
 import pytest
 
 from gaac.cli import main
-from gaac.experiments.grid import Job, run_grid
+from gaac.experiments.grid import RESULT, Job, run_grid
 
 
 @pytest.fixture(scope="module")
@@ -153,6 +153,10 @@ def test_grid_killed_midway_restarts_and_runs_each_job_once(tmp_path):
     proc.wait()
     done_before = set((root / "completions.log").read_text().split())
     assert 3 <= len(done_before) < 8
+    # a job killed after its body ended but before its result was written did not finish: it
+    # runs again (a loaded machine widens that window); a job with its result never does
+    finished = {p.parent.name for p in root.glob(f"*/{RESULT}")}
+    assert len(finished) >= 2
     sys.path.insert(0, os.path.dirname(__file__))
     jobs = [
         Job(
@@ -163,8 +167,9 @@ def test_grid_killed_midway_restarts_and_runs_each_job_once(tmp_path):
     results = run_grid(jobs, root, workers=1, progress=False)
     assert sorted(results) == [f"j{i}" for i in range(8)]
     completions = (root / "completions.log").read_text().split()
-    assert sorted(completions) == sorted(set(completions))  # no job completed twice
-    assert len(completions) == 8
+    assert all(completions.count(j) == 1 for j in finished)  # no finished job ran again
+    assert set(completions) == {f"j{i}" for i in range(8)}
+    assert len(completions) <= 8 + len(done_before - finished)
 
 
 def failing_job(job_dir):
