@@ -115,27 +115,22 @@ gym.register("GaacVector/Dies-v0", entry_point=_DiesOrFaults, kwargs={"die": Tru
 gym.register("GaacVector/CtrlC-v0", entry_point=_DiesOrFaults, kwargs={"interrupt": True})
 
 
-def test_a_fault_in_a_worker_is_raised_here_as_the_envs_own(monkeypatch):
-    spec = env_spec("GaacVector/Faults-v0")
-    _split(monkeypatch, 2)
-    with pytest.raises(EnvironmentFault, match=r"GaacVector/Faults-v0.*joint 7.*at step 2"):
-        evaluate(_Wave(2, 1), spec, 4, seed=0, deterministic=True)
-    assert multiprocessing.active_children() == []
-
-
-def test_a_worker_that_dies_is_an_environment_fault_not_a_hang(monkeypatch):
-    spec = env_spec("GaacVector/Dies-v0", 5)
-    _split(monkeypatch, 2)
-    with pytest.raises(EnvironmentFault, match=r"worker process ended \(exit code 7\)"):
-        evaluate(_Wave(2, 1), spec, 4, seed=0, deterministic=True)
-    assert multiprocessing.active_children() == []
-
-
-def test_ctrl_c_here_ends_every_worker(monkeypatch):
-    spec = env_spec("GaacVector/CtrlC-v0", 5)
-    _split(monkeypatch, 3)
-    with pytest.raises(KeyboardInterrupt):
-        evaluate(_Wave(2, 1), spec, 6, seed=0, deterministic=True)
+@pytest.mark.parametrize(
+    "env_id,workers,raised,said",
+    [
+        ("GaacVector/Faults-v0", 2, EnvironmentFault, r"GaacVector/Faults-v0.*joint 7.*at step 2"),
+        ("GaacVector/Dies-v0", 2, EnvironmentFault, r"worker process ended \(exit code 7\)"),
+        ("GaacVector/CtrlC-v0", 3, KeyboardInterrupt, ""),
+    ],
+    ids=["a worker's fault is the env's own", "a dead worker is a fault, not a hang", "ctrl-c"],
+)
+def test_a_batch_that_stops_midway_says_why_and_ends_every_worker(
+    monkeypatch, env_id, workers, raised, said
+):
+    spec = env_spec(env_id, 5)
+    _split(monkeypatch, workers)
+    with pytest.raises(raised, match=said):
+        evaluate(_Wave(2, 1), spec, 2 * workers, seed=0, deterministic=True)
     assert multiprocessing.active_children() == []
 
 

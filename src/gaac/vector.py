@@ -115,7 +115,7 @@ def _step(envs: list, rows: list[int], actions: np.ndarray, record: bool) -> Ste
         if record:
             has = "x_position" in info and "y_position" in info
             xy.append((info["x_position"], info["y_position"]) if has else None)
-    return Steps(np.stack(obs) if obs else np.zeros((0,)), reward, term, trunc, xy)
+    return Steps(np.stack(obs), reward, term, trunc, xy)
 
 
 def _serve(conn: Any, spec: EnvSpec, seeds: Sequence[int], record: bool) -> None:
@@ -196,7 +196,7 @@ class EnvBatch:
     def __init__(
         self, spec: EnvSpec, seeds: Sequence[int], record: bool = False, workers: int | None = None
     ) -> None:
-        k = len(seeds)
+        k = self.size = len(seeds)
         n = max(1, min(workers if workers is not None else workers_for(spec, k), k))
         cuts = [round(j * k / n) for j in range(n + 1)]
         self.starts = cuts[:-1]
@@ -215,22 +215,20 @@ class EnvBatch:
 
     def step(self, rows: list[int], actions: np.ndarray) -> Steps:
         """Step the batch rows ``rows`` (ascending) with ``actions`` (one row each)."""
-        asked = []
-        for j in reversed(range(len(self.parts))):  # the workers are sent theirs first
+        cut = np.searchsorted(rows, [*self.starts, self.size]).tolist()  # each part's rows
+        asked = [j for j in range(len(self.parts)) if cut[j] < cut[j + 1]]
+        for j in reversed(asked):  # the workers are sent theirs first
             lo = self.starts[j]
-            hi = self.starts[j + 1] if j + 1 < len(self.parts) else float("inf")
-            mine = [n for n, i in enumerate(rows) if lo <= i < hi]
-            if mine:
-                self.parts[j].start([rows[n] - lo for n in mine], actions[mine])
-                asked.append(j)
-        got = [self.parts[j].finish() for j in sorted(asked)]  # this process's slice first
-        xy = [p for s in got for p in s.xy]
+            self.parts[j].start(
+                [i - lo for i in rows[cut[j] : cut[j + 1]]], actions[cut[j] : cut[j + 1]]
+            )
+        got = [self.parts[j].finish() for j in asked]  # this process's slice first
         return Steps(
             np.concatenate([s.obs for s in got]),
             [r for s in got for r in s.reward],
             [t for s in got for t in s.term],
             [t for s in got for t in s.trunc],
-            xy,
+            [p for s in got for p in s.xy],
         )
 
     def close(self) -> None:

@@ -136,7 +136,7 @@ def collect_sb3(
     (``scaler`` None: the one of the rounds' own states, returned with them); D_o's TD errors
     by :func:`td0_deltas` where ``td_errors``, else NaN (:func:`with_td_errors` adds them)."""
     M, N = cfg.rounds, cfg.episodes_per_round
-    parts, returns, lengths, succ, closs = [], [], [], [], []
+    returns = []
     steps, done_eps = 0, 0
     rounds, actors, labels = [], [], []
     for m in range(M):
@@ -161,21 +161,18 @@ def collect_sb3(
         fitted = scaler = scaler_of(
             np.stack([row[0] for eps in rounds for ep in eps for row in ep])
         )
-    for m, episodes in enumerate(rounds):
-        data = _transitions(episodes, m)
-        delta = np.full(len(data), np.nan, np.float32)
-        if td_errors:
-            delta, _ = td0_deltas(data, scaler, cfg.gamma, streams.TD0_VALUE.seed(seed, round=m))
-        parts.append(_with_delta(data, delta))
-        lengths.append([len(ep) for ep in episodes])
-        succ.append([bool(ep[-1][5]) for ep in episodes])
-        closs.append([float(np.mean(delta[data.episode == e] ** 2)) for e in range(len(episodes))])
+    parts = [_transitions(episodes, m) for m, episodes in enumerate(rounds)]  # delta NaN
     data = Transitions(
         **{
             f: np.concatenate([getattr(p, f) for p in parts])
             for f in Transitions.__dataclass_fields__
         }
     )
+    if td_errors:
+        data = with_td_errors(data, scaler, cfg.gamma, seed)
+    lengths = [[len(ep) for ep in episodes] for episodes in rounds]
+    succ = [[bool(ep[-1][5]) for ep in episodes] for episodes in rounds]
+    closs = [_episode_mse(data, m, len(episodes)) for m, episodes in enumerate(rounds)]
     width = max(len(r) for r in returns)  # N, or the most episodes a step-budget round ended
     record = {
         "returns": _padded(returns, width, np.nan, np.float64),
@@ -601,7 +598,7 @@ def _transitions(episodes: list[list[tuple]], round_id: int) -> Transitions:
     return Transitions(
         obs=np.stack(obs),
         theta=np.stack(theta),
-        delta=np.zeros(len(rows), np.float32),
+        delta=np.full(len(rows), np.nan, np.float32),  # :func:`with_td_errors` fills it
         action=np.stack(act),
         reward=np.asarray(rew, np.float32),
         next_obs=np.stack(nxt),
@@ -611,6 +608,13 @@ def _transitions(episodes: list[list[tuple]], round_id: int) -> Transitions:
         episode=ep_idx.astype(np.int64),
         step=step.astype(np.int64),
     )
+
+
+def _episode_mse(data: Transitions, m: int, episodes: int) -> list[float]:
+    """Round ``m``'s mean squared TD error per episode (NaN where delta was not computed)."""
+    rows = data.round == m
+    delta, episode = data.delta[rows], data.episode[rows]
+    return [float(np.mean(delta[episode == e] ** 2)) for e in range(episodes)]
 
 
 def _with_delta(data: Transitions, delta: np.ndarray) -> Transitions:
