@@ -212,7 +212,7 @@ def arm_rows(
         to_row(done[f"{env}/{p}/{slug(a.name)}/seed{s}"], a.name, env, s)
         for p in study.protocols
         for a in arms_of(study, env, only)
-        if runs(a, p)
+        if runs(a, p) and not a.stored
         for s in seeds_of(a, seeds)
     ]
 
@@ -263,6 +263,6 @@ def run_study(
             )
             rows += [collector_row(r) for r in grid.run(jobs).values()]
     rows = [r for r in rows if r is not None]
-    if part:
+    if part or any(a.stored for a in study.arms):
         rows = merged(study, rows, list(stored), only, envs)
     return derive(study, rows + published_rows(study, rows))

@@ -195,9 +195,11 @@ def merged(
     ``stored`` rows of the others, in the study's order: env, protocol (the paper protocol's
     rows are 'online'), arm (stored rows of arms the study no longer has: dropped)."""
     arms = [a.name for a in study.arms]
+    kept = {a.name for a in study.arms if a.stored}  # a stored arm's rows: always kept
 
     def ran(r: Row) -> bool:
-        return (only is None or r["arm"] in only) and (envs is None or r["env"] in envs)
+        mine = (only is None or r["arm"] in only) and (envs is None or r["env"] in envs)
+        return mine and r["arm"] not in kept
 
     rows = [r for r in stored if not ran(r) and r["arm"] in arms and r["env"] in study.envs]
     return sorted(

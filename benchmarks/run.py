@@ -88,11 +88,13 @@ def main(argv: list[str] | None = None) -> int:
     study = STUDIES[args.study]
     only, envs, stored, sources = None, None, [], []
     if args.arms is not None:
-        only = chosen(args.arms, [a.name for a in study.arms], "--arms", study)
+        only = chosen(args.arms, [a.name for a in study.arms if not a.stored], "--arms", study)
     if args.envs is not None:
         envs = chosen(args.envs, list(study.envs), "--envs", study)
-    if only is not None or envs is not None:
-        old = json.loads((args.results / f"{study.name}.json").read_text())
+    path = args.results / f"{study.name}.json"
+    keeps = any(a.stored for a in study.arms) and path.exists()  # a stored arm's rows
+    if only is not None or envs is not None or keeps:
+        old = json.loads(path.read_text())
         stored, sources = old["rows"], [old["source"]]
     grid = GridOptions(
         args.cache / study.name, args.workers, args.backend, args.address, not args.quiet

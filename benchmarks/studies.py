@@ -35,6 +35,9 @@ class Arm:
     """Seeds this arm runs, within the study's (default: all of them): a costly baseline's."""
     protocols: tuple[str, ...] | None = None
     """Protocols this arm runs, within the study's (default: all of them)."""
+    stored: str | None = None
+    """A commit: the arm's rows are kept from the study's JSON and never rerun (the code that
+    made them is there, ``git show COMMIT``): a variant the page still quotes."""
 
     def __hash__(self) -> int:
         return hash(self.name)
@@ -74,6 +77,10 @@ class Study:
 
 def gaac(name: str, preset: str, envs: tuple[str, ...] = (), **overrides: Any) -> Arm:
     return Arm(name, preset=preset, overrides=overrides, envs=envs)
+
+
+def stored(name: str, commit: str, envs: tuple[str, ...] = ()) -> Arm:
+    return Arm(name, envs=envs, stored=commit)
 
 
 def sb3(

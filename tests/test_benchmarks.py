@@ -97,6 +97,33 @@ def test_some_arms_rerun_keep_the_other_rows_and_take_the_budget_from_the_cache(
         bench.main([*args, "--arms", "sac"])
 
 
+def test_a_stored_arms_rows_survive_every_rerun_and_it_is_never_run(tmp_path, bench, monkeypatch):
+    """An arm of stored rows (a variant the page still quotes, its code at a commit) keeps
+    them through a whole rerun and a partial one; --arms refuses to run it."""
+    import studies
+
+    smoke = studies.STUDIES["smoke"]
+    old = studies.stored("smoke before", "0000000")
+    monkeypatch.setitem(
+        studies.STUDIES, "smoke", dataclasses.replace(smoke, arms=(*smoke.arms, old))
+    )
+    args = ["smoke", "--workers", "1", "--quiet", "--seeds", "0", "--results", str(tmp_path)]
+    args += ["--cache", str(tmp_path / "cache")]
+    assert bench.main(args) == 0
+    doc = json.loads((tmp_path / "smoke.json").read_text())
+    assert "smoke before" not in {r["arm"] for r in doc["rows"]}  # nothing stored yet
+    row = {**doc["rows"][0], "arm": "smoke before", "return": -1.5}
+    doc["rows"].append(row)
+    (tmp_path / "smoke.json").write_text(json.dumps(doc))
+    for extra in ([], ["--arms", "smoke"]):
+        assert bench.main([*args, *extra]) == 0
+        rows = json.loads((tmp_path / "smoke.json").read_text())["rows"]
+        assert [r for r in rows if r["arm"] == "smoke before"] == [row]
+    assert not (tmp_path / "cache" / "smoke" / row["env"] / "budget" / "smoke-before").exists()
+    with pytest.raises(Exception, match="--arms 'smoke before' is invalid .unknown smoke before."):
+        bench.main([*args, "--arms", "smoke before"])
+
+
 def test_published_rows_are_each_seed_at_the_logged_step_nearest_the_budget(bench):
     from rows import published_rows
     from studies import Arm, Study
