@@ -107,18 +107,22 @@ def test_a_search_that_keeps_nothing_deploys_the_collector_itself(tmp_path, monk
     np.testing.assert_allclose(sigma, want_sigma.detach().numpy(), rtol=1e-4, atol=1e-6)
 
 
-def test_stage_3_on_its_own_labels_stops_once_an_epoch_moves_nothing(smoke):
-    """An epoch of zero loss had zero gradients (Adam leaves the weights), so stage 3 stops
-    there: the same weights as the whole schedule would give, every loss 0, the bar at its end."""
+def test_stage_3_deploys_the_kept_policy_as_it_is(smoke):
+    """Labels a rounding away from the kept policy's own (rows batched otherwise) would have
+    Adam move every weight by its step size; stage 3 deploys the kept policy unchanged, its MSE
+    on W_2 every epoch's loss, the bar at its end."""
     spec = check_env_id("MountainCarContinuous-v0", 60)
     cfg = _collector_cfg()
     policy = collector_start(_saved_actor(spec), spec, cfg)
     data = _states(spec)
-    w2 = data.with_theta(policy.params_scaled(torch.as_tensor(data.obs)).detach().numpy())
+    theta = policy.params_scaled(torch.as_tensor(data.obs)).detach().numpy()
+    w2 = data.with_theta(theta + np.float32(1e-6))
     seen = []
     d = dataclasses.replace(cfg.distill, epochs=7)
     out = distill(w2, spec, StateScaler.identity(2), d, 0, on_epoch=seen.append, init=policy)
-    assert seen == [7] and out.loss.tolist() == [0.0] * 7
+    assert seen == [7] and len(out.loss) == 7 and len(set(out.loss.tolist())) == 1
+    assert 0 < out.loss[0] < 1e-11
+    assert out.policy is not policy  # a copy: the search's result stays its own
     for a, b in zip(policy.state_dict().values(), out.policy.state_dict().values(), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
 

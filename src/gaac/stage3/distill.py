@@ -6,6 +6,7 @@ between its output and theta-bar of W_2 with Adam over shuffled minibatches.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -82,20 +83,17 @@ def distill(
 ) -> Stage3Result:
     """Train the optimal policy on ``(s, theta-bar)`` of W_2 by MSE.
 
-    ``init`` starts from that policy instead of fresh weights (the model route's kept policy,
-    whose own labels W_2 are: its loss starts, and stays, at zero).  A first epoch whose loss
-    is exactly zero had zero gradients on Adam's zero moments, which leave the weights as they
-    were: the epochs after it would repeat it, and are not run (after a moving epoch, Adam's
-    momentum would still move them)."""
+    ``init`` (the model route's kept policy, whose own labels W_2 are) is deployed as it is:
+    training on its own labels could only move it, since Adam scales the rounding-level
+    gradients of rows batched otherwise up to its step size.  Its loss, every epoch's, is its
+    MSE on W_2."""
     dev = torch.device(device)
-    gen = streams.POLICY_INIT.torch(seed)
-    amp = init is not None and init.amplitude is not None  # the kept policy's bound stays
-    squashed = init is not None and init.squashed
-    policy = new_policy(spec, cfg.hidden, scaler, gen, amp, squashed).to(dev)
     states = torch.as_tensor(scaler(w2.obs), device=dev)
     target = torch.as_tensor(w2.theta, device=dev)
     if init is not None:
-        policy.load_state_dict(init.state_dict())
+        return _deployed_as_is(init, states, target, cfg.epochs, on_epoch)
+    gen = streams.POLICY_INIT.torch(seed)
+    policy = new_policy(spec, cfg.hidden, scaler, gen).to(dev)
     opt = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
     n = len(states)
     order_gen = streams.POLICY_ORDER.torch(seed)
@@ -116,9 +114,22 @@ def distill(
                 f"stage 3: policy training diverged (non-finite loss at epoch {epoch + 1}); "
                 "check theta of W_2 or lower --distill.lr"
             )
-        still = epoch == 0 and total == 0.0  # zero gradients, zero moments: nothing moves
         if on_epoch is not None:
-            on_epoch(cfg.epochs if still else epoch + 1)
-        if still:
-            break
+            on_epoch(epoch + 1)
     return Stage3Result(policy.eval(), losses)
+
+
+def _deployed_as_is(
+    init: GaussianPolicy,
+    states: torch.Tensor,
+    target: torch.Tensor,
+    epochs: int,
+    on_epoch: Callable[[int], None] | None,
+) -> Stage3Result:
+    """Stage 3 of a kept policy: a copy of it, its MSE on its own labels as every epoch's loss."""
+    policy = copy.deepcopy(init).to(states.device).eval()
+    with torch.no_grad():
+        mse = torch.nn.functional.mse_loss(policy.params_scaled(states), target).item()
+    if on_epoch is not None:
+        on_epoch(epochs)
+    return Stage3Result(policy, np.full(epochs, mse))
