@@ -175,11 +175,12 @@ STUDIES: dict[str, Study] = {
         Study(
             "any-env",
             "The auto preset on tasks nobody tuned",
-            "auto (SAC collects for the budget rule's steps, stage 2 in a learned model kept where "
-            "real episodes agree), without stage 2's GA and without the real check, against SAC, "
-            "PPO and CrossQ (seeds 0-2; library defaults, and with 256x256 critics) at the same "
-            "env steps. Normalised: random 0, the best baseline 1. The published CrossQ rows are "
-            "Gym v4 runs of other authors, for reference only.",
+            "auto (CrossQ with 256x256 critics collects for the budget rule's steps, stage 2 in "
+            "a learned model kept where real episodes agree) against SAC, PPO and CrossQ (seeds "
+            "0-2; library defaults, and with 256x256 critics) at the same env steps; stored rows "
+            "of earlier auto presets (SAC collecting; the first also without stage 2's GA and "
+            "without the real check). Normalised: random 0, the best baseline 1. The published "
+            "CrossQ rows are Gym v4 runs of other authors, for reference only.",
             (
                 "Pendulum-v1",
                 "InvertedPendulum-v5",
@@ -190,9 +191,10 @@ STUDIES: dict[str, Study] = {
             ),
             (
                 gaac("auto", "auto"),
-                gaac("auto-collector", "auto", model={"route": "collector"}),
-                gaac("nomodel", "auto", **NO_GA),
-                gaac("nocheck", "auto", model={"guards": {"real_check": 0}}),
+                stored("auto-sac", "8ecf065"),  # SAC collects, its actor copied (route collector)
+                stored("auto-policy", "e1bf702"),  # SAC collects, a network fitted to its actions
+                stored("nomodel", "9b4735e"),  # auto-policy's without stage 2's GA
+                stored("nocheck", "9b4735e"),  # and without the real check
                 sb3("sac", "default"),
                 sb3("ppo", "default"),
                 sb3("crossq", "default-256", seeds="0-2"),

@@ -18,7 +18,6 @@ from gaac.cli import print_summary
 from gaac.envs import check_env_id
 from gaac.errors import ConfigError
 from gaac.evaluate import EvalResult, RandomActor, versus_random
-from gaac.presets import AUTO_SCALER_STEPS
 from gaac.stage1.sb3_collect import collect_sb3
 
 
@@ -45,7 +44,8 @@ def test_a_task_without_a_preset_gets_auto_with_the_rule_budget():
     reserve = check_reserve(200, cfg.model.guards.real_check, cfg.model.guards.real_check_steps)
     assert reserve == 2 * 5 * 200  # two policies, five episodes, Pendulum's 200 steps
     assert cfg.collect.steps + cfg.collect.scaler_steps + reserve == budget_steps(3, 1, 200)
-    assert cfg.collect.collector == "sac" and cfg.collect.theta == "final"
+    assert cfg.collect.collector == "crossq" and cfg.collect.collector_hp == "default-256"
+    assert cfg.collect.theta == "final"
     assert cfg.select.mode == "all" and cfg.model.route == "collector"
     assert cfg.evaluation.primary == "deterministic" and cfg.evaluation.random
     assert "S=3, A=1, T=200: 10000 env steps" in explain(spec)
@@ -162,8 +162,8 @@ def test_the_random_reference_can_be_switched_off(tiny_auto, tmp_path):
     )
 
 
-def test_auto_uses_the_scaler_steps_the_rule_counts():
+def test_auto_gives_the_learner_every_step_of_the_rule_but_the_checks():
     cfg = make_preset("auto", "InvertedPendulum-v5")
-    assert cfg.collect.scaler_steps == AUTO_SCALER_STEPS
+    assert cfg.collect.scaler_steps == 0  # the scaler of stage 1's own states
     reserve = check_reserve(1000, 5, 200)  # episodes capped at 200 steps, not 1000
-    assert cfg.collect.steps + AUTO_SCALER_STEPS + reserve == budget_steps(4, 1, 1000) == 11_000
+    assert cfg.collect.steps + reserve == budget_steps(4, 1, 1000) == 11_000

@@ -214,27 +214,27 @@ def _generic_plus(env_id: str) -> RunConfig:
     return _plus(_generic(env_id), "plus", top_k=10)
 
 
-AUTO_SCALER_STEPS = 1000
 AUTO_CHECK_EPISODES, AUTO_CHECK_STEPS = 5, 200
 """auto's real check of stage 2 (model.guards.real_check, real_check_steps)."""
 
 
 def auto_stage1_steps(spec: Any, budget: int | None = None) -> int:
     """Stage 1's steps of an ``auto`` run with ``budget`` env steps in all (default: the
-    budget rule's): less the scaler rollout and the real check's reserve."""
+    budget rule's): less the real check's reserve (no scaler rollout: the learner's networks
+    never read the scaler, which is fitted on stage 1's own states)."""
     if budget is None:
         budget = budget_steps(spec.obs_dim, spec.act_dim, spec.max_episode_steps)
     reserve = check_reserve(spec.max_episode_steps, AUTO_CHECK_EPISODES, AUTO_CHECK_STEPS)
-    return budget - AUTO_SCALER_STEPS - reserve
+    return budget - reserve
 
 
 def _auto(env_id: str, max_episode_steps: int | None = None, env_kwargs: str = "{}") -> RunConfig:
-    """The default for a task without a preset: stage 1 by stable-baselines3's SAC (library
-    defaults) over the budget rule's steps (gaac.budget) less the scaler rollout and the real
+    """The default for a task without a preset: stage 1 by sb3-contrib's CrossQ (library
+    defaults, 256x256 critics) over the budget rule's steps (gaac.budget) less the real
     check's reserve, D_o's theta relabelled with its final policy, every episode kept; stage 2
-    the GA over the output layer of SAC's own last actor (copied: route 'collector') in a
+    the GA over the output layer of CrossQ's own last actor (copied: route 'collector') in a
     learned model, kept only if it beats that actor on 5 real episodes of at most 200 steps;
-    stage 3 that policy (SAC's 256x256 form), a = mu."""
+    stage 3 deploys that policy (the actor's 256x256 form), a = mu."""
     spec = check_env_id(env_id, max_episode_steps, env_kwargs)
     model = ModelConfig(
         route="collector",
@@ -249,10 +249,11 @@ def _auto(env_id: str, max_episode_steps: int | None = None, env_kwargs: str = "
             max_episode_steps=max_episode_steps,
             rounds=1,
             episodes_per_round=1,
-            collector="sac",
+            collector="crossq",
+            collector_hp="default-256",
             steps=auto_stage1_steps(spec),
             theta="final",
-            scaler_steps=AUTO_SCALER_STEPS,
+            scaler_steps=0,
         ),
         select=SelectConfig(mode="all"),
         fitness=FitnessConfig(
@@ -304,9 +305,9 @@ DESCRIPTIONS = {
     "swimmer-ars": "improved GAAC: ARS collects (a race of three learners, full-length checks), "
     "D_o relabelled by the best-checked centre, the 10 best episodes, a 64x64 stage 3, a = mu",
     "plus": "generic + the 10 best episodes, return-to-go PFM, local tempered GA",
-    "auto": "improved GAAC for any task: SAC collects for the budget rule's steps, all of D_o "
-    "relabelled by its final policy, the GA over SAC's own actor in a learned model, kept "
-    "where 5 real episodes agree, a = mu",
+    "auto": "improved GAAC for any task: CrossQ (256x256 critics) collects for the budget rule's "
+    "steps, all of D_o relabelled by its final policy, the GA over CrossQ's own actor in a "
+    "learned model, kept where 5 real episodes agree, a = mu",
     "smoke": "a tiny budget for tests, not for results",
 }
 """One line per preset: what it is (the run's summary prints it)."""
