@@ -617,10 +617,6 @@ def _episode_mse(data: Transitions, m: int, episodes: int) -> list[float]:
     return [float(np.mean(delta[episode == e] ** 2)) for e in range(episodes)]
 
 
-def _with_delta(data: Transitions, delta: np.ndarray) -> Transitions:
-    return dataclasses.replace(data, delta=delta.astype(np.float32))
-
-
 def with_td_errors(data: Transitions, scaler: StateScaler, gamma: float, seed: int) -> Transitions:
     """``data`` with each round's TD errors, as :func:`collect_sb3` computes them (the round's
     rows, its own stream): for a stage 1 collected without them."""
@@ -629,7 +625,7 @@ def with_td_errors(data: Transitions, scaler: StateScaler, gamma: float, seed: i
         rows = data.round == m
         value_seed = streams.TD0_VALUE.seed(seed, round=int(m))
         delta[rows] = td0_deltas(data.select(rows), scaler, gamma, value_seed)[0]
-    return _with_delta(data, delta)
+    return dataclasses.replace(data, delta=delta)
 
 
 def td0_deltas(
