@@ -40,15 +40,18 @@ def gaac_arm_job(
     eval_episodes: int,
     overrides: dict,
     floors: bool = False,
+    stage1_from: str | None = None,
 ) -> dict[str, Any]:
-    """Grid job: one GAAC run of a preset with overrides; its summary (with the run's speed
-    floors measured after it, where ``floors``: :mod:`floors`)."""
+    """Grid job: one GAAC run of a preset with overrides (on the stage 1 of the run folder
+    ``stage1_from``, where given); its summary (with the run's speed floors measured after it,
+    where ``floors``: :mod:`floors`)."""
     over = {
         **overrides,
         "evaluation": {**overrides.get("evaluation", {}), "episodes": eval_episodes},
     }
     config = gaac_config(preset, env_id, seed, over)
-    summary = run_or_resume(config, Path(job_dir) / "run").summary()
+    source = None if stage1_from is None else Path(stage1_from)
+    summary = run_or_resume(config, Path(job_dir) / "run", source).summary()
     if floors:
         summary["floors"] = measure_floors(summary, to_dict(config))
     return summary
@@ -76,18 +79,31 @@ def runs(arm: Arm, protocol: str) -> bool:
     return arm.protocols is None or protocol in arm.protocols
 
 
+def job_key(env: str, protocol: str, arm: str, seed: int) -> str:
+    return f"{env}/{protocol}/{slug(arm)}/seed{seed}"
+
+
 def gaac_jobs(
     study: Study,
     env: str,
     seeds: list[int],
     protocol: str = "budget",
     only: tuple[str, ...] | None = None,
+    root: Path | None = None,
 ) -> list[Job]:
-    """The GAAC arms' jobs; a paper-protocol job takes stage 1 from its budget job's run."""
+    """The GAAC arms' jobs; a paper-protocol job takes stage 1 from its budget job's run, an
+    arm with ``stage1_of`` from that arm's job under the grid's ``root``."""
     paper = {"protocol": "paper", "total_episodes": study.curve_episodes}
+
+    def adopts(a: Arm, s: int) -> dict[str, str]:
+        if a.stage1_of is None or protocol != "budget":
+            return {}
+        source = Path(root or ".") / job_key(env, protocol, a.stage1_of, s) / "run"
+        return {"stage1_from": str(source)}
+
     return [
         Job(
-            f"{env}/{protocol}/{slug(a.name)}/seed{s}",
+            job_key(env, protocol, a.name, s),
             "arms:gaac_arm_job" if protocol == "budget" else "gaac.experiments.compare:gaac_job",
             {
                 "preset": a.preset,
@@ -97,6 +113,7 @@ def gaac_jobs(
                 "overrides": a.overrides,
                 **({"floors": True} if study.floors and protocol == "budget" else {}),
                 **(paper if protocol == "paper" else {}),
+                **adopts(a, s),
             },
         )
         for a in arms_of(study, env, only)
@@ -198,7 +215,7 @@ def arm_rows(
     """An 'arms' study's rows on one env: every protocol's GAAC jobs, then its baselines
     (with ``only``: those arms' jobs alone; the baselines' budgets from the reference arm's
     cached or ``stored`` results)."""
-    done = grid.run(gaac_jobs(study, env, seeds, only=only))  # baselines and paper jobs read these
+    done = run_gaac_arms(study, grid, env, seeds, only)  # baselines and paper jobs read these
     needed = [
         p for p in study.protocols if any(a.algo and runs(a, p) for a in arms_of(study, env, only))
     ]
@@ -215,6 +232,19 @@ def arm_rows(
         if runs(a, p) and not a.stored
         for s in seeds_of(a, seeds)
     ]
+
+
+def run_gaac_arms(study: Study, grid, env: str, seeds: list[int], only) -> dict[str, dict]:
+    """The budget jobs of the GAAC arms asked: first those that collect (with the arms whose
+    stage 1 an asked one adopts), then those that adopt it."""
+    asked = arms_of(study, env, only)
+    names = {a.name for a in asked} | {a.stage1_of for a in asked if a.stage1_of}
+    arms = [a for a in arms_of(study, env) if a.name in names]
+    done: dict[str, dict] = {}
+    for adopting in (False, True):
+        phase = tuple(a.name for a in arms if (a.stage1_of is not None) == adopting)
+        done.update(grid.run(gaac_jobs(study, env, seeds, only=phase, root=grid.out)))
+    return done
 
 
 def run_study(

@@ -92,8 +92,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.envs is not None:
         envs = chosen(args.envs, list(study.envs), "--envs", study)
     path = args.results / f"{study.name}.json"
-    keeps = any(a.stored for a in study.arms) and path.exists()  # a stored arm's rows
-    if only is not None or envs is not None or keeps:
+    keeps = any(a.stored for a in study.arms) or only is not None or envs is not None
+    if keeps and path.exists():  # the rows not rerun (none in a fresh results folder)
         old = json.loads(path.read_text())
         stored, sources = old["rows"], [old["source"]]
     grid = GridOptions(

@@ -38,6 +38,9 @@ class Arm:
     stored: str | None = None
     """A commit: the arm's rows are kept from the study's JSON and never rerun (the code that
     made them is there, ``git show COMMIT``): a variant the page still quotes."""
+    stage1_of: str | None = None
+    """Another GAAC arm of the study whose job's stage 1 this one adopts, seed by seed: a
+    variant of stages 2-3 paired on the same data (and spared its collection)."""
 
     def __hash__(self) -> int:
         return hash(self.name)
@@ -77,6 +80,11 @@ class Study:
 
 def gaac(name: str, preset: str, envs: tuple[str, ...] = (), **overrides: Any) -> Arm:
     return Arm(name, preset=preset, overrides=overrides, envs=envs)
+
+
+def variant(name: str, of: str, preset: str, **overrides: Any) -> Arm:
+    """A GAAC arm on the stage 1 of arm ``of`` (the same preset with ``overrides``)."""
+    return Arm(name, preset=preset, overrides=overrides, stage1_of=of)
 
 
 def stored(name: str, commit: str, envs: tuple[str, ...] = ()) -> Arm:
@@ -176,7 +184,9 @@ STUDIES: dict[str, Study] = {
             "any-env",
             "The auto preset on tasks nobody tuned",
             "auto (CrossQ with 256x256 critics collects for the budget rule's steps, stage 2 in "
-            "a learned model kept where real episodes agree) against SAC, PPO and CrossQ (seeds "
+            "a learned model by H-step returns plus a learned value, kept where real episodes "
+            "agree; auto-whole: by whole-episode returns, on the same stage 1) against SAC, PPO "
+            "and CrossQ (seeds "
             "0-2; library defaults, and with 256x256 critics) at the same env steps; stored rows "
             "of earlier auto presets (SAC collecting; the first also without stage 2's GA and "
             "without the real check). Normalised: random 0, the best baseline 1. The published "
@@ -190,7 +200,8 @@ STUDIES: dict[str, Study] = {
                 "HalfCheetah-v5",
             ),
             (
-                gaac("auto", "auto"),
+                variant("auto", "auto-whole", "auto"),
+                gaac("auto-whole", "auto", model={"search": {"horizon_error": 0.0}}),
                 stored("auto-sac", "8ecf065"),  # SAC collects, its actor copied (route collector)
                 stored("auto-policy", "e1bf702"),  # SAC collects, a network fitted to its actions
                 stored("nomodel", "9b4735e"),  # auto-policy's without stage 2's GA

@@ -35,6 +35,11 @@ def test_every_committed_study_is_a_study_of_the_runner(bench):
     from studies import STUDIES
 
     assert {p.stem for p in STUDY_JSONS} <= set(STUDIES) and len(STUDIES) <= 10
+    for study in STUDIES.values():  # an arm adopts the stage 1 of an arm that collects its own
+        by_name = {a.name: a for a in study.arms}
+        for a in (a for a in study.arms if a.stage1_of):
+            source = by_name[a.stage1_of]
+            assert source.preset and not source.stage1_of and not source.stored, a.name
     for p in STUDY_JSONS:
         doc = json.loads(p.read_text())
         arms = {a.name for a in STUDIES[p.stem].arms}
@@ -268,3 +273,28 @@ def test_a_model_route_row_reports_the_searchs_work_beside_its_seconds():
     assert (row["generations"], row["candidates"], row["search_msteps_per_s"]) == (60, 1098, 0.2)
     no_model = to_row({**summary, "model": None}, "mcc-paper", "MountainCarContinuous-v0", 0)
     assert "search_msteps_per_s" not in no_model and "fit_epochs" not in no_model
+
+
+def test_an_arm_adopting_another_arms_stage_1_runs_after_it(tmp_path, bench, monkeypatch):
+    """An arm with ``stage1_of`` adopts that arm's stage 1, seed by seed: asked alone it still
+    has its source run first, and its data are the source's to the byte."""
+    import studies
+
+    smoke = studies.STUDIES["smoke"]
+    same = studies.variant("smoke same data", "smoke", "smoke", **studies.NO_GA)
+    monkeypatch.setitem(
+        studies.STUDIES, "smoke", dataclasses.replace(smoke, arms=(*smoke.arms, same))
+    )
+    cache = tmp_path / "cache"
+    args = ["smoke", "--workers", "1", "--quiet", "--seeds", "0", "--results", str(tmp_path)]
+    assert bench.main([*args, "--cache", str(cache), "--arms", "smoke same data"]) == 0
+    runs = cache / "smoke" / "MountainCarContinuous-v0" / "budget"
+    source, adopted = runs / "smoke" / "seed0" / "run", runs / "smoke-same-data" / "seed0" / "run"
+    manifest = json.loads((adopted / "manifest.json").read_text())
+    assert Path(manifest["stage1_from"]).resolve() == source.resolve()
+    for name in ("stage1_dataset.safetensors", "stage1_episodes.safetensors"):
+        assert (adopted / name).read_bytes() == (source / name).read_bytes()
+    rows = json.loads((tmp_path / "smoke.json").read_text())["rows"]
+    assert {r["arm"] for r in rows} == {"smoke same data"}  # the source ran, but was not asked
+    steps = json.loads((source / "manifest.json").read_text())["env_steps"]
+    assert [r["env_steps"] for r in rows if r["mode"] != "online"] == [steps]

@@ -199,3 +199,19 @@ def test_the_config_stays_a_size_a_reader_can_hold():
         return out
 
     assert len(leaves(RunConfig)) <= 90
+
+
+def test_a_run_folder_of_a_retired_option_still_loads_unless_its_result_needed_it():
+    """``model.search.balance_offset`` became a constant (mcc-model's 1e-4): an older run's
+    config with it loads where its value changed nothing (no balance probes, or the constant's
+    value), and is refused, naming it, where the run probed at another offset."""
+    from gaac.config import BALANCE_OFFSET, from_dict, to_dict
+
+    old = to_dict(make_preset("mcc-model", "MountainCarContinuous-v0"))
+    old["model"]["search"]["balance_offset"] = BALANCE_OFFSET
+    assert from_dict(old) == make_preset("mcc-model", "MountainCarContinuous-v0")
+    old["model"]["search"]["balance_offset"] = 1e-3
+    with pytest.raises(ConfigError, match="balance_offset=0.001 is retired"):
+        from_dict(old)
+    old["model"]["search"]["balance_probes"] = False  # then the offset was never read
+    assert from_dict(old).model.search.balance_probes is False

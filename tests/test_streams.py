@@ -39,6 +39,9 @@ def test_the_streams_of_a_run():
         "real_check": (5, 7, "episode"),
         "real_check_actions": (5, 8),
         "search_balance": (5, 14),
+        "value_init": (5, 17),
+        "value_order": (5, 18),
+        "search_data_starts": (5, 19),
     }
 
 

@@ -483,10 +483,10 @@ class SearchConfig:
     """Where > 0: the deployed mean is clamped to an amplitude around the action box's centre (:class:`gaac.nets.GaussianPolicy`'s ``amplitude``, at first the half-range, where it clamps nothing the env would not clip), and the GA also changes one factor in [1 - s, 1 + s] on it, folded in when a run ends (never above the half-range): with ``scale_gene`` the mean can be steep where it changes sign and small where it saturates; 0: off."""
     balance_probes: bool = False
     """Also roll each candidate out, in each member alone and with no action noise, from just beside its own closed-loop balance points in D_o's first-state box (:mod:`gaac.stage2.model.balance`): a policy that escapes such a point too slowly fails from a narrow band of start states that random noisy starts miss."""
-    balance_offset: Unit = 1e-3
-    """Distance of those start states from the balance point, in box widths per dimension."""
     balance_rho: NonNegative = 0.0
     """Where > 0: the least spectral radius a candidate's closed loop must have at its balance point in the model (:func:`gaac.stage2.model.balance.closed_loop_rho`); a candidate short of it loses :data:`BALANCE_WEIGHT` of its score per unit short; 0: off."""
+    horizon_error: NonNegative = 0.0
+    """Where > 0, the H-step fitness (:mod:`gaac.stage2.model.value`): rollouts of H steps from D_o's states, H the longest horizon whose held-out open-loop state error is at most this many state stds, scored by their discounted return plus the discounted value of the last state (a value fitted on D_o); 0: rollouts over the task's time limit from first states."""
     ga: SearchGAConfig = field(default_factory=SearchGAConfig)
     """The GA's operators over weight vectors."""
 
@@ -495,6 +495,10 @@ class SearchConfig:
         check_literals(self)
 
 
+BALANCE_OFFSET = 1e-4
+"""Distance of the balance probes' start states from the balance point, in box widths per
+dimension (``search.balance_probes``; the option ``search.balance_offset`` until the H-step
+fitness took its place: mcc-model, the one preset that probes, set it to this)."""
 BALANCE_WEIGHT = 1000.0
 """Score a candidate loses per unit of spectral radius below ``search.balance_rho``."""
 
@@ -759,9 +763,28 @@ def to_dict(cfg: Any) -> dict[str, Any]:
 
 
 def from_dict(data: dict[str, Any]) -> RunConfig:
-    """Rebuild a RunConfig from :func:`to_dict` output (validated like any override)."""
+    """Rebuild a RunConfig from :func:`to_dict` output (validated like any override), also
+    from a run folder of an earlier version (:func:`retired`)."""
     base = RunConfig()
-    return apply_overrides(base, data)
+    return apply_overrides(base, retired(data))
+
+
+def retired(data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` without the options that became constants: ``model.search.balance_offset``
+    (:data:`BALANCE_OFFSET`), refused where the run probed at another offset (its result was
+    not the constant's)."""
+    search = data.get("model", {}).get("search") if isinstance(data.get("model"), dict) else None
+    if not isinstance(search, dict) or "balance_offset" not in search:
+        return data
+    search = dict(search)
+    offset = search.pop("balance_offset")
+    if search.get("balance_probes") and offset != BALANCE_OFFSET:
+        raise ConfigError(
+            f"model.search.balance_offset={offset!r} is retired: the balance probes start "
+            f"{BALANCE_OFFSET!r} box widths from the balance point (gaac before the H-step "
+            "fitness reads this run)"
+        )
+    return {**data, "model": {**data["model"], "search": search}}
 
 
 def load_yaml(path: Path) -> dict[str, Any]:

@@ -148,7 +148,6 @@ def _mcc_model(env_id: str) -> RunConfig:
             action_noise=0.15,
             iterations=4,
             balance_probes=True,
-            balance_offset=1e-4,
             scale_gene=0.5,
             balance_rho=1.012,
             amplitude_gene=0.5,
@@ -233,12 +232,14 @@ def _auto(env_id: str, max_episode_steps: int | None = None, env_kwargs: str = "
     defaults, 256x256 critics) over the budget rule's steps (gaac.budget) less the real
     check's reserve, D_o's theta relabelled with its final policy, every episode kept; stage 2
     the GA over the output layer of CrossQ's own last actor (copied: route 'collector') in a
-    learned model, kept only if it beats that actor on 5 real episodes of at most 200 steps;
-    stage 3 deploys that policy (the actor's 256x256 form), a = mu."""
+    learned model, scored by H-step returns plus a value fitted on D_o (H where the model's
+    held-out error stays within half a state std), kept only if it beats that actor on 5 real
+    episodes of at most 200 steps; stage 3 deploys that policy (the actor's 256x256 form),
+    a = mu."""
     spec = check_env_id(env_id, max_episode_steps, env_kwargs)
     model = ModelConfig(
         route="collector",
-        search=SearchConfig(kappa=2.0, action_noise=0.15),
+        search=SearchConfig(kappa=2.0, action_noise=0.15, horizon_error=0.5),
         guards=GuardsConfig(real_check=AUTO_CHECK_EPISODES, real_check_steps=AUTO_CHECK_STEPS),
     )
     return RunConfig(

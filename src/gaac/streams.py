@@ -122,6 +122,11 @@ REAL_CHECK_ACTIONS = _register("real_check_actions", (5, 8), "action noise of th
 SEARCH_BALANCE = _register(
     "search_balance", (5, 14), "where the search for a policy's balance points starts"
 )
+VALUE_INIT = _register("value_init", (5, 17), "init of the H-step fitness's state value")
+VALUE_ORDER = _register("value_order", (5, 18), "minibatch draws of the state value's fit")
+SEARCH_DATA_STARTS = _register(
+    "search_data_starts", (5, 19), "D_o's states where the H-step model rollouts start"
+)
 # keys (5, 9) to (5, 13), (5, 15) and (5, 16) belonged to variants that lost (9b4735e):
 # retired: a variant restored from there draws as it did, and no new stream takes them
 

@@ -134,6 +134,8 @@ class DynamicsResult:
     """The loss of the kept fit ('mse' or 'huber')."""
     refitted: bool = False
     """``loss`` 'auto' only: the 'mse' fit stopped at once, so this is the 'huber' refit."""
+    held: np.ndarray | None = None
+    """[n] True for D_o's rows held out from the fit (their episodes)."""
 
 
 def _split_episodes(data: Transitions, share: float, seed: int) -> np.ndarray:
@@ -326,9 +328,8 @@ def _fit(data, cfg, seed, obs_box, act_box, device, on_epoch) -> DynamicsResult:
             model.bonus.fill_(float((torch.as_tensor(r[ends], device=dev) - r_live).mean()))
     model = model.eval()
     one, horizon = _errors(model, data, act, held, ds, rs, dev)
-    return DynamicsResult(
-        model, best_epoch, np.asarray(curve), one, horizon, _count(data, held), cfg.loss
-    )
+    n_held, curve = _count(data, held), np.asarray(curve)
+    return DynamicsResult(model, best_epoch, curve, one, horizon, n_held, cfg.loss, held=held)
 
 
 def _count(data: Transitions, held: np.ndarray) -> int:
@@ -353,20 +354,30 @@ def _errors(model, data, act, held, ds, rs, dev):
         "reward": [float(np.sqrt(np.mean(r_err**2)))],
         "termination": [term_err],
     }
+    horizon = open_loop_errors(model, data, act, held, (10, 50, 100), dev)
+    return one, {f"H{h}": e for h, e in horizon.items()}
+
+
+@torch.no_grad()
+def open_loop_errors(model, data, act, held, horizons, dev) -> dict[int, float]:
+    """Per H of ``horizons``: the RMSE (in state stds) of the ensemble mean after H steps
+    replaying the logged actions ``act`` from each held-out episode's first state (the
+    episodes longer than H, side by side; nan where none is)."""
+    E = model.members
     state_std = data.obs.std(0)
     state_std = np.where(state_std < 1e-8, 1.0, state_std)
     keys = data.episode_keys()
     starts = [np.nonzero(held & (keys == k))[0] for k in np.unique(keys[held])]
-    horizon = {}
-    for H in (10, 50, 100):  # every held-out episode longer than H, replayed side by side
+    out = {}
+    for H in horizons:
         first = np.array([rows[0] for rows in starts if len(rows) > H], np.int64)
         if len(first) == 0:
-            horizon[f"H{H}"] = float("nan")
+            out[H] = float("nan")
             continue
         x = torch.as_tensor(data.obs[first], device=dev).expand(E, -1, -1)
         for t in range(H):  # rows of an episode are consecutive, in time order
             x, _, _ = model.step(x, torch.as_tensor(act[first + t], device=dev).expand(E, -1, -1))
         errs = (x.mean(0).cpu().numpy().astype(np.float64) - data.obs[first + H]) / state_std
         with np.errstate(over="ignore", invalid="ignore"):  # a diverged model's error: inf
-            horizon[f"H{H}"] = float(np.sqrt(np.mean(np.square(errs))))
-    return one, horizon
+            out[H] = float(np.sqrt(np.mean(np.square(errs))))
+    return out

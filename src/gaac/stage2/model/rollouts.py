@@ -14,7 +14,6 @@ returns into the GA's fitness, ``mean - kappa * std`` over the members.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -23,6 +22,7 @@ import torch
 
 from gaac.nets import GaussianPolicy
 from gaac.stage2.model.dynamics import DynamicsModel
+from gaac.stage2.model.value import Tail
 
 
 def flat_weights(policy: GaussianPolicy) -> torch.Tensor:
@@ -173,19 +173,22 @@ def returns_of(
     flat: torch.Tensor,
     draws: list[Draws],
     tally: Tally | None = None,
+    tail: Tail | None = None,
 ) -> list[torch.Tensor]:
     """Per :class:`Draws` (all of one horizon), [P, E, K] the model return of each candidate
     under each member from each of its start states.  A rollout has :func:`ended` once every
     member's survival is below :data:`SURVIVAL_FLOOR`.  Where the candidates share their hidden
     layers (the 'head' genes), every draw rolls out in one batch that the ended columns leave
     (:func:`shared_rollout`); otherwise each candidate runs its own network.  ``tally`` adds
-    up their work."""
+    up their work; with a ``tail`` the rewards are discounted and the last state's value
+    added (the H-step form, :mod:`gaac.stage2.model.value`)."""
     if tally is not None:
         tally.candidates += flat.shape[0]
     shared = _shared_body(policy, flat)
     if shared is None:
         return [
-            _grouped_returns(model, policy, flat, *dataclasses.astuple(d), tally) for d in draws
+            _grouped_returns(model, policy, flat, d.starts, d.noise, d.act_scale, tally, tail)
+            for d in draws
         ]
     body, W, b = shared
     P, E, dev = flat.shape[0], model.members, flat.device
@@ -212,7 +215,7 @@ def returns_of(
     amps = torch.cat(amps) if amp is not None else None
     out = shared_rollout(
         model, policy, body, torch.cat(states, 1), torch.cat(heads), torch.cat(biases), kick, amps,
-        tally,
+        tally, tail,
     )  # fmt: skip
     parts = out.split([P * K for K in sizes], 1)
     return [q.reshape(E, P, K).permute(1, 0, 2) for q, K in zip(parts, sizes, strict=True)]
@@ -259,13 +262,15 @@ def shared_rollout(
     kick: torch.Tensor,
     amplitude: torch.Tensor | None = None,
     tally: Tally | None = None,
+    tail: Tail | None = None,
 ) -> torch.Tensor:
     """[E, N] returns of N columns rolled out in the model from states ``s`` [E, N, S] for
     ``len(kick)`` steps: column n acts with the shared hidden layers ``body``, its own head
     ``Wc[n]`` [H, A], ``bc[n]`` [A] and action noise ``kick[t, n]`` [A]; its mean clamped to
     ``amplitude[n]`` [A] where given (the policy's own elsewhere).  A column that has
     :func:`ended` leaves the batch (once an eighth of them has), and the rollout stops when
-    every column has.  ``tally`` counts the member steps."""
+    every column has.  ``tally`` counts the member steps; a ``tail`` discounts the rewards and
+    adds the value of where each column stands at the end (:func:`with_tail`)."""
     low, high = policy.act_low, policy.act_high
     E, N, dev = *s.shape[:2], s.device
     cols = torch.arange(N, device=dev)
@@ -278,6 +283,7 @@ def shared_rollout(
     act, any_broken = policy.activation(fast=True), False
     half = (high - low) / 2  # a squashed policy's mean: mid + half tanh(z), its bounds once
     mid = low + half
+    gamma, disc = (1.0, 1.0) if tail is None else (tail.gamma, 1.0)
     for t in range(kick.shape[0]):
         n_gone = int(gone.sum())
         if n_gone == len(cols):
@@ -308,9 +314,10 @@ def shared_rollout(
             any_broken = True
         else:
             s = nxt
-        ret = torch.addcmul(ret, alive, r)
+        ret = torch.addcmul(ret, alive, r, value=disc)
+        disc *= gamma
         alive, gone = ended(torch.addcmul(alive, alive, p, value=-1.0))
-    out[:, cols] = ret
+    out[:, cols] = with_tail(ret, alive, s, broken, floor, disc, tail)
     if tally is not None:
         tally.rollouts += E * N
         tally.diverged += int(broken.sum()) if any_broken else 0
@@ -355,6 +362,7 @@ def _grouped_returns(
     noise: torch.Tensor,
     act_scale: float,
     tally: Tally | None = None,
+    tail: Tail | None = None,
 ) -> torch.Tensor:
     """:func:`model_returns` for candidates that differ anywhere: each one's own network over
     its whole block of rollouts (no compaction)."""
@@ -368,6 +376,7 @@ def _grouped_returns(
     broken = torch.zeros(E, P * K, dtype=torch.bool, device=s.device)
     floor = broken_floor(model)
     step = model.rollout_step()
+    gamma, disc = (1.0, 1.0) if tail is None else (tail.gamma, 1.0)
     for t in range(T):
         if tally is not None:
             tally.steps += E * P * K
@@ -376,14 +385,25 @@ def _grouped_returns(
         a = mu + act_scale * half * noise[t][None, None]
         a = torch.maximum(torch.minimum(a, high), low).reshape(E, P * K, A)
         broken, s, r, p = guarded(step(s, a), s, broken, floor)
-        ret = ret + alive * r
+        ret = ret + alive * r * disc if tail is not None else ret + alive * r
+        disc *= gamma
         alive, gone = ended(alive * (1.0 - p))
         if bool(gone.all()):
             break
+    ret = with_tail(ret, alive, s, broken, floor, disc, tail)
     if tally is not None:
         tally.rollouts += E * P * K
         tally.diverged += int(broken.sum())
     return ret.reshape(E, P, K).permute(1, 0, 2)
+
+
+def with_tail(ret, alive, s, broken, floor, disc, tail: Tail | None) -> torch.Tensor:
+    """``ret`` [E, N] plus ``alive * disc * V(s)`` where a ``tail`` is given (a diverged
+    rollout's value: the floor reward's, for ever), else ``ret`` itself."""
+    if tail is None:
+        return ret
+    v = torch.where(broken, floor / (1.0 - tail.gamma), tail.value(s))
+    return torch.addcmul(ret, alive, v, value=disc)
 
 
 def pessimistic(returns: torch.Tensor, kappa: float) -> torch.Tensor:

@@ -29,8 +29,14 @@ from gaac.evaluate import returns_on_seeds
 from gaac.io import artifacts
 from gaac.nets import GaussianPolicy
 from gaac.progress import Reporter
-from gaac.stage2.model.dynamics import DynamicsModel, DynamicsResult, fit_dynamics
+from gaac.stage2.model.dynamics import (
+    DynamicsModel,
+    DynamicsResult,
+    fit_dynamics,
+    open_loop_errors,
+)
 from gaac.stage2.model.search import SearchResult, goal_episodes, labelled, obs_box, search
+from gaac.stage2.model.value import GAMMA, HORIZONS, Tail, choose_horizon, fit_value
 from gaac.stage3.distill import distill, new_policy
 
 FILES = ("stage2_w2.safetensors", "search_policy.safetensors", "dynamics.safetensors")
@@ -150,18 +156,35 @@ def optimise_in_model(
     clock.lap("start policy")
     dyn = fit_search_model(d_o, spec, cfg, seed, device, reporter)
     clock.lap("model fit")
+    horizon, tail, h_step = spec.max_episode_steps, None, {}
+    if mcfg.search.horizon_error > 0:
+        horizon, tail, h_step = h_step_form(d_o, dyn, spec, mcfg.search.horizon_error, seed, device)
+        clock.lap("value fit")
     gens = mcfg.search.iterations * mcfg.search.ga.generations
     scaled_d1 = scaler(d1.obs)
     with reporter.stage("stage 2: GA over policies", gens) as bar:
         wins = goal_episodes(d1) if spec.has_success else 0
-        horizon = spec.max_episode_steps
         res = search(
-            start, dyn.model, d_o, d1, scaled_d1, horizon, mcfg, seed, bar, wins, spec.goal_return
-        )
+            start, dyn.model, d_o, d1, scaled_d1, horizon, mcfg, seed, bar, wins, spec.goal_return,
+            tail,
+        )  # fmt: skip
     clock.lap("search")
     out = finish_search(start, res, dyn, d1, scaled_d1, spec, cfg, device)
+    if h_step:
+        out = dataclasses.replace(out, metrics={**out.metrics, "h_step": h_step})
     clock.lap("real check")
     return dataclasses.replace(out, timings=clock.laps)
+
+
+def h_step_form(d_o: Transitions, dyn: DynamicsResult, spec, threshold: float, seed, device):
+    """``(H, tail, metrics)`` of the H-step fitness: H from the model's held-out open-loop
+    errors (:func:`gaac.stage2.model.value.choose_horizon`), the value fitted on D_o."""
+    act = np.clip(d_o.action, spec.act_low, spec.act_high)
+    errors = open_loop_errors(dyn.model, d_o, act, dyn.held, HORIZONS, device)
+    horizon = choose_horizon(errors, threshold, spec.max_episode_steps)
+    value, loss = fit_value(d_o, seed, device)
+    metrics = {"horizon": horizon, "errors": {str(h): e for h, e in errors.items()}}
+    return horizon, Tail(value), {**metrics, "value_unexplained": loss, "gamma": GAMMA}
 
 
 def collector_start(state: dict[str, np.ndarray], spec, cfg) -> GaussianPolicy:

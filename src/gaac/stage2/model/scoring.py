@@ -18,12 +18,13 @@ import numpy as np
 import torch
 
 from gaac import streams
-from gaac.config import BALANCE_WEIGHT, SearchConfig
+from gaac.config import BALANCE_OFFSET, BALANCE_WEIGHT, SearchConfig
 from gaac.dataset import Transitions
 from gaac.nets import GaussianPolicy
 from gaac.stage2.model.balance import balance_points, closed_loop_rho, probe_starts
 from gaac.stage2.model.dynamics import DynamicsModel
 from gaac.stage2.model.rollouts import Draws, Tally, batched_mu, pessimistic, returns_of
+from gaac.stage2.model.value import Tail
 
 
 def _first_box(d_o: Transitions) -> tuple[np.ndarray, np.ndarray]:
@@ -87,17 +88,20 @@ class Scorer:
     """[M, S] where the balance-point search starts (stratified over the box)."""
     tally: Tally = field(default_factory=Tally)
     """The work of every rollout scored so far."""
+    tail: Tail | None = None
+    """The H-step form's discount and terminal value (:mod:`gaac.stage2.model.value`)."""
 
     def _score(self, flat: torch.Tensor, starts: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         c = self.cfg
         draws = [Draws(starts, noise, c.action_noise)]
         if not (c.balance_probes or c.balance_rho > 0):
-            returns = returns_of(self.model, self.policy, flat, draws, self.tally)[0]
+            returns = returns_of(self.model, self.policy, flat, draws, self.tally, self.tail)[0]
             return pessimistic(returns, c.kappa)
         points, found = self.balance(flat)
         if c.balance_probes:  # the probes roll out in the same batch
             draws.append(self.probe_draws(flat, noise.shape[0], points, found))
-        returns = torch.cat(returns_of(self.model, self.policy, flat, draws, self.tally), -1)
+        returns = returns_of(self.model, self.policy, flat, draws, self.tally, self.tail)
+        returns = torch.cat(returns, -1)
         score = pessimistic(returns, c.kappa)
         if c.balance_rho > 0:
             score = score - BALANCE_WEIGHT * self.rho_shortfall(flat, points, found)
@@ -125,16 +129,14 @@ class Scorer:
         if points is None:
             points, found = self.balance(flat)
         lo, hi = self.box
-        starts = probe_starts(
-            points, found, self.balance_inits[:2], lo, hi, self.cfg.balance_offset
-        )
+        starts = probe_starts(points, found, self.balance_inits[:2], lo, hi, BALANCE_OFFSET)
         zeros = torch.zeros(horizon, 2, self.policy.act_dim, device=flat.device)
         return Draws(starts, zeros, 0.0)
 
     def probe_returns(self, flat: torch.Tensor, horizon: int, points=None, found=None):
         """[P, E, 2] each member's return of each candidate on :meth:`probe_draws`."""
         draws = self.probe_draws(flat, horizon, points, found)
-        return returns_of(self.model, self.policy, flat, [draws], self.tally)[0]
+        return returns_of(self.model, self.policy, flat, [draws], self.tally, self.tail)[0]
 
     def rho(self, flat: torch.Tensor, points=None, found=None) -> tuple[torch.Tensor, torch.Tensor]:
         """``(rho [P], any_found [P])``: the spectral radius of each candidate's closed loop at
@@ -164,7 +166,8 @@ class Scorer:
         no radius penalty (``model.guards.success``)."""
         c = self.cfg
         draws = [Draws(self.val_starts, self.val_noise, c.action_noise)]
-        return pessimistic(returns_of(self.model, self.policy, flat, draws, self.tally)[0], c.kappa)
+        returns = returns_of(self.model, self.policy, flat, draws, self.tally, self.tail)[0]
+        return pessimistic(returns, c.kappa)
 
 
 def scorer(
@@ -174,15 +177,22 @@ def scorer(
     horizon: int,
     cfg: SearchConfig,
     seed: int,
+    tail: Tail | None = None,
 ) -> Scorer:
-    """The start states (drawn like D_o's first states) and action noise of one search, from
-    the run's own streams: the same seed gives the same scorer."""
+    """The start states (drawn like D_o's first states; with a ``tail``, D_o's states of any
+    step) and action noise of one search, from the run's own streams: the same seed gives
+    the same scorer."""
     dev, A = policy.act_low.device, policy.act_dim
     rng, gen = streams.SEARCH_STARTS.numpy(seed), streams.SEARCH_NOISE.torch(seed)
     draw = (d_o, horizon, A, rng, gen, dev)
     train_s, train_n = rollout_draws(cfg.starts, *draw)
     val_s, val_n = rollout_draws(cfg.validation_starts, *draw)
+    if tail is not None:  # the H-step form: every part of an episode, not only its start
+        k, n = cfg.starts, cfg.starts + cfg.validation_starts
+        rows = streams.SEARCH_DATA_STARTS.numpy(seed).choice(len(d_o), n, replace=len(d_o) < n)
+        pick = lambda r: torch.as_tensor(d_o.obs[np.sort(r)], device=dev)  # noqa: E731
+        train_s, val_s = pick(rows[:k]), pick(rows[k : k + cfg.validation_starts])
     lo, hi = (torch.as_tensor(b, device=dev) for b in _first_box(d_o))
     inits = stratified_starts(d_o, BALANCE_INITS, streams.SEARCH_BALANCE.numpy(seed))
     inits_t = torch.as_tensor(inits, device=dev)
-    return Scorer(model, policy, cfg, train_s, train_n, val_s, val_n, (lo, hi), inits_t)
+    return Scorer(model, policy, cfg, train_s, train_n, val_s, val_n, (lo, hi), inits_t, tail=tail)

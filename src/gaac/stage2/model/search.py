@@ -39,6 +39,7 @@ from gaac.stage2.model.rollouts import (
     with_weights,
 )
 from gaac.stage2.model.scoring import Scorer, scorer
+from gaac.stage2.model.value import Tail
 
 
 def accept(current: float, candidate: float) -> bool:
@@ -124,14 +125,15 @@ def search(
     on_generation: Callable[[int, str], None] | None = None,
     successes: int = 0,
     goal_return: float | None = None,
+    tail: Tail | None = None,
 ) -> SearchResult:
     """Improve ``policy`` (trained on W_1) by the GA in the model (``cfg.search``); relabel
     D_1 with the result.  ``successes``: D_1's episodes that reached the goal, and
-    ``goal_return`` the task's (``cfg.guards.success``)."""
+    ``goal_return`` the task's (``cfg.guards.success``); ``tail``: the H-step form's value."""
     guards, cfg = cfg.guards, cfg.search
     dev = policy.act_low.device
     policy = search_start(policy, cfg)
-    sc = scorer(policy, model, d_o, horizon, cfg, seed)
+    sc = scorer(policy, model, d_o, horizon, cfg, seed, tail)
     idx = gene_index(policy, cfg.genes).to(dev)
     head, n = gene_index(policy, "head").to(dev), idx.numel()  # the scale gene's weights
     amp = None
