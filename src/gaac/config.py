@@ -460,8 +460,9 @@ class SearchConfig:
     """The GA over whole policies in the learned model (:mod:`gaac.stage2.model.search`; the scores: :mod:`gaac.stage2.model.scoring`).
 
     Candidates are weights of the policy trained on W_1; a candidate's fitness is its
-    pessimistic model return from start states drawn like D_o's, under action noise; a GA
-    run's best is kept only if it also beats the current policy on held-out start states."""
+    pessimistic model return from start states drawn like D_o's (or its H-step form,
+    ``horizon_error``), under action noise; a GA run's best is kept only if it also beats the
+    current policy on held-out start states."""
 
     starts: Count = 32
     """Start states of the rollouts that score a candidate."""
@@ -773,7 +774,8 @@ def retired(data: dict[str, Any]) -> dict[str, Any]:
     """``data`` without the options that became constants: ``model.search.balance_offset``
     (:data:`BALANCE_OFFSET`), refused where the run probed at another offset (its result was
     not the constant's)."""
-    search = data.get("model", {}).get("search") if isinstance(data.get("model"), dict) else None
+    model = data.get("model") if isinstance(data, dict) else None
+    search = model.get("search") if isinstance(model, dict) else None
     if not isinstance(search, dict) or "balance_offset" not in search:
         return data
     search = dict(search)

@@ -5,7 +5,8 @@ mean part), starting from the policy trained on W_1.  A candidate's fitness is i
 pessimistic model return: each of the E members of the dynamics ensemble rolls the candidate
 out from the same K start states under the same action noise (common random numbers, so the
 fitness is deterministic, as the GA assumes), and ``mean - kappa * std`` over the members'
-mean returns is the score (:mod:`gaac.stage2.model.scoring`).  The paper's operators (:func:`gaac.stage2.ga.evolve`: softmax selection,
+mean returns is the score (:mod:`gaac.stage2.model.scoring`; with ``horizon_error``, its
+H-step form from D_o's states, :mod:`gaac.stage2.model.value`).  The paper's operators (:func:`gaac.stage2.ga.evolve`: softmax selection,
 derangement pairing, crossover, mutation inside the box B = w0 +- radius, best-ever, accept
 only if better) run on the weight vectors, vectorised over the population.
 
