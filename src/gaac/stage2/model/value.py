@@ -61,18 +61,27 @@ class Tail:
 def lambda_returns(d: Transitions, v_next: np.ndarray) -> np.ndarray:
     """[n] ``G_t = r_t + gamma (1 - term_t) ((1 - lambda) V(s_{t+1}) + lambda G_{t+1})``, where
     an episode's last row (cut by the time limit or by the end of D_o) bootstraps on
-    ``V(s_{t+1})`` (``v_next``) alone; rows of an episode are consecutive, in time order."""
+    ``V(s_{t+1})`` (``v_next``) alone; rows of an episode are consecutive, in time order.  One
+    backward pass over the steps, every episode at once."""
     keys = d.episode_keys()
     last = np.ones(len(d), bool)
     last[:-1] = keys[1:] != keys[:-1]
-    alive = 1.0 - d.terminated.astype(np.float64)
-    out = np.zeros(len(d))
-    nxt = 0.0
-    for t in range(len(d) - 1, -1, -1):  # one pass; not a hot path (a few rounds a run)
-        follow = v_next[t] if last[t] else (1 - LAMBDA) * v_next[t] + LAMBDA * nxt
-        out[t] = d.reward[t] + GAMMA * alive[t] * follow
-        nxt = out[t]
-    return out.astype(np.float32)
+    first = np.flatnonzero(np.r_[True, last[:-1]])  # each episode's first row
+    episode = np.cumsum(np.r_[False, last[:-1]])  # [n] its episode's index
+    step = np.arange(len(d)) - first[episode]
+    alive = GAMMA * (1.0 - d.terminated.astype(np.float64))
+    own = np.where(last, 1.0, 1 - LAMBDA) * v_next  # the value each row bootstraps on itself
+    carry = np.where(last, 0.0, alive * LAMBDA)  # the share of the next row's return it takes
+    shape = (len(first), int(step.max()) + 1)
+    b, k = np.zeros(shape), np.zeros(shape)
+    b[episode, step] = d.reward + alive * own
+    k[episode, step] = carry
+    g = np.zeros(shape[0])
+    out = np.zeros(shape)
+    for t in range(shape[1] - 1, -1, -1):
+        g = b[:, t] + k[:, t] * g
+        out[:, t] = g
+    return out[episode, step].astype(np.float32)
 
 
 def fit_value(d_o: Transitions, seed: int, device: str = "cpu") -> tuple[StateValue, float]:
