@@ -13,8 +13,9 @@ from gaac.envs import StateScaler
 from gaac.errors import ConfigError
 from gaac.pipeline import run
 from gaac.presets import make_preset
+from gaac.stage1.ars import ars_race, pooled_pick
 from gaac.stage1.collect import Stage1Result
-from gaac.stage1.sb3_collect import TD3_NOISE, ars_race, collect_sb3, pooled_pick, td0_deltas
+from gaac.stage1.sb3_collect import TD3_NOISE, collect_sb3, td0_deltas
 
 
 def _cfg(smoke, collector, hp="default"):
@@ -180,14 +181,14 @@ def test_recording_does_not_change_what_the_learner_sees():
     import torch
 
     from gaac.envs import check_env_id
-    from gaac.stage1.sb3 import build
-    from gaac.stage1.sb3_collect import _Recorder, _Sink
+    from gaac.stage1.sb3 import Recorder, build
+    from gaac.stage1.sb3_collect import _Sink
 
     spec = check_env_id("Swimmer-v5", 16)
     weights = []
     for wrapped in (False, True):
         sink = _Sink("ppo", spec, 0.1)
-        wrap = (lambda env, sink=sink: _Recorder(env, sink)) if wrapped else None
+        wrap = (lambda env, sink=sink: Recorder(env, sink)) if wrapped else None
         model, vecnorm = build(spec, "ppo", "zoo", 3, 64, wrap=wrap)
         sink.model, sink.vecnorm = model, vecnorm
         model.learn(total_timesteps=64, progress_bar=False)

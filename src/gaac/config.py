@@ -191,7 +191,7 @@ class CollectConfig:
     max_episode_steps: Steps | None = None
     """Episode time limit; None keeps the environment's own limit."""
     collector: Collector = "ac"
-    """Who collects D_o: 'ac' (the paper's one-step actor-critic), stable-baselines3 'ppo', 'sac', 'td3' / sb3-contrib 'trpo', 'crossq', 'tqc', or sb3-contrib 'ars' (gaac.stage1.sb3_collect)."""
+    """Who collects D_o: 'ac' (the paper's one-step actor-critic), stable-baselines3 'ppo', 'sac', 'td3' / sb3-contrib 'trpo', 'crossq', 'tqc', or sb3-contrib 'ars' (gaac.stage1.sb3_collect, gaac.stage1.ars)."""
     collector_hp: HpSet = "default"
     """Hyper-parameters of an SB3 collector: 'default' (the library's), 'zoo' (RL Baselines3 Zoo, MountainCar and Swimmer) or 'zoo-norm99' (the zoo's, with VecNormalize's reward statistics at its default gamma 0.99) or 'default-256' (the library's, with 256x256 critics: CrossQ's default 1024x1024 critics train about 5x slower on a CPU)."""
     ars: ARSConfig = field(default_factory=ARSConfig)

@@ -10,9 +10,9 @@ or the defaults with 256x256 critics (``default-256``, off-policy learners only)
 evaluated on the same seeded episodes as GAAC; :class:`EpisodeLog` records (and can stop
 after) the training episodes.
 
-Users: :mod:`gaac.stage1.sb3_collect` (SB3 learners as GAAC's stage 1) and
-:mod:`gaac.experiments.baselines` (the paper's Table II baselines, with their checkpoints).
-This module is part of the core: it never imports :mod:`gaac.experiments`.
+Users: :mod:`gaac.stage1.sb3_collect` and :mod:`gaac.stage1.ars` (SB3 learners and ARS as
+GAAC's stage 1) and :mod:`gaac.experiments.baselines` (the paper's Table II baselines, with
+their checkpoints).  This module is part of the core: it never imports :mod:`gaac.experiments`.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ ALGOS: tuple[str, ...] = typing.get_args(SB3Algo)
 """The SB3 learners, in the config's order (sac, td3, ppo, trpo, crossq, tqc)."""
 BASELINE_ALGOS: tuple[str, ...] = (*ALGOS, "ars")
 """The baselines: the SB3 learners and sb3-contrib's ARS (a stage-1 collector of its own,
-gaac.stage1.sb3_collect, configured by collect.ars)."""
+gaac.stage1.ars, configured by collect.ars)."""
 HP_SETS: tuple[str, ...] = typing.get_args(HpSet)
 ON_POLICY: tuple[str, ...] = ("ppo", "trpo")
 """The learners that collect in rollouts of ``n_steps * n_envs`` (the others step by step)."""
@@ -247,6 +247,33 @@ def _folded(weight: torch.Tensor, bias: torch.Tensor, a: torch.Tensor, c: torch.
     ``y = x' W' + b'`` (float64)."""
     w = weight.detach().double()
     return (w * a[None]).T, w @ c + bias.detach().double()
+
+
+class Recorder(gym.Wrapper):
+    """Records every step of its env with the acting policy's [mu, sigma] at that state
+    (``sink.theta``), handing each ended episode's rows to ``sink.finish``."""
+
+    def __init__(self, env: gym.Env, sink) -> None:
+        super().__init__(env)
+        self.sink, self.obs, self.rows = sink, None, []
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.obs, self.rows = np.asarray(obs, np.float32), []
+        return obs, info
+
+    def step(self, action):
+        theta = self.sink.theta(self.obs)
+        obs2, reward, terminated, truncated, info = self.env.step(action)
+        seen = np.asarray(obs2, np.float32)  # a float32 copy for D_o; SB3 gets obs2 untouched
+        act = np.asarray(action, np.float32).reshape(-1)
+        self.rows.append((self.obs, theta, act, float(reward), seen, terminated, truncated))
+        self.obs = seen
+        self.sink.steps += 1
+        if terminated or truncated:
+            self.sink.finish(self.rows)
+            self.rows = []
+        return obs2, reward, terminated, truncated, info
 
 
 class EpisodeLog:
