@@ -13,7 +13,8 @@ package.  Inside it, the studies import the shared modules, never each other:
 * :mod:`~gaac.experiments.baselines`, :mod:`~gaac.experiments.sb3_resume`,
   :mod:`~gaac.experiments.sb3_state` -- training the baselines, with exact checkpoints;
 * :mod:`~gaac.experiments.report` -- any folder of results as Markdown and HTML;
-  :mod:`~gaac.experiments.run_report` -- one run folder as a self-contained report.html.
+  :mod:`~gaac.experiments.run_report` -- one run folder as a self-contained report.html (its
+  figures: :mod:`~gaac.experiments.report_figures`).
 
 The benchmark studies (``benchmarks/run.py``) are built on these grids; they are not shipped.
 """
