@@ -487,7 +487,7 @@ class SearchConfig:
     balance_rho: NonNegative = 0.0
     """Where > 0: the least spectral radius a candidate's closed loop must have at its balance point in the model (:func:`gaac.stage2.model.balance.closed_loop_rho`); a candidate short of it loses :data:`BALANCE_WEIGHT` of its score per unit short; 0: off."""
     horizon_error: NonNegative = 0.0
-    """Where > 0, the H-step fitness (:mod:`gaac.stage2.model.value`): rollouts of H steps from D_o's states, H the longest horizon whose held-out open-loop state error is at most this many state stds, scored by their discounted return plus the discounted value of the last state (a value fitted on D_o); 0: rollouts over the task's time limit from first states."""
+    """Where > 0, the H-step fitness (:mod:`gaac.stage2.model.value`): rollouts of H steps from D_o's states, H the longest horizon (at most 100 steps) whose held-out open-loop state error is at most this many state stds, scored by their discounted return plus the discounted value of the last state (a value fitted on D_o); 0: rollouts over the task's time limit from first states."""
     ga: SearchGAConfig = field(default_factory=SearchGAConfig)
     """The GA's operators over weight vectors."""
 

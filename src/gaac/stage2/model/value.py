@@ -28,8 +28,9 @@ LAMBDA = 0.95
 VALUE_HIDDEN = (256, 256)
 VALUE_ROUNDS, VALUE_STEPS, VALUE_BATCH, VALUE_LR = 4, 1500, 256, 1e-3
 """Target rounds (each recomputes the lambda-returns with the last fit), Adam steps a round."""
-HORIZONS = (1, 2, 5, 10, 20, 30, 50, 75, 100, 150, 200, 300, 500, 1000)
-"""The horizons whose held-out open-loop error decides H."""
+HORIZONS = (1, 2, 5, 10, 20, 30, 50, 75, 100)
+"""The horizons whose held-out open-loop error decides H: at most 100 steps, since the search's
+cost grows with H while the tail still weighs gamma^100 = 0.37 there (and the real check sees 200)."""
 
 
 class StateValue(nn.Module):
