@@ -294,5 +294,5 @@ def run_study(
             rows += [collector_row(r) for r in grid.run(jobs).values()]
     rows = [r for r in rows if r is not None]
     if part or any(a.stored for a in study.arms):
-        rows = merged(study, rows, list(stored), only, envs)
+        rows = merged(study, rows, list(stored), only, envs, seeds)
     return derive(study, rows + published_rows(study, rows))

@@ -190,16 +190,18 @@ def merged(
     stored: list[Row],
     only: tuple[str, ...] | None,
     envs: tuple[str, ...] | None,
+    seeds: list[int] | None = None,
 ) -> list[Row]:
-    """The rows of a run of some arms (``only``) on some envs (``envs``: ``new``) and the
-    ``stored`` rows of the others, in the study's order: env, protocol (the paper protocol's
-    rows are 'online'), arm (stored rows of arms the study no longer has: dropped)."""
+    """The rows of a run of some arms (``only``) on some envs (``envs``) and seeds (``seeds``:
+    ``new``) and the ``stored`` rows of the others, in the study's order: env, protocol (the
+    paper protocol's rows are 'online'), arm (stored rows of arms the study no longer has:
+    dropped)."""
     arms = [a.name for a in study.arms]
     kept = {a.name for a in study.arms if a.stored}  # a stored arm's rows: always kept
 
     def ran(r: Row) -> bool:
         mine = (only is None or r["arm"] in only) and (envs is None or r["env"] in envs)
-        return mine and r["arm"] not in kept
+        return mine and (seeds is None or r["seed"] in seeds) and r["arm"] not in kept
 
     rows = [r for r in stored if not ran(r) and r["arm"] in arms and r["env"] in study.envs]
     return sorted(

@@ -198,6 +198,9 @@ STUDIES: dict[str, Study] = {
                 "Reacher-v5",
                 "Hopper-v5",
                 "HalfCheetah-v5",
+                MCC,
+                SWIMMER,
+                "Ant-v5",
             ),
             (
                 variant("auto", "auto-whole", "auto"),
@@ -208,7 +211,7 @@ STUDIES: dict[str, Study] = {
                 stored("nocheck", "9b4735e"),  # and without the real check
                 sb3("sac", "default"),
                 sb3("ppo", "default"),
-                sb3("crossq", "default-256", seeds="0-2"),
+                sb3("crossq", "default-256"),
                 sb3("crossq", "default", ("Pendulum-v1", "InvertedPendulum-v5"), "0-2"),
             ),
             extra=("random", "normalised"),

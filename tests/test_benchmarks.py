@@ -102,6 +102,26 @@ def test_some_arms_rerun_keep_the_other_rows_and_take_the_budget_from_the_cache(
         bench.main([*args, "--arms", "sac"])
 
 
+def test_a_rerun_of_some_seeds_replaces_only_those_seeds_rows(bench):
+    """--seeds 3-4 --arms A: arm A's stored rows of the other seeds stay (they were dropped
+    with every other row of the arm, so a costly baseline's earlier seeds were lost)."""
+    import rows
+    import studies
+
+    study = studies.STUDIES["smoke"]
+    env = study.envs[0]
+
+    def row(arm: str, seed: int, ret: float) -> dict:
+        return {"env": env, "arm": arm, "seed": seed, "mode": "deterministic", "return": ret}
+
+    stored = [row("ppo-default", s, 0.0) for s in range(5)] + [row("smoke", 0, 0.0)]
+    new = [row("ppo-default", s, 1.0) for s in (3, 4)]
+    got = rows.merged(study, new, stored, ("ppo-default",), None, [3, 4])
+    ppo = sorted((r["seed"], r["return"]) for r in got if r["arm"] == "ppo-default")
+    assert ppo == [(0, 0.0), (1, 0.0), (2, 0.0), (3, 1.0), (4, 1.0)]
+    assert row("smoke", 0, 0.0) in got  # another arm's row: kept as before
+
+
 def test_a_stored_arms_rows_survive_every_rerun_and_it_is_never_run(tmp_path, bench, monkeypatch):
     """An arm of stored rows (a variant the page still quotes, its code at a commit) keeps
     them through a whole rerun and a partial one; --arms refuses to run it."""
