@@ -79,6 +79,14 @@ def runs(arm: Arm, protocol: str) -> bool:
     return arm.protocols is None or protocol in arm.protocols
 
 
+def source_of(study: Study, env: str, arm: Arm) -> str | None:
+    """The arm whose stage 1 ``arm`` adopts on ``env``: its ``stage1_of`` where that arm runs
+    there; None (it collects its own) elsewhere."""
+    if arm.stage1_of is None or arm.stage1_of not in {a.name for a in arms_of(study, env)}:
+        return None
+    return arm.stage1_of
+
+
 def job_key(env: str, protocol: str, arm: str, seed: int) -> str:
     return f"{env}/{protocol}/{slug(arm)}/seed{seed}"
 
@@ -96,9 +104,10 @@ def gaac_jobs(
     paper = {"protocol": "paper", "total_episodes": study.curve_episodes}
 
     def adopts(a: Arm, s: int) -> dict[str, str]:
-        if a.stage1_of is None or protocol != "budget":
+        of = source_of(study, env, a)
+        if of is None or protocol != "budget":
             return {}
-        source = Path(root or ".") / job_key(env, protocol, a.stage1_of, s) / "run"
+        source = Path(root or ".") / job_key(env, protocol, of, s) / "run"
         return {"stage1_from": str(source)}
 
     return [
@@ -238,11 +247,11 @@ def run_gaac_arms(study: Study, grid, env: str, seeds: list[int], only) -> dict[
     """The budget jobs of the GAAC arms asked: first those that collect (with the arms whose
     stage 1 an asked one adopts), then those that adopt it."""
     asked = arms_of(study, env, only)
-    names = {a.name for a in asked} | {a.stage1_of for a in asked if a.stage1_of}
+    names = {a.name for a in asked} | {source_of(study, env, a) for a in asked}
     arms = [a for a in arms_of(study, env) if a.name in names]
     done: dict[str, dict] = {}
     for adopting in (False, True):
-        phase = tuple(a.name for a in arms if (a.stage1_of is not None) == adopting)
+        phase = tuple(a.name for a in arms if (source_of(study, env, a) is not None) == adopting)
         done.update(grid.run(gaac_jobs(study, env, seeds, only=phase, root=grid.out)))
     return done
 

@@ -39,8 +39,9 @@ class Arm:
     """A commit: the arm's rows are kept from the study's JSON and never rerun (the code that
     made them is there, ``git show COMMIT``): a variant the page still quotes."""
     stage1_of: str | None = None
-    """Another GAAC arm of the study whose job's stage 1 this one adopts, seed by seed: a
-    variant of stages 2-3 paired on the same data (and spared its collection)."""
+    """Another GAAC arm of the study whose job's stage 1 this one adopts, seed by seed, on the
+    envs where that arm runs (elsewhere it collects its own): a variant of stages 2-3 paired on
+    the same data (and spared its collection)."""
 
     def __hash__(self) -> int:
         return hash(self.name)
@@ -105,6 +106,16 @@ BASELINES = tuple(
     sb3(a, h) for a in ("sac", "td3", "ppo", "trpo", "ars") for h in ("default", "zoo")
 )
 BOTH = (MCC, SWIMMER)
+ANY_ENV_FIRST = (
+    "Pendulum-v1",
+    "InvertedPendulum-v5",
+    "InvertedDoublePendulum-v5",
+    "Reacher-v5",
+    "Hopper-v5",
+    "HalfCheetah-v5",
+    MCC,
+)
+"""any-env's tasks where auto-whole (the whole-episode fitness) collects for auto, paired."""
 
 STUDIES: dict[str, Study] = {
     s.name: s
@@ -191,20 +202,10 @@ STUDIES: dict[str, Study] = {
             "of earlier auto presets (SAC collecting; the first also without stage 2's GA and "
             "without the real check). Normalised: random 0, the best baseline 1. The published "
             "CrossQ rows are Gym v4 runs of other authors, for reference only.",
-            (
-                "Pendulum-v1",
-                "InvertedPendulum-v5",
-                "InvertedDoublePendulum-v5",
-                "Reacher-v5",
-                "Hopper-v5",
-                "HalfCheetah-v5",
-                MCC,
-                SWIMMER,
-                "Ant-v5",
-            ),
+            (*ANY_ENV_FIRST, SWIMMER, "Ant-v5"),
             (
                 variant("auto", "auto-whole", "auto"),
-                gaac("auto-whole", "auto", model={"search": {"horizon_error": 0.0}}),
+                gaac("auto-whole", "auto", ANY_ENV_FIRST, model={"search": {"horizon_error": 0.0}}),
                 stored("auto-sac", "8ecf065"),  # SAC collects, its actor copied (route collector)
                 stored("auto-policy", "e1bf702"),  # SAC collects, a network fitted to its actions
                 stored("nomodel", "9b4735e"),  # auto-policy's without stage 2's GA

@@ -318,3 +318,29 @@ def test_an_arm_adopting_another_arms_stage_1_runs_after_it(tmp_path, bench, mon
     assert {r["arm"] for r in rows} == {"smoke same data"}  # the source ran, but was not asked
     steps = json.loads((source / "manifest.json").read_text())["env_steps"]
     assert [r["env_steps"] for r in rows if r["mode"] != "online"] == [steps]
+
+
+def test_an_adopting_arm_collects_its_own_stage_1_where_its_source_does_not_run(bench):
+    """``stage1_of`` binds on the envs where the source arm runs; on the others the arm is a
+    collecting arm of its own (its job names no stage 1 to adopt, and it runs first)."""
+    import arms
+    import studies
+
+    other = "Pendulum-v1"
+    study = studies.Study(
+        "adopt",
+        "t",
+        "a",
+        (studies.MCC, other),
+        (
+            studies.variant("b", "a", "smoke"),
+            studies.gaac("a", "smoke", (studies.MCC,)),
+        ),
+    )
+    kwargs = {
+        env: {j.key: j.kwargs for j in arms.gaac_jobs(study, env, [0], only=("b",))}
+        for env in study.envs
+    }
+    assert "stage1_from" in kwargs[studies.MCC][f"{studies.MCC}/budget/b/seed0"]
+    assert "stage1_from" not in kwargs[other][f"{other}/budget/b/seed0"]
+    assert arms.source_of(study, other, study.arms[0]) is None
