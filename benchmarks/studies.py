@@ -196,12 +196,12 @@ STUDIES: dict[str, Study] = {
             "The auto preset on tasks nobody tuned",
             "auto (CrossQ with 256x256 critics collects for the budget rule's steps, stage 2 in "
             "a learned model by H-step returns plus a learned value, kept where real episodes "
-            "agree; auto-whole: by whole-episode returns, on the same stage 1) against SAC, PPO "
-            "and CrossQ (seeds "
-            "0-2; library defaults, and with 256x256 critics) at the same env steps; stored rows "
-            "of earlier auto presets (SAC collecting; the first also without stage 2's GA and "
-            "without the real check). Normalised: random 0, the best baseline 1. The published "
-            "CrossQ rows are Gym v4 runs of other authors, for reference only.",
+            "agree; auto-whole: by whole-episode returns, on the same stage 1, on the first "
+            "seven tasks) against SAC, PPO and CrossQ (library defaults on the pendulums, seeds "
+            "0-2, and with 256x256 critics) at the same env steps; stored rows of earlier auto "
+            "presets (SAC collecting; the first also without stage 2's GA and without the real "
+            "check). Normalised: random 0, the best baseline 1. The published CrossQ rows are "
+            "Gym v4 runs of other authors, for reference only.",
             (*ANY_ENV_FIRST, SWIMMER, "Ant-v5"),
             (
                 variant("auto", "auto-whole", "auto"),
