@@ -191,7 +191,7 @@ def reference_results(
     ref = reference_arm(study, env)
     out = {}
     for protocol in protocols:
-        for job in gaac_jobs(study, env, seeds, protocol, only=(ref.name,)):
+        for job in gaac_jobs(study, env, seeds, protocol, only=(ref.name,), root=grid.out):
             seed = job.kwargs["seed"]
             cached = load_result(grid.out, job)
             row = next(

@@ -147,13 +147,14 @@ def normalise(
 ) -> list[Row]:
     """Each row's return as (x - random) / (best baseline - random), per env: random is the mean
     random-policy return of the env's GAAC rows, best the best mean over seeds of the
-    ``baselines`` that have rows on the env."""
+    ``baselines`` that have rows on the env (none yet: no normalised score)."""
     out = []
     for env in dict.fromkeys(r["env"] for r in rows):
         mine = [r for r in rows if r["env"] == env]
         rand = np.mean([r["random"] for r in mine if r.get("random") is not None])
         ran = [b for b in baselines if any(r["arm"] == b for r in mine)]
-        best = max(np.mean([r["return"] for r in mine if r["arm"] == b]) for b in ran)
+        means = [np.mean([r["return"] for r in mine if r["arm"] == b]) for b in ran]
+        best = max(means, default=rand)
         gap = best - rand
         out += [
             {

@@ -189,6 +189,9 @@ def test_normalised_scores_random_zero_best_baseline_one(bench):
     assert normalise(rows, three) == out
     out = normalise([*rows, row("crossq-default", 20.0)], three)
     assert [r["normalised"] for r in out] == [0.25, 0.3, 0.1, 0.5, 1.0]
+    # a task whose baselines have not run yet keeps its GAAC rows, unscored
+    alone = normalise([row("auto", 5.0, 0.0), *rows[2:]], ("crossq-default",))
+    assert [r["normalised"] for r in alone] == [None, None, None]
 
 
 def test_stratified_interval_keeps_every_task(bench):
@@ -344,3 +347,27 @@ def test_an_adopting_arm_collects_its_own_stage_1_where_its_source_does_not_run(
     assert "stage1_from" in kwargs[studies.MCC][f"{studies.MCC}/budget/b/seed0"]
     assert "stage1_from" not in kwargs[other][f"{other}/budget/b/seed0"]
     assert arms.source_of(study, other, study.arms[0]) is None
+
+
+def test_baselines_take_their_budget_from_an_adopting_reference_arms_cache(
+    tmp_path, bench, monkeypatch
+):
+    """The reference arm (the first GAAC arm) may adopt another arm's stage 1: --arms with the
+    baselines alone still finds its cached result (it was looked up as made by other args)."""
+    import studies
+
+    smoke = studies.STUDIES["smoke"]
+    first = studies.variant("same data", "source", "smoke", **studies.NO_GA)
+    arms = (first, studies.gaac("source", "smoke"), studies.sb3("ppo", "default"))
+    study = dataclasses.replace(smoke, arms=arms, protocols=("budget",))
+    monkeypatch.setitem(studies.STUDIES, "smoke", study)
+    cache = tmp_path / "cache"
+    args = ["smoke", "--workers", "1", "--quiet", "--seeds", "0", "--cache", str(cache)]
+    assert bench.main([*args, "--results", str(tmp_path)]) == 0
+    whole = json.loads((tmp_path / "smoke.json").read_text())["rows"]
+    shutil.rmtree(cache / "smoke" / studies.MCC / "budget" / "ppo-default" / "seed0")
+    fresh = tmp_path / "fresh"  # no stored rows: the budget can only come from the cache
+    assert bench.main([*args, "--results", str(fresh), "--arms", "ppo-default"]) == 0
+    again = json.loads((fresh / "smoke.json").read_text())["rows"]
+    ppo = [[r["env_steps"] for r in x if r["arm"] == "ppo-default"] for x in (again, whole)]
+    assert ppo[0] == ppo[1]
