@@ -95,19 +95,20 @@ def gaac_jobs(
     study: Study,
     env: str,
     seeds: list[int],
+    root: Path,
     protocol: str = "budget",
     only: tuple[str, ...] | None = None,
-    root: Path | None = None,
 ) -> list[Job]:
     """The GAAC arms' jobs; a paper-protocol job takes stage 1 from its budget job's run, an
-    arm with ``stage1_of`` from that arm's job under the grid's ``root``."""
+    arm with ``stage1_of`` from that arm's job under the grid's ``root`` (required: a job named
+    under another root reads as made by other arguments, and its cached result is not found)."""
     paper = {"protocol": "paper", "total_episodes": study.curve_episodes}
 
     def adopts(a: Arm, s: int) -> dict[str, str]:
         of = source_of(study, env, a)
         if of is None or protocol != "budget":
             return {}
-        source = Path(root or ".") / job_key(env, protocol, of, s) / "run"
+        source = Path(root) / job_key(env, protocol, of, s) / "run"
         return {"stage1_from": str(source)}
 
     return [
@@ -191,7 +192,7 @@ def reference_results(
     ref = reference_arm(study, env)
     out = {}
     for protocol in protocols:
-        for job in gaac_jobs(study, env, seeds, protocol, only=(ref.name,), root=grid.out):
+        for job in gaac_jobs(study, env, seeds, grid.out, protocol, only=(ref.name,)):
             seed = job.kwargs["seed"]
             cached = load_result(grid.out, job)
             row = next(
@@ -232,7 +233,7 @@ def arm_rows(
         done.update(reference_results(study, grid, env, seeds, list(stored), needed))
     for protocol in study.protocols:
         if protocol != "budget":
-            done.update(grid.run(gaac_jobs(study, env, seeds, protocol, only)))
+            done.update(grid.run(gaac_jobs(study, env, seeds, grid.out, protocol, only)))
         done.update(grid.run(baseline_jobs(study, env, seeds, done, protocol, only)))
     return [
         to_row(done[f"{env}/{p}/{slug(a.name)}/seed{s}"], a.name, env, s)
@@ -252,7 +253,7 @@ def run_gaac_arms(study: Study, grid, env: str, seeds: list[int], only) -> dict[
     done: dict[str, dict] = {}
     for adopting in (False, True):
         phase = tuple(a.name for a in arms if (source_of(study, env, a) is not None) == adopting)
-        done.update(grid.run(gaac_jobs(study, env, seeds, only=phase, root=grid.out)))
+        done.update(grid.run(gaac_jobs(study, env, seeds, grid.out, only=phase)))
     return done
 
 

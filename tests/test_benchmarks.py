@@ -341,7 +341,7 @@ def test_an_adopting_arm_collects_its_own_stage_1_where_its_source_does_not_run(
         ),
     )
     kwargs = {
-        env: {j.key: j.kwargs for j in arms.gaac_jobs(study, env, [0], only=("b",))}
+        env: {j.key: j.kwargs for j in arms.gaac_jobs(study, env, [0], Path("cache"), only=("b",))}
         for env in study.envs
     }
     assert "stage1_from" in kwargs[studies.MCC][f"{studies.MCC}/budget/b/seed0"]
