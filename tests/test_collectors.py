@@ -15,7 +15,8 @@ from gaac.pipeline import run
 from gaac.presets import make_preset
 from gaac.stage1.ars import ars_race, pooled_pick
 from gaac.stage1.collect import Stage1Result
-from gaac.stage1.sb3_collect import TD3_NOISE, collect_sb3, td0_deltas
+from gaac.stage1.sb3_collect import TD3_NOISE, collect_sb3
+from gaac.stage1.td0 import td0_deltas
 
 
 def _cfg(smoke, collector, hp="default"):

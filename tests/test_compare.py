@@ -141,8 +141,9 @@ def test_paper_protocol_job_adopts_the_budget_jobs_stage1(tmp_path):
 
 def test_killed_baseline_job_resumes_to_the_same_result(tmp_path, monkeypatch):
     """A SAC/TD3 grid job killed mid-run continues from its checkpoint on the rerun."""
-    from gaac.experiments import baselines, sb3_resume
+    from gaac.experiments import baselines
     from gaac.experiments.compare import baseline_job
+    from gaac.stage1 import sb3_resume
 
     kw = {
         "env_id": "MountainCarContinuous-v0",

@@ -502,7 +502,7 @@ def test_a_checkpoint_that_is_no_valid_file_is_refused_naming_it(tmp_path, kind)
     import os
 
     from gaac.errors import ArtifactError
-    from gaac.experiments import sb3_state
+    from gaac.stage1 import sb3_state
 
     path = tmp_path / "checkpoint.safetensors"
     if kind == "fifo":

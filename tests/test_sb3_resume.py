@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from gaac.envs import check_env_id
-from gaac.experiments import sb3_resume
 from gaac.experiments.baselines import train
+from gaac.stage1 import sb3_resume
 
 STEPS, EVERY = 260, 80  # saves at 80, 160, 240; killed after the save at 160
 
@@ -113,7 +113,7 @@ def test_longer_run_continuing_a_shorter_one_is_the_longer_run(tmp_path, monkeyp
     short = train(spec, algo, hp, 3, 150, checkpoint=tmp_path / "b.safetensors", handoff=handoff)
     _same_run(train(spec, algo, hp, 3, 150), short, steps=150)  # saving it changes nothing
     assert handoff.is_file()
-    from gaac.experiments import sb3_state
+    from gaac.stage1 import sb3_state
 
     handed = float(sb3_state.load(handoff).meta["extra"]["seconds"])  # at the hand-off
     longer = train(

@@ -30,7 +30,7 @@ from gaac.presets import make_preset, preset_for_env
 from gaac.progress import Reporter
 from gaac.stage1.beo import BestEpisodes, select_episodes
 from gaac.stage1.collect import Stage1Result
-from gaac.stage1.sb3_collect import with_td_errors
+from gaac.stage1.td0 import with_td_errors
 from gaac.stage2.fitness import FitnessResult, fit_pfm
 from gaac.stage2.model.route import ModelStage2, optimise_in_model
 from gaac.stage2.optimise import PFMStage2, optimise_dataset
@@ -159,10 +159,11 @@ def _stages(opened: Any, progress: bool, tensorboard: bool) -> RunResult:
 
     s1 = folder.step(
         "stage1",
-        lambda: source.take(spec, cfg, reporter),
+        lambda: source.take(spec, cfg, reporter, folder.checkpoints()),
         folder.save_stage1,
         lambda: folder.load_stage1(spec, cfg),
     )
+    folder.drop_checkpoints()  # stage 1 is saved: its collection's checkpoints are done with
     stage1 = s1.result
     if cfg.reads_td_errors and not stage1.data.has_td_errors:  # a stage 1 made without them
         data = with_td_errors(stage1.data, s1.scaler, cfg.collect.gamma, seed)

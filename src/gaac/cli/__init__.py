@@ -65,7 +65,7 @@ class RunArgs:
     quiet: bool = False
     """No progress bars."""
     resume: Path | None = None
-    """Continue the run in this folder from its last complete stage, with its saved config."""
+    """Continue the run in this folder from its last complete stage (an SB3 collector's stage 1 from its last checkpoint), with its saved config."""
     from_minari: str | None = None
     """Take D_o from this local Minari dataset (infos with theta, delta; see 'gaac export --minari') and run stages 2-3 on it; --env defaults to the dataset's."""
     minari_root: Path | None = None

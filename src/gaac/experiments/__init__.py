@@ -10,8 +10,8 @@ package.  Inside it, the studies import the shared modules, never each other:
 * studies: :mod:`~gaac.experiments.ablate` (ablations, eta sweep, episode mix),
   :mod:`~gaac.experiments.compare` (GAAC vs the SB3 baselines),
   :mod:`~gaac.experiments.collector_study` (SB3 learners as GAAC's collectors);
-* :mod:`~gaac.experiments.baselines`, :mod:`~gaac.experiments.sb3_resume`,
-  :mod:`~gaac.experiments.sb3_state` -- training the baselines, with exact checkpoints;
+* :mod:`~gaac.experiments.baselines` -- training the baselines, with exact checkpoints
+  (:mod:`~gaac.stage1.sb3_resume`, which stage 1's SB3 collectors share);
 * :mod:`~gaac.experiments.report` -- any folder of results as Markdown and HTML;
   :mod:`~gaac.experiments.run_report` -- one run folder as a self-contained report.html (its
   figures: :mod:`~gaac.experiments.report_figures`).

@@ -2,7 +2,7 @@
 
 Never re-implemented: the SB3 adapter (:mod:`gaac.stage1.sb3`) builds the library's own classes
 with either the library defaults (the paper's setting) or the RL Baselines3 Zoo's tuned values
-(:mod:`gaac.stage1.zoo`); here we train them (resumably, :mod:`gaac.experiments.sb3_resume`), and the
+(:mod:`gaac.stage1.zoo`); here we train them (resumably, :mod:`gaac.stage1.sb3_resume`), and the
 grid evaluates the frozen policy with the same seeded episodes as GAAC
 (:func:`gaac.evaluate.evaluate`).
 
@@ -21,14 +21,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from gaac.envs import EnvSpec
-from gaac.experiments import sb3_resume
+from gaac.stage1 import sb3_resume
 from gaac.stage1.sb3 import EpisodeLog, StopTraining, build
 
-CHECKPOINT_EVERY = 5000
-"""Env steps between off-policy checkpoints (about 1.5 minutes of SAC's defaults here)."""
+CHECKPOINT_EVERY = sb3_resume.CHECKPOINT_EVERY
 
 
 def train(
@@ -47,7 +44,7 @@ def train(
 
     With ``checkpoint`` (a file path), the off-policy learners save an exact checkpoint there every
     ``checkpoint_every`` env steps (default :data:`CHECKPOINT_EVERY`) and a later call with the
-    same arguments continues from it, bit for bit (:mod:`gaac.experiments.sb3_resume`); the
+    same arguments continues from it, bit for bit (:mod:`gaac.stage1.sb3_resume`); the
     file is removed when training ends.  ``seconds`` then counts the training time of every
     sitting.
 
@@ -72,7 +69,7 @@ def train(
             "algo": algo,
             "hp": hp,
             "seed": seed,
-            "versions": _versions(),
+            "versions": sb3_resume.versions(),
         }
         identity = {**prefix, "steps": steps, "stop_after_episodes": stop_after_episodes}
         # the shared prefix holds only where the length of the run changes nothing before
@@ -118,9 +115,3 @@ def train(
     if vecnorm is not None:
         vecnorm.training = False
     return model, vecnorm, log, seconds
-
-
-def _versions() -> dict[str, str]:
-    import stable_baselines3
-
-    return {"stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__}

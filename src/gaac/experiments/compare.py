@@ -202,7 +202,7 @@ def _sibling(job_dir: Path, protocol: str) -> Path:
 
 
 CHAINED = ("sac", "td3", "crossq", "tqc")
-"""The baselines whose paper-protocol run continues the budget run (gaac.experiments.sb3_resume)."""
+"""The baselines whose paper-protocol run continues the budget run (gaac.stage1.sb3_resume)."""
 
 
 def same_as_zoo(env_id: str, algo: str, hp: str) -> bool:

@@ -173,6 +173,14 @@ class RunFolder:
         with contextlib.suppress(Exception):
             self.release()
 
+    def checkpoints(self) -> Path:
+        """The folder where a stage in progress keeps its checkpoints (its user makes it)."""
+        return self.path / CHECKPOINTS
+
+    def drop_checkpoints(self) -> None:
+        """Remove the checkpoints folder (its stage is saved)."""
+        shutil.rmtree(self.path / CHECKPOINTS, ignore_errors=True)
+
     def _register(self, name: str) -> None:
         self.manifest["artifacts"][name] = artifacts.sha256(self.path / name)
 
@@ -338,6 +346,12 @@ class NoFolder(RunFolder):
         self.path, self.config, self.timings, self.lock = None, config, {}, None
         self.manifest = {"stages_done": [], "timings": {}, "artifacts": {}}
 
+    def checkpoints(self) -> None:
+        return None
+
+    def drop_checkpoints(self) -> None:
+        pass
+
     def _register(self, name: str) -> None:
         pass
 
@@ -357,7 +371,9 @@ class NoFolder(RunFolder):
         pass
 
 
-WRITTEN_FOLDERS = ("logs", "tensorboard")
+CHECKPOINTS = "checkpoints"
+"""The sub-folder of a stage's checkpoints while it runs (an SB3 collector's rounds)."""
+WRITTEN_FOLDERS = ("logs", "tensorboard", CHECKPOINTS)
 """Sub-folders a run writes into (learning curves): never links."""
 
 

@@ -36,21 +36,32 @@ def run_collector(
     scaler: StateScaler | None,
     seed: int,
     device: str = "cpu",
-    on_episode: Callable[[int], None] | None = None,
+    on_progress: Callable[[int], None] | None = None,
     td_errors: bool = True,
+    checkpoints: Path | None = None,
 ) -> CollectorRun:
     """Stage 1 with the configured collector (``cfg.collector``; ``scaler`` None: a learner's
-    run fits it on its own states; ``td_errors`` False: an SB3 learner's D_o without them)."""
+    run fits it on its own states; ``td_errors`` False: an SB3 learner's D_o without them).
+    ``on_progress`` counts :func:`progress_total`'s units; ``checkpoints``: a folder for an
+    SB3 learner's exact checkpoints (:func:`gaac.stage1.sb3_collect.collect_sb3`)."""
     if cfg.collector == "ac":
-        return CollectorRun(collect(spec, cfg, scaler, seed, device, on_episode=on_episode), None)
+        return CollectorRun(collect(spec, cfg, scaler, seed, device, on_episode=on_progress), None)
     with cores.pinned():  # an SB3 learner's bits depend on its thread count
-        return collect_sb3(spec, cfg, scaler, seed, on_episode, td_errors)
+        return collect_sb3(spec, cfg, scaler, seed, on_progress, td_errors, checkpoints)
+
+
+def progress_total(cfg) -> int:
+    """What stage 1's bar counts to: env steps where a round is a number of them, else episodes."""
+    return cfg.rounds * cfg.steps if cfg.steps is not None else cfg.episodes
 
 
 class Source:
     """Stage 1 from somewhere: :meth:`take` returns it."""
 
-    def take(self, spec: EnvSpec, cfg: RunConfig, reporter: Reporter) -> Stage1:
+    def take(
+        self, spec: EnvSpec, cfg: RunConfig, reporter: Reporter, checkpoints: Path | None = None
+    ) -> Stage1:
+        """``checkpoints``: a folder where a collection in progress may keep its checkpoints."""
         raise NotImplementedError
 
 
@@ -62,7 +73,9 @@ def collector_name(collector: str) -> str:
 class Collect(Source):
     """Collect stage 1 now: the seeded scaler rollout, then the configured collector."""
 
-    def take(self, spec: EnvSpec, cfg: RunConfig, reporter: Reporter) -> Stage1:
+    def take(
+        self, spec: EnvSpec, cfg: RunConfig, reporter: Reporter, checkpoints: Path | None = None
+    ) -> Stage1:
         clock = time.perf_counter()
         scaler, steps = None, 0  # scaler_steps 0: the collector fits it on its own states
         if cfg.collect.scaler_steps:
@@ -70,11 +83,12 @@ class Collect(Source):
         timings = {"scaler": time.perf_counter() - clock}
         clock = time.perf_counter()
         name = f"stage 1: {collector_name(cfg.collect.collector)}"
-        with reporter.stage(name, cfg.collect.episodes, "stage1") as update:
+        with reporter.stage(name, progress_total(cfg.collect), "stage1") as update:
             run = run_collector(
-                spec, cfg.collect, scaler, cfg.seed, cfg.device, update, cfg.reads_td_errors
-            )
-        timings["stage1"] = time.perf_counter() - clock
+                spec, cfg.collect, scaler, cfg.seed, cfg.device, update, cfg.reads_td_errors,
+                checkpoints,
+            )  # fmt: skip
+        timings["stage1"] = time.perf_counter() - clock + run.earlier_seconds
         scaler = scaler if scaler is not None else run.scaler
         if len(run.stage1.data) == 0:
             reasons = "; ".join(run.stage1.failed_rounds.values()) or "no data"
@@ -92,7 +106,9 @@ class FromFolder(Source):
 
     folder: RunFolder
 
-    def take(self, spec: EnvSpec, cfg: RunConfig, reporter: Reporter) -> Stage1:
+    def take(
+        self, spec: EnvSpec, cfg: RunConfig, reporter: Reporter, checkpoints: Path | None = None
+    ) -> Stage1:
         return self.folder.load_stage1(spec, cfg)
 
 
@@ -103,7 +119,9 @@ class FromMinari(Source):
     dataset_id: str
     imported: Any
 
-    def take(self, spec: EnvSpec, cfg: RunConfig, reporter: Reporter) -> Stage1:
+    def take(
+        self, spec: EnvSpec, cfg: RunConfig, reporter: Reporter, checkpoints: Path | None = None
+    ) -> Stage1:
         from gaac.io.minari import as_stage1
 
         scaler, result = as_stage1(self.imported)

@@ -208,6 +208,8 @@ class CollectorRun:
     """An :class:`gaac.evaluate.Actor` of the last round's trained model (None for 'ac')."""
     scaler: StateScaler | None = None
     """The scaler fitted on stage 1's own states, where the run gave none (``scaler_steps`` 0)."""
+    earlier_seconds: float = 0.0
+    """Seconds a learner's resumed round trained in the sittings before this one."""
 
 
 def collect(

@@ -23,15 +23,18 @@ BEO, the PFM, the GA and stage 3 then run unchanged on its data.
     the uniform's moments ``mu = (low + high) / 2``, ``sigma = (high - low) / sqrt(12)``.
 
   ``delta`` is the TD error of a **state-value function fitted by TD(0) on that round's own
-  data** (semi-gradient fitted TD(0), :func:`td0_deltas`): PPO has a V but SAC/TD3 only
+  data** (semi-gradient fitted TD(0), :mod:`gaac.stage1.td0`): PPO has a V but SAC/TD3 only
   have Q, and one definition for all four keeps their datasets comparable.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -41,13 +44,19 @@ from gaac.config import SQUASHED, CollectConfig
 from gaac.dataset import Transitions
 from gaac.envs import EnvSpec, StateScaler, scaler_of
 from gaac.errors import ConfigError
-from gaac.nets import SIGMA_MIN, BatchedMLP, member_generators
+from gaac.nets import SIGMA_MIN
+from gaac.stage1 import sb3_resume
 from gaac.stage1.ars import ars_round, episode_returns, episode_states
 from gaac.stage1.collect import CollectorRun, Stage1Result
 from gaac.stage1.sb3 import ON_POLICY, EpisodeLog, Recorder, SB3Actor, build
+from gaac.stage1.td0 import with_td_errors
 
 TD3_NOISE = 0.1
 """Default TD3 exploration noise std, as a fraction of the half range (SB3's examples)."""
+TICK_STEPS = 250
+"""Env steps between a round's progress reports."""
+ROW_FIELDS = ("obs", "theta", "action", "reward", "next_obs", "terminated", "truncated")
+"""A recorded step's fields, in :class:`gaac.stage1.sb3.Recorder`'s order."""
 
 
 # --------------------------------------------------------------------- SB3 collectors
@@ -62,6 +71,25 @@ class _Sink:
         self.model = self.vecnorm = None
         self.episodes: list[list[tuple]] = []
         self.steps = 0
+        self.recorders: list[Recorder] = []
+
+    def recorder(self, env):
+        """``env`` wrapped to record into this sink (one per sub-env)."""
+        self.recorders.append(Recorder(env, self))
+        return self.recorders[-1]
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Every step recorded so far, ended episodes and each sub-env's open one, as arrays."""
+        out = _rows_arrays(self.episodes, "ended")
+        for i, rec in enumerate(self.recorders):
+            out.update(_rows_arrays([rec.rows], f"open{i}"))
+        return out
+
+    def restore(self, arrays: dict[str, np.ndarray]) -> None:
+        """The recorded steps of :meth:`arrays` back (after the envs' reset on resume)."""
+        self.episodes = _arrays_rows(arrays, "ended")
+        for i, rec in enumerate(self.recorders):
+            rec.rows = [row for ep in _arrays_rows(arrays, f"open{i}") for row in ep]
 
     def finish(self, rows: list[tuple]) -> None:
         self.episodes.append(rows)
@@ -102,29 +130,46 @@ def collect_sb3(
     cfg: CollectConfig,
     scaler: StateScaler | None,
     seed: int,
-    on_episode: Callable[[int], None] | None = None,
+    on_progress: Callable[[int], None] | None = None,
     td_errors: bool = True,
+    checkpoints: Path | None = None,
+    checkpoint_every: int = sb3_resume.CHECKPOINT_EVERY,
 ) -> CollectorRun:
     """M rounds of an SB3 learner (``cfg.collector``), N episodes each, one fresh model a round
     (``scaler`` None: the one of the rounds' own states, returned with them); D_o's TD errors
-    by :func:`td0_deltas` where ``td_errors``, else NaN (:func:`with_td_errors` adds them)."""
+    by :mod:`gaac.stage1.td0` where ``td_errors``, else NaN (:func:`with_td_errors` adds them).
+
+    ``on_progress(done)`` reports the env steps taken (with ``cfg.steps``; else the episodes
+    ended) as a round goes.  With ``checkpoints`` (a folder), an off-policy round saves an
+    exact checkpoint there every ``checkpoint_every`` env steps and at its end, and a later
+    call with the same arguments continues from it bit for bit (:mod:`gaac.stage1.sb3_resume`):
+    a finished round from its last checkpoint (none of its steps taken again), the interrupted
+    one from its latest; the caller removes the folder once stage 1 is saved.  ``CollectorRun.earlier_seconds``: the
+    resumed rounds' training time in earlier sittings."""
     M, N = cfg.rounds, cfg.episodes_per_round
     returns = []
-    steps, done_eps = 0, 0
+    steps, done, earlier = 0, 0, 0.0
     rounds, actors, labels = [], [], []
     for m in range(M):
         if cfg.collector == "ars":
             episodes, round_steps, actor, label = ars_round(spec, cfg, seed, m)
             labels.append(label)
         else:
-            episodes, round_steps, actor = _sb3_round(spec, cfg, seed, m)
+            report = None if on_progress is None else (lambda k, done=done: on_progress(done + k))
+            ck = (
+                None
+                if checkpoints is None
+                else (checkpoints / f"round{m}.safetensors", checkpoint_every)
+            )
+            episodes, round_steps, actor, prior = _sb3_round(spec, cfg, seed, m, report, ck)
+            earlier += prior
         steps += round_steps  # unfinished episodes of other sub-envs count too
         rounds.append(episodes)
         actors.append(actor)
         returns.append(episode_returns(episodes))
-        done_eps += N if cfg.steps is None else len(episodes)
-        if on_episode is not None:
-            on_episode(done_eps)
+        done += N if cfg.steps is None else cfg.steps
+        if on_progress is not None:
+            on_progress(done)
     # the collector's policy: the round with stage 1's highest-return episode (M = 1: its only)
     best = int(np.argmax([max(r) for r in returns]))
     if cfg.collector == "ars" and labels[best] is not None:  # theta 'final': that round's
@@ -160,7 +205,7 @@ def collect_sb3(
     if squashed is not None:
         actor_state = {k: v.numpy() for k, v in squashed.state_dict().items()}
     stage1 = Stage1Result.from_arrays(data, record, steps, actor_state=actor_state)
-    return CollectorRun(stage1, actors[best], fitted)
+    return CollectorRun(stage1, actors[best], fitted, earlier)
 
 
 def _padded(rows: list[list], width: int, fill, dtype) -> np.ndarray:
@@ -172,35 +217,78 @@ def _padded(rows: list[list], width: int, fill, dtype) -> np.ndarray:
 
 
 def _sb3_round(
-    spec: EnvSpec, cfg: CollectConfig, seed: int, m: int
-) -> tuple[list[list[tuple]], int, SB3Actor]:
+    spec: EnvSpec,
+    cfg: CollectConfig,
+    seed: int,
+    m: int,
+    on_progress: Callable[[int], None] | None = None,
+    checkpoint: tuple[Path, int] | None = None,
+) -> tuple[list[list[tuple]], int, SB3Actor, float]:
     """Round ``m`` of an SB3 learner: its first N episodes (with ``cfg.steps``: every episode
-    that ended within the round's steps), its env steps, its frozen policy; ``cfg.theta ==
-    'final'`` relabels every step's theta with the round's final policy."""
+    that ended within the round's steps), its env steps, its frozen policy and the seconds it
+    trained in earlier sittings (resumed; else 0); ``cfg.theta == 'final'`` relabels every step's theta with the
+    round's final policy.  ``checkpoint``: (file, env steps between saves), see
+    :func:`collect_sb3`."""
+    from stable_baselines3.common.callbacks import CallbackList
+
     algo, N, T = cfg.collector, cfg.episodes_per_round, spec.max_episode_steps
     sink = _Sink(algo, spec, TD3_NOISE)
+    model_seed = streams.SB3_MODEL.seed(seed, round=m)
+    budget = N * T if cfg.steps is None else cfg.steps
     model, vecnorm = build(
-        spec,
-        algo,
-        cfg.collector_hp,
-        streams.SB3_MODEL.seed(seed, round=m),
-        N * T if cfg.steps is None else cfg.steps,
-        wrap=lambda env, sink=sink: Recorder(env, sink),
-        td3_noise=TD3_NOISE,
+        spec, algo, cfg.collector_hp, model_seed, budget, wrap=sink.recorder, td3_noise=TD3_NOISE
     )
     sink.model, sink.vecnorm = model, vecnorm
     if algo == "td3" and model.action_noise is not None:
         sink.noise = float(np.mean(model.action_noise._sigma))  # noqa: SLF001 (SB3 field)
+    log = EpisodeLog(stop_after=N) if cfg.steps is None else None
+    total = N * T * 2 + 10 if cfg.steps is None else cfg.steps  # N episodes: more than they need
+    callbacks = [] if log is None else [log.callback]
+    if on_progress is not None:
+        callbacks.append(_progress(sink, on_progress, by_steps=cfg.steps is not None))
+    clock, prior, left, ck = time.perf_counter(), 0.0, total, None
+    if checkpoint is not None and sb3_resume.supports(model):
+        identity = {
+            "env_id": spec.env_id,
+            "env_kwargs": spec.env_kwargs,
+            "max_episode_steps": T,
+            "collect": json.loads(json.dumps(dataclasses.asdict(cfg))),  # as JSON reads it back
+            "round": m,
+            "model_seed": model_seed,
+            "versions": sb3_resume.versions(),
+        }
+
+        def extra() -> dict:
+            secs = prior + time.perf_counter() - clock
+            done = {"returns": log.returns, "lengths": log.lengths} if log is not None else {}
+            return {"sink_steps": sink.steps, "seconds": secs, **done}
+
+        path, every = checkpoint
+        path.parent.mkdir(exist_ok=True)
+        ck = sb3_resume.Checkpointer(
+            model, path, identity, every, total, extra, (path, identity), sink.arrays
+        )
+        left = ck.prepare(model)  # resets the envs: the recorded steps come back after it
+        if ck.resumed is not None:
+            saved = ck.resumed.meta["extra"]
+            sink.restore(ck.saved_arrays())
+            sink.steps, prior = int(saved["sink_steps"]), float(saved["seconds"])
+            if log is not None:
+                log.returns, log.lengths = list(saved["returns"]), list(saved["lengths"])
+        callbacks.append(ck.callback)
+    model.learn(
+        total_timesteps=left,
+        callback=CallbackList(callbacks),
+        progress_bar=False,
+        reset_num_timesteps=ck is None or ck.resumed is None,
+    )
     if cfg.steps is None:
-        log = EpisodeLog(stop_after=N)
-        model.learn(total_timesteps=N * T * 2 + 10, callback=log.callback, progress_bar=False)
         if len(sink.episodes) < N:
             raise ConfigError(
                 f"collector {algo!r} ended round {m} after {len(sink.episodes)} of {N} episodes"
             )
         episodes = sink.episodes[:N]
     else:
-        model.learn(total_timesteps=cfg.steps, progress_bar=False)
         episodes = sink.episodes
         if not episodes:
             raise ConfigError(
@@ -211,7 +299,65 @@ def _sb3_round(
         vecnorm.training = False
     if cfg.theta == "final":  # [mu, sigma] of the round's final policy at every state
         episodes = _relabelled(episodes, lambda ep: sink.thetas(episode_states(ep)))
-    return episodes, sink.steps, SB3Actor(model, vecnorm)
+    return episodes, sink.steps, SB3Actor(model, vecnorm), prior
+
+
+def _progress(sink: _Sink, report: Callable[[int], None], by_steps: bool):
+    """SB3 callback: ``report`` the round's env steps every :data:`TICK_STEPS` (``by_steps``),
+    else its ended episodes as each ends."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class _CB(BaseCallback):
+        last = -1
+
+        def _on_training_start(self) -> None:
+            self.last = -1
+
+        def _on_step(self) -> bool:
+            now = sink.steps if by_steps else len(sink.episodes)
+            if (now - self.last >= TICK_STEPS) if by_steps else (now != self.last):
+                self.last = now
+                report(now)
+            return True
+
+    return _CB()
+
+
+def _rows_arrays(episodes: list[list[tuple]], prefix: str) -> dict[str, np.ndarray]:
+    """Recorded episodes as arrays ``prefix.FIELD`` (steps stacked; none where no step was
+    recorded) and ``prefix.lengths``."""
+    rows = [r for ep in episodes for r in ep]
+    out = {f"{prefix}.lengths": np.array([len(ep) for ep in episodes], np.int64)}
+    if not rows:
+        return out
+    for i, name in enumerate(ROW_FIELDS):
+        col = [r[i] for r in rows]
+        if name in ("obs", "theta", "action", "next_obs"):
+            out[f"{prefix}.{name}"] = np.stack(col)
+        else:
+            out[f"{prefix}.{name}"] = np.asarray(col, np.float64 if name == "reward" else bool)
+    return out
+
+
+def _arrays_rows(arrays: dict[str, np.ndarray], prefix: str) -> list[list[tuple]]:
+    """:func:`_rows_arrays`'s episodes back, each step a Recorder row of the same values."""
+    if f"{prefix}.obs" not in arrays:
+        return []
+    o, th, a, r, o2, te, tr = (arrays[f"{prefix}.{name}"] for name in ROW_FIELDS)
+    rows = [
+        (
+            o[i].copy(),
+            th[i].copy(),
+            a[i].copy(),
+            float(r[i]),
+            o2[i].copy(),
+            bool(te[i]),
+            bool(tr[i]),
+        )
+        for i in range(len(o))
+    ]
+    ends = np.cumsum(arrays[f"{prefix}.lengths"])
+    return [rows[e - n : e] for n, e in zip(arrays[f"{prefix}.lengths"], ends, strict=True) if n]
 
 
 def _relabelled(
@@ -251,57 +397,3 @@ def _episode_mse(data: Transitions, m: int, episodes: int) -> list[float]:
     rows = data.round == m
     delta, episode = data.delta[rows], data.episode[rows]
     return [float(np.mean(delta[episode == e] ** 2)) for e in range(episodes)]
-
-
-def with_td_errors(data: Transitions, scaler: StateScaler, gamma: float, seed: int) -> Transitions:
-    """``data`` with each round's TD errors, as :func:`collect_sb3` computes them (the round's
-    rows, its own stream): for a stage 1 collected without them."""
-    delta = np.empty(len(data), np.float32)
-    for m in np.unique(data.round):
-        rows = data.round == m
-        value_seed = streams.TD0_VALUE.seed(seed, round=int(m))
-        delta[rows] = td0_deltas(data.select(rows), scaler, gamma, value_seed)[0]
-    return dataclasses.replace(data, delta=delta)
-
-
-def td0_deltas(
-    data: Transitions,
-    scaler: StateScaler,
-    gamma: float,
-    seed: int,
-    hidden: tuple[int, ...] = (64, 64),
-    epochs: int = 30,
-    batch: int = 256,
-    lr: float = 1e-3,
-) -> tuple[np.ndarray, float]:
-    """Fit V by semi-gradient TD(0) on ``data``; return ``delta = r + gamma V(s') (1-term) - V(s)``.
-
-    Each epoch sweeps the data in shuffled minibatches, regressing ``V(s)`` on the target
-    ``r + gamma V(s') (1 - terminated)`` with the target's V detached (Sutton & Barto
-    Sec. 9.3).  States are standardised with the run's scaler.  Returns the deltas of the
-    final V and its last-epoch mean squared TD error.
-    """
-    gen = torch.Generator().manual_seed(seed)
-    net = BatchedMLP(1, [data.obs.shape[1], *hidden, 1], member_generators([seed]))
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
-    s, s2 = torch.as_tensor(scaler(data.obs)), torch.as_tensor(scaler(data.next_obs))
-    r = torch.as_tensor(data.reward)
-    live = 1.0 - torch.as_tensor(data.terminated, dtype=torch.float32)
-    n, last = len(data), 0.0
-    for _ in range(epochs):
-        order, total = torch.randperm(n, generator=gen), 0.0
-        for i in range(0, n, batch):
-            idx = order[i : i + batch]
-            with torch.no_grad():
-                target = r[idx] + gamma * net(s2[idx][None])[0, :, 0] * live[idx]
-            err = net(s[idx][None])[0, :, 0] - target
-            loss = (err**2).mean()
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            total += float(loss.detach()) * len(idx)
-        last = total / n
-    with torch.no_grad():
-        v, v2 = net(s[None])[0, :, 0], net(s2[None])[0, :, 0]
-        delta = r + gamma * v2 * live - v
-    return delta.numpy(), last

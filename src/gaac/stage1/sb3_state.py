@@ -1,6 +1,6 @@
 """The complete state of an SB3 off-policy run, captured and restored exactly.
 
-Used by :mod:`gaac.experiments.sb3_resume` (see there for what a checkpoint holds).  A
+Used by :mod:`gaac.stage1.sb3_resume` (see there for what a checkpoint holds).  A
 :class:`State` is named arrays (saved as safetensors) plus JSON values (saved as the same
 file's metadata); nothing is unpickled, and a restore only sets attributes that already exist,
 to values of the kind that was saved.

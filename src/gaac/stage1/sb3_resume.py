@@ -1,10 +1,11 @@
 """Resumable SB3 off-policy training (SAC, TD3, CrossQ, TQC): exact checkpoints in safetensors + JSON.
 
-A SAC or TD3 run of the paper protocol is ~100k env steps, half an hour of one core here;
-a session that stops mid-run used to lose it.  :class:`Checkpointer` saves everything the
-next env step and gradient step depend on, every ``every`` env steps, and a later
-:func:`gaac.experiments.baselines.train` with the same checkpoint path continues from it
-**bit for bit**: the same weights, episodes and evaluation as one uninterrupted run
+A SAC or TD3 run of the paper protocol is ~100k env steps, half an hour of one core here, and
+`auto`'s CrossQ stage 1 on Ant-v5 48k steps: a run that stops mid-way should not lose them.
+:class:`Checkpointer` saves everything the next env step and gradient step depend on, every
+``every`` env steps, and a later run with the same checkpoint path
+(:func:`gaac.experiments.baselines.train`, or a stage-1 round of
+:func:`gaac.stage1.sb3_collect.collect_sb3`) continues from it **bit for bit**: the same weights, episodes and evaluation as one uninterrupted run
 (``tests/test_sb3_resume.py`` checks this for SAC, TD3, CrossQ and TQC, Gaussian, Ornstein-Uhlenbeck and
 gSDE exploration, MountainCar and MuJoCo Swimmer, mid-episode).
 
@@ -20,7 +21,7 @@ steps that follow not yet taken -- the resumed run takes them first):
   running sums, TimeLimit's step count, classic control's ``state``), MuJoCo's integration
   state (``mj_getState``), the vec env's pending reset seeds and VecNormalize's statistics.
 
-Nothing is unpickled (:mod:`gaac.experiments.sb3_state`: safetensors and JSON in one file,
+Nothing is unpickled (:mod:`gaac.stage1.sb3_state`: safetensors and JSON in one file,
 written atomically).  A checkpoint written for other arguments (algorithm, seed, budget,
 library versions) is moved aside, not used; an unreadable one too.  Envs beyond these kinds
 may hold state that this misses; their resumed runs are then a valid run but not
@@ -34,8 +35,23 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from gaac.errors import ArtifactError
-from gaac.experiments.sb3_state import State, capture, load, restore, save, vec_layers
+from gaac.stage1.sb3_state import State, capture, load, restore, save, vec_layers
+
+CHECKPOINT_EVERY = 5000
+"""Env steps between off-policy checkpoints (about 1.5 minutes of SAC's defaults here)."""
+CALLER = "caller."
+"""Prefix of the caller's own arrays in a checkpoint."""
+
+
+def versions() -> dict[str, str]:
+    """The library versions a checkpoint's bits depend on (part of its identity)."""
+    import stable_baselines3
+    import torch
+
+    return {"stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__}
 
 
 def supports(model: Any) -> bool:
@@ -52,7 +68,9 @@ class Checkpointer:
     """SB3 callback: saves a checkpoint every ``every`` env steps; resumes from one on start.
 
     ``identity`` (JSON) names the run; a checkpoint with another identity is moved aside.
-    ``extra`` holds the caller's own state (the episode log, the seconds trained so far).
+    ``extra`` holds the caller's own state (the episode log, the seconds trained so far);
+    ``arrays``, the caller's own arrays (a collector's recorded steps), read back on resume by
+    :meth:`saved_arrays`.
     """
 
     def __init__(
@@ -64,11 +82,12 @@ class Checkpointer:
         total: int,
         extra: Callable[[], dict[str, Any]],
         handoff: tuple[Path, dict[str, Any]] | None = None,
+        arrays: Callable[[], dict[str, np.ndarray]] | None = None,
     ) -> None:
         from stable_baselines3.common.callbacks import BaseCallback
 
         self.path, self.identity, self.every, self.total = Path(path), identity, every, total
-        self.extra, self.handoff = extra, handoff
+        self.extra, self.handoff, self.arrays = extra, handoff, arrays
         self.resumed = self._load()
         done = int(self.resumed.meta["algo"]["num_timesteps"]["value"]) if self.resumed else 0
         self.next_save = (done // every + 1) * every
@@ -105,7 +124,19 @@ class Checkpointer:
             "rollout_steps": rollout_steps * model.env.num_envs,
             "identity": self.identity if identity is None else identity,
         }
-        save(self.path if path is None else Path(path), capture(model, extra))
+        st = capture(model, extra)
+        if self.arrays is not None:
+            st.arrays.update(
+                {f"{CALLER}{k}": np.ascontiguousarray(v) for k, v in self.arrays().items()}
+            )
+        save(self.path if path is None else Path(path), st)
+
+    def saved_arrays(self) -> dict[str, np.ndarray]:
+        """The caller's arrays of the checkpoint this run resumed from (empty: none)."""
+        if self.resumed is None:
+            return {}
+        n = len(CALLER)
+        return {k[n:]: v for k, v in self.resumed.arrays.items() if k.startswith(CALLER)}
 
     def _load(self) -> State | None:
         if not self.path.is_file():
