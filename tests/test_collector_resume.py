@@ -94,3 +94,21 @@ def test_a_run_folder_drops_its_checkpoints_once_stage1_is_saved(smoke, tmp_path
     result = run(dataclasses.replace(smoke, collect=collect), tmp_path / "run", progress=False)
     assert not (tmp_path / "run" / "checkpoints").exists()
     assert result.timings["stage1"] > 0
+
+
+def test_a_checkpoint_whose_steps_do_not_add_up_is_named_not_used(
+    smoke, mcc_spec, mcc_scaler, tmp_path, monkeypatch
+):
+    from gaac.errors import ArtifactError
+    from gaac.stage1 import sb3_state
+
+    monkeypatch.setattr(sb3_collect, "TICK_STEPS", 10)
+    cfg = dataclasses.replace(smoke.collect, collector="sac", rounds=1, steps=120)
+    with pytest.raises(Interrupted):
+        _collect(mcc_spec, cfg, mcc_scaler, tmp_path, stop_at=70)
+    path = tmp_path / "round0.safetensors"
+    st = sb3_state.load(path)
+    st.meta["extra"]["sink_steps"] += 1  # one step more than its recorded rows
+    sb3_state.save(path, st)
+    with pytest.raises(ArtifactError, match="holds 50 recorded steps of its 51"):
+        _collect(mcc_spec, cfg, mcc_scaler, tmp_path)

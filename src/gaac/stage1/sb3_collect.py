@@ -43,7 +43,7 @@ from gaac import streams
 from gaac.config import SQUASHED, CollectConfig
 from gaac.dataset import Transitions
 from gaac.envs import EnvSpec, StateScaler, scaler_of
-from gaac.errors import ConfigError
+from gaac.errors import ArtifactError, ConfigError
 from gaac.nets import SIGMA_MIN
 from gaac.stage1 import sb3_resume
 from gaac.stage1.ars import ars_round, episode_returns, episode_states
@@ -273,6 +273,12 @@ def _sb3_round(
             saved = ck.resumed.meta["extra"]
             sink.restore(ck.saved_arrays())
             sink.steps, prior = int(saved["sink_steps"]), float(saved["seconds"])
+            held = sum(map(len, sink.episodes)) + sum(len(r.rows) for r in sink.recorders)
+            if held != sink.steps:  # every step taken is recorded: anything else is not ours
+                raise ArtifactError(
+                    f"checkpoint {str(path)!r} holds {held} recorded steps of its "
+                    f"{sink.steps}; remove it to take round {m} again from its start"
+                )
             if log is not None:
                 log.returns, log.lengths = list(saved["returns"]), list(saved["lengths"])
         callbacks.append(ck.callback)
