@@ -8,7 +8,7 @@ import pytest
 
 from gaac.dataset import Transitions
 from gaac.pipeline import run
-from gaac.stage1 import sb3_collect
+from gaac.stage1 import sink
 from gaac.stage1.sb3_collect import collect_sb3
 
 EVERY = 50  # env steps between checkpoints (the runs here take 60-step episodes)
@@ -45,7 +45,7 @@ def _same_stage1(a, b):
 def test_a_round_interrupted_mid_episode_resumes_bit_for_bit(
     smoke, mcc_spec, mcc_scaler, tmp_path, monkeypatch, collector, mode
 ):
-    monkeypatch.setattr(sb3_collect, "TICK_STEPS", 10)
+    monkeypatch.setattr(sink, "TICK_STEPS", 10)
     by_steps = mode == "steps"
     cfg = dataclasses.replace(
         smoke.collect,
@@ -78,7 +78,7 @@ def test_a_checkpoint_of_other_settings_is_moved_aside_not_used(
     smoke, mcc_spec, mcc_scaler, tmp_path, monkeypatch
 ):
     cfg = dataclasses.replace(smoke.collect, collector="sac", rounds=1, steps=120)
-    monkeypatch.setattr(sb3_collect, "TICK_STEPS", 10)
+    monkeypatch.setattr(sink, "TICK_STEPS", 10)
     with pytest.raises(Interrupted):
         _collect(mcc_spec, cfg, mcc_scaler, tmp_path, stop_at=70)
     other = dataclasses.replace(cfg, gamma=0.9)  # not read by SAC's round, yet a setting
@@ -102,7 +102,7 @@ def test_a_checkpoint_whose_steps_do_not_add_up_is_named_not_used(
     from gaac.errors import ArtifactError
     from gaac.stage1 import sb3_state
 
-    monkeypatch.setattr(sb3_collect, "TICK_STEPS", 10)
+    monkeypatch.setattr(sink, "TICK_STEPS", 10)
     cfg = dataclasses.replace(smoke.collect, collector="sac", rounds=1, steps=120)
     with pytest.raises(Interrupted):
         _collect(mcc_spec, cfg, mcc_scaler, tmp_path, stop_at=70)

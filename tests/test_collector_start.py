@@ -15,7 +15,7 @@ from gaac.io.runfolder import load_policy
 from gaac.pipeline import run
 from gaac.presets import make_preset
 from gaac.stage1.sb3 import SB3Actor
-from gaac.stage1.sb3_collect import _Sink
+from gaac.stage1.sink import Sink
 from gaac.stage2.model.route import collector_start
 from gaac.stage3.distill import distill
 from test_model_stage2 import TINY_MODEL, keeps_nothing
@@ -51,7 +51,7 @@ def test_the_copied_actor_acts_as_the_learner_and_labels_as_stage_1_does(name):
     action, _ = model.predict(obs, deterministic=True)
     mu, sigma = policy(torch.as_tensor(obs))
     np.testing.assert_allclose(mu.detach().numpy(), action, atol=2e-6)
-    sink = _Sink(name, spec, 0.1)
+    sink = Sink(name, spec, 0.1)
     sink.model = model
     theta = sink.thetas(obs)
     np.testing.assert_allclose(mu.detach().numpy(), theta[:, : spec.act_dim], atol=2e-6)

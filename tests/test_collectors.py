@@ -183,12 +183,12 @@ def test_recording_does_not_change_what_the_learner_sees():
 
     from gaac.envs import check_env_id
     from gaac.stage1.sb3 import Recorder, build
-    from gaac.stage1.sb3_collect import _Sink
+    from gaac.stage1.sink import Sink
 
     spec = check_env_id("Swimmer-v5", 16)
     weights = []
     for wrapped in (False, True):
-        sink = _Sink("ppo", spec, 0.1)
+        sink = Sink("ppo", spec, 0.1)
         wrap = (lambda env, sink=sink: Recorder(env, sink)) if wrapped else None
         model, vecnorm = build(spec, "ppo", "zoo", 3, 64, wrap=wrap)
         sink.model, sink.vecnorm = model, vecnorm

@@ -31,98 +31,26 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from gaac import streams
 from gaac.config import SQUASHED, CollectConfig
 from gaac.dataset import Transitions
 from gaac.envs import EnvSpec, StateScaler, scaler_of
 from gaac.errors import ArtifactError, ConfigError
-from gaac.nets import SIGMA_MIN
 from gaac.stage1 import sb3_resume
 from gaac.stage1.ars import ars_round, episode_returns, episode_states
 from gaac.stage1.collect import CollectorRun, Stage1Result
-from gaac.stage1.sb3 import ON_POLICY, EpisodeLog, Recorder, SB3Actor, build
+from gaac.stage1.sb3 import EpisodeLog, SB3Actor, build
+from gaac.stage1.sink import Sink, progress_callback
 from gaac.stage1.td0 import with_td_errors
 
 TD3_NOISE = 0.1
 """Default TD3 exploration noise std, as a fraction of the half range (SB3's examples)."""
-TICK_STEPS = 250
-"""Env steps between a round's progress reports."""
-ROW_FIELDS = ("obs", "theta", "action", "reward", "next_obs", "terminated", "truncated")
-"""A recorded step's fields, in :class:`gaac.stage1.sb3.Recorder`'s order."""
-
-
-# --------------------------------------------------------------------- SB3 collectors
-
-
-class _Sink:
-    """The episodes of one round, in the order they end; ``theta`` asks the live model."""
-
-    def __init__(self, algo: str, spec: EnvSpec, noise: float) -> None:
-        self.algo, self.noise = algo, noise
-        self.low, self.high = spec.act_low.astype(np.float32), spec.act_high.astype(np.float32)
-        self.model = self.vecnorm = None
-        self.episodes: list[list[tuple]] = []
-        self.steps = 0
-        self.recorders: list[Recorder] = []
-
-    def recorder(self, env):
-        """``env`` wrapped to record into this sink (one per sub-env)."""
-        self.recorders.append(Recorder(env, self))
-        return self.recorders[-1]
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        """Every step recorded so far, ended episodes and each sub-env's open one, as arrays."""
-        out = _rows_arrays(self.episodes, "ended")
-        for i, rec in enumerate(self.recorders):
-            out.update(_rows_arrays([rec.rows], f"open{i}"))
-        return out
-
-    def restore(self, arrays: dict[str, np.ndarray]) -> None:
-        """The recorded steps of :meth:`arrays` back (after the envs' reset on resume)."""
-        self.episodes = _arrays_rows(arrays, "ended")
-        for i, rec in enumerate(self.recorders):
-            rec.rows = [row for ep in _arrays_rows(arrays, f"open{i}") for row in ep]
-
-    def finish(self, rows: list[tuple]) -> None:
-        self.episodes.append(rows)
-
-    @torch.no_grad()
-    def theta(self, obs: np.ndarray) -> np.ndarray:
-        """[2A] the acting policy's [mu, sigma] at ``obs`` (off-policy warm-up: the uniform's)."""
-        m = self.model
-        if self.algo not in ON_POLICY and m.num_timesteps < m.learning_starts:
-            sigma = (self.high - self.low) / math.sqrt(12.0)  # SB3 samples U(low, high)
-            mid = (self.high + self.low) / 2
-            return np.concatenate([mid, sigma]).astype(np.float32)
-        return self.thetas(obs[None])[0]
-
-    @torch.no_grad()
-    def thetas(self, obs: np.ndarray) -> np.ndarray:
-        """[B, 2A] [mu, sigma] of the model as it is now at the states ``obs`` [B, S]."""
-        m = self.model
-        half, mid = (self.high - self.low) / 2, (self.high + self.low) / 2
-        x = obs if self.vecnorm is None else self.vecnorm.normalize_obs(obs)
-        t, _ = m.policy.obs_to_tensor(x)
-        if self.algo in ON_POLICY:
-            dist = m.policy.get_distribution(t).distribution
-            mu, sigma = dist.mean.numpy(), dist.stddev.numpy()
-        elif self.algo in SQUASHED:
-            mean, log_std, kw = m.actor.get_action_dist_params(t)
-            dist = m.actor.action_dist.proba_distribution(mean, log_std, **kw).distribution
-            u, s = dist.mean.numpy(), dist.stddev.numpy()
-            mu, sigma = mid + half * np.tanh(u), s * (1 - np.tanh(u) ** 2) * half
-        else:  # td3: deterministic actor in [-1, 1] plus Gaussian noise of std `noise`
-            mu, sigma = mid + half * m.actor(t).numpy(), self.noise * half
-        sigma = np.maximum(np.broadcast_to(sigma, mu.shape), SIGMA_MIN)
-        return np.concatenate([mu, sigma], axis=-1).astype(np.float32)
 
 
 def collect_sb3(
@@ -146,11 +74,36 @@ def collect_sb3(
     a finished round from its last checkpoint (none of its steps taken again), the interrupted
     one from its latest; the caller removes the folder once stage 1 is saved.  ``CollectorRun.earlier_seconds``: the
     resumed rounds' training time in earlier sittings."""
-    M, N = cfg.rounds, cfg.episodes_per_round
-    returns = []
+    rounds, actors, labels, steps, earlier = _rounds(
+        spec, cfg, seed, on_progress, checkpoints, checkpoint_every
+    )
+    returns = [episode_returns(episodes) for episodes in rounds]
+    # the collector's policy: the round with stage 1's highest-return episode (M = 1: its only)
+    best = int(np.argmax([max(r) for r in returns]))
+    if cfg.collector == "ars" and labels[best] is not None:  # theta 'final': that round's
+        rounds = [_relabelled(eps, labels[best]) for eps in rounds]
+    fitted = None
+    if scaler is None:  # the learners never read it: fitted on the states they visited
+        fitted = scaler = scaler_of(
+            np.stack([row[0] for eps in rounds for ep in eps for row in ep])
+        )
+    stage1 = _stage1(spec, cfg, scaler, seed, rounds, returns, steps, td_errors, actors[best])
+    return CollectorRun(stage1, actors[best], fitted, earlier)
+
+
+def _rounds(
+    spec: EnvSpec,
+    cfg: CollectConfig,
+    seed: int,
+    on_progress: Callable[[int], None] | None,
+    checkpoints: Path | None,
+    checkpoint_every: int,
+) -> tuple[list[list[list[tuple]]], list, list, int, float]:
+    """Every round of :func:`collect_sb3`: each round's episodes, frozen policy and (ARS) theta
+    labeller, the env steps of all rounds and the seconds resumed rounds trained earlier."""
     steps, done, earlier = 0, 0, 0.0
     rounds, actors, labels = [], [], []
-    for m in range(M):
+    for m in range(cfg.rounds):
         if cfg.collector == "ars":
             episodes, round_steps, actor, label = ars_round(spec, cfg, seed, m)
             labels.append(label)
@@ -166,19 +119,26 @@ def collect_sb3(
         steps += round_steps  # unfinished episodes of other sub-envs count too
         rounds.append(episodes)
         actors.append(actor)
-        returns.append(episode_returns(episodes))
-        done += N if cfg.steps is None else cfg.steps
+        done += cfg.episodes_per_round if cfg.steps is None else cfg.steps
         if on_progress is not None:
             on_progress(done)
-    # the collector's policy: the round with stage 1's highest-return episode (M = 1: its only)
-    best = int(np.argmax([max(r) for r in returns]))
-    if cfg.collector == "ars" and labels[best] is not None:  # theta 'final': that round's
-        rounds = [_relabelled(eps, labels[best]) for eps in rounds]
-    fitted = None
-    if scaler is None:  # the learners never read it: fitted on the states they visited
-        fitted = scaler = scaler_of(
-            np.stack([row[0] for eps in rounds for ep in eps for row in ep])
-        )
+    return rounds, actors, labels, steps, earlier
+
+
+def _stage1(
+    spec: EnvSpec,
+    cfg: CollectConfig,
+    scaler: StateScaler,
+    seed: int,
+    rounds: list[list[list[tuple]]],
+    returns: list[list[float]],
+    steps: int,
+    td_errors: bool,
+    actor,
+) -> Stage1Result:
+    """The rounds' episodes as D_o and its per-episode record; a squashed learner's ``actor``
+    in the deployed policy's form on ``scaler``."""
+    M = len(rounds)
     parts = [_transitions(episodes, m) for m, episodes in enumerate(rounds)]  # delta NaN
     data = Transitions(
         **{
@@ -200,12 +160,11 @@ def collect_sb3(
         "critic_loss": _padded(closs, width, np.nan, np.float64),
         "round_ids": np.arange(M, dtype=np.int64),
     }
-    squashed = actors[best].squashed_policy(spec, scaler) if cfg.collector in SQUASHED else None
+    squashed = actor.squashed_policy(spec, scaler) if cfg.collector in SQUASHED else None
     actor_state = None  # a squashed learner's actor, as the deployed policy's form (on scaler)
     if squashed is not None:
         actor_state = {k: v.numpy() for k, v in squashed.state_dict().items()}
-    stage1 = Stage1Result.from_arrays(data, record, steps, actor_state=actor_state)
-    return CollectorRun(stage1, actors[best], fitted, earlier)
+    return Stage1Result.from_arrays(data, record, steps, actor_state=actor_state)
 
 
 def _padded(rows: list[list], width: int, fill, dtype) -> np.ndarray:
@@ -232,7 +191,7 @@ def _sb3_round(
     from stable_baselines3.common.callbacks import CallbackList
 
     algo, N, T = cfg.collector, cfg.episodes_per_round, spec.max_episode_steps
-    sink = _Sink(algo, spec, TD3_NOISE)
+    sink = Sink(algo, spec, TD3_NOISE)
     model_seed = streams.SB3_MODEL.seed(seed, round=m)
     budget = N * T if cfg.steps is None else cfg.steps
     model, vecnorm = build(
@@ -245,42 +204,12 @@ def _sb3_round(
     total = N * T * 2 + 10 if cfg.steps is None else cfg.steps  # N episodes: more than they need
     callbacks = [] if log is None else [log.callback]
     if on_progress is not None:
-        callbacks.append(_progress(sink, on_progress, by_steps=cfg.steps is not None))
-    clock, prior, left, ck = time.perf_counter(), 0.0, total, None
+        callbacks.append(progress_callback(sink, on_progress, by_steps=cfg.steps is not None))
+    ck, left, prior = None, total, 0.0
     if checkpoint is not None and sb3_resume.supports(model):
-        identity = {
-            "env_id": spec.env_id,
-            "env_kwargs": spec.env_kwargs,
-            "max_episode_steps": T,
-            "collect": json.loads(json.dumps(dataclasses.asdict(cfg))),  # as JSON reads it back
-            "round": m,
-            "model_seed": model_seed,
-            "versions": sb3_resume.versions(),
-        }
-
-        def extra() -> dict:
-            secs = prior + time.perf_counter() - clock
-            done = {"returns": log.returns, "lengths": log.lengths} if log is not None else {}
-            return {"sink_steps": sink.steps, "seconds": secs, **done}
-
-        path, every = checkpoint
-        path.parent.mkdir(exist_ok=True)
-        ck = sb3_resume.Checkpointer(
-            model, path, identity, every, total, extra, (path, identity), sink.arrays
+        ck, left, prior = _checkpointer(
+            model, sink, log, spec, cfg, m, model_seed, checkpoint, total
         )
-        left = ck.prepare(model)  # resets the envs: the recorded steps come back after it
-        if ck.resumed is not None:
-            saved = ck.resumed.meta["extra"]
-            sink.restore(ck.saved_arrays())
-            sink.steps, prior = int(saved["sink_steps"]), float(saved["seconds"])
-            held = sum(map(len, sink.episodes)) + sum(len(r.rows) for r in sink.recorders)
-            if held != sink.steps:  # every step taken is recorded: anything else is not ours
-                raise ArtifactError(
-                    f"checkpoint {str(path)!r} holds {held} recorded steps of its "
-                    f"{sink.steps}; remove it to take round {m} again from its start"
-                )
-            if log is not None:
-                log.returns, log.lengths = list(saved["returns"]), list(saved["lengths"])
         callbacks.append(ck.callback)
     model.learn(
         total_timesteps=left,
@@ -288,19 +217,7 @@ def _sb3_round(
         progress_bar=False,
         reset_num_timesteps=ck is None or ck.resumed is None,
     )
-    if cfg.steps is None:
-        if len(sink.episodes) < N:
-            raise ConfigError(
-                f"collector {algo!r} ended round {m} after {len(sink.episodes)} of {N} episodes"
-            )
-        episodes = sink.episodes[:N]
-    else:
-        episodes = sink.episodes
-        if not episodes:
-            raise ConfigError(
-                f"collector {algo!r}: no episode ended within collect.steps={cfg.steps} "
-                f"(episodes last up to {T} steps); raise collect.steps"
-            )
+    episodes = _round_episodes(sink, cfg, m, T)
     if vecnorm is not None:
         vecnorm.training = False
     if cfg.theta == "final":  # [mu, sigma] of the round's final policy at every state
@@ -308,62 +225,73 @@ def _sb3_round(
     return episodes, sink.steps, SB3Actor(model, vecnorm), prior
 
 
-def _progress(sink: _Sink, report: Callable[[int], None], by_steps: bool):
-    """SB3 callback: ``report`` the round's env steps every :data:`TICK_STEPS` (``by_steps``),
-    else its ended episodes as each ends."""
-    from stable_baselines3.common.callbacks import BaseCallback
+def _checkpointer(
+    model,
+    sink: Sink,
+    log: EpisodeLog | None,
+    spec: EnvSpec,
+    cfg: CollectConfig,
+    m: int,
+    model_seed: int,
+    checkpoint: tuple[Path, int],
+    total: int,
+) -> tuple[sb3_resume.Checkpointer, int, float]:
+    """Round ``m``'s checkpointer, the env steps left to train and the seconds trained in
+    earlier sittings; a resumed checkpoint's recorded steps and episode log restored into
+    ``sink`` and ``log`` (refused where they do not add up to its step count)."""
+    identity = {
+        "env_id": spec.env_id,
+        "env_kwargs": spec.env_kwargs,
+        "max_episode_steps": spec.max_episode_steps,
+        "collect": json.loads(json.dumps(dataclasses.asdict(cfg))),  # as JSON reads it back
+        "round": m,
+        "model_seed": model_seed,
+        "versions": sb3_resume.versions(),
+    }
+    clock, prior = time.perf_counter(), [0.0]
 
-    class _CB(BaseCallback):
-        last = -1
+    def extra() -> dict:
+        secs = prior[0] + time.perf_counter() - clock
+        done = {"returns": log.returns, "lengths": log.lengths} if log is not None else {}
+        return {"sink_steps": sink.steps, "seconds": secs, **done}
 
-        def _on_training_start(self) -> None:
-            self.last = -1
-
-        def _on_step(self) -> bool:
-            now = sink.steps if by_steps else len(sink.episodes)
-            if (now - self.last >= TICK_STEPS) if by_steps else (now != self.last):
-                self.last = now
-                report(now)
-            return True
-
-    return _CB()
-
-
-def _rows_arrays(episodes: list[list[tuple]], prefix: str) -> dict[str, np.ndarray]:
-    """Recorded episodes as arrays ``prefix.FIELD`` (steps stacked; none where no step was
-    recorded) and ``prefix.lengths``."""
-    rows = [r for ep in episodes for r in ep]
-    out = {f"{prefix}.lengths": np.array([len(ep) for ep in episodes], np.int64)}
-    if not rows:
-        return out
-    for i, name in enumerate(ROW_FIELDS):
-        col = [r[i] for r in rows]
-        if name in ("obs", "theta", "action", "next_obs"):
-            out[f"{prefix}.{name}"] = np.stack(col)
-        else:
-            out[f"{prefix}.{name}"] = np.asarray(col, np.float64 if name == "reward" else bool)
-    return out
+    path, every = checkpoint
+    path.parent.mkdir(exist_ok=True)
+    ck = sb3_resume.Checkpointer(
+        model, path, identity, every, total, extra, (path, identity), sink.arrays
+    )
+    left = ck.prepare(model)  # resets the envs: the recorded steps come back after it
+    if ck.resumed is not None:
+        saved = ck.resumed.meta["extra"]
+        sink.restore(ck.saved_arrays())
+        sink.steps, prior[0] = int(saved["sink_steps"]), float(saved["seconds"])
+        held = sum(map(len, sink.episodes)) + sum(len(r.rows) for r in sink.recorders)
+        if held != sink.steps:  # every step taken is recorded: anything else is not ours
+            raise ArtifactError(
+                f"checkpoint {str(path)!r} holds {held} recorded steps of its "
+                f"{sink.steps}; remove it to take round {m} again from its start"
+            )
+        if log is not None:
+            log.returns, log.lengths = list(saved["returns"]), list(saved["lengths"])
+    return ck, left, prior[0]
 
 
-def _arrays_rows(arrays: dict[str, np.ndarray], prefix: str) -> list[list[tuple]]:
-    """:func:`_rows_arrays`'s episodes back, each step a Recorder row of the same values."""
-    if f"{prefix}.obs" not in arrays:
-        return []
-    o, th, a, r, o2, te, tr = (arrays[f"{prefix}.{name}"] for name in ROW_FIELDS)
-    rows = [
-        (
-            o[i].copy(),
-            th[i].copy(),
-            a[i].copy(),
-            float(r[i]),
-            o2[i].copy(),
-            bool(te[i]),
-            bool(tr[i]),
+def _round_episodes(sink: Sink, cfg: CollectConfig, m: int, T: int) -> list[list[tuple]]:
+    """The round's episodes: its first N (refused where fewer ended), else with ``cfg.steps``
+    every episode that ended within them (refused where none did)."""
+    algo, N = cfg.collector, cfg.episodes_per_round
+    if cfg.steps is None:
+        if len(sink.episodes) < N:
+            raise ConfigError(
+                f"collector {algo!r} ended round {m} after {len(sink.episodes)} of {N} episodes"
+            )
+        return sink.episodes[:N]
+    if not sink.episodes:
+        raise ConfigError(
+            f"collector {algo!r}: no episode ended within collect.steps={cfg.steps} "
+            f"(episodes last up to {T} steps); raise collect.steps"
         )
-        for i in range(len(o))
-    ]
-    ends = np.cumsum(arrays[f"{prefix}.lengths"])
-    return [rows[e - n : e] for n, e in zip(arrays[f"{prefix}.lengths"], ends, strict=True) if n]
+    return sink.episodes
 
 
 def _relabelled(
