@@ -922,6 +922,22 @@ def test_a_state_the_data_never_change_stays_put_in_the_model():
         assert torch.equal(x[..., 1], s[..., 1]) and torch.isfinite(r).all()
 
 
+def test_the_reported_errors_of_a_state_the_data_never_change_are_in_its_data_units():
+    """Protects the held-out errors the run reports (and the summary's model errors) on a task
+    with a goal in the observation: they are in units of the data's state-change std, read
+    before the model's own std of a never-changing state is zeroed (after it: a division by
+    zero, an infinite error)."""
+    from gaac.stage2.model.dynamics import fit_dynamics
+
+    data = _with_goal(_linear_system(0), 1e-6)
+    box = (np.full(2, -np.inf, np.float32), np.full(2, np.inf, np.float32))
+    act_box = (np.array([-1.0], np.float32), np.array([1.0], np.float32))
+    res = fit_dynamics(data, EnsembleConfig(max_epochs=5, patience=5, members=2), 0, box, act_box)
+    assert res.model.d_std[1] == 0
+    assert np.isfinite(res.one_step_error["state"]).all()
+    assert res.one_step_error["state"][1] == 0  # the model keeps it exactly, as the data do
+
+
 def test_the_search_keeps_predicted_states_inside_the_datas_support():
     """Protects the search from a model that extrapolates without bound: where the observation
     box leaves a side open, the rollouts keep states within D_o's range widened by half of it

@@ -205,30 +205,54 @@ def _fit(data, cfg, seed, obs_box, act_box, device, on_epoch) -> DynamicsResult:
             "--model.route off"
         )
     dev = torch.device(device)
-    S, A = data.obs.shape[1], data.action.shape[1]
-    E = cfg.members
     act = np.clip(data.action, act_box[0], act_box[1])
     x = np.concatenate([data.obs, act], 1).astype(np.float32)
     d = (data.next_obs - data.obs).astype(np.float32)
     r = data.reward.astype(np.float32)
-    term = data.terminated.astype(np.float32)
     held = _split_episodes(data, HOLDOUT, seed)
     train = ~held
     live = train & ~data.terminated  # the live reward is fitted where no episode ends
+    model = _standardised_model(data, cfg, seed, x, d, r, train, live, obs_box).to(dev)
+    ds, rs = model.d_std.cpu().numpy().copy(), model.r_std.cpu().numpy().copy()  # before frozen
+    fit = _Losses(model, x, d, r, data.terminated, cfg.loss, dev)
+    weight = _bootstrap_weights(data, train, cfg.members, seed)
+    # the held-out loss's reward rows: none under 'mse' (as before 'huber'), else live ones
+    held_live = live if cfg.loss == "mse" else held & ~data.terminated
+    best_epoch, curve = _train(fit, cfg, seed, weight, train, held, live, held_live, on_epoch)
+    with torch.no_grad():
+        # a state the data never change (a goal's position) stays: its change is exactly the
+        # data's; a unit scale on the network's near-zero output made it drift, and a state
+        # whose spread is 1e-6 drifted 1e4 input stds within a step (returns of -1e36)
+        frozen = torch.as_tensor(d[train].std(0) < 1e-8, device=dev)
+        model.d_std.copy_(torch.where(frozen, 0.0, model.d_std))
+        # the goal's (or a failure's) reward beyond the live reward, from the training rows
+        ends = np.nonzero(train & data.terminated)[0]
+        if len(ends):
+            out = fit.outputs(torch.as_tensor(ends, device=dev))
+            r_live = (out[..., fit.S] * model.r_std[0] + model.r_mean[0]).mean(0)
+            model.bonus.fill_(float((torch.as_tensor(r[ends], device=dev) - r_live).mean()))
+    model = model.eval()
+    one, horizon = _errors(model, data, act, held, ds, rs, dev)
+    n_held, curve = _count(data, held), np.asarray(curve)
+    return DynamicsResult(model, best_epoch, curve, one, horizon, n_held, cfg.loss, held=held)
+
+
+def _standardised_model(data, cfg, seed, x, d, r, train, live, obs_box) -> DynamicsModel:
+    """A fresh ensemble whose inputs and targets are standardised by the training rows (the
+    reward by its live rows), held inside the observation box and the data's support."""
 
     def stats(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         std = v.std(0)
         return v.mean(0), np.where(std < 1e-8, 1.0, std)
 
+    S, A, E = data.obs.shape[1], data.action.shape[1], cfg.members
     gens = member_generators([streams.MODEL_INIT.seed(seed, member=e) for e in range(E)])
     model = DynamicsModel(S, A, tuple(cfg.hidden), E, gens)
-    xm, xs = stats(x[train])
-    dm, ds = stats(d[train])
-    frozen = d[train].std(0) < 1e-8
-    rm, rs = stats(r[live] if live.any() else r[train])
-    for name, value in (("x", (xm, xs)), ("d", (dm, ds)), ("r", (rm, rs))):
-        getattr(model, f"{name}_mean").copy_(torch.as_tensor(np.atleast_1d(value[0])))
-        getattr(model, f"{name}_std").copy_(torch.as_tensor(np.atleast_1d(value[1])))
+    rows = r[live] if live.any() else r[train]
+    for name, v in (("x", x[train]), ("d", d[train]), ("r", rows)):
+        mean, std = stats(v)
+        getattr(model, f"{name}_mean").copy_(torch.as_tensor(np.atleast_1d(mean)))
+        getattr(model, f"{name}_std").copy_(torch.as_tensor(np.atleast_1d(std)))
     lo, hi = obs_box
     model.obs_low.copy_(
         torch.as_tensor(np.where(np.isfinite(lo), lo, -np.inf), dtype=torch.float32)
@@ -239,49 +263,71 @@ def _fit(data, cfg, seed, obs_box, act_box, device, on_epoch) -> DynamicsResult:
     s_lo, s_hi = data_support(data, lo, hi)
     model.support_low.copy_(torch.as_tensor(s_lo, dtype=torch.float32))
     model.support_high.copy_(torch.as_tensor(s_hi, dtype=torch.float32))
-    model = model.to(dev)
+    return model
 
-    # bootstrap: member e weights each training row by how often its episode was drawn
+
+def _bootstrap_weights(data: Transitions, train: np.ndarray, E: int, seed: int) -> np.ndarray:
+    """[E, rows] member e's weight of each row: how often its episode was drawn in e's
+    bootstrap resample of the training episodes (held-out rows: 0)."""
     keys = data.episode_keys()
     groups = np.unique(keys[train])
     boot = streams.MODEL_BOOT.numpy(seed)
     draws = [boot.integers(0, len(groups), len(groups)) for _ in range(E)]
     counts = np.stack([np.bincount(d, minlength=len(groups)) for d in draws])  # [E, groups]
     group_of_row = np.minimum(np.searchsorted(groups, keys), len(groups) - 1)
-    weight = (counts[:, group_of_row] * train).astype(np.float32)  # held-out rows: 0
+    return (counts[:, group_of_row] * train).astype(np.float32)
 
-    t = lambda v: torch.as_tensor(v, device=dev)  # noqa: E731
-    X, D, R, T = t(x), t((d - dm) / ds), t((r - rm) / rs), t(term)
-    Wt, L = t(weight), t(live.astype(np.float32))
-    # the held-out loss's reward rows: none under 'mse' (as before 'huber'), else live ones
-    LH = L if cfg.loss == "mse" else t((held & ~data.terminated).astype(np.float32))
-    H = t(held.astype(np.float32))
-    opt = torch.optim.Adam(model.net.parameters(), lr=cfg.lr)
-    order_gen = streams.MODEL_ORDER.torch(seed)
-    rows = torch.as_tensor(np.nonzero(train)[0])
 
-    def outputs(idx: torch.Tensor) -> torch.Tensor:
-        xb = X[idx].expand(E, -1, -1)
-        return model.raw(xb[..., :S], xb[..., S:])
+class _Losses:
+    """D_o's rows as the ensemble's standardised inputs and targets, and each member's loss."""
 
-    def fit_error(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-        if cfg.loss == "mse":
+    def __init__(self, model: DynamicsModel, x, d, r, terminated, loss: str, dev) -> None:
+        t = lambda v: torch.as_tensor(v, device=dev)  # noqa: E731
+        dm, ds = model.d_mean.cpu().numpy(), model.d_std.cpu().numpy()
+        rm, rs = model.r_mean.cpu().numpy(), model.r_std.cpu().numpy()
+        self.X, self.D, self.R = t(x), t((d - dm) / ds), t((r - rm) / rs)
+        self.T = t(terminated.astype(np.float32))
+        self.model, self.loss, self.dev = model, loss, dev
+        self.S, self.E = model.obs_dim, model.members
+
+    def outputs(self, idx: torch.Tensor) -> torch.Tensor:
+        xb = self.X[idx].expand(self.E, -1, -1)
+        return self.model.raw(xb[..., : self.S], xb[..., self.S :])
+
+    def error(self, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        if self.loss == "mse":
             return (pred - target) ** 2
         # 2 x Huber: the squared error within delta, 2 delta |e| - delta^2 beyond
         target = target.expand_as(pred)
         return 2.0 * F.huber_loss(pred, target, reduction="none", delta=HUBER_DELTA)
 
-    def losses(idx: torch.Tensor, w: torch.Tensor, live_w: torch.Tensor) -> torch.Tensor:
-        out = outputs(idx)
-        err = fit_error(out[..., :S], D[idx]).mean(-1)
-        err = err + fit_error(out[..., S], R[idx]) * live_w[idx]
+    def __call__(self, idx: torch.Tensor, w: torch.Tensor, live_w: torch.Tensor) -> torch.Tensor:
+        """[E] each member's weighted mean loss over the rows ``idx``."""
+        out, S = self.outputs(idx), self.S
+        err = self.error(out[..., :S], self.D[idx]).mean(-1)
+        err = err + self.error(out[..., S], self.R[idx]) * live_w[idx]
         err = err + F.binary_cross_entropy_with_logits(
-            out[..., S + 1], T[idx].expand(E, -1), reduction="none"
+            out[..., S + 1], self.T[idx].expand(self.E, -1), reduction="none"
         )
-        return (err * w).sum(1) / w.sum(1).clamp_min(1.0)  # [E]
+        return (err * w).sum(1) / w.sum(1).clamp_min(1.0)
 
-    best = np.full(E, np.inf)
-    best_epoch = np.zeros(E, np.int64)
+
+def _train(fit: _Losses, cfg, seed, weight, train, held, live, held_live, on_epoch):
+    """Adam over the bootstrap-weighted training rows until every member has not improved its
+    held-out loss for ``cfg.patience`` epochs; each member keeps its best epoch's weights.
+    Returns each member's best epoch and the held-out loss curve [epochs, E]."""
+    model, dev, E = fit.model, fit.dev, fit.E
+    t = lambda v: torch.as_tensor(v, device=dev)  # noqa: E731
+    Wt, L, LH, H = (
+        t(weight),
+        t(live.astype(np.float32)),
+        t(held_live.astype(np.float32)),
+        t(held.astype(np.float32)),
+    )
+    opt = torch.optim.Adam(model.net.parameters(), lr=cfg.lr)
+    order_gen = streams.MODEL_ORDER.torch(seed)
+    rows = torch.as_tensor(np.nonzero(train)[0])
+    best, best_epoch = np.full(E, np.inf), np.zeros(E, np.int64)
     snapshot = {n: p.detach().clone() for n, p in model.net.named_parameters()}
     curve, stale = [], np.zeros(E, np.int64)
     held_idx = torch.as_tensor(np.nonzero(held)[0])
@@ -289,12 +335,12 @@ def _fit(data, cfg, seed, obs_box, act_box, device, on_epoch) -> DynamicsResult:
         order = rows[torch.randperm(len(rows), generator=order_gen)]
         for start in range(0, len(order), cfg.batch_size):
             idx = order[start : start + cfg.batch_size].to(dev)
-            loss = losses(idx, Wt[:, idx], L).sum()
+            loss = fit(idx, Wt[:, idx], L).sum()
             opt.zero_grad()
             loss.backward()
             opt.step()
         with torch.no_grad():
-            val = losses(held_idx.to(dev), H[held_idx].expand(E, -1), LH).cpu().numpy()
+            val = fit(held_idx.to(dev), H[held_idx].expand(E, -1), LH).cpu().numpy()
         if not np.isfinite(val).all():
             raise NumericalError(
                 f"the dynamics model diverged (non-finite held-out loss at epoch {epoch + 1}); "
@@ -316,20 +362,7 @@ def _fit(data, cfg, seed, obs_box, act_box, device, on_epoch) -> DynamicsResult:
     with torch.no_grad():
         for n, p in model.net.named_parameters():
             p.copy_(snapshot[n])
-        # a state the data never change (a goal's position) stays: its change is exactly the
-        # data's; a unit scale on the network's near-zero output made it drift, and a state
-        # whose spread is 1e-6 drifted 1e4 input stds within a step (returns of -1e36)
-        model.d_std.copy_(torch.where(torch.as_tensor(frozen, device=dev), 0.0, model.d_std))
-        # the goal's (or a failure's) reward beyond the live reward, from the training rows
-        ends = np.nonzero(train & data.terminated)[0]
-        if len(ends):
-            out = outputs(torch.as_tensor(ends, device=dev))
-            r_live = (out[..., S] * model.r_std[0] + model.r_mean[0]).mean(0)
-            model.bonus.fill_(float((torch.as_tensor(r[ends], device=dev) - r_live).mean()))
-    model = model.eval()
-    one, horizon = _errors(model, data, act, held, ds, rs, dev)
-    n_held, curve = _count(data, held), np.asarray(curve)
-    return DynamicsResult(model, best_epoch, curve, one, horizon, n_held, cfg.loss, held=held)
+    return best_epoch, curve
 
 
 def _count(data: Transitions, held: np.ndarray) -> int:
