@@ -137,10 +137,9 @@ def search(
     sc = scorer(policy, model, d_o, horizon, cfg, seed, tail)
     idx = gene_index(policy, cfg.genes).to(dev)
     head, n = gene_index(policy, "head").to(dev), idx.numel()  # the scale gene's weights
-    amp = None
-    if cfg.amplitude_gene > 0:  # the amplitude gene's positions and ceiling
-        half = (policy.act_high - policy.act_low) / 2
-        amp = (amplitude_index(policy).to(dev), half)
+    amp = None  # the amplitude gene's positions and ceiling
+    if cfg.amplitude_gene > 0:
+        amp = (amplitude_index(policy).to(dev), (policy.act_high - policy.act_low) / 2)
 
     def candidates(cur: torch.Tensor, genes: torch.Tensor) -> torch.Tensor:
         return gene_weights(cur, genes, idx, head if cfg.scale_gene > 0 else None, amp)
@@ -160,13 +159,7 @@ def search(
                 best[0] = max(best[0], float(finite.max()))
             return scores
 
-        genes0 = current[idx][None]
-        lo, hi = genes0[0] - cfg.radius, genes0[0] + cfg.radius
-        one = torch.ones(1, 1, device=dev, dtype=genes0.dtype)
-        for s in (cfg.scale_gene, cfg.amplitude_gene):  # factors on the head, the amplitude
-            if s > 0:
-                genes0 = torch.cat([genes0, one], 1)
-                lo, hi = torch.cat([lo, one[0] - s]), torch.cat([hi, one[0] + s])
+        genes0, lo, hi = _start_genes(current, idx, cfg)
 
         def tick(u: int, _rows: int, offset=done) -> None:
             if on_generation is not None:
@@ -179,23 +172,10 @@ def search(
         cand = candidates(current, res.theta)[0]
         cand_val = float(sc.validate(cand[None])[0]) if bool(res.improved[0]) else cur_val
         keep = bool(res.improved[0]) and accept(cur_val, cand_val)
-        iterations.append(
-            {
-                "iteration": it + 1,
-                "train_current": float(res.original_fitness[0]),
-                "train_best": float(res.final_fitness[0]),
-                "validation_current": cur_val,
-                "validation_best": cand_val,
-                "kept": keep,
-            }
-        )
-        if cfg.scale_gene > 0:  # the factor the run's best candidate puts on the mean head
-            iterations[-1]["scale"] = float(res.theta[0, n])
-        if amp is not None:  # the amplitude the run's best candidate has (per action)
-            iterations[-1]["amplitude"] = [float(a) for a in cand[amp[0]]]
-        if cfg.balance_rho > 0:  # where the closed loop's balance point stands (both policies)
-            rho, _ = sc.rho(torch.stack([current, cand]))
-            iterations[-1].update(rho_current=float(rho[0]), rho_best=float(rho[1]))
+        record = {"iteration": it + 1, "train_current": float(res.original_fitness[0])}
+        record.update(train_best=float(res.final_fitness[0]), validation_current=cur_val)
+        record.update(validation_best=cand_val, kept=keep)
+        iterations.append({**record, **_genes_record(res, current, cand, n, amp, sc, cfg)})
         kept.append(keep)
         if keep:
             current, cur_val = cand, cand_val
@@ -206,10 +186,49 @@ def search(
             current, cur_val = first
     final = with_weights(policy, current.cpu())
     w2 = labelled(final, d1, scaled_d1)
-    work = {"generations": len(history), "candidates": sc.tally.candidates}
-    work["rollout_steps"] = sc.tally.steps
-    work["diverged"] = sc.tally.diverged / max(sc.tally.rollouts, 1)
-    return SearchResult(final, w2, start_val, cur_val, kept, history, iterations, success, work)
+    return SearchResult(
+        final, w2, start_val, cur_val, kept, history, iterations, success, _work(sc, history)
+    )
+
+
+def _work(sc: Scorer, history: list[dict]) -> dict:
+    """What the search did: GA generations, candidates scored, the rollouts' member steps and
+    the share of rollouts that diverged."""
+    t = sc.tally
+    return {
+        "generations": len(history),
+        "candidates": t.candidates,
+        "rollout_steps": t.steps,
+        "diverged": t.diverged / max(t.rollouts, 1),
+    }
+
+
+def _start_genes(current: torch.Tensor, idx: torch.Tensor, cfg: SearchConfig):
+    """A GA run's start [1, G] (the current policy's genes, then the scale and amplitude
+    factors at 1, where searched) and its box: the genes +- ``cfg.radius``, each factor
+    1 +- its gene's width."""
+    genes0 = current[idx][None]
+    lo, hi = genes0[0] - cfg.radius, genes0[0] + cfg.radius
+    one = torch.ones(1, 1, device=genes0.device, dtype=genes0.dtype)
+    for s in (cfg.scale_gene, cfg.amplitude_gene):  # factors on the head, the amplitude
+        if s > 0:
+            genes0 = torch.cat([genes0, one], 1)
+            lo, hi = torch.cat([lo, one[0] - s]), torch.cat([hi, one[0] + s])
+    return genes0, lo, hi
+
+
+def _genes_record(res, current, cand, n: int, amp, sc: Scorer, cfg: SearchConfig) -> dict:
+    """What a GA run's best candidate ``cand`` searched beside its weights: the factor it puts
+    on the mean head, its amplitude per action, the closed loop's radius (both policies)."""
+    out: dict = {}
+    if cfg.scale_gene > 0:
+        out["scale"] = float(res.theta[0, n])
+    if amp is not None:
+        out["amplitude"] = [float(a) for a in cand[amp[0]]]
+    if cfg.balance_rho > 0:  # where the closed loop's balance point stands
+        rho, _ = sc.rho(torch.stack([current, cand]))
+        out.update(rho_current=float(rho[0]), rho_best=float(rho[1]))
+    return out
 
 
 def labelled(policy: GaussianPolicy, d1: Transitions, scaled_d1: np.ndarray) -> Transitions:
