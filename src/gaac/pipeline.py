@@ -20,6 +20,7 @@ import torch
 
 from gaac.budget import explain
 from gaac.config import DEFAULT_ENV, RunConfig, apply_overrides, canonical_env_kwargs
+from gaac.dataset import Transitions
 from gaac.envs import EnvSpec, StateScaler, register
 from gaac.evaluate import EvalResult, evaluate_policy, evaluate_random, versus_random
 from gaac.io.logs import RunLog
@@ -151,6 +152,18 @@ def run(
         opened.folder.release()  # the folder's lock: another process may resume it now
 
 
+def _pfm_stage2(d_o: Transitions, d1: Transitions, cfg: RunConfig, reporter: Reporter) -> Stage2:
+    """The paper's stage 2: the PFM fitted on D_o, then the GA over D_1's actions under it."""
+    seed, dev, clock = cfg.seed, cfg.device, time.perf_counter()
+    with reporter.stage("stage 2: fitness model", cfg.fitness.max_epochs, "stage2") as bar:
+        fitness = fit_pfm(d_o, d1, cfg.fitness, seed, dev, on_epoch=bar)
+    pfm_seconds, clock = time.perf_counter() - clock, time.perf_counter()
+    with reporter.stage("stage 2: GA", cfg.ga.generations) as bar:
+        ga = optimise_dataset(d1, fitness.model, cfg.ga, seed, dev, lambda u, _: bar(u))
+    parts = {"stage2.pfm": pfm_seconds, "stage2.ga": time.perf_counter() - clock}
+    return PFMStage2(fitness, ga, timings=parts)
+
+
 def _stages(opened: Any, progress: bool, tensorboard: bool) -> RunResult:
     cfg, spec, folder, source = opened.config, opened.spec, opened.folder, opened.source
     seed, dev, reporter = cfg.seed, cfg.device, Reporter(progress)
@@ -176,14 +189,7 @@ def _stages(opened: Any, progress: bool, tensorboard: bool) -> RunResult:
         if cfg.model.route != "off":  # stage 2 judged in a learned model: no PFM to fit
             actor = stage1.actor_state
             return optimise_in_model(stage1.data, d1, spec, s1.scaler, cfg, dev, reporter, actor)
-        clock = time.perf_counter()
-        with reporter.stage("stage 2: fitness model", cfg.fitness.max_epochs, "stage2") as bar:
-            fitness = fit_pfm(stage1.data, d1, cfg.fitness, seed, dev, on_epoch=bar)
-        pfm_seconds, clock = time.perf_counter() - clock, time.perf_counter()
-        with reporter.stage("stage 2: GA", cfg.ga.generations) as bar:
-            ga = optimise_dataset(d1, fitness.model, cfg.ga, seed, dev, lambda u, _: bar(u))
-        parts = {"stage2.pfm": pfm_seconds, "stage2.ga": time.perf_counter() - clock}
-        return PFMStage2(fitness, ga, timings=parts)
+        return _pfm_stage2(stage1.data, d1, cfg, reporter)
 
     stage2_result = folder.step(
         "stage2",
