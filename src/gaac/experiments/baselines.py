@@ -63,42 +63,9 @@ def train(
     callbacks, ck, prior, left = [log.callback], None, 0.0, steps
     clock = time.perf_counter()
     if checkpoint is not None and sb3_resume.supports(model):
-        prefix = {
-            "env_id": spec.env_id,
-            "max_episode_steps": spec.max_episode_steps,
-            "algo": algo,
-            "hp": hp,
-            "seed": seed,
-            "versions": sb3_resume.versions(),
-        }
-        identity = {**prefix, "steps": steps, "stop_after_episodes": stop_after_episodes}
-        # the shared prefix holds only where the length of the run changes nothing before
-        # its end: constant learning rates (a schedule reads the progress through the run)
-        constant_lr = not callable(model.learning_rate)
-        if warm_start is not None and constant_lr:
-            sb3_resume.adopt(
-                warm_start,
-                prefix,
-                checkpoint,
-                identity,
-                lambda st: (
-                    int(st.meta["algo"]["num_timesteps"]["value"]) < steps
-                    and len(st.meta["extra"]["returns"]) < (stop_after_episodes or 1 << 62)
-                ),
-            )
-
-        def extra() -> dict[str, Any]:
-            secs = prior + time.perf_counter() - clock
-            return {"returns": log.returns, "lengths": log.lengths, "seconds": secs}
-
-        every = checkpoint_every or CHECKPOINT_EVERY
-        to = (handoff, prefix) if handoff is not None and constant_lr else None
-        ck = sb3_resume.Checkpointer(model, checkpoint, identity, every, steps, extra, to)
-        if ck.resumed is not None:
-            saved = ck.resumed.meta["extra"]
-            log.returns, log.lengths = list(saved["returns"]), list(saved["lengths"])
-            prior = float(saved["seconds"])
-        left = ck.prepare(model)
+        run = {"algo": algo, "hp": hp, "seed": seed, "steps": steps}
+        files = (checkpoint, checkpoint_every or CHECKPOINT_EVERY, handoff, warm_start)
+        ck, prior, left = _checkpointer(model, spec, run, stop_after_episodes, log, clock, files)
         callbacks.append(ck.callback)
     try:
         model.learn(
@@ -115,3 +82,48 @@ def train(
     if vecnorm is not None:
         vecnorm.training = False
     return model, vecnorm, log, seconds
+
+
+def _checkpointer(model, spec: EnvSpec, run: dict, stop_after_episodes, log, clock, files):
+    """:func:`train`'s checkpointer, the seconds of earlier sittings and the env steps left;
+    a resumed checkpoint's episode log restored into ``log``, a fitting ``warm_start`` adopted
+    first.  ``run``: algo, hp, seed and steps; ``files``: (checkpoint, env steps between saves,
+    handoff, warm_start)."""
+    checkpoint, every, handoff, warm_start = files
+    steps = run["steps"]
+    prefix = {
+        "env_id": spec.env_id,
+        "max_episode_steps": spec.max_episode_steps,
+        "algo": run["algo"],
+        "hp": run["hp"],
+        "seed": run["seed"],
+        "versions": sb3_resume.versions(),
+    }
+    identity = {**prefix, "steps": steps, "stop_after_episodes": stop_after_episodes}
+    # the shared prefix holds only where the length of the run changes nothing before
+    # its end: constant learning rates (a schedule reads the progress through the run)
+    constant_lr = not callable(model.learning_rate)
+    if warm_start is not None and constant_lr:
+        sb3_resume.adopt(
+            warm_start,
+            prefix,
+            checkpoint,
+            identity,
+            lambda st: (
+                int(st.meta["algo"]["num_timesteps"]["value"]) < steps
+                and len(st.meta["extra"]["returns"]) < (stop_after_episodes or 1 << 62)
+            ),
+        )
+    prior = [0.0]
+
+    def extra() -> dict[str, Any]:
+        secs = prior[0] + time.perf_counter() - clock
+        return {"returns": log.returns, "lengths": log.lengths, "seconds": secs}
+
+    to = (handoff, prefix) if handoff is not None and constant_lr else None
+    ck = sb3_resume.Checkpointer(model, checkpoint, identity, every, steps, extra, to)
+    if ck.resumed is not None:
+        saved = ck.resumed.meta["extra"]
+        log.returns, log.lengths = list(saved["returns"]), list(saved["lengths"])
+        prior[0] = float(saved["seconds"])
+    return ck, prior[0], ck.prepare(model)
