@@ -194,19 +194,9 @@ def play(
     ``--force``).
     """
     from gaac.io.runfolder import load_policy
-    from gaac.limits import MAX_COUNT, MAX_ENV_STEPS, MAX_SEED
+    from gaac.limits import MAX_ENV_STEPS
 
-    if not 1 <= episodes <= MAX_COUNT:
-        raise ConfigError(
-            f"--episodes {episodes!r} is invalid: at least 1 episode, at most {MAX_COUNT}"
-        )
-    if not 0 <= seed <= MAX_SEED - episodes:
-        raise ConfigError(
-            f"--seed {seed!r} is invalid: it must be in [0, {MAX_SEED - episodes}] (episodes "
-            "are seeded seed, seed+1, ...)"
-        )
-    if fps is not None and not 1 <= fps <= MAX_FPS:
-        raise ConfigError(f"--fps {fps!r} is invalid: it must be in [1, {MAX_FPS}]")
+    _check_play(episodes, seed, fps)
     if video is not None:
         video = output_file(video, "--video", (".mp4", ".gif"), force)
     cfg, spec, policy = load_policy(Path(run_dir))  # checked before anything is drawn
@@ -215,40 +205,15 @@ def play(
             f"--episodes {episodes} x {spec.max_episode_steps} steps exceeds the limit of "
             f"{MAX_ENV_STEPS:.0e} environment steps"
         )
-    tmp = None
+    tmp = writer = None
     if video is not None:  # first: a machine that cannot draw fails before any work
-        imageio = _need("imageio", "video")
-        if video.suffix.lower() == ".mp4":
-            _need("imageio_ffmpeg", "video")
-        env = _render_env(spec)
-        fps = fps or int(env.metadata.get("render_fps", 30))
-        mp4 = video.suffix.lower() == ".mp4"
-        extra = {"macro_block_size": 2} if mp4 else {}  # H.264 needs even sizes, no more
-        tmp = video.parent / f".{video.name}.{os.getpid()}.tmp{video.suffix}"
-        writer = imageio.get_writer(str(tmp), fps=fps, **extra)
+        env, writer, tmp = _video_writer(spec, video, fps)
     else:
         env = spec.make()
-        writer = None
-    gen = torch.Generator().manual_seed(seed)
-    returns, lengths, frames = [], [], 0
     try:
-        for k in range(episodes):
-            obs, _ = env.reset(seed=seed + k)
-            total, steps, done = 0.0, 0, False
-            while not done:
-                if writer is not None:
-                    writer.append_data(env.render())
-                    frames += 1
-                state = torch.as_tensor(np.asarray(obs, np.float32))[None]
-                action = policy.act(state, deterministic, gen)[0].numpy()
-                obs, reward, terminated, truncated, _ = env.step(action)
-                total, steps = total + float(reward), steps + 1
-                done = terminated or truncated
-            if writer is not None:
-                writer.append_data(env.render())
-                frames += 1
-            returns.append(total)
-            lengths.append(steps)
+        returns, lengths, frames = _play_episodes(
+            env, policy, episodes, seed, deterministic, writer
+        )
     except BaseException:
         if writer is not None:
             with contextlib.suppress(Exception):
@@ -264,3 +229,59 @@ def play(
         finally:
             Path(tmp).unlink(missing_ok=True)
     return PlayResult(returns, lengths, frames, video)
+
+
+def _check_play(episodes: int, seed: int, fps: int | None) -> None:
+    """:func:`play`'s counts, refused with one line naming the value and what is accepted."""
+    from gaac.limits import MAX_COUNT, MAX_SEED
+
+    if not 1 <= episodes <= MAX_COUNT:
+        raise ConfigError(
+            f"--episodes {episodes!r} is invalid: at least 1 episode, at most {MAX_COUNT}"
+        )
+    if not 0 <= seed <= MAX_SEED - episodes:
+        raise ConfigError(
+            f"--seed {seed!r} is invalid: it must be in [0, {MAX_SEED - episodes}] (episodes "
+            "are seeded seed, seed+1, ...)"
+        )
+    if fps is not None and not 1 <= fps <= MAX_FPS:
+        raise ConfigError(f"--fps {fps!r} is invalid: it must be in [1, {MAX_FPS}]")
+
+
+def _video_writer(spec, video: Path, fps: int | None):
+    """A rendering env and a writer of ``video``'s frames under a temporary name beside it (the
+    env's own frame rate unless ``fps``): (env, writer, temporary path)."""
+    imageio = _need("imageio", "video")
+    mp4 = video.suffix.lower() == ".mp4"
+    if mp4:
+        _need("imageio_ffmpeg", "video")
+    env = _render_env(spec)
+    fps = fps or int(env.metadata.get("render_fps", 30))
+    extra = {"macro_block_size": 2} if mp4 else {}  # H.264 needs even sizes, no more
+    tmp = video.parent / f".{video.name}.{os.getpid()}.tmp{video.suffix}"
+    return env, imageio.get_writer(str(tmp), fps=fps, **extra), tmp
+
+
+def _play_episodes(env, policy, episodes: int, seed: int, deterministic: bool, writer):
+    """Episodes seeded ``seed, seed + 1, ...`` of ``policy`` (every frame to ``writer``, where
+    given): their returns, lengths and the frames written."""
+    gen = torch.Generator().manual_seed(seed)
+    returns, lengths, frames = [], [], 0
+    for k in range(episodes):
+        obs, _ = env.reset(seed=seed + k)
+        total, steps, done = 0.0, 0, False
+        while not done:
+            if writer is not None:
+                writer.append_data(env.render())
+                frames += 1
+            state = torch.as_tensor(np.asarray(obs, np.float32))[None]
+            action = policy.act(state, deterministic, gen)[0].numpy()
+            obs, reward, terminated, truncated, _ = env.step(action)
+            total, steps = total + float(reward), steps + 1
+            done = terminated or truncated
+        if writer is not None:
+            writer.append_data(env.render())
+            frames += 1
+        returns.append(total)
+        lengths.append(steps)
+    return returns, lengths, frames
