@@ -306,26 +306,32 @@ def run_grid(
                     collect_one(*_safe_execute(job, str(root)))
         else:
             n = min(workers or os.cpu_count() or 1, len(pending))
-            ctx = get_context("spawn")  # fresh interpreters: no forked torch state
-            with ProcessPoolExecutor(n, mp_context=ctx, initializer=_init_worker) as pool:
-                queue, futures = list(pending), {}
-                while queue or futures:
-                    while queue and len(futures) < n:  # the first job whose `after` is done
-                        waiting = {j.key for j in queue} | set(futures.values())
-                        job = next((j for j in queue if j.after not in waiting), None)
-                        if job is None and futures:  # a free worker waits: never worse here
-                            break
-                        job = job or queue[0]  # only jobs waiting on each other: in order
-                        queue.remove(job)
-                        futures[pool.submit(_safe_execute, job, str(root))] = job.key
-                    finished, _ = wait(futures, return_when=FIRST_COMPLETED)
-                    for fut in finished:
-                        del futures[fut]
-                        collect_one(*fut.result())
+            _run_pool(pending, root, n, collect_one)
     if errors:
         lines = "; ".join(f"{k}: {v}" for k, v in errors.items())
         raise GridError(f"{len(errors)} of {len(jobs)} jobs failed (see their error.txt): {lines}")
     return results
+
+
+def _run_pool(pending: list[Job], root: Path, n: int, collect_one) -> None:
+    """The pending jobs on ``n`` local worker processes, each job once the job it waits on
+    (``after``) has finished; ``collect_one`` receives each result as it ends."""
+    ctx = get_context("spawn")  # fresh interpreters: no forked torch state
+    with ProcessPoolExecutor(n, mp_context=ctx, initializer=_init_worker) as pool:
+        queue, futures = list(pending), {}
+        while queue or futures:
+            while queue and len(futures) < n:  # the first job whose `after` is done
+                waiting = {j.key for j in queue} | set(futures.values())
+                job = next((j for j in queue if j.after not in waiting), None)
+                if job is None and futures:  # a free worker waits: never worse here
+                    break
+                job = job or queue[0]  # only jobs waiting on each other: in order
+                queue.remove(job)
+                futures[pool.submit(_safe_execute, job, str(root))] = job.key
+            finished, _ = wait(futures, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                del futures[fut]
+                collect_one(*fut.result())
 
 
 def _run_ray(pending, root: Path, address, workers, collect_one) -> None:
