@@ -218,16 +218,7 @@ def export_run(
     cfg = folder.config
     if "stage2" not in folder.stages_done:
         raise ArtifactError(f"run folder {str(run_dir)!r} has no finished stage 2 (W_2) yet")
-    spec = env_spec(cfg)
-    s1 = folder.load_stage1(spec, cfg)
-    stage2 = folder.load_stage2(cfg, spec)
-    scaler, d_o = s1.scaler, s1.result.data
-    d1 = d_o.select(folder.load_d1_mask())
-    sets = {
-        "d_o": (d_o, np.zeros(len(d_o), bool)),
-        "d_1": (d1, np.zeros(len(d1), bool)),
-        "w_2": (stage2.w2, stage2.improved_rows(d1)),
-    }
+    sets, scaler = _run_sets(folder, env_spec(cfg))
     if prefix is None:
         prefix = default_prefix(cfg.env_id, run_dir)
     check_dataset_id(prefix, "--minari-prefix", version=False)
@@ -251,24 +242,45 @@ def export_run(
             first = _first_missing(base, dataset_id)
             if first is not None:
                 made.append(first)
-            data, improved = sets[kind]
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)  # author/e-mail advice
-                ds = minari.create_dataset_from_buffers(
-                    dataset_id,
-                    _episode_buffers(data, improved),
-                    env=cfg.env_id,
-                    algorithm_name=f"gaac ({cfg.preset}, collector {cfg.collect.collector})",
-                    author="gaac",
-                    author_email="gaac@users.noreply.github.com",
-                    code_permalink="https://github.com/gaac/gaac",
-                    description=f"GAAC {kind.upper()} of run {Path(run_dir).name} "
-                    f"(seed {cfg.seed}); infos carry theta=[mu, sigma], delta, round, "
-                    "episode, step, improved",
-                    data_format="hdf5",
-                )
+            ds = _created(
+                minari, dataset_id, *sets[kind], cfg, f"{kind.upper()} of run {Path(run_dir).name}"
+            )
             ds.storage.update_metadata({**meta, "gaac_kind": kind})
     return ids
+
+
+def _run_sets(folder, spec) -> tuple[dict[str, tuple], StateScaler]:
+    """A finished run's D_o, D_1 and W_2, each with its rows' ``improved`` flags (W_2's: the
+    rows the GA changed), and the run's state scaler."""
+    cfg = folder.config
+    s1 = folder.load_stage1(spec, cfg)
+    stage2 = folder.load_stage2(cfg, spec)
+    d_o = s1.result.data
+    d1 = d_o.select(folder.load_d1_mask())
+    sets = {
+        "d_o": (d_o, np.zeros(len(d_o), bool)),
+        "d_1": (d1, np.zeros(len(d1), bool)),
+        "w_2": (stage2.w2, stage2.improved_rows(d1)),
+    }
+    return sets, s1.scaler
+
+
+def _created(minari, dataset_id: str, data, improved, cfg, what: str):
+    """Minari dataset ``dataset_id`` of ``data``'s episodes (HDF5), described as GAAC's ``what``."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # author/e-mail advice
+        return minari.create_dataset_from_buffers(
+            dataset_id,
+            _episode_buffers(data, improved),
+            env=cfg.env_id,
+            algorithm_name=f"gaac ({cfg.preset}, collector {cfg.collect.collector})",
+            author="gaac",
+            author_email="gaac@users.noreply.github.com",
+            code_permalink="https://github.com/gaac/gaac",
+            description=f"GAAC {what} (seed {cfg.seed}); infos carry theta=[mu, sigma], "
+            "delta, round, episode, step, improved",
+            data_format="hdf5",
+        )
 
 
 @contextmanager
@@ -349,37 +361,13 @@ def load_transitions(dataset_id: str, root: Path | None = None) -> MinariImport:
         steps, limit_steps = 0, int(ds.total_steps)
         parts = []
         for n, ep in enumerate(ds.iterate_episodes()):
-            infos = ep.infos or {}
-            missing = [k for k in ("theta", "delta") if k not in infos]
-            if missing:
-                raise ArtifactError(
-                    f"Minari dataset {dataset_id!r} lacks {missing} in its step infos; stages "
-                    "2-3 need theta=[mu, sigma] and delta per step (export one with gaac export)"
-                )
-            T = len(ep.rewards)
-            steps += T
+            parts.append(_episode(ep, n, dataset_id))  # refused first where infos are missing
+            steps += len(ep.rewards)
             if steps > limit_steps:  # the metadata's total_steps was wrong: stop reading
                 raise ArtifactError(
                     f"Minari dataset {dataset_id!r} holds more steps than its metadata's "
                     f"total_steps ({int(ds.total_steps)}); it cannot be trusted"
                 )
-            obs = np.asarray(ep.observations, np.float32)
-            act = np.asarray(ep.actions, np.float32).reshape(T, -1)
-            parts.append(
-                Transitions(
-                    obs=obs[:T],
-                    theta=np.asarray(infos["theta"], np.float32)[1 : T + 1],
-                    delta=np.asarray(infos["delta"], np.float32)[1 : T + 1],
-                    action=act,
-                    reward=np.asarray(ep.rewards, np.float32),
-                    next_obs=obs[1 : T + 1],
-                    terminated=np.asarray(ep.terminations, bool),
-                    truncated=np.asarray(ep.truncations, bool),
-                    round=_info(infos, "round", T, np.full(T, n)),
-                    episode=_info(infos, "episode", T, np.zeros(T)),
-                    step=_info(infos, "step", T, np.arange(T)),
-                )
-            )
     if not parts:
         raise ArtifactError(f"Minari dataset {dataset_id!r} holds no episodes")
     fields = Transitions.__dataclass_fields__
@@ -402,6 +390,33 @@ def load_transitions(dataset_id: str, root: Path | None = None) -> MinariImport:
     if env_id is None:
         raise ArtifactError(f"Minari dataset {dataset_id!r} names no environment")
     return MinariImport(data, env_id, scaler, meta.get("gaac_kind"))
+
+
+def _episode(ep, n: int, dataset_id: str) -> Transitions:
+    """Minari episode ``ep`` (the dataset's ``n``-th) as transitions, its theta and delta from
+    the step infos (refused where they are missing); without round/episode infos, round n."""
+    infos = ep.infos or {}
+    missing = [k for k in ("theta", "delta") if k not in infos]
+    if missing:
+        raise ArtifactError(
+            f"Minari dataset {dataset_id!r} lacks {missing} in its step infos; stages "
+            "2-3 need theta=[mu, sigma] and delta per step (export one with gaac export)"
+        )
+    T = len(ep.rewards)
+    obs = np.asarray(ep.observations, np.float32)
+    return Transitions(
+        obs=obs[:T],
+        theta=np.asarray(infos["theta"], np.float32)[1 : T + 1],
+        delta=np.asarray(infos["delta"], np.float32)[1 : T + 1],
+        action=np.asarray(ep.actions, np.float32).reshape(T, -1),
+        reward=np.asarray(ep.rewards, np.float32),
+        next_obs=obs[1 : T + 1],
+        terminated=np.asarray(ep.terminations, bool),
+        truncated=np.asarray(ep.truncations, bool),
+        round=_info(infos, "round", T, np.full(T, n)),
+        episode=_info(infos, "episode", T, np.zeros(T)),
+        step=_info(infos, "step", T, np.arange(T)),
+    )
 
 
 def _check_dataset_size(ds, dataset_id: str) -> None:
