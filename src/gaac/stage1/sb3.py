@@ -130,7 +130,6 @@ def build(
     units) where the hyper-parameters set none.
     """
     from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
     from stable_baselines3.common.vec_env import VecNormalize
 
     check_hp(spec.env_id, algo, hp)
@@ -146,19 +145,7 @@ def build(
     normalize = params.pop("normalize", False)
     params.pop("n_timesteps", None)
     policy = params.pop("policy", "LinearPolicy" if algo == "ars" else "MlpPolicy")
-    noise_type = params.pop("noise_type", None)
-    noise_std = params.pop("noise_std", None)
-    if noise_type is not None:
-        mean, sigma = np.zeros(spec.act_dim), float(noise_std) * np.ones(spec.act_dim)
-        noise_cls = {
-            "normal": NormalActionNoise,
-            "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise,
-        }
-        params["action_noise"] = noise_cls[noise_type](mean, sigma)
-    if algo == "td3" and td3_noise is not None and "action_noise" not in params:
-        params["action_noise"] = NormalActionNoise(
-            np.zeros(spec.act_dim), td3_noise * np.ones(spec.act_dim)
-        )
+    _set_noise(params, spec.act_dim, algo, td3_noise)
     for key in ("learning_rate", "clip_range"):
         if key in params:
             params[key] = _schedule(params[key])
@@ -181,6 +168,24 @@ def build(
         venv = VecNormalize(venv, gamma=gamma, **kw)
     model = algo_class(algo)(policy, venv, seed=seed, verbose=0, device="cpu", **params)
     return model, (venv if normalize else None)
+
+
+def _set_noise(params: dict[str, Any], act_dim: int, algo: str, td3_noise: float | None) -> None:
+    """The zoo's exploration noise (``noise_type``, ``noise_std``) as SB3's ``action_noise``
+    in ``params``; TD3 without one gets Gaussian noise of std ``td3_noise``, where given."""
+    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+    noise_type = params.pop("noise_type", None)
+    noise_std = params.pop("noise_std", None)
+    if noise_type is not None:
+        mean, sigma = np.zeros(act_dim), float(noise_std) * np.ones(act_dim)
+        noise_cls = {
+            "normal": NormalActionNoise,
+            "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise,
+        }
+        params["action_noise"] = noise_cls[noise_type](mean, sigma)
+    if algo == "td3" and td3_noise is not None and "action_noise" not in params:
+        params["action_noise"] = NormalActionNoise(np.zeros(act_dim), td3_noise * np.ones(act_dim))
 
 
 class SB3Actor:
