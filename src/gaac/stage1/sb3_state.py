@@ -152,25 +152,7 @@ def capture(model: Any, extra: dict[str, Any]) -> State:
         st.arrays[f"policy.{k}"] = v.detach().cpu().numpy().copy()
     if getattr(model, "log_ent_coef", None) is not None:
         st.arrays["log_ent_coef"] = model.log_ent_coef.detach().cpu().numpy().copy()
-    opt_meta = {}
-    for name, opt in _optimisers(model).items():
-        sd = opt.state_dict()
-        state = {}
-        for idx, slots in sd["state"].items():
-            state[str(idx)] = {}
-            for slot, value in slots.items():
-                if isinstance(value, torch.Tensor):
-                    key = f"opt.{name}.{idx}.{slot}"
-                    st.arrays[key] = value.detach().cpu().numpy().copy()
-                    state[str(idx)][slot] = {"tensor": key}
-                else:
-                    state[str(idx)][slot] = {"value": value}
-        groups = [
-            {k: list(v) if isinstance(v, tuple) else v for k, v in g.items()}
-            for g in sd["param_groups"]
-        ]
-        opt_meta[name] = {"state": state, "param_groups": groups}
-    st.meta["optimisers"] = opt_meta
+    st.meta["optimisers"] = _optimiser_states(model, st)
     algo = {}
     for name in _ALGO_FIELDS:
         value = getattr(model, name)
@@ -182,13 +164,7 @@ def capture(model: Any, extra: dict[str, Any]) -> State:
     st.meta["algo"] = algo
     st.meta["ep_info_buffer"] = [dict(e) for e in (model.ep_info_buffer or [])]
     st.meta["ep_success_buffer"] = [bool(e) for e in (model.ep_success_buffer or [])]
-    rb = model.replay_buffer
-    n = rb.buffer_size if rb.full else rb.pos
-    for name in _BUFFER_FIELDS:
-        arr = getattr(rb, name, None)
-        if isinstance(arr, np.ndarray):
-            st.arrays[f"buffer.{name}"] = np.ascontiguousarray(arr[:n])
-    st.meta["buffer"] = {"pos": rb.pos, "full": rb.full, "n": n}
+    st.meta["buffer"] = _buffer_arrays(model, st)
     if model.action_noise is not None:
         st.capture("noise", model.action_noise)
     dist = getattr(model.actor, "action_dist", None)
@@ -200,21 +176,7 @@ def capture(model: Any, extra: dict[str, Any]) -> State:
     st.arrays["rng.numpy"] = keys
     st.meta["rng"] = {"numpy": [int(pos), int(has_gauss), float(gauss)], "python": _py_state()}
     st.capture("action_space", model, skip=tuple(set(vars(model)) - {"action_space"}))
-    for i, layer in enumerate(vec_layers(model.env)):
-        st.capture(f"vec{i}", layer, skip=("envs", "venv", "buf_obs", "buf_infos"))
-        for stat in ("obs_rms", "ret_rms"):
-            if hasattr(layer, stat) and hasattr(getattr(layer, stat), "mean"):
-                st.capture(f"vec{i}.{stat}", getattr(layer, stat))
-    for e, env in enumerate(_base_envs(model)):
-        for j, layer in enumerate(_env_layers(env)):
-            st.capture(f"env{e}.{j}", layer, skip=("env",))
-        mj = _mujoco_data(env.unwrapped)
-        if mj is not None:
-            mujoco, m, d = mj
-            spec = mujoco.mjtState.mjSTATE_INTEGRATION
-            arr = np.empty(mujoco.mj_stateSize(m, spec), dtype=np.float64)
-            mujoco.mj_getState(m, d, arr, spec)
-            st.arrays[f"env{e}.mujoco"] = arr
+    _capture_envs(model, st)
     return st
 
 
@@ -246,6 +208,56 @@ def restore(model: Any, st: State) -> None:
                     st._array("log_ent_coef", model.log_ent_coef.detach().cpu().numpy())
                 )
             )
+    _load_optimisers(model, st)
+    for name, field in st.meta["algo"].items():
+        if name not in _ALGO_FIELDS:
+            raise ArtifactError(f"checkpoint names unknown algorithm field {name!r}")
+        setattr(
+            model, name, st.arrays[field["array"]].copy() if "array" in field else field["value"]
+        )
+    model.ep_info_buffer = deque(st.meta["ep_info_buffer"], maxlen=model._stats_window_size)
+    model.ep_success_buffer = deque(st.meta["ep_success_buffer"], maxlen=model._stats_window_size)
+    _load_buffer(model, st)
+    if model.action_noise is not None and "noise" in st.meta:
+        st.restore("noise", model.action_noise)  # after learn's own reset of it
+    if "sde" in st.meta:
+        st.restore("sde", model.actor.action_dist)
+    torch.set_rng_state(torch.as_tensor(st._array("rng.torch", torch.get_rng_state().numpy())))
+    pos, has_gauss, gauss = st.meta["rng"]["numpy"]
+    np.random.set_state(
+        ("MT19937", st._array("rng.numpy", np.random.get_state()[1]), pos, has_gauss, gauss)
+    )
+    version, internal, gauss_next = st.meta["rng"]["python"]
+    random.setstate((version, tuple(internal), gauss_next))
+    st.restore("action_space", model)
+    _restore_envs(model, st)
+
+
+def _optimiser_states(model: Any, st: State) -> dict:
+    """Every optimiser's state: its tensors into ``st``'s arrays, the rest as JSON."""
+    opt_meta = {}
+    for name, opt in _optimisers(model).items():
+        sd = opt.state_dict()
+        state = {}
+        for idx, slots in sd["state"].items():
+            state[str(idx)] = {}
+            for slot, value in slots.items():
+                if isinstance(value, torch.Tensor):
+                    key = f"opt.{name}.{idx}.{slot}"
+                    st.arrays[key] = value.detach().cpu().numpy().copy()
+                    state[str(idx)][slot] = {"tensor": key}
+                else:
+                    state[str(idx)][slot] = {"value": value}
+        groups = [
+            {k: list(v) if isinstance(v, tuple) else v for k, v in g.items()}
+            for g in sd["param_groups"]
+        ]
+        opt_meta[name] = {"state": state, "param_groups": groups}
+    return opt_meta
+
+
+def _load_optimisers(model: Any, st: State) -> None:
+    """:func:`_optimiser_states`' states back into ``model``'s optimisers."""
     for name, opt in _optimisers(model).items():
         saved = st.meta["optimisers"][name]
         state = {}
@@ -261,14 +273,21 @@ def restore(model: Any, st: State) -> None:
             for g in saved["param_groups"]
         ]
         opt.load_state_dict({"state": state, "param_groups": groups})
-    for name, field in st.meta["algo"].items():
-        if name not in _ALGO_FIELDS:
-            raise ArtifactError(f"checkpoint names unknown algorithm field {name!r}")
-        setattr(
-            model, name, st.arrays[field["array"]].copy() if "array" in field else field["value"]
-        )
-    model.ep_info_buffer = deque(st.meta["ep_info_buffer"], maxlen=model._stats_window_size)
-    model.ep_success_buffer = deque(st.meta["ep_success_buffer"], maxlen=model._stats_window_size)
+
+
+def _buffer_arrays(model: Any, st: State) -> dict:
+    """The replay buffer's filled rows into ``st``'s arrays; its position as JSON."""
+    rb = model.replay_buffer
+    n = rb.buffer_size if rb.full else rb.pos
+    for name in _BUFFER_FIELDS:
+        arr = getattr(rb, name, None)
+        if isinstance(arr, np.ndarray):
+            st.arrays[f"buffer.{name}"] = np.ascontiguousarray(arr[:n])
+    return {"pos": rb.pos, "full": rb.full, "n": n}
+
+
+def _load_buffer(model: Any, st: State) -> None:
+    """:func:`_buffer_arrays`' rows and position back into ``model``'s replay buffer."""
     rb, meta = model.replay_buffer, st.meta["buffer"]
     n = int(meta["n"])
     for name in _BUFFER_FIELDS:
@@ -276,18 +295,30 @@ def restore(model: Any, st: State) -> None:
         if isinstance(arr, np.ndarray):
             arr[:n] = st._array(f"buffer.{name}", arr[:n])
     rb.pos, rb.full = int(meta["pos"]), bool(meta["full"])
-    if model.action_noise is not None and "noise" in st.meta:
-        st.restore("noise", model.action_noise)  # after learn's own reset of it
-    if "sde" in st.meta:
-        st.restore("sde", model.actor.action_dist)
-    torch.set_rng_state(torch.as_tensor(st._array("rng.torch", torch.get_rng_state().numpy())))
-    pos, has_gauss, gauss = st.meta["rng"]["numpy"]
-    np.random.set_state(
-        ("MT19937", st._array("rng.numpy", np.random.get_state()[1]), pos, has_gauss, gauss)
-    )
-    version, internal, gauss_next = st.meta["rng"]["python"]
-    random.setstate((version, tuple(internal), gauss_next))
-    st.restore("action_space", model)
+
+
+def _capture_envs(model: Any, st: State) -> None:
+    """The vector env's layers (VecNormalize's statistics) and every base env's wrappers and
+    MuJoCo integration state."""
+    for i, layer in enumerate(vec_layers(model.env)):
+        st.capture(f"vec{i}", layer, skip=("envs", "venv", "buf_obs", "buf_infos"))
+        for stat in ("obs_rms", "ret_rms"):
+            if hasattr(layer, stat) and hasattr(getattr(layer, stat), "mean"):
+                st.capture(f"vec{i}.{stat}", getattr(layer, stat))
+    for e, env in enumerate(_base_envs(model)):
+        for j, layer in enumerate(_env_layers(env)):
+            st.capture(f"env{e}.{j}", layer, skip=("env",))
+        mj = _mujoco_data(env.unwrapped)
+        if mj is not None:
+            mujoco, m, d = mj
+            spec = mujoco.mjtState.mjSTATE_INTEGRATION
+            arr = np.empty(mujoco.mj_stateSize(m, spec), dtype=np.float64)
+            mujoco.mj_getState(m, d, arr, spec)
+            st.arrays[f"env{e}.mujoco"] = arr
+
+
+def _restore_envs(model: Any, st: State) -> None:
+    """:func:`_capture_envs`' layers and MuJoCo states back into ``model``'s envs."""
     for i, layer in enumerate(vec_layers(model.env)):
         st.restore(f"vec{i}", layer)
         for stat in ("obs_rms", "ret_rms"):
