@@ -127,6 +127,8 @@ def derive(study: Study, rows: list[Row]) -> list[Row]:
     study's columns are kept."""
     if "normalised" in study.extra:
         rows = normalise(rows, tuple(a.name for a in study.arms if a.algo))
+    if "group" in study.extra:
+        rows = grouped(rows)
     keep = {
         "seed",
         "env",
@@ -140,6 +142,25 @@ def derive(study: Study, rows: list[Row]) -> list[Row]:
         *study.extra,
     }
     return [{k: v for k, v in r.items() if k in keep} for r in rows]
+
+
+def grouped(rows: list[Row]) -> list[Row]:
+    """Rows without a ``group`` (a fresh run's; stored rows name theirs) labelled by the seeds
+    of their arm on that task in that mode: 'seeds 0-2', 'paper protocol, seeds 0-4'."""
+    seeds: dict[tuple, list[int]] = {}
+    for r in rows:
+        if r.get("group") is None:
+            seeds.setdefault((r["env"], r["arm"], r["mode"]), []).append(int(r["seed"]))
+    label = {}
+    for key, s in seeds.items():
+        s = sorted(set(s))
+        span = f"{s[0]}-{s[-1]}" if s == list(range(s[0], s[-1] + 1)) and len(s) > 1 else None
+        text = f"seeds {span or ','.join(map(str, s))}"
+        label[key] = f"paper protocol, {text}" if key[2] == "online" else text
+    return [
+        r if r.get("group") is not None else {**r, "group": label[(r["env"], r["arm"], r["mode"])]}
+        for r in rows
+    ]
 
 
 def normalise(

@@ -194,6 +194,25 @@ def test_normalised_scores_random_zero_best_baseline_one(bench):
     assert [r["normalised"] for r in alone] == [None, None, None]
 
 
+def test_a_fresh_row_of_a_grouped_study_is_labelled_by_its_seeds(bench):
+    """Protects the headline page's group column: a freshly run arm's rows (CrossQ on seeds
+    0-2) showed no group, where the stored rows name theirs; a stored row keeps its own."""
+    from rows import grouped
+
+    def row(seed, mode="deterministic", **extra):
+        return {"env": "t", "arm": "crossq", "mode": mode, "seed": seed, **extra}
+
+    rows = [row(0), row(2), row(1), row(0, "online"), row(3, "online"), row(5, group="check")]
+    assert [r["group"] for r in grouped(rows)] == [
+        "seeds 0-2",
+        "seeds 0-2",
+        "seeds 0-2",
+        "paper protocol, seeds 0,3",
+        "paper protocol, seeds 0,3",
+        "check",
+    ]
+
+
 def test_stratified_interval_keeps_every_task(bench):
     from rows import stratified_ci
 
