@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any
 
 from gaac.envs import EnvSpec
 from gaac.stage1 import sb3_resume
@@ -65,7 +64,7 @@ def train(
     if checkpoint is not None and sb3_resume.supports(model):
         run = {"algo": algo, "hp": hp, "seed": seed, "steps": steps}
         files = (checkpoint, checkpoint_every or CHECKPOINT_EVERY, handoff, warm_start)
-        ck, prior, left = _checkpointer(model, spec, run, stop_after_episodes, log, clock, files)
+        ck, prior, left = _checkpointer(model, spec, run, stop_after_episodes, log, files)
         callbacks.append(ck.callback)
     try:
         model.learn(
@@ -84,7 +83,7 @@ def train(
     return model, vecnorm, log, seconds
 
 
-def _checkpointer(model, spec: EnvSpec, run: dict, stop_after_episodes, log, clock, files):
+def _checkpointer(model, spec: EnvSpec, run: dict, stop_after_episodes, log, files):
     """:func:`train`'s checkpointer, the seconds of earlier sittings and the env steps left;
     a resumed checkpoint's episode log restored into ``log``, a fitting ``warm_start`` adopted
     first.  ``run``: algo, hp, seed and steps; ``files``: (checkpoint, env steps between saves,
@@ -114,16 +113,17 @@ def _checkpointer(model, spec: EnvSpec, run: dict, stop_after_episodes, log, clo
                 and len(st.meta["extra"]["returns"]) < (stop_after_episodes or 1 << 62)
             ),
         )
-    prior = [0.0]
-
-    def extra() -> dict[str, Any]:
-        secs = prior[0] + time.perf_counter() - clock
-        return {"returns": log.returns, "lengths": log.lengths, "seconds": secs}
-
     to = (handoff, prefix) if handoff is not None and constant_lr else None
-    ck = sb3_resume.Checkpointer(model, checkpoint, identity, every, steps, extra, to)
+    ck = sb3_resume.Checkpointer(
+        model,
+        checkpoint,
+        identity,
+        every,
+        steps,
+        lambda: {"returns": log.returns, "lengths": log.lengths},
+        to,
+    )
     if ck.resumed is not None:
         saved = ck.resumed.meta["extra"]
         log.returns, log.lengths = list(saved["returns"]), list(saved["lengths"])
-        prior[0] = float(saved["seconds"])
-    return ck, prior[0], ck.prepare(model)
+    return ck, ck.earlier, ck.prepare(model)

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -248,12 +247,10 @@ def _checkpointer(
         "model_seed": model_seed,
         "versions": sb3_resume.versions(),
     }
-    clock, prior = time.perf_counter(), [0.0]
 
     def extra() -> dict:
-        secs = prior[0] + time.perf_counter() - clock
         done = {"returns": log.returns, "lengths": log.lengths} if log is not None else {}
-        return {"sink_steps": sink.steps, "seconds": secs, **done}
+        return {"sink_steps": sink.steps, **done}
 
     path, every = checkpoint
     path.parent.mkdir(exist_ok=True)
@@ -264,7 +261,7 @@ def _checkpointer(
     if ck.resumed is not None:
         saved = ck.resumed.meta["extra"]
         sink.restore(ck.saved_arrays())
-        sink.steps, prior[0] = int(saved["sink_steps"]), float(saved["seconds"])
+        sink.steps = int(saved["sink_steps"])
         held = sum(map(len, sink.episodes)) + sum(len(r.rows) for r in sink.recorders)
         if held != sink.steps:  # every step taken is recorded: anything else is not ours
             raise ArtifactError(
@@ -273,7 +270,7 @@ def _checkpointer(
             )
         if log is not None:
             log.returns, log.lengths = list(saved["returns"]), list(saved["lengths"])
-    return ck, left, prior[0]
+    return ck, left, ck.earlier
 
 
 def _round_episodes(sink: Sink, cfg: CollectConfig, m: int, T: int) -> list[list[tuple]]:

@@ -30,6 +30,7 @@ bit-identical to an uninterrupted one.  PPO and TRPO (seconds to minutes here) r
 
 from __future__ import annotations
 
+import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -68,9 +69,10 @@ class Checkpointer:
     """SB3 callback: saves a checkpoint every ``every`` env steps; resumes from one on start.
 
     ``identity`` (JSON) names the run; a checkpoint with another identity is moved aside.
-    ``extra`` holds the caller's own state (the episode log, the seconds trained so far);
-    ``arrays``, the caller's own arrays (a collector's recorded steps), read back on resume by
-    :meth:`saved_arrays`.
+    ``extra`` holds the caller's own state (the episode log); ``arrays``, the caller's own
+    arrays (a collector's recorded steps), read back on resume by :meth:`saved_arrays`.  Each
+    checkpoint also holds the seconds trained so far in every sitting (``earlier``: those of the
+    sittings before this one).
     """
 
     def __init__(
@@ -89,6 +91,8 @@ class Checkpointer:
         self.path, self.identity, self.every, self.total = Path(path), identity, every, total
         self.extra, self.handoff, self.arrays = extra, handoff, arrays
         self.resumed = self._load()
+        saved = self.resumed.meta["extra"] if self.resumed is not None else {}
+        self.earlier, self.clock = float(saved.get("seconds", 0.0)), time.perf_counter()
         done = int(self.resumed.meta["algo"]["num_timesteps"]["value"]) if self.resumed else 0
         self.next_save = (done // every + 1) * every
         ck = self
@@ -121,6 +125,7 @@ class Checkpointer:
     ) -> None:
         extra = {
             **self.extra(),
+            "seconds": self.earlier + time.perf_counter() - self.clock,
             "rollout_steps": rollout_steps * model.env.num_envs,
             "identity": self.identity if identity is None else identity,
         }
