@@ -174,3 +174,29 @@ def test_variant_reuses_stage1_and_no_ga_keeps_w1(tmp_path):
     ) as e:
         run(other, out_dir=tmp_path / "w", progress=False, stage1_from=base)
     assert "critic_hidden" not in str(e.value)  # only the fields that differ are named
+    kwargs = dataclasses.replace(make_preset("smoke"), env_kwargs='{"goal_velocity": 0.1}')
+    with pytest.raises(ConfigError, match="cannot be reused: env_kwargs is '{}' there"):
+        run(kwargs, out_dir=tmp_path / "w", progress=False, stage1_from=base)
+    with pytest.raises(ConfigError, match="from one source"):
+        run(make_preset("smoke"), progress=False, stage1_from=base, from_minari="gaac/x-v0")
+    assert not (tmp_path / "w").exists()
+
+
+def test_a_run_failing_after_stage_1_names_the_folder_that_keeps_it_and_the_flag_reuses_it(
+    tmp_path, capsys
+):
+    from gaac.cli import main
+
+    # one 200-step Pendulum episode in 250 steps: the model's fit needs two, after stage 1
+    first, second = tmp_path / "first", tmp_path / "second"
+    flags = ["--env", "Pendulum-v1", "--collect.steps", "250", "--evaluation.episodes", "2"]
+    assert main(["run", *flags, "--out", str(first), "--quiet"]) == 2
+    said = capsys.readouterr().out
+    lines = [ln for ln in said.splitlines() if ln.strip()]
+    assert lines[-2].startswith("error: stage 2's dynamics model needs at least two episodes")
+    assert lines[-1].startswith(f"stage 1 is kept in {first}: 'gaac run --stage1-from {first}'")
+    again = [*flags, "--stage1-from", str(first), "--model.route", "off", "--out", str(second)]
+    assert main(["run", *again, "--quiet"]) == 0
+    assert sha256(second / "stage1_dataset.safetensors") == sha256(
+        first / "stage1_dataset.safetensors"
+    )

@@ -22,9 +22,10 @@ from gaac.budget import explain
 from gaac.config import DEFAULT_ENV, RunConfig, apply_overrides, canonical_env_kwargs
 from gaac.dataset import Transitions
 from gaac.envs import EnvSpec, StateScaler, register
+from gaac.errors import GaacError
 from gaac.evaluate import EvalResult, evaluate_policy, evaluate_random, versus_random
 from gaac.io.logs import RunLog
-from gaac.io.runfolder import Stage2
+from gaac.io.runfolder import RunFolder, Stage2
 from gaac.io.sources import open_run
 from gaac.nets import GaussianPolicy
 from gaac.presets import make_preset, preset_for_env
@@ -148,6 +149,14 @@ def run(
     opened = open_run(config, out_dir, resume, stage1_from, from_minari, minari_root)
     try:
         return _stages(opened, progress, tensorboard)
+    except GaacError as exc:  # a later stage's: say where the finished stage 1 is kept
+        if isinstance(opened.folder, RunFolder) and "stage1" in opened.folder.stages_done:
+            path = str(opened.folder.path)
+            exc.add_note(
+                f"stage 1 is kept in {path}: 'gaac run --stage1-from {path}' with other "
+                "stage-2/3 settings (run(..., stage1_from=...)) runs stages 2-3 on it"
+            )
+        raise
     finally:
         opened.folder.release()  # the folder's lock: another process may resume it now
 

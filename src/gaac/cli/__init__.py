@@ -3,6 +3,7 @@
     gaac run [--env ID] [--preset NAME] [--config FILE] [--seed N] [--out DIR] [--device D]
              [--collect.rounds M] [--ga.eta 0.15] ...   (every config value, see --help)
     gaac run --resume RUN_DIR [--quiet]
+    gaac run --stage1-from RUN_DIR [--model.route off] ...   (stages 2-3 on that run's stage 1)
     gaac eval RUN_DIR [--episodes N] [--device D]
     gaac benchmark [--env ID] [--algos gaac,sac,...] [--seeds 0-4] [--protocol budget,paper] ...
     gaac ablate [--env ID] [--preset P] [--seeds 0-4] [--out DIR]
@@ -66,6 +67,8 @@ class RunArgs:
     """No progress bars."""
     resume: Path | None = None
     """Continue the run in this folder from its last complete stage (an SB3 collector's stage 1 from its last checkpoint), with its saved config."""
+    stage1_from: Path | None = None
+    """Take stage 1 (D_o, its record, the collector's actor) from this run folder, copied, and run stages 2-3 with this run's settings; its env, --env-kwargs, seed and --collect.* settings must be this run's."""
     from_minari: str | None = None
     """Take D_o from this local Minari dataset (infos with theta, delta; see 'gaac export --minari') and run stages 2-3 on it; --env defaults to the dataset's."""
     minari_root: Path | None = None
@@ -221,6 +224,7 @@ def cmd_run(argv: Sequence[str], console: Console) -> int:
             out_dir=out,
             progress=not args.quiet,
             tensorboard=args.tensorboard,
+            stage1_from=args.stage1_from,
             from_minari=args.from_minari,
             minari_root=args.minari_root,
         )
@@ -482,7 +486,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             message, code = explain(exc)
         except BaseException:  # noqa: BLE001 - an exception whose str() itself fails
             message, code = f"internal error {type(exc).__name__} (a bug in gaac)", 1
-        _fail(console, debug, message)
+        _fail(console, debug, message, getattr(exc, "__notes__", ()))
         return code
 
 
@@ -542,9 +546,10 @@ def printable(text: str, limit: int = MAX_ERROR) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-def _fail(console: Console, debug: bool, message: str) -> None:
-    """Print the one error line; this never raises (a closed or full stdout, a terminal that
-    cannot show the characters: the line goes to stderr as ASCII, else nowhere)."""
+def _fail(console: Console, debug: bool, message: str, hints: Sequence[str] = ()) -> None:
+    """Print the one error line (then a line for each of the error's ``hints``: what of the
+    run is kept); this never raises (a closed or full stdout, a terminal that cannot show the
+    characters: the line goes to stderr as ASCII, else nowhere)."""
     try:
         if debug:
             import traceback
@@ -552,6 +557,8 @@ def _fail(console: Console, debug: bool, message: str) -> None:
             traceback.print_exc()
         line = printable(message)
         console.print(f"[red]error:[/] {rich_escape(line)}", soft_wrap=True, highlight=False)
+        for hint in hints:
+            console.print(f"{rich_escape(printable(hint))}", soft_wrap=True, highlight=False)
     except BaseException:  # noqa: BLE001 - the reporter of errors must not fail itself
         try:
             sys.stderr.write(f"error: {printable(message)}\n".encode("ascii", "replace").decode())

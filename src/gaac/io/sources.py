@@ -163,6 +163,11 @@ def open_run(
     if from_minari is None:  # an import is checked with its size below
         check_run(config, spec)
     source: Source = Collect()
+    if stage1_from is not None and from_minari is not None:
+        raise ConfigError(
+            "stage 1 comes from one source: another run folder (stage1_from) or a Minari "
+            "dataset (from_minari), not both"
+        )
     if stage1_from is not None:
         other = RunFolder.open(stage1_from, readonly=True)
         check_same_stage1(other.config, config, stage1_from)
@@ -194,13 +199,13 @@ def _minari_import(dataset_id: str, root: Path | None, config: RunConfig, spec: 
 
 def check_same_stage1(source: RunConfig, cfg: RunConfig, where: Path) -> None:
     """Stage-1 data can be shared only between configs that would have collected the same."""
-    for name in ("env_id", "seed", "collect"):
+    for name in ("env_id", "env_kwargs", "seed", "collect"):
         theirs, ours = getattr(source, name), getattr(cfg, name)
         if theirs != ours:
             differ = config_differences(theirs, ours, name)
             raise ConfigError(
                 f"stage 1 of {str(where)!r} cannot be reused: {differ} (stage-1 data is shared "
-                "only between runs of the same env, seed and collect settings)"
+                "only between runs of the same env, env kwargs, seed and collect settings)"
             )
 
 

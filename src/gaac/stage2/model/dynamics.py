@@ -200,7 +200,7 @@ def data_support(
 def _fit(data, cfg, seed, obs_box, act_box, device, on_epoch) -> DynamicsResult:
     if len(np.unique(data.episode_keys())) < 2:
         raise NumericalError(
-            "the dynamics model (model.route 'policy') needs at least two episodes of D_o; "
+            "stage 2's dynamics model needs at least two episodes of D_o; "
             "stage 1 ended one: raise collect.steps (or collect.episodes_per_round), or set "
             "--model.route off"
         )

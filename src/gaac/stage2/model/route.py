@@ -202,8 +202,7 @@ def collector_start(state: dict[str, np.ndarray], spec, cfg) -> GaussianPolicy:
         raise ConfigError(
             f"model.route='collector': distill.hidden={cfg.distill.hidden!r} must be the "
             f"collector actor's layers {layers!r} (--distill.hidden "
-            f"{' '.join(map(str, layers))}; stage 1 stays in the run folder: run(..., "
-            "stage1_from=FOLDER) reuses it)"
+            f"{' '.join(map(str, layers))})"
         )
     policy = new_policy(spec, cfg.distill.hidden, StateScaler.identity(spec.obs_dim), squashed=True)
     policy.load_state_dict({k: torch.as_tensor(v) for k, v in state.items()})
