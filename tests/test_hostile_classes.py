@@ -54,13 +54,15 @@ class _Faulty(gym.Env):
         if self.t >= self.at:
             if self.fault == "raise":
                 raise ValueError("joint 7 out of range")
+            if self.fault == "assert":
+                raise AssertionError  # what a bare assert raises outside pytest: no word
             reward = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}.get(self.fault, 0.0)
             if self.fault == "none":
                 reward = None
         return np.zeros(2, np.float32), reward, False, False, {}
 
 
-for _fault in ("nan", "inf", "-inf", "none", "raise", "reset"):
+for _fault in ("nan", "inf", "-inf", "none", "raise", "reset", "assert"):
     gym.register(
         f"GaacFault/{_fault}-v0",
         entry_point=_Faulty,
@@ -115,6 +117,10 @@ def test_json_is_strict_a_non_finite_number_is_written_null(tmp_path, value):
     [
         ("raise", "raised ValueError: joint 7 out of range at step 3"),
         ("reset", "raised RuntimeError: the simulator lost its licence in reset()"),
+        (
+            "assert",
+            "raised AssertionError at test_hostile_classes.py:",
+        ),  # where, as it has no words
     ],
 )
 def test_an_exception_of_the_env_says_the_environment_raised(tmp_path, capsys, fault, needle):

@@ -15,6 +15,7 @@ import math
 import os
 import re
 import sys
+import traceback
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -88,8 +89,16 @@ _IN_PROCESS: dict[str, str] = {}
 
 
 def _short(exc: BaseException) -> str:
+    """The exception in a few words: its type and text, or (a bare ``assert`` in the env's
+    code says nothing) its type and where the env's code raised it."""
     text = " ".join(str(exc).split())
-    return f"{type(exc).__name__}: {text[:200]}" if text else type(exc).__name__
+    if text:
+        return f"{type(exc).__name__}: {text[:200]}"
+    frames = traceback.extract_tb(exc.__traceback__)
+    if not frames:
+        return type(exc).__name__
+    last = frames[-1]
+    return f"{type(exc).__name__} at {Path(last.filename).name}:{last.lineno} in {last.name}()"
 
 
 def resolve(env_id: str) -> str:
