@@ -216,17 +216,11 @@ def same_as_zoo(env_id: str, algo: str, hp: str) -> bool:
         return False
 
 
-def benchmark_jobs(
-    env_id: str,
-    preset: str,
-    algos: Sequence[str],
-    seeds: Sequence[int],
-    protocols: Sequence[str],
-    hps: Sequence[str],
-    eval_episodes: int,
-    total_episodes: int,
-) -> tuple[list[Job], Any]:
-    """Phase-1 GAAC jobs, and a function making the phase-2 baseline jobs from their results."""
+def check_benchmark(
+    env_id: str, algos: Sequence[str], protocols: Sequence[str], hps: Sequence[str]
+) -> None:
+    """Refuse an unknown algorithm, protocol or hyper-parameter set, or one a learner cannot
+    take on ``env_id``, in one line, before GAAC's runs (not after them)."""
     bad = [a for a in algos if a != "gaac" and a not in BASELINE_ALGOS]
     if bad:
         raise ConfigError(f"unknown algorithms {bad}; accepted: gaac, {', '.join(BASELINE_ALGOS)}")
@@ -238,7 +232,21 @@ def benchmark_jobs(
             raise ConfigError(f"unknown hyper-parameter set {h!r}; accepted: {', '.join(HP_SETS)}")
     for a in (a for a in algos if a != "gaac"):
         for h in hps:
-            check_hp(env_id, a, h)  # before GAAC's runs, not after them
+            check_hp(env_id, a, h)
+
+
+def benchmark_jobs(
+    env_id: str,
+    preset: str,
+    algos: Sequence[str],
+    seeds: Sequence[int],
+    protocols: Sequence[str],
+    hps: Sequence[str],
+    eval_episodes: int,
+    total_episodes: int,
+) -> tuple[list[Job], Any]:
+    """Phase-1 GAAC jobs, and a function making the phase-2 baseline jobs from their results."""
+    check_benchmark(env_id, algos, protocols, hps)
     gaac_jobs = [
         Job(
             f"{env_id}/{protocol}/gaac-{preset}/seed{s}",
@@ -348,36 +356,7 @@ def comparison_table(results: dict[str, dict[str, Any]], command: str) -> str:
                 + " | --- | --- | --- | --- |",
             ]
             ordered = gaac_keys + sorted(set(keys) - set(gaac_keys), key=lambda k: (k[2], k[3]))
-            for key in ordered:
-                rows = groups[key]
-                cells = []
-                for m in modes:
-                    sc = _scores(rows, m)
-                    lo, hi = bootstrap_ci(sc)
-                    fails = [r["evaluation"][m]["failures"] for r in rows if m in r["evaluation"]]
-                    eps = sum(r["evaluation"][m]["episodes"] for r in rows if m in r["evaluation"])
-                    fail_txt = "n/a" if not fails or fails[0] is None else f"{sum(fails)}/{eps}"
-                    cells += [
-                        f"{sc.mean():.2f} ± {sc.std():.2f}",
-                        f"{iqm(sc):.2f} [{lo:.2f}, {hi:.2f}]",
-                        fail_txt,
-                    ]
-                if key[2] == "gaac" or not gaac_keys:
-                    poi = "—"
-                else:
-                    m0 = modes[0]  # one P per GAAC preset in the table
-                    poi = ", ".join(
-                        f"{g[3]} {prob_improvement(_scores(groups[g], m0), _scores(rows, m0)):.2f}"
-                        for g in gaac_keys
-                    )
-                steps = np.mean([r["env_steps"] for r in rows])
-                secs = np.mean([r["train_seconds"] for r in rows])
-                sps = np.mean([r["steps_per_second"] for r in rows])
-                lines.append(
-                    f"| {key[2]} | {key[3]} | {len(rows)} | "
-                    + " | ".join(cells)
-                    + f" | {poi} | {steps:.0f} | {secs:.1f} | {sps:.0f} |"
-                )
+            lines += [_table_row(key, groups, modes, gaac_keys) for key in ordered]
             if protocol == "budget" and any(k[2] == "td3" for k in keys):
                 lines += [
                     "",
@@ -387,6 +366,40 @@ def comparison_table(results: dict[str, dict[str, Any]], command: str) -> str:
                 ]
             lines.append("")
     return "\n".join(lines)
+
+
+def _table_row(key: tuple, groups: dict, modes: tuple[str, ...], gaac_keys: list) -> str:
+    """One algorithm's row of :func:`comparison_table`: per mode its mean, IQM and failures,
+    P(each GAAC preset > it), and its env steps and speed."""
+    rows = groups[key]
+    cells = []
+    for m in modes:
+        sc = _scores(rows, m)
+        lo, hi = bootstrap_ci(sc)
+        fails = [r["evaluation"][m]["failures"] for r in rows if m in r["evaluation"]]
+        eps = sum(r["evaluation"][m]["episodes"] for r in rows if m in r["evaluation"])
+        fail_txt = "n/a" if not fails or fails[0] is None else f"{sum(fails)}/{eps}"
+        cells += [
+            f"{sc.mean():.2f} ± {sc.std():.2f}",
+            f"{iqm(sc):.2f} [{lo:.2f}, {hi:.2f}]",
+            fail_txt,
+        ]
+    if key[2] == "gaac" or not gaac_keys:
+        poi = "—"
+    else:
+        m0 = modes[0]  # one P per GAAC preset in the table
+        poi = ", ".join(
+            f"{g[3]} {prob_improvement(_scores(groups[g], m0), _scores(rows, m0)):.2f}"
+            for g in gaac_keys
+        )
+    steps = np.mean([r["env_steps"] for r in rows])
+    secs = np.mean([r["train_seconds"] for r in rows])
+    sps = np.mean([r["steps_per_second"] for r in rows])
+    return (
+        f"| {key[2]} | {key[3]} | {len(rows)} | "
+        + " | ".join(cells)
+        + f" | {poi} | {steps:.0f} | {secs:.1f} | {sps:.0f} |"
+    )
 
 
 def learning_curves_figure(results: dict[str, dict[str, Any]], out_base: Path) -> list[Path]:
