@@ -196,6 +196,11 @@ def test_a_run_failing_after_stage_1_names_the_folder_that_keeps_it_and_the_flag
     assert lines[-2].startswith("error: stage 2's dynamics model needs at least two episodes")
     assert lines[-1].startswith(f"stage 1 is kept in {first}: 'gaac run --stage1-from {first}'")
     again = [*flags, "--stage1-from", str(first), "--model.route", "off", "--out", str(second)]
+    other = [*flags[:3], "300", *flags[4:], "--stage1-from", str(first)]
+    assert main(["run", *other, "--dry-run"]) == 2  # checked as the run would, before it
+    assert "collect.steps is 250 there, 300 here" in " ".join(capsys.readouterr().out.split())
+    assert main(["run", *again, "--dry-run"]) == 0
+    assert f"# stage 1 from {first}: no env step collected" in capsys.readouterr().out
     assert main(["run", *again, "--quiet"]) == 0
     assert sha256(second / "stage1_dataset.safetensors") == sha256(
         first / "stage1_dataset.safetensors"

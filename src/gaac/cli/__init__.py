@@ -207,7 +207,7 @@ def cmd_run(argv: Sequence[str], console: Console) -> int:
     named = any(a == "--preset" or a.startswith("--preset=") for a in argv)
     why = why_preset(cfg.preset, cfg.env_id, named)
     if args.dry_run:
-        return dry_run(cfg, console, why)
+        return dry_run(cfg, console, why, args.stage1_from)
     out = args.out
     if out is None:
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -252,18 +252,27 @@ def planned_steps(cfg: RunConfig, spec) -> str:
     )
 
 
-def dry_run(cfg: RunConfig, console: Console, why: str = "") -> int:
-    """``gaac run --dry-run``: the config a run would use and its env steps; nothing runs."""
+def dry_run(
+    cfg: RunConfig, console: Console, why: str = "", stage1_from: Path | None = None
+) -> int:
+    """``gaac run --dry-run``: the config a run would use and its env steps (a stage 1 to reuse
+    checked as the run would check it); nothing runs."""
     import yaml
 
     from gaac.envs import env_spec
+    from gaac.io.sources import stage1_source
     from gaac.limits import check_run
 
     spec = env_spec(cfg)
     check_run(cfg, spec)
+    if stage1_from is not None:
+        stage1_source(stage1_from, cfg)
     text = yaml.safe_dump(to_dict(cfg), sort_keys=False, default_flow_style=None)
     console.print(text, end="", markup=False, highlight=False, soft_wrap=True)
-    console.print(f"# {planned_steps(cfg, spec)}", markup=False, highlight=False, soft_wrap=True)
+    steps = planned_steps(cfg, spec)
+    if stage1_from is not None:
+        steps = f"stage 1 from {stage1_from}: no env step collected"
+    console.print(f"# {steps}", markup=False, highlight=False, soft_wrap=True)
     if why:
         console.print(f"# {why}", markup=False, highlight=False, soft_wrap=True)
     return 0

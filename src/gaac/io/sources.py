@@ -169,11 +169,7 @@ def open_run(
             "dataset (from_minari), not both"
         )
     if stage1_from is not None:
-        other = RunFolder.open(stage1_from, readonly=True)
-        check_same_stage1(other.config, config, stage1_from)
-        if "stage1" not in other.stages_done:
-            raise ConfigError(f"run folder {str(stage1_from)!r} has no finished stage 1")
-        source = FromFolder(other)
+        source = FromFolder(stage1_source(stage1_from, config))
     if from_minari is not None:
         source = FromMinari(from_minari, _minari_import(from_minari, minari_root, config, spec))
         check_run(config, spec, d_o_rows=len(source.imported.data))
@@ -181,6 +177,16 @@ def open_run(
     if isinstance(source, FromFolder) and isinstance(folder, RunFolder):
         folder.adopt_stage1(source.folder)  # copied, so the new folder stands alone
     return OpenRun(config, spec, folder, source)
+
+
+def stage1_source(path: Path, config: RunConfig) -> RunFolder:
+    """The run folder whose finished stage 1 ``config`` may reuse (opened read-only), else one
+    line saying why not."""
+    other = RunFolder.open(path, readonly=True)
+    check_same_stage1(other.config, config, path)
+    if "stage1" not in other.stages_done:
+        raise ConfigError(f"run folder {str(path)!r} has no finished stage 1")
+    return other
 
 
 def _minari_import(dataset_id: str, root: Path | None, config: RunConfig, spec: EnvSpec):
