@@ -49,7 +49,9 @@ def _cells(g: list[dict[str, Any]], numeric: list[str]) -> list[str]:
         x = np.array([r["return"] for r in g], float)
         ret = f"{_num(x.mean())} ± {_num(x.std())}"
         seeds, worst = str(len(g)), _num(x.min())
-        per = ", ".join(f"{r['seed']}: {r['return']:.1f}" for r in g)
+        per = ", ".join(
+            f"{r['seed']}: {r['return']:.1f}" for r in sorted(g, key=lambda r: r["seed"])
+        )
     fails = [r.get("failed") for r in g]
     failed = "—" if None in fails else f"{sum(fails)}/{sum(r['episodes'] for r in g)}"
     steps = [r["env_steps"] for r in g if r.get("env_steps") is not None]

@@ -426,6 +426,29 @@ def test_kill_during_the_model_stage_then_resume_gives_the_same_files(model_run,
     ).read_text()
 
 
+@pytest.mark.parametrize(
+    ("gains", "kept"),
+    [
+        ([1.0, 1.0, 1.0, 1.0, 1.0], True),  # every episode gains
+        ([3.0, 1.0, 2.0, 2.5, 1.5], True),  # a mean gain of 2, its standard error 0.35
+        ([9.0, -7.0, 8.0, -6.0, 1.0], False),  # a mean gain of 1 inside its noise
+        ([-1.0, 0.0, 0.0, 0.0, 0.0], False),  # a loss
+    ],
+)
+def test_the_real_check_keeps_a_gain_only_beyond_two_standard_errors(monkeypatch, gains, kept):
+    import gaac.stage2.model.route as ms
+    from gaac.envs import env_spec
+
+    start = np.array([10.0, 20.0, 30.0, 40.0, 50.0])
+    fake = {"start": start, "final": start + np.array(gains)}
+    monkeypatch.setattr(ms, "returns_on_seeds", lambda p, *_: (fake[p], np.full(5, 7, np.int64)))
+    cfg = tiny(guards={"real_check": 5})
+    check = ms.real_check("start", "final", env_spec(cfg), cfg)
+    assert check["kept"] is kept and ms.CHECK_SE == 2.0
+    assert check["steps"] == 70 and check["final_returns"] == list(fake["final"])
+    assert check["gain_se"] == pytest.approx(np.std(gains, ddof=1) / np.sqrt(5))
+
+
 def test_real_check_keeps_the_search_only_where_the_real_env_agrees(tmp_path, monkeypatch):
     import gaac.stage2.model.route as ms
     import gaac.stage2.model.search as ps
@@ -435,7 +458,7 @@ def test_real_check_keeps_the_search_only_where_the_real_env_agrees(tmp_path, mo
     check = res.stage2.metrics.get("real_check")
     if check is not None:  # the search changed the policy: two real episodes of each judged it
         assert check["episodes"] == 2 and len(check["start_returns"]) == 2
-        assert check["kept"] == (check["final"] > check["start"])
+        assert check["kept"] == (check["final"] - check["start"] > 2 * check["gain_se"])
         assert res.env_steps == res.scaler_steps + res.stage1.env_steps + check["steps"]
         assert res.summary()["stage2_steps"] == check["steps"] > 0
     # a check the final policy loses: the starting policy (trained on W_1) is kept

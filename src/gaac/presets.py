@@ -234,8 +234,8 @@ def _auto(env_id: str, max_episode_steps: int | None = None, env_kwargs: str = "
     the GA over the output layer of CrossQ's own last actor (copied: route 'collector') in a
     learned model, scored by H-step returns plus a value fitted on D_o (H where the model's
     held-out error stays within half a state std), kept only if it beats that actor on 5 real
-    episodes of at most 200 steps; stage 3 deploys that policy (the actor's 256x256 form),
-    a = mu."""
+    episodes of at most 200 steps by more than two standard errors of the paired gain; stage 3
+    deploys that policy (the actor's 256x256 form), a = mu."""
     spec = check_env_id(env_id, max_episode_steps, env_kwargs)
     model = ModelConfig(
         route="collector",
@@ -308,7 +308,7 @@ DESCRIPTIONS = {
     "plus": "generic + the 10 best episodes, return-to-go PFM, local tempered GA",
     "auto": "improved GAAC for any task: CrossQ (256x256 critics) collects for the budget rule's "
     "steps, all of D_o relabelled by its final policy, the GA over CrossQ's own actor in a "
-    "learned model, kept where 5 real episodes agree, a = mu",
+    "learned model, kept where 5 real episodes agree beyond their noise, a = mu",
     "smoke": "a tiny budget for tests, not for results",
 }
 """One line per preset: what it is (the run's summary prints it)."""

@@ -40,6 +40,9 @@ from gaac.stage2.model.value import GAMMA, HORIZONS, Tail, choose_horizon, fit_v
 from gaac.stage3.distill import distill, new_policy
 
 FILES = ("stage2_w2.safetensors", "search_policy.safetensors", "dynamics.safetensors")
+CHECK_SE = 2.0
+"""The real check keeps the search's policy only where its mean gain exceeds this many standard
+errors of the paired gains (a gain inside the check's noise is refused: any-env's tuning seeds)."""
 METRICS = "model_metrics.json"
 """The route's files in a run folder: W_2, the kept policy (stage 3's start), the ensemble,
 and the model's errors with the search's returns."""
@@ -108,7 +111,8 @@ def real_check(start, final, spec, cfg, device: str = "cpu") -> dict:
     """The starting and the final policy on the same ``cfg.model.guards.real_check`` real
     episodes (training seeds of their own stream, at most ``real_check_steps`` long), acting as
     the run is evaluated (a = mu where the primary mode is 'deterministic'); the final one is
-    kept only if its mean return is higher.  Every step taken is reported (the run counts them)."""
+    kept only if its mean return is higher by more than :data:`CHECK_SE` standard errors of
+    its gain, paired episode by episode.  Every step taken is reported (the run counts them)."""
     guards, seed = cfg.model.guards, cfg.seed
     n = guards.real_check
     seeds = [streams.REAL_CHECK.seed(seed, episode=i) for i in range(n)]
@@ -123,7 +127,10 @@ def real_check(start, final, spec, cfg, device: str = "cpu") -> dict:
         out[name] = float(np.mean(ret))
         out[f"{name}_returns"] = [float(r) for r in ret]
         steps += int(length.sum())
-    return {**out, "episodes": n, "steps": steps, "kept": out["final"] > out["start"]}
+    gains = np.subtract(out["final_returns"], out["start_returns"])
+    se = float(gains.std(ddof=1) / np.sqrt(n)) if n > 1 else 0.0
+    kept = out["final"] - out["start"] > CHECK_SE * se
+    return {**out, "episodes": n, "steps": steps, "gain_se": se, "kept": bool(kept)}
 
 
 def fit_search_model(d_o: Transitions, spec, cfg, seed: int, device, reporter) -> DynamicsResult:
