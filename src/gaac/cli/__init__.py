@@ -269,9 +269,11 @@ def dry_run(
         stage1_source(stage1_from, cfg)
     text = yaml.safe_dump(to_dict(cfg), sort_keys=False, default_flow_style=None)
     console.print(text, end="", markup=False, highlight=False, soft_wrap=True)
-    steps = planned_steps(cfg, spec)
-    if stage1_from is not None:
-        steps = f"stage 1 from {stage1_from}: no env step collected"
+    steps = (
+        planned_steps(cfg, spec)
+        if stage1_from is None
+        else f"stage 1 from {stage1_from}: no env step collected"
+    )
     console.print(f"# {steps}", markup=False, highlight=False, soft_wrap=True)
     if why:
         console.print(f"# {why}", markup=False, highlight=False, soft_wrap=True)
@@ -567,7 +569,7 @@ def _fail(console: Console, debug: bool, message: str, hints: Sequence[str] = ()
         line = printable(message)
         console.print(f"[red]error:[/] {rich_escape(line)}", soft_wrap=True, highlight=False)
         for hint in hints:
-            console.print(f"{rich_escape(printable(hint))}", soft_wrap=True, highlight=False)
+            console.print(rich_escape(printable(hint)), soft_wrap=True, highlight=False)
     except BaseException:  # noqa: BLE001 - the reporter of errors must not fail itself
         try:
             sys.stderr.write(f"error: {printable(message)}\n".encode("ascii", "replace").decode())

@@ -40,12 +40,12 @@ from gaac.stage2.model.value import GAMMA, HORIZONS, Tail, choose_horizon, fit_v
 from gaac.stage3.distill import distill, new_policy
 
 FILES = ("stage2_w2.safetensors", "search_policy.safetensors", "dynamics.safetensors")
-CHECK_SE = 2.0
-"""The real check keeps the search's policy only where its mean gain exceeds this many standard
-errors of the paired gains (a gain inside the check's noise is refused: any-env's tuning seeds)."""
 METRICS = "model_metrics.json"
 """The route's files in a run folder: W_2, the kept policy (stage 3's start), the ensemble,
 and the model's errors with the search's returns."""
+CHECK_SE = 2.0
+"""The real check keeps the search's policy only where its mean gain exceeds this many standard
+errors of the paired gains (a gain inside the check's noise is refused: any-env's tuning seeds)."""
 
 
 @dataclass(frozen=True)
